@@ -1,0 +1,1 @@
+"""Reproductions of the thesis' studies (installed as ``hev_gym.experiments``)."""

@@ -1,0 +1,1 @@
+"""The thesis' published numbers, transcribed for side-by-side comparison."""

@@ -1,0 +1,1 @@
+"""The eleven powertrain specifications of the thesis, one TOML file each."""
