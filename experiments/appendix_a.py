@@ -1,0 +1,586 @@
+"""The thesis' Appendix-A study, reproduced on our plant (``hev-gym reproduce appendix-a``).
+
+The sweep: the ten hybrids x {thesis urban, thesis highway} x machines of 8/12/16 kW x
+(EMA 0/25/50/75/100 % with GEN 0, and GEN 20/60/100 % with EMA 0), plus the conventional van
+on the thesis urban, highway and NEDC cycles, plus the chapter-4 regenerative-braking
+evaluation (C-3 vs P-4, 16 kW, on the highway cycle and NEDC). Every run starts at
+``DEFAULT_SOC_INIT`` (the thesis does not say Appendix A's initial SOC). All runs of one cycle
+length go through the plant as one batch.
+
+Outputs (in ``--out DIR``): ``appendix_a.csv`` (every run beside the thesis), ``appendix_a.md``
+(Tables A.1–A.40, 6.6, 6.7, the evaluation charts 6.8/6.9 recomputed from our numbers, the
+conventional van, the regenerative-braking evaluation), ``summary.md`` (the trend checks and
+the explanation of differences) and ``summary.json`` (the checks, machine-readable).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_gym.cycles import load_cycle
+from hev_gym.experiments import merit
+from hev_gym.params import replace
+from hev_gym.plant.core import Plant, PlantParams
+from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
+from hev_gym.plant.simulate import SimulationResult, simulate_batch
+
+HYBRIDS = ("P-1", "P-2", "P-3", "P-4", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3")
+#: our cycle for each of the thesis' cycle labels
+CYCLES = {"urban": "THESIS-URBAN", "highway": "THESIS-HIGHWAY"}
+EMA_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
+GEN_LEVELS = (0.2, 0.6, 1.0)
+CONVENTIONAL_CYCLES = {"urban": "THESIS-URBAN", "highway": "THESIS-HIGHWAY", "nedc": "THESIS-NEDC"}
+CONVENTIONAL_THESIS = {"urban": 8.72, "highway": 9.02, "nedc": 7.48}
+CONVENTIONAL_TOLERANCE = 0.15
+#: The thesis' Appendix-A ΔSOC reach +0.73 and -0.36 of capacity in one 200 s cycle, more
+#: than the 0.6–1.0 operating window allows: its runs were not window-limited. We reproduce
+#: them with the window opened to [0, 1], starting from the middle, so ΔSOC is not clipped.
+STUDY_SOC_INIT = 0.5
+STUDY_SOC_WINDOW = (0.0, 1.0)
+REGEN_CONFIGS = ("C-3", "P-4")
+REGEN_CYCLES = ("THESIS-HIGHWAY", "NEDC")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of the sweep, with the thesis table it belongs to."""
+
+    group: str  # "sweep", "conventional" or "regen"
+    config: str
+    cycle_key: str  # the thesis' label (urban / highway / nedc) or our cycle name
+    cycle: str  # our cycle name
+    em_kw: float
+    ema: float
+    gen: float
+    mode: str = ""  # "ema" or "gen" for the sweep
+    table: str = ""
+
+
+def sweep_runs() -> list[Run]:
+    """The whole study, in the thesis' table order."""
+    runs: list[Run] = []
+    table = 1
+    for config in HYBRIDS:
+        for key in ("urban", "highway"):
+            for mode, levels in (("ema", EMA_LEVELS), ("gen", GEN_LEVELS)):
+                for kw in THESIS_EM_KW:
+                    for level in levels:
+                        ema, gen = (level, 0.0) if mode == "ema" else (0.0, level)
+                        runs.append(
+                            Run("sweep", config, key, CYCLES[key], kw, ema, gen, mode, f"A.{table}")
+                        )
+                table += 1
+    for key, cyc in CONVENTIONAL_CYCLES.items():
+        runs.append(Run("conventional", "CONV", key, cyc, 16.0, 0.0, 0.0))
+    for config in REGEN_CONFIGS:
+        for cyc in REGEN_CYCLES:
+            runs.append(Run("regen", config, cyc, cyc, 16.0, 0.0, 0.0))
+    return runs
+
+
+def study_params(params: PlantParams | None = None) -> PlantParams:
+    """The plant parameters of the study: ours, with the SOC window opened (see above)."""
+    params = params if params is not None else PlantParams()
+    lo, hi = STUDY_SOC_WINDOW
+    return replace(params, battery=replace(params.battery, soc_min=lo, soc_max=hi))
+
+
+def run_sweep(
+    runs: list[Run], params: PlantParams | None = None, soc_init: float = STUDY_SOC_INIT
+) -> tuple[list[dict[str, Any]], float]:
+    """Simulate ``runs`` batched by cycle length; returns one record per run and the
+    compute time [s] of the batched simulation (cycle loading excluded).
+
+    ``params`` default to :func:`study_params`."""
+    params = params if params is not None else study_params()
+    cycles = {name: load_cycle(name) for name in {r.cycle for r in runs}}
+    by_length: dict[int, list[int]] = {}
+    for i, r in enumerate(runs):
+        by_length.setdefault(len(cycles[r.cycle].speed_mps), []).append(i)
+    records: list[dict[str, Any] | None] = [None] * len(runs)
+    elapsed = 0.0
+    for idx in by_length.values():
+        group = [runs[i] for i in idx]
+        t0 = time.perf_counter()
+        plant = Plant(batch_powertrains([r.config for r in group], [r.em_kw for r in group]), params)
+        res = simulate_batch(
+            plant,
+            [cycles[r.cycle] for r in group],
+            [r.ema for r in group],
+            [r.gen for r in group],
+            soc_init,
+        )
+        elapsed += time.perf_counter() - t0
+        for j, i in enumerate(idx):
+            records[i] = _record(runs[i], res, j)
+    return [r for r in records if r is not None], elapsed
+
+
+def _record(run: Run, res: SimulationResult, j: int) -> dict[str, Any]:
+    rec = res.record(j)
+    a = rec["energy_j"]
+    return {
+        "group": run.group,
+        "table": run.table,
+        "config": run.config,
+        "cycle": run.cycle_key,
+        "cycle_name": run.cycle,
+        "mode": run.mode,
+        "em_kw": run.em_kw,
+        "ema": run.ema,
+        "gen": run.gen,
+        "fuel_l_per_100km": rec["fuel_l_per_100km"],
+        "delta_soc_fraction": rec["delta_soc"],
+        "soc_corrected_fuel_l_per_100km": rec["soc_corrected_fuel_l_per_100km"],
+        "distance_km": rec["distance_km"],
+        "trace_missed_s": rec["trace_missed_s"],
+        "regenerated_kj": a["regenerated_j"] / 1e3,
+        "friction_brake_kj": a["friction_brake_j"] / 1e3,
+        "audit_residual_j": a["residual_j"],
+    }
+
+
+# ---------------------------------------------------------------------------- comparison
+def _thesis_index() -> dict[tuple, dict[str, Any]]:
+    rows = merit.load_thesis_table("appendix_a")
+    out = {}
+    for r in rows:
+        level = r["ema"] if r["mode"] == "ema" else r["gen"]
+        out[(r["config"], r["cycle"], r["mode"], float(r["em_kw"]), float(level))] = r
+    return out
+
+
+def _key(rec: Mapping[str, Any]) -> tuple:
+    level = rec["ema"] if rec["mode"] == "ema" else rec["gen"]
+    return (rec["config"], rec["cycle"], rec["mode"], float(rec["em_kw"]), float(level))
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "–"
+    return f"{x:.{digits}f}"
+
+
+def _md_table(header: list[str], rows: Iterable[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _sweep_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in records if r["group"] == "sweep"]
+
+
+def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The issue's trend checks, each with a verdict and the figures behind it."""
+    sweep = _sweep_records(records)
+    idx = {_key(r): r for r in sweep}
+    checks: list[dict[str, Any]] = []
+
+    def add(name: str, holds: bool, detail: str) -> None:
+        checks.append({"check": name, "holds": bool(holds), "detail": detail})
+
+    # 1. urban fuel falls (does not rise) with EMA, per configuration and size
+    bad = []
+    for c in HYBRIDS:
+        for kw in THESIS_EM_KW:
+            f = [idx[(c, "urban", "ema", kw, e)]["fuel_l_per_100km"] for e in EMA_LEVELS]
+            if any(b > a + 1e-9 for a, b in zip(f, f[1:])):
+                bad.append(f"{c} {kw:g} kW: " + ", ".join(f"{x:.2f}" for x in f))
+    add(
+        "urban fuel falls with EMA (every configuration and size)",
+        not bad,
+        "rises in: " + "; ".join(bad) if bad else "monotone non-increasing in all 30 series",
+    )
+    # 2. urban fuel falls with machine size at full assistance
+    bad = []
+    for c in HYBRIDS:
+        f = [idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for kw in THESIS_EM_KW]
+        if any(b > a + 1e-9 for a, b in zip(f, f[1:])):
+            bad.append(f"{c}: " + ", ".join(f"{x:.2f}" for x in f))
+    add(
+        "urban fuel falls with machine size at EMA 100 %",
+        not bad,
+        "rises in: " + "; ".join(bad) if bad else "8 > 12 > 16 kW for all ten hybrids",
+    )
+    # 3. GEN raises fuel and delta SOC
+    bad = []
+    for c in HYBRIDS:
+        for key in CYCLES:
+            for kw in THESIS_EM_KW:
+                rows = [idx[(c, key, "ema", kw, 0.0)]] + [
+                    idx[(c, key, "gen", kw, g)] for g in GEN_LEVELS
+                ]
+                fuel = [r["fuel_l_per_100km"] for r in rows]
+                dsoc = [r["delta_soc_fraction"] for r in rows]
+                if any(b < a - 1e-9 for a, b in zip(fuel, fuel[1:])) or any(
+                    b < a - 1e-9 for a, b in zip(dsoc, dsoc[1:])
+                ):
+                    bad.append(f"{c} {key} {kw:g} kW")
+    add(
+        "GEN raises both fuel and delta SOC (GEN 0 -> 20 -> 60 -> 100 %)",
+        not bad,
+        "not monotone in: " + "; ".join(bad) if bad else "monotone in all 60 series",
+    )
+    # 4. dual-axle C configurations beat the single-machine ones in urban fuel at full EMA
+    single = ("P-1", "P-2", "P-3", "P-4")
+    for kw in THESIS_EM_KW:
+        c_best = max(idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for c in ("C-1", "C-2", "C-3"))
+        p_best = min(idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for c in single)
+        add(
+            f"every C configuration beats every P configuration in urban fuel at EMA 100 %, {kw:g} kW",
+            c_best < p_best,
+            f"worst C {c_best:.3f} vs best P {p_best:.3f} L/100 km",
+        )
+    # 5. conventional van within +-15 % of the thesis
+    for r in records:
+        if r["group"] == "conventional":
+            ref = CONVENTIONAL_THESIS[r["cycle"]]
+            dev = r["fuel_l_per_100km"] / ref - 1.0
+            add(
+                f"conventional van on the thesis {r['cycle']} cycle within ±15 % of {ref}",
+                abs(dev) <= CONVENTIONAL_TOLERANCE,
+                f"{r['fuel_l_per_100km']:.2f} L/100 km ({100 * dev:+.1f} %)",
+            )
+    # 6. ordering of configurations (urban and highway, 16 kW EMA 100 %) vs the thesis
+    thesis = _thesis_index()
+    for key in CYCLES:
+        ours = [idx[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
+        theirs = [thesis[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
+        rho = _spearman(ours, theirs)
+        add(
+            f"ordering of the ten hybrids by {key} fuel (16 kW, EMA 100 %) agrees with the thesis",
+            rho >= 0.5,
+            f"Spearman rank correlation {rho:+.2f}; ours best→worst: "
+            + ", ".join(HYBRIDS[i] for i in np.argsort(ours))
+            + "; thesis: "
+            + ", ".join(HYBRIDS[i] for i in np.argsort(theirs)),
+        )
+    # 7. regenerative braking: C-3 recovers about twice P-4's charge (chapter 4)
+    regen = {(r["config"], r["cycle"]): r for r in records if r["group"] == "regen"}
+    for cyc in REGEN_CYCLES:
+        c3, p4 = regen[("C-3", cyc)], regen[("P-4", cyc)]
+        ratio = c3["regenerated_kj"] / max(p4["regenerated_kj"], 1e-12)
+        add(
+            f"C-3 regenerates more than P-4 on {cyc} (thesis: about twice the charge)",
+            ratio > 1.0,
+            f"regenerated {c3['regenerated_kj']:.0f} vs {p4['regenerated_kj']:.0f} kJ "
+            f"(ratio {ratio:.2f}); dSOC {c3['delta_soc_fraction']:+.4f} vs "
+            f"{p4['delta_soc_fraction']:+.4f}",
+        )
+    return checks
+
+
+def _spearman(a: list[float], b: list[float]) -> float:
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b)).astype(float)
+    if ra.std() == 0 or rb.std() == 0:
+        return 0.0
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def saturation_points(records: list[dict[str, Any]]) -> dict[tuple[str, str, float], float]:
+    """Lowest EMA beyond which fuel falls by less than 1 % of its EMA-0 value, per series."""
+    idx = {_key(r): r for r in _sweep_records(records)}
+    out = {}
+    for c in HYBRIDS:
+        for key in CYCLES:
+            for kw in THESIS_EM_KW:
+                f = [idx[(c, key, "ema", kw, e)]["fuel_l_per_100km"] for e in EMA_LEVELS]
+                out[(c, key, kw)] = _saturation(f)
+    return out
+
+
+def _saturation(f: list[float]) -> float:
+    for i, e in enumerate(EMA_LEVELS):
+        if all(f[i] - x < 0.01 * f[0] for x in f[i:]):
+            return e
+    return EMA_LEVELS[-1]
+
+
+# ---------------------------------------------------------------------------- report
+def _appendix_markdown(records: list[dict[str, Any]]) -> str:
+    thesis = _thesis_index()
+    sweep = _sweep_records(records)
+    out = [
+        "# Appendix A reproduced",
+        "",
+        "Ours beside the thesis for every run. ΔSOC is a fraction of capacity (the thesis' "
+        "\"ΔSOC (%)\" columns are fractions, MODEL.md §6); multiply by 100 for percent. "
+        f"Every run starts at SOC {STUDY_SOC_INIT} with the SOC window opened to "
+        f"{list(STUDY_SOC_WINDOW)} (the thesis' ΔSOC exceed the 0.6–1.0 window).",
+        "",
+    ]
+    tables: dict[str, list[dict[str, Any]]] = {}
+    for r in sweep:
+        tables.setdefault(r["table"], []).append(r)
+    for table, rows in tables.items():
+        r0 = rows[0]
+        what = "EMA" if r0["mode"] == "ema" else "GEN"
+        out += [f"## Table {table}: {r0['config']}, {r0['cycle']}, {what}", ""]
+        body = []
+        for r in rows:
+            t = thesis[_key(r)]
+            level = r["ema"] if r["mode"] == "ema" else r["gen"]
+            body.append(
+                [
+                    f"{r['em_kw']:g}",
+                    f"{100 * level:g}",
+                    _fmt(r["fuel_l_per_100km"]),
+                    _fmt(t["fuel_l_per_100km"]),
+                    _fmt(r["delta_soc_fraction"], 4),
+                    _fmt(t["delta_soc_fraction"], 4),
+                    _fmt(r["trace_missed_s"], 0),
+                ]
+            )
+        out += [
+            _md_table(
+                ["EM [kW]", f"%{what}", "fuel ours [L/100km]", "fuel thesis",
+                 "ΔSOC ours", "ΔSOC thesis", "trace missed [s]"],
+                body,
+            ),
+            "",
+        ]
+    # Tables 6.6 / 6.7
+    idx = {_key(r): r for r in sweep}
+    for table, key in (("6.6", "urban"), ("6.7", "highway")):
+        out += [f"## Table {table}: {key}, 16 kW (EMA 100 % | GEN 100 %)", ""]
+        body = []
+        for c in HYBRIDS:
+            e, g = idx[(c, key, "ema", 16.0, 1.0)], idx[(c, key, "gen", 16.0, 1.0)]
+            te, tg = thesis[_key(e)], thesis[_key(g)]
+            body.append(
+                [c, _fmt(e["fuel_l_per_100km"]), _fmt(te["fuel_l_per_100km"]),
+                 _fmt(e["delta_soc_fraction"], 4), _fmt(te["delta_soc_fraction"], 4),
+                 _fmt(g["fuel_l_per_100km"]), _fmt(tg["fuel_l_per_100km"]),
+                 _fmt(g["delta_soc_fraction"], 4), _fmt(tg["delta_soc_fraction"], 4)]
+            )
+        out += [
+            _md_table(
+                ["config", "EMA fuel ours", "thesis", "EMA ΔSOC ours", "thesis",
+                 "GEN fuel ours", "thesis", "GEN ΔSOC ours", "thesis"],
+                body,
+            ),
+            "",
+        ]
+    # evaluation charts
+    printed = merit.load_thesis_table("evaluation_charts")
+    for table, w_fuel, w_soc in (("6.8", (5, 5), (5, 5)), ("6.9", (7, 3), (3, 7))):
+        try:
+            chart = merit.evaluation_chart(_as_thesis_rows(sweep), w_fuel=w_fuel, w_soc=w_soc)
+        except ValueError as exc:  # eq. 6.35 is undefined when all designs tie on a column
+            out += [f"## Table {table}: not computable from our numbers ({exc})", ""]
+            continue
+        theirs = {r["config"]: r for r in printed if r["table"] == table}
+        out += [
+            f"## Table {table}: evaluation chart recomputed from our numbers "
+            f"(w fuel {w_fuel}, w SOC {w_soc})",
+            "",
+            "Static columns (regeneration capability, charge at idle, adaptation) are the "
+            "thesis'; the four performance columns use eq. 6.35 on our Appendix-A results "
+            "(the reading that reproduces the printed charts from the thesis' own data).",
+            "",
+        ]
+        body = []
+        for row in sorted(chart, key=lambda r: -r["points"]):
+            t = theirs.get(row["config"], {})
+            body.append(
+                [row["config"]]
+                + [f"{row[c]:.2f} ({t.get(c, float('nan')):.2f})" for c in merit.PERFORMANCE_COLUMNS]
+                + [f"{row['points']:.2f} ({t.get('points', float('nan')):.2f})"]
+            )
+        out += [
+            _md_table(["config", "urban fuel", "urban SOC", "highway fuel", "highway SOC",
+                       "points"], body),
+            "",
+            "Cells: ours (thesis).",
+            "",
+        ]
+    # conventional
+    out += ["## The conventional van", ""]
+    body = []
+    for r in records:
+        if r["group"] == "conventional":
+            ref = CONVENTIONAL_THESIS[r["cycle"]]
+            body.append(
+                [f"{r['cycle']} ({r['cycle_name']})", _fmt(r["fuel_l_per_100km"], 2), f"{ref:.2f}",
+                 f"{100 * (r['fuel_l_per_100km'] / ref - 1):+.1f} %", _fmt(r["trace_missed_s"], 0)]
+            )
+    out += [_md_table(["cycle", "ours [L/100km]", "thesis", "difference", "trace missed [s]"], body), ""]
+    # regen
+    out += [
+        "## Chapter 4: regenerative braking, C-3 vs P-4 (16 kW, EMA 0, GEN 0)",
+        "",
+    ]
+    body = []
+    for r in records:
+        if r["group"] == "regen":
+            total = r["regenerated_kj"] + r["friction_brake_kj"]
+            body.append(
+                [r["config"], r["cycle_name"], _fmt(r["regenerated_kj"], 0),
+                 _fmt(r["friction_brake_kj"], 0),
+                 f"{100 * r['regenerated_kj'] / max(total, 1e-12):.0f} %",
+                 _fmt(r["delta_soc_fraction"], 4)]
+            )
+    out += [
+        _md_table(["config", "cycle", "regenerated [kJ]", "friction brakes [kJ]",
+                   "share regenerated", "ΔSOC"], body),
+        "",
+    ]
+    return "\n".join(out)
+
+
+def _as_thesis_rows(sweep: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    keys = ("table", "config", "cycle", "mode", "em_kw", "ema", "gen", "fuel_l_per_100km",
+            "delta_soc_fraction")
+    rows = []
+    for r in sweep:
+        row = {k: r[k] for k in keys}
+        if r["mode"] == "ema":
+            row["gen"] = None
+        else:
+            row["ema"] = None
+        rows.append(row)
+    return rows
+
+
+def summary_markdown(
+    records: list[dict[str, Any]], checks: list[dict[str, Any]], compute_s: float
+) -> str:
+    sat = saturation_points(records)
+    thesis = _thesis_index()
+    sweep = _sweep_records(records)
+    ratio = [
+        r["fuel_l_per_100km"] / thesis[_key(r)]["fuel_l_per_100km"]
+        for r in sweep
+        if thesis[_key(r)]["fuel_l_per_100km"] > 0
+    ]
+    missed = sum(1 for r in records if r["trace_missed_s"] > 0)
+    lines = [
+        "# Appendix-A reproduction: summary",
+        "",
+        f"{len(records)} runs ({len(sweep)} in the sweep proper), batched compute "
+        f"{compute_s:.2f} s on this machine. Fuel ours / thesis over the sweep: median "
+        f"{np.median(ratio):.2f}, range {min(ratio):.2f}–{max(ratio):.2f}. Runs that missed "
+        f"part of the trace: {missed}.",
+        "",
+        "## Trend checks",
+        "",
+        _md_table(
+            ["check", "holds", "figures"],
+            [[c["check"], "yes" if c["holds"] else "**no**", c["detail"]] for c in checks],
+        ),
+        "",
+        "## Where assistance saturates",
+        "",
+        "Lowest EMA beyond which urban fuel falls by less than 1 % of its EMA-0 value "
+        "(ours | thesis):",
+        "",
+    ]
+    thesis_sat = {}
+    for c in HYBRIDS:
+        for key in CYCLES:
+            for kw in THESIS_EM_KW:
+                f = [thesis[(c, key, "ema", kw, e)]["fuel_l_per_100km"] for e in EMA_LEVELS]
+                thesis_sat[(c, key, kw)] = _saturation(f)
+    body = []
+    for c in HYBRIDS:
+        body.append(
+            [c] + [f"{100 * sat[(c, 'urban', kw)]:g} | {100 * thesis_sat[(c, 'urban', kw)]:g}"
+                   for kw in THESIS_EM_KW]
+        )
+    lines += [_md_table(["config", "8 kW", "12 kW", "16 kW"], body), ""]
+    lines += [EXPLANATION]
+    return "\n".join(lines)
+
+
+EXPLANATION = """## Why the numbers differ
+
+* **Engine map.** The thesis used Ford's unpublished 1.8 L map, with efficient regions near
+  2000 and 3500 rpm; ours is our own Willans-type model calibrated on the measured VW 1.9 TDI
+  map scaled to 175 Nm (docs/engine_calibration.md). Absolute fuel differs with it.
+* **Highway cycle.** The thesis' highway cycle is unpublished; ours is a documented
+  reconstruction (docs/cycles.md), so highway figures compare in shape only.
+* **SOC window.** The thesis does not say where its runs start, and its ΔSOC (up to +0.73
+  and -0.36 of capacity per 200 s cycle) exceed the 0.6–1.0 operating window, so its runs
+  were not window-limited. This study opens the window to [0, 1] and starts at 0.5; the
+  plant's defaults (0.6–1.0) are unchanged elsewhere.
+* **Action semantics.** EMA acts only while accelerating and GEN only while cruising or at
+  standstill (MODEL.md §6, the thesis' gating); the phase thresholds are ours
+  (`ControlParams`). Machines on the engine side cannot regenerate (the clutch is open and
+  the engine idles while braking, thesis Table 6.1), so P-1 and the series-parallel
+  generators recover nothing while braking.
+* **Charge at idle.** Decided by physics (MODEL.md §4): only machines on the engine side of
+  the open clutch (P-1's crank machine, the SP generators, C-2's EM1) charge at standstill.
+  The thesis' Table 6.8 marks P-2 instead of P-1; we keep the thesis' static chart columns
+  but our plant follows the physics.
+* **Driveline.** We include gearbox, final-drive and rear-reduction efficiencies (0.97
+  each), rotating inertia (eq. 6.17) and a stateless shift schedule with load-based
+  downshifts; the thesis' simplified model states neither its losses nor its shift logic.
+"""
+
+
+# ---------------------------------------------------------------------------- files
+def _atomic_write(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so no half-written file is left as complete."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _csv_text(records: list[dict[str, Any]]) -> str:
+    thesis = _thesis_index()
+    fields = [
+        "group", "table", "config", "cycle", "cycle_name", "mode", "em_kw", "ema", "gen",
+        "fuel_l_per_100km", "thesis_fuel_l_per_100km", "delta_soc_fraction",
+        "thesis_delta_soc_fraction", "soc_corrected_fuel_l_per_100km", "distance_km",
+        "trace_missed_s", "regenerated_kj", "friction_brake_kj", "audit_residual_j",
+    ]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in records:
+        row = dict(r)
+        t = thesis.get(_key(r)) if r["group"] == "sweep" else None
+        if r["group"] == "conventional":
+            row["thesis_fuel_l_per_100km"] = CONVENTIONAL_THESIS[r["cycle"]]
+        elif t is not None:
+            row["thesis_fuel_l_per_100km"] = t["fuel_l_per_100km"]
+            row["thesis_delta_soc_fraction"] = t["delta_soc_fraction"]
+        for k, v in row.items():
+            if isinstance(v, float):
+                row[k] = f"{v:.6g}"
+        w.writerow({k: row.get(k, "") for k in fields})
+    return buf.getvalue()
+
+
+def reproduce(out_dir: str | Path, params: PlantParams | None = None) -> str:
+    """Run the study and write its files into ``out_dir``; returns a one-paragraph summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    records, compute_s = run_sweep(sweep_runs(), params)
+    checks = trend_checks(records)
+    _atomic_write(out / "appendix_a.csv", _csv_text(records))
+    _atomic_write(out / "appendix_a.md", _appendix_markdown(records))
+    _atomic_write(out / "summary.md", summary_markdown(records, checks, compute_s))
+    _atomic_write(
+        out / "summary.json",
+        json.dumps({"runs": len(records), "compute_s": compute_s, "checks": checks}, indent=2)
+        + "\n",
+    )
+    held = sum(c["holds"] for c in checks)
+    return (
+        f"Appendix A reproduced: {len(records)} runs in {compute_s:.2f} s (batched); "
+        f"{held}/{len(checks)} trend checks hold. Wrote {out / 'summary.md'}, "
+        f"{out / 'appendix_a.md'}, {out / 'appendix_a.csv'}."
+    )

@@ -1,0 +1,176 @@
+"""The ``hev-gym`` command line. User errors print one line and exit with status 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_USER_ERROR = 2
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from hev_gym.cycles import CycleError
+    from hev_gym.errors import HevGymError
+    from hev_gym.plant.engine import EngineMapError
+
+    return (HevGymError, CycleError, EngineMapError)
+
+
+def _print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def _cmd_cycles(args: argparse.Namespace) -> int:
+    from hev_gym.cycles import list_cycles, load_cycle
+
+    infos = [load_cycle(name).info() for name in list_cycles()]
+    if args.json:
+        _print_json(infos)
+        return 0
+    print(f"{'name':<16}{'duration_s':>11}{'distance_km':>13}{'max_kmh':>9}  source")
+    for i in infos:
+        print(
+            f"{i['name']:<16}{i['duration_s']:>11.0f}{i['distance_km']:>13.3f}"
+            f"{i['max_speed_kmh']:>9.1f}  {i['source']}"
+        )
+    return 0
+
+
+def _cmd_configs(args: argparse.Namespace) -> int:
+    from hev_gym.plant.powertrain import get_config, list_configs
+
+    rows = []
+    for name in list_configs():
+        spec = get_config(name)
+        rows.append(
+            {
+                "name": spec.name,
+                "description": spec.description,
+                "machines": [
+                    {"name": m.name, "position": m.position, "role": m.role} for m in spec.machines
+                ],
+                "regen_axles": list(spec.regen_axles),
+                "charges_at_idle": spec.charges_at_idle,
+            }
+        )
+    if args.json:
+        _print_json(rows)
+        return 0
+    for r in rows:
+        machines = ", ".join(f"{m['name']}@{m['position']}" for m in r["machines"]) or "none"
+        print(f"{r['name']:<6} {machines:<45} {r['description']}")
+    return 0
+
+
+def _plant_options(args: argparse.Namespace):
+    """(params, engine) from --params, --battery, --engine-map/--engine-max-torque."""
+    from hev_gym.errors import ParameterError
+    from hev_gym.params import replace
+    from hev_gym.plant.core import PlantParams, load_params
+    from hev_gym.plant.engine import MapEngine
+
+    params = load_params(args.params) if args.params else PlantParams()
+    if args.battery:
+        params = replace(params, battery=replace(params.battery, model=args.battery))
+    engine = None
+    if bool(args.engine_map) != bool(args.engine_max_torque):
+        raise ParameterError("--engine-map and --engine-max-torque must be given together")
+    if args.engine_map:
+        engine = MapEngine.from_csv(args.engine_map, args.engine_max_torque)
+    return params, engine
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from hev_gym.cycles import load_cycle
+    from hev_gym.plant.simulate import simulate
+
+    params, engine = _plant_options(args)
+    cycle = load_cycle(args.cycle_file if args.cycle_file else args.cycle)
+    result = simulate(
+        args.config,
+        cycle,
+        em_kw=args.em_kw,
+        ema=args.ema,
+        gen=args.gen,
+        soc_init=args.soc_init,
+        params=params,
+        engine=engine,
+    )
+    if args.json:
+        _print_json(result)
+        return 0
+    print(
+        f"{result['config']} on {result['cycle']} ({result['em_kw']:g} kW, EMA {result['ema']:g}, "
+        f"GEN {result['gen']:g}): {result['fuel_l_per_100km']:.3f} L/100 km, "
+        f"dSOC {result['delta_soc']:+.4f} ({result['delta_soc_percent']:+.2f} %), "
+        f"SOC-corrected {result['soc_corrected_fuel_l_per_100km']:.3f} L/100 km, "
+        f"trace missed {result['trace_missed_s']:g} s"
+    )
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from hev_gym.experiments import appendix_a
+
+    out = Path(args.out)
+    summary = appendix_a.reproduce(out)
+    print(summary)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hev-gym",
+        description="Quasi-static HEV plant, driving cycles and the thesis' studies.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("cycles", help="list the shipped driving cycles")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.set_defaults(func=_cmd_cycles)
+
+    p = sub.add_parser("configs", help="list the built-in powertrain configurations")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.set_defaults(func=_cmd_configs)
+
+    p = sub.add_parser("simulate", help="one vehicle over one cycle with constant (EMA, GEN)")
+    p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--cycle", default="NEDC", help="shipped cycle name (NEDC)")
+    src.add_argument("--cycle-file", help="a CSV cycle file (time_s + speed_kmh|speed_mps|speed_mph)")
+    p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
+    p.add_argument("--ema", type=float, default=0.0, help="electric-motor assistance 0-1 (0)")
+    p.add_argument("--gen", type=float, default=0.0, help="generation rate 0-1 (0)")
+    p.add_argument("--soc-init", type=float, default=0.8, help="initial SOC 0.6-1.0 (0.8)")
+    p.add_argument("--params", help="TOML file of plant parameter overrides")
+    p.add_argument("--battery", choices=("ideal", "rint"), help="battery model (ideal)")
+    p.add_argument("--engine-map", help="measured fuel map CSV [g/s] (speed x torque)")
+    p.add_argument("--engine-max-torque", help="full-load curve CSV for --engine-map")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
+    p.add_argument("study", choices=("appendix-a",), help="which study")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_cmd_reproduce)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except _user_errors() as exc:
+        sys.stderr.write(f"hev-gym: error: {exc}\n")
+        return EXIT_USER_ERROR
+    except BrokenPipeError:  # e.g. piped into `head`
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

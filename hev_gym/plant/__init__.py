@@ -1,0 +1,51 @@
+"""The quasi-static HEV plant: pure, batched functions over numpy arrays of shape (N,).
+
+* :mod:`~hev_gym.plant.vehicle` – road load and ideal brake distribution
+* :mod:`~hev_gym.plant.gearbox` – 5-speed gearbox and shift schedule
+* :mod:`~hev_gym.plant.engine` – the calibrated diesel model and measured-map loader
+* :mod:`~hev_gym.plant.machine` – electric-machine envelope and efficiency
+* :mod:`~hev_gym.plant.battery` – ideal and internal-resistance battery
+* :mod:`~hev_gym.plant.powertrain` – declarative powertrain specs and their batched form
+* :mod:`~hev_gym.plant.core` – the plant step and its energy audit
+* :mod:`~hev_gym.plant.simulate` – running cycles with constant (EMA, GEN)
+"""
+
+from hev_gym.plant.core import (
+    MODE_LETTERS,
+    PHASE_NAMES,
+    ControlParams,
+    EnergyAudit,
+    Plant,
+    PlantParams,
+    StepResult,
+    load_params,
+)
+from hev_gym.plant.powertrain import (
+    MachineSpec,
+    PowertrainSpec,
+    batch_powertrains,
+    get_config,
+    list_configs,
+    load_spec_file,
+)
+from hev_gym.plant.simulate import SimulationResult, simulate, simulate_batch
+
+__all__ = [
+    "MODE_LETTERS",
+    "PHASE_NAMES",
+    "ControlParams",
+    "EnergyAudit",
+    "MachineSpec",
+    "Plant",
+    "PlantParams",
+    "PowertrainSpec",
+    "SimulationResult",
+    "StepResult",
+    "batch_powertrains",
+    "get_config",
+    "list_configs",
+    "load_params",
+    "load_spec_file",
+    "simulate",
+    "simulate_batch",
+]

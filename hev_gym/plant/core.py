@@ -1,0 +1,649 @@
+"""The quasi-static, backward-facing plant step (thesis §6.3; MODEL.md §1–6).
+
+One call advances N independent vehicles by one step of ``dt_s``: the cycle gives each
+vehicle's speed at the start and end of the step, the road load gives the power demanded at
+the wheels, the (EMA, GEN) action splits it between engine, machines and brakes, the engine
+model gives fuel, and the battery integrates SOC. Every argument is an array of shape (N,)
+(scalars broadcast); the same code steps one vehicle or a million.
+
+Power flow (all powers in W, positive in the direction of the arrows)::
+
+    engine + crank/engine-geared machines          (crank node)
+        --clutch (slips below idle speed)-->       gearbox input node + gearbox_input machines
+        --gearbox (eta_gb)-->                      gearbox output node + gearbox_output machines
+        --final drive (eta_fd)-->                  front wheels
+    rear_axle machines --reduction (eta_rd)-->     rear wheels
+
+Each link passes ``x * eta`` downstream when ``x > 0`` and asks ``x / eta`` of its downstream
+side when power flows back (``x < 0``); the difference is that link's loss.
+
+Phases (thesis gating, MODEL.md §6), from the trace alone:
+
+* **standstill** – mean speed zero. Hybrids stop the engine unless a machine on the engine
+  side can charge at idle and GEN > 0; the conventional van idles.
+* **braking** – wheel power < 0. The brake force is split front/rear by the ideal
+  distribution (eq. 4.14); each wheel-side machine recovers only its own axle's share, up to
+  its envelope and what the battery can take; friction brakes take the rest. The engine is
+  declutched and idles (thesis Table 6.1) or, with ``engine_idles_when_braking=False``, stops.
+* **accelerating** – wheel power >= 0 and acceleration above ``cruise_accel_threshold_mps2``:
+  the assisting machines supply EMA x the wheel power (split in proportion to what each can
+  give at its current speed), the engine the rest.
+* **cruising** – any other driving step: the engine drives, and every machine that can
+  generate draws GEN x its rated power (within its envelope) to charge the battery.
+
+When the engine cannot deliver what is asked, the machines top up as far as they and the
+battery can (in any phase); what remains is *unmet* demand: the step reports it
+(``unmet_w``, ``missed``) and the energy audit carries it. Nothing is clamped silently.
+SOC stays inside ``[soc_min, soc_max]`` by construction: machine power is limited to what
+the battery can give or take within the window in this step.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from hev_gym.errors import ParameterError
+from hev_gym.params import check_non_negative, from_mapping
+from hev_gym.plant import battery as batt
+from hev_gym.plant.battery import BatteryParams
+from hev_gym.plant.engine import EngineModel, default_engine
+from hev_gym.plant.fuel import FuelParams
+from hev_gym.plant.gearbox import GearboxParams
+from hev_gym.plant.machine import electrical_power_w, max_power_w
+from hev_gym.plant.powertrain import POS_CODE, BatchedPowertrain
+from hev_gym.plant.vehicle import VehicleParams, ideal_front_brake_share, road_load
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+# phase codes
+STANDSTILL, BRAKING, ACCELERATING, CRUISING = 0, 1, 2, 3
+PHASE_NAMES = ("standstill", "braking", "accelerating", "cruising")
+#: thesis mode letters (Fig. 6.16): O engine off, I engine idle, M motor only, E engine only,
+#: A dual powered, R regenerative braking, G charging (while driving, or at idle)
+MODE_LETTERS = "OIMEARG"
+MODE_O, MODE_I, MODE_M, MODE_E, MODE_A, MODE_R, MODE_G = range(7)
+
+_CRANK = POS_CODE["crank"]
+_ENGINE_GEARED = POS_CODE["engine_geared"]
+_GB_IN = POS_CODE["gearbox_input"]
+_GB_OUT = POS_CODE["gearbox_output"]
+_REAR = POS_CODE["rear_axle"]
+_TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """How the (EMA, GEN) action is interpreted (the thesis' gating, MODEL.md §6)."""
+
+    cruise_accel_threshold_mps2: float = 0.1  #: accelerations up to this count as cruising
+    engine_idles_when_braking: bool = True  #: thesis Table 6.1: idle fuel while braking
+    charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
+    standstill_speed_mps: float = 1e-6  #: mean step speeds below this are standstill
+
+    def __post_init__(self) -> None:
+        check_non_negative(
+            "control",
+            cruise_accel_threshold_mps2=self.cruise_accel_threshold_mps2,
+            standstill_speed_mps=self.standstill_speed_mps,
+        )
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Every parameter of the plant but the powertrain layout (which is per vehicle)."""
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    gearbox: GearboxParams = field(default_factory=GearboxParams)
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    fuel: FuelParams = field(default_factory=FuelParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    engine_inertia_kgm2: float = 0.20  #: crankshaft + flywheel (our estimate)
+
+    def __post_init__(self) -> None:
+        check_non_negative("plant", engine_inertia_kgm2=self.engine_inertia_kgm2)
+
+
+_PARAM_SECTIONS = {
+    "vehicle": VehicleParams,
+    "gearbox": GearboxParams,
+    "battery": BatteryParams,
+    "fuel": FuelParams,
+    "control": ControlParams,
+}
+
+
+def params_from_mapping(data: Mapping[str, Any], where: str = "parameters") -> PlantParams:
+    """:class:`PlantParams` from a table like ``{"vehicle": {"cg_height_m": 0.7}, ...}``;
+    sections and keys not given keep their defaults, unknown ones are errors."""
+    if not isinstance(data, Mapping):
+        raise ParameterError(f"{where}: expected a table of sections")
+    data = dict(data)
+    kwargs: dict[str, Any] = {}
+    if "engine_inertia_kgm2" in data:
+        kwargs["engine_inertia_kgm2"] = data.pop("engine_inertia_kgm2")
+    unknown = sorted(set(data) - set(_PARAM_SECTIONS))
+    if unknown:
+        raise ParameterError(
+            f"{where}: unknown section(s) {', '.join(unknown)}; valid: "
+            f"{', '.join([*_PARAM_SECTIONS, 'engine_inertia_kgm2'])}"
+        )
+    for section, cls in _PARAM_SECTIONS.items():
+        if section in data:
+            values = dict(data[section]) if isinstance(data[section], Mapping) else data[section]
+            if isinstance(values, dict):
+                values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+            try:
+                kwargs[section] = from_mapping(cls, values, f"{where} [{section}]")
+            except TypeError as exc:
+                raise ParameterError(f"{where} [{section}]: {exc}") from None
+    return PlantParams(**kwargs)
+
+
+def load_params(path: str | Path) -> PlantParams:
+    """Read plant parameter overrides from a TOML file (sections as in :func:`params_from_mapping`)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file not found: {path}") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"parameter file {path} is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"parameter file {path}: invalid TOML: {exc}") from None
+    return params_from_mapping(data, where=str(path))
+
+
+class EnergyAudit(NamedTuple):
+    """Where the energy of a step went [J]; arrays of shape (N,).
+
+    Sources: ``fuel_chemical_j`` + ``battery_chemical_j`` (stored energy given up, negative
+    when charging). Sinks: the road-load work (``road_*``, the sum is the work demanded at the
+    wheels, negative while braking), minus ``unmet_demand_j``, plus ``friction_brake_j`` and
+    every loss. :meth:`residual_j` is sources minus sinks; it is zero up to rounding.
+    """
+
+    fuel_chemical_j: np.ndarray
+    engine_output_j: np.ndarray  #: crankshaft work of the engine (>= 0)
+    engine_loss_j: np.ndarray
+    machine_mech_j: np.ndarray  #: shaft work of all machines (+ motoring)
+    machine_elec_j: np.ndarray  #: DC-link energy of all machines (+ drawn)
+    machine_loss_j: np.ndarray
+    converter_loss_j: np.ndarray
+    battery_terminal_j: np.ndarray  #: (+ discharge)
+    battery_chemical_j: np.ndarray  #: (+ discharge) = -dSOC * Q0 for the ideal battery
+    battery_loss_j: np.ndarray
+    regenerated_j: np.ndarray  #: braking work taken at the wheels by machines (>= 0)
+    friction_brake_j: np.ndarray  #: (>= 0)
+    clutch_slip_loss_j: np.ndarray
+    driveline_loss_j: np.ndarray  #: gearbox, final drive and rear reduction
+    road_inertia_j: np.ndarray  #: change of kinetic energy incl. rotating parts
+    road_aero_j: np.ndarray
+    road_rolling_j: np.ndarray
+    road_grade_j: np.ndarray
+    unmet_demand_j: np.ndarray  #: traction work the powertrain could not deliver (>= 0)
+
+    @property
+    def road_load_j(self) -> np.ndarray:
+        return self.road_inertia_j + self.road_aero_j + self.road_rolling_j + self.road_grade_j
+
+    @property
+    def losses_j(self) -> np.ndarray:
+        return (
+            self.engine_loss_j
+            + self.machine_loss_j
+            + self.converter_loss_j
+            + self.battery_loss_j
+            + self.clutch_slip_loss_j
+            + self.driveline_loss_j
+        )
+
+    def residual_j(self) -> np.ndarray:
+        sources = self.fuel_chemical_j + self.battery_chemical_j
+        sinks = self.road_load_j - self.unmet_demand_j + self.friction_brake_j + self.losses_j
+        return sources - sinks
+
+    def scale(self) -> np.ndarray:
+        """A magnitude to judge the residual against: the sum of all term magnitudes."""
+        return sum(np.abs(np.asarray(v)) for v in self)  # type: ignore[return-value]
+
+
+class StepResult(NamedTuple):
+    """Everything one plant step decided, per vehicle (arrays of shape (N,) unless noted)."""
+
+    soc_next: np.ndarray
+    fuel_g: np.ndarray
+    phase: np.ndarray  #: int codes, PHASE_NAMES
+    mode: np.ndarray  #: int codes into MODE_LETTERS
+    gear: np.ndarray  #: 0-based gear index
+    engine_on: np.ndarray  #: bool, fuelled (running or idling)
+    engine_speed_radps: np.ndarray
+    engine_torque_nm: np.ndarray
+    machine_speed_radps: np.ndarray  #: (K, N)
+    machine_torque_nm: np.ndarray  #: (K, N), + motoring
+    machine_power_w: np.ndarray  #: (K, N) shaft power, + motoring
+    battery_power_w: np.ndarray  #: terminal power, + discharge
+    wheel_power_w: np.ndarray  #: demanded at the wheels (road load x speed)
+    unmet_w: np.ndarray  #: traction power not delivered (>= 0)
+    missed: np.ndarray  #: bool: the powertrain could not follow the trace this step
+    gen_curtailed_w: np.ndarray  #: generation asked but not given (engine limit or full battery)
+    audit: EnergyAudit
+
+
+def _through(power_w: np.ndarray, efficiency: float) -> np.ndarray:
+    """Downstream-side power of a lossy link carrying ``power_w`` from its upstream side."""
+    return np.where(power_w > 0.0, power_w * efficiency, power_w / efficiency)
+
+
+def _back(power_w: np.ndarray, efficiency: float) -> np.ndarray:
+    """Upstream-side power that gives ``power_w`` on the downstream side (inverse of _through)."""
+    return np.where(power_w > 0.0, power_w / efficiency, power_w * efficiency)
+
+
+def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    out = np.zeros(np.broadcast(num, den).shape)
+    np.divide(num, den, out=out, where=np.abs(den) > _TINY_W)
+    return out
+
+
+class Plant:
+    """The plant for a fixed batch of powertrains (N vehicles).
+
+    :param powertrains: the batch, from :func:`hev_gym.plant.powertrain.batch_powertrains`.
+    :param params: everything else; defaults are the thesis' van (MODEL.md).
+    :param engine: the engine model shared by the batch (default: our calibrated 1.8 L diesel).
+
+    The object holds parameters and derived constants only; :meth:`step` is a pure function
+    of its arguments.
+    """
+
+    def __init__(
+        self,
+        powertrains: BatchedPowertrain,
+        params: PlantParams | None = None,
+        engine: EngineModel | None = None,
+    ) -> None:
+        self.powertrains = powertrains
+        self.params = params if params is not None else PlantParams()
+        self.engine = engine if engine is not None else default_engine()
+        p = self.params
+        pt = powertrains
+        self.size = pt.size
+        self.mass_kg = p.vehicle.base_mass_kg + pt.extra_mass_kg
+        pos = pt.position
+        self._es = pt.present & pt.engine_side  # (K, N) engine-side machines
+        self._gbin = pt.present & (pos == _GB_IN)
+        self._gbout = pt.present & (pos == _GB_OUT)
+        self._rear = pt.present & (pos == _REAR)
+        self._front_regen = pt.present & pt.can_regen & ~self._rear
+        self._rear_regen = pt.present & pt.can_regen & self._rear
+        self._assist = pt.present & pt.can_assist
+        self._generate = pt.present & pt.can_generate
+        self._idle_charger = self._es & pt.can_generate
+        gb = p.gearbox
+        eta_gb, eta_fd, eta_rd = (
+            gb.gearbox_efficiency,
+            gb.final_drive_efficiency,
+            gb.rear_reduction_efficiency,
+        )
+        # efficiency from each machine's shaft to the wheels (forward flow); engine-side
+        # machines also lose the clutch slip ratio, applied per step
+        self._eta_path = np.select(
+            [self._es | self._gbin, self._gbout, self._rear],
+            [eta_gb * eta_fd, eta_fd, eta_rd],
+            default=1.0,
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def _speeds(self, speed_mps: np.ndarray):
+        p = self.params
+        pt = self.powertrains
+        wheel = speed_mps / p.vehicle.wheel_radius_m
+        gear = p.gearbox.select_gear(wheel)
+        overall = p.gearbox.overall_ratios[gear]
+        gb_in = wheel * overall  # gearbox input shaft (wheel side of the clutch)
+        return wheel, gear, overall, gb_in, pt
+
+    def equivalent_mass_kg(self, speed_mps: np.ndarray) -> np.ndarray:
+        """M_eq of eq. 6.17/6.28: mass plus wheels, engine and rotors reflected to the wheels.
+
+        The engine and engine-side rotors are counted whenever the vehicle moves (the clutch is
+        taken as engaged for the inertia term; our simplification).
+        """
+        p = self.params
+        pt = self.powertrains
+        _, _, overall, _, _ = self._speeds(speed_mps)
+        r = p.vehicle.wheel_radius_m
+        # machine speed / wheel speed for each machine
+        ratio_to_wheel = pt.speed_ratio * np.select(
+            [self._es | self._gbin, self._gbout, self._rear],
+            [overall, p.gearbox.final_drive, 1.0],
+            default=0.0,
+        )
+        rotating = p.vehicle.wheel_inertia_kgm2 + p.engine_inertia_kgm2 * overall**2
+        rotating = rotating + np.sum(pt.rotor_inertia_kgm2 * ratio_to_wheel**2, axis=0)
+        return self.mass_kg + rotating / (r * r)
+
+    # ------------------------------------------------------------------ the step
+    def step(
+        self,
+        soc: np.ndarray,
+        speed_start_mps: np.ndarray,
+        speed_end_mps: np.ndarray,
+        ema: np.ndarray,
+        gen: np.ndarray,
+        grade_rad: np.ndarray | float = 0.0,
+        dt_s: float = 1.0,
+    ) -> StepResult:
+        """Advance every vehicle by one step.
+
+        :param soc: state of charge at the start of the step, 0–1, inside the SOC window.
+        :param speed_start_mps: speed at the start of the step [m/s], >= 0.
+        :param speed_end_mps: speed at the end of the step [m/s], >= 0.
+        :param ema: electric-motor assistance, 0–1 (fraction of the wheel power while
+            accelerating).
+        :param gen: generation rate, 0–1 (fraction of each machine's rated power while
+            cruising, and at standstill for machines that can charge at idle).
+        :param grade_rad: road gradient angle [rad] (uphill positive).
+        :param dt_s: step length [s].
+        """
+        n = self.size
+        shape = (n,)
+        soc = np.broadcast_to(np.asarray(soc, float), shape)
+        v0 = np.broadcast_to(np.asarray(speed_start_mps, float), shape)
+        v1 = np.broadcast_to(np.asarray(speed_end_mps, float), shape)
+        ema = np.broadcast_to(np.asarray(ema, float), shape)
+        gen = np.broadcast_to(np.asarray(gen, float), shape)
+        grade = np.broadcast_to(np.asarray(grade_rad, float), shape)
+        if not dt_s > 0:
+            raise ParameterError(f"dt_s must be > 0, got {dt_s!r}")
+
+        p = self.params
+        pt = self.powertrains
+        eng = self.engine
+        bat = p.battery
+        gb = p.gearbox
+        ctl = p.control
+        eta_gb, eta_fd, eta_rd = (
+            gb.gearbox_efficiency,
+            gb.final_drive_efficiency,
+            gb.rear_reduction_efficiency,
+        )
+
+        # --- kinematics and road load -------------------------------------------------
+        speed = 0.5 * (v0 + v1)
+        accel = (v1 - v0) / dt_s
+        moving = speed > ctl.standstill_speed_mps
+        wheel, gear, overall, gb_in, _ = self._speeds(speed)
+        idle = eng.idle_speed_radps
+        m_eq = self.equivalent_mass_kg(speed)
+        load = road_load(p.vehicle, self.mass_kg, m_eq, speed, accel, grade)
+        wheel_w = load.total_n * speed
+        # the driver downshifts when the engine alone could not follow the trace in the
+        # scheduled gear (the rotating-inertia term keeps the scheduled gear's value)
+        gear = self._downshift(gear, wheel, wheel_w)
+        overall = gb.overall_ratios[gear]
+        gb_in = wheel * overall
+        # engine-side shaft: at gearbox-input speed, or idling with a slipping clutch below it
+        es_speed = np.where(moving, np.maximum(gb_in, idle), idle)
+        slip = np.where(moving, gb_in / es_speed, 0.0)  # clutch output / input speed, <= 1
+        ref_speed = np.select(
+            [self._es, self._gbin, self._gbout, self._rear],
+            [es_speed, gb_in, wheel * gb.final_drive, wheel],
+            default=0.0,
+        )
+        m_speed = ref_speed * pt.speed_ratio  # (K, N)
+        m_pmax = np.where(
+            pt.present,
+            max_power_w(m_speed, pt.rated_torque_nm, pt.base_speed_radps, pt.max_speed_radps),
+            0.0,
+        )
+        m_eff = pt.efficiency
+        eta_path = self._eta_path * np.where(self._es, slip, 1.0)  # (K, N)
+
+
+        standstill = ~moving
+        braking = moving & (wheel_w < 0.0)
+        traction = moving & ~braking
+        accelerating = traction & (accel > ctl.cruise_accel_threshold_mps2)
+        cruising = traction & ~accelerating
+        phase = np.select([braking, accelerating, cruising], [BRAKING, ACCELERATING, CRUISING])
+
+        # --- battery limits, as DC-link power ------------------------------------------
+        dis_term_max, chg_term_max = batt.terminal_power_limits_w(bat, soc, dt_s)
+        link_dis_max = dis_term_max * bat.converter_efficiency
+        link_chg_max = chg_term_max / bat.converter_efficiency
+
+        m_power = np.zeros((pt.present.shape[0], n))  # machine shaft power, + motoring
+
+        # --- accelerating: EMA share from the assisting machines ------------------------
+        assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
+        cap_w = np.where(self._assist & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
+        request_w = np.where(assist_ok, ema * wheel_w, 0.0)
+        share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
+        assist_mech = np.where(cap_w > 0.0, m_pmax * share, 0.0)
+        m_power += self._fit_discharge(assist_mech, link_dis_max)
+
+        # --- cruising: GEN from every generating machine --------------------------------
+        gen_ok = cruising & (gen > 0.0)
+        gen_request = np.where(self._generate & gen_ok, gen * pt.rated_power_w, 0.0)
+        gen_mech = self._fit_charge(np.minimum(gen_request, m_pmax), link_chg_max)
+
+        # --- standstill: charging at idle ----------------------------------------------
+        idle_ok = standstill & (gen > 0.0) & ctl.charge_at_idle
+        idle_request = np.where(self._idle_charger & idle_ok, gen * pt.rated_power_w, 0.0)
+        idle_gen = np.minimum(idle_request, m_pmax)
+        idle_engine_max_w = float(eng.max_torque_nm(idle)) * idle  # the idling engine's limit
+        idle_gen = idle_gen * np.minimum(1.0, _safe_div(idle_engine_max_w, idle_gen.sum(0)))
+        idle_gen = self._fit_charge(idle_gen, link_chg_max)
+        m_power -= gen_mech + idle_gen
+
+        # --- braking: each axle's share to its own machines -----------------------------
+        brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
+        front_share = ideal_front_brake_share(p.vehicle, -accel)
+        regen_ok = braking & (soc < bat.soc_max)
+        regen_machine = (self._front_regen | self._rear_regen) & regen_ok
+        # wheel power each machine could absorb (its path loses on the way to the shaft)
+        regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
+        axle_brake_w = np.where(self._rear, (1.0 - front_share) * brake_w, front_share * brake_w)
+        rear_cap = (regen_cap_w * self._rear).sum(0)
+        front_cap = (regen_cap_w * ~self._rear).sum(0)
+        axle_cap = np.where(self._rear, rear_cap, front_cap)
+        regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
+        m_power -= self._fit_charge(regen_w * eta_path, link_chg_max)
+
+        # --- engine: whatever the machines leave, within its envelope ---------------------
+        engine_max_w = np.where(
+            es_speed <= eng.max_speed_radps, eng.max_torque_nm(es_speed) * es_speed, 0.0
+        )
+        engine_w = self._engine_power(wheel_w, m_power, slip, traction)
+        short = traction & (engine_w > engine_max_w)
+        if np.any(short):
+            m_power = self._resolve_shortfall(
+                short, wheel_w, m_power, gen_mech, engine_max_w, slip, traction,
+                m_pmax, eta_path, link_dis_max, soc > bat.soc_min,
+            )
+            engine_w = self._engine_power(wheel_w, m_power, slip, traction)
+        # rounding can leave -1e-12 W; beyond its envelope the engine gives its maximum and
+        # the deficit shows as unmet demand below
+        engine_w = np.clip(engine_w, 0.0, engine_max_w)
+        gen_given = -np.minimum(m_power, 0.0) * (self._generate & (gen_ok | idle_ok))
+        gen_curtailed = np.maximum((gen_request + idle_request - gen_given).sum(0), 0.0)
+
+        # --- engine state and fuel --------------------------------------------------------
+        es_active = (self._es & (np.abs(m_power) > _TINY_W)).any(axis=0)
+        runs_for_traction = traction & ((engine_w > _TINY_W) | es_active)
+        idles = (standstill & (~pt.engine_stop | (idle_gen.sum(0) > _TINY_W))) | (
+            braking & (~pt.engine_stop | ctl.engine_idles_when_braking)
+        )
+        engine_on = runs_for_traction | idles
+        # standstill idle charging: the engine turns the engine-side machines, clutch open
+        idle_engine_w = np.where(standstill, idle_gen.sum(0), 0.0)
+        engine_w = np.where(traction, engine_w, idle_engine_w)
+        engine_speed = np.where(engine_on, np.where(traction, es_speed, idle), 0.0)
+        engine_torque = _safe_div(engine_w, engine_speed)
+        fuel_rate = np.where(engine_on, eng.fuel_rate_gps(engine_speed, engine_torque), 0.0)
+        fuel_g = fuel_rate * dt_s
+
+        # --- forward power flow: what reaches the wheels, and each link's loss -------------
+        es_m = (m_power * self._es).sum(0)
+        crank_w = np.where(traction, engine_w + es_m, 0.0)  # clutch open when not in traction
+        slip_loss_w = np.maximum(crank_w, 0.0) * (1.0 - slip)
+        gbin_node = crank_w - slip_loss_w + (m_power * self._gbin).sum(0)
+        gbout_node = _through(gbin_node, eta_gb) + (m_power * self._gbout).sum(0)
+        front_w = _through(gbout_node, eta_fd)
+        rear_m = (m_power * self._rear).sum(0)
+        rear_w = _through(rear_m, eta_rd)
+        supplied_w = front_w + rear_w
+        driveline_loss_w = (gbin_node - _through(gbin_node, eta_gb)) + (
+            gbout_node - front_w
+        ) + (rear_m - rear_w)
+        unmet_w = np.where(traction, np.maximum(wheel_w - supplied_w, 0.0), 0.0)
+        friction_w = np.where(braking, np.maximum(supplied_w - wheel_w, 0.0), 0.0)
+        missed = unmet_w > 1e-6 * np.maximum(np.abs(wheel_w), 1.0)
+
+        # --- electrical side and battery -----------------------------------------------
+        m_elec = electrical_power_w(m_power, m_eff) * pt.present
+        link_w = m_elec.sum(0)
+        term_w = np.where(
+            link_w > 0.0, link_w / bat.converter_efficiency, link_w * bat.converter_efficiency
+        )
+        bstep = batt.step_battery(bat, soc, term_w, dt_s)
+
+        # --- modes (thesis letters) --------------------------------------------------------
+        motoring = (m_power > _TINY_W).any(axis=0)
+        generating = (m_power < -_TINY_W).any(axis=0)
+        engine_traction = traction & (engine_w > _TINY_W)
+        mode = np.select(
+            [
+                standstill & generating,
+                standstill & engine_on,
+                standstill,
+                braking & generating,
+                braking & engine_on,
+                braking,
+                traction & generating,
+                traction & motoring & engine_traction,
+                traction & motoring,
+            ],
+            [MODE_G, MODE_I, MODE_O, MODE_R, MODE_I, MODE_O, MODE_G, MODE_A, MODE_M],
+            default=MODE_E,
+        )
+
+        torque = _safe_div(m_power, m_speed)
+        dt = dt_s
+        audit = EnergyAudit(
+            fuel_chemical_j=fuel_g * p.fuel.lhv_j_per_g,
+            engine_output_j=engine_w * dt,
+            engine_loss_j=fuel_g * p.fuel.lhv_j_per_g - engine_w * dt,
+            machine_mech_j=m_power.sum(0) * dt,
+            machine_elec_j=link_w * dt,
+            machine_loss_j=(m_elec - m_power * pt.present).sum(0) * dt,
+            converter_loss_j=(term_w - link_w) * dt,
+            battery_terminal_j=bstep.terminal_j,
+            battery_chemical_j=bstep.chemical_j,
+            battery_loss_j=bstep.loss_j,
+            regenerated_j=np.where(braking, -(front_w + rear_w), 0.0) * dt,
+            friction_brake_j=friction_w * dt,
+            clutch_slip_loss_j=slip_loss_w * dt,
+            driveline_loss_j=driveline_loss_w * dt,
+            road_inertia_j=load.inertia_n * speed * dt,
+            road_aero_j=load.aero_n * speed * dt,
+            road_rolling_j=load.rolling_n * speed * dt,
+            road_grade_j=load.grade_n * speed * dt,
+            unmet_demand_j=unmet_w * dt,
+        )
+        return StepResult(
+            soc_next=bstep.soc_next,
+            fuel_g=fuel_g,
+            phase=phase,
+            mode=mode,
+            gear=np.where(moving, gear, 0),
+            engine_on=engine_on,
+            engine_speed_radps=engine_speed,
+            engine_torque_nm=engine_torque,
+            machine_speed_radps=m_speed * pt.present,
+            machine_torque_nm=torque,
+            machine_power_w=m_power,
+            battery_power_w=term_w,
+            wheel_power_w=wheel_w,
+            unmet_w=unmet_w,
+            missed=missed,
+            gen_curtailed_w=gen_curtailed,
+            audit=audit,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _fit_discharge(self, mech_w: np.ndarray, link_max_w: np.ndarray) -> np.ndarray:
+        """Scale motoring powers (K, N) >= 0 so their DC-link draw fits ``link_max_w``."""
+        elec = (mech_w / self.powertrains.efficiency).sum(0)
+        return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
+
+    def _fit_charge(self, mech_w: np.ndarray, link_max_w: np.ndarray) -> np.ndarray:
+        """Scale generating powers (K, N), given as magnitudes >= 0, to what the battery takes."""
+        elec = (mech_w * self.powertrains.efficiency).sum(0)
+        return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
+
+    def _engine_power(self, wheel_w, m_power, slip, traction) -> np.ndarray:
+        """Engine crank power that, with machine powers ``m_power``, meets ``wheel_w``
+        (backward through the links; traction steps only, zero elsewhere)."""
+        gb = self.params.gearbox
+        rear_w = _through((m_power * self._rear).sum(0), gb.rear_reduction_efficiency)
+        gbout_w = _back(wheel_w - rear_w, gb.final_drive_efficiency)
+        gbin_w = _back(gbout_w - (m_power * self._gbout).sum(0), gb.gearbox_efficiency)
+        crank_w = _safe_div(gbin_w - (m_power * self._gbin).sum(0), slip)
+        return np.where(traction, crank_w - (m_power * self._es).sum(0), 0.0)
+
+    def _resolve_shortfall(
+        self, short, wheel_w, m_power, gen_mech, engine_max_w, slip, traction,
+        m_pmax, eta_path, link_dis_max, can_discharge,
+    ) -> np.ndarray:
+        """Where the engine cannot deliver (``short``): first give up generation (as much as
+        needed), then top up with the assisting machines within their envelope and the
+        battery. Returns the new machine powers; any deficit left is unmet demand."""
+        no_gen = m_power + gen_mech
+        e_full = self._engine_power(wheel_w, m_power, slip, traction)
+        e_nogen = self._engine_power(wheel_w, no_gen, slip, traction)
+        # upstream flows stay positive, so the engine power is linear in the generation kept
+        keep = np.clip(_safe_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0, 1.0)
+        keep = np.where(short, keep, 1.0)
+        out = no_gen - gen_mech * keep
+        # still short with no generation: the assisting machines top up
+        still = short & (e_nogen > engine_max_w)
+        deficit_wheel_w = (e_nogen - engine_max_w) * slip * (
+            self.params.gearbox.gearbox_efficiency * self.params.gearbox.final_drive_efficiency
+        )
+        spare = np.where(self._assist & (still & can_discharge), m_pmax - np.maximum(out, 0.0), 0.0)
+        spare = np.maximum(spare, 0.0)
+        share = np.minimum(1.0, _safe_div(deficit_wheel_w, (spare * eta_path).sum(0)))
+        used_elec = (electrical_power_w(out, self.powertrains.efficiency) * self.powertrains.present).sum(0)
+        extra = self._fit_discharge(spare * share, np.maximum(link_dis_max - used_elec, 0.0))
+        return out + extra
+
+    def _downshift(self, gear: np.ndarray, wheel_radps: np.ndarray, wheel_w: np.ndarray):
+        """Highest gear at or below the scheduled one in which the engine alone can deliver
+        the wheel power; if none can, the gear with the most engine power."""
+        gb = self.params.gearbox
+        eng = self.engine
+        need_w = wheel_w / (gb.gearbox_efficiency * gb.final_drive_efficiency)
+        if not np.any(need_w > 0.0):
+            return gear
+        n_gears = len(gb.ratios)
+        g = np.arange(n_gears)[:, None]
+        gbin = wheel_radps[None, :] * gb.overall_ratios[:, None]  # (G, N)
+        es = np.maximum(gbin, eng.idle_speed_radps)
+        avail = np.where(es <= eng.max_speed_radps, eng.max_torque_nm(es) * gbin, 0.0)
+        allowed = g <= gear[None, :]
+        ok = allowed & (avail >= need_w[None, :])
+        best_ok = np.where(ok, g, -1).max(axis=0)
+        most = np.where(allowed, avail, -1.0).argmax(axis=0)
+        chosen = np.where(best_ok >= 0, best_ok, most)
+        return np.where(need_w > 0.0, chosen, gear)

@@ -1,0 +1,281 @@
+"""Running the plant over driving cycles, for one vehicle or a batch, with constant actions.
+
+Every vehicle in a batch may have its own powertrain, cycle, (EMA, GEN) and initial SOC;
+cycles of different lengths are padded and masked, so a batch of 500 runs costs one loop
+over the longest cycle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hev_gym.cycles import Cycle, load_cycle
+from hev_gym.errors import ParameterError
+from hev_gym.plant.core import MODE_LETTERS, PHASE_NAMES, EnergyAudit, Plant, PlantParams
+from hev_gym.plant.engine import EngineModel
+from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
+
+#: default initial SOC: the middle of the 0.6–1.0 window, so regeneration and generation
+#: can act from the first second (the thesis does not state Appendix A's initial SOC)
+DEFAULT_SOC_INIT = 0.8
+#: SOC correction: net battery energy is converted to fuel as if an engine at 36 % (about
+#: 235 g/kWh, near the diesel's best) had charged it through a machine (0.90) and the
+#: converter (0.95): 0.36 * 0.90 * 0.95 = 0.3078, in the spirit of SAE J1711.
+SOC_CORRECTION_EFFICIENCY = 0.36 * 0.90 * 0.95
+#: |delta SOC| up to this counts as charge-sustaining (fraction of capacity)
+CHARGE_SUSTAINING_TOLERANCE = 0.01
+
+HISTORY_FIELDS = (
+    "speed_mps",
+    "soc",
+    "fuel_g",
+    "phase",
+    "mode",
+    "gear",
+    "engine_on",
+    "engine_speed_radps",
+    "engine_torque_nm",
+    "battery_power_w",
+    "wheel_power_w",
+    "unmet_w",
+    "friction_brake_w",
+    "regenerated_w",
+)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Totals of a batch of N runs (arrays of shape (N,)); ``history`` holds per-step
+    arrays of shape (T, N) (and ``machine_power_w`` of shape (T, K, N)) when recorded."""
+
+    configs: tuple[str, ...]
+    cycles: tuple[str, ...]
+    em_kw: np.ndarray
+    ema: np.ndarray
+    gen: np.ndarray
+    duration_s: np.ndarray
+    distance_m: np.ndarray
+    fuel_g: np.ndarray
+    soc_init: np.ndarray
+    soc_final: np.ndarray
+    soc_min_seen: np.ndarray
+    soc_max_seen: np.ndarray
+    trace_missed_steps: np.ndarray
+    trace_missed_s: np.ndarray
+    mode_seconds: np.ndarray  #: (N, len(MODE_LETTERS))
+    phase_seconds: np.ndarray  #: (N, len(PHASE_NAMES))
+    audit: EnergyAudit  #: each term summed over the run [J]
+    params: PlantParams
+    history: dict[str, np.ndarray] | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.configs)
+
+    @property
+    def delta_soc(self) -> np.ndarray:
+        """Final minus initial SOC (fraction of capacity; + = charged)."""
+        return self.soc_final - self.soc_init
+
+    @property
+    def fuel_l_per_100km(self) -> np.ndarray:
+        return self.params.fuel.l_per_100km(self.fuel_g, self.distance_m)
+
+    @property
+    def soc_corrected_fuel_g(self) -> np.ndarray:
+        """Fuel plus the fuel equivalent of the net battery energy used (SAE J1711 spirit):
+        energy drawn from the battery is charged as fuel at SOC_CORRECTION_EFFICIENCY, energy
+        stored is credited at the same rate."""
+        net_battery_j = self.audit.battery_chemical_j
+        return self.fuel_g + net_battery_j / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
+
+    @property
+    def soc_corrected_fuel_l_per_100km(self) -> np.ndarray:
+        return self.params.fuel.l_per_100km(self.soc_corrected_fuel_g, self.distance_m)
+
+    @property
+    def audit_residual_j(self) -> np.ndarray:
+        return self.audit.residual_j()
+
+    @property
+    def audit_relative_residual(self) -> np.ndarray:
+        return np.abs(self.audit.residual_j()) / np.maximum(self.audit.scale(), 1e-300)
+
+    def record(self, i: int = 0) -> dict[str, Any]:
+        """Run ``i`` as a JSON-serialisable dict (the ``hev-gym simulate --json`` object)."""
+        p = self.params
+        a = {k: float(v[i]) for k, v in self.audit._asdict().items()}
+        a["road_load_j"] = float(self.audit.road_load_j[i])
+        a["losses_j"] = float(self.audit.losses_j[i])
+        a["residual_j"] = float(self.audit_residual_j[i])
+        dist = float(self.distance_m[i])
+        return {
+            "config": self.configs[i],
+            "cycle": self.cycles[i],
+            "em_kw": float(self.em_kw[i]),
+            "ema": float(self.ema[i]),
+            "gen": float(self.gen[i]),
+            "duration_s": float(self.duration_s[i]),
+            "distance_km": dist / 1e3,
+            "fuel_g": float(self.fuel_g[i]),
+            "fuel_l": float(p.fuel.litres(self.fuel_g[i])),
+            "fuel_l_per_100km": float(self.fuel_l_per_100km[i]),
+            "co2_g_per_km": float(p.fuel.co2_g_per_km(self.fuel_g[i], dist)),
+            "soc_init": float(self.soc_init[i]),
+            "soc_final": float(self.soc_final[i]),
+            "delta_soc": float(self.delta_soc[i]),
+            "delta_soc_percent": float(100.0 * self.delta_soc[i]),
+            "soc_min": float(self.soc_min_seen[i]),
+            "soc_max": float(self.soc_max_seen[i]),
+            "soc_corrected_fuel_g": float(self.soc_corrected_fuel_g[i]),
+            "soc_corrected_fuel_l_per_100km": float(self.soc_corrected_fuel_l_per_100km[i]),
+            "soc_correction_efficiency": SOC_CORRECTION_EFFICIENCY,
+            "charge_sustaining": bool(abs(self.delta_soc[i]) <= CHARGE_SUSTAINING_TOLERANCE),
+            "charge_sustaining_tolerance": CHARGE_SUSTAINING_TOLERANCE,
+            "trace_missed_steps": int(self.trace_missed_steps[i]),
+            "trace_missed_s": float(self.trace_missed_s[i]),
+            "mode_seconds": {m: float(s) for m, s in zip(MODE_LETTERS, self.mode_seconds[i])},
+            "phase_seconds": {m: float(s) for m, s in zip(PHASE_NAMES, self.phase_seconds[i])},
+            "energy_j": a,
+        }
+
+
+def _as_batch(value: Any, n: int, name: str, low: float, high: float) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.broadcast_to(arr, (n,)).copy()
+    except ValueError:
+        raise ParameterError(f"{name}: expected a number or {n} numbers, got shape {arr.shape}") from None
+    if not np.all(np.isfinite(arr)) or np.any(arr < low) or np.any(arr > high):
+        raise ParameterError(f"{name} must lie in [{low}, {high}], got {value!r}")
+    return arr
+
+
+def simulate_batch(
+    plant: Plant,
+    cycles: Cycle | Sequence[Cycle],
+    ema: float | Sequence[float] = 0.0,
+    gen: float | Sequence[float] = 0.0,
+    soc_init: float | Sequence[float] = DEFAULT_SOC_INIT,
+    record: bool = False,
+) -> SimulationResult:
+    """Drive every vehicle of ``plant`` over its cycle with constant (EMA, GEN).
+
+    :param cycles: one cycle for all, or one per vehicle (lengths may differ).
+    :param ema, gen: constant actions in [0, 1], scalars or one per vehicle.
+    :param soc_init: initial SOC, inside the battery's window.
+    :param record: keep per-step histories (memory: T x N x ~15 floats).
+    """
+    n = plant.size
+    if isinstance(cycles, Cycle):
+        cycles = [cycles] * n
+    cycles = list(cycles)
+    if len(cycles) == 1 and n > 1:
+        cycles = cycles * n
+    if len(cycles) != n:
+        raise ParameterError(f"got {len(cycles)} cycles for {n} vehicles")
+    bat = plant.params.battery
+    ema = _as_batch(ema, n, "ema", 0.0, 1.0)
+    gen = _as_batch(gen, n, "gen", 0.0, 1.0)
+    soc0 = _as_batch(soc_init, n, "soc_init", bat.soc_min, bat.soc_max)
+
+    steps = np.array([len(c.speed_mps) - 1 for c in cycles])
+    t_max = int(steps.max())
+    speed = np.zeros((t_max + 1, n))
+    grade = np.zeros((t_max + 1, n))
+    dts = {float(np.diff(c.time_s[:2])[0]) if len(c.time_s) > 1 else 1.0 for c in cycles}
+    if len(dts) != 1:
+        raise ParameterError(f"all cycles in a batch need the same time step, got {sorted(dts)}")
+    dt = dts.pop()
+    for j, c in enumerate(cycles):
+        speed[: steps[j] + 1, j] = c.speed_mps
+        grade[: steps[j] + 1, j] = c.grade_rad
+
+    soc = soc0.copy()
+    fuel = np.zeros(n)
+    distance = np.zeros(n)
+    totals = [np.zeros(n) for _ in EnergyAudit._fields]
+    missed_steps = np.zeros(n, dtype=np.int64)
+    mode_s = np.zeros((n, len(MODE_LETTERS)))
+    phase_s = np.zeros((n, len(PHASE_NAMES)))
+    soc_lo = soc0.copy()
+    soc_hi = soc0.copy()
+    cols = np.arange(n)
+    hist = None
+    if record:
+        hist = {f: np.zeros((t_max, n)) for f in HISTORY_FIELDS}
+        hist["machine_power_w"] = np.zeros((t_max, plant.powertrains.present.shape[0], n))
+
+    for t in range(t_max):
+        active = t < steps
+        v0 = speed[t]
+        v1 = speed[t + 1]
+        r = plant.step(soc, v0, v1, ema, gen, 0.5 * (grade[t] + grade[t + 1]), dt)
+        act = active.astype(float)
+        soc = np.where(active, r.soc_next, soc)
+        soc_lo = np.minimum(soc_lo, soc)
+        soc_hi = np.maximum(soc_hi, soc)
+        fuel += r.fuel_g * act
+        distance += 0.5 * (v0 + v1) * dt * act
+        for acc, term in zip(totals, r.audit):
+            acc += term * act
+        missed_steps += r.missed & active
+        mode_s[cols[active], r.mode[active]] += dt
+        phase_s[cols[active], r.phase[active]] += dt
+        if hist is not None:
+            hist["speed_mps"][t] = 0.5 * (v0 + v1)
+            hist["soc"][t] = soc
+            for f in ("fuel_g", "phase", "mode", "gear", "engine_on", "engine_speed_radps",
+                      "engine_torque_nm", "battery_power_w", "wheel_power_w", "unmet_w"):
+                hist[f][t] = getattr(r, f)
+            hist["friction_brake_w"][t] = r.audit.friction_brake_j / dt
+            hist["regenerated_w"][t] = r.audit.regenerated_j / dt
+            hist["machine_power_w"][t] = r.machine_power_w
+
+    return SimulationResult(
+        configs=plant.powertrains.names,
+        cycles=tuple(c.name for c in cycles),
+        em_kw=plant.powertrains.em_kw,
+        ema=ema,
+        gen=gen,
+        duration_s=steps * dt,
+        distance_m=distance,
+        fuel_g=fuel,
+        soc_init=soc0,
+        soc_final=soc,
+        soc_min_seen=soc_lo,
+        soc_max_seen=soc_hi,
+        trace_missed_steps=missed_steps,
+        trace_missed_s=missed_steps * dt,
+        mode_seconds=mode_s,
+        phase_seconds=phase_s,
+        audit=EnergyAudit(*totals),
+        params=plant.params,
+        history=hist,
+    )
+
+
+def simulate(
+    config: str | PowertrainSpec = "C-3",
+    cycle: str | Cycle = "NEDC",
+    em_kw: float = 16.0,
+    ema: float = 0.0,
+    gen: float = 0.0,
+    soc_init: float = DEFAULT_SOC_INIT,
+    params: PlantParams | None = None,
+    engine: EngineModel | None = None,
+    record: bool = False,
+) -> dict[str, Any]:
+    """One vehicle over one cycle with constant (EMA, GEN); returns :meth:`SimulationResult.record`
+    (plus ``history`` when ``record``)."""
+    cyc = cycle if isinstance(cycle, Cycle) else load_cycle(cycle)
+    plant = Plant(batch_powertrains([config], em_kw), params, engine)
+    res = simulate_batch(plant, [cyc], ema, gen, soc_init, record=record)
+    out = res.record(0)
+    if record and res.history is not None:
+        out["history"] = {k: v[:, 0] if v.ndim == 2 else v[:, :, 0] for k, v in res.history.items()}
+    return out
