@@ -484,7 +484,7 @@ def summary_markdown(
         "## Where assistance saturates",
         "",
         "Lowest EMA beyond which urban fuel falls by less than 1 % of its EMA-0 value "
-        "(ours | thesis):",
+        "(ours / thesis, in % EMA):",
         "",
     ]
     thesis_sat = {}
@@ -496,7 +496,7 @@ def summary_markdown(
     body = []
     for c in HYBRIDS:
         body.append(
-            [c] + [f"{100 * sat[(c, 'urban', kw)]:g} | {100 * thesis_sat[(c, 'urban', kw)]:g}"
+            [c] + [f"{100 * sat[(c, 'urban', kw)]:g} / {100 * thesis_sat[(c, 'urban', kw)]:g}"
                    for kw in THESIS_EM_KW]
         )
     lines += [_md_table(["config", "8 kW", "12 kW", "16 kW"], body), ""]

@@ -283,8 +283,8 @@ class Plant:
         self._gbin = pt.present & (pos == _GB_IN)
         self._gbout = pt.present & (pos == _GB_OUT)
         self._rear = pt.present & (pos == _REAR)
-        self._front_regen = pt.present & pt.can_regen & ~self._rear
-        self._rear_regen = pt.present & pt.can_regen & self._rear
+        self._regen_wheel_side = pt.present & pt.can_regen & ~self._es
+        self._es_regen = pt.present & pt.can_regen & self._es
         self._assist = pt.present & pt.can_assist
         self._generate = pt.present & pt.can_generate
         self._idle_charger = self._es & pt.can_generate
@@ -425,11 +425,16 @@ class Plant:
         m_power = np.zeros((pt.present.shape[0], n))  # machine shaft power, + motoring
 
         # --- accelerating: EMA share from the assisting machines ------------------------
+        # Wheel-side machines first (they let the engine stop); engine-side machines take
+        # what is left, since they turn the engine with them.
         assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
-        cap_w = np.where(self._assist & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
         request_w = np.where(assist_ok, ema * wheel_w, 0.0)
-        share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
-        assist_mech = np.where(cap_w > 0.0, m_pmax * share, 0.0)
+        assist_mech = np.zeros_like(m_power)
+        for group in (self._assist & ~self._es, self._assist & self._es):
+            cap_w = np.where(group & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
+            share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
+            assist_mech += np.where(cap_w > 0.0, m_pmax * share, 0.0)
+            request_w = np.maximum(request_w - (cap_w * share).sum(axis=0), 0.0)
         m_power += self._fit_discharge(assist_mech, link_dis_max)
 
         # --- cruising: GEN from every generating machine --------------------------------
@@ -447,10 +452,11 @@ class Plant:
         m_power -= gen_mech + idle_gen
 
         # --- braking: each axle's share to its own machines -----------------------------
+        drag_w = eng.drag_torque_nm(es_speed) * es_speed  # motoring the unfuelled engine
         brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
         front_share = ideal_front_brake_share(p.vehicle, -accel)
         regen_ok = braking & (soc < bat.soc_max)
-        regen_machine = (self._front_regen | self._rear_regen) & regen_ok
+        regen_machine = self._regen_wheel_side & regen_ok
         # wheel power each machine could absorb (its path loses on the way to the shaft)
         regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
         axle_brake_w = np.where(self._rear, (1.0 - front_share) * brake_w, front_share * brake_w)
@@ -458,7 +464,18 @@ class Plant:
         front_cap = (regen_cap_w * ~self._rear).sum(0)
         axle_cap = np.where(self._rear, rear_cap, front_cap)
         regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
-        m_power -= self._fit_charge(regen_w * eta_path, link_chg_max)
+        regen_mech = regen_w * eta_path
+        # engine-side machines brake through the closed clutch, turning the unfuelled engine,
+        # whose drag takes its part first; worth it only if something is left for them
+        front_left_w = front_share * brake_w - (regen_w * ~self._rear).sum(0)
+        at_crank_w = front_left_w * eta_gb * eta_fd
+        es_cap = np.where(self._es_regen & regen_ok, m_pmax, 0.0)
+        es_engaged = (
+            regen_ok & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
+        )
+        es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
+        regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
+        m_power -= self._fit_charge(regen_mech, link_chg_max)
 
         # --- engine: whatever the machines leave, within its envelope ---------------------
         engine_max_w = np.where(
@@ -478,24 +495,44 @@ class Plant:
         gen_given = -np.minimum(m_power, 0.0) * (self._generate & (gen_ok | idle_ok))
         gen_curtailed = np.maximum((gen_request + idle_request - gen_given).sum(0), 0.0)
 
+        # engine-side machines driving alone: they motor the unfuelled engine if they and the
+        # battery can also cover its drag; otherwise the engine runs fuelled at no load
+        es_drive = traction & (engine_w <= _TINY_W) & (
+            (self._es & (m_power > _TINY_W)).any(axis=0)
+        )
+        if np.any(es_drive):
+            spare = np.where(self._es & self._assist & es_drive, m_pmax - m_power, 0.0)
+            spare = np.maximum(spare, 0.0)
+            used_link = (electrical_power_w(m_power, m_eff) * pt.present).sum(0)
+            spare_link = np.maximum(link_dis_max - used_link, 0.0)
+            need_link = (spare * _safe_div(drag_w, spare.sum(0)) / m_eff).sum(0)
+            motored = es_drive & (spare.sum(0) >= drag_w) & (spare_link >= need_link)
+            m_power = m_power + np.where(motored, spare * _safe_div(drag_w, spare.sum(0)), 0.0)
+        else:
+            motored = es_drive
+        motored = motored | es_engaged  # engine turned unfuelled by its machines
+        engine_w = np.where(motored, -drag_w, engine_w)
+
         # --- engine state and fuel --------------------------------------------------------
         es_active = (self._es & (np.abs(m_power) > _TINY_W)).any(axis=0)
-        runs_for_traction = traction & ((engine_w > _TINY_W) | es_active)
+        runs_for_traction = traction & ((engine_w > _TINY_W) | es_active) & ~motored
         idles = (standstill & (~pt.engine_stop | (idle_gen.sum(0) > _TINY_W))) | (
-            braking & (~pt.engine_stop | ctl.engine_idles_when_braking)
+            braking & ~es_engaged & (~pt.engine_stop | ctl.engine_idles_when_braking)
         )
         engine_on = runs_for_traction | idles
         # standstill idle charging: the engine turns the engine-side machines, clutch open
-        idle_engine_w = np.where(standstill, idle_gen.sum(0), 0.0)
-        engine_w = np.where(traction, engine_w, idle_engine_w)
-        engine_speed = np.where(engine_on, np.where(traction, es_speed, idle), 0.0)
+        engine_w = np.where(standstill, idle_gen.sum(0), engine_w)
+        engine_w = np.where(braking & ~es_engaged, 0.0, engine_w)
+        spinning = engine_on | motored
+        engine_speed = np.where(spinning, np.where(traction | es_engaged, es_speed, idle), 0.0)
         engine_torque = _safe_div(engine_w, engine_speed)
         fuel_rate = np.where(engine_on, eng.fuel_rate_gps(engine_speed, engine_torque), 0.0)
         fuel_g = fuel_rate * dt_s
 
         # --- forward power flow: what reaches the wheels, and each link's loss -------------
         es_m = (m_power * self._es).sum(0)
-        crank_w = np.where(traction, engine_w + es_m, 0.0)  # clutch open when not in traction
+        coupled = traction | es_engaged  # clutch closed
+        crank_w = np.where(coupled, engine_w + es_m, 0.0)
         slip_loss_w = np.maximum(crank_w, 0.0) * (1.0 - slip)
         gbin_node = crank_w - slip_loss_w + (m_power * self._gbin).sum(0)
         gbout_node = _through(gbin_node, eta_gb) + (m_power * self._gbout).sum(0)

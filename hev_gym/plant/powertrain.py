@@ -6,21 +6,23 @@ the kinematics and which phases a machine takes part in:
 
 =================  ====================================================  =============  ======
 position           machine speed                                         axle / side    regen
-=================  ====================================================  =============  ======
-``crank``          engine speed x ratio (engine side of the clutch)      front, engine  no
-``engine_geared``  engine speed x ratio (ratio 0.5: the thesis' R_g = 2)  front, engine  no
+=================  ====================================================  =============  =======
+``crank``          engine speed x ratio (engine side of the clutch)      front, engine  limited
+``engine_geared``  engine speed x ratio (ratio 0.5: the thesis' R_g = 2)  front, engine  limited
 ``gearbox_input``  gearbox input (clutch-gearbox) speed x ratio          front, wheel   yes
 ``gearbox_output`` wheel speed x final drive x ratio (front driveshaft)  front, wheel   yes
 ``rear_axle``      wheel speed x ratio (ratio 5: the 5:1 reduction)       rear, wheel    yes
-=================  ====================================================  =============  ======
+=================  ====================================================  =============  =======
 
 Roles: ``motor_generator`` machines assist (EMA), regenerate and generate (GEN);
 ``generator`` machines (the series-parallel configurations' generators) only generate.
 
 Machines on the engine side of the clutch turn with the engine: they can charge at
-standstill with the engine idling (the clutch open), but they cannot brake the wheels with
-the engine declutched and idling, and they assist only while the engine runs. That is the
-physics the thesis' contradictory text is resolved by (MODEL.md §4).
+standstill with the engine idling (the clutch open); to drive or brake the wheels the clutch
+must be closed, so they turn the engine with them. Driving alone they motor the unfuelled
+engine (and must cover its drag); braking, the engine's drag takes its part first ("limited"
+regeneration); otherwise they assist a running engine. That is the physics the thesis'
+contradictory text is resolved by (MODEL.md §4).
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ class MachineSpec:
 
     @property
     def can_regenerate(self) -> bool:
-        return self.role == "motor_generator" and not self.engine_side
+        return self.role == "motor_generator"
 
     @property
     def axle(self) -> str:
