@@ -39,8 +39,20 @@ HYBRIDS = ("P-1", "P-2", "P-3", "P-4", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-
 CYCLES = {"urban": "THESIS-URBAN", "highway": "THESIS-HIGHWAY"}
 EMA_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GEN_LEVELS = (0.2, 0.6, 1.0)
-CONVENTIONAL_CYCLES = {"urban": "THESIS-URBAN", "highway": "THESIS-HIGHWAY", "nedc": "THESIS-NEDC"}
-CONVENTIONAL_THESIS = {"urban": 8.72, "highway": 9.02, "nedc": 7.48}
+#: The conventional van against the thesis' figures: (our cycle, thesis figure [L/100 km],
+#: what the figure is). The chapter-7 figures are compared on the thesis' cycle variants, as
+#: the issue asks, and on the official cycles, which they match far better (see summary).
+CONVENTIONAL_COMPARISONS = (
+    ("THESIS-URBAN", 8.72, "§7.3 / Table 7.4 urban"),
+    ("THESIS-HIGHWAY", 9.02, "§7.3 / Table 7.4 highway"),
+    ("THESIS-NEDC", 7.48, "§7.3 / Table 7.4 NEDC ('EUDC')"),
+    ("ECE-15", 8.72, "§7.3 / Table 7.4 urban"),
+    ("ECE-15", 8.78, "§7.3 NEDC urban part"),
+    ("EUDC", 6.72, "§7.3 NEDC extra-urban part"),
+    ("NEDC", 7.48, "§7.3 / Table 7.4 NEDC ('EUDC')"),
+    ("THESIS-URBAN", 11.13, "Table 6.4 conventional (the thesis' elaborate model)"),
+)
+CONVENTIONAL_CYCLES = tuple(dict.fromkeys(c for c, _, _ in CONVENTIONAL_COMPARISONS))
 CONVENTIONAL_TOLERANCE = 0.15
 #: The thesis' Appendix-A ΔSOC reach +0.73 and -0.36 of capacity in one 200 s cycle, more
 #: than the 0.6–1.0 operating window allows: its runs were not window-limited. We reproduce
@@ -80,8 +92,8 @@ def sweep_runs() -> list[Run]:
                             Run("sweep", config, key, CYCLES[key], kw, ema, gen, mode, f"A.{table}")
                         )
                 table += 1
-    for key, cyc in CONVENTIONAL_CYCLES.items():
-        runs.append(Run("conventional", "CONV", key, cyc, 16.0, 0.0, 0.0))
+    for cyc in CONVENTIONAL_CYCLES:
+        runs.append(Run("conventional", "CONV", cyc, cyc, 16.0, 0.0, 0.0))
     for config in REGEN_CONFIGS:
         for cyc in REGEN_CYCLES:
             runs.append(Run("regen", config, cyc, cyc, 16.0, 0.0, 0.0))
@@ -104,9 +116,12 @@ def run_sweep(
     ``params`` default to :func:`study_params`."""
     params = params if params is not None else study_params()
     cycles = {name: load_cycle(name) for name in {r.cycle for r in runs}}
+    # runs of similar length share a batch (padding is masked): the per-step cost hardly
+    # depends on the batch size, so fewer, wider batches are faster
     by_length: dict[int, list[int]] = {}
     for i, r in enumerate(runs):
-        by_length.setdefault(len(cycles[r.cycle].speed_mps), []).append(i)
+        n = len(cycles[r.cycle].speed_mps)
+        by_length.setdefault(int(np.ceil(np.log2(n))), []).append(i)
     records: list[dict[str, Any] | None] = [None] * len(runs)
     elapsed = 0.0
     for idx in by_length.values():
@@ -243,15 +258,15 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             f"worst C {c_best:.3f} vs best P {p_best:.3f} L/100 km",
         )
     # 5. conventional van within +-15 % of the thesis
-    for r in records:
-        if r["group"] == "conventional":
-            ref = CONVENTIONAL_THESIS[r["cycle"]]
-            dev = r["fuel_l_per_100km"] / ref - 1.0
-            add(
-                f"conventional van on the thesis {r['cycle']} cycle within ±15 % of {ref}",
-                abs(dev) <= CONVENTIONAL_TOLERANCE,
-                f"{r['fuel_l_per_100km']:.2f} L/100 km ({100 * dev:+.1f} %)",
-            )
+    conv = {r["cycle"]: r for r in records if r["group"] == "conventional"}
+    for cyc, ref, what in CONVENTIONAL_COMPARISONS:
+        r = conv[cyc]
+        dev = r["fuel_l_per_100km"] / ref - 1.0
+        add(
+            f"conventional van on {cyc} within ±15 % of {ref} L/100 km ({what})",
+            abs(dev) <= CONVENTIONAL_TOLERANCE,
+            f"{r['fuel_l_per_100km']:.2f} L/100 km ({100 * dev:+.1f} %)",
+        )
     # 6. ordering of configurations (urban and highway, 16 kW EMA 100 %) vs the thesis
     thesis = _thesis_index()
     for key in CYCLES:
@@ -408,15 +423,19 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
         ]
     # conventional
     out += ["## The conventional van", ""]
+    conv = {r["cycle"]: r for r in records if r["group"] == "conventional"}
     body = []
-    for r in records:
-        if r["group"] == "conventional":
-            ref = CONVENTIONAL_THESIS[r["cycle"]]
-            body.append(
-                [f"{r['cycle']} ({r['cycle_name']})", _fmt(r["fuel_l_per_100km"], 2), f"{ref:.2f}",
-                 f"{100 * (r['fuel_l_per_100km'] / ref - 1):+.1f} %", _fmt(r["trace_missed_s"], 0)]
-            )
-    out += [_md_table(["cycle", "ours [L/100km]", "thesis", "difference", "trace missed [s]"], body), ""]
+    for cyc, ref, what in CONVENTIONAL_COMPARISONS:
+        r = conv[cyc]
+        body.append(
+            [cyc, _fmt(r["fuel_l_per_100km"], 2), f"{ref:.2f}", what,
+             f"{100 * (r['fuel_l_per_100km'] / ref - 1):+.1f} %", _fmt(r["trace_missed_s"], 0)]
+        )
+    out += [
+        _md_table(["cycle", "ours [L/100km]", "thesis", "thesis figure", "difference",
+                   "trace missed [s]"], body),
+        "",
+    ]
     # regen
     out += [
         "## Chapter 4: regenerative braking, C-3 vs P-4 (16 kW, EMA 0, GEN 0)",
@@ -552,9 +571,7 @@ def _csv_text(records: list[dict[str, Any]]) -> str:
     for r in records:
         row = dict(r)
         t = thesis.get(_key(r)) if r["group"] == "sweep" else None
-        if r["group"] == "conventional":
-            row["thesis_fuel_l_per_100km"] = CONVENTIONAL_THESIS[r["cycle"]]
-        elif t is not None:
+        if t is not None:
             row["thesis_fuel_l_per_100km"] = t["fuel_l_per_100km"]
             row["thesis_delta_soc_fraction"] = t["delta_soc_fraction"]
         for k, v in row.items():

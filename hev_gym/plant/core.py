@@ -248,6 +248,13 @@ def _back(power_w: np.ndarray, efficiency: float) -> np.ndarray:
     return np.where(power_w > 0.0, power_w / efficiency, power_w * efficiency)
 
 
+def _vec(x, shape: tuple[int]) -> np.ndarray:
+    """``x`` as a float array of ``shape`` (no copy when it already is one)."""
+    if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64:
+        return x
+    return np.broadcast_to(np.asarray(x, dtype=float), shape)
+
+
 def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     out = np.zeros(np.broadcast(num, den).shape)
     np.divide(num, den, out=out, where=np.abs(den) > _TINY_W)
@@ -301,6 +308,14 @@ class Plant:
             [eta_gb * eta_fd, eta_fd, eta_rd],
             default=1.0,
         )
+        # float masks: a machine's reference shaft is a sum of masked speeds (no np.select
+        # in the step, which is evaluated ~1e8 times in sweeps)
+        self._f_es = self._es.astype(float)
+        self._f_gbin = self._gbin.astype(float)
+        self._f_geared = (self._es | self._gbin).astype(float)  # turn at gearbox-input speed
+        self._f_gbout = self._gbout.astype(float)
+        self._f_rear = self._rear.astype(float)
+        self._m_eq_by_gear = self._equivalent_mass_table()
 
     # ------------------------------------------------------------------ kinematics
     def _speeds(self, speed_mps: np.ndarray):
@@ -312,25 +327,28 @@ class Plant:
         gb_in = wheel * overall  # gearbox input shaft (wheel side of the clutch)
         return wheel, gear, overall, gb_in, pt
 
-    def equivalent_mass_kg(self, speed_mps: np.ndarray) -> np.ndarray:
-        """M_eq of eq. 6.17/6.28: mass plus wheels, engine and rotors reflected to the wheels.
+    def equivalent_mass_kg(self, gear: np.ndarray) -> np.ndarray:
+        """M_eq of eq. 6.17/6.28 in ``gear`` (0-based, shape (N,)): mass plus wheels, engine and
+        rotors reflected to the wheels.
 
         The engine and engine-side rotors are counted whenever the vehicle moves (the clutch is
         taken as engaged for the inertia term; our simplification).
         """
+        return self._m_eq_by_gear[gear, np.arange(self.size)]
+
+    def _equivalent_mass_table(self) -> np.ndarray:
+        """M_eq for every gear and vehicle, shape (G, N)."""
         p = self.params
         pt = self.powertrains
-        _, _, overall, _, _ = self._speeds(speed_mps)
+        overall = p.gearbox.overall_ratios[:, None, None]  # (G, 1, 1) against (K, N)
         r = p.vehicle.wheel_radius_m
         # machine speed / wheel speed for each machine
-        ratio_to_wheel = pt.speed_ratio * np.select(
-            [self._es | self._gbin, self._gbout, self._rear],
-            [overall, p.gearbox.final_drive, 1.0],
-            default=0.0,
+        ratio_to_wheel = pt.speed_ratio * (
+            self._f_geared * overall + self._f_gbout * p.gearbox.final_drive + self._f_rear
         )
-        rotating = p.vehicle.wheel_inertia_kgm2 + p.engine_inertia_kgm2 * overall**2
-        rotating = rotating + np.sum(pt.rotor_inertia_kgm2 * ratio_to_wheel**2, axis=0)
-        return self.mass_kg + rotating / (r * r)
+        rotating = p.vehicle.wheel_inertia_kgm2 + p.engine_inertia_kgm2 * overall[:, 0, :] ** 2
+        rotating = rotating + np.sum(pt.rotor_inertia_kgm2 * ratio_to_wheel**2, axis=1)
+        return self.mass_kg[None, :] + rotating / (r * r)
 
     # ------------------------------------------------------------------ the step
     def step(
@@ -357,12 +375,12 @@ class Plant:
         """
         n = self.size
         shape = (n,)
-        soc = np.broadcast_to(np.asarray(soc, float), shape)
-        v0 = np.broadcast_to(np.asarray(speed_start_mps, float), shape)
-        v1 = np.broadcast_to(np.asarray(speed_end_mps, float), shape)
-        ema = np.broadcast_to(np.asarray(ema, float), shape)
-        gen = np.broadcast_to(np.asarray(gen, float), shape)
-        grade = np.broadcast_to(np.asarray(grade_rad, float), shape)
+        soc = _vec(soc, shape)
+        v0 = _vec(speed_start_mps, shape)
+        v1 = _vec(speed_end_mps, shape)
+        ema = _vec(ema, shape)
+        gen = _vec(gen, shape)
+        grade = _vec(grade_rad, shape)
         if not dt_s > 0:
             raise ParameterError(f"dt_s must be > 0, got {dt_s!r}")
 
@@ -384,7 +402,7 @@ class Plant:
         moving = speed > ctl.standstill_speed_mps
         wheel, gear, overall, gb_in, _ = self._speeds(speed)
         idle = eng.idle_speed_radps
-        m_eq = self.equivalent_mass_kg(speed)
+        m_eq = self.equivalent_mass_kg(gear)
         load = road_load(p.vehicle, self.mass_kg, m_eq, speed, accel, grade)
         wheel_w = load.total_n * speed
         # the driver downshifts when the engine alone could not follow the trace in the
@@ -395,10 +413,11 @@ class Plant:
         # engine-side shaft: at gearbox-input speed, or idling with a slipping clutch below it
         es_speed = np.where(moving, np.maximum(gb_in, idle), idle)
         slip = np.where(moving, gb_in / es_speed, 0.0)  # clutch output / input speed, <= 1
-        ref_speed = np.select(
-            [self._es, self._gbin, self._gbout, self._rear],
-            [es_speed, gb_in, wheel * gb.final_drive, wheel],
-            default=0.0,
+        ref_speed = (
+            self._f_es * es_speed
+            + self._f_gbin * gb_in
+            + self._f_gbout * (wheel * gb.final_drive)
+            + self._f_rear * wheel
         )
         m_speed = ref_speed * pt.speed_ratio  # (K, N)
         m_pmax = np.where(
@@ -415,7 +434,7 @@ class Plant:
         traction = moving & ~braking
         accelerating = traction & (accel > ctl.cruise_accel_threshold_mps2)
         cruising = traction & ~accelerating
-        phase = np.select([braking, accelerating, cruising], [BRAKING, ACCELERATING, CRUISING])
+        phase = braking * BRAKING + accelerating * ACCELERATING + cruising * CRUISING
 
         # --- battery limits, as DC-link power ------------------------------------------
         dis_term_max, chg_term_max = batt.terminal_power_limits_w(bat, soc, dt_s)
@@ -559,20 +578,15 @@ class Plant:
         motoring = (m_power > _TINY_W).any(axis=0)
         generating = (m_power < -_TINY_W).any(axis=0)
         engine_traction = traction & (engine_w > _TINY_W)
-        mode = np.select(
-            [
-                standstill & generating,
-                standstill & engine_on,
-                standstill,
-                braking & generating,
-                braking & engine_on,
-                braking,
-                traction & generating,
-                traction & motoring & engine_traction,
-                traction & motoring,
-            ],
-            [MODE_G, MODE_I, MODE_O, MODE_R, MODE_I, MODE_O, MODE_G, MODE_A, MODE_M],
-            default=MODE_E,
+        # nested selects, cheaper than np.select on 9 conditions
+        off_or_idle = np.where(engine_on, MODE_I, MODE_O)
+        driving = np.where(
+            motoring, np.where(engine_traction, MODE_A, MODE_M), MODE_E
+        )
+        mode = np.where(
+            generating,
+            np.where(braking, MODE_R, MODE_G),
+            np.where(traction, driving, off_or_idle),
         )
 
         torque = _safe_div(m_power, m_speed)
@@ -671,8 +685,10 @@ class Plant:
         gb = self.params.gearbox
         eng = self.engine
         need_w = wheel_w / (gb.gearbox_efficiency * gb.final_drive_efficiency)
-        if not np.any(need_w > 0.0):
-            return gear
+        gbin_now = wheel_radps * gb.overall_ratios[gear]
+        es_now = np.maximum(gbin_now, eng.idle_speed_radps)
+        if np.all(need_w <= eng.max_torque_nm(es_now) * gbin_now):
+            return gear  # the usual case: the scheduled gear will do
         n_gears = len(gb.ratios)
         g = np.arange(n_gears)[:, None]
         gbin = wheel_radps[None, :] * gb.overall_ratios[:, None]  # (G, N)
