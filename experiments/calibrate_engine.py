@@ -575,7 +575,7 @@ def golden(ref: MapEngine) -> list[tuple[int, float, float]]:
     return out
 
 
-def paste_block(eng: WillansEngine, bp_rpm) -> str:
+def paste_block(eng: WillansEngine, bp_rpm, gold) -> str:
     g = ", ".join(repr(v) for v in eng.inverse_efficiency)
     return "\n".join([
         "# --- paste into hev_gym/plant/engine.py ---",
@@ -585,11 +585,8 @@ def paste_block(eng: WillansEngine, bp_rpm) -> str:
         f"willans_offset_gps = {tuple(eng.willans_offset_gps)!r}",
         f"inverse_efficiency = ({g})",
         f"drag_coeffs_nm = {tuple(eng.drag_coeffs_nm)!r}",
-        f"golden points (rpm, N·m, g/s): {golden_cache!r}",
+        f"golden points for tests/test_engine.py (rpm, N·m, g/s): {gold!r}",
     ])
-
-
-golden_cache: list = []
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -604,10 +601,9 @@ def main(argv: list[str] | None = None) -> int:
     drag, drag_err = drag_fit(data.ref)
     result = fit(data.ref)
     eng = engine_from(result.params, bp_rpm, bp_nm, drag)
-    golden_cache[:] = golden(data.ref)
     text = report(data, result, eng, curve_info, drag_err)
     print(text)
-    print(paste_block(eng, bp_rpm))
+    print(paste_block(eng, bp_rpm, golden(data.ref)))
     shipped = WillansEngine.default()
     print("shipped WillansEngine.default() " + ("matches this fit" if shipped == eng else
           "DIFFERS from this fit: paste the block above into hev_gym/plant/engine.py"))
