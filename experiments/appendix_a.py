@@ -22,13 +22,14 @@ import os
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hev_gym.experiments import merit
 
 from hev_gym.cycles import load_cycle
-from hev_gym.experiments import merit
 from hev_gym.params import replace
 from hev_gym.plant.core import Plant, PlantParams
 from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
@@ -127,7 +128,8 @@ def run_sweep(
     for idx in by_length.values():
         group = [runs[i] for i in idx]
         t0 = time.perf_counter()
-        plant = Plant(batch_powertrains([r.config for r in group], [r.em_kw for r in group]), params)
+        pts = batch_powertrains([r.config for r in group], [r.em_kw for r in group])
+        plant = Plant(pts, params)
         res = simulate_batch(
             plant,
             [cycles[r.cycle] for r in group],
@@ -210,7 +212,7 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for c in HYBRIDS:
         for kw in THESIS_EM_KW:
             f = [idx[(c, "urban", "ema", kw, e)]["fuel_l_per_100km"] for e in EMA_LEVELS]
-            if any(b > a + 1e-9 for a, b in zip(f, f[1:])):
+            if any(b > a + 1e-9 for a, b in pairwise(f)):
                 bad.append(f"{c} {kw:g} kW: " + ", ".join(f"{x:.2f}" for x in f))
     add(
         "urban fuel falls with EMA (every configuration and size)",
@@ -221,7 +223,7 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     bad = []
     for c in HYBRIDS:
         f = [idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for kw in THESIS_EM_KW]
-        if any(b > a + 1e-9 for a, b in zip(f, f[1:])):
+        if any(b > a + 1e-9 for a, b in pairwise(f)):
             bad.append(f"{c}: " + ", ".join(f"{x:.2f}" for x in f))
     add(
         "urban fuel falls with machine size at EMA 100 %",
@@ -238,8 +240,8 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 ]
                 fuel = [r["fuel_l_per_100km"] for r in rows]
                 dsoc = [r["delta_soc_fraction"] for r in rows]
-                if any(b < a - 1e-9 for a, b in zip(fuel, fuel[1:])) or any(
-                    b < a - 1e-9 for a, b in zip(dsoc, dsoc[1:])
+                if any(b < a - 1e-9 for a, b in pairwise(fuel)) or any(
+                    b < a - 1e-9 for a, b in pairwise(dsoc)
                 ):
                     bad.append(f"{c} {key} {kw:g} kW")
     add(
@@ -250,10 +252,12 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     # 4. dual-axle C configurations beat the single-machine ones in urban fuel at full EMA
     single = ("P-1", "P-2", "P-3", "P-4")
     for kw in THESIS_EM_KW:
-        c_best = max(idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for c in ("C-1", "C-2", "C-3"))
-        p_best = min(idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for c in single)
+        full = {c: idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS}
+        c_best = max(full[c] for c in ("C-1", "C-2", "C-3"))
+        p_best = min(full[c] for c in single)
         add(
-            f"every C configuration beats every P configuration in urban fuel at EMA 100 %, {kw:g} kW",
+            f"every C configuration beats every P configuration in urban fuel at EMA 100 %, "
+            f"{kw:g} kW",
             c_best < p_best,
             f"worst C {c_best:.3f} vs best P {p_best:.3f} L/100 km",
         )
@@ -294,6 +298,15 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             f"{p4['delta_soc_fraction']:+.4f}",
         )
     return checks
+
+
+def _ratio_range(sweep, thesis, config: str, cycle: str, mode: str) -> str:
+    ratios = [
+        r["fuel_l_per_100km"] / thesis[_key(r)]["fuel_l_per_100km"]
+        for r in sweep
+        if r["config"] == config and r["cycle"] == cycle and r["mode"] == mode
+    ]
+    return f"{min(ratios):.2f}–{max(ratios):.2f}"
 
 
 def _spearman(a: list[float], b: list[float]) -> float:
@@ -411,7 +424,10 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
             t = theirs.get(row["config"], {})
             body.append(
                 [row["config"]]
-                + [f"{row[c]:.2f} ({t.get(c, float('nan')):.2f})" for c in merit.PERFORMANCE_COLUMNS]
+                + [
+                    f"{row[c]:.2f} ({t.get(c, float('nan')):.2f})"
+                    for c in merit.PERFORMANCE_COLUMNS
+                ]
                 + [f"{row['points']:.2f} ({t.get('points', float('nan')):.2f})"]
             )
         out += [
@@ -519,33 +535,69 @@ def summary_markdown(
                    for kw in THESIS_EM_KW]
         )
     lines += [_md_table(["config", "8 kW", "12 kW", "16 kW"], body), ""]
+    lines += [
+        "## Fuel ours / thesis, by table",
+        "",
+        "Ratio of our fuel to the thesis' over each table's runs (all sizes and levels):",
+        "",
+        _md_table(
+            ["config", "urban EMA", "urban GEN", "highway EMA", "highway GEN"],
+            [[c] + [_ratio_range(sweep, thesis, c, cyc, mode)
+                    for cyc in CYCLES for mode in ("ema", "gen")] for c in HYBRIDS],
+        ),
+        "",
+    ]
     lines += [EXPLANATION]
     return "\n".join(lines)
 
 
 EXPLANATION = """## Why the numbers differ
 
+* **The conventional van.** The thesis' chapter-7 figures (8.72 urban, 7.48 NEDC, with
+  8.78 / 6.72 for the NEDC's urban and extra-urban parts) are matched within about 1 % by our
+  van on the *official* ECE-15, EUDC and NEDC (table above), not on the thesis' own 200 s
+  urban profile, on which the thesis' elaborate model itself gives 11.13 L/100 km (Table 6.4)
+  and ours gives within 5 % of that. We conclude the thesis computed the chapter-7
+  conventional figures on the official cycles. The issue's ±15 % check against the thesis
+  cycles therefore fails on THESIS-URBAN; on THESIS-HIGHWAY it fails because that cycle is our
+  reconstruction (the original is unpublished): ours is milder than the thesis' (1 m/s² only
+  up to 54 km/h, since a 55 kW van cannot sustain it at highway speed; docs/cycles.md).
+  We did not tune the plant or the cycle to hit these numbers.
+* **Urban fuel and saturation.** Our urban figures follow our conventional van on the 200 s
+  profile, whose segment fuel rates are close to the thesis' Table 6.1: at EMA 0 they sit
+  about 20 % above the thesis' Appendix A (whose baseline matches its lower 8.72). In the
+  thesis, fuel stops falling by EMA 50 % in most configurations (P-2, 16 kW: 3.135 at 50 %,
+  3.128 at 100 %); ours keeps falling to EMA 100 %, because our EMA is a fraction of the power
+  demanded at every accelerating step (MODEL.md §6) and our machines reach most urban demands,
+  so it saturates only where a machine's envelope binds. The gap is therefore largest at
+  EMA 25–75 % and closes again at 100 % (table above).
+* **Charging at idle (GEN, urban).** Our engine-side machines (P-1, the SP generators, C-2's
+  EM1) charge at standstill: GEN x rated power, within the machine's envelope at idle speed
+  and the idling engine's torque. The urban cycle stands still for 92 of 200 s, so these
+  configurations gain far more charge, and burn far more fuel, than in the thesis, whose
+  figures show no idle charging at all (SP-1 urban GEN 100 %: ΔSOC 0.067 against P-2's
+  0.100), although its Table 6.8 credits them with it.
+* **Highway.** The reconstruction spends more of its time accelerating at moderate speed than
+  the thesis' cycle evidently did (the thesis' highway EMA runs barely use the battery, e.g.
+  P-2 16 kW EMA 100 %: ΔSOC -0.02), so our EMA acts longer, saves more fuel and draws more
+  charge. Highway comparisons are of shape only.
 * **Engine map.** The thesis used Ford's unpublished 1.8 L map, with efficient regions near
   2000 and 3500 rpm; ours is our own Willans-type model calibrated on the measured VW 1.9 TDI
-  map scaled to 175 Nm (docs/engine_calibration.md). Absolute fuel differs with it.
-* **Highway cycle.** The thesis' highway cycle is unpublished; ours is a documented
-  reconstruction (docs/cycles.md), so highway figures compare in shape only.
+  map scaled to 175 Nm (docs/engine_calibration.md), with one efficient region.
 * **SOC window.** The thesis does not say where its runs start, and its ΔSOC (up to +0.73
   and -0.36 of capacity per 200 s cycle) exceed the 0.6–1.0 operating window, so its runs
   were not window-limited. This study opens the window to [0, 1] and starts at 0.5; the
   plant's defaults (0.6–1.0) are unchanged elsewhere.
 * **Action semantics.** EMA acts only while accelerating and GEN only while cruising or at
-  standstill (MODEL.md §6, the thesis' gating); the phase thresholds are ours
-  (`ControlParams`). Machines on the engine side cannot regenerate (the clutch is open and
-  the engine idles while braking, thesis Table 6.1), so P-1 and the series-parallel
-  generators recover nothing while braking.
-* **Charge at idle.** Decided by physics (MODEL.md §4): only machines on the engine side of
-  the open clutch (P-1's crank machine, the SP generators, C-2's EM1) charge at standstill.
-  The thesis' Table 6.8 marks P-2 instead of P-1; we keep the thesis' static chart columns
-  but our plant follows the physics.
-* **Driveline.** We include gearbox, final-drive and rear-reduction efficiencies (0.97
-  each), rotating inertia (eq. 6.17) and a stateless shift schedule with load-based
-  downshifts; the thesis' simplified model states neither its losses nor its shift logic.
+  standstill (MODEL.md §6, the thesis' gating); the phase threshold (0.1 m/s²) is ours.
+  Hybrids stop the engine while braking, as the thesis' simplified-model results imply.
+  Engine-side machines drive or brake only through the closed clutch, turning the engine
+  (P-1's "limited" regeneration); P-1 and C-2's EM1 must also cover the engine's drag.
+* **Charge at idle, decided by physics** (MODEL.md §4): P-1 can, P-2 cannot, the opposite of
+  Table 6.8; the recomputed charts keep the thesis' static columns.
+* **Driveline.** We include gearbox, final-drive and rear-reduction efficiencies (0.97 each),
+  rotating inertia (eq. 6.17) and a stateless shift schedule with load-based downshifts; the
+  thesis' simplified model states neither its losses nor its shift logic.
 """
 
 

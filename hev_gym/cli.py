@@ -141,7 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--cycle", default="NEDC", help="shipped cycle name (NEDC)")
-    src.add_argument("--cycle-file", help="a CSV cycle file (time_s + speed_kmh|speed_mps|speed_mph)")
+    src.add_argument(
+        "--cycle-file", help="a CSV cycle file (time_s + speed_kmh|speed_mps|speed_mph)"
+    )
     p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
     p.add_argument("--ema", type=float, default=0.0, help="electric-motor assistance 0-1 (0)")
     p.add_argument("--gen", type=float, default=0.0, help="generation rate 0-1 (0)")

@@ -25,7 +25,8 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], where: str | None = No
     """Build dataclass ``cls`` from ``values``; unknown keys raise :class:`ParameterError`."""
     where = where or cls.__name__
     if not isinstance(values, Mapping):
-        raise ParameterError(f"{where}: expected a table of parameters, got {type(values).__name__}")
+        got = type(values).__name__
+        raise ParameterError(f"{where}: expected a table of parameters, got {got}")
     valid = field_names(cls)
     unknown = sorted(set(values) - set(valid))
     if unknown:

@@ -14,6 +14,7 @@ Two models share one interface:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import NamedTuple
 
 import numpy as np
@@ -58,7 +59,7 @@ class BatteryParams:
         n = len(self.rint_soc)
         if n < 2 or len(self.rint_ocv_v) != n or len(self.rint_resistance_ohm) != n:
             raise ParameterError("battery.rint_* tables must have the same length (>= 2)")
-        if any(b <= a for a, b in zip(self.rint_soc, self.rint_soc[1:])):
+        if any(b <= a for a, b in pairwise(self.rint_soc)):
             raise ParameterError("battery.rint_soc must be strictly increasing")
         if min(self.rint_ocv_v) <= 0 or min(self.rint_resistance_ohm) <= 0:
             raise ParameterError("battery.rint_ocv_v and rint_resistance_ohm must be > 0")

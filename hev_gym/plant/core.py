@@ -24,7 +24,8 @@ Phases (thesis gating, MODEL.md §6), from the trace alone:
 * **braking** – wheel power < 0. The brake force is split front/rear by the ideal
   distribution (eq. 4.14); each wheel-side machine recovers only its own axle's share, up to
   its envelope and what the battery can take; friction brakes take the rest. The engine is
-  declutched and idles (thesis Table 6.1) or, with ``engine_idles_when_braking=False``, stops.
+  declutched and stops (hybrids) or idles (the conventional van, and hybrids with
+  ``engine_idles_when_braking=True``, as in the thesis' Table 6.1).
 * **accelerating** – wheel power >= 0 and acceleration above ``cruise_accel_threshold_mps2``:
   the assisting machines supply EMA x the wheel power (split in proportion to what each can
   give at its current speed), the engine the rest.
@@ -85,7 +86,10 @@ class ControlParams:
     """How the (EMA, GEN) action is interpreted (the thesis' gating, MODEL.md §6)."""
 
     cruise_accel_threshold_mps2: float = 0.1  #: accelerations up to this count as cruising
-    engine_idles_when_braking: bool = True  #: thesis Table 6.1: idle fuel while braking
+    #: hybrids stop the engine while braking, as at standstill (the thesis' simplified-model
+    #: results imply it: P-2 at 16 kW, EMA 100 %, urban, 3.13 L/100 km is about the cruising
+    #: fuel alone); True keeps it idling, as in the elaborate model's Table 6.1
+    engine_idles_when_braking: bool = False
     charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
     standstill_speed_mps: float = 1e-6  #: mean step speeds below this are standstill
 
@@ -149,7 +153,7 @@ def params_from_mapping(data: Mapping[str, Any], where: str = "parameters") -> P
 
 
 def load_params(path: str | Path) -> PlantParams:
-    """Read plant parameter overrides from a TOML file (sections as in :func:`params_from_mapping`)."""
+    """Read plant parameter overrides from a TOML file (sections: :func:`params_from_mapping`)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -675,7 +679,8 @@ class Plant:
         spare = np.where(self._assist & (still & can_discharge), m_pmax - np.maximum(out, 0.0), 0.0)
         spare = np.maximum(spare, 0.0)
         share = np.minimum(1.0, _safe_div(deficit_wheel_w, (spare * eta_path).sum(0)))
-        used_elec = (electrical_power_w(out, self.powertrains.efficiency) * self.powertrains.present).sum(0)
+        pt = self.powertrains
+        used_elec = (electrical_power_w(out, pt.efficiency) * pt.present).sum(0)
         extra = self._fit_discharge(spare * share, np.maximum(link_dis_max - used_elec, 0.0))
         return out + extra
 

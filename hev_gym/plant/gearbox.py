@@ -6,6 +6,7 @@ Ford's ratios are not published; the defaults are the 1.9 TDI 5-speed's (documen
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -37,7 +38,7 @@ class GearboxParams:
         object.__setattr__(self, "ratios", ratios)
         if len(ratios) == 0 or any(r <= 0 for r in ratios):
             raise ParameterError(f"gearbox.ratios must be positive numbers, got {self.ratios!r}")
-        if any(b >= a for a, b in zip(ratios, ratios[1:])):
+        if any(b >= a for a, b in pairwise(ratios)):
             raise ParameterError(
                 f"gearbox.ratios must be strictly decreasing (1st gear first), got {ratios!r}"
             )

@@ -91,7 +91,8 @@ class SimulationResult:
         energy drawn from the battery is charged as fuel at SOC_CORRECTION_EFFICIENCY, energy
         stored is credited at the same rate."""
         net_battery_j = self.audit.battery_chemical_j
-        return self.fuel_g + net_battery_j / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
+        fuel_per_j = 1.0 / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
+        return self.fuel_g + net_battery_j * fuel_per_j
 
     @property
     def soc_corrected_fuel_l_per_100km(self) -> np.ndarray:
@@ -138,8 +139,8 @@ class SimulationResult:
             "charge_sustaining_tolerance": CHARGE_SUSTAINING_TOLERANCE,
             "trace_missed_steps": int(self.trace_missed_steps[i]),
             "trace_missed_s": float(self.trace_missed_s[i]),
-            "mode_seconds": {m: float(s) for m, s in zip(MODE_LETTERS, self.mode_seconds[i])},
-            "phase_seconds": {m: float(s) for m, s in zip(PHASE_NAMES, self.phase_seconds[i])},
+            "mode_seconds": dict(zip(MODE_LETTERS, self.mode_seconds[i].tolist(), strict=True)),
+            "phase_seconds": dict(zip(PHASE_NAMES, self.phase_seconds[i].tolist(), strict=True)),
             "energy_j": a,
         }
 
@@ -149,7 +150,9 @@ def _as_batch(value: Any, n: int, name: str, low: float, high: float) -> np.ndar
     try:
         arr = np.broadcast_to(arr, (n,)).copy()
     except ValueError:
-        raise ParameterError(f"{name}: expected a number or {n} numbers, got shape {arr.shape}") from None
+        raise ParameterError(
+            f"{name}: expected a number or {n} numbers, got shape {arr.shape}"
+        ) from None
     if not np.all(np.isfinite(arr)) or np.any(arr < low) or np.any(arr > high):
         raise ParameterError(f"{name} must lie in [{low}, {high}], got {value!r}")
     return arr
@@ -221,7 +224,7 @@ def simulate_batch(
         soc_hi = np.maximum(soc_hi, soc)
         fuel += r.fuel_g * act
         distance += 0.5 * (v0 + v1) * dt * act
-        for acc, term in zip(totals, r.audit):
+        for acc, term in zip(totals, r.audit, strict=True):
             acc += term * act
         missed_steps += r.missed & active
         mode_s[cols[active], r.mode[active]] += dt
