@@ -43,12 +43,15 @@ def main() -> None:
           f"wall, {nedc.duration_s / wall:,.0f} simulated s per wall s")
 
     runs = sweep_runs()
-    compute = []
-    for _ in range(3):
-        _, seconds = run_sweep(runs)
-        compute.append(seconds)
-    print(f"Appendix-A sweep, {len(runs)} cycle runs batched: {statistics.median(compute):.3f} s "
-          "compute (median of 3; cycle loading excluded)")
+    short = ("THESIS-URBAN", "THESIS-HIGHWAY")
+    proper = [r for r in runs if r.cycle in short]
+    for label, subset in (
+        ("Appendix-A sweep on the 200 s thesis cycles (480 hybrid runs + CONV + regen)", proper),
+        ("whole reproduction incl. the NEDC-length runs", runs),
+    ):
+        compute = [run_sweep(subset)[1] for _ in range(3)]
+        print(f"{label}: {len(subset)} cycle runs batched, {statistics.median(compute):.3f} s "
+              "compute (median of 3; cycle loading excluded)")
 
     configs = list_configs()
     for n in (1, 64, 1024, 4096):
