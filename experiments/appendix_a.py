@@ -212,7 +212,7 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for c in HYBRIDS:
         for kw in THESIS_EM_KW:
             f = [idx[(c, "urban", "ema", kw, e)]["fuel_l_per_100km"] for e in EMA_LEVELS]
-            if any(b > a + 1e-9 for a, b in pairwise(f)):
+            if not _monotone(f, rising=False):
                 bad.append(f"{c} {kw:g} kW: " + ", ".join(f"{x:.2f}" for x in f))
     add(
         "urban fuel falls with EMA (every configuration and size)",
@@ -223,7 +223,7 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     bad = []
     for c in HYBRIDS:
         f = [idx[(c, "urban", "ema", kw, 1.0)]["fuel_l_per_100km"] for kw in THESIS_EM_KW]
-        if any(b > a + 1e-9 for a, b in pairwise(f)):
+        if not _monotone(f, rising=False):
             bad.append(f"{c}: " + ", ".join(f"{x:.2f}" for x in f))
     add(
         "urban fuel falls with machine size at EMA 100 %",
@@ -240,9 +240,7 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 ]
                 fuel = [r["fuel_l_per_100km"] for r in rows]
                 dsoc = [r["delta_soc_fraction"] for r in rows]
-                if any(b < a - 1e-9 for a, b in pairwise(fuel)) or any(
-                    b < a - 1e-9 for a, b in pairwise(dsoc)
-                ):
+                if not (_monotone(fuel, rising=True) and _monotone(dsoc, rising=True)):
                     bad.append(f"{c} {key} {kw:g} kW")
     add(
         "GEN raises both fuel and delta SOC (GEN 0 -> 20 -> 60 -> 100 %)",
@@ -298,6 +296,12 @@ def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             f"{p4['delta_soc_fraction']:+.4f}",
         )
     return checks
+
+
+def _monotone(values: list[float], rising: bool, tol: float = 1e-9) -> bool:
+    """True when ``values`` never fall (``rising``) or never rise, up to ``tol``."""
+    sign = 1.0 if rising else -1.0
+    return all(sign * (b - a) >= -tol for a, b in pairwise(values))
 
 
 def _ratio_range(sweep, thesis, config: str, cycle: str, mode: str) -> str:
