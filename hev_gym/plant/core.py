@@ -447,58 +447,74 @@ class Plant:
 
         m_power = np.zeros((pt.present.shape[0], n))  # machine shaft power, + motoring
 
+        # Each phase's block runs only if some vehicle is in that phase (the arrays would be
+        # all zero otherwise; skipping saves most of the cost of small batches).
+        zeros_kn = np.zeros_like(m_power)
+        zeros_n = np.zeros(shape)
+
         # --- accelerating: EMA share from the assisting machines ------------------------
         # Wheel-side machines first (they let the engine stop); engine-side machines take
         # what is left, since they turn the engine with them.
         assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
-        request_w = np.where(assist_ok, ema * wheel_w, 0.0)
-        assist_mech = np.zeros_like(m_power)
-        for group in (self._assist & ~self._es, self._assist & self._es):
-            cap_w = np.where(group & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
-            share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
-            assist_mech += np.where(cap_w > 0.0, m_pmax * share, 0.0)
-            request_w = np.maximum(request_w - (cap_w * share).sum(axis=0), 0.0)
-        m_power += self._fit_discharge(assist_mech, link_dis_max)
+        if np.any(assist_ok):
+            request_w = np.where(assist_ok, ema * wheel_w, 0.0)
+            assist_mech = np.zeros_like(m_power)
+            for group in (self._assist & ~self._es, self._assist & self._es):
+                cap_w = np.where(group & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
+                share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
+                assist_mech += np.where(cap_w > 0.0, m_pmax * share, 0.0)
+                request_w = np.maximum(request_w - (cap_w * share).sum(axis=0), 0.0)
+            m_power += self._fit_discharge(assist_mech, link_dis_max)
 
         # --- cruising: GEN from every generating machine --------------------------------
         gen_ok = cruising & (gen > 0.0)
-        gen_request = np.where(self._generate & gen_ok, gen * pt.rated_power_w, 0.0)
-        gen_mech = self._fit_charge(np.minimum(gen_request, m_pmax), link_chg_max)
+        if np.any(gen_ok):
+            gen_request = np.where(self._generate & gen_ok, gen * pt.rated_power_w, 0.0)
+            gen_mech = self._fit_charge(np.minimum(gen_request, m_pmax), link_chg_max)
+        else:
+            gen_request = gen_mech = zeros_kn
 
         # --- standstill: charging at idle ----------------------------------------------
         idle_ok = standstill & (gen > 0.0) & ctl.charge_at_idle
-        idle_request = np.where(self._idle_charger & idle_ok, gen * pt.rated_power_w, 0.0)
-        idle_gen = np.minimum(idle_request, m_pmax)
-        idle_engine_max_w = float(eng.max_torque_nm(idle)) * idle  # the idling engine's limit
-        idle_gen = idle_gen * np.minimum(1.0, _safe_div(idle_engine_max_w, idle_gen.sum(0)))
-        idle_gen = self._fit_charge(idle_gen, link_chg_max)
+        if np.any(idle_ok):
+            idle_request = np.where(self._idle_charger & idle_ok, gen * pt.rated_power_w, 0.0)
+            idle_gen = np.minimum(idle_request, m_pmax)
+            idle_engine_max_w = float(eng.max_torque_nm(idle)) * idle  # the idling engine's limit
+            idle_gen = idle_gen * np.minimum(1.0, _safe_div(idle_engine_max_w, idle_gen.sum(0)))
+            idle_gen = self._fit_charge(idle_gen, link_chg_max)
+        else:
+            idle_request = idle_gen = zeros_kn
         m_power -= gen_mech + idle_gen
 
         # --- braking: each axle's share to its own machines -----------------------------
         drag_w = eng.drag_torque_nm(es_speed) * es_speed  # motoring the unfuelled engine
-        brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
-        front_share = ideal_front_brake_share(p.vehicle, -accel)
         regen_ok = braking & (soc < bat.soc_max)
-        regen_machine = self._regen_wheel_side & regen_ok
-        # wheel power each machine could absorb (its path loses on the way to the shaft)
-        regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
-        axle_brake_w = np.where(self._rear, (1.0 - front_share) * brake_w, front_share * brake_w)
-        rear_cap = (regen_cap_w * self._rear).sum(0)
-        front_cap = (regen_cap_w * ~self._rear).sum(0)
-        axle_cap = np.where(self._rear, rear_cap, front_cap)
-        regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
-        regen_mech = regen_w * eta_path
-        # engine-side machines brake through the closed clutch, turning the unfuelled engine,
-        # whose drag takes its part first; worth it only if something is left for them
-        front_left_w = front_share * brake_w - (regen_w * ~self._rear).sum(0)
-        at_crank_w = front_left_w * eta_gb * eta_fd
-        es_cap = np.where(self._es_regen & regen_ok, m_pmax, 0.0)
-        es_engaged = (
-            regen_ok & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
-        )
-        es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
-        regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
-        m_power -= self._fit_charge(regen_mech, link_chg_max)
+        es_engaged = zeros_n.astype(bool)
+        if np.any(regen_ok):
+            brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
+            front_share = ideal_front_brake_share(p.vehicle, -accel)
+            regen_machine = self._regen_wheel_side & regen_ok
+            # wheel power each machine could absorb (its path loses on the way to the shaft)
+            regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
+            axle_brake_w = np.where(
+                self._rear, (1.0 - front_share) * brake_w, front_share * brake_w
+            )
+            rear_cap = (regen_cap_w * self._rear).sum(0)
+            front_cap = (regen_cap_w * ~self._rear).sum(0)
+            axle_cap = np.where(self._rear, rear_cap, front_cap)
+            regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
+            regen_mech = regen_w * eta_path
+            # engine-side machines brake through the closed clutch, turning the unfuelled
+            # engine, whose drag takes its part first; worth it only if something is left
+            front_left_w = front_share * brake_w - (regen_w * ~self._rear).sum(0)
+            at_crank_w = front_left_w * eta_gb * eta_fd
+            es_cap = np.where(self._es_regen & regen_ok, m_pmax, 0.0)
+            es_engaged = (
+                regen_ok & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
+            )
+            es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
+            regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
+            m_power -= self._fit_charge(regen_mech, link_chg_max)
 
         # --- engine: whatever the machines leave, within its envelope ---------------------
         engine_max_w = np.where(
