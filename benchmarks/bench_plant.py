@@ -15,9 +15,9 @@ import statistics
 import time
 
 import numpy as np
-from hev_gym.experiments.appendix_a import run_sweep, sweep_runs
 
 from hev_gym.cycles import load_cycle
+from hev_gym.experiments.appendix_a import run_sweep, sweep_runs
 from hev_gym.plant.core import Plant
 from hev_gym.plant.powertrain import batch_powertrains, list_configs
 from hev_gym.plant.simulate import simulate_batch

@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hev_gym.experiments import merit
 
 from hev_gym.cycles import load_cycle
+from hev_gym.experiments import merit
 from hev_gym.params import replace
 from hev_gym.plant.core import Plant, PlantParams
 from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
