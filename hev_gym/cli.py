@@ -103,11 +103,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(result)
         return 0
+    def per_100km(value: float | None) -> str:
+        return "n/a (no distance)" if value is None else f"{value:.3f} L/100 km"
+
     print(
         f"{result['config']} on {result['cycle']} ({result['em_kw']:g} kW, EMA {result['ema']:g}, "
-        f"GEN {result['gen']:g}): {result['fuel_l_per_100km']:.3f} L/100 km, "
+        f"GEN {result['gen']:g}): {result['fuel_g']:.1f} g, "
+        f"{per_100km(result['fuel_l_per_100km'])}, "
         f"dSOC {result['delta_soc']:+.4f} ({result['delta_soc_percent']:+.2f} %), "
-        f"SOC-corrected {result['soc_corrected_fuel_l_per_100km']:.3f} L/100 km, "
+        f"SOC-corrected {per_100km(result['soc_corrected_fuel_l_per_100km'])}, "
         f"trace missed {result['trace_missed_s']:g} s"
     )
     return 0

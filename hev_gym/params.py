@@ -33,7 +33,40 @@ def from_mapping(cls: type[T], values: Mapping[str, Any], where: str | None = No
         raise ParameterError(
             f"{where}: unknown parameter(s) {', '.join(unknown)}; valid: {', '.join(valid)}"
         )
+    defaults = {
+        f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING
+    }
+    for key, value in values.items():
+        if key in defaults:
+            check_type_like(where, key, value, defaults[key])
     return cls(**values)
+
+
+def check_type_like(where: str, name: str, value: Any, default: Any) -> None:
+    """Raise ParameterError unless ``value`` has the kind of ``default`` (bool, number,
+    string, or a sequence of numbers); ``None`` defaults accept anything."""
+    if default is None:
+        return
+    if isinstance(default, bool):
+        ok, kind = isinstance(value, bool), "true or false"
+    elif isinstance(default, (int, float)):
+        ok, kind = _is_number(value), "a number"
+    elif isinstance(default, str):
+        ok, kind = isinstance(value, str), "a string"
+    elif isinstance(default, tuple) and default:  # () says nothing about the element type
+        ok = isinstance(value, (list, tuple)) and all(_is_number(v) for v in value)
+        kind = "a list of numbers"
+    else:
+        return
+    if not ok:
+        raise ParameterError(f"{where}.{name} must be {kind}, got {value!r}")
+
+
+def check_bool(where: str, **values: Any) -> None:
+    """Raise ParameterError unless every value is a bool."""
+    for name, value in values.items():
+        if not isinstance(value, bool):
+            raise ParameterError(f"{where}.{name} must be true or false, got {value!r}")
 
 
 def replace(obj: T, where: str | None = None, **changes: Any) -> T:

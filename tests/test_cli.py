@@ -368,23 +368,12 @@ def test_bad_powertrain_file(capsys, tmp_path):
     assert_user_error(capsys, ["simulate", "--config", str(path)], "'roof'", "rear_axle")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason='BUG: GearboxParams raises a bare ValueError for ratios = "abc"; cli.main only '
-    "catches HevGymError, so a bad --params file ends in a traceback, not exit status 2",
-)
 def test_params_file_with_string_ratios(capsys, tmp_path):
     path = tmp_path / "p.toml"
     path.write_text('[gearbox]\nratios = "abc"\n')
     assert_user_error(capsys, ["simulate", "--cycle", "ECE-15", "--params", str(path)], "ratios")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a zero-distance cycle (all standstill) divides by zero in FuelParams."
-    "l_per_100km / co2_g_per_km (RuntimeWarning) and json.dumps(allow_nan=False) then raises "
-    "ValueError: 'Out of range float values are not JSON compliant: inf' (a traceback, exit 1)",
-)
 def test_standstill_only_cycle(capsys, tmp_path):
     path = tmp_path / "idle.csv"
     path.write_text("time_s,speed_kmh\n0,0\n1,0\n2,0\n3,0\n")

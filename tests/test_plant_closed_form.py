@@ -279,9 +279,11 @@ def test_braking_burns_at_most_idle_fuel(v0, v1):
             w = r.engine_speed_radps[i]
             assert w >= eng.idle_speed_radps
             assert r.engine_torque_nm[i] == pytest.approx(-float(eng.drag_torque_nm(w)), rel=1e-12)
-    # the braking energy goes to the machines or the friction brakes, nowhere else
+    # the braking energy goes to the machines, the motored engine or the friction brakes
     np.testing.assert_allclose(
-        r.audit.regenerated_j + r.audit.friction_brake_j, -r.audit.road_load_j, rtol=1e-12
+        r.audit.regenerated_j + r.audit.engine_braking_j + r.audit.friction_brake_j,
+        -r.audit.road_load_j,
+        rtol=1e-12,
     )
     i = idx(pl, "CONV")
     assert r.audit.regenerated_j[i] == 0.0
@@ -371,12 +373,6 @@ def test_regen_only_on_axles_with_a_machine(v0, v1, em_kw):
         assert r.audit.friction_brake_j[i] < r.audit.friction_brake_j[idx(pl, "P-3")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: core.py regenerated_j = -(front_w + rear_w) counts the unfuelled engine's drag "
-    "as regeneration for engine-side machines (P-1, C-2); its docstring says 'braking work taken "
-    "at the wheels by machines'",
-)
 def test_regenerated_energy_is_the_machines_share_for_p1():
     pl = plant_for(["P-1"])
     r = pl.step(0.8, 20.0, 18.0, 0.0, 0.0)
@@ -624,12 +620,6 @@ def test_steep_grade_at_speed_is_reported():
         assert r.battery_power_w[idx(pl, c)] > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: vehicle.road_load counts rolling/inertia for any speed > 0 but Plant.step treats "
-    "mean speeds <= ControlParams.standstill_speed_mps (1e-6 m/s) as standstill; nothing supplies "
-    "that road load and the audit does not close",
-)
 def test_audit_closes_at_creeping_speed_below_standstill_threshold():
     pl = plant_for(["CONV", "P-2"])
     r = pl.step(0.8, 0.0, 1.9e-6, 0.0, 0.0)  # mean 0.95e-6 m/s: standstill

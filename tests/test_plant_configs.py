@@ -241,7 +241,7 @@ def test_user_toml_powertrain_loads_and_simulates(tmp_path):
 
 
 BAD_TOML = {
-    "unknown-key": ('name = "U"\ncolour = "red"\n', ParameterError, ["colour", "description"]),
+    "unknown-key": ('name = "U"\ncolour = "red"\n', ConfigError, ["colour", "description"]),
     "unknown-machine-key": (
         'name = "U"\n[[machine]]\nposition = "rear_axle"\nrated_powr_kw = 30\n',
         ParameterError,
@@ -306,12 +306,6 @@ def test_missing_powertrain_file(tmp_path):
         get_config(str(path))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: powertrain.py spec_from_mapping overwrites a 'machines' key with the parsed "
-    "'machine' tables ({**data, 'machines': machines}); a TOML written with [[machines]] (the "
-    "field name the unknown-key message lists as valid) silently becomes a machine-less van",
-)
 def test_machines_typo_is_rejected(tmp_path):
     path = tmp_path / "typo.toml"
     path.write_text('name = "U"\n[[machines]]\nposition = "rear_axle"\n', encoding="utf-8")
@@ -324,11 +318,6 @@ def test_machines_typo_is_rejected(tmp_path):
     assert spec.is_hybrid and spec.machines[0].position == "rear_axle"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: PowertrainSpec.engine_stop_at_standstill is not type-checked; the TOML string "
-    "'false' is stored and becomes True in batch_powertrains (np.array(['false'], bool))",
-)
 def test_non_boolean_engine_stop_is_rejected(tmp_path):
     path = tmp_path / "stop.toml"
     path.write_text(
@@ -458,32 +447,16 @@ def test_load_params_file(tmp_path):
         load_params(tmp_path / "missing.toml")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: ControlParams booleans are not type-checked; a TOML string 'false' for "
-    "engine_idles_when_braking is accepted and Plant.step later fails with a numpy TypeError "
-    "(core.py: ~pt.engine_stop | ctl.engine_idles_when_braking)",
-)
 def test_params_reject_non_boolean_switches():
     with pytest.raises(ParameterError, match="engine_idles_when_braking"):
         params_from_mapping({"control": {"engine_idles_when_braking": "false"}})
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: GearboxParams.__post_init__ calls float() on every ratio; a string raises a "
-    "bare ValueError (not ParameterError), so the CLI prints a traceback",
-)
 def test_params_reject_string_ratios():
     with pytest.raises(ParameterError, match="ratios"):
         params_from_mapping({"gearbox": {"ratios": "abc"}})
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: load_params / load_spec_file catch only FileNotFoundError; a directory (or an "
-    "unreadable file) raises IsADirectoryError/PermissionError, a traceback in the CLI",
-)
 @pytest.mark.parametrize("loader", [load_params, load_spec_file])
 def test_directory_instead_of_a_file_is_a_user_error(tmp_path, loader):
     d = tmp_path / "dir.toml"

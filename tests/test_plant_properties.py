@@ -25,9 +25,9 @@ from hev_gym.plant.machine import max_power_w
 CONFIGS = list_configs()
 IDEAL = PlantParams()
 RINT = PlantParams(battery=BatteryParams(model="rint"))
-#: mean speeds in (0, ControlParams.standstill_speed_mps] are a known audit hole (see the xfail
-#: test in test_plant_closed_form.py); speeds here are 0 or at least this
-MIN_MOVING_MPS = 1e-3
+#: speeds are 0 or at least this; creeping speeds around the standstill threshold have a
+#: closed-form test of their own (test_plant_closed_form.py), and are drawn here too
+MIN_MOVING_MPS = 1e-9
 LOSS_TERMS = (
     "engine_loss_j",
     "machine_loss_j",
@@ -122,12 +122,12 @@ def _check_common(plant: Plant, col, r: StepResult) -> None:
     assert np.all(r.machine_power_w[~pt.present] == 0.0)
     assert np.all(r.machine_power_w[pt.present & ~pt.can_assist] <= 0.0)
     # braking: the engine never drives, the battery is never drained, the energy goes to the
-    # machines or the friction brakes
+    # machines, the motored engine or the friction brakes
     braking = r.phase == BRAKING
     assert np.all(r.engine_torque_nm[braking] <= 0.0)
     assert np.all(r.battery_power_w[braking] <= 1e-9)
     np.testing.assert_allclose(
-        (a.regenerated_j + a.friction_brake_j)[braking],
+        (a.regenerated_j + a.engine_braking_j + a.friction_brake_j)[braking],
         -a.road_load_j[braking],
         rtol=1e-9,
         atol=1e-9,

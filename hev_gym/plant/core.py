@@ -50,7 +50,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_non_negative, from_mapping
+from hev_gym.params import check_bool, check_non_negative, from_mapping
 from hev_gym.plant import battery as batt
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -98,6 +98,11 @@ class ControlParams:
             "control",
             cruise_accel_threshold_mps2=self.cruise_accel_threshold_mps2,
             standstill_speed_mps=self.standstill_speed_mps,
+        )
+        check_bool(
+            "control",
+            engine_idles_when_braking=self.engine_idles_when_braking,
+            charge_at_idle=self.charge_at_idle,
         )
 
 
@@ -159,6 +164,8 @@ def load_params(path: str | Path) -> PlantParams:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ParameterError(f"parameter file not found: {path}") from None
+    except OSError as exc:  # a directory, no permission, ...
+        raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ParameterError(f"parameter file {path} is not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
@@ -185,7 +192,8 @@ class EnergyAudit(NamedTuple):
     battery_terminal_j: np.ndarray  #: (+ discharge)
     battery_chemical_j: np.ndarray  #: (+ discharge) = -dSOC * Q0 for the ideal battery
     battery_loss_j: np.ndarray
-    regenerated_j: np.ndarray  #: braking work taken at the wheels by machines (>= 0)
+    regenerated_j: np.ndarray  #: braking work taken at the wheels by the machines (>= 0)
+    engine_braking_j: np.ndarray  #: braking work taken at the wheels by the motored engine
     friction_brake_j: np.ndarray  #: (>= 0)
     clutch_slip_loss_j: np.ndarray
     driveline_loss_j: np.ndarray  #: gearbox, final drive and rear reduction
@@ -404,6 +412,9 @@ class Plant:
         speed = 0.5 * (v0 + v1)
         accel = (v1 - v0) / dt_s
         moving = speed > ctl.standstill_speed_mps
+        # below the standstill threshold the van stands: no road load, no traction
+        speed = np.where(moving, speed, 0.0)
+        accel = np.where(moving, accel, 0.0)
         wheel, gear, overall, gb_in, _ = self._speeds(speed)
         idle = eng.idle_speed_radps
         m_eq = self.equivalent_mass_kg(gear)
@@ -545,7 +556,13 @@ class Plant:
             used_link = (electrical_power_w(m_power, m_eff) * pt.present).sum(0)
             spare_link = np.maximum(link_dis_max - used_link, 0.0)
             need_link = (spare * _safe_div(drag_w, spare.sum(0)) / m_eff).sum(0)
-            motored = es_drive & (spare.sum(0) >= drag_w) & (spare_link >= need_link)
+            # (not through a slipping clutch: below idle speed the engine runs fuelled)
+            motored = (
+                es_drive
+                & (slip >= 1.0)
+                & (spare.sum(0) >= drag_w)
+                & (spare_link >= need_link)
+            )
             m_power = m_power + np.where(motored, spare * _safe_div(drag_w, spare.sum(0)), 0.0)
         else:
             motored = es_drive
@@ -585,6 +602,9 @@ class Plant:
         unmet_w = np.where(traction, np.maximum(wheel_w - supplied_w, 0.0), 0.0)
         friction_w = np.where(braking, np.maximum(supplied_w - wheel_w, 0.0), 0.0)
         missed = unmet_w > 1e-6 * np.maximum(np.abs(wheel_w), 1.0)
+        # the motored engine's drag, seen from the wheels (the links are linear in one
+        # direction, so its share of the backward flow is exact)
+        engine_brake_w = np.where(es_engaged, drag_w / (eta_gb * eta_fd), 0.0)
 
         # --- electrical side and battery -----------------------------------------------
         m_elec = electrical_power_w(m_power, m_eff) * pt.present
@@ -597,7 +617,7 @@ class Plant:
         # --- modes (thesis letters) --------------------------------------------------------
         motoring = (m_power > _TINY_W).any(axis=0)
         generating = (m_power < -_TINY_W).any(axis=0)
-        engine_traction = traction & (engine_w > _TINY_W)
+        engine_traction = traction & engine_on  # fuelled: dual-powered, not motor only
         # nested selects, cheaper than np.select on 9 conditions
         off_or_idle = np.where(engine_on, MODE_I, MODE_O)
         driving = np.where(
@@ -622,7 +642,8 @@ class Plant:
             battery_terminal_j=bstep.terminal_j,
             battery_chemical_j=bstep.chemical_j,
             battery_loss_j=bstep.loss_j,
-            regenerated_j=np.where(braking, -(front_w + rear_w), 0.0) * dt,
+            regenerated_j=np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
+            engine_braking_j=engine_brake_w * dt,
             friction_brake_j=friction_w * dt,
             clutch_slip_loss_j=slip_loss_w * dt,
             driveline_loss_j=driveline_loss_w * dt,

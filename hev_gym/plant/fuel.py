@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from hev_gym.params import check_positive
 
 
@@ -28,8 +30,17 @@ class FuelParams:
         return fuel_g / self.density_g_per_l
 
     def l_per_100km(self, fuel_g, distance_m):
-        """Fuel consumption [L/100 km] for ``fuel_g`` over ``distance_m``."""
-        return self.litres(fuel_g) / (distance_m / 1e5)
+        """Fuel consumption [L/100 km] for ``fuel_g`` over ``distance_m``; NaN for no distance."""
+        return _per_distance(self.litres(fuel_g) * 1e5, distance_m)
 
     def co2_g_per_km(self, fuel_g, distance_m):
-        return fuel_g * self.co2_g_per_g / (distance_m / 1e3)
+        """CO2 [g/km] for ``fuel_g`` over ``distance_m``; NaN for no distance."""
+        return _per_distance(fuel_g * self.co2_g_per_g * 1e3, distance_m)
+
+
+def _per_distance(amount, distance_m):
+    """``amount / distance_m``, NaN where the distance is not positive (no warning)."""
+    amount, distance = np.broadcast_arrays(np.asarray(amount, float), np.asarray(distance_m, float))
+    out = np.full(amount.shape, np.nan)
+    np.divide(amount, distance, out=out, where=distance > 0)
+    return out if out.ndim else float(out)

@@ -34,9 +34,14 @@ class GearboxParams:
     rear_reduction_efficiency: float = 0.97  #: the rear machine's 5:1 reduction (§6.4.1)
 
     def __post_init__(self) -> None:
-        ratios = tuple(float(r) for r in self.ratios)
+        try:
+            ratios = tuple(float(r) for r in self.ratios)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"gearbox.ratios must be a list of positive numbers, got {self.ratios!r}"
+            ) from None
         object.__setattr__(self, "ratios", ratios)
-        if len(ratios) == 0 or any(r <= 0 for r in ratios):
+        if len(ratios) == 0 or any(not r > 0 for r in ratios):
             raise ParameterError(f"gearbox.ratios must be positive numbers, got {self.ratios!r}")
         if any(b >= a for a, b in pairwise(ratios)):
             raise ParameterError(

@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 
 from hev_gym.errors import ConfigError, ParameterError
-from hev_gym.params import check_fraction, check_non_negative, check_positive, from_mapping
+from hev_gym.params import (
+    check_bool,
+    check_fraction,
+    check_non_negative,
+    check_positive,
+    field_names,
+    from_mapping,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -146,6 +153,9 @@ class PowertrainSpec:
         check_non_negative(f"powertrain {self.name!r}", battery_mass_kg=self.battery_mass_kg)
         if self.engine_stop_at_standstill is None:
             object.__setattr__(self, "engine_stop_at_standstill", bool(machines))
+        check_bool(
+            f"powertrain {self.name!r}", engine_stop_at_standstill=self.engine_stop_at_standstill
+        )
 
     @property
     def is_hybrid(self) -> bool:
@@ -167,17 +177,29 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
     Machines are given as an array of tables under ``machine``.
     """
     data = dict(data)
+    # the file spells the machines [[machine]]; the dataclass field is `machines`
+    valid = ["machine" if k == "machines" else k for k in field_names(PowertrainSpec)]
+    unknown = sorted(set(data) - set(valid))
+    if unknown:
+        hint = " (machines are given as [[machine]] tables)" if "machines" in unknown else ""
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(unknown)}{hint}; valid: {', '.join(valid)}"
+        )
     machines_data = data.pop("machine", [])
     if not isinstance(machines_data, list):
         raise ConfigError(f"{where}: 'machine' must be an array of tables ([[machine]])")
-    try:
-        machines = tuple(
-            from_mapping(MachineSpec, m, f"{where} machine {i + 1}")
-            for i, m in enumerate(machines_data)
-        )
-        return from_mapping(PowertrainSpec, {**data, "machines": machines}, where)
-    except TypeError as exc:  # a required key is missing
-        raise ConfigError(f"{where}: {exc}") from None
+    machines = []
+    for i, m in enumerate(machines_data):
+        here = f"{where} machine {i + 1}"
+        if not isinstance(m, Mapping) or "position" not in m:
+            raise ConfigError(f"{here}: 'position' is required; valid: {', '.join(POSITIONS)}")
+        try:
+            machines.append(from_mapping(MachineSpec, m, here))
+        except (ConfigError, ParameterError) as exc:
+            raise type(exc)(f"{where}: {exc}") from None
+    if "name" not in data:
+        raise ConfigError(f"{where}: 'name' is required")
+    return from_mapping(PowertrainSpec, {**data, "machines": tuple(machines)}, where)
 
 
 def load_spec_file(path: str | Path) -> PowertrainSpec:
@@ -187,6 +209,8 @@ def load_spec_file(path: str | Path) -> PowertrainSpec:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"powertrain file not found: {path}") from None
+    except OSError as exc:  # a directory, no permission, ...
+        raise ConfigError(f"cannot read powertrain file {path}: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"powertrain file {path} is not UTF-8 text") from None
     try:

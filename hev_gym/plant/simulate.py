@@ -114,7 +114,7 @@ class SimulationResult:
         a["losses_j"] = float(self.audit.losses_j[i])
         a["residual_j"] = float(self.audit_residual_j[i])
         dist = float(self.distance_m[i])
-        return {
+        return _finite_or_none({
             "config": self.configs[i],
             "cycle": self.cycles[i],
             "em_kw": float(self.em_kw[i]),
@@ -130,8 +130,8 @@ class SimulationResult:
             "soc_final": float(self.soc_final[i]),
             "delta_soc": float(self.delta_soc[i]),
             "delta_soc_percent": float(100.0 * self.delta_soc[i]),
-            "soc_min": float(self.soc_min_seen[i]),
-            "soc_max": float(self.soc_max_seen[i]),
+            "soc_lowest": float(self.soc_min_seen[i]),
+            "soc_highest": float(self.soc_max_seen[i]),
             "soc_corrected_fuel_g": float(self.soc_corrected_fuel_g[i]),
             "soc_corrected_fuel_l_per_100km": float(self.soc_corrected_fuel_l_per_100km[i]),
             "soc_correction_efficiency": SOC_CORRECTION_EFFICIENCY,
@@ -142,7 +142,14 @@ class SimulationResult:
             "mode_seconds": dict(zip(MODE_LETTERS, self.mode_seconds[i].tolist(), strict=True)),
             "phase_seconds": dict(zip(PHASE_NAMES, self.phase_seconds[i].tolist(), strict=True)),
             "energy_j": a,
-        }
+        })
+
+
+def _finite_or_none(record: dict[str, Any]) -> dict[str, Any]:
+    """Per-distance figures of a run without distance are NaN; JSON has no NaN: None."""
+    return {
+        k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in record.items()
+    }
 
 
 def _as_batch(value: Any, n: int, name: str, low: float, high: float) -> np.ndarray:
