@@ -228,6 +228,41 @@ class EnergyAudit(NamedTuple):
         return sum(np.abs(np.asarray(v)) for v in self)  # type: ignore[return-value]
 
 
+class Kinematics(NamedTuple):
+    """What a step's trace implies before any action: phases, gear, shaft speeds, limits.
+
+    Arrays of shape (N,) (machine quantities (K, N)). :meth:`Plant.kinematics` computes it,
+    :meth:`Plant.apply` finishes the step; ``Plant.step`` is the two in a row.
+    """
+
+    speed_mps: np.ndarray  #: mean speed of the step (0 at standstill)
+    accel_mps2: np.ndarray
+    moving: np.ndarray
+    standstill: np.ndarray
+    braking: np.ndarray
+    traction: np.ndarray
+    accelerating: np.ndarray
+    cruising: np.ndarray
+    gear: np.ndarray
+    gb_in_radps: np.ndarray  #: gearbox input shaft speed
+    es_speed_radps: np.ndarray  #: engine-side shaft speed when coupled (>= idle)
+    slip: np.ndarray  #: clutch output / input speed (0 at standstill, < 1 when slipping)
+    wheel_w: np.ndarray  #: power demanded at the wheels (+ traction, - braking)
+    road_inertia_w: np.ndarray
+    road_aero_w: np.ndarray
+    road_rolling_w: np.ndarray
+    road_grade_w: np.ndarray
+    drag_w: np.ndarray  #: power to motor the unfuelled engine at es_speed
+    engine_max_w: np.ndarray  #: full-load power at es_speed
+    m_speed_radps: np.ndarray  #: (K, N)
+    m_pmax_w: np.ndarray  #: (K, N) envelope power at the machine's speed
+    eta_path: np.ndarray  #: (K, N) efficiency from the machine shaft to the wheels
+    assist_cap_ws_w: np.ndarray  #: (K, N) wheel-side assist capability while accelerating
+    assist_cap_es_w: np.ndarray  #: (K, N) engine-side assist capability while accelerating
+    regen_mech_w: np.ndarray  #: (K, N) regenerative shaft power if the battery takes it
+    es_engaged: np.ndarray  #: engine-side machines brake through the closed clutch
+
+
 class StepResult(NamedTuple):
     """Everything one plant step decided, per vehicle (arrays of shape (N,) unless noted)."""
 
@@ -385,28 +420,34 @@ class Plant:
         :param grade_rad: road gradient angle [rad] (uphill positive).
         :param dt_s: step length [s].
         """
+        kin = self.kinematics(speed_start_mps, speed_end_mps, grade_rad, dt_s)
+        return self.apply(kin, soc, ema, gen, dt_s)
+
+    def kinematics(
+        self,
+        speed_start_mps: np.ndarray,
+        speed_end_mps: np.ndarray,
+        grade_rad: np.ndarray | float = 0.0,
+        dt_s: float = 1.0,
+    ) -> Kinematics:
+        """The action- and SOC-independent part of a step (see :class:`Kinematics`).
+
+        Arrays of any length broadcast against the batch; a driving cycle's kinematics can
+        be computed once for all its steps (``CycleStepper`` does).
+        """
         n = self.size
         shape = (n,)
-        soc = _vec(soc, shape)
         v0 = _vec(speed_start_mps, shape)
         v1 = _vec(speed_end_mps, shape)
-        ema = _vec(ema, shape)
-        gen = _vec(gen, shape)
         grade = _vec(grade_rad, shape)
         if not dt_s > 0:
             raise ParameterError(f"dt_s must be > 0, got {dt_s!r}")
-
         p = self.params
         pt = self.powertrains
         eng = self.engine
-        bat = p.battery
         gb = p.gearbox
         ctl = p.control
-        eta_gb, eta_fd, eta_rd = (
-            gb.gearbox_efficiency,
-            gb.final_drive_efficiency,
-            gb.rear_reduction_efficiency,
-        )
+        eta_gb, eta_fd = gb.gearbox_efficiency, gb.final_drive_efficiency
 
         # --- kinematics and road load -------------------------------------------------
         speed = 0.5 * (v0 + v1)
@@ -440,15 +481,123 @@ class Plant:
             max_power_w(m_speed, pt.rated_torque_nm, pt.base_speed_radps, pt.max_speed_radps),
             0.0,
         )
-        m_eff = pt.efficiency
         eta_path = self._eta_path * np.where(self._es, slip, 1.0)  # (K, N)
-
 
         standstill = ~moving
         braking = moving & (wheel_w < 0.0)
         traction = moving & ~braking
         accelerating = traction & (accel > ctl.cruise_accel_threshold_mps2)
         cruising = traction & ~accelerating
+
+        # what each assisting machine could give at the wheels while accelerating:
+        # wheel-side machines first (they let the engine stop), then engine-side ones
+        wheel_cap = m_pmax * eta_path
+        assist_cap_ws = np.where(self._assist & ~self._es & accelerating, wheel_cap, 0.0)
+        assist_cap_es = np.where(self._assist & self._es & accelerating, wheel_cap, 0.0)
+
+        # --- braking: each axle's share to its own machines -----------------------------
+        drag_w = eng.drag_torque_nm(es_speed) * es_speed  # motoring the unfuelled engine
+        regen_mech = np.zeros_like(m_pmax)
+        es_engaged = np.zeros(shape, dtype=bool)
+        if np.any(braking):
+            brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
+            front_share = ideal_front_brake_share(p.vehicle, -accel)
+            regen_machine = self._regen_wheel_side & braking
+            # wheel power each machine could absorb (its path loses on the way to the shaft)
+            regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
+            axle_brake_w = np.where(
+                self._rear, (1.0 - front_share) * brake_w, front_share * brake_w
+            )
+            rear_cap = (regen_cap_w * self._rear).sum(0)
+            front_cap = (regen_cap_w * ~self._rear).sum(0)
+            axle_cap = np.where(self._rear, rear_cap, front_cap)
+            regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
+            regen_mech = regen_w * eta_path
+            # engine-side machines brake through the closed clutch, turning the unfuelled
+            # engine, whose drag takes its part first; worth it only if something is left
+            front_left_w = front_share * brake_w - (regen_w * ~self._rear).sum(0)
+            at_crank_w = front_left_w * eta_gb * eta_fd
+            es_cap = np.where(self._es_regen & braking, m_pmax, 0.0)
+            es_engaged = (
+                braking & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
+            )
+            es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
+            regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
+
+        engine_max_w = np.where(
+            es_speed <= eng.max_speed_radps, eng.max_torque_nm(es_speed) * es_speed, 0.0
+        )
+        return Kinematics(
+            speed_mps=speed,
+            accel_mps2=accel,
+            moving=moving,
+            standstill=standstill,
+            braking=braking,
+            traction=traction,
+            accelerating=accelerating,
+            cruising=cruising,
+            gear=gear,
+            gb_in_radps=gb_in,
+            es_speed_radps=es_speed,
+            slip=slip,
+            wheel_w=wheel_w,
+            road_inertia_w=load.inertia_n * speed,
+            road_aero_w=load.aero_n * speed,
+            road_rolling_w=load.rolling_n * speed,
+            road_grade_w=load.grade_n * speed,
+            drag_w=drag_w,
+            engine_max_w=engine_max_w,
+            m_speed_radps=m_speed,
+            m_pmax_w=m_pmax,
+            eta_path=eta_path,
+            assist_cap_ws_w=assist_cap_ws,
+            assist_cap_es_w=assist_cap_es,
+            regen_mech_w=regen_mech,
+            es_engaged=es_engaged,
+        )
+
+    def apply(
+        self,
+        kin: Kinematics,
+        soc: np.ndarray,
+        ema: np.ndarray,
+        gen: np.ndarray,
+        dt_s: float = 1.0,
+    ) -> StepResult:
+        """The action- and SOC-dependent part of a step, given its :meth:`kinematics`."""
+        n = self.size
+        shape = (n,)
+        soc = _vec(soc, shape)
+        ema = _vec(ema, shape)
+        gen = _vec(gen, shape)
+        p = self.params
+        pt = self.powertrains
+        eng = self.engine
+        bat = p.battery
+        gb = p.gearbox
+        ctl = p.control
+        eta_gb, eta_fd, eta_rd = (
+            gb.gearbox_efficiency,
+            gb.final_drive_efficiency,
+            gb.rear_reduction_efficiency,
+        )
+        moving = kin.moving
+        standstill = kin.standstill
+        braking = kin.braking
+        traction = kin.traction
+        accelerating = kin.accelerating
+        cruising = kin.cruising
+        gear = kin.gear
+        es_speed = kin.es_speed_radps
+        slip = kin.slip
+        wheel_w = kin.wheel_w
+        m_speed = kin.m_speed_radps
+        m_pmax = kin.m_pmax_w
+        eta_path = kin.eta_path
+        drag_w = kin.drag_w
+        engine_max_w = kin.engine_max_w
+        idle = eng.idle_speed_radps
+        m_eff = pt.efficiency
         phase = braking * BRAKING + accelerating * ACCELERATING + cruising * CRUISING
 
         # --- battery limits, as DC-link power ------------------------------------------
@@ -461,17 +610,14 @@ class Plant:
         # Each phase's block runs only if some vehicle is in that phase (the arrays would be
         # all zero otherwise; skipping saves most of the cost of small batches).
         zeros_kn = np.zeros_like(m_power)
-        zeros_n = np.zeros(shape)
 
         # --- accelerating: EMA share from the assisting machines ------------------------
-        # Wheel-side machines first (they let the engine stop); engine-side machines take
-        # what is left, since they turn the engine with them.
         assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
         if np.any(assist_ok):
             request_w = np.where(assist_ok, ema * wheel_w, 0.0)
             assist_mech = np.zeros_like(m_power)
-            for group in (self._assist & ~self._es, self._assist & self._es):
-                cap_w = np.where(group & assist_ok, m_pmax * eta_path, 0.0)  # wheel-side
+            for cap in (kin.assist_cap_ws_w, kin.assist_cap_es_w):
+                cap_w = cap * assist_ok
                 share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
                 assist_mech += np.where(cap_w > 0.0, m_pmax * share, 0.0)
                 request_w = np.maximum(request_w - (cap_w * share).sum(axis=0), 0.0)
@@ -497,40 +643,13 @@ class Plant:
             idle_request = idle_gen = zeros_kn
         m_power -= gen_mech + idle_gen
 
-        # --- braking: each axle's share to its own machines -----------------------------
-        drag_w = eng.drag_torque_nm(es_speed) * es_speed  # motoring the unfuelled engine
+        # --- braking: regeneration unless the battery is full ----------------------------
         regen_ok = braking & (soc < bat.soc_max)
-        es_engaged = zeros_n.astype(bool)
+        es_engaged = kin.es_engaged & regen_ok
         if np.any(regen_ok):
-            brake_w = np.where(braking, -wheel_w, 0.0)  # >= 0
-            front_share = ideal_front_brake_share(p.vehicle, -accel)
-            regen_machine = self._regen_wheel_side & regen_ok
-            # wheel power each machine could absorb (its path loses on the way to the shaft)
-            regen_cap_w = np.where(regen_machine, _safe_div(m_pmax, eta_path), 0.0)
-            axle_brake_w = np.where(
-                self._rear, (1.0 - front_share) * brake_w, front_share * brake_w
-            )
-            rear_cap = (regen_cap_w * self._rear).sum(0)
-            front_cap = (regen_cap_w * ~self._rear).sum(0)
-            axle_cap = np.where(self._rear, rear_cap, front_cap)
-            regen_w = regen_cap_w * np.minimum(1.0, _safe_div(axle_brake_w, axle_cap))
-            regen_mech = regen_w * eta_path
-            # engine-side machines brake through the closed clutch, turning the unfuelled
-            # engine, whose drag takes its part first; worth it only if something is left
-            front_left_w = front_share * brake_w - (regen_w * ~self._rear).sum(0)
-            at_crank_w = front_left_w * eta_gb * eta_fd
-            es_cap = np.where(self._es_regen & regen_ok, m_pmax, 0.0)
-            es_engaged = (
-                regen_ok & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
-            )
-            es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
-            regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
-            m_power -= self._fit_charge(regen_mech, link_chg_max)
+            m_power -= self._fit_charge(kin.regen_mech_w * regen_ok, link_chg_max)
 
         # --- engine: whatever the machines leave, within its envelope ---------------------
-        engine_max_w = np.where(
-            es_speed <= eng.max_speed_radps, eng.max_torque_nm(es_speed) * es_speed, 0.0
-        )
         engine_w = self._engine_power(wheel_w, m_power, slip, traction)
         short = traction & (engine_w > engine_max_w)
         if np.any(short):
@@ -647,10 +766,10 @@ class Plant:
             friction_brake_j=friction_w * dt,
             clutch_slip_loss_j=slip_loss_w * dt,
             driveline_loss_j=driveline_loss_w * dt,
-            road_inertia_j=load.inertia_n * speed * dt,
-            road_aero_j=load.aero_n * speed * dt,
-            road_rolling_j=load.rolling_n * speed * dt,
-            road_grade_j=load.grade_n * speed * dt,
+            road_inertia_j=kin.road_inertia_w * dt,
+            road_aero_j=kin.road_aero_w * dt,
+            road_rolling_j=kin.road_rolling_w * dt,
+            road_grade_j=kin.road_grade_w * dt,
             unmet_demand_j=unmet_w * dt,
         )
         return StepResult(
