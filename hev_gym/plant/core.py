@@ -654,7 +654,7 @@ class Plant:
         short = traction & (engine_w > engine_max_w)
         if np.any(short):
             m_power = self._resolve_shortfall(
-                short, wheel_w, m_power, gen_mech, engine_max_w, slip, traction,
+                short, wheel_w, m_power, gen_mech, engine_max_w, slip,
                 m_pmax, eta_path, link_dis_max, soc > bat.soc_min,
             )
             engine_w = self._engine_power(wheel_w, m_power, slip, traction)
@@ -793,9 +793,11 @@ class Plant:
         )
 
     # ------------------------------------------------------------------ helpers
-    def _fit_discharge(self, mech_w: np.ndarray, link_max_w: np.ndarray) -> np.ndarray:
-        """Scale motoring powers (K, N) >= 0 so their DC-link draw fits ``link_max_w``."""
-        elec = (mech_w / self.powertrains.efficiency).sum(0)
+    def _fit_discharge(self, mech_w: np.ndarray, link_max_w: np.ndarray, cols=None) -> np.ndarray:
+        """Scale motoring powers (K, N) >= 0 so their DC-link draw fits ``link_max_w``
+        (``cols``: the vehicles the arrays hold, all when None)."""
+        eff = self.powertrains.efficiency if cols is None else self.powertrains.efficiency[:, cols]
+        elec = (mech_w / eff).sum(0)
         return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
 
     def _fit_charge(self, mech_w: np.ndarray, link_max_w: np.ndarray) -> np.ndarray:
@@ -803,42 +805,61 @@ class Plant:
         elec = (mech_w * self.powertrains.efficiency).sum(0)
         return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
 
-    def _engine_power(self, wheel_w, m_power, slip, traction) -> np.ndarray:
+    def _engine_power(self, wheel_w, m_power, slip, traction, cols=None) -> np.ndarray:
         """Engine crank power that, with machine powers ``m_power``, meets ``wheel_w``
-        (backward through the links; traction steps only, zero elsewhere)."""
+        (backward through the links; traction steps only, zero elsewhere). ``cols``: the
+        vehicles the arrays hold (all when None)."""
         gb = self.params.gearbox
-        rear_w = _through((m_power * self._rear).sum(0), gb.rear_reduction_efficiency)
+        if cols is None:
+            rear, gbout, gbin, es = self._f_rear, self._f_gbout, self._f_gbin, self._f_es
+        else:
+            rear, gbout = self._f_rear[:, cols], self._f_gbout[:, cols]
+            gbin, es = self._f_gbin[:, cols], self._f_es[:, cols]
+        rear_w = _through((m_power * rear).sum(0), gb.rear_reduction_efficiency)
         gbout_w = _back(wheel_w - rear_w, gb.final_drive_efficiency)
-        gbin_w = _back(gbout_w - (m_power * self._gbout).sum(0), gb.gearbox_efficiency)
-        crank_w = _safe_div(gbin_w - (m_power * self._gbin).sum(0), slip)
-        return np.where(traction, crank_w - (m_power * self._es).sum(0), 0.0)
+        gbin_w = _back(gbout_w - (m_power * gbout).sum(0), gb.gearbox_efficiency)
+        crank_w = _safe_div(gbin_w - (m_power * gbin).sum(0), slip)
+        return np.where(traction, crank_w - (m_power * es).sum(0), 0.0)
 
     def _resolve_shortfall(
-        self, short, wheel_w, m_power, gen_mech, engine_max_w, slip, traction,
+        self, short, wheel_w, m_power, gen_mech, engine_max_w, slip,
         m_pmax, eta_path, link_dis_max, can_discharge,
     ) -> np.ndarray:
         """Where the engine cannot deliver (``short``): first give up generation (as much as
         needed), then top up with the assisting machines within their envelope and the
-        battery. Returns the new machine powers; any deficit left is unmet demand."""
-        no_gen = m_power + gen_mech
-        e_full = self._engine_power(wheel_w, m_power, slip, traction)
-        e_nogen = self._engine_power(wheel_w, no_gen, slip, traction)
+        battery. Returns the new machine powers; any deficit left is unmet demand.
+
+        Only the short vehicles are computed (they are few in a large batch)."""
+        cols = np.flatnonzero(short)
+        m_sub = m_power[:, cols]
+        gen_sub = gen_mech[:, cols]
+        wheel_sub, slip_sub, emax_sub = wheel_w[cols], slip[cols], engine_max_w[cols]
+        traction = np.ones(cols.size, dtype=bool)
+        no_gen = m_sub + gen_sub
+        e_full = self._engine_power(wheel_sub, m_sub, slip_sub, traction, cols)
+        e_nogen = self._engine_power(wheel_sub, no_gen, slip_sub, traction, cols)
         # upstream flows stay positive, so the engine power is linear in the generation kept
-        keep = np.clip(_safe_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0, 1.0)
-        keep = np.where(short, keep, 1.0)
-        out = no_gen - gen_mech * keep
+        keep = np.clip(_safe_div(emax_sub - e_nogen, e_full - e_nogen), 0.0, 1.0)
+        out = no_gen - gen_sub * keep
         # still short with no generation: the assisting machines top up
-        still = short & (e_nogen > engine_max_w)
-        deficit_wheel_w = (e_nogen - engine_max_w) * slip * (
-            self.params.gearbox.gearbox_efficiency * self.params.gearbox.final_drive_efficiency
+        still = e_nogen > emax_sub
+        gb = self.params.gearbox
+        deficit_wheel_w = (e_nogen - emax_sub) * slip_sub * (
+            gb.gearbox_efficiency * gb.final_drive_efficiency
         )
-        spare = np.where(self._assist & (still & can_discharge), m_pmax - np.maximum(out, 0.0), 0.0)
-        spare = np.maximum(spare, 0.0)
-        share = np.minimum(1.0, _safe_div(deficit_wheel_w, (spare * eta_path).sum(0)))
+        assist = self._assist[:, cols] & (still & can_discharge[cols])
+        spare = np.maximum(np.where(assist, m_pmax[:, cols] - np.maximum(out, 0.0), 0.0), 0.0)
+        share = np.minimum(1.0, _safe_div(deficit_wheel_w, (spare * eta_path[:, cols]).sum(0)))
         pt = self.powertrains
-        used_elec = (electrical_power_w(out, pt.efficiency) * pt.present).sum(0)
-        extra = self._fit_discharge(spare * share, np.maximum(link_dis_max - used_elec, 0.0))
-        return out + extra
+        used_elec = (
+            electrical_power_w(out, pt.efficiency[:, cols]) * pt.present[:, cols]
+        ).sum(0)
+        extra = self._fit_discharge(
+            spare * share, np.maximum(link_dis_max[cols] - used_elec, 0.0), cols
+        )
+        result = m_power.copy()
+        result[:, cols] = out + extra
+        return result
 
     def _downshift(self, gear: np.ndarray, wheel_radps: np.ndarray, wheel_w: np.ndarray):
         """Highest gear at or below the scheduled one in which the engine alone can deliver

@@ -14,7 +14,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
-from hev_gym.plant.core import Plant, PlantParams, StepResult
+from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
 
@@ -58,6 +58,26 @@ class CycleStepper:
         self._offset = np.concatenate(([0], np.cumsum([len(c.speed_mps) for c in cycles])[:-1]))
         self._speed = np.concatenate([c.speed_mps for c in cycles])
         self._grade = np.concatenate([c.grade_rad for c in cycles])
+        # The trace fixes everything but the action's effect: compute every step's
+        # kinematics once, for all cycles at once, and gather them per step.
+        k0 = np.concatenate(
+            [o + np.arange(n) for o, n in zip(self._offset, self.n_steps, strict=True)]
+        )
+        table_plant = Plant(batch_powertrains([config] * len(k0), em_kw), params, engine)
+        kin = table_plant.kinematics(
+            self._speed[k0],
+            self._speed[k0 + 1],
+            0.5 * (self._grade[k0] + self._grade[k0 + 1]),
+            self.dt_s,
+        )
+        # row of each (cycle, t) in the table: the k0-th sample starts the row-th step
+        self._row_of_sample = np.full(len(self._speed), -1, dtype=np.int64)
+        self._row_of_sample[k0] = np.arange(len(k0))
+        # fields of one kind stacked in one array, so a step gathers a few blocks, not 26
+        self._blocks: dict[tuple, list[int]] = {}
+        for i, f in enumerate(kin):
+            self._blocks.setdefault((f.dtype.str, f.ndim), []).append(i)
+        self._tables = {key: np.stack([kin[i] for i in idx]) for key, idx in self._blocks.items()}
 
     def step(
         self,
@@ -74,11 +94,13 @@ class CycleStepper:
         :param soc: (N,) SOC at the start of the step (inside the battery window).
         :param ema, gen: (N,) actions in [0, 1] (the caller validates them).
         """
-        k = self._offset[cycle_index] + t
-        v0 = self._speed[k]
-        v1 = self._speed[k + 1]
-        grade = 0.5 * (self._grade[k] + self._grade[k + 1])
-        return self.plant.step(soc, v0, v1, ema, gen, grade, self.dt_s)
+        row = self._row_of_sample[self._offset[cycle_index] + t]
+        fields: list[np.ndarray] = [None] * len(Kinematics._fields)  # type: ignore[list-item]
+        for key, idx in self._blocks.items():
+            block = self._tables[key].take(row, axis=-1)
+            for j, i in enumerate(idx):
+                fields[i] = block[j]
+        return self.plant.apply(Kinematics(*fields), soc, ema, gen, self.dt_s)
 
     def speed_mps(self, cycle_index: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Speed at sample ``t`` of each vehicle's cycle [m/s]."""
