@@ -1,0 +1,387 @@
+"""A scalar fast path of the plant step, for one vehicle at a time (the single env).
+
+numpy's per-call overhead makes one batched step of one vehicle cost ~0.3 ms; this module
+computes the same step with Python floats on the precomputed kinematics of a
+:class:`~hev_gym.plant.stepper.CycleStepper`, about fifty times faster. It mirrors
+:meth:`hev_gym.plant.core.Plant.apply` line by line, and ``tests/test_plant_scalar.py`` proves
+the two equal on random trajectories for every configuration. Any change to ``apply`` must be
+made here too (the test fails otherwise).
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+from typing import NamedTuple
+
+from hev_gym.plant.core import (
+    _TINY_W,
+    ACCELERATING,
+    BRAKING,
+    CRUISING,
+    MODE_A,
+    MODE_E,
+    MODE_G,
+    MODE_I,
+    MODE_M,
+    MODE_O,
+    MODE_R,
+    STANDSTILL,
+    Kinematics,
+)
+from hev_gym.plant.engine import WillansEngine
+from hev_gym.plant.stepper import CycleStepper
+
+
+class ScalarStep(NamedTuple):
+    """One step of one vehicle (Python numbers; the subset of StepResult the env needs)."""
+
+    soc_next: float
+    fuel_g: float
+    phase: int
+    mode: int
+    engine_on: bool
+    wheel_power_w: float
+    unmet_w: float
+    missed: bool
+    battery_power_w: float  #: terminal, + discharge
+    battery_chemical_j: float  #: stored energy given up (+ discharge)
+    regenerated_j: float
+    friction_brake_j: float
+
+
+def _div(num: float, den: float) -> float:
+    """``_safe_div`` of core: 0 where |den| <= 1e-9."""
+    return num / den if abs(den) > _TINY_W else 0.0
+
+
+def _through(p: float, eta: float) -> float:
+    return p * eta if p > 0.0 else p / eta
+
+
+def _back(p: float, eta: float) -> float:
+    return p / eta if p > 0.0 else p * eta
+
+
+def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
+    """np.interp for a scalar on a small table."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[-1]:
+        return ys[-1]
+    i = bisect_right(xs, x) - 1
+    return ys[i] + (x - xs[i]) * (ys[i + 1] - ys[i]) / (xs[i + 1] - xs[i])
+
+
+class ScalarStepper:
+    """One vehicle on the cycles of ``stepper`` (a :class:`CycleStepper`, any batch size).
+
+    ``step(cycle_index, t, soc, ema, gen)`` takes and returns Python numbers.
+    """
+
+    def __init__(self, stepper: CycleStepper) -> None:
+        self.stepper = stepper
+        plant = stepper.plant
+        p = plant.params
+        pt = plant.powertrains
+        self.dt_s = stepper.dt_s
+        self._row_of_sample = stepper._row_of_sample.tolist()
+        self._offset = stepper._offset.tolist()
+        # the kinematics table as Python lists (one per field; machines: one list per slot)
+        columns = {}
+        for key, idx in stepper._blocks.items():
+            for j, i in enumerate(idx):
+                columns[i] = stepper._tables[key][j]
+        self._kin = {}
+        for i, name in enumerate(Kinematics._fields):
+            arr = columns[i][:, :] if columns[i].ndim == 2 else columns[i]
+            if arr.ndim == 1:
+                self._kin[name] = arr.tolist()
+            else:
+                self._kin[name] = [arr[k].tolist() for k in range(arr.shape[0])]
+        # machine slots of the (single) configuration: column 0 of the batch
+        k_all = range(pt.present.shape[0])
+        col = 0
+        self._slots = [k for k in k_all if pt.present[k, col]]
+        self._eff = [float(pt.efficiency[k, col]) for k in k_all]
+        self._rated = [float(pt.rated_power_w[k, col]) for k in k_all]
+        self._es = [bool(plant._es[k, col]) for k in k_all]
+        self._gbin = [bool(plant._gbin[k, col]) for k in k_all]
+        self._gbout = [bool(plant._gbout[k, col]) for k in k_all]
+        self._rear = [bool(plant._rear[k, col]) for k in k_all]
+        self._assist = [bool(plant._assist[k, col]) for k in k_all]
+        self._generate = [bool(plant._generate[k, col]) for k in k_all]
+        self._idle_charger = [bool(plant._idle_charger[k, col]) for k in k_all]
+        self._engine_stop = bool(pt.engine_stop[col])
+        self._bat = p.battery
+        self._ctl = p.control
+        gb = p.gearbox
+        self._eta_gb = gb.gearbox_efficiency
+        self._eta_fd = gb.final_drive_efficiency
+        self._eta_rd = gb.rear_reduction_efficiency
+        eng = plant.engine
+        self._idle = float(eng.idle_speed_radps)
+        self._idle_engine_max_w = float(eng.max_torque_nm(self._idle)) * self._idle
+        self._fuel = self._scalar_fuel(eng)
+
+    @staticmethod
+    def _scalar_fuel(eng):
+        """A Python-float fuel-rate function equal to ``eng.fuel_rate_gps``."""
+        if type(eng) is not WillansEngine:
+            return lambda w, t: float(eng.fuel_rate_gps(w, t))
+        lo, hi = float(eng.idle_speed_radps), float(eng.max_speed_radps)
+        inv_ref_w, inv_ref_t = 1.0 / eng.ref_speed_radps, 1.0 / eng.ref_torque_nm
+        peak = float(eng.peak_torque_nm)
+        a1, a2 = eng.noload_coeffs_gps
+        xi = eng.idle_speed_radps / eng.ref_speed_radps
+        c0 = eng.idle_fuel_gps - xi * (a1 + a2 * xi)
+        b0, b1, b2 = eng.willans_offset_gps
+        g00, g10, g20, g01, g11, g02 = eng.inverse_efficiency
+        k = eng.ref_torque_nm * eng.ref_speed_radps / eng.lhv_j_per_g
+
+        def fuel(w: float, t: float) -> float:
+            x = min(max(w, lo), hi) * inv_ref_w
+            tau = min(max(t, 0.0), peak) * inv_ref_t
+            g = (((g02 * tau + g11 * x) + g01) * tau + ((g20 * x + g10) * x + g00)) * x * tau * k
+            g += (b2 * x + b1) * x + b0
+            noload = (a2 * x + a1) * x + c0
+            return g if g > noload else noload
+
+        return fuel
+
+    def step(self, cycle_index: int, t: int, soc: float, ema: float, gen: float) -> ScalarStep:
+        """Advance the vehicle from sample ``t`` of cycle ``cycle_index`` by one step."""
+        r = self._row_of_sample[self._offset[cycle_index] + t]
+        kin = self._kin
+        braking = kin["braking"][r]
+        traction = kin["traction"][r]
+        accelerating = kin["accelerating"][r]
+        cruising = kin["cruising"][r]
+        standstill = kin["standstill"][r]
+        wheel_w = kin["wheel_w"][r]
+        es_speed = kin["es_speed_radps"][r]
+        slip = kin["slip"][r]
+        drag_w = kin["drag_w"][r]
+        engine_max_w = kin["engine_max_w"][r]
+        slots = self._slots
+        pmax = [kin["m_pmax_w"][k][r] for k in range(len(self._eff))]
+        eta_path = kin["eta_path"]
+        eff = self._eff
+        bat = self._bat
+        dt = self.dt_s
+        eta_gb, eta_fd, eta_rd = self._eta_gb, self._eta_fd, self._eta_rd
+        phase = (
+            BRAKING if braking else ACCELERATING if accelerating else CRUISING if cruising
+            else STANDSTILL
+        )
+
+        # battery limits (terminal, then DC link)
+        if bat.model == "ideal":
+            dis_term = max(soc - bat.soc_min, 0.0) * bat.capacity_j / dt
+            chg_term = max(bat.soc_max - soc, 0.0) * bat.capacity_j / dt
+        else:
+            ocv = _interp(soc, bat.rint_soc, bat.rint_ocv_v)
+            res = _interp(soc, bat.rint_soc, bat.rint_resistance_ohm)
+            q_as = bat.capacity_ah * 3600.0
+            i_dis = min(max(soc - bat.soc_min, 0.0) * q_as / dt, ocv / (2.0 * res))
+            i_chg = max(bat.soc_max - soc, 0.0) * q_as / dt
+            dis_term = max(ocv * i_dis - i_dis * i_dis * res, 0.0)
+            chg_term = ocv * i_chg + i_chg * i_chg * res
+        link_dis_max = dis_term * bat.converter_efficiency
+        link_chg_max = chg_term / bat.converter_efficiency
+
+        m = [0.0] * len(eff)
+        gen_mech = [0.0] * len(eff)
+        requested_gen = 0.0
+
+        if accelerating and soc > bat.soc_min and ema > 0.0:
+            request = ema * wheel_w
+            assist = [0.0] * len(eff)
+            for cap_name in ("assist_cap_ws_w", "assist_cap_es_w"):
+                caps = [kin[cap_name][k][r] for k in range(len(eff))]
+                share = min(1.0, _div(request, sum(caps)))
+                for k in slots:
+                    if caps[k] > 0.0:
+                        assist[k] += pmax[k] * share
+                request = max(request - sum(c * share for c in caps), 0.0)
+            elec = sum(assist[k] / eff[k] for k in range(len(eff)))
+            scale = min(1.0, _div(link_dis_max, elec) + (elec <= _TINY_W))
+            for k in slots:
+                m[k] += assist[k] * scale
+        elif cruising and gen > 0.0:
+            for k in slots:
+                if self._generate[k]:
+                    requested_gen += gen * self._rated[k]
+                    gen_mech[k] = min(gen * self._rated[k], pmax[k])
+            self._fit_charge(gen_mech, link_chg_max)
+            for k in slots:
+                m[k] -= gen_mech[k]
+        elif standstill and gen > 0.0 and self._ctl.charge_at_idle:
+            idle_gen = [0.0] * len(eff)
+            for k in slots:
+                if self._idle_charger[k]:
+                    requested_gen += gen * self._rated[k]
+                    idle_gen[k] = min(gen * self._rated[k], pmax[k])
+            s = min(1.0, _div(self._idle_engine_max_w, sum(idle_gen)))
+            idle_gen = [g * s for g in idle_gen]
+            self._fit_charge(idle_gen, link_chg_max)
+            for k in slots:
+                m[k] -= idle_gen[k]
+            gen_mech = idle_gen  # for the curtailment bookkeeping below
+        regen_ok = braking and soc < bat.soc_max
+        es_engaged = kin["es_engaged"][r] and regen_ok
+        if regen_ok:
+            regen = [kin["regen_mech_w"][k][r] for k in range(len(eff))]
+            self._fit_charge(regen, link_chg_max)
+            for k in slots:
+                m[k] -= regen[k]
+
+        engine_w = self._engine_power(wheel_w, m, slip, traction)
+        if traction and engine_w > engine_max_w:
+            self._resolve_shortfall(
+                wheel_w, m, gen_mech if cruising else [0.0] * len(eff), engine_max_w, slip,
+                pmax, [eta_path[k][r] for k in range(len(eff))], link_dis_max,
+                soc > bat.soc_min,
+            )
+            engine_w = self._engine_power(wheel_w, m, slip, traction)
+        engine_w = min(max(engine_w, 0.0), engine_max_w)
+
+        motored = False
+        es_motoring = any(self._es[k] and m[k] > _TINY_W for k in slots)
+        if traction and engine_w <= _TINY_W and es_motoring:
+            spare = [
+                max(pmax[k] - m[k], 0.0) if (self._es[k] and self._assist[k]) else 0.0
+                for k in range(len(eff))
+            ]
+            used_link = sum(
+                (m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]) for k in slots
+            )
+            spare_link = max(link_dis_max - used_link, 0.0)
+            tot = sum(spare)
+            frac = _div(drag_w, tot)
+            need_link = sum(spare[k] * frac / eff[k] for k in range(len(eff)))
+            motored = slip >= 1.0 and tot >= drag_w and spare_link >= need_link
+            if motored:
+                for k in slots:
+                    m[k] += spare[k] * frac
+        motored = motored or es_engaged
+        if motored:
+            engine_w = -drag_w
+
+        # engine state and fuel
+        es_active = any(self._es[k] and abs(m[k]) > _TINY_W for k in slots)
+        engine_on = (traction and (engine_w > _TINY_W or es_active) and not motored) or (
+            standstill and (not self._engine_stop or sum(-min(x, 0.0) for x in m) > _TINY_W)
+        ) or (
+            braking and not es_engaged
+            and (not self._engine_stop or self._ctl.engine_idles_when_braking)
+        )
+        if standstill:
+            engine_w = sum(-min(x, 0.0) for x in m)
+        elif braking and not es_engaged:
+            engine_w = 0.0
+        spinning = engine_on or motored
+        if spinning:
+            engine_speed = es_speed if (traction or es_engaged) else self._idle
+        else:
+            engine_speed = 0.0
+        engine_torque = _div(engine_w, engine_speed)
+        fuel_g = self._fuel(engine_speed, engine_torque) * dt if engine_on else 0.0
+
+        # forward flow
+        es_m = sum(m[k] for k in slots if self._es[k])
+        crank_w = engine_w + es_m if (traction or es_engaged) else 0.0
+        slip_loss_w = max(crank_w, 0.0) * (1.0 - slip)
+        gbin_node = crank_w - slip_loss_w + sum(m[k] for k in slots if self._gbin[k])
+        gbout_node = _through(gbin_node, eta_gb) + sum(m[k] for k in slots if self._gbout[k])
+        front_w = _through(gbout_node, eta_fd)
+        rear_w = _through(sum(m[k] for k in slots if self._rear[k]), eta_rd)
+        supplied_w = front_w + rear_w
+        unmet_w = max(wheel_w - supplied_w, 0.0) if traction else 0.0
+        friction_w = max(supplied_w - wheel_w, 0.0) if braking else 0.0
+        missed = unmet_w > 1e-6 * max(abs(wheel_w), 1.0)
+        engine_brake_w = drag_w / (eta_gb * eta_fd) if es_engaged else 0.0
+
+        # electrical side and battery
+        link_w = sum((m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]) for k in slots)
+        eta_c = bat.converter_efficiency
+        term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
+        if bat.model == "ideal":
+            chem_j = term_w * dt
+            soc_next = soc - chem_j / bat.capacity_j
+        else:
+            ocv = _interp(soc, bat.rint_soc, bat.rint_ocv_v)
+            res = _interp(soc, bat.rint_soc, bat.rint_resistance_ohm)
+            disc = max(ocv * ocv - 4.0 * res * term_w, 0.0)
+            current = 2.0 * term_w / (ocv + disc**0.5)
+            chem_j = ocv * current * dt
+            soc_next = soc - current * dt / (bat.capacity_ah * 3600.0)
+
+        motoring = any(m[k] > _TINY_W for k in slots)
+        generating = any(m[k] < -_TINY_W for k in slots)
+        if generating:
+            mode = MODE_R if braking else MODE_G
+        elif traction:
+            mode = (MODE_A if engine_on else MODE_M) if motoring else MODE_E
+        else:
+            mode = MODE_I if engine_on else MODE_O
+        return ScalarStep(
+            soc_next=soc_next,
+            fuel_g=fuel_g,
+            phase=phase,
+            mode=mode,
+            engine_on=engine_on,
+            wheel_power_w=wheel_w,
+            unmet_w=unmet_w,
+            missed=missed,
+            battery_power_w=term_w,
+            battery_chemical_j=chem_j,
+            regenerated_j=(-supplied_w - engine_brake_w) * dt if braking else 0.0,
+            friction_brake_j=friction_w * dt,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _fit_charge(self, mech: list[float], link_max: float) -> None:
+        """In place: scale generating magnitudes to what the battery takes."""
+        elec = sum(mech[k] * self._eff[k] for k in range(len(mech)))
+        scale = min(1.0, _div(link_max, elec) + (elec <= _TINY_W))
+        for k in range(len(mech)):
+            mech[k] *= scale
+
+    def _engine_power(self, wheel_w: float, m: list[float], slip: float, traction: bool) -> float:
+        if not traction:
+            return 0.0
+        slots = self._slots
+        rear = _through(sum(m[k] for k in slots if self._rear[k]), self._eta_rd)
+        gbout = _back(wheel_w - rear, self._eta_fd)
+        gbin = _back(gbout - sum(m[k] for k in slots if self._gbout[k]), self._eta_gb)
+        crank = _div(gbin - sum(m[k] for k in slots if self._gbin[k]), slip)
+        return crank - sum(m[k] for k in slots if self._es[k])
+
+    def _resolve_shortfall(
+        self, wheel_w, m, gen_mech, engine_max_w, slip, pmax, eta_path, link_dis_max,
+        can_discharge,
+    ) -> None:
+        """In place on ``m``: mirror of ``Plant._resolve_shortfall`` for one vehicle."""
+        n = len(m)
+        no_gen = [m[k] + gen_mech[k] for k in range(n)]
+        e_full = self._engine_power(wheel_w, m, slip, True)
+        e_nogen = self._engine_power(wheel_w, no_gen, slip, True)
+        keep = min(max(_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0), 1.0)
+        out = [no_gen[k] - gen_mech[k] * keep for k in range(n)]
+        still = e_nogen > engine_max_w
+        deficit = (e_nogen - engine_max_w) * slip * (self._eta_gb * self._eta_fd)
+        spare = [
+            max(pmax[k] - max(out[k], 0.0), 0.0)
+            if (self._assist[k] and still and can_discharge) else 0.0
+            for k in range(n)
+        ]
+        share = min(1.0, _div(deficit, sum(spare[k] * eta_path[k] for k in range(n))))
+        used = sum(
+            (out[k] / self._eff[k] if out[k] > 0.0 else out[k] * self._eff[k])
+            for k in self._slots
+        )
+        extra = [spare[k] * share for k in range(n)]
+        elec = sum(extra[k] / self._eff[k] for k in range(n))
+        scale = min(1.0, _div(max(link_dis_max - used, 0.0), elec) + (elec <= _TINY_W))
+        for k in range(n):
+            m[k] = out[k] + extra[k] * scale

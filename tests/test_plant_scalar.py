@@ -1,0 +1,57 @@
+"""The scalar fast path (hev_gym.plant.scalar) equals the batched plant step.
+
+Random trajectories for every configuration, both battery models and both braking semantics:
+each step of the scalar path is compared with the batched ``Plant.apply`` on the same inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hev_gym.cycles import load_cycle
+from hev_gym.plant import PlantParams, list_configs
+from hev_gym.plant.battery import BatteryParams
+from hev_gym.plant.core import ControlParams
+from hev_gym.plant.scalar import ScalarStepper
+from hev_gym.plant.stepper import CycleStepper
+
+CYCLES = [load_cycle(c) for c in ("THESIS-URBAN", "US06", "WLTC-3B")]
+PARAMS = {
+    "ideal": PlantParams(),
+    "rint": PlantParams(battery=BatteryParams(model="rint")),
+    "idling": PlantParams(control=ControlParams(engine_idles_when_braking=True)),
+}
+FIELDS = ("soc_next", "fuel_g", "phase", "mode", "engine_on", "wheel_power_w", "unmet_w",
+          "missed", "battery_power_w")
+
+
+@pytest.mark.parametrize("params", list(PARAMS))
+@pytest.mark.parametrize("config", list_configs())
+def test_scalar_step_equals_batched_step(config, params):
+    stepper = CycleStepper(config, 16.0, CYCLES, num_vehicles=1, params=PARAMS[params])
+    fast = ScalarStepper(stepper)
+    rng = np.random.default_rng(abs(hash((config, params))) % 2**32)
+    bat = stepper.params.battery
+    for _ in range(2):  # two random trajectories, 120 steps each, SOC carried along
+        c = int(rng.integers(len(CYCLES)))
+        t0 = int(rng.integers(0, stepper.n_steps[c] - 120))
+        soc = float(rng.choice([bat.soc_min, bat.soc_max, rng.uniform(bat.soc_min, bat.soc_max)]))
+        for t in range(t0, t0 + 120):
+            ema, gen = (float(x) for x in rng.choice([0.0, 1.0, rng.uniform()], size=2))
+            ref = stepper.step(np.array([c]), np.array([t]), np.array([soc]),
+                               np.array([ema]), np.array([gen]))
+            got = fast.step(c, t, soc, ema, gen)
+            for f in FIELDS:
+                np.testing.assert_allclose(
+                    getattr(got, f), getattr(ref, f)[0], rtol=1e-12, atol=1e-9,
+                    err_msg=f"{config} {params} {f} at cycle {c} t {t}",
+                )
+            a = ref.audit
+            np.testing.assert_allclose(got.battery_chemical_j, a.battery_chemical_j[0],
+                                       rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(got.regenerated_j, a.regenerated_j[0],
+                                       rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(got.friction_brake_j, a.friction_brake_j[0],
+                                       rtol=1e-12, atol=1e-9)
+            soc = got.soc_next
