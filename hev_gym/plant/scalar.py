@@ -112,6 +112,31 @@ class ScalarStepper:
         self._generate = [bool(plant._generate[k, col]) for k in k_all]
         self._idle_charger = [bool(plant._idle_charger[k, col]) for k in k_all]
         self._engine_stop = bool(pt.engine_stop[col])
+        # index lists of the configuration's slots by role/position (sums without filtering)
+        self._es_slots = [k for k in self._slots if self._es[k]]
+        self._gbin_slots = [k for k in self._slots if self._gbin[k]]
+        self._gbout_slots = [k for k in self._slots if self._gbout[k]]
+        self._rear_slots = [k for k in self._slots if self._rear[k]]
+        self._gen_slots = [k for k in self._slots if self._generate[k]]
+        self._idle_slots = [k for k in self._slots if self._idle_charger[k]]
+        self._es_assist_slots = [k for k in self._slots if self._es[k] and self._assist[k]]
+        # one tuple per step of the table: a single index and unpack per step
+        kn = self._kin
+        n_rows = len(kn["wheel_w"])
+        nk = len(self._eff)
+        self._rows = [
+            (
+                kn["braking"][r], kn["traction"][r], kn["accelerating"][r], kn["cruising"][r],
+                kn["standstill"][r], kn["wheel_w"][r], kn["es_speed_radps"][r], kn["slip"][r],
+                kn["drag_w"][r], kn["engine_max_w"][r], kn["es_engaged"][r],
+                [kn["m_pmax_w"][k][r] for k in range(nk)],
+                [kn["eta_path"][k][r] for k in range(nk)],
+                [kn["assist_cap_ws_w"][k][r] for k in range(nk)],
+                [kn["assist_cap_es_w"][k][r] for k in range(nk)],
+                [kn["regen_mech_w"][k][r] for k in range(nk)],
+            )
+            for r in range(n_rows)
+        ]
         self._bat = p.battery
         self._ctl = p.control
         gb = p.gearbox
@@ -150,25 +175,15 @@ class ScalarStepper:
 
     def step(self, cycle_index: int, t: int, soc: float, ema: float, gen: float) -> ScalarStep:
         """Advance the vehicle from sample ``t`` of cycle ``cycle_index`` by one step."""
-        r = self._row_of_sample[self._offset[cycle_index] + t]
-        kin = self._kin
-        braking = kin["braking"][r]
-        traction = kin["traction"][r]
-        accelerating = kin["accelerating"][r]
-        cruising = kin["cruising"][r]
-        standstill = kin["standstill"][r]
-        wheel_w = kin["wheel_w"][r]
-        es_speed = kin["es_speed_radps"][r]
-        slip = kin["slip"][r]
-        drag_w = kin["drag_w"][r]
-        engine_max_w = kin["engine_max_w"][r]
+        (
+            braking, traction, accelerating, cruising, standstill, wheel_w, es_speed, slip,
+            drag_w, engine_max_w, es_engaged_kin, pmax, eta_path, cap_ws, cap_es, regen_kin,
+        ) = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
         slots = self._slots
-        pmax = [kin["m_pmax_w"][k][r] for k in range(len(self._eff))]
-        eta_path = kin["eta_path"]
         eff = self._eff
+        nk = len(eff)
         bat = self._bat
         dt = self.dt_s
-        eta_gb, eta_fd, eta_rd = self._eta_gb, self._eta_fd, self._eta_rd
         phase = (
             BRAKING if braking else ACCELERATING if accelerating else CRUISING if cruising
             else STANDSTILL
@@ -189,154 +204,173 @@ class ScalarStepper:
         link_dis_max = dis_term * bat.converter_efficiency
         link_chg_max = chg_term / bat.converter_efficiency
 
-        m = [0.0] * len(eff)
-        gen_mech = [0.0] * len(eff)
-        requested_gen = 0.0
+        m = [0.0] * nk
+        gen_mech = None
+        es_engaged = False
 
-        if accelerating and soc > bat.soc_min and ema > 0.0:
-            request = ema * wheel_w
-            assist = [0.0] * len(eff)
-            for cap_name in ("assist_cap_ws_w", "assist_cap_es_w"):
-                caps = [kin[cap_name][k][r] for k in range(len(eff))]
-                share = min(1.0, _div(request, sum(caps)))
+        if accelerating:
+            if soc > bat.soc_min and ema > 0.0:
+                request = ema * wheel_w
+                assist = [0.0] * nk
+                for caps in (cap_ws, cap_es):
+                    share = min(1.0, _div(request, sum(caps)))
+                    for k in slots:
+                        if caps[k] > 0.0:
+                            assist[k] += pmax[k] * share
+                    request = max(request - sum([c * share for c in caps]), 0.0)
+                elec = 0.0
+                for k in range(nk):
+                    elec += assist[k] / eff[k]
+                scale = min(1.0, _div(link_dis_max, elec) + (elec <= _TINY_W))
                 for k in slots:
-                    if caps[k] > 0.0:
-                        assist[k] += pmax[k] * share
-                request = max(request - sum(c * share for c in caps), 0.0)
-            elec = sum(assist[k] / eff[k] for k in range(len(eff)))
-            scale = min(1.0, _div(link_dis_max, elec) + (elec <= _TINY_W))
-            for k in slots:
-                m[k] += assist[k] * scale
-        elif cruising and gen > 0.0:
-            for k in slots:
-                if self._generate[k]:
-                    requested_gen += gen * self._rated[k]
+                    m[k] += assist[k] * scale
+        elif cruising:
+            if gen > 0.0 and self._gen_slots:
+                gen_mech = [0.0] * nk
+                for k in self._gen_slots:
                     gen_mech[k] = min(gen * self._rated[k], pmax[k])
-            self._fit_charge(gen_mech, link_chg_max)
-            for k in slots:
-                m[k] -= gen_mech[k]
-        elif standstill and gen > 0.0 and self._ctl.charge_at_idle:
-            idle_gen = [0.0] * len(eff)
-            for k in slots:
-                if self._idle_charger[k]:
-                    requested_gen += gen * self._rated[k]
+                self._fit_charge(gen_mech, link_chg_max)
+                for k in slots:
+                    m[k] -= gen_mech[k]
+        elif standstill:
+            if gen > 0.0 and self._ctl.charge_at_idle and self._idle_slots:
+                idle_gen = [0.0] * nk
+                for k in self._idle_slots:
                     idle_gen[k] = min(gen * self._rated[k], pmax[k])
-            s = min(1.0, _div(self._idle_engine_max_w, sum(idle_gen)))
-            idle_gen = [g * s for g in idle_gen]
-            self._fit_charge(idle_gen, link_chg_max)
-            for k in slots:
-                m[k] -= idle_gen[k]
-            gen_mech = idle_gen  # for the curtailment bookkeeping below
-        regen_ok = braking and soc < bat.soc_max
-        es_engaged = kin["es_engaged"][r] and regen_ok
-        if regen_ok:
-            regen = [kin["regen_mech_w"][k][r] for k in range(len(eff))]
+                sc = min(1.0, _div(self._idle_engine_max_w, sum(idle_gen)))
+                idle_gen = [g * sc for g in idle_gen]
+                self._fit_charge(idle_gen, link_chg_max)
+                for k in slots:
+                    m[k] -= idle_gen[k]
+        elif soc < bat.soc_max:  # braking, and the battery takes charge
+            es_engaged = es_engaged_kin
+            regen = list(regen_kin)
             self._fit_charge(regen, link_chg_max)
             for k in slots:
                 m[k] -= regen[k]
 
-        engine_w = self._engine_power(wheel_w, m, slip, traction)
-        if traction and engine_w > engine_max_w:
-            self._resolve_shortfall(
-                wheel_w, m, gen_mech if cruising else [0.0] * len(eff), engine_max_w, slip,
-                pmax, [eta_path[k][r] for k in range(len(eff))], link_dis_max,
-                soc > bat.soc_min,
-            )
-            engine_w = self._engine_power(wheel_w, m, slip, traction)
-        engine_w = min(max(engine_w, 0.0), engine_max_w)
-
-        motored = False
-        es_motoring = any(self._es[k] and m[k] > _TINY_W for k in slots)
-        if traction and engine_w <= _TINY_W and es_motoring:
-            spare = [
-                max(pmax[k] - m[k], 0.0) if (self._es[k] and self._assist[k]) else 0.0
-                for k in range(len(eff))
-            ]
-            used_link = sum(
-                (m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]) for k in slots
-            )
-            spare_link = max(link_dis_max - used_link, 0.0)
-            tot = sum(spare)
-            frac = _div(drag_w, tot)
-            need_link = sum(spare[k] * frac / eff[k] for k in range(len(eff)))
-            motored = slip >= 1.0 and tot >= drag_w and spare_link >= need_link
+        motored = es_engaged
+        if traction:
+            engine_w = self._engine_power(wheel_w, m, slip)
+            if engine_w > engine_max_w:
+                self._resolve_shortfall(
+                    wheel_w, m, gen_mech or [0.0] * nk, engine_max_w, slip, pmax, eta_path,
+                    link_dis_max, soc > bat.soc_min,
+                )
+                engine_w = self._engine_power(wheel_w, m, slip)
+            engine_w = min(max(engine_w, 0.0), engine_max_w)
+            if engine_w <= _TINY_W and self._es_slots:
+                es_motoring = False
+                for k in self._es_slots:
+                    if m[k] > _TINY_W:
+                        es_motoring = True
+                if es_motoring:
+                    spare = [0.0] * nk
+                    for k in self._es_assist_slots:
+                        spare[k] = max(pmax[k] - m[k], 0.0)
+                    used_link = 0.0
+                    for k in slots:
+                        used_link += m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]
+                    spare_link = max(link_dis_max - used_link, 0.0)
+                    tot = sum(spare)
+                    frac = _div(drag_w, tot)
+                    need_link = 0.0
+                    for k in range(nk):
+                        need_link += spare[k] * frac / eff[k]
+                    if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
+                        motored = True
+                        for k in slots:
+                            m[k] += spare[k] * frac
             if motored:
-                for k in slots:
-                    m[k] += spare[k] * frac
-        motored = motored or es_engaged
-        if motored:
-            engine_w = -drag_w
-
-        # engine state and fuel
-        es_active = any(self._es[k] and abs(m[k]) > _TINY_W for k in slots)
-        engine_on = (traction and (engine_w > _TINY_W or es_active) and not motored) or (
-            standstill and (not self._engine_stop or sum(-min(x, 0.0) for x in m) > _TINY_W)
-        ) or (
-            braking and not es_engaged
-            and (not self._engine_stop or self._ctl.engine_idles_when_braking)
-        )
-        if standstill:
-            engine_w = sum(-min(x, 0.0) for x in m)
-        elif braking and not es_engaged:
+                engine_w = -drag_w
+                engine_on = False
+            else:
+                es_active = False
+                for k in self._es_slots:
+                    if abs(m[k]) > _TINY_W:
+                        es_active = True
+                engine_on = engine_w > _TINY_W or es_active
+            engine_speed = es_speed if (engine_on or motored) else 0.0
+        elif standstill:
             engine_w = 0.0
-        spinning = engine_on or motored
-        if spinning:
-            engine_speed = es_speed if (traction or es_engaged) else self._idle
+            for x in m:
+                if x < 0.0:
+                    engine_w -= x
+            engine_on = not self._engine_stop or engine_w > _TINY_W
+            engine_speed = self._idle if engine_on else 0.0
+        elif es_engaged:  # braking through the closed clutch, engine motored
+            engine_w = -drag_w
+            engine_on = False
+            engine_speed = es_speed
+        else:  # braking, declutched
+            engine_w = 0.0
+            engine_on = not self._engine_stop or self._ctl.engine_idles_when_braking
+            engine_speed = self._idle if engine_on else 0.0
+        if engine_on:
+            fuel_g = self._fuel(engine_speed, _div(engine_w, engine_speed)) * dt
         else:
-            engine_speed = 0.0
-        engine_torque = _div(engine_w, engine_speed)
-        fuel_g = self._fuel(engine_speed, engine_torque) * dt if engine_on else 0.0
+            fuel_g = 0.0
 
         # forward flow
-        es_m = sum(m[k] for k in slots if self._es[k])
-        crank_w = engine_w + es_m if (traction or es_engaged) else 0.0
+        coupled = traction or es_engaged
+        crank_w = 0.0
+        if coupled:
+            crank_w = engine_w
+            for k in self._es_slots:
+                crank_w += m[k]
         slip_loss_w = max(crank_w, 0.0) * (1.0 - slip)
-        gbin_node = crank_w - slip_loss_w + sum(m[k] for k in slots if self._gbin[k])
-        gbout_node = _through(gbin_node, eta_gb) + sum(m[k] for k in slots if self._gbout[k])
-        front_w = _through(gbout_node, eta_fd)
-        rear_w = _through(sum(m[k] for k in slots if self._rear[k]), eta_rd)
-        supplied_w = front_w + rear_w
+        gbin_node = crank_w - slip_loss_w
+        for k in self._gbin_slots:
+            gbin_node += m[k]
+        gbout_node = _through(gbin_node, self._eta_gb)
+        for k in self._gbout_slots:
+            gbout_node += m[k]
+        rear_m = 0.0
+        for k in self._rear_slots:
+            rear_m += m[k]
+        supplied_w = _through(gbout_node, self._eta_fd) + _through(rear_m, self._eta_rd)
         unmet_w = max(wheel_w - supplied_w, 0.0) if traction else 0.0
         friction_w = max(supplied_w - wheel_w, 0.0) if braking else 0.0
         missed = unmet_w > 1e-6 * max(abs(wheel_w), 1.0)
-        engine_brake_w = drag_w / (eta_gb * eta_fd) if es_engaged else 0.0
 
         # electrical side and battery
-        link_w = sum((m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]) for k in slots)
+        link_w = 0.0
+        motoring = generating = False
+        for k in slots:
+            x = m[k]
+            if x > 0.0:
+                link_w += x / eff[k]
+                if x > _TINY_W:
+                    motoring = True
+            else:
+                link_w += x * eff[k]
+                if x < -_TINY_W:
+                    generating = True
         eta_c = bat.converter_efficiency
         term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
         if bat.model == "ideal":
             chem_j = term_w * dt
             soc_next = soc - chem_j / bat.capacity_j
         else:
-            ocv = _interp(soc, bat.rint_soc, bat.rint_ocv_v)
-            res = _interp(soc, bat.rint_soc, bat.rint_resistance_ohm)
             disc = max(ocv * ocv - 4.0 * res * term_w, 0.0)
             current = 2.0 * term_w / (ocv + disc**0.5)
             chem_j = ocv * current * dt
             soc_next = soc - current * dt / (bat.capacity_ah * 3600.0)
 
-        motoring = any(m[k] > _TINY_W for k in slots)
-        generating = any(m[k] < -_TINY_W for k in slots)
         if generating:
             mode = MODE_R if braking else MODE_G
         elif traction:
             mode = (MODE_A if engine_on else MODE_M) if motoring else MODE_E
         else:
             mode = MODE_I if engine_on else MODE_O
+        if braking:
+            engine_brake_w = drag_w / (self._eta_gb * self._eta_fd) if es_engaged else 0.0
+            regenerated_j = (-supplied_w - engine_brake_w) * dt
+        else:
+            regenerated_j = 0.0
         return ScalarStep(
-            soc_next=soc_next,
-            fuel_g=fuel_g,
-            phase=phase,
-            mode=mode,
-            engine_on=engine_on,
-            wheel_power_w=wheel_w,
-            unmet_w=unmet_w,
-            missed=missed,
-            battery_power_w=term_w,
-            battery_chemical_j=chem_j,
-            regenerated_j=(-supplied_w - engine_brake_w) * dt if braking else 0.0,
-            friction_brake_j=friction_w * dt,
+            soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
+            chem_j, regenerated_j, friction_w * dt,
         )
 
     # ------------------------------------------------------------------ helpers
@@ -347,15 +381,21 @@ class ScalarStepper:
         for k in range(len(mech)):
             mech[k] *= scale
 
-    def _engine_power(self, wheel_w: float, m: list[float], slip: float, traction: bool) -> float:
-        if not traction:
-            return 0.0
-        slots = self._slots
-        rear = _through(sum(m[k] for k in slots if self._rear[k]), self._eta_rd)
-        gbout = _back(wheel_w - rear, self._eta_fd)
-        gbin = _back(gbout - sum(m[k] for k in slots if self._gbout[k]), self._eta_gb)
-        crank = _div(gbin - sum(m[k] for k in slots if self._gbin[k]), slip)
-        return crank - sum(m[k] for k in slots if self._es[k])
+    def _engine_power(self, wheel_w: float, m: list[float], slip: float) -> float:
+        """Crank power of the engine in a traction step (mirror of Plant._engine_power)."""
+        rear = 0.0
+        for k in self._rear_slots:
+            rear += m[k]
+        gbout = _back(wheel_w - _through(rear, self._eta_rd), self._eta_fd)
+        for k in self._gbout_slots:
+            gbout -= m[k]
+        gbin = _back(gbout, self._eta_gb)
+        for k in self._gbin_slots:
+            gbin -= m[k]
+        crank = _div(gbin, slip)
+        for k in self._es_slots:
+            crank -= m[k]
+        return crank
 
     def _resolve_shortfall(
         self, wheel_w, m, gen_mech, engine_max_w, slip, pmax, eta_path, link_dis_max,
@@ -364,8 +404,8 @@ class ScalarStepper:
         """In place on ``m``: mirror of ``Plant._resolve_shortfall`` for one vehicle."""
         n = len(m)
         no_gen = [m[k] + gen_mech[k] for k in range(n)]
-        e_full = self._engine_power(wheel_w, m, slip, True)
-        e_nogen = self._engine_power(wheel_w, no_gen, slip, True)
+        e_full = self._engine_power(wheel_w, m, slip)
+        e_nogen = self._engine_power(wheel_w, no_gen, slip)
         keep = min(max(_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0), 1.0)
         out = [no_gen[k] - gen_mech[k] * keep for k in range(n)]
         still = e_nogen > engine_max_w
