@@ -219,6 +219,11 @@ def _assert_same(big: StepResult, i: int, one: StepResult) -> None:
             continue
         x, y = getattr(big, f), getattr(one, f)
         x, y = x[..., i], y[..., 0]
+        if x.ndim == 1 and x.shape != y.shape:
+            # machine arrays: a batch has a row per machine slot of its largest powertrain;
+            # the rows a vehicle does not use hold zeros
+            np.testing.assert_array_equal(x[y.shape[0]:], 0.0, err_msg=f)
+            x = x[: y.shape[0]]
         if x.dtype.kind in "biu":
             np.testing.assert_array_equal(x, y, err_msg=f)
         else:

@@ -277,7 +277,7 @@ class BatchedPowertrain:
     em_kw: np.ndarray  #: (N,) nominal rating the machines were built with
     extra_mass_kg: np.ndarray  #: (N,) battery pack
     engine_stop: np.ndarray  #: (N,) bool: engine off at standstill unless charging at idle
-    present: np.ndarray  #: (K, N) bool
+    present: np.ndarray  #: (K, N) bool; K = the most machines any powertrain of the batch has
     position: np.ndarray  #: (K, N) int, codes of POSITIONS
     can_assist: np.ndarray  #: (K, N) bool
     can_regen: np.ndarray  #: (K, N) bool
@@ -312,7 +312,7 @@ def batch_powertrains(
     kw = np.broadcast_to(np.asarray(em_kw, dtype=float), (n,)).copy()
     if not np.all(np.isfinite(kw)) or np.any(kw <= 0):
         raise ParameterError(f"em_kw must be finite and > 0 kW, got {em_kw!r}")
-    k = MAX_MACHINES
+    k = max(1, max(len(s.machines) for s in specs))  # rows only for machines that exist
     shape = (k, n)
     present = np.zeros(shape, bool)
     position = np.zeros(shape, int)
