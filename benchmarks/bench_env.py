@@ -1,0 +1,111 @@
+"""Environment speed on this machine, side by side with CartPole-v1 in one process.
+
+Prints: single-env ``step()`` throughput of ``hev_gym/PowerManager-v0`` and ``CartPole-v1``
+(both through ``gymnasium.make``, the same loop, actions drawn beforehand); the native vector
+env's env-steps per second at 64, 1024 and 4096 envs; and stable-baselines3 PPO training
+steps per second on our env and on CartPole (same hyper-parameters). Figures are medians of
+repetitions; a script that prints figures, not a timed test.
+
+    python benchmarks/bench_env.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import hev_gym  # noqa: F401  (registers hev_gym/PowerManager-v0)
+
+ENV_ID = "hev_gym/PowerManager-v0"
+ENV_KWARGS = {"config": "C-3", "em_kw": 16.0, "cycle": "NEDC"}
+
+
+def _single_env_rate(env: gym.Env, actions, steps: int, repeat: int) -> float:
+    """Median env steps per second of ``env.step`` over ``steps`` steps."""
+    rates = []
+    env.reset(seed=0)
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for i in range(steps):
+            _, _, terminated, truncated, _ = env.step(actions[i])
+            if terminated or truncated:
+                env.reset()
+        rates.append(steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def _vector_rate(num_envs: int, steps: int, repeat: int) -> float:
+    envs = gym.make_vec(
+        ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **ENV_KWARGS
+    )
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(0, 1, (steps, num_envs, 2)).astype(np.float32)
+    envs.reset(seed=0)
+    rates = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for i in range(steps):
+            envs.step(actions[i])
+        rates.append(steps * num_envs / (time.perf_counter() - t0))
+    envs.close()
+    return statistics.median(rates)
+
+
+def _ppo_rate(env_fn, timesteps: int) -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    vec = make_vec_env(env_fn, n_envs=1, seed=0)
+    model = PPO("MlpPolicy", vec, n_steps=1024, batch_size=64, seed=0, device="cpu", verbose=0)
+    model.learn(total_timesteps=1024)  # warm-up (torch initialisation)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
+    return timesteps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    args = parser.parse_args()
+    repeat = 3 if args.quick else 5
+    steps = 20_000 if args.quick else 50_000
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
+          f"{platform.python_version()}, numpy {np.__version__}, gymnasium {gym.__version__}")
+
+    rng = np.random.default_rng(0)
+    ours = gym.make(ENV_ID, **ENV_KWARGS)
+    ours_actions = rng.uniform(0, 1, (steps, 2)).astype(np.float32)
+    cart = gym.make("CartPole-v1")
+    cart_actions = rng.integers(0, 2, steps).tolist()
+    # interleave the two to share the machine's state fairly
+    r_ours, r_cart = [], []
+    for _ in range(repeat):
+        r_cart.append(_single_env_rate(cart, cart_actions, steps, 1))
+        r_ours.append(_single_env_rate(ours, ours_actions, steps, 1))
+    ours_rate, cart_rate = statistics.median(r_ours), statistics.median(r_cart)
+    print(f"single env step (gymnasium.make): {ENV_ID} {ours_rate:,.0f} steps/s "
+          f"({1e6 / ours_rate:.1f} us), CartPole-v1 {cart_rate:,.0f} steps/s "
+          f"({1e6 / cart_rate:.1f} us); ratio {ours_rate / cart_rate:.2f}x (target >= 1.0x)")
+
+    for n in (64, 1024, 4096):
+        vsteps = max(20, 200_000 // n) if args.quick else max(50, 1_000_000 // n)
+        rate = _vector_rate(n, vsteps, repeat)
+        print(f"native vector env, {n:>4} envs: {rate:,.0f} env-steps/s"
+              + (" (target >= 5,000,000 at 4096)" if n == 4096 else ""))
+
+    timesteps = 4096 if args.quick else 16_384
+    ours_ppo = _ppo_rate(lambda: gym.make(ENV_ID, **ENV_KWARGS), timesteps)
+    cart_ppo = _ppo_rate(lambda: gym.make("CartPole-v1"), timesteps)
+    print(f"SB3 PPO training ({timesteps} steps, MlpPolicy, n_steps 1024, 1 env): ours "
+          f"{ours_ppo:,.0f} steps/s, CartPole {cart_ppo:,.0f} steps/s; ratio "
+          f"{ours_ppo / cart_ppo:.2f}x (target >= 0.9x)")
+
+
+if __name__ == "__main__":
+    main()
