@@ -23,7 +23,7 @@ PARAMS = {
     "idling": PlantParams(control=ControlParams(engine_idles_when_braking=True)),
 }
 FIELDS = ("soc_next", "fuel_g", "phase", "mode", "engine_on", "wheel_power_w", "unmet_w",
-          "missed", "battery_power_w")
+          "missed", "battery_power_w", "gear")
 
 
 @pytest.mark.parametrize("params", list(PARAMS))

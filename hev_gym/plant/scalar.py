@@ -47,6 +47,7 @@ class ScalarStep(NamedTuple):
     battery_chemical_j: float  #: stored energy given up (+ discharge)
     regenerated_j: float
     friction_brake_j: float
+    gear: int  #: 0-based gear index (0 at standstill)
 
 
 def _div(num: float, den: float) -> float:
@@ -134,6 +135,7 @@ class ScalarStepper:
                 [kn["assist_cap_ws_w"][k][r] for k in range(nk)],
                 [kn["assist_cap_es_w"][k][r] for k in range(nk)],
                 [kn["regen_mech_w"][k][r] for k in range(nk)],
+                kn["gear"][r] if kn["moving"][r] else 0,
             )
             for r in range(n_rows)
         ]
@@ -178,6 +180,7 @@ class ScalarStepper:
         (
             braking, traction, accelerating, cruising, standstill, wheel_w, es_speed, slip,
             drag_w, engine_max_w, es_engaged_kin, pmax, eta_path, cap_ws, cap_es, regen_kin,
+            gear,
         ) = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
         slots = self._slots
         eff = self._eff
@@ -370,7 +373,7 @@ class ScalarStepper:
             regenerated_j = 0.0
         return ScalarStep(
             soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
-            chem_j, regenerated_j, friction_w * dt,
+            chem_j, regenerated_j, friction_w * dt, gear,
         )
 
     # ------------------------------------------------------------------ helpers
