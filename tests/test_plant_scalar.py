@@ -54,4 +54,11 @@ def test_scalar_step_equals_batched_step(config, params):
                                        rtol=1e-12, atol=1e-9)
             np.testing.assert_allclose(got.friction_brake_j, a.friction_brake_j[0],
                                        rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(got.machine_power_w, ref.machine_power_w[:, 0],
+                                       rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(
+                got.engine_power_w,
+                ref.engine_speed_radps[0] * ref.engine_torque_nm[0],
+                rtol=1e-9, atol=1e-6,
+            )
             soc = got.soc_next

@@ -48,6 +48,8 @@ class ScalarStep(NamedTuple):
     regenerated_j: float
     friction_brake_j: float
     gear: int  #: 0-based gear index (0 at standstill)
+    engine_power_w: float  #: crank power (negative when motored unfuelled)
+    machine_power_w: tuple[float, ...]  #: shaft power per machine slot, + motoring
 
 
 def _div(num: float, den: float) -> float:
@@ -373,7 +375,7 @@ class ScalarStepper:
             regenerated_j = 0.0
         return ScalarStep(
             soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
-            chem_j, regenerated_j, friction_w * dt, gear,
+            chem_j, regenerated_j, friction_w * dt, gear, engine_w, tuple(m),
         )
 
     # ------------------------------------------------------------------ helpers
