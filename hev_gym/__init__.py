@@ -10,6 +10,7 @@ Quick use::
     result["fuel_l_per_100km"], result["delta_soc"]
 """
 
+from hev_gym import envs as _envs  # noqa: F401 (registers hev_gym/PowerManager-v0)
 from hev_gym.cycles import Cycle, CycleError, list_cycles, load_cycle, read_cycle_csv
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
 from hev_gym.plant import (

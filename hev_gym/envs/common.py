@@ -1,0 +1,530 @@
+"""What the single and the vector env share: argument checking, per-cycle tables, metrics.
+
+Both envs are thin shells over :class:`hev_gym.plant.stepper.CycleStepper`: this module turns
+their keyword arguments into an :class:`EnvSettings` (every check, with messages that name
+what was wrong and what is valid), precomputes what the observation reads from the trace
+(:class:`CycleTables`) and computes an episode's metrics (:func:`episode_metrics`) -- the same
+code for floats (single env) and arrays (vector env).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_gym.cycles import JOIN_TOLERANCE_MPS, Cycle, list_cycles, load_cycle
+from hev_gym.envs.book_keeper import WINDOW_MODES, trace_increments
+from hev_gym.envs.observation import FieldSpec, observation_fields
+from hev_gym.envs.reward import REWARD_FAMILIES, RewardContext, RewardFamily, make_reward
+from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
+from hev_gym.plant.engine import EngineModel, default_engine
+from hev_gym.plant.powertrain import PowertrainSpec, get_config
+from hev_gym.plant.simulate import (
+    CHARGE_SUSTAINING_TOLERANCE,
+    DEFAULT_SOC_INIT,
+    SOC_CORRECTION_EFFICIENCY,
+)
+from hev_gym.plant.stepper import CycleStepper
+
+__all__ = [
+    "DEFAULTS",
+    "OPTION_KEYS",
+    "RENDER_MODES",
+    "CycleTables",
+    "EnvSettings",
+    "NormalisedTables",
+    "episode_metrics",
+    "full_load_fuel_gps",
+    "parse_cycles",
+    "parse_settings",
+    "parse_soc_init",
+]
+
+#: the render modes every env accepts (``render()`` itself lives in hev_gym.envs.render)
+RENDER_MODES = ("human", "rgb_array")
+#: the keys ``reset(options=...)`` accepts
+OPTION_KEYS = ("cycle", "soc_init")
+
+#: every keyword argument and its default
+DEFAULTS: dict[str, Any] = {
+    "config": "C-3",
+    "em_kw": 16.0,
+    "cycle": "NEDC",
+    "soc_init": DEFAULT_SOC_INIT,
+    "decision_interval_s": 1,
+    "repetitions": None,
+    "duration_s": None,
+    "reward": "charge-sustaining",
+    "reward_weights": None,
+    "soc_target": None,
+    "soc_band": CHARGE_SUSTAINING_TOLERANCE,
+    "charge_sustaining_tolerance": CHARGE_SUSTAINING_TOLERANCE,
+    "fuel_window_s": 3600.0,
+    "window_mode": "exponential",
+    "book_keeper": False,
+    "preview_s": 0,
+    "terminate_on_soc_limit": False,
+    "params": None,
+    "engine": None,
+    "render_mode": None,
+}
+
+_SOC_LIMIT_TOLERANCE = 1e-9  # SOC this close to a window bound has reached it
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """The checked keyword arguments (see the env's docstring for their meaning)."""
+
+    config: PowertrainSpec
+    em_kw: float
+    cycles: tuple[Cycle, ...]
+    soc_init: tuple[float, float]  #: (low, high); low == high for a fixed value
+    decision_steps: int  #: plant steps per env step
+    repetitions: int | None
+    duration_steps: int | None
+    reward: str
+    reward_weights: Mapping[str, float] | None
+    soc_target: float | None
+    soc_band: float
+    charge_sustaining_tolerance: float
+    fuel_window_s: float
+    window_mode: str
+    book_keeper: bool
+    preview_s: int
+    terminate_on_soc_limit: bool
+    params: PlantParams
+    engine: EngineModel | None
+    render_mode: str | None
+    dt_s: float = 1.0  #: plant step (every Cycle is 1 Hz)
+
+    @property
+    def fields(self) -> tuple[FieldSpec, ...]:
+        return observation_fields(self.book_keeper, self.preview_s)
+
+    @property
+    def soc_window(self) -> tuple[float, float]:
+        b = self.params.battery
+        return b.soc_min, b.soc_max
+
+    def episode_steps(self, cycle: Cycle) -> int:
+        if self.duration_steps is not None:
+            return self.duration_steps
+        return (self.repetitions or 1) * (cycle.n_samples - 1)
+
+    def soc_at_limit(self, soc):
+        lo, hi = self.soc_window
+        return (soc <= lo + _SOC_LIMIT_TOLERANCE) | (soc >= hi - _SOC_LIMIT_TOLERANCE)
+
+    def make_reward(self, engine: EngineModel) -> RewardFamily:
+        p = self.params
+        ctx = RewardContext(
+            dt_s=self.dt_s,
+            fuel_g_per_battery_j=1.0 / (SOC_CORRECTION_EFFICIENCY * p.fuel.lhv_j_per_g),
+            soc_min=p.battery.soc_min,
+            soc_max=p.battery.soc_max,
+            full_load_fuel_gps=full_load_fuel_gps(engine),
+            soc_band=self.soc_band,
+        )
+        return make_reward(self.reward, ctx, self.reward_weights)
+
+    def make_stepper(self, cycles: Sequence[Cycle], num_vehicles: int) -> CycleStepper:
+        return CycleStepper(
+            self.config, self.em_kw, cycles, num_vehicles, self.params, self.engine
+        )
+
+
+def full_load_fuel_gps(engine: EngineModel) -> float:
+    """The engine's highest fuel rate (full load over its speed range) [g/s]."""
+    w = np.linspace(engine.idle_speed_radps, engine.max_speed_radps, 256)
+    return float(np.max(engine.fuel_rate_gps(w, engine.max_torque_nm(w))))
+
+
+# ---------------------------------------------------------------------------- checks
+
+
+def _is_number(x: Any) -> bool:
+    return not isinstance(x, bool) and isinstance(x, (int, float, np.integer, np.floating))
+
+
+def _finite(name: str, x: Any) -> float:
+    if not _is_number(x) or not math.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {x!r}")
+    return float(x)
+
+
+def _whole_seconds(name: str, x: Any, dt_s: float, allow_none: bool = False) -> int | None:
+    if x is None and allow_none:
+        return None
+    what = "a whole number of seconds >= 1 (the plant steps 1 s)"
+    if not _is_number(x) or not math.isfinite(x) or x < dt_s or x / dt_s != round(x / dt_s):
+        raise ValueError(f"{name} must be {what}, got {x!r}")
+    return round(x / dt_s)
+
+
+def _bool(name: str, x: Any) -> bool:
+    if not isinstance(x, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {x!r}")
+    return bool(x)
+
+
+def _load_one_cycle(c: Any) -> Cycle:
+    if isinstance(c, Cycle):
+        return c
+    if isinstance(c, (str, os.PathLike)):
+        return load_cycle(c)
+    raise ValueError(
+        f"cycle must be a shipped cycle name ({', '.join(list_cycles())}), the path of a CSV "
+        f"file, a hev_gym.Cycle, or a list of these; got {type(c).__name__} {c!r}"
+    )
+
+
+def parse_cycles(value: Any) -> tuple[Cycle, ...]:
+    """The ``cycle`` argument as a non-empty tuple of cycles."""
+    if isinstance(value, (list, tuple)):
+        if not value:
+            raise ValueError("cycle: an empty list; give at least one cycle")
+        return tuple(_load_one_cycle(c) for c in value)
+    return (_load_one_cycle(value),)
+
+
+def parse_soc_init(value: Any, params: PlantParams) -> tuple[float, float]:
+    """``soc_init`` (a value, or a (low, high) range) as (low, high) inside the SOC window."""
+    lo_w, hi_w = params.battery.soc_min, params.battery.soc_max
+    window = f"the battery's SOC window [{lo_w:g}, {hi_w:g}]"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        if len(value) != 2:
+            raise ValueError(f"soc_init: a range must be (low, high), got {value!r}")
+        lo = _finite("soc_init low", value[0])
+        hi = _finite("soc_init high", value[1])
+        if lo > hi:
+            raise ValueError(f"soc_init range ({lo:g}, {hi:g}) has low > high")
+    else:
+        lo = hi = _finite("soc_init", value)
+    if lo < lo_w or hi > hi_w:
+        raise ValueError(f"soc_init {value!r} must lie inside {window}")
+    return lo, hi
+
+
+def _parse_params(value: Any) -> PlantParams:
+    if value is None:
+        return PlantParams()
+    if isinstance(value, PlantParams):
+        return value
+    if isinstance(value, Mapping):
+        return params_from_mapping(value, where="params")
+    if isinstance(value, (str, os.PathLike)):
+        return load_params(Path(value))
+    raise ValueError(
+        "params must be a hev_gym.PlantParams, a dict of sections like {'battery': {...}} or "
+        f"the path of a TOML parameter file; got {type(value).__name__}"
+    )
+
+
+def parse_settings(**kwargs: Any) -> EnvSettings:
+    """Check the env's keyword arguments (unknown ones are errors)."""
+    unknown = sorted(set(kwargs) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(
+            f"unknown argument(s) {', '.join(unknown)}; valid: {', '.join(DEFAULTS)}"
+        )
+    a = {**DEFAULTS, **kwargs}
+    params = _parse_params(a["params"])
+    config = get_config(a["config"])
+    em_kw = _finite("em_kw", a["em_kw"])
+    if em_kw <= 0:
+        raise ValueError(f"em_kw must be > 0 kW, got {a['em_kw']!r}")
+    cycles = parse_cycles(a["cycle"])
+    soc_init = parse_soc_init(a["soc_init"], params)
+    dt = 1.0
+    decision = _whole_seconds("decision_interval_s", a["decision_interval_s"], dt)
+    if a["repetitions"] is not None and a["duration_s"] is not None:
+        raise ValueError(
+            "give the episode length as repetitions=N (cycles back to back) or duration_s=T, "
+            "not both"
+        )
+    reps = a["repetitions"]
+    if reps is not None and (
+        isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1
+    ):
+        raise ValueError(f"repetitions must be a whole number >= 1, got {reps!r}")
+    duration = _whole_seconds("duration_s", a["duration_s"], dt, allow_none=True)
+    if a["reward"] not in REWARD_FAMILIES:
+        raise ValueError(f"unknown reward {a['reward']!r}; valid: {', '.join(REWARD_FAMILIES)}")
+    soc_target = a["soc_target"]
+    if soc_target is not None:
+        soc_target = _finite("soc_target", soc_target)
+        lo_w, hi_w = params.battery.soc_min, params.battery.soc_max
+        if not lo_w <= soc_target <= hi_w:
+            raise ValueError(
+                f"soc_target {soc_target:g} must lie inside the battery's SOC window "
+                f"[{lo_w:g}, {hi_w:g}] (or None: the episode's initial SOC)"
+            )
+    soc_band = _finite("soc_band", a["soc_band"])
+    tol = _finite("charge_sustaining_tolerance", a["charge_sustaining_tolerance"])
+    if soc_band < 0 or tol < 0:
+        raise ValueError("soc_band and charge_sustaining_tolerance must be >= 0")
+    window_s = _finite("fuel_window_s", a["fuel_window_s"])
+    if window_s <= 0:
+        raise ValueError(f"fuel_window_s must be > 0 s, got {a['fuel_window_s']!r}")
+    if a["window_mode"] not in WINDOW_MODES:
+        raise ValueError(
+            f"window_mode must be one of {', '.join(WINDOW_MODES)}, got {a['window_mode']!r}"
+        )
+    if a["window_mode"] == "block" and window_s != round(window_s):
+        raise ValueError(f"a block window must be whole seconds, got fuel_window_s={window_s!r}")
+    preview = a["preview_s"]
+    if isinstance(preview, bool) or not isinstance(preview, (int, np.integer)) or preview < 0:
+        raise ValueError(f"preview_s must be a whole number of seconds >= 0, got {preview!r}")
+    engine = a["engine"]
+    if engine is not None and not all(
+        hasattr(engine, m) for m in ("fuel_rate_gps", "max_torque_nm", "idle_speed_radps")
+    ):
+        raise ValueError(
+            "engine must be an engine model (hev_gym.plant.engine.WillansEngine, MapEngine) or "
+            f"None, got {type(engine).__name__}"
+        )
+    render_mode = a["render_mode"]
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(
+            f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}"
+        )
+    settings = EnvSettings(
+        config=config,
+        em_kw=em_kw,
+        cycles=cycles,
+        soc_init=soc_init,
+        decision_steps=decision,
+        repetitions=None if reps is None else int(reps),
+        duration_steps=duration,
+        reward=a["reward"],
+        reward_weights=a["reward_weights"],
+        soc_target=soc_target,
+        soc_band=soc_band,
+        charge_sustaining_tolerance=tol,
+        fuel_window_s=window_s,
+        window_mode=a["window_mode"],
+        book_keeper=_bool("book_keeper", a["book_keeper"]),
+        preview_s=int(preview),
+        terminate_on_soc_limit=_bool("terminate_on_soc_limit", a["terminate_on_soc_limit"]),
+        params=params,
+        engine=engine,
+        render_mode=render_mode,
+    )
+    # weights: checked now, so that a typo fails at construction
+    settings.make_reward(engine if engine is not None else default_engine())
+    for c in cycles:
+        check_cycle(settings, c)
+    return settings
+
+
+def check_cycle(settings: EnvSettings, cycle: Cycle) -> None:
+    """A cycle driven more than once per episode must end at the speed it starts at."""
+    n = cycle.n_samples - 1
+    if settings.episode_steps(cycle) > n:
+        jump = abs(float(cycle.speed_mps[-1]) - float(cycle.speed_mps[0]))
+        if jump > JOIN_TOLERANCE_MPS:
+            raise ValueError(
+                f"cycle {cycle.name!r} ends at {cycle.speed_mps[-1]:.4g} m/s but starts at "
+                f"{cycle.speed_mps[0]:.4g} m/s: an episode of "
+                f"{settings.episode_steps(cycle)} s repeats it, so it must end at the speed it "
+                "starts at (trim or pad the trace, or make the episode one cycle long)"
+            )
+
+
+def parse_options(
+    options: Mapping[str, Any] | None, settings: EnvSettings, vector: bool = False
+):
+    """``reset(options=...)``: (cycles or None, soc_init range or None). The vector env also
+    takes ``reset_mask`` (checked by it)."""
+    if options is None:
+        return None, None
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+    valid = (*OPTION_KEYS, "reset_mask") if vector else OPTION_KEYS
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        raise ValueError(
+            f"unknown reset option(s) {', '.join(unknown)}; valid: {', '.join(valid)}"
+        )
+    cycles = None
+    if options.get("cycle") is not None:
+        cycles = parse_cycles(options["cycle"])
+        for c in cycles:
+            check_cycle(settings, c)
+    soc = None
+    if options.get("soc_init") is not None:
+        soc = parse_soc_init(options["soc_init"], settings.params)
+    return cycles, soc
+
+
+# ---------------------------------------------------------------------------- tables
+
+
+class CycleTables:
+    """What the observation reads from the traces, for every known cycle, end to end.
+
+    Cycle ``c`` occupies entries ``off[c] ... off[c] + n[c]`` (its ``n + 1`` samples); the
+    per-step arrays hold the step that *starts* at each sample (the end sample's entry is 0):
+    ``speed`` [m/s], ``accel`` [m/s²], ``wheel_kw`` (the plant's demanded wheel power),
+    ``cum_dist`` (distance from the cycle's start) [m], ``bk_rows`` ``(S, Q)`` (the Book
+    Keeper's trace increments).
+    Cycles are added (never removed) as ``reset(options={"cycle": ...})`` brings new ones.
+    """
+
+    def __init__(self, settings: EnvSettings) -> None:
+        self.settings = settings
+        self.cycles: list[Cycle] = []
+        self._parts: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("speed", "accel", "wheel_kw", "cum_dist", "bk_rows")
+        }
+        ints: dict[str, list[int]] = {"n": [], "off": [], "episode_steps": []}
+        floats: dict[str, list[float]] = {"dist": [], "episode_dist": [], "final_speed": []}
+        self._ints, self._floats = ints, floats
+        for c in settings.cycles:
+            self.index_of(c)
+
+    def index_of(self, cycle: Cycle) -> int:
+        """The index of ``cycle``, adding it if it is new."""
+        for i, c in enumerate(self.cycles):
+            if c is cycle or c == cycle:
+                return i
+        self._add(cycle)
+        return len(self.cycles) - 1
+
+    def _add(self, cycle: Cycle) -> None:
+        s = self.settings
+        v = cycle.speed_mps
+        n = v.size - 1
+        dt = s.dt_s
+        step_dist = 0.5 * (v[:-1] + v[1:]) * dt
+        cum = np.concatenate(([0.0], np.cumsum(step_dist)))
+        accel = np.zeros(n + 1)
+        accel[:-1] = np.diff(v) / dt
+        wheel_kw = np.zeros(n + 1)
+        wheel_kw[:-1] = _wheel_power_w(s, cycle) * 1e-3
+        e = s.episode_steps(cycle)
+        reps, rest = divmod(e, n)
+        self._parts["speed"].append(v)
+        self._parts["accel"].append(accel)
+        self._parts["wheel_kw"].append(wheel_kw)
+        self._parts["cum_dist"].append(cum)
+        self._parts["bk_rows"].append(
+            trace_increments(v, dt, s.params.control.cruise_accel_threshold_mps2)
+        )
+        self._ints["off"].append(sum(self._ints["n"]) + len(self._ints["n"]))
+        self._ints["n"].append(n)
+        self._ints["episode_steps"].append(e)
+        self._floats["dist"].append(float(cum[-1]))
+        self._floats["episode_dist"].append(reps * float(cum[-1]) + float(cum[rest]))
+        self._floats["final_speed"].append(float(v[n] if rest == 0 else v[rest]))
+        self.cycles.append(cycle)
+        for k, parts in self._parts.items():
+            setattr(self, k, np.concatenate(parts))
+        for k, vals in self._ints.items():
+            setattr(self, k, np.array(vals, dtype=np.int64))
+        for k, vals in self._floats.items():
+            setattr(self, k, np.array(vals, dtype=np.float64))
+        self.names = [c.name for c in self.cycles]
+        self.n_list = list(self._ints["n"])
+
+
+def _wheel_power_w(settings: EnvSettings, cycle: Cycle) -> np.ndarray:
+    """The plant's demanded wheel power of every step of ``cycle`` [W] (it depends on the
+    trace and the powertrain only, not on SOC or the action), in batches of steps."""
+    n = cycle.n_samples - 1
+    chunk = min(n, 2048)
+    stepper = settings.make_stepper([cycle], chunk)
+    out = np.empty(n)
+    ci = np.zeros(chunk, dtype=np.int64)
+    soc = np.full(chunk, 0.5 * sum(settings.soc_window))
+    zeros = np.zeros(chunk)
+    for start in range(0, n, chunk):
+        t = np.minimum(np.arange(start, start + chunk), n - 1)
+        r = stepper.step(ci, t, soc, zeros, zeros)
+        stop = min(start + chunk, n)
+        out[start:stop] = r.wheel_power_w[: stop - start]
+    return out
+
+
+# ---------------------------------------------------------------------------- metrics
+
+
+def episode_metrics(
+    *,
+    params: PlantParams,
+    tolerance: float,
+    fuel_g,
+    battery_j,
+    unmet_j,
+    missed_steps,
+    soc_init,
+    soc_final,
+    distance_m,
+    duration_s,
+    dt_s: float,
+    episode_return,
+    reward_terms: Mapping[str, Any],
+) -> dict[str, Any]:
+    """An episode's physical metrics (floats, or arrays of shape (N,)), as in
+    :meth:`hev_gym.plant.simulate.SimulationResult.record`; ``episode_return`` is the sum of
+    the rewards, ``reward_terms`` the episode's sums of each weighted term. The physical
+    metrics do not depend on the reward."""
+    fuel = params.fuel
+    corrected = fuel_g + battery_j / (SOC_CORRECTION_EFFICIENCY * fuel.lhv_j_per_g)
+    delta = soc_final - soc_init
+    return {
+        "fuel_g": fuel_g,
+        "fuel_l_per_100km": fuel.l_per_100km(fuel_g, distance_m),
+        "soc_corrected_fuel_g": corrected,
+        "soc_corrected_fuel_l_per_100km": fuel.l_per_100km(corrected, distance_m),
+        "soc_correction_efficiency": SOC_CORRECTION_EFFICIENCY,
+        "soc_init": soc_init,
+        "soc_final": soc_final,
+        "delta_soc": delta,
+        "charge_sustaining": abs(delta) <= tolerance,
+        "charge_sustaining_tolerance": tolerance,
+        "battery_chemical_j": battery_j,
+        "unmet_demand_j": unmet_j,
+        "trace_missed_s": missed_steps * dt_s,
+        "distance_km": distance_m * 1e-3,
+        "duration_s": duration_s,
+        "reward": episode_return,
+        "reward_terms": dict(reward_terms),
+    }
+
+
+@dataclass(frozen=True)
+class NormalisedTables:
+    """The trace-backed observation fields, normalised once per table (see
+    :class:`hev_gym.envs.observation.Normaliser`)."""
+
+    speed: np.ndarray  #: ``speed_mps`` at every sample
+    accel: np.ndarray  #: ``accel_mps2`` of the step starting at every sample
+    wheel: np.ndarray  #: ``wheel_power_kw`` of the step starting at every sample
+    preview: np.ndarray  #: ``speed_preview_mps`` at every sample
+    final_speed: np.ndarray  #: ``speed_mps`` at each cycle's episode end
+    end_accel: float  #: ``accel_mps2`` at the episode end (no upcoming step: 0)
+    end_wheel: float  #: ``wheel_power_kw`` at the episode end (0)
+
+    #: the fields these tables fill (the Normaliser's ``prenormalised``)
+    FIELDS = ("speed_mps", "accel_mps2", "wheel_power_kw", "speed_preview_mps")
+
+    @classmethod
+    def build(cls, normaliser: Any, tables: CycleTables, preview: bool) -> NormalisedTables:
+        t = normaliser.table
+        return cls(
+            speed=t("speed_mps", tables.speed),
+            accel=t("accel_mps2", tables.accel),
+            wheel=t("wheel_power_kw", tables.wheel_kw),
+            preview=t("speed_preview_mps", tables.speed) if preview else tables.speed[:0],
+            final_speed=t("speed_mps", tables.final_speed),
+            end_accel=float(t("accel_mps2", np.zeros(1))[0]),
+            end_wheel=float(t("wheel_power_kw", np.zeros(1))[0]),
+        )

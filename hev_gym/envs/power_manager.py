@@ -1,0 +1,481 @@
+"""``hev_gym/PowerManager-v0``: choose (EMA, GEN) for a hybrid van driving a cycle.
+
+The env is a thin shell over :class:`hev_gym.plant.stepper.CycleStepper`: it reads the cycle,
+calls the plant once per plant step and assembles observation, reward and info. Its docstring
+(the specification) is built at import, so that the observation and reward tables are the
+ones the code uses.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import logger, spaces
+from gymnasium.error import ResetNeeded
+
+from hev_gym.envs.book_keeper import DIST, FUEL_L_PER_100KM, ScalarBookKeeper
+from hev_gym.envs.common import (
+    DEFAULTS,
+    RENDER_MODES,
+    CycleTables,
+    EnvSettings,
+    NormalisedTables,
+    episode_metrics,
+    parse_options,
+    parse_settings,
+)
+from hev_gym.envs.observation import (
+    DOC_PREVIEW_LABEL,
+    Normaliser,
+    field_names,
+    observation_fields,
+    observation_space,
+    render_observation_table,
+)
+from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
+from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
+
+__all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
+
+ACTION_SHAPE = (2,)
+_N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
+_N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
+
+
+class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
+    # the docstring is DOC_TEMPLATE with the generated tables, set below the class
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES), "render_fps": 30}
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.settings: EnvSettings = parse_settings(**kwargs)
+        s = self.settings
+        self.render_mode = s.render_mode
+        self.fields = s.fields
+        #: the name of every observation element, in order
+        self.observation_field_names = field_names(self.fields)
+        self.observation_space = observation_space(self.fields)
+        self.action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
+        self._normalise = Normaliser(self.fields, NormalisedTables.FIELDS)
+        self._tables = CycleTables(s)
+        self._build_plant()
+        self.reward_family = s.make_reward(self._stepper.plant.engine)
+        self.reward_terms = self.reward_family.terms
+        self._weights = self.reward_family.weights
+        self._bk = ScalarBookKeeper(s.fuel_window_s, s.window_mode, s.dt_s,
+                                    s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        self._preview_j = np.arange(1, s.preview_s + 1)
+        self._needs_reset = True
+        self._render_history = None
+        self._init_episode(0, s.soc_init[0])
+
+    # ------------------------------------------------------------------ plant
+    def _build_plant(self) -> None:
+        """The stepper over every known cycle, its (1,) argument buffers, the normalised
+        tables."""
+        self._stepper = self.settings.make_stepper(self._tables.cycles, 1)
+        self._ntab = NormalisedTables.build(
+            self._normalise, self._tables, self.settings.preview_s > 0
+        )
+        self._ci_a = np.zeros(1, dtype=np.int64)
+        self._t_a = np.zeros(1, dtype=np.int64)
+        self._soc_a = np.zeros(1)
+        self._ema_a = np.zeros(1)
+        self._gen_a = np.zeros(1)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
+        state = self.__dict__.copy()
+        del state["_stepper"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        ci = self._ci_a.copy()
+        self._build_plant()
+        self._ci_a[:] = ci
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        cycles, soc_range = parse_options(options, self.settings)
+        if cycles is None:
+            cycles = self.settings.cycles
+        if soc_range is None:
+            soc_range = self.settings.soc_init
+        rng = self.np_random
+        cycle = cycles[int(rng.integers(len(cycles)))] if len(cycles) > 1 else cycles[0]
+        lo, hi = soc_range
+        soc0 = float(rng.uniform(lo, hi)) if hi > lo else lo
+        known = len(self._tables.cycles)
+        ci = self._tables.index_of(cycle)
+        if len(self._tables.cycles) != known:  # a new cycle: the stepper must know it
+            self._build_plant()
+        self._init_episode(ci, soc0)
+        self._needs_reset = False
+        if self.render_mode is not None:
+            self._start_render_history(cycle.name)
+        return self._observe(), {"cycle": cycle.name, "soc": soc0}
+
+    def _start_render_history(self, cycle_name: str) -> None:
+        """Record the episode for ``render()`` (only with a render mode: training pays
+        nothing); the trace given for context is the whole episode's."""
+        from hev_gym.envs.render import RenderHistory  # lazy: only when rendering
+
+        s = self.settings
+        samples = np.arange(self._E + 1)
+        k = np.where(samples == 0, 0, (samples - 1) % self._n + 1) + self._off
+        self._render_history = RenderHistory()
+        self._render_history.start(
+            samples * s.dt_s, self._tables.speed[k], self._soc, s.soc_window,
+            f"{s.config.name} {s.em_kw:g} kW, {cycle_name}",
+        )
+
+    def _init_episode(self, ci: int, soc0: float) -> None:
+        tb = self._tables
+        self._ci = ci
+        self._ci_a[0] = ci
+        self._n = int(tb.n[ci])
+        self._off = int(tb.off[ci])
+        self._E = int(tb.episode_steps[ci])
+        self._ep_dist = float(tb.episode_dist[ci])
+        self._cycle_dist = float(tb.dist[ci])
+        self._final_speed = float(self._ntab.final_speed[ci])
+        self._e = 0
+        self._soc = soc0
+        self._soc0 = soc0
+        target = self.settings.soc_target
+        self._soc_target = soc0 if target is None else target
+        self._fuel_g = 0.0
+        self._battery_j = 0.0
+        self._unmet_j = 0.0
+        self._missed = 0
+        self._term_sums = [0.0] * len(self._weights)
+        self._return = 0.0
+        self._bk.reset()
+
+    # ------------------------------------------------------------------ step
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise ResetNeeded(
+                "the episode has ended (or never started): call reset() before step()"
+            )
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != ACTION_SHAPE:
+            raise ValueError(
+                f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
+            )
+        ema, gen = a.tolist()
+        if not (math.isfinite(ema) and math.isfinite(gen)):
+            raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+        clipped = not (0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0)
+        if clipped:
+            ema = min(max(ema, 0.0), 1.0)
+            gen = min(max(gen, 0.0), 1.0)
+        self._ema_a[0] = ema
+        self._gen_a[0] = gen
+
+        s = self.settings
+        e, n, off, E = self._e, self._n, self._off, self._E
+        soc = self._soc
+        rows = self._tables.bk_rows
+        bk = self._bk
+        full_bk = s.book_keeper
+        plant_step = self._stepper.step
+        ci_a, t_a, soc_a = self._ci_a, self._t_a, self._soc_a
+        ema_a, gen_a = self._ema_a, self._gen_a
+        history = self._render_history if self.render_mode is not None else None
+        fuel = battery = unmet = soc_sum = 0.0
+        missed = steps = mode = 0
+        terminated = False
+        while steps < s.decision_steps and e < E:
+            t = e % n
+            t_a[0] = t
+            soc_a[0] = soc
+            r = plant_step(ci_a, t_a, soc_a, ema_a, gen_a)
+            soc = r.soc_next.item()
+            f = r.fuel_g.item()
+            fuel += f
+            battery += r.audit.battery_chemical_j.item()
+            unmet += r.audit.unmet_demand_j.item()
+            missed += r.missed.item()
+            soc_sum += soc
+            mode = r.mode.item()
+            if full_bk:
+                bk.update(rows[off + t].tolist(), f, r.gear.item(), r.phase.item() != STANDSTILL)
+            else:
+                bk.update_fuel(rows.item(off + t, DIST), f)
+            e += 1
+            steps += 1
+            if history is not None:
+                history.record(
+                    e * s.dt_s, self._tables.speed.item(off + t + 1), soc,
+                    r.engine_speed_radps.item() * r.engine_torque_nm.item(),
+                    float(r.machine_power_w.sum()), r.audit.friction_brake_j.item() / s.dt_s,
+                )
+            if s.terminate_on_soc_limit and s.soc_at_limit(soc):
+                terminated = True
+                break
+        self._e = e
+        self._soc = soc
+        truncated = e >= E and not terminated
+        done = terminated or truncated
+
+        weighted = self.reward_family.weighted_terms(
+            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
+        )
+        reward = 0.0
+        sums = self._term_sums
+        for i, v in enumerate(weighted):
+            reward = reward + v
+            sums[i] += v
+        self._return += reward
+        self._fuel_g += fuel
+        self._battery_j += battery
+        self._unmet_j += unmet
+        self._missed += missed
+
+        info: dict[str, Any] = {
+            "action": np.array((ema, gen), dtype=np.float32),
+            "action_clipped": clipped,
+            "soc": soc,
+            "fuel_g": fuel,
+            "battery_chemical_j": battery,
+            "unmet_demand_j": unmet,
+            "trace_missed_s": missed * s.dt_s,
+            "mode": mode,
+            "time_s": e * s.dt_s,
+            "reward_terms": dict(zip(self.reward_terms, weighted, strict=True)),
+        }
+        if done:
+            self._needs_reset = True
+            info["episode_metrics"] = self._metrics()
+        return self._observe(), reward, terminated, truncated, info
+
+    def _metrics(self) -> dict[str, Any]:
+        s = self.settings
+        return episode_metrics(
+            params=s.params,
+            tolerance=s.charge_sustaining_tolerance,
+            fuel_g=self._fuel_g,
+            battery_j=self._battery_j,
+            unmet_j=self._unmet_j,
+            missed_steps=self._missed,
+            soc_init=self._soc0,
+            soc_final=self._soc,
+            distance_m=self._covered_m(),
+            duration_s=self._e * s.dt_s,
+            dt_s=s.dt_s,
+            episode_return=self._return,
+            reward_terms=dict(zip(self.reward_terms, self._term_sums, strict=True)),
+        )
+
+    def _covered_m(self) -> float:
+        e, n = self._e, self._n
+        return (e // n) * self._cycle_dist + self._tables.cum_dist.item(self._off + e % n)
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self) -> np.ndarray:
+        nt = self._ntab
+        e, E, n = self._e, self._E, self._n
+        k = self._off + e % n
+        if e < E:
+            x = [self._soc, nt.speed.item(k), nt.accel.item(k), nt.wheel.item(k)]
+        else:
+            x = [self._soc, self._final_speed, nt.end_accel, nt.end_wheel]
+        if self.settings.book_keeper:
+            stats = self._bk.statistics()
+            x.append(stats[FUEL_L_PER_100KM])
+        else:
+            x.append(self._bk.fuel_l_per_100km())
+        x.append((E - e) / E)
+        ep = self._ep_dist
+        x.append((ep - self._covered_m()) / ep if ep > 0.0 else 0.0)
+        if self.settings.book_keeper:
+            x += stats[:_N_BK]
+        if self.settings.preview_s:
+            j = self._preview_j
+            ahead = e + j
+            x += (nt.preview[(ahead - 1) % n + 1 + self._off] * (ahead <= E)).tolist()
+        return self._normalise.one(x)
+
+    # ------------------------------------------------------------------ render
+    def render(self) -> Any:
+        if self.render_mode is None:
+            logger.warn(
+                "You are calling render method without specifying any render mode. You can "
+                "specify the render_mode at initialization, e.g. "
+                'gymnasium.make("hev_gym/PowerManager-v0", render_mode="rgb_array")'
+            )
+            return None
+        from hev_gym.envs.render import render_frame  # lazy: optional module
+
+        return render_frame(self)
+
+
+# ---------------------------------------------------------------------------- the docstring
+
+DOC_TEMPLATE = """\
+Choose the power-management action (EMA, GEN) of a hybrid van driving a cycle.
+
+## Description
+
+A quasi-static, backward-facing plant of the Ford Tourneo Connect van hybridised in one of
+the thesis' ten ways (or the conventional van; `config`) follows a driving cycle second by
+second (*Design of Smart Controllers for Hybrid Electric Vehicles*, METU; MODEL.md). The
+agent plays the thesis' *power manager* (§7.2): every `decision_interval_s` seconds it sets
+the electric-motor assistance EMA and the generation rate GEN, which the plant (the thesis'
+*HEV commander*) executes for every 1 s plant step until the next decision -- one hour in the
+thesis, e.g. `decision_interval_s=3600`. The trace is always followed as far as the
+powertrain can: the action decides how the demand is split and how much charge is made, and
+thereby fuel and SOC.
+
+## Action Space
+
+`Box(0, 1, (2,), float32)`: `(EMA, GEN)` with the thesis' meaning (MODEL.md §6):
+
+| index | name | meaning |
+|---|---|---|
+| 0 | EMA | while accelerating, the machines supply this fraction of the demanded wheel power |
+| 1 | GEN | while cruising (and at standstill where a machine can charge at idle), every generating machine draws this fraction of its rated power from the engine |
+
+Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
+[0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or
+infinite values and a wrong shape raise `ValueError`. `hev_gym.envs.wrappers.ThesisDiscreteActions`
+offers the thesis tables' discrete set (EMA and GEN in 25 % steps, `Discrete(25)`).
+
+## Observation Space
+
+A normalised `float32` `Box`; each field maps its physical range linearly onto its
+normalised range. The fields, in order: the core fields (indices 0-6), then the Book Keeper's
+driving statistics over the window (`book_keeper=True`, the next 9), then the speed preview
+(`preview_s=H`, the next H); the indices below are those with every option on. A field marked
+*clipped* is clipped to its bounds when the physical quantity leaves its range (the description
+says when); the others always lie inside (a final clip only guards against rounding).
+
+{observation_table}
+
+The window statistics (`fuel_window_l_per_100km` and the `bk_` fields) are ratios of running
+sums over the last `fuel_window_s` seconds (`window_mode="exponential"`: discounted with that
+time constant; `"block"`: the last completed block, the thesis' "last sampling period"); see
+`hev_gym.envs.book_keeper`. They restart with each episode.
+
+## Rewards
+
+The reward is the sum of named terms, each its raw value times a weight of the same name
+(`reward_weights={{"fuel": 1.0, ...}}` overrides the defaults); `info["reward_terms"]` holds
+every weighted term (they sum to the reward). `reward` chooses the family:
+
+{reward_table}
+
+The default, `"charge-sustaining"`, makes charge-sustaining fuel minimisation the task: fuel
+plus the SOC-equivalent fuel of the battery energy used (summed over an episode, `fuel +
+battery` is minus the SOC-corrected fuel, `SOC_CORRECTION_EFFICIENCY` = 0.3078), plus a
+penalty for ending more than `soc_band` away from `soc_target` (default: the initial SOC),
+plus a penalty for demand the powertrain could not meet. `"thesis-merit"` follows the
+thesis' merit function (eq. 6.35) per plant step: normalised fuel saving and charge level,
+weighted 0.5/0.5 (Table 6.8; Table 6.9 is 0.7/0.3). The physical metrics in `info` never
+depend on the reward.
+
+## Starting State
+
+The cycle is `cycle` (a list: one drawn uniformly with `self.np_random` at each reset), from
+its first second; SOC is `soc_init` (a `(low, high)` range: drawn uniformly); the Book
+Keeper's statistics are empty. `reset(options={{"cycle": ..., "soc_init": ...}})` overrides
+both for that episode only (the next reset without options returns to the arguments).
+
+## Episode End
+
+The driving task has no terminal state:
+
+1. **Truncation**: the episode length is reached -- `repetitions` cycles back to back
+   (default one cycle), or `duration_s` seconds of the trace repeated as often as needed.
+   The step that reaches it returns `truncated=True` (its decision interval may be cut short:
+   the last env step runs the remaining plant steps). Stepping again without `reset()`
+   raises `gymnasium.error.ResetNeeded`.
+2. **Termination** (only with `terminate_on_soc_limit=True`): SOC reaches a bound of the
+   battery's window (`soc_min`, `soc_max`; an episode starting at a bound ends after its first
+   plant step).
+
+The plant keeps SOC inside its window by construction. Demand the powertrain cannot meet is
+not an episode end: it is reported (`info["unmet_demand_j"]`, `info["trace_missed_s"]`) and
+penalised (`violation`).
+
+## Info
+
+Every step: `action` (the applied, clipped action), `action_clipped`, `soc` (after the step),
+`fuel_g`, `battery_chemical_j` (+ discharge), `unmet_demand_j` (traction energy not delivered;
+`StepResult.unmet_w` x dt summed), `trace_missed_s` (plant seconds the trace was missed,
+`StepResult.missed`), `mode` (thesis mode letter code of the last plant step, an index into
+`hev_gym.plant.MODE_LETTERS` = "{mode_letters}"), `time_s` (episode time), `reward_terms`.
+At reset: `cycle` (name), `soc`. At the episode's end also `episode_metrics`: `fuel_g`,
+`fuel_l_per_100km`, `soc_corrected_fuel_g`, `soc_corrected_fuel_l_per_100km`,
+`soc_correction_efficiency`, `soc_init`, `soc_final`, `delta_soc`, `charge_sustaining`,
+`charge_sustaining_tolerance`, `battery_chemical_j`, `unmet_demand_j`, `trace_missed_s`,
+`distance_km`, `duration_s`, `reward` (the episode's return) and `reward_terms` (each term's
+sum). Per-distance figures are NaN for an episode without distance.
+
+## Arguments
+
+```python
+>>> import gymnasium as gym
+>>> import hev_gym
+>>> env = gym.make("hev_gym/PowerManager-v0", config="C-3", em_kw=16, cycle="NEDC")
+>>> obs, info = env.reset(seed=0)
+
+```
+
+| argument | default | description |
+|---|---|---|
+| `config` | `{config!r}` | powertrain: a name (`hev_gym.list_configs()`), a TOML path or a `PowertrainSpec` |
+| `em_kw` | `{em_kw!r}` | machine rating [kW] |
+| `cycle` | `{cycle!r}` | a shipped cycle name (`hev_gym.list_cycles()`), a CSV path, a `Cycle`, or a list of these (one drawn per episode) |
+| `soc_init` | `{soc_init!r}` | initial SOC, or a `(low, high)` range drawn per episode; inside the battery's window |
+| `decision_interval_s` | `{decision_interval_s!r}` | plant seconds per env step (same action); whole seconds >= 1 |
+| `repetitions` | `{repetitions!r}` | episode = this many cycles back to back (None: 1) |
+| `duration_s` | `{duration_s!r}` | episode = this many seconds of the repeated trace (instead of `repetitions`) |
+| `reward` | `{reward!r}` | reward family: {reward_names} |
+| `reward_weights` | `{reward_weights!r}` | weights overriding the family's defaults, by term name |
+| `soc_target` | `{soc_target!r}` | SOC target of the `soc` term (None: the episode's initial SOC) |
+| `soc_band` | `{soc_band!r}` | no `soc` penalty within this distance of the target |
+| `charge_sustaining_tolerance` | `{charge_sustaining_tolerance!r}` | \\|ΔSOC\\| up to this counts as charge-sustaining in the metrics |
+| `fuel_window_s` | `{fuel_window_s!r}` | the Book Keeper's window [s] |
+| `window_mode` | `{window_mode!r}` | `"exponential"` or `"block"` |
+| `book_keeper` | `{book_keeper!r}` | observe the Book Keeper's driving statistics |
+| `preview_s` | `{preview_s!r}` | observe the trace's speed this many seconds ahead (H) |
+| `terminate_on_soc_limit` | `{terminate_on_soc_limit!r}` | terminate when SOC reaches its window's bounds |
+| `params` | `{params!r}` | plant parameters: a `PlantParams`, a dict of sections or a TOML path |
+| `engine` | `{engine!r}` | engine model (default: the calibrated 1.8 L diesel) |
+| `render_mode` | `{render_mode!r}` | None, "rgb_array" or "human" (`render()` draws with `hev_gym.envs.render`) |
+
+Invalid arguments raise `ValueError` naming what was wrong and what is valid.
+
+## Vectorized environment
+
+`gymnasium.make_vec("hev_gym/PowerManager-v0", num_envs=N,
+vectorization_mode="vector_entry_point")` returns `hev_gym.envs.vector.PowerManagerVectorEnv`:
+all N sub-envs in one plant call per plant step, next-step autoreset, identical to N single
+envs seeded `seed, seed + 1, ...`.
+
+## Version History
+
+* v0: Initial version.
+"""  # noqa: E501 (Markdown table rows)
+
+
+def _docstring() -> str:
+    doc_fields = observation_fields(book_keeper=True, preview_s=1)
+    return DOC_TEMPLATE.format(
+        observation_table=render_observation_table(doc_fields, preview_label=DOC_PREVIEW_LABEL),
+        reward_table=render_reward_table(),
+        reward_names=", ".join(f'`"{k}"`' for k in REWARD_FAMILIES),
+        mode_letters=MODE_LETTERS,
+        **DEFAULTS,
+    )
+
+
+PowerManagerEnv.__doc__ = _docstring()

@@ -1,0 +1,200 @@
+"""Rewards: named terms with weights of the same names (HighwayEnv style).
+
+A reward *family* (chosen by the env's ``reward`` argument) names its terms and their default
+weights and computes each term's raw value from one env step's :class:`IntervalSums` (the sums
+over the plant steps of the decision interval). The reward is ``sum(weight[k] * raw[k])``;
+``info["reward_terms"]`` holds every weighted term, which sum (in order) to the reward.
+
+The same code computes scalars (single env) and arrays (vector env): the terms use only
+arithmetic, ``abs`` and comparisons.
+
+Families
+--------
+``"charge-sustaining"`` (default): charge-sustaining fuel minimisation.
+
+* ``fuel`` = -(fuel burnt) [g];
+* ``battery`` = -(net battery energy used) / (``SOC_CORRECTION_EFFICIENCY`` x LHV) [g]: the
+  SOC-equivalent fuel of the charge used (credited when charging), as in the SOC-corrected
+  fuel metric, so ``fuel + battery`` summed over an episode is minus the SOC-corrected fuel;
+* ``soc`` = -max(0, |SOC_end - SOC_target| - ``soc_band``) at the episode's last step, 0
+  before [fraction of capacity]: ending away from the target (default: the initial SOC);
+* ``violation`` = -(traction energy the powertrain could not deliver) [kJ].
+
+Default weights: fuel 1, battery 1, soc 1000 (g per unit of SOC beyond the band: 10 g per
+1 %, about three times the fuel equivalent of the charge itself), violation 1 (g per kJ, about
+13 times the fuel equivalent of the missing work).
+
+``"thesis-merit"``: per plant step, in the spirit of the thesis' merit function (eq. 6.35,
+J = w1 (FC_max - FC)/(FC_max - FC_min) + w2 (1 - (SOC_max - SOC)/(SOC_max - SOC_min))) with
+FC_min = 0, FC_max the engine's full-load fuel rate and the SOC window as SOC_min, SOC_max:
+
+* ``fuel`` = sum over plant steps of 1 - fuel / (full-load fuel rate x dt), in [0, 1] each;
+* ``soc`` = sum over plant steps of (SOC - soc_min) / (soc_max - soc_min), in [0, 1] each;
+* ``violation`` as above.
+
+Default weights: fuel 0.5, soc 0.5 (Table 6.8, w1 = w2; Table 6.9 is 0.7 / 0.3), violation 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+__all__ = [
+    "REWARD_FAMILIES",
+    "IntervalSums",
+    "RewardContext",
+    "RewardFamily",
+    "make_reward",
+    "render_reward_table",
+]
+
+
+class IntervalSums(NamedTuple):
+    """One env step's aggregates over its plant steps (floats, or arrays of shape (N,))."""
+
+    fuel_g: Any  #: fuel burnt [g]
+    battery_j: Any  #: net battery (chemical) energy given up [J], + discharge
+    unmet_j: Any  #: traction energy not delivered [J]
+    soc_sum: Any  #: sum of SOC after each plant step
+    steps: Any  #: number of plant steps
+    soc: Any  #: SOC after the last plant step
+    soc_target: Any  #: the episode's SOC target
+    done: Any  #: bool: the episode ended in this env step
+
+
+@dataclass(frozen=True)
+class RewardContext:
+    """Constants the families need (from the plant's parameters)."""
+
+    dt_s: float
+    fuel_g_per_battery_j: float  #: 1 / (SOC_CORRECTION_EFFICIENCY x LHV)
+    soc_min: float
+    soc_max: float
+    full_load_fuel_gps: float
+    soc_band: float
+
+
+def _pos(x):
+    """max(x, 0) for floats and arrays alike."""
+    return x * (x > 0.0)
+
+
+class RewardFamily:
+    """Base class: a name, term names, default weights and :meth:`raw_terms`."""
+
+    name: str = ""
+    terms: tuple[str, ...] = ()
+    default_weights: ClassVar[Mapping[str, float]] = {}
+    units: ClassVar[Mapping[str, str]] = {}
+    descriptions: ClassVar[Mapping[str, str]] = {}
+
+    def __init__(self, context: RewardContext, weights: Mapping[str, float] | None = None):
+        self.context = context
+        w = dict(self.default_weights)
+        if weights is not None:
+            if not isinstance(weights, Mapping):
+                raise ValueError(
+                    f"reward_weights must be a dict of term name -> weight, got "
+                    f"{type(weights).__name__}"
+                )
+            unknown = sorted(set(weights) - set(self.terms))
+            if unknown:
+                raise ValueError(
+                    f"reward_weights: unknown term(s) {', '.join(map(repr, unknown))} for reward "
+                    f"{self.name!r}; valid: {', '.join(self.terms)}"
+                )
+            for k, v in weights.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"reward_weights[{k!r}] must be a finite number, got {v!r}")
+                w[k] = float(v)
+        #: weights in the order of :attr:`terms`
+        self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
+
+    def raw_terms(self, s: IntervalSums) -> tuple:
+        """The unweighted terms, in the order of :attr:`terms`."""
+        raise NotImplementedError
+
+    def weighted_terms(self, s: IntervalSums) -> list:
+        return [w * x for w, x in zip(self.weights, self.raw_terms(s), strict=True)]
+
+
+class ChargeSustainingReward(RewardFamily):
+    name = "charge-sustaining"
+    terms = ("fuel", "battery", "soc", "violation")
+    default_weights: ClassVar[Mapping[str, float]] = {
+        "fuel": 1.0, "battery": 1.0, "soc": 1000.0, "violation": 1.0
+    }
+    units: ClassVar[Mapping[str, str]] = {
+        "fuel": "g", "battery": "g", "soc": "-", "violation": "kJ"
+    }
+    descriptions: ClassVar[Mapping[str, str]] = {
+        "fuel": "−(fuel burnt in the step)",
+        "battery": "−(net battery energy used) / (SOC_CORRECTION_EFFICIENCY × LHV): its "
+                   "SOC-equivalent fuel, credited when charging",
+        "soc": "−max(0, \\|SOC_end − SOC_target\\| − `soc_band`), at the episode's last step "
+               "only (fraction of capacity)",
+        "violation": "−(traction energy the powertrain could not deliver)",
+    }
+
+    def raw_terms(self, s: IntervalSums) -> tuple:
+        c = self.context
+        return (
+            -s.fuel_g,
+            -s.battery_j * c.fuel_g_per_battery_j,
+            -_pos(abs(s.soc - s.soc_target) - c.soc_band) * s.done,
+            -s.unmet_j * 1e-3,
+        )
+
+
+class ThesisMeritReward(RewardFamily):
+    name = "thesis-merit"
+    terms = ("fuel", "soc", "violation")
+    default_weights: ClassVar[Mapping[str, float]] = {"fuel": 0.5, "soc": 0.5, "violation": 1.0}
+    units: ClassVar[Mapping[str, str]] = {"fuel": "-", "soc": "-", "violation": "kJ"}
+    descriptions: ClassVar[Mapping[str, str]] = {
+        "fuel": "Σ over plant steps of 1 − fuel / (engine full-load fuel rate × dt)",
+        "soc": "Σ over plant steps of (SOC − soc_min) / (soc_max − soc_min)",
+        "violation": "−(traction energy the powertrain could not deliver)",
+    }
+
+    def raw_terms(self, s: IntervalSums) -> tuple:
+        c = self.context
+        return (
+            s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s),
+            (s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min),
+            -s.unmet_j * 1e-3,
+        )
+
+
+REWARD_FAMILIES: dict[str, type[RewardFamily]] = {
+    ChargeSustainingReward.name: ChargeSustainingReward,
+    ThesisMeritReward.name: ThesisMeritReward,
+}
+
+
+def render_reward_table() -> str:
+    """The reward terms of every family, with units and default weights (Markdown)."""
+    rows = ["| `reward=` | term | unit | default weight | raw value per env step |",
+            "|---|---|---|---|---|"]
+    for name, fam in REWARD_FAMILIES.items():
+        for term in fam.terms:
+            rows.append(
+                f"| `{name}` | `{term}` | {fam.units[term]} | {fam.default_weights[term]:g} | "
+                f"{fam.descriptions[term]} |"
+            )
+    return "\n".join(rows)
+
+
+def make_reward(
+    name: str, context: RewardContext, weights: Mapping[str, float] | None = None
+) -> RewardFamily:
+    """The reward family ``name`` (a key of :data:`REWARD_FAMILIES`) with ``weights``
+    overriding its defaults."""
+    if not isinstance(name, str) or name not in REWARD_FAMILIES:
+        raise ValueError(
+            f"unknown reward {name!r}; valid: {', '.join(REWARD_FAMILIES)}"
+        )
+    return REWARD_FAMILIES[name](context, weights)

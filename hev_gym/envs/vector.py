@@ -1,0 +1,453 @@
+"""The native vector env of ``hev_gym/PowerManager-v0``: N sub-envs, one plant call per step.
+
+``gymnasium.make_vec("hev_gym/PowerManager-v0", num_envs=N,
+vectorization_mode="vector_entry_point")`` returns a :class:`PowerManagerVectorEnv`. It
+steps all N sub-envs with one :meth:`CycleStepper.step <hev_gym.plant.stepper.CycleStepper.step>`
+call over ``num_vehicles=N`` per plant step; everything else is numpy over the batch (the only
+Python loop is over the sub-envs that reset *and* need random draws -- several cycles or a
+``soc_init`` range).
+
+Semantics are those of N :class:`~hev_gym.envs.power_manager.PowerManagerEnv` in a
+``gymnasium.vector.SyncVectorEnv`` -- observations, rewards, terminations, truncations and
+infos are identical (the tests check it):
+
+* **autoreset** ``AutoresetMode.NEXT_STEP`` (Gymnasium 1.x default): after a sub-env ends, the
+  next :meth:`step` resets it (its action is ignored) and returns its first observation with
+  reward 0 and terminated/truncated False, and its reset info;
+* **seeds**: ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i`` (a list gives each its own
+  seed; None leaves them random); each sub-env draws its cycles and initial SOCs from its own
+  generator, at every (auto)reset, exactly as a single env does;
+* **info**: a dict of arrays of shape (N,) (nested for ``reward_terms`` and
+  ``episode_metrics``), each with its ``_key`` mask of the sub-envs that report it;
+* ``reset(options=...)`` takes the single env's options for every sub-env reset, and
+  ``options["reset_mask"]`` (bool array (N,)) resets only those sub-envs.
+
+Sub-envs may drive different cycles (drawn from the ``cycle`` list); a decision interval
+longer than one plant step runs that many plant calls, masking the sub-envs whose episode
+ended inside it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
+from hev_gym.envs.common import (
+    RENDER_MODES,
+    CycleTables,
+    EnvSettings,
+    NormalisedTables,
+    episode_metrics,
+    parse_options,
+    parse_settings,
+)
+from hev_gym.envs.observation import Normaliser, field_names, observation_space
+from hev_gym.envs.power_manager import ACTION_SHAPE
+from hev_gym.envs.reward import IntervalSums
+from hev_gym.plant.core import STANDSTILL
+
+__all__ = ["PowerManagerVectorEnv"]
+
+_N_CORE = 7
+_N_BK = 9
+
+
+def check_action(action: Any) -> np.ndarray:
+    """``action`` as a float64 array of shape ``(..., 2)``; NaN, infinite values or a wrong
+    last dimension raise ``ValueError``. Not clipped."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape[-1:] != ACTION_SHAPE:
+        raise ValueError(
+            f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
+        )
+    if not np.isfinite(a).all():
+        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+    return a
+
+
+class PowerManagerVectorEnv(VectorEnv):
+    """N sub-envs of :class:`~hev_gym.envs.power_manager.PowerManagerEnv` in one batch.
+
+    :param num_envs: N.
+    :param kwargs: the single env's arguments (shared by every sub-env).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": list(RENDER_MODES),
+        "render_fps": 30,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or (
+            num_envs < 1
+        ):
+            raise ValueError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
+        self.num_envs = int(num_envs)
+        self.settings: EnvSettings = parse_settings(**kwargs)
+        s = self.settings
+        self.render_mode = s.render_mode
+        self.fields = s.fields
+        self.observation_field_names = field_names(self.fields)
+        self.single_observation_space = observation_space(self.fields)
+        self.single_action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._normalise = Normaliser(self.fields, NormalisedTables.FIELDS)
+        self._tables = CycleTables(s)
+        n = self.num_envs
+        self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
+                              s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        self._build_plant()
+        self.reward_family = s.make_reward(self._stepper.plant.engine)
+        self.reward_terms = self.reward_family.terms
+        self._x = np.zeros((self.single_observation_space.shape[0], n))  # physical, (D, N)
+        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        # per sub-env episode state
+        self._ci = np.zeros(n, dtype=np.int64)
+        self._e = np.zeros(n, dtype=np.int64)  # plant steps into the episode
+        self._t = np.zeros(n, dtype=np.int64)  # the next step's sample in its cycle (e % n)
+        self._rep = np.zeros(n, dtype=np.int64)  # completed cycle repetitions (e // n)
+        self._soc = np.zeros(n)
+        self._soc0 = np.zeros(n)
+        self._soc_target = np.zeros(n)
+        self._fuel_g = np.zeros(n)
+        self._battery_j = np.zeros(n)
+        self._unmet_j = np.zeros(n)
+        self._missed = np.zeros(n, dtype=np.int64)
+        self._term_sums = np.zeros((len(self.reward_terms), n))
+        self._return = np.zeros(n)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._needs_reset = True
+        self._gather_cycle_data()
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_stepper"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._build_plant()
+
+    def _build_plant(self) -> None:
+        """The stepper over every known cycle (for all sub-envs), the normalised tables and
+        the Book Keeper's columns of the trace increments."""
+        self._stepper = self.settings.make_stepper(self._tables.cycles, self.num_envs)
+        self._ntab = NormalisedTables.build(
+            self._normalise, self._tables, self.settings.preview_s > 0
+        )
+        self._bk_rows = np.ascontiguousarray(self._tables.bk_rows[:, list(self._bk.columns)])
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        n = self.num_envs
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(
+                    f"seed: a list of seeds must have num_envs={n} entries, got {len(seeds)}"
+                )
+        mask = np.ones(n, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape ({n},) with at least "
+                    f"one True, got {options['reset_mask']!r}"
+                )
+        cycles, soc_range = parse_options(options, self.settings, vector=True)
+        idx = np.flatnonzero(mask)
+        for i in idx:
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        infos = self._reset_envs(idx, cycles, soc_range)
+        self._autoreset[idx] = False
+        self._needs_reset = False
+        return self._observe(), infos
+
+    def _reset_envs(self, idx: np.ndarray, cycles=None, soc_range=None) -> dict[str, Any]:
+        """Start new episodes in the sub-envs ``idx``; returns their reset infos."""
+        s = self.settings
+        cycles = s.cycles if cycles is None else cycles
+        lo, hi = s.soc_init if soc_range is None else soc_range
+        known = len(self._tables.cycles)
+        table_index = np.array([self._tables.index_of(c) for c in cycles], dtype=np.int64)
+        if len(self._tables.cycles) != known:  # new cycles: the stepper must know them
+            self._build_plant()
+        if len(cycles) > 1 or hi > lo:
+            pick = np.zeros(idx.size, dtype=np.int64)
+            soc0 = np.full(idx.size, lo)
+            for j, i in enumerate(idx):  # each sub-env draws from its own generator
+                rng = self._rngs[i]
+                if rng is None:
+                    rng = self._rngs[i] = seeding.np_random(None)[0]
+                if len(cycles) > 1:
+                    pick[j] = rng.integers(len(cycles))
+                if hi > lo:
+                    soc0[j] = rng.uniform(lo, hi)
+            self._ci[idx] = table_index[pick]
+        else:
+            self._ci[idx] = table_index[0]
+            soc0 = np.full(idx.size, lo)
+        self._e[idx] = 0
+        self._t[idx] = 0
+        self._rep[idx] = 0
+        self._soc[idx] = soc0
+        self._soc0[idx] = soc0
+        self._soc_target[idx] = soc0 if s.soc_target is None else s.soc_target
+        self._fuel_g[idx] = 0.0
+        self._battery_j[idx] = 0.0
+        self._unmet_j[idx] = 0.0
+        self._missed[idx] = 0
+        self._term_sums[:, idx] = 0.0
+        self._return[idx] = 0.0
+        self._bk.reset(idx)
+        self._gather_cycle_data()
+        n = self.num_envs
+        names = np.full(n, None, dtype=object)
+        names[idx] = [self._tables.names[c] for c in self._ci[idx]]
+        soc_info = np.zeros(n)
+        soc_info[idx] = soc0
+        mask = np.zeros(n, dtype=bool)
+        mask[idx] = True
+        return {"cycle": names, "_cycle": mask, "soc": soc_info, "_soc": mask.copy()}
+
+    def _gather_cycle_data(self) -> None:
+        """Per sub-env copies of its cycle's table entries (after a change of cycle)."""
+        tb, ci = self._tables, self._ci
+        self._n = tb.n[ci]
+        self._off = tb.off[ci]
+        self._E = tb.episode_steps[ci]
+        self._ep_dist = tb.episode_dist[ci]
+        self._cycle_dist = tb.dist[ci]
+        self._final_speed = self._ntab.final_speed[ci]
+        self._has_dist = self._ep_dist > 0.0
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._needs_reset:
+            raise ResetNeeded("call reset() before step()")
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, *ACTION_SHAPE):
+            raise ValueError(
+                f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"
+            )
+        if 0.0 <= a.min() and a.max() <= 1.0:  # the usual case (NaN fails it too)
+            clipped = np.zeros(n, dtype=bool)
+        else:
+            a = check_action(a)
+            c = np.clip(a, 0.0, 1.0)
+            clipped = (c != a).any(axis=1)
+            a = c
+        ema, gen = a.T.copy()
+
+        s = self.settings
+        auto = self._autoreset
+        any_auto = bool(auto.any())
+        stepped = ~auto
+
+        # The first plant step runs for every sub-env, those that ended last step too: their
+        # results are discarded and they are reset below (cheaper than masking every sum).
+        e, t, rep, soc = self._e, self._t, self._rep, self._soc
+        rows = self._bk_rows
+        bk = self._bk
+        terminated = np.zeros(n, dtype=bool)
+        for j in range(s.decision_steps):
+            if j == 0:
+                live = None  # no masking
+            else:
+                live = stepped & (e < self._E) & ~terminated
+                if not live.any():
+                    break
+            r = self._stepper.step(self._ci, t, soc, ema, gen)
+            driving = r.phase != STANDSTILL
+            trace_rows = np.take(rows, self._off + t, axis=0)
+            if live is None:
+                soc[:] = r.soc_next
+                fuel = r.fuel_g.copy()
+                battery = r.audit.battery_chemical_j.copy()
+                unmet = r.audit.unmet_demand_j.copy()
+                missed = r.missed.astype(np.int64)
+                soc_sum = soc.copy()
+                steps = 1
+                mode = r.mode.copy()
+                e += 1
+                t += 1
+                bk.update(trace_rows, r.fuel_g, r.gear, driving)
+            else:
+                np.copyto(soc, r.soc_next, where=live)
+                fuel += np.where(live, r.fuel_g, 0.0)
+                battery += np.where(live, r.audit.battery_chemical_j, 0.0)
+                unmet += np.where(live, r.audit.unmet_demand_j, 0.0)
+                missed += r.missed & live
+                soc_sum += np.where(live, soc, 0.0)
+                steps = steps + live
+                e += live
+                t += live
+                np.copyto(mode, r.mode, where=live)
+                bk.update(trace_rows, r.fuel_g, r.gear, driving, mask=live)
+            wrapped = t == self._n  # the cycle repeats: the next step is its first
+            if wrapped.any():
+                t[wrapped] = 0
+                rep += wrapped
+            if s.terminate_on_soc_limit:
+                terminated |= s.soc_at_limit(soc) & (stepped if live is None else live)
+        truncated = stepped & (e >= self._E) & ~terminated
+        done = terminated | truncated
+        if any_auto:  # the sub-envs that reset take no step: nothing of theirs counts
+            for x in (fuel, battery, unmet, soc_sum, missed, mode):
+                x[auto] = 0
+            steps = np.where(auto, 0, steps)
+
+        weighted = self.reward_family.weighted_terms(
+            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
+        )
+        reward = np.zeros(n)
+        for i, v in enumerate(weighted):
+            reward = reward + v
+            self._term_sums[i] += v
+        if any_auto:
+            reward[auto] = 0.0
+        self._return += reward
+        self._fuel_g += fuel
+        self._battery_j += battery
+        self._unmet_j += unmet
+        self._missed += missed
+        reset_info = self._reset_envs(np.flatnonzero(auto)) if any_auto else None
+
+        # infos, as a SyncVectorEnv of single envs assembles them
+        action_info = a.astype(np.float32)
+        if any_auto:
+            action_info[auto] = 0.0
+        infos: dict[str, Any] = {}
+        if reset_info is not None and not stepped.any():  # every sub-env just reset
+            self._autoreset = done.copy()
+            return self._observe(), reward, terminated, truncated, reset_info
+        self._put(infos, "action", action_info, stepped)
+        self._put(infos, "action_clipped", clipped & stepped, stepped)
+        self._put(infos, "fuel_g", fuel, stepped)
+        self._put(infos, "battery_chemical_j", battery, stepped)
+        self._put(infos, "unmet_demand_j", unmet, stepped)
+        self._put(infos, "trace_missed_s", missed * s.dt_s, stepped)
+        self._put(infos, "mode", mode, stepped)
+        time_s = e * s.dt_s
+        if any_auto:
+            time_s[auto] = 0.0
+        self._put(infos, "time_s", time_s, stepped)
+        terms: dict[str, Any] = {}
+        for name, v in zip(self.reward_terms, weighted, strict=True):
+            self._put(terms, name, np.where(stepped, v, 0.0) if any_auto else v, stepped)
+        self._put(infos, "reward_terms", terms, stepped)
+        if reset_info is not None:
+            infos["cycle"], infos["_cycle"] = reset_info["cycle"], reset_info["_cycle"]
+            infos["soc"], infos["_soc"] = soc.copy(), np.ones(n, dtype=bool)
+        else:
+            self._put(infos, "soc", soc.copy(), stepped)
+        if done.any():
+            infos["episode_metrics"] = self._metrics(done)
+            infos["_episode_metrics"] = done.copy()
+        self._autoreset = done.copy()
+        return self._observe(), reward, terminated, truncated, infos
+
+    @staticmethod
+    def _put(infos: dict[str, Any], key: str, value: Any, mask: np.ndarray) -> None:
+        infos[key] = value
+        infos[f"_{key}"] = mask.copy()
+
+    def _metrics(self, done: np.ndarray) -> dict[str, Any]:
+        s = self.settings
+        e = self._e
+        covered = self._rep * self._cycle_dist + self._tables.cum_dist[self._off + self._t]
+        m = episode_metrics(
+            params=s.params,
+            tolerance=s.charge_sustaining_tolerance,
+            fuel_g=self._fuel_g,
+            battery_j=self._battery_j,
+            unmet_j=self._unmet_j,
+            missed_steps=self._missed,
+            soc_init=self._soc0,
+            soc_final=self._soc,
+            distance_m=covered,
+            duration_s=e * s.dt_s,
+            dt_s=s.dt_s,
+            episode_return=self._return,
+            reward_terms=dict(zip(self.reward_terms, self._term_sums, strict=True)),
+        )
+        return _masked(m, done, self.num_envs)
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self) -> np.ndarray:
+        nt = self._ntab
+        x = self._x  # (D, N)
+        e, E, n = self._e, self._E, self._n
+        k = self._off + self._t
+        x[0] = self._soc
+        np.take(nt.speed, k, out=x[1])
+        np.take(nt.accel, k, out=x[2])
+        np.take(nt.wheel, k, out=x[3])
+        ended = e >= E
+        if ended.any():  # no upcoming step: the final speed, no acceleration, no demand
+            x[1, ended] = self._final_speed[ended]
+            x[2, ended] = nt.end_accel
+            x[3, ended] = nt.end_wheel
+        if self.settings.book_keeper:
+            stats = self._bk.statistics()
+            x[4] = stats[:, FUEL_L_PER_100KM]
+        else:
+            x[4] = self._bk.fuel_l_per_100km()
+        np.divide(E - e, E, out=x[5])
+        covered = self._rep * self._cycle_dist
+        covered += np.take(self._tables.cum_dist, k)
+        x[6] = 0.0
+        np.divide(self._ep_dist - covered, self._ep_dist, out=x[6], where=self._has_dist)
+        i = _N_CORE
+        if self.settings.book_keeper:
+            x[i : i + _N_BK] = stats[:, :_N_BK].T
+            i += _N_BK
+        if self.settings.preview_s:
+            j = self._preview_j  # (H, 1)
+            ahead = e + j
+            idx = (ahead - 1) % n + 1 + self._off
+            x[i:] = nt.preview[idx] * (ahead <= E)
+        return self._normalise(x)
+
+
+def _masked(values: dict[str, Any], mask: np.ndarray, n: int) -> dict[str, Any]:
+    """``values`` (arrays or scalars, nested dicts) as info arrays: zero where ``mask`` is
+    False, each with its ``_key`` mask (as ``VectorEnv._add_info`` builds them)."""
+    out: dict[str, Any] = {}
+    for key, v in values.items():
+        if isinstance(v, dict):
+            out[key] = _masked(v, mask, n)
+        else:
+            arr = np.broadcast_to(np.asarray(v), (n,))
+            if arr.dtype == np.bool_:
+                out[key] = arr & mask
+            else:
+                out[key] = np.where(mask, arr, 0.0).astype(np.float64)
+        out[f"_{key}"] = mask.copy()
+    return out
