@@ -437,20 +437,8 @@ class CycleTables:
 
 def _wheel_power_w(settings: EnvSettings, cycle: Cycle) -> np.ndarray:
     """The plant's demanded wheel power of every step of ``cycle`` [W] (it depends on the
-    trace and the powertrain only, not on SOC or the action), in batches of steps."""
-    n = cycle.n_samples - 1
-    chunk = min(n, 2048)
-    stepper = settings.make_stepper([cycle], chunk)
-    out = np.empty(n)
-    ci = np.zeros(chunk, dtype=np.int64)
-    soc = np.full(chunk, 0.5 * sum(settings.soc_window))
-    zeros = np.zeros(chunk)
-    for start in range(0, n, chunk):
-        t = np.minimum(np.arange(start, start + chunk), n - 1)
-        r = stepper.step(ci, t, soc, zeros, zeros)
-        stop = min(start + chunk, n)
-        out[start:stop] = r.wheel_power_w[: stop - start]
-    return out
+    trace and the powertrain only, not on SOC or the action): the stepper's kinematics."""
+    return settings.make_stepper([cycle], 1).kinematics_of(0).wheel_w
 
 
 # ---------------------------------------------------------------------------- metrics

@@ -37,6 +37,7 @@ from hev_gym.envs.observation import (
 )
 from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
+from hev_gym.plant.scalar import ScalarStepper
 
 __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
 
@@ -73,29 +74,25 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ plant
     def _build_plant(self) -> None:
-        """The stepper over every known cycle, its (1,) argument buffers, the normalised
-        tables."""
+        """The stepper over every known cycle, its scalar fast path, the normalised tables."""
         self._stepper = self.settings.make_stepper(self._tables.cycles, 1)
+        # one vehicle: the scalar fast path (proved equal to the batched step in
+        # tests/test_plant_scalar.py)
+        self._fast = ScalarStepper(self._stepper)
         self._ntab = NormalisedTables.build(
             self._normalise, self._tables, self.settings.preview_s > 0
         )
-        self._ci_a = np.zeros(1, dtype=np.int64)
-        self._t_a = np.zeros(1, dtype=np.int64)
-        self._soc_a = np.zeros(1)
-        self._ema_a = np.zeros(1)
-        self._gen_a = np.zeros(1)
 
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
         del state["_stepper"]
+        del state["_fast"]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        ci = self._ci_a.copy()
         self._build_plant()
-        self._ci_a[:] = ci
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -138,7 +135,6 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     def _init_episode(self, ci: int, soc0: float) -> None:
         tb = self._tables
         self._ci = ci
-        self._ci_a[0] = ci
         self._n = int(tb.n[ci])
         self._off = int(tb.off[ci])
         self._E = int(tb.episode_steps[ci])
@@ -176,46 +172,40 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if clipped:
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
-        self._ema_a[0] = ema
-        self._gen_a[0] = gen
-
         s = self.settings
         e, n, off, E = self._e, self._n, self._off, self._E
         soc = self._soc
         rows = self._tables.bk_rows
         bk = self._bk
         full_bk = s.book_keeper
-        plant_step = self._stepper.step
-        ci_a, t_a, soc_a = self._ci_a, self._t_a, self._soc_a
-        ema_a, gen_a = self._ema_a, self._gen_a
+        plant_step = self._fast.step
+        ci = self._ci
+        dt = s.dt_s
         history = self._render_history if self.render_mode is not None else None
         fuel = battery = unmet = soc_sum = 0.0
         missed = steps = mode = 0
         terminated = False
         while steps < s.decision_steps and e < E:
             t = e % n
-            t_a[0] = t
-            soc_a[0] = soc
-            r = plant_step(ci_a, t_a, soc_a, ema_a, gen_a)
-            soc = r.soc_next.item()
-            f = r.fuel_g.item()
+            r = plant_step(ci, t, soc, ema, gen)
+            soc = r.soc_next
+            f = r.fuel_g
             fuel += f
-            battery += r.audit.battery_chemical_j.item()
-            unmet += r.audit.unmet_demand_j.item()
-            missed += r.missed.item()
+            battery += r.battery_chemical_j
+            unmet += r.unmet_w * dt
+            missed += r.missed
             soc_sum += soc
-            mode = r.mode.item()
+            mode = r.mode
             if full_bk:
-                bk.update(rows[off + t].tolist(), f, r.gear.item(), r.phase.item() != STANDSTILL)
+                bk.update(rows[off + t].tolist(), f, r.gear, r.phase != STANDSTILL)
             else:
                 bk.update_fuel(rows.item(off + t, DIST), f)
             e += 1
             steps += 1
             if history is not None:
                 history.record(
-                    e * s.dt_s, self._tables.speed.item(off + t + 1), soc,
-                    r.engine_speed_radps.item() * r.engine_torque_nm.item(),
-                    float(r.machine_power_w.sum()), r.audit.friction_brake_j.item() / s.dt_s,
+                    e * dt, self._tables.speed.item(off + t + 1), soc,
+                    r.engine_power_w, sum(r.machine_power_w), r.friction_brake_j / dt,
                 )
             if s.terminate_on_soc_limit and s.soc_at_limit(soc):
                 terminated = True

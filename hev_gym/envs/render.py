@@ -81,7 +81,7 @@ class RenderHistory:
 
 def draw(history: RenderHistory, figure: Any = None) -> Any:
     """Draw ``history`` into a matplotlib Figure (a new one unless given); returns it."""
-    from matplotlib.figure import Figure  # noqa: PLC0415 (optional dependency, lazy)
+    from matplotlib.figure import Figure
 
     fig = figure if figure is not None else Figure(figsize=FIGSIZE_IN, dpi=DPI)
     fig.clear()
@@ -114,7 +114,7 @@ def draw(history: RenderHistory, figure: Any = None) -> Any:
 
 def to_rgb_array(fig: Any) -> np.ndarray:
     """The figure as an (H, W, 3) uint8 array (Agg canvas, no display needed)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
     canvas.draw()
@@ -127,7 +127,7 @@ def render_frame(env: Any) -> np.ndarray | None:
     if env.render_mode == "rgb_array":
         return to_rgb_array(draw(history))
     if env.render_mode == "human":
-        import matplotlib.pyplot as plt  # noqa: PLC0415
+        import matplotlib.pyplot as plt
 
         fig = getattr(env, "_render_figure", None)
         if fig is None or not plt.fignum_exists(fig.number):

@@ -102,6 +102,17 @@ class CycleStepper:
                 fields[i] = block[j]
         return self.plant.apply(Kinematics(*fields), soc, ema, gen, self.dt_s)
 
+    def kinematics_of(self, cycle_index: int) -> Kinematics:
+        """The precomputed kinematics of every step of one cycle (arrays of n_steps)."""
+        start = self._row_of_sample[self._offset[cycle_index]]
+        rows = np.arange(start, start + self.n_steps[cycle_index])
+        fields: list[np.ndarray] = [None] * len(Kinematics._fields)  # type: ignore[list-item]
+        for key, idx in self._blocks.items():
+            block = self._tables[key].take(rows, axis=-1)
+            for j, i in enumerate(idx):
+                fields[i] = block[j]
+        return Kinematics(*fields)
+
     def speed_mps(self, cycle_index: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Speed at sample ``t`` of each vehicle's cycle [m/s]."""
         return self._speed[self._offset[cycle_index] + t]
