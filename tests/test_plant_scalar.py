@@ -62,3 +62,22 @@ def test_scalar_step_equals_batched_step(config, params):
                 rtol=1e-9, atol=1e-6,
             )
             soc = got.soc_next
+
+
+def test_lean_apply_equals_full_apply_on_what_it_computes():
+    """``full=False`` (the vector env's mode) computes the same numbers as the full step."""
+    stepper = CycleStepper("C-2", 16.0, CYCLES, num_vehicles=256)
+    rng = np.random.default_rng(1)
+    ci = rng.integers(len(CYCLES), size=256)
+    t = np.array([rng.integers(stepper.n_steps[c]) for c in ci])
+    soc = rng.uniform(0.6, 1.0, 256)
+    ema, gen = rng.uniform(size=(2, 256))
+    full = stepper.step(ci, t, soc, ema, gen)
+    lean = stepper.step(ci, t, soc, ema, gen, full=False)
+    for f in full._fields:
+        if getattr(lean, f) is None or f == "audit":
+            continue
+        np.testing.assert_array_equal(getattr(lean, f), getattr(full, f)[...], err_msg=f)
+    for g in lean.audit._fields:
+        if getattr(lean.audit, g) is not None:
+            np.testing.assert_array_equal(getattr(lean.audit, g), getattr(full.audit, g), g)

@@ -129,9 +129,9 @@ def test_one_plant_call_per_plant_step():
     calls = []
     real = envs._stepper.step
 
-    def counting(*args):
+    def counting(*args, **kwargs):
         calls.append(args[0].shape)
-        return real(*args)
+        return real(*args, **kwargs)
 
     envs._stepper.step = counting
     for _ in range(10):

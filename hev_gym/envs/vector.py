@@ -283,7 +283,7 @@ class PowerManagerVectorEnv(VectorEnv):
                 live = stepped & (e < self._E) & ~terminated
                 if not live.any():
                     break
-            r = self._stepper.step(self._ci, t, soc, ema, gen)
+            r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
             driving = r.phase != STANDSTILL
             trace_rows = np.take(rows, self._off + t, axis=0)
             if live is None:

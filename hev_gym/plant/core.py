@@ -563,8 +563,14 @@ class Plant:
         ema: np.ndarray,
         gen: np.ndarray,
         dt_s: float = 1.0,
+        full: bool = True,
     ) -> StepResult:
-        """The action- and SOC-dependent part of a step, given its :meth:`kinematics`."""
+        """The action- and SOC-dependent part of a step, given its :meth:`kinematics`.
+
+        With ``full=False`` (the environments' fast mode) the machine torques and the audit's
+        loss and road-load terms are not computed: those fields are ``None``; the fuel,
+        battery, regeneration, friction-brake and unmet-demand terms are.
+        """
         n = self.size
         shape = (n,)
         soc = _vec(soc, shape)
@@ -661,8 +667,10 @@ class Plant:
         # rounding can leave -1e-12 W; beyond its envelope the engine gives its maximum and
         # the deficit shows as unmet demand below
         engine_w = np.clip(engine_w, 0.0, engine_max_w)
-        gen_given = -np.minimum(m_power, 0.0) * (self._generate & (gen_ok | idle_ok))
-        gen_curtailed = np.maximum((gen_request + idle_request - gen_given).sum(0), 0.0)
+        gen_curtailed = None
+        if full:
+            gen_given = -np.minimum(m_power, 0.0) * (self._generate & (gen_ok | idle_ok))
+            gen_curtailed = np.maximum((gen_request + idle_request - gen_given).sum(0), 0.0)
 
         # engine-side machines driving alone: they motor the unfuelled engine if they and the
         # battery can also cover its drag; otherwise the engine runs fuelled at no load
@@ -748,8 +756,29 @@ class Plant:
             np.where(traction, driving, off_or_idle),
         )
 
-        torque = _safe_div(m_power, m_speed)
         dt = dt_s
+        if not full:
+            lean = dict.fromkeys(EnergyAudit._fields)
+            lean.update(
+                fuel_chemical_j=fuel_g * p.fuel.lhv_j_per_g,
+                battery_terminal_j=bstep.terminal_j,
+                battery_chemical_j=bstep.chemical_j,
+                battery_loss_j=bstep.loss_j,
+                regenerated_j=np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
+                engine_braking_j=engine_brake_w * dt,
+                friction_brake_j=friction_w * dt,
+                unmet_demand_j=unmet_w * dt,
+            )
+            return StepResult(
+                soc_next=bstep.soc_next, fuel_g=fuel_g, phase=phase, mode=mode,
+                gear=np.where(moving, gear, 0), engine_on=engine_on,
+                engine_speed_radps=engine_speed, engine_torque_nm=engine_torque,
+                machine_speed_radps=m_speed * pt.present, machine_torque_nm=None,
+                machine_power_w=m_power,
+                battery_power_w=term_w, wheel_power_w=wheel_w, unmet_w=unmet_w, missed=missed,
+                gen_curtailed_w=None, audit=EnergyAudit(**lean),
+            )
+        torque = _safe_div(m_power, m_speed)
         audit = EnergyAudit(
             fuel_chemical_j=fuel_g * p.fuel.lhv_j_per_g,
             engine_output_j=engine_w * dt,

@@ -86,6 +86,7 @@ class CycleStepper:
         soc: np.ndarray,
         ema: np.ndarray,
         gen: np.ndarray,
+        full: bool = True,
     ) -> StepResult:
         """Advance every vehicle by one step of its cycle.
 
@@ -93,6 +94,8 @@ class CycleStepper:
         :param t: (N,) int, the sample the step starts from (0 <= t < n_steps[cycle]).
         :param soc: (N,) SOC at the start of the step (inside the battery window).
         :param ema, gen: (N,) actions in [0, 1] (the caller validates them).
+        :param full: False skips the outputs the environments do not use
+            (see :meth:`Plant.apply`).
         """
         row = self._row_of_sample[self._offset[cycle_index] + t]
         fields: list[np.ndarray] = [None] * len(Kinematics._fields)  # type: ignore[list-item]
@@ -100,7 +103,7 @@ class CycleStepper:
             block = self._tables[key].take(row, axis=-1)
             for j, i in enumerate(idx):
                 fields[i] = block[j]
-        return self.plant.apply(Kinematics(*fields), soc, ema, gen, self.dt_s)
+        return self.plant.apply(Kinematics(*fields), soc, ema, gen, self.dt_s, full)
 
     def kinematics_of(self, cycle_index: int) -> Kinematics:
         """The precomputed kinematics of every step of one cycle (arrays of n_steps)."""
