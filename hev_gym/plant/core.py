@@ -50,7 +50,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_bool, check_non_negative, from_mapping
+from hev_gym.params import check_bool, check_non_negative, from_mapping, read_toml
 from hev_gym.plant import battery as batt
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -61,9 +61,9 @@ from hev_gym.plant.powertrain import POS_CODE, BatchedPowertrain
 from hev_gym.plant.vehicle import VehicleParams, ideal_front_brake_share, road_load
 
 if sys.version_info >= (3, 11):
-    import tomllib
+    pass
 else:  # pragma: no cover
-    import tomli as tomllib
+    pass
 
 # phase codes
 STANDSTILL, BRAKING, ACCELERATING, CRUISING = 0, 1, 2, 3
@@ -159,17 +159,7 @@ def params_from_mapping(data: Mapping[str, Any], where: str = "parameters") -> P
 
 def load_params(path: str | Path) -> PlantParams:
     """Read plant parameter overrides from a TOML file (sections: :func:`params_from_mapping`)."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"parameter file not found: {path}") from None
-    except OSError as exc:  # a directory, no permission, ...
-        raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ParameterError(f"parameter file {path} is not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"parameter file {path}: invalid TOML: {exc}") from None
+    data = read_toml(path, "parameter file", ParameterError)
     return params_from_mapping(data, where=str(path))
 
 
@@ -757,50 +747,33 @@ class Plant:
         )
 
         dt = dt_s
-        if not full:
-            lean = dict.fromkeys(EnergyAudit._fields)
-            lean.update(
-                fuel_chemical_j=fuel_g * p.fuel.lhv_j_per_g,
-                battery_terminal_j=bstep.terminal_j,
-                battery_chemical_j=bstep.chemical_j,
-                battery_loss_j=bstep.loss_j,
-                regenerated_j=np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
-                engine_braking_j=engine_brake_w * dt,
-                friction_brake_j=friction_w * dt,
-                unmet_demand_j=unmet_w * dt,
+        terms = {
+            "fuel_chemical_j": fuel_g * p.fuel.lhv_j_per_g,
+            "battery_terminal_j": bstep.terminal_j,
+            "battery_chemical_j": bstep.chemical_j,
+            "battery_loss_j": bstep.loss_j,
+            "regenerated_j": np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
+            "engine_braking_j": engine_brake_w * dt,
+            "friction_brake_j": friction_w * dt,
+            "unmet_demand_j": unmet_w * dt,
+        }
+        torque = None
+        if full:
+            torque = _safe_div(m_power, m_speed)
+            terms.update(
+                engine_output_j=engine_w * dt,
+                engine_loss_j=terms["fuel_chemical_j"] - engine_w * dt,
+                machine_mech_j=m_power.sum(0) * dt,
+                machine_elec_j=link_w * dt,
+                machine_loss_j=(m_elec - m_power * pt.present).sum(0) * dt,
+                converter_loss_j=(term_w - link_w) * dt,
+                clutch_slip_loss_j=slip_loss_w * dt,
+                driveline_loss_j=driveline_loss_w * dt,
+                road_inertia_j=kin.road_inertia_w * dt,
+                road_aero_j=kin.road_aero_w * dt,
+                road_rolling_j=kin.road_rolling_w * dt,
+                road_grade_j=kin.road_grade_w * dt,
             )
-            return StepResult(
-                soc_next=bstep.soc_next, fuel_g=fuel_g, phase=phase, mode=mode,
-                gear=np.where(moving, gear, 0), engine_on=engine_on,
-                engine_speed_radps=engine_speed, engine_torque_nm=engine_torque,
-                machine_speed_radps=m_speed * pt.present, machine_torque_nm=None,
-                machine_power_w=m_power,
-                battery_power_w=term_w, wheel_power_w=wheel_w, unmet_w=unmet_w, missed=missed,
-                gen_curtailed_w=None, audit=EnergyAudit(**lean),
-            )
-        torque = _safe_div(m_power, m_speed)
-        audit = EnergyAudit(
-            fuel_chemical_j=fuel_g * p.fuel.lhv_j_per_g,
-            engine_output_j=engine_w * dt,
-            engine_loss_j=fuel_g * p.fuel.lhv_j_per_g - engine_w * dt,
-            machine_mech_j=m_power.sum(0) * dt,
-            machine_elec_j=link_w * dt,
-            machine_loss_j=(m_elec - m_power * pt.present).sum(0) * dt,
-            converter_loss_j=(term_w - link_w) * dt,
-            battery_terminal_j=bstep.terminal_j,
-            battery_chemical_j=bstep.chemical_j,
-            battery_loss_j=bstep.loss_j,
-            regenerated_j=np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
-            engine_braking_j=engine_brake_w * dt,
-            friction_brake_j=friction_w * dt,
-            clutch_slip_loss_j=slip_loss_w * dt,
-            driveline_loss_j=driveline_loss_w * dt,
-            road_inertia_j=kin.road_inertia_w * dt,
-            road_aero_j=kin.road_aero_w * dt,
-            road_rolling_j=kin.road_rolling_w * dt,
-            road_grade_j=kin.road_grade_w * dt,
-            unmet_demand_j=unmet_w * dt,
-        )
         return StepResult(
             soc_next=bstep.soc_next,
             fuel_g=fuel_g,
@@ -818,7 +791,7 @@ class Plant:
             unmet_w=unmet_w,
             missed=missed,
             gen_curtailed_w=gen_curtailed,
-            audit=audit,
+            audit=EnergyAudit(**{f: terms.get(f) for f in EnergyAudit._fields}),
         )
 
     # ------------------------------------------------------------------ helpers

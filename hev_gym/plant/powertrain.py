@@ -44,6 +44,7 @@ from hev_gym.params import (
     check_positive,
     field_names,
     from_mapping,
+    read_toml,
 )
 
 if sys.version_info >= (3, 11):
@@ -204,19 +205,7 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
 
 def load_spec_file(path: str | Path) -> PowertrainSpec:
     """Read a powertrain specification from a TOML file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"powertrain file not found: {path}") from None
-    except OSError as exc:  # a directory, no permission, ...
-        raise ConfigError(f"cannot read powertrain file {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"powertrain file {path} is not UTF-8 text") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"powertrain file {path}: invalid TOML: {exc}") from None
+    data = read_toml(path, "powertrain file", ConfigError)
     return spec_from_mapping(data, where=str(path))
 
 
