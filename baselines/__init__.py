@@ -3,4 +3,13 @@
 Installed as ``hev_gym.baselines`` (see ``pyproject.toml``). The thesis' smart controller,
 the classic strategies and the dynamic-programming optimum land here (issue 4). Until then
 the plant is driven directly with constant (EMA, GEN) actions: ``hev_gym.simulate``.
+
+``thesis``: the thesis' smart controller (Tables 7.1-7.3, driving-mode recognition) and Fig. 6.16's
+schedules; ``constant``: constant (EMA, GEN) policies (``docs/baselines.md``).
 """
+
+from hev_gym.baselines.constant import ConstantPolicy as ConstantPolicy
+from hev_gym.baselines.thesis import ModeSchedule as ModeSchedule
+from hev_gym.baselines.thesis import PowerManagerTable as PowerManagerTable
+from hev_gym.baselines.thesis import ThesisAutoController as ThesisAutoController
+from hev_gym.baselines.thesis import ThesisController as ThesisController
