@@ -117,6 +117,35 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from hev_gym.baselines.evaluate import evaluate
+
+    result = evaluate(
+        args.policy,
+        config=args.config,
+        em_kw=args.em_kw,
+        cycle=args.cycle_file if args.cycle_file else args.cycle,
+        soc_init=args.soc_init,
+        duration_s=args.duration_s,
+        ema=args.ema,
+        gen=args.gen,
+        table=args.table,
+        with_dp=not args.no_dp,
+    )
+    if args.json:
+        _print_json(result)
+        return 0
+    above = result.get("percent_above_dp")
+    print(
+        f"{result['policy']} on {result['config']} {result['em_kw']:g} kW, {result['cycle']}: "
+        f"{result['soc_corrected_fuel_l_per_100km']:.3f} L/100 km SOC-corrected "
+        f"({result['fuel_l_per_100km']:.3f} raw), dSOC {result['delta_soc']:+.4f}, "
+        f"charge-sustaining {result['charge_sustaining']}"
+        + (f", {above:+.1f} % above DP" if above is not None else "")
+    )
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hev_gym.experiments import appendix_a
 
@@ -158,6 +187,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine-max-torque", help="full-load curve CSV for --engine-map")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
+
+    from hev_gym.baselines.evaluate import POLICIES
+
+    p = sub.add_parser("evaluate", help="one policy on one configuration and cycle, vs DP")
+    p.add_argument("--policy", required=True, choices=list(POLICIES), help="the baseline")
+    p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--cycle", default="NEDC", help="shipped cycle name (NEDC)")
+    src.add_argument("--cycle-file", help="a CSV cycle file")
+    p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
+    p.add_argument("--soc-init", type=float, default=0.8, help="initial SOC (0.8)")
+    p.add_argument("--duration-s", type=float, help="episode length: the cycle repeated")
+    p.add_argument("--ema", type=float, help="EMA of --policy constant")
+    p.add_argument("--gen", type=float, help="GEN of --policy constant")
+    p.add_argument("--table", choices=("urban", "highway", "nedc"),
+                   help="the thesis table (--policy thesis; default by cycle)")
+    p.add_argument("--no-dp", action="store_true", help="skip the DP reference")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
     p.add_argument("study", choices=("appendix-a",), help="which study")

@@ -1,0 +1,213 @@
+"""The evaluation protocol: one policy, one configuration, one cycle, metrics on one scale.
+
+``evaluate(policy, ...)`` drives one deterministic episode of ``hev_gym/PowerManager-v0`` with
+the named baseline (through its SB3-style ``predict``) and returns the env's episode metrics
+plus ``percent_above_dp``: how much more SOC-corrected fuel the policy used than the
+dynamic-programming optimum on the same configuration, cycle and initial SOC (DP is cached
+on disk, see :func:`dp_reference`). ``hev-gym evaluate`` prints the same as JSON.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from hev_gym.cycles import Cycle, load_cycle
+from hev_gym.errors import ParameterError
+from hev_gym.plant.powertrain import get_config
+from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, DEFAULT_SOC_INIT
+
+ENV_ID = "hev_gym/PowerManager-v0"
+#: the thesis' table for each shipped cycle (Tables 7.1 ECE/urban, 7.2 highway, 7.3 NEDC)
+THESIS_TABLE_FOR_CYCLE = {
+    "ECE-15": "urban",
+    "THESIS-URBAN": "urban",
+    "THESIS-HIGHWAY": "highway",
+    "HWFET": "highway",
+    "NEDC": "nedc",
+    "THESIS-NEDC": "nedc",
+}
+#: DP grid of the protocol (the DP module's documentation gives its convergence)
+DP_GRID = {"soc_points": 401, "ema_levels": 9, "gen_levels": 5}
+
+
+def _constant(env: gym.Env, cycle: Cycle, ema: float | None = None, gen: float | None = None,
+              **_: Any):
+    from hev_gym.baselines.constant import ConstantPolicy
+
+    if ema is None or gen is None:
+        raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
+    return ConstantPolicy(ema, gen)
+
+
+def _thesis(env: gym.Env, cycle: Cycle, table: str | None = None, **_: Any):
+    from hev_gym.baselines.thesis import ThesisController
+
+    return ThesisController.for_env(env, table=table or THESIS_TABLE_FOR_CYCLE.get(cycle.name,
+                                                                                "nedc"))
+
+
+def _thesis_auto(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.thesis import ThesisAutoController
+
+    return ThesisAutoController.for_env(env)
+
+
+def _dp(env: gym.Env, cycle: Cycle, dp_result: Any = None, **_: Any):
+    from hev_gym.baselines.dp import DPPolicy
+
+    return DPPolicy(dp_result)
+
+
+def _env_kwargs_thesis(cycle: Cycle, table: str | None = None, **_: Any) -> dict[str, Any]:
+    from hev_gym.baselines.thesis import ThesisController
+
+    return ThesisController.env_kwargs(table or THESIS_TABLE_FOR_CYCLE.get(cycle.name, "nedc"))
+
+
+def _env_kwargs_auto(cycle: Cycle, **_: Any) -> dict[str, Any]:
+    from hev_gym.baselines.thesis import ThesisAutoController
+
+    return ThesisAutoController.env_kwargs()
+
+
+#: name -> (policy factory, extra env kwargs factory)
+POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | None]] = {
+    "constant": (_constant, None),
+    "thesis": (_thesis, _env_kwargs_thesis),
+    "thesis-auto": (_thesis_auto, _env_kwargs_auto),
+    "dp": (_dp, None),
+}
+
+
+def _episode_cycle(cycle: str | os.PathLike[str] | Cycle, duration_s: float | None) -> Cycle:
+    cyc = cycle if isinstance(cycle, Cycle) else load_cycle(cycle)
+    if duration_s is None:
+        return cyc
+    if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)
+            and duration_s > 0):
+        raise ParameterError(f"duration_s must be a number > 0, got {duration_s!r}")
+    reps = max(1, math.ceil(duration_s / cyc.duration_s))
+    return cyc.repeat(reps) if reps > 1 else cyc
+
+
+def cache_dir() -> Path:
+    """Where DP results are cached: ``$HEV_GYM_CACHE`` or ``~/.cache/hev-gym``."""
+    root = os.environ.get("HEV_GYM_CACHE") or Path.home() / ".cache" / "hev-gym"
+    return Path(root) / "dp"
+
+
+def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float) -> str:
+    spec = get_config(config)
+    h = hashlib.sha256()
+    h.update(repr((spec, float(em_kw), float(soc_init), sorted(DP_GRID.items()))).encode())
+    h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())
+    h.update(np.ascontiguousarray(cycle.grade_rad).tobytes())
+    return h.hexdigest()[:24]
+
+
+def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
+                 use_cache: bool = True) -> dict[str, Any]:
+    """DP's metrics on this problem (final SOC within the charge-sustaining tolerance of the
+    initial one), from the cache when present; the cache file is written atomically."""
+    from hev_gym.baselines.dp import solve_dp
+
+    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init)}.json"
+    if use_cache and path.is_file():
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            pass  # a damaged cache entry is recomputed
+    result = solve_dp(config, em_kw, cycle, soc_init, final="eq",
+                      tolerance=CHARGE_SUSTAINING_TOLERANCE, objective="soc_corrected",
+                      **DP_GRID)
+    metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
+    if use_cache:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(metrics, indent=1), encoding="utf-8")
+            os.replace(tmp, path)
+        except OSError:
+            pass  # the cache is an optimisation: an unwritable one is not an error
+    metrics["_result"] = result
+    return metrics
+
+
+def _jsonable(v: Any) -> bool:
+    try:
+        json.dumps(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def evaluate(
+    policy: str,
+    config: str = "C-3",
+    em_kw: float = 16.0,
+    cycle: str | os.PathLike[str] | Cycle = "NEDC",
+    soc_init: float = DEFAULT_SOC_INIT,
+    duration_s: float | None = None,
+    *,
+    ema: float | None = None,
+    gen: float | None = None,
+    table: str | None = None,
+    with_dp: bool = True,
+    use_cache: bool = True,
+) -> dict[str, Any]:
+    """Drive one deterministic episode with ``policy`` and return its metrics (JSON-able)."""
+    if policy not in POLICIES:
+        raise ParameterError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
+    if policy == "constant" and (ema is None or gen is None):
+        raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
+    cyc = _episode_cycle(cycle, duration_s)
+    make_policy, extra_env = POLICIES[policy]
+    opts = {"ema": ema, "gen": gen, "table": table}
+    env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
+    if extra_env is not None:
+        env_kwargs.update(extra_env(cyc, **opts))
+    dp = None
+    if with_dp or policy == "dp":
+        dp = dp_reference(config, em_kw, cyc, soc_init, use_cache=use_cache)
+    if policy == "dp":
+        result = dp.get("_result")
+        if result is None:  # from the cache: the trajectory is not cached, solve again
+            dp = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)
+            result = dp["_result"]
+        opts["dp_result"] = result
+        env_kwargs.update(result.env_kwargs())
+    env = gym.make(ENV_ID, **env_kwargs)
+    controller = make_policy(env, cyc, **opts)
+    obs, _ = env.reset(seed=0)
+    state, start = None, np.array([True])
+    while True:
+        action, state = controller.predict(obs, state, start, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        start = np.array([False])
+        if terminated or truncated:
+            break
+    env.close()
+    m = info["episode_metrics"]
+    out: dict[str, Any] = {
+        "policy": policy,
+        "config": get_config(config).name,
+        "em_kw": float(em_kw),
+        "cycle": cyc.name,
+        **{k: v for k, v in m.items() if _jsonable(v)},
+        # steps the powertrain could not follow the trace (SOC cannot leave its window)
+        "constraint_violations": round(m["trace_missed_s"] / float(cyc.time_s[1] - cyc.time_s[0])),
+    }
+    if dp is not None:
+        ref = float(dp["soc_corrected_fuel_l_per_100km"])
+        out["dp_soc_corrected_fuel_l_per_100km"] = ref
+        out["percent_above_dp"] = 100.0 * (out["soc_corrected_fuel_l_per_100km"] / ref - 1.0)
+    return out

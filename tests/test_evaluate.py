@@ -1,0 +1,69 @@
+"""The evaluation protocol (hev_gym.baselines.evaluate) and ``hev-gym evaluate``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hev_gym.baselines.evaluate import POLICIES, cache_dir, evaluate
+from hev_gym.cli import main
+from hev_gym.errors import ParameterError
+
+KEYS = ("config", "cycle", "duration_s", "distance_km", "fuel_g", "fuel_l_per_100km",
+        "soc_init", "soc_final", "delta_soc", "soc_corrected_fuel_l_per_100km",
+        "charge_sustaining", "charge_sustaining_tolerance", "trace_missed_s",
+        "constraint_violations", "percent_above_dp")
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.mark.parametrize("policy", list(POLICIES))
+def test_every_policy_evaluates_with_the_protocol_metrics(policy):
+    r = evaluate(policy, "C-3", 16.0, "THESIS-URBAN", ema=0.5, gen=0.0)
+    for k in KEYS:
+        assert k in r, k
+    assert r["cycle"] == "THESIS-URBAN" and r["duration_s"] == 200.0
+    assert r["constraint_violations"] == 0
+    if policy == "dp":
+        # the DP plan replayed through the env gives DP's own figures
+        assert r["percent_above_dp"] == pytest.approx(0.0, abs=1e-9)
+        assert r["charge_sustaining"]
+    json.dumps(r)
+
+
+def test_dp_reference_is_cached_and_reused():
+    a = evaluate("constant", "P-4", 16.0, "THESIS-URBAN", ema=1.0, gen=0.0)
+    files = list(cache_dir().glob("*.json"))
+    assert len(files) == 1
+    b = evaluate("constant", "P-4", 16.0, "THESIS-URBAN", ema=1.0, gen=0.0)
+    assert a == b
+    assert not list(cache_dir().glob(".*tmp"))  # no half-written entry left
+
+
+def test_user_errors():
+    with pytest.raises(ParameterError, match="valid: constant"):
+        evaluate("nope")
+    with pytest.raises(ParameterError, match="--ema and --gen"):
+        evaluate("constant")
+    with pytest.raises(ParameterError, match="duration_s"):
+        evaluate("thesis", duration_s=-5, with_dp=False)
+
+
+def test_cli_evaluate_json(capsys):
+    assert main(["evaluate", "--policy", "thesis", "--config", "C-3", "--em-kw", "16",
+                 "--cycle", "THESIS-URBAN", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for k in KEYS:
+        assert k in r
+    assert main(["evaluate", "--policy", "constant", "--cycle", "THESIS-URBAN"]) == 2
+    assert "--ema and --gen" in capsys.readouterr().err
+
+
+def test_duration_repeats_the_cycle():
+    r = evaluate("thesis-auto", "C-3", 16.0, "THESIS-URBAN", duration_s=400, with_dp=False)
+    assert r["duration_s"] == 400.0
+    assert "percent_above_dp" not in r
