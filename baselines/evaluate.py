@@ -67,6 +67,19 @@ def _dp(env: gym.Env, cycle: Cycle, dp_result: Any = None, **_: Any):
     return DPPolicy(dp_result)
 
 
+def _ecms(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.ecms import ECMSPolicy, tune_equivalence_factor
+
+    s, _ = tune_equivalence_factor(env)  # charge-sustaining on this very cycle
+    return ECMSPolicy(env, s)
+
+
+def _aecms(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.ecms import AdaptiveECMSPolicy
+
+    return AdaptiveECMSPolicy(env)
+
+
 def _env_kwargs_thesis(cycle: Cycle, table: str | None = None, **_: Any) -> dict[str, Any]:
     from hev_gym.baselines.thesis import ThesisController
 
@@ -84,6 +97,8 @@ POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | No
     "constant": (_constant, None),
     "thesis": (_thesis, _env_kwargs_thesis),
     "thesis-auto": (_thesis_auto, _env_kwargs_auto),
+    "ecms": (_ecms, None),
+    "aecms": (_aecms, None),
     "dp": (_dp, None),
 }
 

@@ -1,0 +1,163 @@
+"""The equivalent consumption minimisation strategy (ECMS) and its adaptive variant.
+
+At every step, ECMS picks the (EMA, GEN) of a grid that minimises the *equivalent* fuel
+
+    fuel_g + s * battery_energy_j / LHV          (battery energy + when discharging)
+
+evaluated on the plant for the step the observation describes (speed now and the upcoming
+acceleration; the shipped cycles are flat, so the grade is taken as zero). ``s`` is the
+equivalence factor: ``ECMSPolicy`` keeps it constant — :func:`tune_equivalence_factor` finds
+the one that makes a cycle charge-sustaining — and ``AdaptiveECMSPolicy`` (A-ECMS) corrects
+it with SOC feedback, ``s = s0 + kp * (soc_target - soc)``, which needs no tuning per cycle.
+Both follow stable-baselines3's ``predict`` protocol.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from hev_gym.baselines.constant import as_batch
+from hev_gym.baselines.thesis import _env_settings, _Reader
+from hev_gym.errors import ParameterError
+from hev_gym.plant.core import Plant
+from hev_gym.plant.powertrain import batch_powertrains
+from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_EFFICIENCY
+
+#: the equivalence factor of the SOC correction (fuel per battery energy at 0.3078)
+S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY
+#: A-ECMS' base factor: what :func:`tune_equivalence_factor` finds for C-3 at 16 kW from
+#: SOC 0.8 (THESIS-URBAN 2.73, NEDC 2.65), measured once, not per cycle
+S0_ADAPTIVE = 2.7
+
+
+class ECMSPolicy:
+    """ECMS with a constant equivalence factor ``s`` over an (EMA, GEN) grid.
+
+    :param env: the PowerManager env (or vector env / wrapper) whose observations it reads.
+    :param s: equivalence factor (dimensionless; default the SOC correction's 1/0.3078).
+    :param ema_levels, gen_levels: grid sizes (evenly spaced in [0, 1]).
+    """
+
+    def __init__(self, env: Any, s: float = S_NOMINAL, ema_levels: int = 9,
+                 gen_levels: int = 5) -> None:
+        settings = _env_settings(env)
+        if not (isinstance(s, (int, float)) and math.isfinite(s)):
+            raise ParameterError(f"s must be a finite number, got {s!r}")
+        for name, n in (("ema_levels", ema_levels), ("gen_levels", gen_levels)):
+            if not (isinstance(n, int) and n >= 1):
+                raise ParameterError(f"{name} must be an integer >= 1, got {n!r}")
+        self.s = float(s)
+        self.settings = settings
+        self._reader = _Reader(settings.fields)
+        ema, gen = np.meshgrid(np.linspace(0, 1, ema_levels) if ema_levels > 1 else [0.0],
+                               np.linspace(0, 1, gen_levels) if gen_levels > 1 else [0.0],
+                               indexing="ij")
+        self.actions = np.stack([ema.ravel(), gen.ravel()], axis=1)
+        self._lhv = settings.params.fuel.lhv_j_per_g
+        self._plants: dict[int, Plant] = {}
+
+    @property
+    def name(self) -> str:
+        return "ecms"
+
+    def _plant(self, n_obs: int) -> Plant:
+        """A plant with one vehicle per (observation, candidate action)."""
+        plant = self._plants.get(n_obs)
+        if plant is None:
+            s = self.settings
+            size = n_obs * len(self.actions)
+            plant = Plant(batch_powertrains([s.config] * size, s.em_kw), s.params, s.engine)
+            self._plants[n_obs] = plant
+        return plant
+
+    def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
+        return np.full(soc.shape, self.s)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        obs, single = as_batch(observation, self._reader.dim)
+        r = self._reader
+        soc = r.physical(obs, "soc")
+        v0 = r.physical(obs, "speed_mps")
+        accel = r.physical(obs, "accel_mps2")
+        dt = self.settings.dt_s
+        v1 = np.maximum(v0 + accel * dt, 0.0)
+        n, a = len(obs), len(self.actions)
+        plant = self._plant(n)
+        rep = np.repeat  # vehicle k = (observation k // a, action k % a)
+        kin = plant.kinematics(rep(v0, a), rep(v1, a), 0.0, dt)
+        res = plant.apply(kin, rep(soc, a), np.tile(self.actions[:, 0], n),
+                          np.tile(self.actions[:, 1], n), dt, full=False)
+        s = rep(self.equivalence_factor(soc), a)
+        cost = res.fuel_g + s * res.audit.battery_chemical_j / self._lhv
+        best = cost.reshape(n, a).argmin(axis=1)
+        action = self.actions[best].astype(np.float32)
+        return (action[0] if single else action), state
+
+
+class AdaptiveECMSPolicy(ECMSPolicy):
+    """A-ECMS: ``s = s0 + kp * (soc_target - soc)``; charge-sustaining without tuning.
+
+    :param soc_target: default the env's initial SOC (the middle of its range).
+    :param kp: SOC feedback gain [1 per unit SOC].
+    """
+
+    def __init__(self, env: Any, s0: float = S0_ADAPTIVE, kp: float = 20.0,
+                 soc_target: float | None = None, ema_levels: int = 9,
+                 gen_levels: int = 5) -> None:
+        super().__init__(env, s0, ema_levels, gen_levels)
+        lo, hi = self.settings.soc_init
+        self.soc_target = 0.5 * (lo + hi) if soc_target is None else float(soc_target)
+        if not (isinstance(kp, (int, float)) and math.isfinite(kp) and kp >= 0):
+            raise ParameterError(f"kp must be a finite number >= 0, got {kp!r}")
+        self.kp = float(kp)
+
+    @property
+    def name(self) -> str:
+        return "aecms"
+
+    def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
+        return self.s + self.kp * (self.soc_target - soc)
+
+
+def run_episode(env: gym.Env, policy: Any) -> dict[str, Any]:
+    """One deterministic episode of ``policy`` on ``env``; the env's episode metrics."""
+    obs, _ = env.reset(seed=0)
+    state, start = None, np.array([True])
+    while True:
+        action, state = policy.predict(obs, state, start, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        start = np.array([False])
+        if terminated or truncated:
+            return info["episode_metrics"]
+
+
+def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
+                            tolerance: float = CHARGE_SUSTAINING_TOLERANCE,
+                            iterations: int = 14, **kwargs: Any) -> tuple[float, dict]:
+    """The constant ``s`` that ends the env's episode charge-sustaining (|dSOC| <= tolerance),
+    by bisection (a larger ``s`` makes battery energy dearer, so dSOC rises with ``s``).
+
+    Returns ``(s, episode_metrics)``; if no ``s`` in [low, high] gets within the tolerance,
+    the closest one found is returned (its metrics say ``charge_sustaining`` False).
+    """
+    best: tuple[float, float, dict] | None = None
+    lo, hi = float(low), float(high)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        m = run_episode(env, ECMSPolicy(env, mid, **kwargs))
+        d = m["delta_soc"]
+        if best is None or abs(d) < abs(best[1]):
+            best = (mid, d, m)
+        if abs(d) <= 0.5 * tolerance:
+            break
+        if d < 0:
+            lo = mid
+        else:
+            hi = mid
+    assert best is not None
+    return best[0], best[2]
