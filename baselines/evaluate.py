@@ -80,6 +80,18 @@ def _aecms(env: gym.Env, cycle: Cycle, **_: Any):
     return AdaptiveECMSPolicy(env)
 
 
+def _rule(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.rules import RuleBasedPolicy
+
+    return RuleBasedPolicy(env)
+
+
+def _bcs(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.rules import BaselineControlStrategy
+
+    return BaselineControlStrategy(env)
+
+
 def _env_kwargs_thesis(cycle: Cycle, table: str | None = None, **_: Any) -> dict[str, Any]:
     from hev_gym.baselines.thesis import ThesisController
 
@@ -97,6 +109,8 @@ POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | No
     "constant": (_constant, None),
     "thesis": (_thesis, _env_kwargs_thesis),
     "thesis-auto": (_thesis_auto, _env_kwargs_auto),
+    "rule": (_rule, None),
+    "bcs": (_bcs, None),
     "ecms": (_ecms, None),
     "aecms": (_aecms, None),
     "dp": (_dp, None),
