@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from hev_gym.baselines.constant import as_batch
-from hev_gym.baselines.thesis import _env_settings, _Reader
+from hev_gym.baselines.thesis import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import Plant
 from hev_gym.plant.powertrain import batch_powertrains
@@ -44,7 +44,7 @@ class ECMSPolicy:
 
     def __init__(self, env: Any, s: float = S_NOMINAL, ema_levels: int = 9,
                  gen_levels: int = 5) -> None:
-        settings = _env_settings(env)
+        settings = env_settings(env)
         if not (isinstance(s, (int, float)) and math.isfinite(s)):
             raise ParameterError(f"s must be a finite number, got {s!r}")
         for name, n in (("ema_levels", ema_levels), ("gen_levels", gen_levels)):
@@ -52,7 +52,7 @@ class ECMSPolicy:
                 raise ParameterError(f"{name} must be an integer >= 1, got {n!r}")
         self.s = float(s)
         self.settings = settings
-        self._reader = _Reader(settings.fields)
+        self._reader = ObservationReader(settings.fields)
         ema, gen = np.meshgrid(np.linspace(0, 1, ema_levels) if ema_levels > 1 else [0.0],
                                np.linspace(0, 1, gen_levels) if gen_levels > 1 else [0.0],
                                indexing="ij")

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from hev_gym.baselines.constant import as_batch, episode_starts
-from hev_gym.baselines.thesis import _env_settings, _Reader
+from hev_gym.baselines.thesis import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 
 
@@ -38,9 +38,9 @@ class _SOCHysteresisPolicy:
     """Shared: reading the observation, the charging-mode flag with hysteresis."""
 
     def __init__(self, env: Any, soc_low: float, soc_high: float) -> None:
-        settings = _env_settings(env)
+        settings = env_settings(env)
         self.settings = settings
-        self._reader = _Reader(settings.fields)
+        self._reader = ObservationReader(settings.fields)
         lo, hi = settings.soc_window
         if not (lo <= soc_low < soc_high <= hi):
             raise ParameterError(

@@ -235,7 +235,7 @@ def power_manager_table(name: str | PowerManagerTable) -> PowerManagerTable:
 # ---------------------------------------------------------------------------- env access
 
 
-def _env_settings(env: Any) -> EnvSettings:
+def env_settings(env: Any) -> EnvSettings:
     """The :class:`EnvSettings` of a PowerManager env, its vector env, or a wrapper of either
     (Gymnasium wrappers, ``hev_gym.envs.sb3.SB3VecEnv``, SB3's ``DummyVecEnv`` of one)."""
     seen = []
@@ -262,7 +262,7 @@ def _env_settings(env: Any) -> EnvSettings:
     )
 
 
-class _Reader:
+class ObservationReader:
     """Physical values of named observation fields, from the env's field specs."""
 
     def __init__(self, fields: Sequence[FieldSpec]) -> None:
@@ -433,7 +433,7 @@ class _PeriodicPowerManager:
         sampling_period_s: float,
         decision_interval_s: float,
     ) -> None:
-        self._reader = _Reader(fields)
+        self._reader = ObservationReader(fields)
         for name in self._required_fields():
             if not self._reader.has(name):
                 raise ValueError(
@@ -555,7 +555,7 @@ class ThesisController(_PeriodicPowerManager):
     ) -> ThesisController:
         """The controller for the observations of ``env`` (a PowerManager env, its vector env
         or a wrapper of either)."""
-        s = _env_settings(env)
+        s = env_settings(env)
         return cls(table, s.fields, s.decision_steps * s.dt_s, sampling_period_s)
 
     @staticmethod
@@ -637,7 +637,7 @@ class ThesisAutoController(_PeriodicPowerManager):
     @classmethod
     def for_env(cls, env: Any, **kwargs: Any) -> ThesisAutoController:
         """The controller for the observations of ``env``; keyword arguments as the class'."""
-        s = _env_settings(env)
+        s = env_settings(env)
         return cls(s.fields, s.decision_steps * s.dt_s, **kwargs)
 
     @staticmethod
@@ -845,7 +845,7 @@ class ModeSchedule:
         if not (0.0 <= idle_gen <= 1.0):
             raise ValueError(f"idle_gen must be in [0, 1], got {idle_gen!r}")
         self.idle_gen = float(idle_gen)
-        self._reader = _Reader(observation_fields(book_keeper=True) if fields is None else fields)
+        self._reader = ObservationReader(observation_fields(book_keeper=True) if fields is None else fields)
         if not self._reader.has("time_remaining_frac"):
             raise ValueError("the observations must have the field time_remaining_frac")
         self._actions = np.array(
@@ -857,7 +857,7 @@ class ModeSchedule:
     def for_env(cls, env: Any, case: int, idle_gen: float = IDLE_GEN) -> ModeSchedule:
         """The schedule for the observations of ``env``, whose cycle must be the 200 s
         THESIS-URBAN (``repetitions`` welcome)."""
-        s = _env_settings(env)
+        s = env_settings(env)
         if len(s.cycles) != 1 or s.cycles[0].duration_s != cls.cycle_s:
             names = ", ".join(c.name for c in s.cycles)
             raise ValueError(

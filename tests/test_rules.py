@@ -9,7 +9,7 @@ import pytest
 import hev_gym  # noqa: F401
 from hev_gym.baselines.ecms import run_episode
 from hev_gym.baselines.rules import BaselineControlStrategy, RuleBasedPolicy
-from hev_gym.baselines.thesis import _env_settings
+from hev_gym.baselines.thesis import env_settings
 from hev_gym.errors import ParameterError
 
 ENV_ID = "hev_gym/PowerManager-v0"
@@ -24,7 +24,7 @@ def _obs(env, soc, speed_mps, wheel_kw):
     env's own field specs."""
     obs = np.zeros(env.observation_space.shape, np.float32)
     i = 0
-    for f in _env_settings(env).fields:
+    for f in env_settings(env).fields:
         for name in f.names():
             value = {"soc": soc, "speed_mps": speed_mps, "wheel_power_kw": wheel_kw}.get(name)
             if value is not None:
