@@ -845,7 +845,9 @@ class ModeSchedule:
         if not (0.0 <= idle_gen <= 1.0):
             raise ValueError(f"idle_gen must be in [0, 1], got {idle_gen!r}")
         self.idle_gen = float(idle_gen)
-        self._reader = ObservationReader(observation_fields(book_keeper=True) if fields is None else fields)
+        self._reader = ObservationReader(
+            observation_fields(book_keeper=True) if fields is None else fields
+        )
         if not self._reader.has("time_remaining_frac"):
             raise ValueError("the observations must have the field time_remaining_frac")
         self._actions = np.array(
