@@ -1,0 +1,1111 @@
+"""Dynamic programming over the env's (EMA, GEN) action grid: the optimum for a known cycle.
+
+The reference every other controller is measured against (MODEL.md §10, issue 4): for one
+powertrain, one cycle and one initial SOC, the (EMA, GEN) sequence -- one action per 1 s plant
+step, from a grid of EMA levels × GEN levels -- that minimises the fuel burnt (``objective=
+"fuel"``, the default; thesis eq. 2.10) or the SOC-corrected fuel (``"soc_corrected"``: fuel
+plus the net battery energy at ``SOC_CORRECTION_EFFICIENCY``, the env's default reward),
+plus 1 g per kJ of traction the powertrain could not deliver (the env's ``violation``
+weight), subject to a final-SOC constraint: ``final="ge"``, final SOC >= ``soc_target``
+(default: the initial SOC), or ``"eq"``, within ``tolerance`` of it. docs/dp.md gives the
+method, its measured accuracy and speed.
+
+* **The env's plant.** Costs and next SOCs come from the env's batched plant
+  (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and
+  ``Plant.apply`` on its precomputed kinematics for a step's own batch); the optimal
+  trajectory is simulated on the single env's scalar path
+  (:class:`~hev_gym.plant.scalar.ScalarStepper`), so replaying the actions through
+  ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly.
+* **State and grid.** SOC on ``soc_points`` evenly spaced points over the battery window;
+  the cost-to-go is interpolated linearly in SOC.
+* **Action-independent work is skipped, exactly.** The plant's gating (MODEL.md §6) makes a
+  step's outcome depend on EMA only while accelerating, on GEN only while cruising (and at
+  standstill when an engine-side machine can charge at idle), and on neither while braking or
+  standing (:func:`action_dependence`): each step is evaluated for its distinct actions only
+  (``tests/test_dp.py`` checks that the skipped ones change nothing, for every powertrain).
+* **Boundary-line method** (Sundström, Ambühl & Guzzella 2009). The final constraint makes the
+  cost-to-go infinite below the lowest SOC from which it can still be met; interpolating
+  across that edge on the grid cuts the feasible region by up to one grid cell per step, and
+  the loss accumulates backwards. We compute that lowest SOC at every step exactly (the
+  *lower boundary line*, kept by the most-charging action; for ``final="eq"`` also the
+  *upper* one, kept by the least-charging action) with its exact cost-to-go, and interpolate
+  only between these nodes and the grid points between them. ``boundary="none"`` is the
+  plain grid, kept to show the artefact.
+* **Reachable band.** Only SOCs reachable from the initial one are evaluated: at each step
+  those between the trajectories of the least- and the most-charging action, with the two
+  edges as evaluated nodes (about 40 % of the work on NEDC).
+* **Forward pass.** The policy is the one-step look-ahead on the true plant from the actual
+  SOC: at step ``t``, the action minimising (step cost + interpolated cost-to-go of the SOC it
+  leads to). Its simulation is the reported trajectory and cost.
+
+The full machine/engine power-split mode of issue 4 needs a plant input that commands machine
+power directly; it is not implemented (docs/dp.md says what the plant would need).
+
+    from hev_gym.baselines.dp import solve_dp, DPPolicy
+    res = solve_dp("C-3", 16, "THESIS-URBAN", soc_init=0.8)
+    res.fuel_l_per_100km, res.soc_final, res.compute_time_s
+    policy = DPPolicy(res)
+    env = policy.make_env()   # gymnasium.make("hev_gym/PowerManager-v0", ...) for the plan
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from hev_gym.cycles import Cycle, load_cycle
+from hev_gym.envs.common import episode_metrics
+from hev_gym.envs.observation import field_names, observation_fields
+from hev_gym.errors import HevGymError, ParameterError
+from hev_gym.plant.core import (
+    ACCELERATING,
+    BRAKING,
+    CRUISING,
+    STANDSTILL,
+    Kinematics,
+    Plant,
+    PlantParams,
+    StepResult,
+    load_params,
+    params_from_mapping,
+)
+from hev_gym.plant.engine import EngineModel
+from hev_gym.plant.powertrain import (
+    BatchedPowertrain,
+    PowertrainSpec,
+    batch_powertrains,
+    get_config,
+)
+from hev_gym.plant.scalar import ScalarStepper
+from hev_gym.plant.simulate import (
+    CHARGE_SUSTAINING_TOLERANCE,
+    DEFAULT_SOC_INIT,
+    SOC_CORRECTION_EFFICIENCY,
+)
+from hev_gym.plant.stepper import CycleStepper
+
+__all__ = [
+    "ACTION_FREE",
+    "BOUNDARY_METHODS",
+    "EMA_ONLY",
+    "FINAL_MODES",
+    "FINAL_SOC_TOLERANCE",
+    "GEN_ONLY",
+    "OBJECTIVES",
+    "DPInfeasibleError",
+    "DPPolicy",
+    "DPResult",
+    "action_dependence",
+    "action_levels",
+    "solve_dp",
+]
+
+ENV_ID = "hev_gym/PowerManager-v0"
+FINAL_MODES = ("ge", "eq")
+OBJECTIVES = ("soc_corrected", "fuel")
+BOUNDARY_METHODS = ("line", "none")
+
+#: next SOCs this far outside the feasible band still count as on its edge: rounding (the
+#: batched and the scalar plant agree to ~1e-15 a step; a trajectory riding a boundary line
+#: accumulates their difference). The final constraint holds up to this much (0.05 mJ).
+FINAL_SOC_TOLERANCE = 1e-11
+_ACCEPT_SOC = FINAL_SOC_TOLERANCE
+#: a grid point this close to a boundary node is dropped (the node is exact)
+_NODE_SOC = 1e-9
+#: actions whose next SOC at a boundary differs by less than this are tied
+_TIE_SOC = 1e-12
+#: steps with at least this many (SOC, action) pairs get a plant call of their own, with
+#: the SOCs padded to a multiple of _PAD_POINTS; _PLANTS_KEPT plants of such sizes are kept
+_OWN_CALL = 3000
+_PAD_POINTS = 32
+_PLANTS_KEPT = 8
+_DEFAULT_BATCH = 16384
+_MAX_SWEEPS = 60  # boundary-line sweeps (2 for the ideal battery, 7-10 for rint)
+
+#: what a step's outcome depends on (codes of :func:`action_dependence`)
+ACTION_FREE, EMA_ONLY, GEN_ONLY = 0, 1, 2
+_FIXED, _BY_EMA, _BY_GEN = ACTION_FREE, EMA_ONLY, GEN_ONLY
+
+
+class DPInfeasibleError(HevGymError):
+    """No action sequence of the grid meets the final-SOC constraint."""
+
+
+def action_levels(name: str, levels: int | Sequence[float]) -> np.ndarray:
+    """Action levels as float64 values that are exact in float32 (the env's action dtype).
+
+    :param levels: a count ``n`` (``n`` evenly spaced levels over [0, 1]; ``1`` means the
+        single level 0) or the values themselves (in [0, 1], distinct).
+    """
+    if isinstance(levels, (bool, np.bool_)):
+        raise ParameterError(f"{name}: expected a count or a list of levels, got {levels!r}")
+    if isinstance(levels, (int, np.integer)):
+        if levels < 1:
+            raise ParameterError(f"{name}: need at least 1 level, got {levels}")
+        values = np.linspace(0.0, 1.0, int(levels)) if levels > 1 else np.zeros(1)
+    else:
+        try:
+            values = np.asarray(levels, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{name}: levels must be numbers, got {levels!r}") from None
+        if values.ndim != 1 or values.size < 1:
+            raise ParameterError(f"{name}: give a count or a non-empty list of levels")
+        if not np.all(np.isfinite(values)) or values.min() < 0.0 or values.max() > 1.0:
+            raise ParameterError(f"{name}: levels must lie in [0, 1], got {levels!r}")
+    # the env receives float32 actions: plan with exactly the values it will apply
+    values = np.sort(values.astype(np.float32).astype(np.float64))
+    if np.any(np.diff(values) <= 0.0):
+        raise ParameterError(f"{name}: levels must be distinct (in float32), got {levels!r}")
+    return values
+
+
+def action_dependence(stepper: CycleStepper, cycle_index: int = 0) -> np.ndarray:
+    """What each step of a cycle's outcome depends on, from its kinematics (the plant's
+    gating, MODEL.md §6): :data:`EMA_ONLY` while accelerating, :data:`GEN_ONLY` while cruising
+    and, if an engine-side machine can charge at idle (and ``charge_at_idle``), at standstill;
+    :data:`ACTION_FREE` otherwise (braking regenerates whatever the action). Shape (n_steps,).
+    """
+    kin = stepper.kinematics_of(cycle_index)
+    pt = stepper.plant.powertrains
+    idle_charger = bool((pt.present & pt.engine_side & pt.can_generate)[:, 0].any())
+    kind = np.full(kin.wheel_w.shape, ACTION_FREE, dtype=np.int64)
+    kind[kin.accelerating] = EMA_ONLY
+    kind[kin.cruising] = GEN_ONLY
+    if idle_charger and stepper.params.control.charge_at_idle:
+        kind[kin.standstill] = GEN_ONLY
+    return kind
+
+
+# ---------------------------------------------------------------------------- the result
+
+
+@dataclass(frozen=True, eq=False)
+class DPResult:
+    """The optimal trajectory of :func:`solve_dp` (arrays over the T plant steps).
+
+    The trajectory is the forward simulation of the DP policy on the plant, so
+    ``fuel_g``, ``soc`` and the metrics are those the env reports when the actions are
+    replayed (:class:`DPPolicy`); ``predicted_cost_g`` is the interpolated cost-to-go at the
+    initial SOC, the grid's own estimate of the same figure.
+    """
+
+    config: PowertrainSpec
+    em_kw: float
+    cycle: Cycle
+    soc_init: float
+    soc_target: float  #: the final constraint's reference (default: ``soc_init``)
+    final: str
+    tolerance: float | None  #: ``final="eq"`` only
+    objective: str
+    unmet_cost_g_per_kj: float
+    boundary: str
+    ema_levels: tuple[float, ...]
+    gen_levels: tuple[float, ...]
+    soc_grid: np.ndarray  #: (P,) SOC grid over the battery window
+    actions: np.ndarray  #: (T, 2) (EMA, GEN) applied at each step (exact in float32)
+    action_index: np.ndarray  #: (T,) index ``i_ema * len(gen_levels) + i_gen``
+    #: (T, 2) whether EMA / GEN changes the step's outcome; a component that does not is
+    #: held at its previous value (the first level before any decision)
+    action_matters: np.ndarray
+    soc: np.ndarray  #: (T + 1,) SOC at each sample
+    fuel_g: np.ndarray  #: (T,) fuel burnt in each step
+    battery_chemical_j: np.ndarray  #: (T,) stored energy given up (+ discharge)
+    step_cost_g: np.ndarray  #: (T,) the objective's cost of each step, penalty included [g]
+    unmet_demand_j: np.ndarray  #: (T,) traction energy the powertrain could not deliver
+    missed: np.ndarray  #: (T,) bool, the powertrain could not follow the trace
+    #: (T + 1, P) on the grid [g]; inf where infeasible, nan where not evaluated (outside the
+    #: band between the boundary lines and the reachable SOCs)
+    cost_to_go: np.ndarray
+    #: (T + 1,) the feasible band: boundary lines (``"line"``), or the lowest and highest
+    #: grid points with a finite cost-to-go (``"none"``)
+    soc_lower: np.ndarray
+    soc_upper: np.ndarray
+    #: (T + 1,) the SOCs reachable from the initial one (``"line"``; the window for ``"none"``)
+    soc_reachable_low: np.ndarray
+    soc_reachable_high: np.ndarray
+    cost_to_go_lower: np.ndarray  #: (T + 1,) exact cost-to-go on the lower line (nan: none)
+    cost_to_go_upper: np.ndarray  #: (T + 1,) exact cost-to-go on the upper line (nan: none)
+    predicted_cost_g: float  #: interpolated cost-to-go at the initial SOC
+    params: PlantParams
+    engine: EngineModel | None
+    timings_s: Mapping[str, float]  #: setup, boundary, backward, forward
+    plant_evaluations: int  #: (SOC, action, step) triples evaluated by the batched plant
+    batch_size: int  #: vehicles per batched plant call
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def soc_points(self) -> int:
+        return int(self.soc_grid.size)
+
+    @property
+    def n_actions(self) -> int:
+        """Control levels: the number of (EMA, GEN) pairs of the grid."""
+        return len(self.ema_levels) * len(self.gen_levels)
+
+    @property
+    def compute_time_s(self) -> float:
+        return float(sum(self.timings_s.values()))
+
+    # ------------------------------------------------------------------ totals
+    @property
+    def cost_g(self) -> float:
+        """The objective over the cycle [g] (fuel or SOC-corrected fuel, plus the unmet-demand
+        penalty)."""
+        return _running_sum(self.step_cost_g)
+
+    @property
+    def fuel_total_g(self) -> float:
+        """Fuel over the cycle [g] (summed step by step, as the env does)."""
+        return _running_sum(self.fuel_g)
+
+    @property
+    def soc_final(self) -> float:
+        return float(self.soc[-1])
+
+    @property
+    def delta_soc(self) -> float:
+        return self.soc_final - self.soc_init
+
+    @property
+    def distance_m(self) -> float:
+        v = self.cycle.speed_mps
+        return float(np.cumsum(0.5 * (v[:-1] + v[1:]))[-1])  # as the env sums it
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """The env's ``episode_metrics`` for this trajectory (without the reward keys)."""
+        m = episode_metrics(
+            params=self.params,
+            tolerance=CHARGE_SUSTAINING_TOLERANCE,
+            fuel_g=self.fuel_total_g,
+            battery_j=_running_sum(self.battery_chemical_j),
+            unmet_j=_running_sum(self.unmet_demand_j),
+            missed_steps=int(self.missed.sum()),
+            soc_init=self.soc_init,
+            soc_final=self.soc_final,
+            distance_m=self.distance_m,
+            duration_s=float(self.n_steps),
+            dt_s=1.0,
+            episode_return=0.0,
+            reward_terms={},
+        )
+        del m["reward"], m["reward_terms"]
+        return m
+
+    @property
+    def fuel_l_per_100km(self) -> float:
+        return float(self.metrics["fuel_l_per_100km"])
+
+    @property
+    def soc_corrected_fuel_g(self) -> float:
+        return float(self.metrics["soc_corrected_fuel_g"])
+
+    @property
+    def soc_corrected_fuel_l_per_100km(self) -> float:
+        return float(self.metrics["soc_corrected_fuel_l_per_100km"])
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``gymnasium.make(ENV_ID, ...)`` for the env this plan is for
+        (its ``soc_target``, the reward's reference, is the plan's)."""
+        return {
+            "config": self.config,
+            "em_kw": self.em_kw,
+            "cycle": self.cycle,
+            "soc_init": self.soc_init,
+            "soc_target": self.soc_target,
+            "decision_interval_s": 1,
+            "params": self.params,
+            "engine": self.engine,
+        }
+
+    def summary(self) -> str:
+        """One line: grid, cost, fuel, final SOC, time."""
+        return (
+            f"DP {self.config.name} {self.em_kw:g} kW {self.cycle.name}: "
+            f"{self.soc_points} SOC x {len(self.ema_levels)} EMA x {len(self.gen_levels)} GEN "
+            f"({self.n_actions} actions), final {self.final}: "
+            f"{self.soc_corrected_fuel_l_per_100km:.4f} L/100 km SOC-corrected "
+            f"({self.fuel_l_per_100km:.4f} raw), SOC {self.soc_init:.4f} -> {self.soc_final:.4f}, "
+            f"{self.compute_time_s:.3f} s"
+        )
+
+
+def _running_sum(x: np.ndarray) -> float:
+    """Left-to-right sum (the env accumulates step by step; np.sum pairs, and differs in
+    the last bits)."""
+    return float(sum(x.tolist()))
+
+
+# ---------------------------------------------------------------------------- the policy
+
+
+def _time_field() -> tuple[int, float, float, float, float]:
+    """Index and normalisation of the observation's ``time_remaining_frac`` (a core field,
+    at the same index whatever the env's options)."""
+    fields = observation_fields()
+    index = field_names(fields).index("time_remaining_frac")
+    spec = next(f for f in fields if f.name == "time_remaining_frac")
+    return index, spec.low, spec.high, spec.obs_low, spec.obs_high
+
+
+class DPPolicy:
+    """Replays a :class:`DPResult` through ``hev_gym/PowerManager-v0`` (stable-baselines3's
+    ``predict`` protocol, so ``evaluate_policy`` works).
+
+    The step is read from the observation's ``time_remaining_frac`` = (E - e) / E: the policy
+    is stateless and works in vector envs (each sub-env at its own step) and across resets.
+    The env must be the one the plan is for: :meth:`make_env` (same powertrain, cycle,
+    initial SOC and parameters, one cycle per episode, ``decision_interval_s=1``).
+    """
+
+    def __init__(self, result: DPResult) -> None:
+        self.result = result
+        self._actions = result.actions.astype(np.float32)
+        self._index, lo, hi, olo, ohi = _time_field()
+        self._scale = (hi - lo) / (ohi - olo)
+        self._low, self._olo = lo, olo
+
+    def step_of(self, observation: np.ndarray) -> np.ndarray:
+        """The plant step ``e`` each observation is at (0 at reset)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        frac = (obs[..., self._index] - self._olo) * self._scale + self._low
+        n = self.result.n_steps
+        return np.clip(np.rint((1.0 - frac) * n).astype(np.int64), 0, n - 1)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The planned (EMA, GEN) for each observation (shape (2,) or (n_envs, 2));
+        ``state`` is returned unchanged, ``episode_start`` and ``deterministic`` are not
+        needed (the plan is deterministic and the step comes from the observation)."""
+        obs = np.asarray(observation)
+        if obs.ndim not in (1, 2) or obs.shape[-1] <= self._index:
+            raise ValueError(
+                f"expected observations of hev_gym/PowerManager-v0 (shape (D,) or (n, D)), "
+                f"got shape {obs.shape}"
+            )
+        return self._actions[self.step_of(obs)], state
+
+    def make_env(self, **kwargs: Any):
+        """``gymnasium.make("hev_gym/PowerManager-v0", ...)`` for this plan; ``kwargs`` add
+        options that leave the dynamics alone (``reward``, ``book_keeper``, ``preview_s``,
+        ``render_mode``, ...)."""
+        import gymnasium as gym
+
+        fixed = {*self.result.env_kwargs(), "repetitions", "duration_s",
+                 "terminate_on_soc_limit"}
+        clash = sorted(fixed & set(kwargs))
+        if clash:
+            raise ValueError(
+                f"{', '.join(clash)}: fixed by the plan (it is for one drive of its cycle, "
+                "from its initial SOC, one action per second)"
+            )
+        return gym.make(ENV_ID, **self.result.env_kwargs(), **kwargs)
+
+
+# ---------------------------------------------------------------------------- the solver
+
+
+def _cycle(value: str | os.PathLike[str] | Cycle) -> Cycle:
+    if isinstance(value, Cycle):
+        return value
+    if isinstance(value, (str, os.PathLike)):
+        return load_cycle(value)
+    raise ParameterError(f"cycle must be a name, a CSV path or a hev_gym.Cycle, got {value!r}")
+
+
+def _params(value: PlantParams | Mapping[str, Any] | str | os.PathLike[str] | None):
+    if value is None:
+        return PlantParams()
+    if isinstance(value, PlantParams):
+        return value
+    if isinstance(value, Mapping):
+        return params_from_mapping(value, where="params")
+    return load_params(value)
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    return float(value)
+
+
+def solve_dp(
+    config: str | PowertrainSpec = "C-3",
+    em_kw: float = 16.0,
+    cycle: str | os.PathLike[str] | Cycle = "NEDC",
+    soc_init: float = DEFAULT_SOC_INIT,
+    *,
+    soc_target: float | None = None,
+    ema_levels: int | Sequence[float] = 5,
+    gen_levels: int | Sequence[float] = 5,
+    soc_points: int = 401,
+    final: str = "ge",
+    tolerance: float = CHARGE_SUSTAINING_TOLERANCE,
+    objective: str = "fuel",
+    unmet_cost_g_per_kj: float = 1.0,
+    boundary: str = "line",
+    params: PlantParams | Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    engine: EngineModel | None = None,
+    batch_size: int | None = None,
+) -> DPResult:
+    """The optimal (EMA, GEN) sequence over ``cycle`` by dynamic programming.
+
+    :param config, em_kw, cycle, soc_init, params, engine: the env's arguments of the same
+        names (one cycle, driven once).
+    :param ema_levels, gen_levels: the action grid (:func:`action_levels`); default the
+        thesis' 25 % steps (5 x 5 = 25 actions). Control levels = the product.
+    :param soc_points: SOC grid points over the battery window (>= 3).
+    :param soc_target: the final constraint's reference SOC (default ``soc_init``); e.g. a
+        policy's own final SOC, to compare it with DP at equal final SOC.
+    :param final: ``"ge"`` (final SOC >= ``soc_target``) or ``"eq"`` (``|final -
+        soc_target| <= tolerance``); both up to :data:`FINAL_SOC_TOLERANCE` (rounding).
+    :param tolerance: the ``"eq"`` band [fraction of capacity], > 0; ignored for ``"ge"``.
+    :param objective: ``"soc_corrected"`` (fuel + net battery energy / (0.3078 LHV), the
+        env's charge-sustaining reward) or ``"fuel"`` (fuel only, thesis eq. 2.10).
+    :param unmet_cost_g_per_kj: added to the cost per kJ of traction the powertrain could
+        not deliver (default 1, the env's ``violation`` weight), so that the optimum follows
+        the trace where it can instead of saving fuel by missing it (running the battery
+        flat before a hard acceleration); 0 leaves unmet demand free.
+    :param boundary: ``"line"`` (the boundary-line method) or ``"none"`` (plain grid).
+    :param batch_size: vehicles per ``CycleStepper.step`` call for the steps evaluated in
+        batches (default 16384); steps with many (SOC, action) pairs get calls of their own.
+    :raises DPInfeasibleError: no action sequence of the grid meets the final constraint.
+    """
+    t_setup = time.perf_counter()
+    spec = get_config(config)
+    em_kw = _number("em_kw", em_kw)
+    if em_kw <= 0:
+        raise ParameterError(f"em_kw must be > 0 kW, got {em_kw!r}")
+    cyc = _cycle(cycle)
+    plant_params = _params(params)
+    bat = plant_params.battery
+    soc0 = _number("soc_init", soc_init)
+    if not bat.soc_min <= soc0 <= bat.soc_max:
+        raise ParameterError(
+            f"soc_init {soc0:g} must lie inside the battery's SOC window "
+            f"[{bat.soc_min:g}, {bat.soc_max:g}]"
+        )
+    target = soc0 if soc_target is None else _number("soc_target", soc_target)
+    if not bat.soc_min <= target <= bat.soc_max:
+        raise ParameterError(
+            f"soc_target {target:g} must lie inside the battery's SOC window "
+            f"[{bat.soc_min:g}, {bat.soc_max:g}]"
+        )
+    if final not in FINAL_MODES:
+        raise ParameterError(f"final must be one of {', '.join(FINAL_MODES)}, got {final!r}")
+    tol: float | None = None
+    if final == "eq":
+        tol = _number("tolerance", tolerance)
+        if tol <= 0:
+            raise ParameterError(f"tolerance must be > 0 for final='eq', got {tolerance!r}")
+    if objective not in OBJECTIVES:
+        raise ParameterError(
+            f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}"
+        )
+    unmet_cost = _number("unmet_cost_g_per_kj", unmet_cost_g_per_kj)
+    if unmet_cost < 0:
+        raise ParameterError(f"unmet_cost_g_per_kj must be >= 0, got {unmet_cost_g_per_kj!r}")
+    if boundary not in BOUNDARY_METHODS:
+        raise ParameterError(
+            f"boundary must be one of {', '.join(BOUNDARY_METHODS)}, got {boundary!r}"
+        )
+    if isinstance(soc_points, bool) or not isinstance(soc_points, (int, np.integer)):
+        raise ParameterError(f"soc_points must be a whole number >= 3, got {soc_points!r}")
+    if soc_points < 3:
+        raise ParameterError(f"soc_points must be >= 3, got {soc_points}")
+    ema = action_levels("ema_levels", ema_levels)
+    gen = action_levels("gen_levels", gen_levels)
+    size = _DEFAULT_BATCH if batch_size is None else batch_size
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+        raise ParameterError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
+
+    solver = _Solver(spec, em_kw, cyc, soc0, target, ema, gen, int(soc_points), final, tol,
+                     objective, unmet_cost, boundary, plant_params, engine, int(size))
+    timings = {"setup": time.perf_counter() - t_setup}
+    t0 = time.perf_counter()
+    solver.boundary_lines()
+    solver.reachable_band()
+    timings["boundary"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solver.backward()
+    timings["backward"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traj = solver.forward()
+    timings["forward"] = time.perf_counter() - t0
+    return DPResult(
+        config=spec,
+        em_kw=em_kw,
+        cycle=cyc,
+        soc_init=soc0,
+        soc_target=target,
+        final=final,
+        tolerance=tol,
+        objective=objective,
+        unmet_cost_g_per_kj=unmet_cost,
+        boundary=boundary,
+        ema_levels=tuple(ema.tolist()),
+        gen_levels=tuple(gen.tolist()),
+        soc_grid=solver.grid,
+        cost_to_go=solver.J,
+        soc_lower=solver.lo,
+        soc_upper=solver.hi,
+        soc_reachable_low=solver.r_lo,
+        soc_reachable_high=solver.r_hi,
+        cost_to_go_lower=solver.J_lo,
+        cost_to_go_upper=solver.J_hi,
+        predicted_cost_g=solver.predicted_cost(),
+        params=plant_params,
+        engine=engine,
+        timings_s=timings,
+        plant_evaluations=solver.evaluations,
+        batch_size=solver.M,
+        **traj,
+    )
+
+
+class _Solver:
+    """The state of one DP run (see :func:`solve_dp`)."""
+
+    def __init__(self, spec, em_kw, cycle, soc0, soc_target, ema, gen, n_soc, final, tol,
+                 objective, unmet_cost, boundary, params, engine, batch_size) -> None:
+        self.M = batch_size
+        self.stepper = CycleStepper(spec, em_kw, [cycle], batch_size, params, engine)
+        self.params = self.stepper.params
+        bat = self.params.battery
+        self.soc_min, self.soc_max = bat.soc_min, bat.soc_max
+        self.soc0, self.soc_target = soc0, soc_target
+        self.ema, self.gen = ema, gen
+        self.final, self.tol, self.boundary = final, tol, boundary
+        self.k_battery = (
+            1.0 / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
+            if objective == "soc_corrected" else 0.0
+        )
+        self.k_unmet = unmet_cost * self.stepper.dt_s * 1e-3  # g per W of a step
+        self.grid = np.linspace(self.soc_min, self.soc_max, n_soc)
+        self.grid[0], self.grid[-1] = self.soc_min, self.soc_max
+        self.T = T = int(self.stepper.n_steps[0])
+        self.evaluations = 0
+        self._ci = np.zeros(batch_size, dtype=np.int64)
+        self.spec, self.em_kw, self.engine = spec, em_kw, engine
+        self._plants: dict[int, Plant] = {}
+        self._flat = None
+        self._base: BatchedPowertrain | None = None
+
+        # what each step's outcome depends on, from its kinematics
+        kin = self.stepper.kinematics_of(0)
+        self.phase = np.select(
+            [kin.braking, kin.accelerating, kin.cruising], [BRAKING, ACCELERATING, CRUISING],
+            STANDSTILL,
+        )
+        self.kind = action_dependence(self.stepper)
+        # each kind's classes of actions: (ema, gen) applied, and the levels they stand for
+        self.class_ema = {
+            _FIXED: ema[:1], _BY_EMA: ema, _BY_GEN: np.full(gen.size, ema[0]),
+        }
+        self.class_gen = {
+            _FIXED: gen[:1], _BY_EMA: np.full(ema.size, gen[0]), _BY_GEN: gen,
+        }
+        self._kin = kin
+
+        # the final band
+        if final == "ge":
+            lo_t, hi_t = soc_target, self.soc_max
+        else:
+            lo_t = max(soc_target - tol, self.soc_min)
+            hi_t = min(soc_target + tol, self.soc_max)
+        self.target = (lo_t, hi_t)
+        nan = np.full(T + 1, np.nan)
+        self.lo = np.full(T + 1, self.soc_min)
+        self.hi = np.full(T + 1, self.soc_max)
+        self.lo[T], self.hi[T] = lo_t, hi_t
+        self.J_lo, self.J_hi = nan.copy(), nan.copy()
+        # the cost-to-go on the grid (nan: not evaluated, outside the reachable band)
+        self.J = np.full((T + 1, n_soc), np.nan if boundary == "line" else np.inf)
+        self.J[T] = np.where((self.grid >= lo_t) & (self.grid <= hi_t), 0.0, np.inf)
+
+    # ------------------------------------------------------------------ plant calls
+    def step_cost(self, r: StepResult) -> np.ndarray:
+        """The objective's cost of each step [g]: fuel (+ battery energy's fuel equivalent)
+        + the unmet-demand penalty."""
+        cost = r.fuel_g
+        if self.k_battery:
+            cost = cost + r.audit.battery_chemical_j * self.k_battery
+        if self.k_unmet:
+            cost = cost + r.unmet_w * self.k_unmet
+        return cost
+
+    def n_classes(self, t: int) -> int:
+        return self.class_ema[int(self.kind[t])].size
+
+    def evaluate(self, t, soc, ema, gen) -> tuple[np.ndarray, np.ndarray]:
+        """(next SOC, step cost) of flat arrays of triples, in padded batches of M."""
+        n = t.size
+        nxt = np.empty(n)
+        cost = np.empty(n)
+        M = self.M
+        for a in range(0, n, M):
+            b = min(a + M, n)
+            args = [x[a:b] for x in (t, soc, ema, gen)]
+            if b - a < M:  # pad with copies of the first triple
+                args = [np.concatenate([x, np.full(M - x.size, x[0])]) for x in args]
+            r = self.stepper.step(self._ci, *args)
+            nxt[a:b] = r.soc_next[: b - a]
+            cost[a:b] = self.step_cost(r)[: b - a]
+        self.evaluations += n
+        return nxt, cost
+
+    def _one_per_step(self):
+        """Flat (t, ema, gen) of every class of every step (one SOC per step), with each
+        step's count and start."""
+        if self._flat is None:
+            counts = np.array([self.n_classes(t) for t in range(self.T)])
+            starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+            kinds = self.kind.tolist()
+            t_flat = np.repeat(np.arange(self.T), counts)
+            e_flat = np.concatenate([self.class_ema[k] for k in kinds])
+            g_flat = np.concatenate([self.class_gen[k] for k in kinds])
+            self._flat = (t_flat, e_flat, g_flat, counts, starts)
+        return self._flat
+
+    def sweep_evaluate(self, estimates: Sequence[np.ndarray]):
+        """Next SOCs and costs of every class of every step at one SOC per step, for each
+        array of per-step SOCs in ``estimates`` (one batched evaluation)."""
+        t_flat, e_flat, g_flat, counts, _ = self._one_per_step()
+        k = len(estimates)
+        socs = np.concatenate([np.repeat(e, counts) for e in estimates])
+        nxt, cost = self.evaluate(np.tile(t_flat, k), socs, np.tile(e_flat, k),
+                                  np.tile(g_flat, k))
+        n = t_flat.size
+        return [(nxt[j * n : (j + 1) * n], cost[j * n : (j + 1) * n], socs[j * n : (j + 1) * n])
+                for j in range(k)]
+
+    def _triples(self, steps: Sequence[int], socs: Sequence[np.ndarray]):
+        """Flat (t, soc, ema, gen) for every class of each step at its SOCs (class-major)."""
+        ts, ss, es, gs = [], [], [], []
+        for t, s in zip(steps, socs, strict=True):
+            k = int(self.kind[t])
+            nc, ns = self.class_ema[k].size, s.size
+            ts.append(np.full(nc * ns, t, dtype=np.int64))
+            ss.append(np.tile(s, nc))
+            es.append(np.repeat(self.class_ema[k], ns))
+            gs.append(np.repeat(self.class_gen[k], ns))
+        return tuple(np.concatenate(x) for x in (ts, ss, es, gs))
+
+    # ------------------------------------------------------------------ boundary lines
+    def boundary_lines(self) -> None:
+        """Lower (most-charging) and upper (least-charging) boundary lines and their exact
+        cost-to-go, by fixed-point sweeps over all steps at once."""
+        if self.boundary != "line":
+            return
+        lo_t, hi_t = self.target
+        lines = []
+        if lo_t > self.soc_min:
+            lines.append(("lower", lo_t))
+        if hi_t < self.soc_max:
+            lines.append(("upper", hi_t))
+        if not lines:
+            return
+        T = self.T
+        *_, counts, starts = self._one_per_step()
+        mid = np.full(T, 0.5 * (self.soc_min + self.soc_max))
+        est = {name: mid.copy() for name, _ in lines}
+        for _ in range(_MAX_SWEEPS):
+            evaluated = self.sweep_evaluate([est[name] for name, _ in lines])
+            done = True
+            results = {}
+            for (name, target), (nxt, cost, s) in zip(lines, evaluated, strict=True):
+                delta = nxt - s
+                reduce = np.maximum if name == "lower" else np.minimum
+                best = reduce.reduceat(delta, starts)
+                line = self._recurse_line(name, target, best)
+                new = np.clip(line[:T], self.soc_min, self.soc_max)
+                if not np.allclose(new, est[name], rtol=0.0, atol=1e-14):
+                    done = False
+                results[name] = (line, nxt, cost)
+                est[name] = new
+            if done:
+                break
+        else:  # pragma: no cover - the sweeps converge in a few steps for both batteries
+            raise RuntimeError("the boundary lines did not converge")
+        for name, _ in lines:
+            line, nxt, cost = results[name]
+            self._set_line(name, line, nxt, cost, counts, starts)
+
+    def _recurse_line(self, name: str, target: float, best: np.ndarray) -> np.ndarray:
+        """The line from the per-step best SOC change (evaluated at the current estimate):
+        s(t) = s(t+1) - best(t), clamped to the window (inf / -inf: infeasible)."""
+        lo, hi = self.soc_min, self.soc_max
+        T = self.T
+        line = np.empty(T + 1)
+        line[T] = target
+        s = target
+        best_l = best.tolist()
+        for t in range(T - 1, -1, -1):
+            if name == "lower":
+                if s <= lo:  # anything reaches the window's bottom
+                    s = lo
+                else:
+                    s = max(s - best_l[t], lo)
+                    if s > hi:
+                        line[: t + 1] = np.inf
+                        break
+            else:
+                if s >= hi:
+                    s = hi
+                else:
+                    s = min(s - best_l[t], hi)
+                    if s < lo:
+                        line[: t + 1] = -np.inf
+                        break
+            line[t] = s
+        return line
+
+    def _set_line(self, name, line, nxt, cost, counts, starts) -> None:
+        T = self.T
+        J_line = np.full(T + 1, np.nan)
+        J_line[T] = 0.0
+        lower = name == "lower"
+        for t in range(T - 1, -1, -1):
+            s = line[t]
+            if not np.isfinite(s):
+                break
+            on_edge = s > self.soc_min if lower else s < self.soc_max
+            if not on_edge:
+                break  # clamped at the window's edge: the grid carries it from here on
+            seg = slice(starts[t], starts[t] + counts[t])
+            f = nxt[seg]
+            tied = f >= line[t + 1] - _TIE_SOC if lower else f <= line[t + 1] + _TIE_SOC
+            J_line[t] = float(cost[seg][tied].min()) + J_line[t + 1]
+        if lower:
+            self.lo, self.J_lo = line, J_line
+        else:
+            self.hi, self.J_hi = line, J_line
+
+    # ------------------------------------------------------------------ reachable band
+    def reachable_band(self) -> None:
+        """The SOCs reachable from the initial one: at each step, between the trajectories
+        of the least- and the most-charging action (the plant's next SOC rises with SOC for
+        every action), by fixed-point sweeps over all steps at once. States outside it are
+        never visited: the backward pass evaluates only the band (and the feasible part of
+        it), with its edges as exact nodes."""
+        T = self.T
+        self.r_lo = np.full(T + 1, self.soc_min)
+        self.r_hi = np.full(T + 1, self.soc_max)
+        if self.boundary != "line":
+            return
+        *_, starts = self._one_per_step()
+        est = {"low": np.full(T, self.soc0), "high": np.full(T, self.soc0)}
+        lines = {}
+        for _ in range(_MAX_SWEEPS):
+            evaluated = self.sweep_evaluate(list(est.values()))
+            done = True
+            for name, (nxt, _, s) in zip(list(est), evaluated, strict=True):
+                delta = nxt - s
+                reduce = np.minimum if name == "low" else np.maximum
+                best = reduce.reduceat(delta, starts).tolist()
+                line = [self.soc0]
+                r = self.soc0
+                for t in range(T):
+                    r = min(max(r + best[t], self.soc_min), self.soc_max)
+                    line.append(r)
+                lines[name] = np.array(line)
+                if not np.allclose(lines[name][:T], est[name], rtol=0.0, atol=1e-14):
+                    done = False
+                est[name] = lines[name][:T]
+            if done:
+                break
+        else:  # pragma: no cover - converges in a few sweeps for both batteries
+            raise RuntimeError("the reachable band did not converge")
+        self.r_lo, self.r_hi = lines["low"], lines["high"]
+
+    def plan_points(self) -> None:
+        """For every step: the SOCs to evaluate, and how the interpolation nodes are made of
+        them. ``"line"``: the band between the boundary lines and the reachable edges; an
+        edge is a line node (exact cost-to-go from the boundary line), an evaluated node (a
+        reachable edge) or the window's bound (a grid point). ``"none"``: the whole grid."""
+        T, g = self.T, self.grid
+        self._points: list[tuple] = []
+        for t in range(T):
+            if self.boundary == "none":
+                self._points.append((g, None, None, np.arange(g.size)))
+                continue
+            lo, hi, rl, rh = self.lo[t], self.hi[t], self.r_lo[t], self.r_hi[t]
+            a, b = max(lo, rl), min(hi, rh)
+            if not (np.isfinite(a) and np.isfinite(b)) or a > b + _ACCEPT_SOC:
+                self._points.append((g[:0], None, None, np.arange(0)))  # nothing feasible
+                continue
+            if rl > lo + _NODE_SOC:
+                lower = ("eval", rl)
+            elif lo > self.soc_min and np.isfinite(self.J_lo[t]):
+                lower = ("line", lo, self.J_lo[t])
+            else:
+                lower = None  # the window's bottom: grid point 0
+            if rh < hi - _NODE_SOC:
+                upper = ("eval", rh)
+            elif hi < self.soc_max and np.isfinite(self.J_hi[t]):
+                upper = ("line", hi, self.J_hi[t])
+            else:
+                upper = None
+            if b - a <= _NODE_SOC:  # a single point (e.g. the first steps)
+                node = lower if lower is not None else upper
+                if node is None:
+                    node = ("eval", a)
+                self._points.append((np.array([node[1]]) if node[0] == "eval" else g[:0],
+                                     node, None, np.arange(0)))
+                continue
+            inside = (g > a + _NODE_SOC) if lower is not None else (g >= a)
+            inside &= (g < b - _NODE_SOC) if upper is not None else (g <= b)
+            idx = np.flatnonzero(inside)
+            socs = [g[idx]]
+            if lower is not None and lower[0] == "eval":
+                socs.insert(0, np.array([lower[1]]))
+            if upper is not None and upper[0] == "eval":
+                socs.append(np.array([upper[1]]))
+            self._points.append((np.concatenate(socs), lower, upper, idx))
+
+    def set_nodes(self, t: int, values: np.ndarray) -> None:
+        """Store step t's interpolation nodes from the cost-to-go at its evaluated SOCs."""
+        _, lower, upper, idx = self._points[t]
+        k = 1 if lower is not None and lower[0] == "eval" else 0
+        grid_j = values[k : k + idx.size]
+        self.J[t, idx] = grid_j
+        xs, js = [self.grid[idx]], [grid_j]
+        if lower is not None:
+            xs.insert(0, np.array([lower[1]]))
+            js.insert(0, np.array([lower[2] if lower[0] == "line" else values[0]]))
+        if upper is not None:
+            xs.append(np.array([upper[1]]))
+            js.append(np.array([upper[2] if upper[0] == "line" else values[-1]]))
+        self.node_x[t], self.node_j[t] = np.concatenate(xs), np.concatenate(js)
+
+    def terminal_nodes(self) -> None:
+        """Nodes of the final cost-to-go: 0 inside the final band, inf outside."""
+        T, g = self.T, self.grid
+        lo_t, hi_t = self.target
+        if self.boundary == "none":
+            self.node_x[T], self.node_j[T] = g, self.J[T]
+            return
+        inside = np.ones(g.size, dtype=bool)
+        inside &= (g > lo_t + _NODE_SOC) if lo_t > self.soc_min else (g >= lo_t)
+        inside &= (g < hi_t - _NODE_SOC) if hi_t < self.soc_max else (g <= hi_t)
+        xs = [g[inside]]
+        if lo_t > self.soc_min:
+            xs.insert(0, np.array([lo_t]))
+        if hi_t < self.soc_max:
+            xs.append(np.array([hi_t]))
+        self.node_x[T] = np.concatenate(xs)
+        self.node_j[T] = np.zeros(self.node_x[T].size)
+
+    # ------------------------------------------------------------------ cost-to-go
+    def nodes(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolation nodes (SOC, cost-to-go) of step t."""
+        return self.node_x[t], self.node_j[t]
+
+    @staticmethod
+    def interp(x: np.ndarray, xs: np.ndarray, js: np.ndarray) -> np.ndarray:
+        """Cost-to-go at SOCs ``x``: linear between nodes, inf outside them (or next to an
+        infeasible node)."""
+        if xs.size == 0:
+            return np.full(x.shape, np.inf)
+        v = np.interp(x, xs, js)
+        v[(x < xs[0] - _ACCEPT_SOC) | (x > xs[-1] + _ACCEPT_SOC) | np.isnan(v)] = np.inf
+        return v
+
+    def _plant(self, n: int) -> Plant:
+        """A plant of n vehicles, cut from one batch of the powertrain (building a batch
+        costs a Python loop over its vehicles, cutting it does not); a few are kept."""
+        plant = self._plants.get(n)
+        if plant is None:
+            pt = self.stepper.plant.powertrains
+            if pt.size < n:
+                if self._base is None or self._base.size < n:
+                    need = self.class_ema[_BY_EMA].size, self.class_gen[_BY_GEN].size
+                    top = max(need) * (-(-(self.grid.size + 2) // _PAD_POINTS) * _PAD_POINTS)
+                    self._base = batch_powertrains([self.spec] * max(n, top), self.em_kw)
+                pt = self._base
+            cut = BatchedPowertrain(**{
+                f.name: (v[:n] if isinstance(v, tuple) else v[..., :n])
+                for f in fields(pt) for v in (getattr(pt, f.name),)
+            })
+            plant = Plant(cut, self.params, self.stepper.plant.engine)
+            if len(self._plants) >= _PLANTS_KEPT:
+                self._plants.pop(next(iter(self._plants)))
+            self._plants[n] = plant
+        return plant
+
+    def evaluate_step(self, t: int, socs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(next SOC, step cost), shape (classes, len(socs)), of every class of step ``t``:
+        one ``Plant.apply`` on the step's kinematics broadcast (no gather); the SOCs are
+        padded to a multiple of _PAD_POINTS so that few plant sizes are needed."""
+        k = int(self.kind[t])
+        m = socs.size
+        padded = -(-m // _PAD_POINTS) * _PAD_POINTS
+        if padded > m:
+            socs = np.concatenate([socs, np.full(padded - m, socs[-1])])
+        nc = self.class_ema[k].size
+        n = nc * padded
+        kin = Kinematics(*[np.broadcast_to(f[..., t : t + 1], (*f.shape[:-1], n))
+                           for f in self._kin])
+        r = self._plant(n).apply(
+            kin, np.tile(socs, nc), np.repeat(self.class_ema[k], padded),
+            np.repeat(self.class_gen[k], padded), self.stepper.dt_s,
+        )
+        self.evaluations += nc * m
+        return (r.soc_next.reshape(nc, padded)[:, :m],
+                self.step_cost(r).reshape(nc, padded)[:, :m])
+
+    def backward(self) -> None:
+        """The cost-to-go for t = T-1 ... 0 at each step's points. A step with many (SOC,
+        action) pairs is one plant call of its own (:meth:`evaluate_step`); steps with few
+        are evaluated lazily in batches of whole steps of one phase (so each call skips the
+        other phases' blocks)."""
+        T = self.T
+        self.node_x: list[np.ndarray] = [np.empty(0)] * (T + 1)
+        self.node_j: list[np.ndarray] = [np.empty(0)] * (T + 1)
+        self.plan_points()
+        self.terminal_nodes()
+        size = [self.n_classes(t) * self._points[t][0].size for t in range(T)]
+        small = np.array([0 < n < _OWN_CALL for n in size], dtype=bool)
+        queues = {p: deque(int(t) for t in np.flatnonzero(small & (self.phase == p))[::-1])
+                  for p in (STANDSTILL, BRAKING, ACCELERATING, CRUISING)}
+        cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for t in range(T - 1, -1, -1):
+            socs = self._points[t][0]
+            if size[t] == 0:
+                self.set_nodes(t, np.empty(0))
+                continue
+            if not small[t]:
+                nxt, cost = self.evaluate_step(t, socs)
+            else:
+                if t not in cache:
+                    q = queues[int(self.phase[t])]
+                    steps, total = [], 0
+                    while q and (not steps or total + size[q[0]] <= self.M):
+                        steps.append(q.popleft())
+                        total += size[steps[-1]]
+                    nxt, cost = self.evaluate(
+                        *self._triples(steps, [self._points[s][0] for s in steps])
+                    )
+                    a = 0
+                    for s in steps:
+                        m = self._points[s][0].size
+                        cache[s] = (nxt[a : a + size[s]].reshape(-1, m),
+                                    cost[a : a + size[s]].reshape(-1, m))
+                        a += size[s]
+                nxt, cost = cache.pop(t)
+            xs, js = self.nodes(t + 1)
+            q_val = cost + self.interp(nxt.ravel(), xs, js).reshape(nxt.shape)
+            self.set_nodes(t, q_val.min(axis=0))
+        if self.boundary == "none":
+            finite = np.isfinite(self.J)
+            any_f = finite.any(axis=1)
+            P = self.grid.size
+            first = np.where(any_f, finite.argmax(axis=1), 0)
+            last = np.where(any_f, P - 1 - finite[:, ::-1].argmax(axis=1), 0)
+            self.lo = np.where(any_f, self.grid[first], np.inf)
+            self.hi = np.where(any_f, self.grid[last], -np.inf)
+
+    def predicted_cost(self) -> float:
+        xs, js = self.nodes(0)
+        return float(self.interp(np.array([self.soc0]), xs, js)[0])
+
+    # ------------------------------------------------------------------ forward
+    def forward(self) -> dict[str, np.ndarray]:
+        """The DP policy simulated on the env's scalar plant from the initial SOC."""
+        T = self.T
+        fast = ScalarStepper(self.stepper)
+        k_bat, k_unmet = self.k_battery, self.k_unmet
+        n_gen = self.gen.size
+        soc = np.empty(T + 1)
+        fuel = np.empty(T)
+        battery = np.empty(T)
+        step_cost = np.empty(T)
+        unmet = np.empty(T)
+        missed = np.zeros(T, dtype=bool)
+        actions = np.empty((T, 2))
+        index = np.empty(T, dtype=np.int64)
+        matters = np.zeros((T, 2), dtype=bool)
+        s = self.soc0
+        soc[0] = s
+        i_ema = i_gen = 0  # held components start at the first level
+        for t in range(T):
+            k = int(self.kind[t])
+            ce, cg = self.class_ema[k].tolist(), self.class_gen[k].tolist()
+            outs = [fast.step(0, t, s, e, g) for e, g in zip(ce, cg, strict=True)]
+            xs, js = self.nodes(t + 1)
+            nxt = np.array([r.soc_next for r in outs])
+            costs = np.array([r.fuel_g + r.battery_chemical_j * k_bat + r.unmet_w * k_unmet
+                              for r in outs])
+            q_val = costs + self.interp(nxt, xs, js)
+            j = int(np.argmin(q_val))
+            if not np.isfinite(q_val[j]):
+                raise self._infeasible(t, s)
+            r = outs[j]
+            if k == _BY_EMA:
+                i_ema = j
+            elif k == _BY_GEN:
+                i_gen = j
+            matters[t] = (k == _BY_EMA, k == _BY_GEN)
+            actions[t] = (self.ema[i_ema], self.gen[i_gen])
+            index[t] = i_ema * n_gen + i_gen
+            s = r.soc_next
+            soc[t + 1] = s
+            fuel[t] = r.fuel_g
+            battery[t] = r.battery_chemical_j
+            step_cost[t] = costs[j]
+            unmet[t] = r.unmet_w * self.stepper.dt_s
+            missed[t] = r.missed
+        self._check_final(s)
+        return {
+            "actions": actions,
+            "action_index": index,
+            "action_matters": matters,
+            "soc": soc,
+            "fuel_g": fuel,
+            "battery_chemical_j": battery,
+            "step_cost_g": step_cost,
+            "unmet_demand_j": unmet,
+            "missed": missed,
+        }
+
+    def _check_final(self, s: float) -> None:
+        lo, hi = self.target
+        ok = lo - 2 * _ACCEPT_SOC <= s <= hi + 2 * _ACCEPT_SOC
+        if not ok:  # pragma: no cover - guaranteed by the boundary lines
+            raise RuntimeError(f"DP trajectory ends at SOC {s!r}, violating final={self.final!r}")
+
+    def _infeasible(self, t: int, s: float) -> DPInfeasibleError:
+        ref = "the initial " if self.soc_target == self.soc0 else ""
+        want = (
+            f"a final SOC >= {ref}{self.soc_target:g}" if self.final == "ge" else
+            f"a final SOC within {self.tol:g} of {ref}{self.soc_target:g}"
+        )
+        where = f" from SOC {self.soc0:g}" if t == 0 else f" (from SOC {s:.6g} at step {t})"
+        hint = (
+            " The plain grid (boundary='none') loses feasible states at its edge; "
+            "boundary='line' does not." if self.boundary == "none" else
+            " Regeneration is forced while braking and charging is limited by the action "
+            "grid: widen the tolerance, use final='ge', or add GEN levels."
+        )
+        return DPInfeasibleError(
+            f"no action sequence of the grid ({self.ema.size} EMA x {self.gen.size} GEN "
+            f"levels) reaches {want} on cycle {self.stepper.cycles[0].name!r}{where}.{hint}"
+        )

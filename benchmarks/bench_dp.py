@@ -1,0 +1,95 @@
+"""Dynamic programming speed and grid convergence on this machine (docs/dp.md).
+
+Prints the time of :func:`hev_gym.baselines.dp.solve_dp` for C-3 16 kW from SOC 0.8
+(final SOC >= initial, fuel objective) on NEDC and THESIS-URBAN at 401 SOC points and three
+action grids: 41 EMA levels x GEN 0 (41 control levels), 9 EMA x 5 GEN (45) and the thesis'
+5 x 5 (25); the median of repetitions, with its parts (setup, boundary lines, backward pass,
+forward pass) and the plant evaluations. The issue's target: under 2 s on NEDC at >= 401 SOC
+points x >= 41 control levels. ``--convergence`` adds the cost against the SOC grid
+(101 ... 1601 points) with the boundary-line method and the plain grid.
+
+    python benchmarks/bench_dp.py [--quick] [--convergence] [--repeat N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+
+import numpy as np
+
+from hev_gym.baselines.dp import DPInfeasibleError, solve_dp
+
+TARGET_S = 2.0
+GRIDS = ((41, 1), (9, 5), (5, 5))  # (EMA levels, GEN levels)
+
+
+def _timed(cycle: str, ema: int, gen: int, soc_points: int, repeat: int):
+    runs = [solve_dp("C-3", 16.0, cycle, 0.8, ema_levels=ema, gen_levels=gen,
+                     soc_points=soc_points) for _ in range(repeat)]
+    times = [r.compute_time_s for r in runs]
+    best = runs[int(np.argsort(times)[len(times) // 2])]  # the median run
+    return statistics.median(times), best
+
+
+def speed(cycles: tuple[str, ...], grids, soc_points: int, repeat: int) -> None:
+    print(f"DP time, C-3 16 kW, SOC 0.8, final >= initial, {soc_points} SOC points "
+          f"(median of {repeat})")
+    print("| cycle | EMA x GEN levels | control levels | time [s] | setup / boundary / "
+          "backward / forward [s] | plant evaluations | fuel [L/100 km] | vs 2 s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for cycle in cycles:
+        for ema, gen in grids:
+            t, r = _timed(cycle, ema, gen, soc_points, repeat)
+            parts = " / ".join(f"{r.timings_s[k]:.3f}"
+                               for k in ("setup", "boundary", "backward", "forward"))
+            verdict = "under" if t < TARGET_S else "OVER"
+            print(f"| {cycle} | {ema} x {gen} | {r.n_actions} | {t:.2f} | {parts} | "
+                  f"{r.plant_evaluations:,} | {r.fuel_l_per_100km:.4f} | {verdict} |")
+
+
+def convergence(points=(101, 201, 401, 801, 1601)) -> None:
+    print("\nOptimal cost [g] against the SOC grid (final >= initial from 0.8, fuel "
+          "objective; relative change to the previous grid in brackets)")
+    print("| config | cycle | levels | boundary | " + " | ".join(f"{p}" for p in points) + " |")
+    print("|---|---|---|---|" + "---|" * len(points))
+    for config in ("C-3", "P-4"):
+        for cycle, (ema, gen) in (("THESIS-URBAN", (5, 5)), ("THESIS-URBAN", (41, 1)),
+                                  ("NEDC", (5, 5)), ("NEDC", (41, 1))):
+            for boundary in ("line", "none"):
+                cells, prev = [], None
+                for p in points:
+                    try:
+                        c = solve_dp(config, 16.0, cycle, 0.8, ema_levels=ema, gen_levels=gen,
+                                     soc_points=p, boundary=boundary).cost_g
+                    except DPInfeasibleError:
+                        cells.append("infeasible")
+                        prev = None
+                        continue
+                    change = "" if prev is None else f" ({100 * (c - prev) / prev:+.2f} %)"
+                    cells.append(f"{c:.3f}{change}")
+                    prev = c
+                print(f"| {config} | {cycle} | {ema} x {gen} | {boundary} | "
+                      + " | ".join(cells) + " |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="THESIS-URBAN only, one run")
+    ap.add_argument("--convergence", action="store_true", help="add the grid table")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    print(f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"numpy {np.__version__}\n")
+    if args.quick:
+        speed(("THESIS-URBAN",), ((5, 5),), 101, 1)
+        return
+    speed(("NEDC", "THESIS-URBAN"), GRIDS, 401, args.repeat)
+    if args.convergence:
+        convergence()
+
+
+if __name__ == "__main__":
+    main()
