@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from hev_gym.baselines.constant import as_batch
+from hev_gym.baselines.evaluate import run_episode
 from hev_gym.baselines.thesis import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import Plant
@@ -122,18 +123,6 @@ class AdaptiveECMSPolicy(ECMSPolicy):
 
     def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
         return self.s + self.kp * (self.soc_target - soc)
-
-
-def run_episode(env: gym.Env, policy: Any) -> dict[str, Any]:
-    """One deterministic episode of ``policy`` on ``env``; the env's episode metrics."""
-    obs, _ = env.reset(seed=0)
-    state, start = None, np.array([True])
-    while True:
-        action, state = policy.predict(obs, state, start, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        start = np.array([False])
-        if terminated or truncated:
-            return info["episode_metrics"]
 
 
 def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,

@@ -179,6 +179,19 @@ def _jsonable(v: Any) -> bool:
     return True
 
 
+def run_episode(env: gym.Env, policy: Any) -> dict[str, Any]:
+    """One deterministic episode of ``policy`` (SB3 ``predict``) on ``env``, from
+    ``reset(seed=0)``; returns the env's episode metrics."""
+    obs, _ = env.reset(seed=0)
+    state, start = None, np.array([True])
+    while True:
+        action, state = policy.predict(obs, state, start, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        start = np.array([False])
+        if terminated or truncated:
+            return info["episode_metrics"]
+
+
 def evaluate(
     policy: str,
     config: str = "C-3",
@@ -216,16 +229,8 @@ def evaluate(
         env_kwargs.update(result.env_kwargs())
     env = gym.make(ENV_ID, **env_kwargs)
     controller = make_policy(env, cyc, **opts)
-    obs, _ = env.reset(seed=0)
-    state, start = None, np.array([True])
-    while True:
-        action, state = controller.predict(obs, state, start, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        start = np.array([False])
-        if terminated or truncated:
-            break
+    m = run_episode(env, controller)
     env.close()
-    m = info["episode_metrics"]
     out: dict[str, Any] = {
         "policy": policy,
         "config": get_config(config).name,
