@@ -118,6 +118,25 @@ def test_skipped_actions_change_nothing(config):
         assert np.any(np.ptp(out["fuel"][kind == GEN_ONLY][:, mid, 0, :], axis=1) > 0)
 
 
+@pytest.mark.parametrize("config", hev_gym.list_configs())
+@pytest.mark.parametrize("battery", ["ideal", "rint"])
+def test_next_soc_rises_with_soc(config, battery):
+    """The property the boundary lines and the reachable band rest on: for every step and
+    action, the plant's next SOC is a non-decreasing function of SOC."""
+    cycle = hev_gym.load_cycle(URBAN)
+    socs = np.concatenate(([0.6, 0.6 + 1e-9], np.linspace(0.6, 1.0, 25)[1:-1], [1 - 1e-9, 1.0]))
+    levels = np.array([0.0, 0.5, 1.0])
+    acts = np.array(list(itertools.product(levels, levels)))
+    steps = np.arange(cycle.n_samples - 1)
+    t, a, s = (g.ravel() for g in np.meshgrid(steps, np.arange(9), np.arange(socs.size),
+                                              indexing="ij"))
+    params = hev_gym.PlantParams(battery=hev_gym.plant.battery.BatteryParams(model=battery))
+    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=t.size, params=params)
+    r = stepper.step(np.zeros(t.size, int), t, socs[s], acts[a, 0], acts[a, 1])
+    nxt = r.soc_next.reshape(steps.size, 9, socs.size)
+    assert np.all(np.diff(nxt, axis=-1) >= -1e-15)
+
+
 # ---------------------------------------------------------------------------- brute force
 
 
@@ -153,8 +172,8 @@ def test_tiny_problem_equals_brute_force(config, soc0):
     charges more). DP's cost is that of a real action sequence, so never below brute force;
     it equals brute force once the SOC grid resolves the cost-to-go, which for a few-step
     problem is a staircase (a sequence becomes feasible at one SOC): at 3201 points here
-    (1.25e-4 of SOC). At the default 401 points DP is above brute force in 3 of these
-    24 cases (docs/dp.md)."""
+    (1.25e-4 of SOC). At the default 401 points DP is above brute force in one of these
+    24 cases, by 2.3 % (docs/dp.md)."""
     costs, soc_final = brute_force(config, soc0)
     for final, objective in itertools.product(("ge", "eq"), ("fuel", "soc_corrected")):
         tol = 0.002
@@ -215,10 +234,9 @@ def test_dp_beats_every_constant_policy(config):
 @pytest.mark.parametrize("config", ["C-3", "P-4"])
 def test_dp_at_a_policys_own_final_soc_beats_it(config):
     """The strict comparison: DP solved for a policy's own final SOC (``soc_target``, final
-    SOC >= it, least fuel) uses no more SOC-corrected fuel than any constant policy of the
-    grid (equal where the policy is the only way to end that high). Its raw fuel may exceed
-    the policy's by the interpolation loss when it ends a little higher (P-4, EMA 100 %,
-    GEN 0: +0.3 % fuel for +0.0014 SOC; docs/dp.md)."""
+    SOC >= it, least fuel) uses no more fuel and no more SOC-corrected fuel than any constant
+    policy of the grid (equal, up to rounding, where the policy is the only way to end that
+    high)."""
     const = constant_policies(config)
     rounding = 1.0 + 1e-12
     for i in range(25):
@@ -226,7 +244,7 @@ def test_dp_at_a_policys_own_final_soc_beats_it(config):
         assert r.soc_final >= const.soc_final[i] - FINAL_SOC_TOLERANCE
         assert (r.soc_corrected_fuel_l_per_100km
                 <= const.soc_corrected_fuel_l_per_100km[i] * rounding), i
-        assert r.fuel_l_per_100km <= const.fuel_l_per_100km[i] * 1.005, i
+        assert r.fuel_l_per_100km <= const.fuel_l_per_100km[i] * rounding, i
 
 
 def test_soc_target_sets_the_final_constraint():
