@@ -2,9 +2,10 @@
 
 ``evaluate(policy, ...)`` drives one deterministic episode of ``hev_gym/PowerManager-v0`` with
 the named baseline (through its SB3-style ``predict``) and returns the env's episode metrics
-plus ``percent_above_dp``: how much more SOC-corrected fuel the policy used than the
-dynamic-programming optimum on the same configuration, cycle and initial SOC (DP is cached
-on disk, see :func:`dp_reference`). ``hev-gym evaluate`` prints the same as JSON.
+plus ``percent_above_dp``: how much more fuel the policy used than the dynamic-programming
+optimum on the same configuration, cycle and initial SOC *ending with at least the policy's
+own final SOC* (equal final-SOC conditions, so the raw fuels compare; DP is cached on disk,
+see :func:`dp_reference`). ``hev-gym evaluate`` prints the same as JSON.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.powertrain import get_config
-from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, DEFAULT_SOC_INIT
+from hev_gym.plant.simulate import DEFAULT_SOC_INIT
 
 ENV_ID = "hev_gym/PowerManager-v0"
 #: the thesis' table for each shipped cycle (Tables 7.1 ECE/urban, 7.2 highway, 7.3 NEDC)
@@ -134,30 +135,35 @@ def cache_dir() -> Path:
     return Path(root) / "dp"
 
 
-def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float) -> str:
+def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float) -> str:
     spec = get_config(config)
     h = hashlib.sha256()
-    h.update(repr((spec, float(em_kw), float(soc_init), sorted(DP_GRID.items()))).encode())
+    h.update(repr((spec, float(em_kw), float(soc_init), round(float(soc_target), 9),
+                   sorted(DP_GRID.items()))).encode())
     h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())
     h.update(np.ascontiguousarray(cycle.grade_rad).tobytes())
     return h.hexdigest()[:24]
 
 
 def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
-                 use_cache: bool = True) -> dict[str, Any]:
-    """DP's metrics on this problem (final SOC within the charge-sustaining tolerance of the
-    initial one), from the cache when present; the cache file is written atomically."""
+                 soc_target: float | None = None, use_cache: bool = True) -> dict[str, Any]:
+    """DP's metrics on this problem: the least fuel that ends at SOC >= ``soc_target``
+    (default the initial SOC), from the cache when present (written atomically).
+
+    Called with a policy's own final SOC this is the strict equal-final-SOC comparison: the
+    two then end with the same charge, so their raw fuel compares directly.
+    """
     from hev_gym.baselines.dp import solve_dp
 
-    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init)}.json"
+    target = float(soc_init if soc_target is None else soc_target)
+    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target)}.json"
     if use_cache and path.is_file():
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             pass  # a damaged cache entry is recomputed
-    result = solve_dp(config, em_kw, cycle, soc_init, final="eq",
-                      tolerance=CHARGE_SUSTAINING_TOLERANCE, objective="soc_corrected",
-                      **DP_GRID)
+    result = solve_dp(config, em_kw, cycle, soc_init, soc_target=target, final="ge",
+                      objective="fuel", **DP_GRID)
     metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
     if use_cache:
         try:
@@ -217,14 +223,8 @@ def evaluate(
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
     if extra_env is not None:
         env_kwargs.update(extra_env(cyc, **opts))
-    dp = None
-    if with_dp or policy == "dp":
-        dp = dp_reference(config, em_kw, cyc, soc_init, use_cache=use_cache)
-    if policy == "dp":
-        result = dp.get("_result")
-        if result is None:  # from the cache: the trajectory is not cached, solve again
-            dp = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)
-            result = dp["_result"]
+    if policy == "dp":  # the charge-sustaining optimum itself (ends at SOC >= initial)
+        result = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)["_result"]
         opts["dp_result"] = result
         env_kwargs.update(result.env_kwargs())
     env = gym.make(ENV_ID, **env_kwargs)
@@ -240,8 +240,20 @@ def evaluate(
         # steps the powertrain could not follow the trace (SOC cannot leave its window)
         "constraint_violations": round(m["trace_missed_s"] / float(cyc.time_s[1] - cyc.time_s[0])),
     }
-    if dp is not None:
-        ref = float(dp["soc_corrected_fuel_l_per_100km"])
-        out["dp_soc_corrected_fuel_l_per_100km"] = ref
-        out["percent_above_dp"] = 100.0 * (out["soc_corrected_fuel_l_per_100km"] / ref - 1.0)
+    if with_dp or policy == "dp":
+        # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
+        from hev_gym.baselines.dp import DPInfeasibleError
+
+        try:
+            ref = dp_reference(config, em_kw, cyc, soc_init, soc_target=m["soc_final"],
+                               use_cache=use_cache)
+        except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
+            out["percent_above_dp"] = None  # grid cannot: said, not hidden
+            out["dp_note"] = str(exc)
+        else:
+            out["dp_fuel_l_per_100km"] = float(ref["fuel_l_per_100km"])
+            out["dp_soc_final"] = float(ref["soc_final"])
+            out["percent_above_dp"] = 100.0 * (
+                m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
+            )
     return out

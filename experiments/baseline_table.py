@@ -23,8 +23,10 @@ CYCLES = ("NEDC", "WLTC-3B", "UDDS", "HWFET", "THESIS-URBAN", "THESIS-HIGHWAY", 
 
 def table(configs=CONFIGS, cycles=CYCLES, policies=POLICIES, em_kw: float = 16.0) -> str:
     lines = [
-        f"SOC-corrected fuel [L/100 km] (% above DP; ΔSOC), {em_kw:g} kW, from SOC 0.8; "
-        "DP: 401 SOC points × 9 EMA × 5 GEN, final SOC within ±0.01.",
+        f"SOC-corrected fuel [L/100 km] (% above DP; ΔSOC), {em_kw:g} kW, from SOC 0.8. "
+        "% above DP: the policy's fuel against DP's least fuel ending at the policy's own "
+        "final SOC (401 SOC points × 9 EMA × 5 GEN); DP's discretisation error is a few "
+        "tenths of a percent, so small negative values are within it.",
         "",
         "| config | cycle | " + " | ".join(policies) + " |",
         "|---|---|" + "---|" * len(policies),
@@ -34,9 +36,11 @@ def table(configs=CONFIGS, cycles=CYCLES, policies=POLICIES, em_kw: float = 16.0
             cells = []
             for policy in policies:
                 r = evaluate(policy, config, em_kw, cycle)
+                above = r["percent_above_dp"]
+                above_text = "n/a" if above is None else f"{above:+.1f} %"
                 cells.append(
                     f"{r['soc_corrected_fuel_l_per_100km']:.3f} "
-                    f"({r['percent_above_dp']:+.1f} %; {r['delta_soc']:+.3f})"
+                    f"({above_text}; {r['delta_soc']:+.3f})"
                 )
             lines.append(f"| {config} | {cycle} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -141,7 +141,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         f"{result['soc_corrected_fuel_l_per_100km']:.3f} L/100 km SOC-corrected "
         f"({result['fuel_l_per_100km']:.3f} raw), dSOC {result['delta_soc']:+.4f}, "
         f"charge-sustaining {result['charge_sustaining']}"
-        + (f", {above:+.1f} % above DP" if above is not None else "")
+        + (f", {above:+.1f} % above DP at the same final SOC" if above is not None else "")
     )
     return 0
 

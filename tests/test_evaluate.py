@@ -29,9 +29,12 @@ def test_every_policy_evaluates_with_the_protocol_metrics(policy):
     assert r["cycle"] == "THESIS-URBAN" and r["duration_s"] == 200.0
     assert r["constraint_violations"] == 0
     if policy == "dp":
-        # the DP plan replayed through the env gives DP's own figures
-        assert r["percent_above_dp"] == pytest.approx(0.0, abs=1e-9)
+        # the charge-sustaining DP plan against DP solved for its own final SOC: equal up to
+        # DP's discretisation (measured a few tenths of a percent on this 200 s cycle)
+        assert abs(r["percent_above_dp"]) < 1.0
         assert r["charge_sustaining"]
+    if policy in ("thesis", "constant"):
+        assert r["percent_above_dp"] > -1.0  # DP at equal final SOC is the lower bound
     json.dumps(r)
 
 
