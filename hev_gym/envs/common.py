@@ -17,10 +17,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from hev_gym.cycles import JOIN_TOLERANCE_MPS, Cycle, list_cycles, load_cycle
 from hev_gym.envs.book_keeper import WINDOW_MODES, trace_increments
-from hev_gym.envs.observation import FieldSpec, observation_fields
+from hev_gym.envs.observation import (
+    FieldSpec,
+    Normaliser,
+    field_names,
+    observation_fields,
+    observation_space,
+)
 from hev_gym.envs.reward import REWARD_FAMILIES, RewardContext, RewardFamily, make_reward
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -516,3 +523,22 @@ class NormalisedTables:
             end_accel=float(t("accel_mps2", np.zeros(1))[0]),
             end_wheel=float(t("wheel_power_kw", np.zeros(1))[0]),
         )
+
+
+#: the action: (EMA, GEN)
+ACTION_SHAPE = (2,)
+
+
+def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Box]:
+    """What the single and the vector env set up alike from the env arguments: settings,
+    render mode, observation fields and names, normaliser, cycle tables. Returns the
+    (single) observation and action spaces."""
+    env.settings = s = parse_settings(**kwargs)
+    env.render_mode = s.render_mode
+    env.fields = s.fields
+    #: the name of every observation element, in order
+    env.observation_field_names = field_names(s.fields)
+    env._normalise = Normaliser(s.fields, NormalisedTables.FIELDS)
+    env._tables = CycleTables(s)
+    action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
+    return observation_space(s.fields), action_space

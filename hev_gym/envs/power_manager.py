@@ -13,26 +13,23 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import logger, spaces
+from gymnasium import logger
 from gymnasium.error import ResetNeeded
 
 from hev_gym.envs.book_keeper import DIST, FUEL_L_PER_100KM, ScalarBookKeeper
 from hev_gym.envs.common import (
+    ACTION_SHAPE,
     DEFAULTS,
     RENDER_MODES,
-    CycleTables,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
+    init_common,
     parse_options,
-    parse_settings,
 )
 from hev_gym.envs.observation import (
     DOC_PREVIEW_LABEL,
-    Normaliser,
-    field_names,
     observation_fields,
-    observation_space,
     render_observation_table,
 )
 from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
@@ -41,7 +38,6 @@ from hev_gym.plant.scalar import ScalarStepper
 
 __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
 
-ACTION_SHAPE = (2,)
 _N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
 _N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
 
@@ -51,16 +47,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES), "render_fps": 30}
 
     def __init__(self, **kwargs: Any) -> None:
-        self.settings: EnvSettings = parse_settings(**kwargs)
+        self.settings: EnvSettings
+        self.observation_space, self.action_space = init_common(self, kwargs)
         s = self.settings
-        self.render_mode = s.render_mode
-        self.fields = s.fields
-        #: the name of every observation element, in order
-        self.observation_field_names = field_names(self.fields)
-        self.observation_space = observation_space(self.fields)
-        self.action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
-        self._normalise = Normaliser(self.fields, NormalisedTables.FIELDS)
-        self._tables = CycleTables(s)
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
         self.reward_terms = self.reward_family.terms

@@ -33,7 +33,6 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -41,16 +40,14 @@ from gymnasium.vector.utils import batch_space
 
 from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
+    ACTION_SHAPE,
     RENDER_MODES,
-    CycleTables,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
+    init_common,
     parse_options,
-    parse_settings,
 )
-from hev_gym.envs.observation import Normaliser, field_names, observation_space
-from hev_gym.envs.power_manager import ACTION_SHAPE
 from hev_gym.envs.reward import IntervalSums
 from hev_gym.plant.core import STANDSTILL
 
@@ -92,17 +89,11 @@ class PowerManagerVectorEnv(VectorEnv):
         ):
             raise ValueError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
-        self.settings: EnvSettings = parse_settings(**kwargs)
+        self.settings: EnvSettings
+        self.single_observation_space, self.single_action_space = init_common(self, kwargs)
         s = self.settings
-        self.render_mode = s.render_mode
-        self.fields = s.fields
-        self.observation_field_names = field_names(self.fields)
-        self.single_observation_space = observation_space(self.fields)
-        self.single_action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._normalise = Normaliser(self.fields, NormalisedTables.FIELDS)
-        self._tables = CycleTables(s)
         n = self.num_envs
         self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
                               s.params.fuel.density_g_per_l, statistics=s.book_keeper)
