@@ -26,7 +26,6 @@ from hev_gym.plant.core import (
     MODE_O,
     MODE_R,
     STANDSTILL,
-    Kinematics,
 )
 from hev_gym.plant.engine import WillansEngine
 from hev_gym.plant.stepper import CycleStepper
@@ -90,17 +89,10 @@ class ScalarStepper:
         self._row_of_sample = stepper._row_of_sample.tolist()
         self._offset = stepper._offset.tolist()
         # the kinematics table as Python lists (one per field; machines: one list per slot)
-        columns = {}
-        for key, idx in stepper._blocks.items():
-            for j, i in enumerate(idx):
-                columns[i] = stepper._tables[key][j]
-        self._kin = {}
-        for i, name in enumerate(Kinematics._fields):
-            arr = columns[i][:, :] if columns[i].ndim == 2 else columns[i]
-            if arr.ndim == 1:
-                self._kin[name] = arr.tolist()
-            else:
-                self._kin[name] = [arr[k].tolist() for k in range(arr.shape[0])]
+        kn = {
+            name: arr.tolist() if arr.ndim == 1 else [row.tolist() for row in arr]
+            for name, arr in stepper.kinematics_rows(slice(None))._asdict().items()
+        }
         # machine slots of the (single) configuration: column 0 of the batch
         k_all = range(pt.present.shape[0])
         col = 0
@@ -124,7 +116,6 @@ class ScalarStepper:
         self._idle_slots = [k for k in self._slots if self._idle_charger[k]]
         self._es_assist_slots = [k for k in self._slots if self._es[k] and self._assist[k]]
         # one tuple per step of the table: a single index and unpack per step
-        kn = self._kin
         n_rows = len(kn["wheel_w"])
         nk = len(self._eff)
         self._rows = [

@@ -98,23 +98,22 @@ class CycleStepper:
             (see :meth:`Plant.apply`).
         """
         row = self._row_of_sample[self._offset[cycle_index] + t]
+        return self.plant.apply(self.kinematics_rows(row), soc, ema, gen, self.dt_s, full)
+
+    def kinematics_rows(self, rows: np.ndarray | slice) -> Kinematics:
+        """The precomputed kinematics of table rows ``rows`` (an index array or a slice)."""
         fields: list[np.ndarray] = [None] * len(Kinematics._fields)  # type: ignore[list-item]
         for key, idx in self._blocks.items():
-            block = self._tables[key].take(row, axis=-1)
+            table = self._tables[key]
+            block = table[..., rows] if isinstance(rows, slice) else table.take(rows, axis=-1)
             for j, i in enumerate(idx):
                 fields[i] = block[j]
-        return self.plant.apply(Kinematics(*fields), soc, ema, gen, self.dt_s, full)
+        return Kinematics(*fields)
 
     def kinematics_of(self, cycle_index: int) -> Kinematics:
         """The precomputed kinematics of every step of one cycle (arrays of n_steps)."""
         start = self._row_of_sample[self._offset[cycle_index]]
-        rows = np.arange(start, start + self.n_steps[cycle_index])
-        fields: list[np.ndarray] = [None] * len(Kinematics._fields)  # type: ignore[list-item]
-        for key, idx in self._blocks.items():
-            block = self._tables[key].take(rows, axis=-1)
-            for j, i in enumerate(idx):
-                fields[i] = block[j]
-        return Kinematics(*fields)
+        return self.kinematics_rows(np.arange(start, start + self.n_steps[cycle_index]))
 
     def speed_mps(self, cycle_index: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Speed at sample ``t`` of each vehicle's cycle [m/s]."""
