@@ -118,6 +118,30 @@ POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | No
 }
 
 
+#: what ``--policy`` accepts besides the baselines
+AGENT_POLICIES = ("agent:PATH.zip", "pretrained")
+POLICY_NAMES = (*POLICIES, *AGENT_POLICIES)
+
+
+def _load_policy_agent(policy: str, config: str, em_kw: float):
+    """The trained agent of ``agent:PATH`` or ``pretrained`` (the shipped one for
+    ``config`` at ``em_kw``), checked to be trained for that powertrain."""
+    from hev_gym.errors import require_extra
+
+    require_extra("train", "stable_baselines3", "torch")
+    from hev_gym.agents.artifact import load_agent, pretrained_path
+
+    if policy == "pretrained":
+        path = pretrained_path(config, em_kw)
+    else:
+        path = policy[len("agent:"):]
+        if not path:
+            raise ParameterError("--policy agent:PATH needs the path of an agent .zip file")
+    agent = load_agent(path)
+    agent.check_powertrain(config, em_kw)
+    return agent
+
+
 def _episode_cycle(cycle: str | os.PathLike[str] | Cycle, duration_s: float | None) -> Cycle:
     cyc = cycle if isinstance(cycle, Cycle) else load_cycle(cycle)
     if duration_s is None:
@@ -213,16 +237,21 @@ def evaluate(
     use_cache: bool = True,
 ) -> dict[str, Any]:
     """Drive one deterministic episode with ``policy`` and return its metrics (JSON-able)."""
-    if policy not in POLICIES:
-        raise ParameterError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
+    agent = None
+    if policy == "pretrained" or policy.startswith("agent:"):
+        agent = _load_policy_agent(policy, config, em_kw)
+    elif policy not in POLICIES:
+        raise ParameterError(f"unknown policy {policy!r}; valid: {', '.join(POLICY_NAMES)}")
     if policy == "constant" and (ema is None or gen is None):
         raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
     cyc = _episode_cycle(cycle, duration_s)
-    make_policy, extra_env = POLICIES[policy]
+    make_policy, extra_env = (lambda *a, **k: agent, None) if agent else POLICIES[policy]
     opts = {"ema": ema, "gen": gen, "table": table}
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
     if extra_env is not None:
         env_kwargs.update(extra_env(cyc, **opts))
+    if agent is not None:  # the observation options the agent was trained with
+        env_kwargs.update(agent.env_kwargs)
     if policy == "dp":  # the charge-sustaining optimum itself (ends at SOC >= initial)
         result = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)["_result"]
         opts["dp_result"] = result

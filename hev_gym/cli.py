@@ -146,6 +146,32 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from hev_gym.errors import require_extra
+
+    require_extra("train", "stable_baselines3", "torch")
+    if args.progress:
+        require_extra("train", "tqdm", "rich")
+    if args.tensorboard:
+        require_extra("train", "tensorboard")
+    import shlex
+
+    from hev_gym.agents.train import train
+
+    result = train(
+        args.algo, config=args.config, em_kw=args.em_kw, cycles=args.cycles,
+        timesteps=args.timesteps, seed=args.seed, out=args.out, resume=args.resume,
+        hyperparams=args.hyperparams, eval_cycles=args.eval_cycles, progress=args.progress,
+        tensorboard=args.tensorboard, command=shlex.join(["hev-gym", *args.argv]),
+    )
+    print(f"{args.algo} on {args.config} {args.em_kw:g} kW: {result.timesteps} steps in "
+          f"{result.wall_time_s:.1f} s -> {result.model_path}")
+    for r in result.final_curve:
+        print(f"  {r['set']:<5} {r['cycle']:<15} {r['soc_corrected_fuel_l_per_100km']:7.3f} "
+              f"L/100 km SOC-corrected, dSOC {r['delta_soc']:+.3f}")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hev_gym.experiments import appendix_a
 
@@ -191,7 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     from hev_gym.baselines.evaluate import POLICIES
 
     p = sub.add_parser("evaluate", help="one policy on one configuration and cycle, vs DP")
-    p.add_argument("--policy", required=True, choices=list(POLICIES), help="the baseline")
+    p.add_argument("--policy", required=True, metavar="NAME",
+                   help=f"{', '.join(POLICIES)}, pretrained (the shipped agent), or "
+                        "agent:PATH.zip (an agent of `hev-gym train`)")
     p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--cycle", default="NEDC", help="shipped cycle name (NEDC)")
@@ -207,6 +235,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_evaluate)
 
+    p = sub.add_parser("train", help="train an RL power manager (the [train] extra)")
+    p.add_argument("--algo", required=True, choices=("ppo", "sac", "td3", "dqn"))
+    p.add_argument("--config", default="C-3", help="configuration name (C-3)")
+    p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
+    p.add_argument("--cycles", default="train",
+                   help="training cycles: a set (train, test) or names, comma-separated (train)")
+    p.add_argument("--eval-cycles", default="test",
+                   help="held-out cycles of the learning curve (test)")
+    p.add_argument("--timesteps", type=int, default=1_000_000,
+                   help="env steps in all, counting those before a --resume (1000000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its latest checkpoint")
+    p.add_argument("--hyperparams", help="TOML file over the shipped hyper-parameters")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false",
+                   help="no TensorBoard log")
+    p.set_defaults(func=_cmd_train)
+
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
     p.add_argument("study", choices=("appendix-a",), help="which study")
     p.add_argument("--out", required=True, help="output directory")
@@ -217,11 +266,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by `train`
     try:
         return int(args.func(args) or 0)
     except _user_errors() as exc:
         sys.stderr.write(f"hev-gym: error: {exc}\n")
-        return EXIT_USER_ERROR
+        return int(getattr(exc, "exit_code", EXIT_USER_ERROR))
     except BrokenPipeError:  # e.g. piped into `head`
         return 0
 

@@ -17,3 +17,27 @@ class ParameterError(HevGymError):
 
 class ConfigError(HevGymError):
     """A powertrain specification is unknown or malformed."""
+
+
+class Interrupted(HevGymError):
+    """A long run stopped by the user after saving what it had (the CLI exits with 130)."""
+
+    exit_code = 130
+
+
+class MissingExtraError(HevGymError):
+    """A feature needs an optional extra that is not installed."""
+
+
+def require_extra(extra: str, *modules: str) -> None:
+    """Raise :class:`MissingExtraError` unless every module imports."""
+    import importlib
+
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            raise MissingExtraError(
+                f"this needs the [{extra}] extra ({name} is not installed): "
+                f"pip install 'hev-gym[{extra}]'"
+            ) from None

@@ -1,0 +1,164 @@
+"""Agent files: a stable-baselines3 ``.zip`` that also says what it was trained for.
+
+``save_agent`` writes the model with one extra archive member, ``hev_gym_agent.json``: the
+algorithm, the powertrain (``config``, ``em_kw``), the env keyword arguments the policy's
+observation depends on, the action set, the training cycles and steps, the seed, the command
+and the commit that produced it. stable-baselines3 ignores the member, so the file still
+loads with ``PPO.load``; :func:`load_agent` reads both and returns an :class:`Agent` with
+stable-baselines3's ``predict`` protocol that always answers with a continuous (EMA, GEN)
+action (a DQN's discrete choice mapped through the thesis' 25 % grid), so every agent drives
+the plain ``hev_gym/PowerManager-v0`` like any baseline.
+
+Files are written atomically (a temporary file renamed over the target): an interrupted save
+never leaves a truncated agent behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_gym.errors import ParameterError
+
+__all__ = [
+    "FORMAT",
+    "META_MEMBER",
+    "PRETRAINED",
+    "Agent",
+    "AgentFileError",
+    "load_agent",
+    "pretrained_path",
+    "save_agent",
+]
+
+META_MEMBER = "hev_gym_agent.json"
+FORMAT = "hev-gym-agent/1"
+#: where the shipped agents lie, inside the package
+PRETRAINED = Path(__file__).resolve().parent / "pretrained"
+
+
+class AgentFileError(ParameterError):
+    """An agent file is missing, not an agent, or damaged."""
+
+
+def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Path:
+    """Save ``model`` (a stable-baselines3 algorithm) with ``metadata`` to ``path`` (.zip)."""
+    path = Path(path)
+    if path.suffix != ".zip":
+        path = path.with_suffix(".zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.zip")
+    try:
+        model.save(tmp)
+        with zipfile.ZipFile(tmp, "a") as archive:
+            archive.writestr(META_MEMBER, json.dumps({"format": FORMAT, **metadata}, indent=1))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The ``hev_gym_agent.json`` of an agent file."""
+    path = Path(path)
+    if not path.is_file():
+        raise AgentFileError(f"agent file not found: {path}")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            raw = archive.read(META_MEMBER) if META_MEMBER in archive.namelist() else None
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise AgentFileError(f"{path} is not a readable agent file ({exc})") from None
+    if raw is None:
+        raise AgentFileError(
+            f"{path} is a zip file but not an hev-gym agent (no {META_MEMBER}); "
+            "agents are written by `hev-gym train`"
+        )
+    try:
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise AgentFileError(f"{path}: its {META_MEMBER} is damaged") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise AgentFileError(f"{path}: unknown agent format {meta.get('format')!r}; "
+                             f"this hev-gym reads {FORMAT!r}")
+    return meta
+
+
+@dataclass
+class Agent:
+    """A trained policy and what it was trained for; SB3's ``predict`` protocol."""
+
+    model: Any
+    metadata: dict[str, Any]
+    path: Path
+
+    @property
+    def config(self) -> str:
+        return str(self.metadata["config"])
+
+    @property
+    def em_kw(self) -> float:
+        return float(self.metadata["em_kw"])
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The env keyword arguments the observation depends on (beyond config and em_kw)."""
+        return dict(self.metadata.get("env_kwargs", {}))
+
+    def predict(self, observation: np.ndarray, state: Any = None,
+                episode_start: np.ndarray | None = None, deterministic: bool = True):
+        """(EMA, GEN) for ``observation`` (one or a batch), and the recurrent state (None)."""
+        action, state = self.model.predict(observation, state, episode_start, deterministic)
+        if self.metadata.get("action") == "thesis-discrete":
+            from hev_gym.envs.wrappers import THESIS_ACTIONS
+
+            action = THESIS_ACTIONS[np.asarray(action, dtype=np.int64)]
+        return np.asarray(action, dtype=np.float32), state
+
+    def check_powertrain(self, config: str, em_kw: float) -> None:
+        """Refuse to drive a powertrain the agent was not trained for."""
+        from hev_gym.plant.powertrain import get_config
+
+        if get_config(config).name != self.config or float(em_kw) != self.em_kw:
+            raise ParameterError(
+                f"agent {self.path.name} was trained for {self.config} at {self.em_kw:g} kW; "
+                f"pass --config {self.config} --em-kw {self.em_kw:g}"
+            )
+
+
+def load_agent(path: str | Path) -> Agent:
+    """Load an agent file written by :func:`save_agent` (``hev-gym train``)."""
+    from hev_gym.agents.config import algo_class
+
+    path = Path(path)
+    meta = read_metadata(path)
+    try:
+        cls = algo_class(meta["algo"])
+        model = cls.load(path, device="cpu")
+    except (KeyError, ParameterError) as exc:
+        raise AgentFileError(f"{path}: {exc}") from None
+    except Exception as exc:
+        raise AgentFileError(f"{path}: the model cannot be loaded ({type(exc).__name__}: "
+                             f"{exc})") from None
+    return Agent(model=model, metadata=meta, path=path)
+
+
+def pretrained_path(config: str, em_kw: float) -> Path:
+    """The shipped agent for ``config`` at ``em_kw`` kW."""
+    from hev_gym.plant.powertrain import get_config
+
+    name = get_config(config).name
+    path = PRETRAINED / f"{name}_{float(em_kw):g}kW.zip"
+    if not path.is_file():
+        shipped = sorted(p.stem for p in PRETRAINED.glob("*.zip"))
+        raise ParameterError(
+            f"no pretrained agent for {name} at {float(em_kw):g} kW; shipped: "
+            f"{', '.join(shipped) or 'none'} (train one with `hev-gym train`)"
+        )
+    return path

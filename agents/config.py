@@ -1,0 +1,147 @@
+"""Training configurations: one TOML file per algorithm, defaults shipped in ``hyperparams/``.
+
+A file holds the run's settings at the top level and the algorithm's stable-baselines3
+keyword arguments under ``[model]`` (``[model.policy_kwargs]`` for the network); ``[env]``
+adds env keyword arguments (observation options, reward weights). Unknown keys are errors,
+and so are ``[model]`` keys the algorithm does not take::
+
+    algo = "ppo"
+    num_envs = 16
+    [model]
+    learning_rate = 3e-4
+    [model.policy_kwargs]
+    net_arch = [64, 64]
+
+``hev-gym train --hyperparams FILE`` replaces the shipped file; a file need only hold what
+it changes (missing keys keep the shipped defaults of its ``algo``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import inspect
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hev_gym.errors import ParameterError
+from hev_gym.params import read_toml
+
+__all__ = ["ALGOS", "DISCRETE_ALGOS", "TrainConfig", "algo_class", "load_train_config"]
+
+#: algorithm name -> stable-baselines3 class name
+ALGOS: dict[str, str] = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "dqn": "DQN"}
+#: algorithms that act on the thesis tables' discrete action set
+DISCRETE_ALGOS = frozenset({"dqn"})
+#: env keyword arguments the training run sets itself (not allowed under [env])
+_RUN_ENV_KEYS = frozenset({"config", "em_kw", "cycle", "soc_init", "render_mode"})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One algorithm's training settings (see the module docstring)."""
+
+    algo: str
+    num_envs: int = 16
+    soc_init: tuple[float, float] = (0.65, 0.95)
+    reward_scale: float = 0.1
+    eval_every_steps: int = 100_000
+    checkpoint_every_steps: int = 100_000
+    env: Mapping[str, Any] = field(default_factory=dict)
+    model: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ParameterError(f"unknown algo {self.algo!r}; valid: {', '.join(ALGOS)}")
+        for name in ("num_envs", "eval_every_steps", "checkpoint_every_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ParameterError(f"{name} must be an integer >= 1, got {v!r}")
+        lo_hi = tuple(self.soc_init)
+        if len(lo_hi) != 2 or not all(isinstance(v, (int, float)) for v in lo_hi) \
+                or not 0.0 <= lo_hi[0] <= lo_hi[1] <= 1.0:
+            raise ParameterError(f"soc_init must be [low, high] in [0, 1], got {self.soc_init!r}")
+        object.__setattr__(self, "soc_init", (float(lo_hi[0]), float(lo_hi[1])))
+        if not (isinstance(self.reward_scale, (int, float)) and math.isfinite(self.reward_scale)
+                and self.reward_scale > 0):
+            raise ParameterError(f"reward_scale must be a number > 0, got {self.reward_scale!r}")
+        clash = sorted(set(self.env) & _RUN_ENV_KEYS)
+        if clash:
+            raise ParameterError(
+                f"[env] must not set {', '.join(clash)}: the training run sets them "
+                "(--config, --em-kw, --cycles; soc_init at the top level)"
+            )
+        _check_model_kwargs(self.algo, self.model)
+
+    @property
+    def discrete(self) -> bool:
+        """Whether the agent acts on the thesis' 25 discrete actions."""
+        return self.algo in DISCRETE_ALGOS
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["soc_init"] = list(self.soc_init)
+        return d
+
+
+def algo_class(algo: str):
+    """The stable-baselines3 class of ``algo`` (imports stable-baselines3)."""
+    if algo not in ALGOS:
+        raise ParameterError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
+    import stable_baselines3
+
+    return getattr(stable_baselines3, ALGOS[algo])
+
+
+def _check_model_kwargs(algo: str, model: Mapping[str, Any]) -> None:
+    if not isinstance(model, Mapping):
+        raise ParameterError(f"[model] must be a table, got {type(model).__name__}")
+    params = inspect.signature(algo_class(algo).__init__).parameters
+    # set by the training run itself
+    reserved = {"env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model"}
+    valid = sorted(set(params) - reserved)
+    unknown = sorted(set(model) - set(valid))
+    if unknown:
+        raise ParameterError(
+            f"[model]: unknown or reserved {ALGOS[algo]} argument(s) {', '.join(unknown)}; "
+            f"valid: {', '.join(valid)}"
+        )
+
+
+def _shipped(algo: str) -> dict[str, Any]:
+    res = importlib.resources.files("hev_gym.agents").joinpath("hyperparams", f"{algo}.toml")
+    with importlib.resources.as_file(res) as path:
+        return read_toml(path, "hyper-parameter file", ParameterError)
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k),
+                                                                           Mapping) else v
+    return out
+
+
+def load_train_config(algo: str, path: str | Path | None = None) -> TrainConfig:
+    """The shipped configuration of ``algo``, with the file ``path`` (if given) over it."""
+    if algo not in ALGOS:
+        raise ParameterError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
+    values = _shipped(algo)
+    if path is not None:
+        over = read_toml(path, "hyper-parameter file", ParameterError)
+        if over.get("algo", algo) != algo:
+            raise ParameterError(
+                f"{path}: the file is for algo {over['algo']!r}, but --algo is {algo!r}"
+            )
+        values = _merge(values, over)
+    valid = [f.name for f in dataclasses.fields(TrainConfig)]
+    unknown = sorted(set(values) - set(valid))
+    if unknown:
+        where = path or f"hyperparams/{algo}.toml"
+        raise ParameterError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(valid)}"
+        )
+    return TrainConfig(**values)

@@ -1,0 +1,434 @@
+"""Training an RL power manager on the native vector env (``hev-gym train``).
+
+:func:`train` builds ``hev_gym/PowerManager-v0``'s numpy-batched vector env over the training
+cycles (one drawn per episode, initial SOC drawn from the configuration's range), wraps it
+for stable-baselines3 (:class:`hev_gym.envs.sb3.SB3VecEnv`; the thesis' 25 discrete actions
+for DQN) and trains the algorithm with the shipped hyper-parameters
+(``hev_gym/agents/hyperparams/<algo>.toml``, or a file of yours over them). The output
+directory holds everything a run needs and produces:
+
+=========================  ============================================================
+``run.json``               what was asked (algo, powertrain, cycles, seed, settings),
+                           the step count reached, the command and the commit
+``model.zip``              the final agent (:mod:`hev_gym.agents.artifact`), written when
+                           the run completes
+``checkpoints/``           ``step_<N>.zip`` every ``checkpoint_every_steps`` steps (and
+                           the replay buffer of SAC, TD3 and DQN); ``latest.json`` names
+                           the newest *complete* checkpoint and is written last
+``learning_curve.csv``     every ``eval_every_steps``: each training and test cycle driven
+                           once, deterministically, from SOC 0.8 (SOC-corrected fuel,
+                           ΔSOC, charge sustenance)
+``tensorboard/``           SB3's training scalars and the learning-curve figures
+=========================  ============================================================
+
+``resume=True`` continues an interrupted run from ``latest.json`` up to ``timesteps`` in
+all (the step count continues; the settings must be the same). An interrupted run (Ctrl-C)
+writes a checkpoint first. The same seed gives the same agent on the same machine (the
+learner runs single-threaded; tested); a resumed run is reproducible too, but is not the
+uninterrupted run's twin (the env restarts its episodes at the resume).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import os
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_gym.agents.artifact import Agent, save_agent
+from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
+from hev_gym.agents.protocol import resolve_cycles
+from hev_gym.errors import Interrupted, ParameterError
+
+__all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env", "train"]
+
+ENV_ID = "hev_gym/PowerManager-v0"
+EVAL_SOC_INIT = 0.8
+CURVE_FIELDS = (
+    "step", "set", "cycle", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
+    "delta_soc", "charge_sustaining", "trace_missed_s",
+)
+#: run.json entries that must agree for --resume
+_RUN_IDENTITY = ("algo", "config", "em_kw", "cycles", "eval_cycles", "seed", "train_config")
+
+
+class TrainingInterrupted(Interrupted):
+    """Training stopped by the user; a checkpoint was written (resume with ``resume=True``)."""
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a completed run wrote."""
+
+    out: Path
+    model_path: Path
+    timesteps: int
+    wall_time_s: float
+    final_curve: list[dict[str, Any]]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def source_commit() -> str | None:
+    """The git commit of the installed hev-gym source tree ("+dirty" if it has edits)."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], check=True,
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain",
+                                "--untracked-files=no"], check=True, capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return sha + ("+dirty" if dirty else "")
+
+
+def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence[str],
+                   *, stats: bool = True):
+    """The SB3 ``VecEnv`` a run trains on: the native vector env over ``cycles``, the
+    discrete thesis actions for DQN, rewards scaled by ``cfg.reward_scale``."""
+    import gymnasium as gym
+
+    from hev_gym.envs.sb3 import SB3VecEnv
+    from hev_gym.envs.wrappers import ThesisDiscreteVectorActions
+
+    venv = gym.make_vec(ENV_ID, num_envs=cfg.num_envs, vectorization_mode="vector_entry_point",
+                        config=config, em_kw=em_kw, cycle=list(cycles),
+                        soc_init=cfg.soc_init, **dict(cfg.env))
+    if cfg.discrete:
+        venv = ThesisDiscreteVectorActions(venv)
+    return _ScaledReward(SB3VecEnv(venv), cfg.reward_scale)
+
+
+def _scaled_reward_class():
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ScaledReward(VecEnvWrapper):
+        """Rewards times a constant for the learner (stateless: resuming changes nothing;
+        the ``episode`` infos keep the unscaled returns)."""
+
+        def __init__(self, venv: Any, scale: float) -> None:
+            super().__init__(venv)
+            self.scale = float(scale)
+
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            return obs, (rewards * self.scale).astype(np.float32), dones, infos
+
+    return ScaledReward
+
+
+def _ScaledReward(venv: Any, scale: float):
+    return _scaled_reward_class()(venv, scale)
+
+
+def evaluate_model(model: Any, discrete: bool, config: str, em_kw: float,
+                   cycles: dict[str, Sequence[str]], env_kwargs: dict[str, Any]
+                   ) -> list[dict[str, Any]]:
+    """Each cycle of each named set driven once, deterministically, from SOC 0.8."""
+    import gymnasium as gym
+
+    from hev_gym.baselines.evaluate import run_episode
+
+    policy = Agent(model, {"action": "thesis-discrete" if discrete else "continuous"},
+                   Path("."))
+    rows = []
+    for set_name, names in cycles.items():
+        for name in names:
+            env = gym.make(ENV_ID, config=config, em_kw=em_kw, cycle=name,
+                           soc_init=EVAL_SOC_INIT, **env_kwargs)
+            m = run_episode(env, policy)
+            env.close()
+            rows.append({
+                "set": set_name, "cycle": name,
+                "soc_corrected_fuel_l_per_100km": m["soc_corrected_fuel_l_per_100km"],
+                "fuel_l_per_100km": m["fuel_l_per_100km"], "delta_soc": m["delta_soc"],
+                "charge_sustaining": bool(m["charge_sustaining"]),
+                "trace_missed_s": m["trace_missed_s"],
+            })
+    return rows
+
+
+def read_curve(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``learning_curve.csv`` (numbers parsed)."""
+    if not path.is_file():
+        return []
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for r in rows:
+        out.append({
+            **r, "step": int(r["step"]),
+            **{k: float(r[k]) for k in ("soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
+                                        "delta_soc", "trace_missed_s")},
+            "charge_sustaining": r["charge_sustaining"] == "True",
+        })
+    return out
+
+
+def _write_curve(path: Path, rows: list[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CURVE_FIELDS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in CURVE_FIELDS})
+    _atomic_write_text(path, buf.getvalue())
+
+
+# --------------------------------------------------------------------------- callback
+def _callback_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RunCallback(BaseCallback):
+        """Checkpoints and the learning curve, at their step intervals."""
+
+        def __init__(self, run: _Run) -> None:
+            super().__init__()
+            self.run = run
+
+        def _on_step(self) -> bool:
+            n = self.num_timesteps
+            r = self.run
+            if n >= r.next_eval:
+                r.record_curve(self.model, n)
+                r.next_eval = (n // r.cfg.eval_every_steps + 1) * r.cfg.eval_every_steps
+            if n >= r.next_checkpoint:
+                r.checkpoint(self.model)
+                r.next_checkpoint = ((n // r.cfg.checkpoint_every_steps + 1)
+                                     * r.cfg.checkpoint_every_steps)
+            return True
+
+    return RunCallback
+
+
+class _Run:
+    """One output directory: its files and the bookkeeping between them."""
+
+    def __init__(self, out: Path, cfg: TrainConfig, identity: dict[str, Any]) -> None:
+        self.out = out
+        self.cfg = cfg
+        self.identity = identity
+        self.ckpt_dir = out / "checkpoints"
+        self.curve_path = out / "learning_curve.csv"
+        self.curve: list[dict[str, Any]] = []
+        self.next_eval = 0
+        self.next_checkpoint = cfg.checkpoint_every_steps
+
+    @property
+    def off_policy(self) -> bool:
+        return self.cfg.algo != "ppo"
+
+    def latest(self) -> dict[str, Any] | None:
+        p = self.ckpt_dir / "latest.json"
+        if not p.is_file():
+            return None
+        try:
+            latest = json.loads(p.read_text(encoding="utf-8"))
+            ok = (self.ckpt_dir / latest["file"]).is_file()
+        except (OSError, ValueError, KeyError, TypeError):
+            ok = False
+        if not ok:
+            raise ParameterError(f"{p} is damaged or names a missing checkpoint; delete "
+                                 f"{self.ckpt_dir} to start over")
+        return latest
+
+    def checkpoint(self, model: Any) -> None:
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        n = int(model.num_timesteps)
+        name = f"step_{n}.zip"
+        save_agent(model, self.ckpt_dir / name, self.metadata(model, checkpoint=True))
+        entry: dict[str, Any] = {"steps": n, "file": name}
+        if self.off_policy:
+            tmp = self.ckpt_dir / f".replay_buffer.{os.getpid()}.tmp.pkl"
+            model.save_replay_buffer(tmp)
+            os.replace(tmp, self.ckpt_dir / "replay_buffer.pkl")
+            entry["replay_buffer"] = "replay_buffer.pkl"
+        _write_curve(self.curve_path, self.curve)
+        _atomic_write_text(self.ckpt_dir / "latest.json", json.dumps(entry, indent=1))
+        self.write_run_json(n, completed=False)
+
+    def record_curve(self, model: Any, step: int) -> None:
+        if any(r["step"] == step for r in self.curve):
+            return
+        ident = self.identity
+        rows = evaluate_model(model, self.cfg.discrete, ident["config"], ident["em_kw"],
+                              {"train": ident["cycles"], "test": ident["eval_cycles"]},
+                              dict(self.cfg.env))
+        for r in rows:
+            r["step"] = step
+        self.curve.extend(rows)
+        _write_curve(self.curve_path, self.curve)
+        logger = getattr(model, "_logger", None)
+        if logger is not None:
+            for set_name in ("train", "test"):
+                vals = [r["soc_corrected_fuel_l_per_100km"] for r in rows if r["set"] == set_name]
+                if vals:
+                    logger.record(f"eval_{set_name}/soc_corrected_fuel_l_per_100km",
+                                  float(np.mean(vals)))
+
+    def metadata(self, model: Any, checkpoint: bool = False) -> dict[str, Any]:
+        import stable_baselines3
+        import torch
+
+        import hev_gym
+
+        ident = self.identity
+        return {
+            "algo": ident["algo"], "config": ident["config"], "em_kw": ident["em_kw"],
+            "env_kwargs": dict(self.cfg.env),
+            "action": "thesis-discrete" if self.cfg.discrete else "continuous",
+            "train_cycles": list(ident["cycles"]), "timesteps": int(model.num_timesteps),
+            "seed": ident["seed"], "train_config": self.cfg.to_dict(),
+            "command": ident.get("command"), "commit": ident.get("commit"),
+            "checkpoint": checkpoint,
+            "versions": {"hev_gym": hev_gym.__version__, "stable_baselines3":
+                         stable_baselines3.__version__, "torch": torch.__version__},
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        }
+
+    def write_run_json(self, steps: int, completed: bool, **extra: Any) -> None:
+        doc = {**self.identity, "timesteps_done": steps, "completed": completed, **extra}
+        _atomic_write_text(self.out / "run.json", json.dumps(doc, indent=1))
+
+
+def _check_resume(out: Path, identity: dict[str, Any]) -> dict[str, Any]:
+    p = out / "run.json"
+    try:
+        prev = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"nothing to resume in {out} (no run.json)") from None
+    except (OSError, ValueError):
+        raise ParameterError(f"{p} is damaged; cannot resume") from None
+    diff = [k for k in _RUN_IDENTITY if prev.get(k) != identity[k]]
+    if diff:
+        detail = "; ".join(f"{k}: run has {prev.get(k)!r}, asked {identity[k]!r}" for k in diff)
+        raise ParameterError(f"--resume must repeat the run's settings ({detail})")
+    return prev
+
+
+# ------------------------------------------------------------------------------ train
+def train(
+    algo: str,
+    config: str = "C-3",
+    em_kw: float = 16.0,
+    cycles: str | Sequence[str] = "train",
+    timesteps: int = 1_000_000,
+    seed: int = 0,
+    out: str | Path = "runs/agent",
+    *,
+    resume: bool = False,
+    hyperparams: str | Path | None = None,
+    eval_cycles: str | Sequence[str] = "test",
+    progress: bool = True,
+    tensorboard: bool = True,
+    command: str | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train ``algo`` (``ppo``, ``sac``, ``td3``, ``dqn``) on ``config`` at ``em_kw`` kW over
+    ``cycles`` for ``timesteps`` env steps in all; see the module docstring for ``out``.
+
+    ``overrides`` replaces top-level settings of the configuration (e.g. ``{"num_envs": 4,
+    "eval_every_steps": 500}`` for a short test run)."""
+    import time
+
+    import torch
+
+    from hev_gym.plant.powertrain import get_config
+
+    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
+        raise ParameterError(f"timesteps must be an integer >= 1, got {timesteps!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
+        raise ParameterError(f"em_kw must be a number > 0, got {em_kw!r}")
+    cfg = load_train_config(algo, hyperparams)
+    if overrides:
+        values = {**cfg.to_dict(), **overrides}
+        try:
+            cfg = TrainConfig(**values)
+        except TypeError as exc:
+            raise ParameterError(f"unknown training setting: {exc}") from None
+    train_cycles = resolve_cycles(cycles)
+    test_cycles = resolve_cycles(eval_cycles) if eval_cycles else ()
+    out = Path(out)
+    identity = {
+        "algo": algo, "config": get_config(config).name, "em_kw": float(em_kw),
+        "cycles": list(train_cycles), "eval_cycles": list(test_cycles), "seed": seed,
+        "train_config": cfg.to_dict(), "timesteps": timesteps,
+        "command": command, "commit": source_commit(),
+    }
+    run = _Run(out, cfg, identity)
+    latest = None
+    if resume:
+        _check_resume(out, identity)
+        latest = run.latest()
+        run.curve = [r for r in read_curve(run.curve_path)
+                     if latest is not None and r["step"] <= latest["steps"]]
+    elif (out / "run.json").exists():
+        raise ParameterError(f"{out} already holds a training run; pass --resume to continue "
+                             "it, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+
+    cls = algo_class(algo)
+    env = make_train_env(cfg, identity["config"], em_kw, train_cycles)
+    tb = str(out / "tensorboard") if tensorboard else None
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # repeatable (and, for these small networks, faster)
+    t0 = time.perf_counter()
+    try:
+        if latest is not None:
+            model = cls.load(run.ckpt_dir / latest["file"], env=env, device="cpu",
+                             tensorboard_log=tb)
+            if latest.get("replay_buffer"):
+                model.load_replay_buffer(run.ckpt_dir / latest["replay_buffer"])
+            # the resumed episodes restart from a seed of their own (reproducible)
+            model.set_random_seed(seed + int(model.num_timesteps))
+            env.seed(seed + int(model.num_timesteps))
+        else:
+            model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
+                        **dict(cfg.model))
+        done = int(model.num_timesteps)
+        run.record_curve(model, done)  # the curve's first point: the untrained (or resumed) agent
+        run.next_eval = (done // cfg.eval_every_steps + 1) * cfg.eval_every_steps
+        run.next_checkpoint = (done // cfg.checkpoint_every_steps + 1) * cfg.checkpoint_every_steps
+        run.write_run_json(done, completed=False)
+        remaining = timesteps - done
+        if remaining > 0:
+            try:
+                model.learn(remaining, callback=_callback_class()(run),
+                            reset_num_timesteps=latest is None, tb_log_name=algo,
+                            progress_bar=progress)
+            except KeyboardInterrupt:
+                run.checkpoint(model)
+                raise TrainingInterrupted(
+                    f"interrupted at step {model.num_timesteps}; checkpoint written — "
+                    f"continue with --resume --out {out}"
+                ) from None
+        steps = int(model.num_timesteps)
+        run.record_curve(model, steps)
+        model_path = save_agent(model, out / "model.zip", run.metadata(model))
+        wall = time.perf_counter() - t0
+        run.write_run_json(steps, completed=True, wall_time_s=round(wall, 3))
+    finally:
+        torch.set_num_threads(threads)
+        env.close()
+    final = [r for r in run.curve if r["step"] == steps]
+    return TrainResult(out=out, model_path=model_path, timesteps=steps, wall_time_s=wall,
+                       final_curve=final)

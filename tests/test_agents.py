@@ -1,0 +1,264 @@
+"""The training pipeline (issue 5): every algorithm on the vector env, agent files, resume,
+repeatability, and the errors a user can cause."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from hev_gym.agents.artifact import (
+    META_MEMBER,
+    AgentFileError,
+    load_agent,
+    pretrained_path,
+    read_metadata,
+)
+from hev_gym.agents.config import ALGOS, load_train_config
+from hev_gym.agents.protocol import TEST_CYCLES, TRAIN_CYCLES, resolve_cycles
+from hev_gym.agents.train import TrainingInterrupted, read_curve, train
+from hev_gym.baselines.evaluate import evaluate
+from hev_gym.cli import main
+from hev_gym.errors import ParameterError
+
+#: tiny budgets: two sub-envs, small rollouts and buffers
+SMALL_MODEL = {
+    "ppo": "n_steps = 64\nbatch_size = 64\nn_epochs = 1\n",
+    "sac": "learning_starts = 50\nbuffer_size = 2000\nbatch_size = 32\n",
+    "td3": "learning_starts = 50\nbuffer_size = 2000\nbatch_size = 32\n",
+    "dqn": "learning_starts = 50\nbuffer_size = 2000\nbatch_size = 32\n",
+}
+SHORT = {"cycles": "THESIS-URBAN", "eval_cycles": "ECE-15", "progress": False,
+         "tensorboard": False}
+
+
+def small_hyperparams(tmp_path, algo, checkpoint_every=10_000, eval_every=10_000):
+    p = tmp_path / f"{algo}.toml"
+    p.write_text(
+        f'algo = "{algo}"\nnum_envs = 2\ncheckpoint_every_steps = {checkpoint_every}\n'
+        f"eval_every_steps = {eval_every}\n[model]\n{SMALL_MODEL[algo]}",
+        encoding="utf-8",
+    )
+    return p
+
+
+def params_of(model):
+    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+
+# ------------------------------------------------------------------------- protocol
+def test_cycle_sets_are_disjoint_and_share_no_trace():
+    from hev_gym.cycles import load_cycle
+
+    assert not set(TRAIN_CYCLES) & set(TEST_CYCLES)
+    assert {"HWFET", "US06", "FTP-75", "WLTC-3B"} <= set(TEST_CYCLES)
+    # FTP-75 begins with UDDS: the two must be on the same side
+    udds, ftp = load_cycle("UDDS"), load_cycle("FTP-75")
+    assert np.array_equal(ftp.speed_mps[: udds.speed_mps.size], udds.speed_mps)
+    assert "UDDS" in TEST_CYCLES and "FTP-75" in TEST_CYCLES
+
+
+def test_resolve_cycles():
+    assert resolve_cycles("train") == TRAIN_CYCLES
+    assert resolve_cycles("nedc, udds") == ("NEDC", "UDDS")
+    with pytest.raises(ParameterError, match="unknown cycle or cycle set 'NOPE'"):
+        resolve_cycles("NEDC,NOPE")
+    with pytest.raises(ParameterError, match="no cycles"):
+        resolve_cycles(" , ")
+
+
+# --------------------------------------------------------------------------- config
+def test_shipped_hyperparameters_load_for_every_algo():
+    for algo in ALGOS:
+        cfg = load_train_config(algo)
+        assert cfg.algo == algo and cfg.num_envs >= 1 and cfg.model["policy"] == "MlpPolicy"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('algo = "ppo"\nnum_envz = 4\n', "unknown key.*num_envz"),
+        ('algo = "ppo"\n[model]\nlearning_rat = 0.1\n', "unknown or reserved PPO.*learning_rat"),
+        ('algo = "ppo"\n[model]\nseed = 3\n', "reserved PPO argument.*seed"),
+        ('algo = "ppo"\n[env]\nconfig = "P-4"\n', r"\[env\] must not set config"),
+        ('algo = "sac"\n', "the file is for algo 'sac'"),
+        ('algo = "ppo"\nnum_envs = 0\n', "num_envs must be an integer >= 1"),
+        ('algo = "ppo"\nsoc_init = [0.9, 0.5]\n', "soc_init must be"),
+        ("algo = \n", "invalid TOML"),
+    ],
+)
+def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
+    p = tmp_path / "h.toml"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(ParameterError, match=message):
+        load_train_config("ppo", p)
+
+
+def test_unknown_algo():
+    with pytest.raises(ParameterError, match="unknown algo 'a2c'; valid: ppo, sac, td3, dqn"):
+        load_train_config("a2c")
+
+
+# ---------------------------------------------------------------------------- train
+@pytest.mark.parametrize("algo", list(ALGOS))
+def test_every_algorithm_trains_on_the_vector_env_and_evaluates(tmp_path, algo):
+    out = tmp_path / "run"
+    res = train(algo, timesteps=300, seed=1, out=out,
+                hyperparams=small_hyperparams(tmp_path, algo), **SHORT)
+    assert res.timesteps >= 300
+    assert res.model_path == out / "model.zip" and res.model_path.is_file()
+    meta = read_metadata(res.model_path)
+    assert meta["algo"] == algo and meta["config"] == "C-3" and meta["em_kw"] == 16.0
+    assert meta["action"] == ("thesis-discrete" if algo == "dqn" else "continuous")
+    assert meta["train_cycles"] == ["THESIS-URBAN"] and meta["seed"] == 1
+    run = json.loads((out / "run.json").read_text())
+    assert run["completed"] and run["timesteps_done"] == res.timesteps
+    # the learning curve: both sets at the final step
+    curve = read_curve(out / "learning_curve.csv")
+    final = {(r["set"], r["cycle"]) for r in curve if r["step"] == res.timesteps}
+    assert final == {("train", "THESIS-URBAN"), ("test", "ECE-15")}
+    # the agent drives the plain env through the evaluation protocol
+    m = evaluate(f"agent:{res.model_path}", cycle="THESIS-URBAN", with_dp=False)
+    row = next(r for r in curve if r["step"] == res.timesteps and r["set"] == "train")
+    assert m["soc_corrected_fuel_l_per_100km"] == pytest.approx(
+        row["soc_corrected_fuel_l_per_100km"], rel=1e-12)
+    agent = load_agent(res.model_path)
+    action, _ = agent.predict(np.zeros((3, 7), dtype=np.float32))
+    assert action.shape == (3, 2) and action.dtype == np.float32
+    if algo == "dqn":  # the thesis' 25 % grid
+        assert np.all(np.isin(action, [0.0, 0.25, 0.5, 0.75, 1.0]))
+
+
+def test_same_seed_same_agent_other_seed_other_agent(tmp_path):
+    hp = small_hyperparams(tmp_path, "ppo")
+    models = [
+        load_agent(train("ppo", timesteps=256, seed=s, out=tmp_path / f"r{i}", hyperparams=hp,
+                         **SHORT).model_path).model
+        for i, s in enumerate((7, 7, 8))
+    ]
+    a, b, c = (params_of(m) for m in models)
+    assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    assert not all(np.array_equal(a[k].numpy(), c[k].numpy()) for k in a)
+
+
+def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeypatch):
+    import hev_gym.agents.train as tr
+
+    hp = small_hyperparams(tmp_path, "sac", checkpoint_every=200, eval_every=200)
+    out = tmp_path / "run"
+    real = tr.evaluate_model
+    calls = {"n": 0}
+
+    def interrupting(*args, **kwargs):  # Ctrl-C at the second learning-curve point
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tr, "evaluate_model", interrupting)
+    with pytest.raises(TrainingInterrupted, match="continue with --resume"):
+        train("sac", timesteps=1000, seed=0, out=out, hyperparams=hp, **SHORT)
+    latest = json.loads((out / "checkpoints" / "latest.json").read_text())
+    assert latest["steps"] >= 400 and (out / "checkpoints" / latest["file"]).is_file()
+    assert (out / "checkpoints" / "replay_buffer.pkl").is_file()
+    assert not (out / "model.zip").exists()  # an interrupted run has no final model
+    assert not json.loads((out / "run.json").read_text())["completed"]
+    monkeypatch.setattr(tr, "evaluate_model", real)
+
+    # resuming needs the same settings ...
+    with pytest.raises(ParameterError, match="seed: run has 0, asked 5"):
+        train("sac", timesteps=1000, seed=5, out=out, hyperparams=hp, resume=True, **SHORT)
+    # ... and continues from the checkpoint's step count to the total asked
+    res = train("sac", timesteps=1000, seed=0, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert res.timesteps >= 1000
+    model = load_agent(res.model_path).model
+    assert model.num_timesteps == res.timesteps
+    steps = sorted({r["step"] for r in read_curve(out / "learning_curve.csv")})
+    assert steps[0] == 0 and steps[-1] == res.timesteps and len(steps) == len(set(steps))
+
+
+def test_run_directory_errors(tmp_path):
+    hp = small_hyperparams(tmp_path, "ppo")
+    with pytest.raises(ParameterError, match="nothing to resume"):
+        train("ppo", timesteps=64, out=tmp_path / "none", hyperparams=hp, resume=True, **SHORT)
+    train("ppo", timesteps=64, out=tmp_path / "r", hyperparams=hp, **SHORT)
+    with pytest.raises(ParameterError, match="already holds a training run; pass --resume"):
+        train("ppo", timesteps=64, out=tmp_path / "r", hyperparams=hp, **SHORT)
+    for bad in ({"timesteps": 0}, {"seed": -1}, {"em_kw": float("nan")}):
+        with pytest.raises(ParameterError):
+            train("ppo", **{"timesteps": 64, "out": tmp_path / "x", **bad}, hyperparams=hp,
+                  **SHORT)
+
+
+# ------------------------------------------------------------------------ artifacts
+def test_agent_file_errors(tmp_path):
+    with pytest.raises(AgentFileError, match="agent file not found"):
+        load_agent(tmp_path / "missing.zip")
+    junk = tmp_path / "junk.zip"
+    junk.write_bytes(b"not a zip at all")
+    with pytest.raises(AgentFileError, match="not a readable agent file"):
+        load_agent(junk)
+    plain = tmp_path / "plain.zip"
+    with zipfile.ZipFile(plain, "w") as z:
+        z.writestr("data", "{}")
+    with pytest.raises(AgentFileError, match="not an hev-gym agent"):
+        load_agent(plain)
+    damaged = tmp_path / "damaged.zip"
+    with zipfile.ZipFile(damaged, "w") as z:
+        z.writestr(META_MEMBER, '{"format": "hev-gym-agent/1", "algo": "ppo"}')
+        z.writestr("data", "garbage")
+    with pytest.raises(AgentFileError, match="cannot be loaded"):
+        load_agent(damaged)
+
+
+def test_agent_refuses_another_powertrain(tmp_path):
+    res = train("ppo", timesteps=64, out=tmp_path / "r",
+                hyperparams=small_hyperparams(tmp_path, "ppo"), **SHORT)
+    with pytest.raises(ParameterError, match="trained for C-3 at 16 kW; pass --config C-3"):
+        evaluate(f"agent:{res.model_path}", config="P-4", cycle="THESIS-URBAN", with_dp=False)
+    with pytest.raises(ParameterError, match="trained for C-3 at 16 kW"):
+        evaluate(f"agent:{res.model_path}", em_kw=8, cycle="THESIS-URBAN", with_dp=False)
+
+
+def test_pretrained_for_an_unshipped_powertrain():
+    with pytest.raises(ParameterError, match="no pretrained agent for SP-1 at 16 kW"):
+        pretrained_path("SP-1", 16)
+
+
+# ------------------------------------------------------------------------------ CLI
+def test_cli_train_then_evaluate(tmp_path, capsys):
+    hp = small_hyperparams(tmp_path, "ppo")
+    out = tmp_path / "run"
+    rc = main(["train", "--algo", "ppo", "--cycles", "THESIS-URBAN", "--eval-cycles",
+               "ECE-15", "--timesteps", "128", "--out", str(out), "--hyperparams", str(hp),
+               "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "THESIS-URBAN" in text and "model.zip" in text
+    assert any((out / "tensorboard").rglob("events.out.tfevents.*"))
+    assert json.loads((out / "run.json").read_text())["command"].startswith(
+        "hev-gym train --algo ppo --cycles THESIS-URBAN")
+    rc = main(["evaluate", "--policy", f"agent:{out / 'model.zip'}", "--cycle",
+               "THESIS-URBAN", "--no-dp", "--json"])
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["policy"] == f"agent:{out / 'model.zip'}"
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "--algo", "ppo", "--cycles", "MARS", "--out", "X"], "unknown cycle"),
+        (["evaluate", "--policy", "agent:"], "needs the path"),
+        (["evaluate", "--policy", "agent:/no/such.zip"], "agent file not found"),
+        (["evaluate", "--policy", "nope"], "unknown policy 'nope'"),
+    ],
+)
+def test_cli_user_errors_are_one_line(tmp_path, capsys, argv, message):
+    argv = [a if a != "X" else str(tmp_path / "x") for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1
