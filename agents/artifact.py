@@ -33,8 +33,10 @@ __all__ = [
     "PRETRAINED",
     "Agent",
     "AgentFileError",
+    "curve_path",
     "load_agent",
     "pretrained_path",
+    "pretrained_paths",
     "save_agent",
 ]
 
@@ -149,16 +151,36 @@ def load_agent(path: str | Path) -> Agent:
     return Agent(model=model, metadata=meta, path=path)
 
 
-def pretrained_path(config: str, em_kw: float) -> Path:
-    """The shipped agent for ``config`` at ``em_kw`` kW."""
+def pretrained_paths(config: str, em_kw: float) -> list[Path]:
+    """The shipped agents for ``config`` at ``em_kw`` kW, one per training seed
+    (``<config>_<em_kw>kW_s<seed>.zip``), by seed; empty if none is shipped."""
     from hev_gym.plant.powertrain import get_config
 
-    name = get_config(config).name
-    path = PRETRAINED / f"{name}_{float(em_kw):g}kW.zip"
-    if not path.is_file():
+    stem = f"{get_config(config).name}_{float(em_kw):g}kW_s"
+    found = []
+    for p in PRETRAINED.glob(f"{stem}*.zip"):
+        seed = p.stem[len(stem):]
+        if seed.isdigit():
+            found.append((int(seed), p))
+    return [p for _, p in sorted(found)]
+
+
+def pretrained_path(config: str, em_kw: float) -> Path:
+    """The shipped agent ``--policy pretrained`` uses for ``config`` at ``em_kw`` kW: the
+    one of the lowest seed."""
+    from hev_gym.plant.powertrain import get_config
+
+    paths = pretrained_paths(config, em_kw)
+    if not paths:
         shipped = sorted(p.stem for p in PRETRAINED.glob("*.zip"))
         raise ParameterError(
-            f"no pretrained agent for {name} at {float(em_kw):g} kW; shipped: "
-            f"{', '.join(shipped) or 'none'} (train one with `hev-gym train`)"
+            f"no pretrained agent for {get_config(config).name} at {float(em_kw):g} kW; "
+            f"shipped: {', '.join(shipped) or 'none'} (train one with `hev-gym train`)"
         )
-    return path
+    return paths[0]
+
+
+def curve_path(agent_path: str | Path) -> Path:
+    """The learning curve shipped beside an agent file (``<stem>.curve.csv``)."""
+    agent_path = Path(agent_path)
+    return agent_path.with_name(f"{agent_path.stem}.curve.csv")
