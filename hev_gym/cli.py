@@ -147,10 +147,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from hev_gym.experiments import appendix_a
+    from hev_gym.errors import ParameterError
 
     out = Path(args.out)
-    summary = appendix_a.reproduce(out)
+    if args.study == "chapter-7":
+        from hev_gym.experiments import chapter_7
+
+        summary = chapter_7.reproduce(
+            out,
+            hours=chapter_7.HOURS if args.hours is None else args.hours,
+            days=chapter_7.DAYS if args.days is None else args.days,
+        )
+    else:
+        if args.hours is not None or args.days is not None:
+            raise ParameterError("--hours and --days apply to chapter-7 only")
+        from hev_gym.experiments import appendix_a
+
+        summary = appendix_a.reproduce(out)
     print(summary)
     return 0
 
@@ -208,8 +221,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
-    p.add_argument("study", choices=("appendix-a",), help="which study")
+    p.add_argument("study", choices=("appendix-a", "chapter-7"), help="which study")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--hours", type=float,
+                   help="chapter-7: hours of urban and highway driving (8)")
+    p.add_argument("--days", type=float,
+                   help="chapter-7: days of continuous NEDC driving (90, three months)")
     p.set_defaults(func=_cmd_reproduce)
     return parser
 
