@@ -57,8 +57,8 @@ CYCLES = {
 SOC_INIT = 1.0
 HOURS = 8.0  #: urban and highway runs
 DAYS = 90.0  #: the NEDC run: "three months" of continuous driving
-#: SOC trace sampling of the outputs [s]: fine for the 8 h runs, one point per cycle for NEDC
-TRACE_DT_S = {"urban": 10.0, "highway": 10.0, "nedc": 1200.0}
+#: SOC trace sampling of the outputs [s] (every step enters the lowest SOC of each period)
+TRACE_DT_S = {"urban": 10.0, "highway": 10.0, "nedc": 300.0}
 #: the window is shrunk by this many times the largest per-step electrical power (see above)
 MARGIN_FACTOR = 4.0
 #: segments remembered per runner (a 4 h NEDC segment holds ~350 kB)
@@ -295,6 +295,7 @@ class PowerManagerRun:
     period_distance_m: np.ndarray
     period_chemical_j: np.ndarray
     period_soc_end: np.ndarray
+    period_soc_min: np.ndarray  #: the lowest SOC after any step of the period
     trace_time_s: np.ndarray
     trace_soc: np.ndarray
     fuel_g: float
@@ -373,7 +374,8 @@ def run_power_manager(
     trace_every = max(1, round(trace_dt_s / dt))
     observe = _ObservedValues()
     rows: dict[str, list[Any]] = {k: [] for k in (
-        "time", "soc_obs", "fuel_obs", "i", "j", "ema", "gen", "fuel", "dist", "chem", "soc_end"
+        "time", "soc_obs", "fuel_obs", "i", "j", "ema", "gen", "fuel", "dist", "chem",
+        "soc_end", "soc_min",
     )}
     trace_t: list[np.ndarray] = [np.zeros(1)]
     trace_s: list[np.ndarray] = [np.array([soc_init])]
@@ -415,6 +417,7 @@ def run_power_manager(
         e += steps
         soc = float(seg.soc_next[-1])
         rows["soc_end"].append(soc)
+        rows["soc_min"].append(float(seg.soc_next.min()))
         window_fuel = _window_fuel_l_per_100km(fuel_g, dist_m, runner.params)
     return PowerManagerRun(
         config=config, cycle=cyc.name, table=tab.name, em_kw=float(em_kw),
@@ -425,6 +428,7 @@ def run_power_manager(
         ema=np.array(rows["ema"]), gen=np.array(rows["gen"]),
         period_fuel_g=np.array(rows["fuel"]), period_distance_m=np.array(rows["dist"]),
         period_chemical_j=np.array(rows["chem"]), period_soc_end=np.array(rows["soc_end"]),
+        period_soc_min=np.array(rows["soc_min"]),
         trace_time_s=np.concatenate(trace_t), trace_soc=np.concatenate(trace_s),
         fuel_g=fuel_total, distance_m=runner.distance_m(total), battery_chemical_j=chem_total,
         soc_final=soc, cached_steps=cached, stepped_steps=stepped,
@@ -658,7 +662,7 @@ def table_7_4_rows(study: Study) -> list[dict[str, Any]]:
                 "second_half_l_per_100km": r.fuel_after_l_per_100km(0.5 * r.duration_s),
                 "soc_corrected_l_per_100km": m["soc_corrected_fuel_l_per_100km"],
                 "soc_final": r.soc_final,
-                "soc_min_seen": float(r.trace_soc.min()),
+                "soc_min_seen": float(min(r.period_soc_min.min(), r.soc_init)),
                 "decisions": len(r.decision_time_s),
                 "cached_steps": r.cached_steps, "stepped_steps": r.stepped_steps,
                 "compute_s": r.compute_s,
@@ -802,7 +806,9 @@ def summary_markdown(study: Study, figures: list[str], note: str = "") -> str:
 def differences_markdown(study: Study) -> str:
     """The explanation of the differences, with this run's figures."""
     t74 = {(r["config"], r["cycle"]): r for r in table_7_4_rows(study)}
-    lows = [float(study.runs[(c, k)].trace_soc.min()) for c in CONFIGS for k in CYCLES]
+    lows = [float(study.runs[(c, k)].period_soc_min.min()) for c in CONFIGS for k in CYCLES]
+    lo_text = (f"{min(lows):.2f}" if max(lows) - min(lows) < 0.005
+               else f"{min(lows):.2f}–{max(lows):.2f}")
     diff = ", ".join(f"{c} {t74[(c, k)]['difference_percent']:+.0f} %"
                      for k in CYCLES for c in CONFIGS)
     return f"""## Why our figures differ from the thesis'
@@ -811,7 +817,8 @@ def differences_markdown(study: Study) -> str:
   highway) and 4 h (NEDC) between decisions, a charging cell (GEN 50–75 % of the machines'
   rating while cruising) fills the 1.3 kWh battery to 100 % within the period and an
   EMA 100 % cell drains it: the equilibrium is a two-cell limit cycle between SOC 100 % and
-  {min(lows):.2f}–{max(lows):.2f} (lowest SOC per run), the saw tooth of the thesis' Fig. 7.9
+  a lowest SOC of {lo_text} (on NEDC the assist empties the window within a cycle and
+  regeneration refills part of it by the cycle's end), the saw tooth of the thesis' Fig. 7.9
   with a larger amplitude. The thesis' Tables 7.5–7.6 spend most decisions in the 80–90 % row,
   so its SOC moved less than 10 % per period. Its battery, machine efficiency and the exact
   gating of GEN are not published (MODEL.md §5–6); ours follow MODEL.md.
@@ -877,7 +884,7 @@ def _decision_rows(study: Study) -> list[dict[str, Any]]:
                 "ema": r.ema[k], "gen": r.gen[k],
                 "period_l_per_100km": r.params.fuel.l_per_100km(
                     r.period_fuel_g[k], r.period_distance_m[k]),
-                "soc_end": r.period_soc_end[k],
+                "soc_end": r.period_soc_end[k], "soc_min": r.period_soc_min[k],
             })
     return rows
 
@@ -909,12 +916,16 @@ def write_figures(study: Study, out: Path) -> tuple[list[str], str]:
         for c in CONFIGS:
             r = study.runs[(c, key)]
             t_h = r.trace_time_s / 3600.0
-            axes[0, 0].plot(t_h / (24.0 if key.startswith("nedc") else 1.0), r.trace_soc,
-                            lw=0.8, label=c)
+            if key.startswith("nedc"):  # months: the SOC at each decision
+                axes[0, 0].plot(r.decision_time_s / 86400.0, r.decision_soc, lw=0.8,
+                                marker=".", ms=2, label=c)
+            else:
+                axes[0, 0].plot(t_h, r.trace_soc, lw=0.8, label=c)
             if key.startswith("nedc"):
                 keep = t_h <= 48.0
                 axes[0, 1].plot(t_h[keep], r.trace_soc[keep], lw=0.8, label=c)
-        axes[0, 0].set_xlabel("time [days]" if key.startswith("nedc") else "time [h]")
+        axes[0, 0].set_xlabel("time [days] (SOC at each decision)" if key.startswith("nedc")
+                              else "time [h]")
         if key.startswith("nedc"):
             axes[0, 1].set_xlabel("time [h] (first two days)")
         for ax in axes[0]:
