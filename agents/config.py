@@ -48,6 +48,7 @@ class TrainConfig:
     num_envs: int = 16
     soc_init: tuple[float, float] = (0.65, 0.95)
     reward_scale: float = 0.1
+    soc_shaping: float = 0.0
     eval_every_steps: int = 100_000
     checkpoint_every_steps: int = 100_000
     env: Mapping[str, Any] = field(default_factory=dict)
@@ -68,6 +69,9 @@ class TrainConfig:
         if not (isinstance(self.reward_scale, (int, float)) and math.isfinite(self.reward_scale)
                 and self.reward_scale > 0):
             raise ParameterError(f"reward_scale must be a number > 0, got {self.reward_scale!r}")
+        if not (isinstance(self.soc_shaping, (int, float)) and math.isfinite(self.soc_shaping)
+                and self.soc_shaping >= 0):
+            raise ParameterError(f"soc_shaping must be a number >= 0, got {self.soc_shaping!r}")
         clash = sorted(set(self.env) & _RUN_ENV_KEYS)
         if clash:
             raise ParameterError(

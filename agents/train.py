@@ -97,10 +97,9 @@ def source_commit() -> str | None:
     return sha + ("+dirty" if dirty else "")
 
 
-def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence[str],
-                   *, stats: bool = True):
+def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence[str]):
     """The SB3 ``VecEnv`` a run trains on: the native vector env over ``cycles``, the
-    discrete thesis actions for DQN, rewards scaled by ``cfg.reward_scale``."""
+    discrete thesis actions for DQN, the learner's reward (:func:`learner_reward`)."""
     import gymnasium as gym
 
     from hev_gym.envs.sb3 import SB3VecEnv
@@ -111,32 +110,60 @@ def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence
                         soc_init=cfg.soc_init, **dict(cfg.env))
     if cfg.discrete:
         venv = ThesisDiscreteVectorActions(venv)
-    return _ScaledReward(SB3VecEnv(venv), cfg.reward_scale)
+    return _learner_reward_class()(SB3VecEnv(venv), cfg.reward_scale, cfg.soc_shaping,
+                                   float(cfg.model.get("gamma", 0.99)))
 
 
-def _scaled_reward_class():
+def soc_potential(soc: np.ndarray, soc_start: np.ndarray, coefficient: float) -> np.ndarray:
+    """Φ = −coefficient · (SOC − SOC at the episode's start)², the shaping potential."""
+    return -coefficient * (soc - soc_start) ** 2
+
+
+def _learner_reward_class():
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    class ScaledReward(VecEnvWrapper):
-        """Rewards times a constant for the learner (stateless: resuming changes nothing;
-        the ``episode`` infos keep the unscaled returns)."""
+    class LearnerReward(VecEnvWrapper):
+        """The reward the learner sees: ``scale · (r + γ Φ(s') − Φ(s))``.
 
-        def __init__(self, venv: Any, scale: float) -> None:
+        Φ (:func:`soc_potential`) is a potential-based shaping term (Ng, Harada & Russell,
+        1999): it leaves the optimal policy of the env's reward unchanged but tells the
+        learner at every step, not only at the episode's end, that drifting from the starting
+        SOC will cost (the env's charge-sustaining ``soc`` term). It reads SOC from the
+        observation (field 0, unnormalised). Stateless across a resume except for the
+        episodes' starting SOCs, which restart with the episodes. The ``episode`` infos and
+        the metrics keep the env's unscaled, unshaped returns.
+        """
+
+        def __init__(self, venv: Any, scale: float, coefficient: float, gamma: float) -> None:
             super().__init__(venv)
             self.scale = float(scale)
+            self.coefficient = float(coefficient)
+            self.gamma = float(gamma)
+            self._soc_start = np.zeros(self.num_envs)
+            self._phi = np.zeros(self.num_envs)
 
         def reset(self):
-            return self.venv.reset()
+            obs = self.venv.reset()
+            self._soc_start = obs[:, 0].astype(np.float64)
+            self._phi = np.zeros(self.num_envs)
+            return obs
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
-            return obs, (rewards * self.scale).astype(np.float32), dones, infos
+            r = rewards.astype(np.float64)
+            if self.coefficient:
+                soc_next = obs[:, 0].astype(np.float64)
+                for i in np.flatnonzero(dones):  # the episode's last state, not the reset's
+                    soc_next[i] = float(infos[i]["terminal_observation"][0])
+                phi_next = soc_potential(soc_next, self._soc_start, self.coefficient)
+                r += self.gamma * phi_next - self._phi
+                self._phi = phi_next
+                if dones.any():  # new episodes start at potential 0
+                    self._soc_start[dones] = obs[dones, 0]
+                    self._phi[dones] = 0.0
+            return obs, (r * self.scale).astype(np.float32), dones, infos
 
-    return ScaledReward
-
-
-def _ScaledReward(venv: Any, scale: float):
-    return _scaled_reward_class()(venv, scale)
+    return LearnerReward
 
 
 def evaluate_model(model: Any, discrete: bool, config: str, em_kw: float,
