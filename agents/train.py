@@ -110,8 +110,7 @@ def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence
                         soc_init=cfg.soc_init, **dict(cfg.env))
     if cfg.discrete:
         venv = ThesisDiscreteVectorActions(venv)
-    return _learner_reward_class()(SB3VecEnv(venv), cfg.reward_scale, cfg.soc_shaping,
-                                   float(cfg.model.get("gamma", 0.99)))
+    return _learner_reward_class()(SB3VecEnv(venv), cfg.reward_scale, cfg.soc_shaping)
 
 
 def soc_potential(soc: np.ndarray, soc_start: np.ndarray, coefficient: float) -> np.ndarray:
@@ -123,22 +122,23 @@ def _learner_reward_class():
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
     class LearnerReward(VecEnvWrapper):
-        """The reward the learner sees: ``scale · (r + γ Φ(s') − Φ(s))``.
+        """The reward the learner sees: ``scale · (r + Φ(s') − Φ(s))``.
 
-        Φ (:func:`soc_potential`) is a potential-based shaping term (Ng, Harada & Russell,
-        1999): it leaves the optimal policy of the env's reward unchanged but tells the
-        learner at every step, not only at the episode's end, that drifting from the starting
-        SOC will cost (the env's charge-sustaining ``soc`` term). It reads SOC from the
-        observation (field 0, unnormalised). Stateless across a resume except for the
-        episodes' starting SOCs, which restart with the episodes. The ``episode`` infos and
-        the metrics keep the env's unscaled, unshaped returns.
+        Φ (:func:`soc_potential`) is zero at an episode's start, so over an episode the
+        extra terms telescope to Φ(final SOC) = −k (SOC_T − SOC_0)²: a quadratic terminal
+        penalty on the charge an episode gains or loses — the env's own charge-sustaining
+        aim — handed out step by step as the SOC drifts, so that the learner hears of it
+        when it acts. (The discounted form ``γ Φ(s') − Φ(s)`` would keep the optimal policy
+        exactly, but it pays ``(1 − γ) k (SOC − SOC_0)²`` per step for *being* away from the
+        start, which on episodes of 1000–1900 steps taught our agents to drift.) It reads
+        SOC from the observation (field 0, unnormalised). The ``episode`` infos and the
+        metrics keep the env's unscaled, unshaped returns.
         """
 
-        def __init__(self, venv: Any, scale: float, coefficient: float, gamma: float) -> None:
+        def __init__(self, venv: Any, scale: float, coefficient: float) -> None:
             super().__init__(venv)
             self.scale = float(scale)
             self.coefficient = float(coefficient)
-            self.gamma = float(gamma)
             self._soc_start = np.zeros(self.num_envs)
             self._phi = np.zeros(self.num_envs)
 
@@ -156,7 +156,7 @@ def _learner_reward_class():
                 for i in np.flatnonzero(dones):  # the episode's last state, not the reset's
                     soc_next[i] = float(infos[i]["terminal_observation"][0])
                 phi_next = soc_potential(soc_next, self._soc_start, self.coefficient)
-                r += self.gamma * phi_next - self._phi
+                r += phi_next - self._phi
                 self._phi = phi_next
                 if dones.any():  # new episodes start at potential 0
                     self._soc_start[dones] = obs[dones, 0]

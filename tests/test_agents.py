@@ -265,14 +265,14 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys, argv, message):
 
 
 def test_learner_reward_is_the_env_reward_plus_a_telescoping_potential():
-    """With γ = 1 the shaped return is the env's return + Φ(final SOC) (Φ(start) = 0); the
-    episode infos keep the env's own return."""
+    """The shaped return is the env's return + Φ(final SOC) (Φ(start) = 0); the episode
+    infos keep the env's own return."""
     from hev_gym.agents.config import TrainConfig
     from hev_gym.agents.train import make_train_env, soc_potential
 
     k, scale = 5000.0, 0.5
     cfg = TrainConfig(algo="ppo", num_envs=3, soc_init=(0.7, 0.9), reward_scale=scale,
-                      soc_shaping=k, model={"gamma": 1.0})
+                      soc_shaping=k)
     env = make_train_env(cfg, "C-3", 16.0, ["THESIS-URBAN"])
     env.seed(3)
     obs = env.reset()
