@@ -223,6 +223,9 @@ class Normaliser:
             a, b = float(scale[j]), float(offset[j])
             self._rows.append((int(j), None if (a, b) == (1.0, 0.0) else (a, b),
                                float(olo[j]), float(ohi[j])))
+        # the same rows for :meth:`one`, split by kind (no per-element test of the kind)
+        self._clip_rows = [(j, lo, hi) for j, ab, lo, hi in self._rows if ab is None]
+        self._map_rows = [(j, *ab, lo, hi) for j, ab, lo, hi in self._rows if ab is not None]
 
     def table(self, name: str, values: np.ndarray) -> np.ndarray:
         """``values`` of field ``name`` normalised and clipped (for prenormalised fields)."""
@@ -246,9 +249,17 @@ class Normaliser:
         return out
 
     def one(self, x: list[float]) -> np.ndarray:
-        for j, ab, lo, hi in self._rows:
-            v = x[j] if ab is None else x[j] * ab[0] + ab[1]
-            x[j] = min(max(v, lo), hi)
+        # ``min(max(v, lo), hi)`` written as comparisons (several times faster; the same
+        # result for every float, NaN and signed zeros included)
+        for j, lo, hi in self._clip_rows:
+            v = x[j]
+            if v < lo:
+                x[j] = lo
+            elif v > hi:
+                x[j] = hi
+        for j, a, b, lo, hi in self._map_rows:
+            v = x[j] * a + b
+            x[j] = lo if v < lo else hi if v > hi else v
         return np.array(x, dtype=np.float32)
 
 

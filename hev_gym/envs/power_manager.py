@@ -9,6 +9,7 @@ ones the code uses.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -32,7 +33,7 @@ from hev_gym.envs.observation import (
     observation_fields,
     render_observation_table,
 )
-from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
+from hev_gym.envs.reward import REWARD_FAMILIES, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
 from hev_gym.plant.scalar import ScalarStepper
 
@@ -57,6 +58,13 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._bk = ScalarBookKeeper(s.fuel_window_s, s.window_mode, s.dt_s,
                                     s.params.fuel.density_g_per_l, statistics=s.book_keeper)
         self._preview_j = np.arange(1, s.preview_s + 1)
+        # settings read by every step, as attributes (fewer lookups on the hot path)
+        self._decision_steps = s.decision_steps
+        self._dt = s.dt_s
+        self._full_bk = s.book_keeper
+        self._preview = s.preview_s > 0
+        self._terminate_on_soc_limit = s.terminate_on_soc_limit
+        self._weighted = self.reward_family.weighted
         self._needs_reset = True
         self._render_history = None
         self._init_episode(0, s.soc_init[0])
@@ -68,15 +76,27 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # one vehicle: the scalar fast path (proved equal to the batched step in
         # tests/test_plant_scalar.py)
         self._fast = ScalarStepper(self._stepper)
-        self._ntab = NormalisedTables.build(
+        self._ntab = nt = NormalisedTables.build(
             self._normalise, self._tables, self.settings.preview_s > 0
         )
+        # the tables a step reads, as Python lists: indexing a list is several times
+        # cheaper than ndarray.item, and gives the same floats
+        tb = self._tables
+        self._lists = SimpleNamespace(
+            speed=nt.speed.tolist(),
+            accel=nt.accel.tolist(),
+            wheel=nt.wheel.tolist(),
+            cum_dist=tb.cum_dist.tolist(),
+            bk_rows=tb.bk_rows.tolist(),
+            bk_dist=tb.bk_rows[:, DIST].tolist(),
+        )
+        self._plant_step = self._fast.step
 
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
-        del state["_stepper"]
-        del state["_fast"]
+        for derived in ("_stepper", "_fast", "_plant_step", "_lists"):
+            del state[derived]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -149,32 +169,41 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ResetNeeded(
                 "the episode has ended (or never started): call reset() before step()"
             )
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != ACTION_SHAPE:
-            raise ValueError(
-                f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
-            )
-        ema, gen = a.tolist()
-        if not (math.isfinite(ema) and math.isfinite(gen)):
-            raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
-        clipped = not (0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0)
-        if clipped:
+        if type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
+            action.dtype.kind == "f"
+        ):  # the usual case: tolist() gives the floats np.asarray(..., float64) would
+            ema, gen = action.tolist()
+        else:
+            a = np.asarray(action, dtype=np.float64)
+            if a.shape != ACTION_SHAPE:
+                raise ValueError(
+                    f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
+                )
+            ema, gen = a.tolist()
+        if 0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0:  # (NaN fails it too)
+            clipped = False
+        else:
+            if not (math.isfinite(ema) and math.isfinite(gen)):
+                raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+            clipped = True
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
-        s = self.settings
         e, n, off, E = self._e, self._n, self._off, self._E
+        e0 = e
+        stop = min(e + self._decision_steps, E)  # the plant steps of this env step
         soc = self._soc
-        rows = self._tables.bk_rows
         bk = self._bk
-        full_bk = s.book_keeper
-        plant_step = self._fast.step
+        lists = self._lists
+        bk_rows = lists.bk_rows if self._full_bk else None
+        bk_dist = lists.bk_dist
+        plant_step = self._plant_step
         ci = self._ci
-        dt = s.dt_s
+        dt = self._dt
         history = self._render_history if self.render_mode is not None else None
         fuel = battery = unmet = soc_sum = 0.0
-        missed = steps = mode = 0
+        missed = mode = 0
         terminated = False
-        while steps < s.decision_steps and e < E:
+        while e < stop:
             t = e % n
             r = plant_step(ci, t, soc, ema, gen)
             soc = r.soc_next
@@ -185,27 +214,27 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             missed += r.missed
             soc_sum += soc
             mode = r.mode
-            if full_bk:
-                bk.update(rows[off + t].tolist(), f, r.gear, r.phase != STANDSTILL)
+            if bk_rows is not None:
+                bk.update(bk_rows[off + t], f, r.gear, r.phase != STANDSTILL)
             else:
-                bk.update_fuel(rows.item(off + t, DIST), f)
+                bk.update_fuel(bk_dist[off + t], f)
             e += 1
-            steps += 1
             if history is not None:
                 history.record(
                     e * dt, self._tables.speed.item(off + t + 1), soc,
                     r.engine_power_w, sum(r.machine_power_w), r.friction_brake_j / dt,
                 )
-            if s.terminate_on_soc_limit and s.soc_at_limit(soc):
+            if self._terminate_on_soc_limit and self.settings.soc_at_limit(soc):
                 terminated = True
                 break
+        steps = e - e0
         self._e = e
         self._soc = soc
         truncated = e >= E and not terminated
         done = terminated or truncated
 
-        weighted = self.reward_family.weighted_terms(
-            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
+        weighted = self._weighted(
+            fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
         )
         reward = 0.0
         sums = self._term_sums
@@ -225,9 +254,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             "fuel_g": fuel,
             "battery_chemical_j": battery,
             "unmet_demand_j": unmet,
-            "trace_missed_s": missed * s.dt_s,
+            "trace_missed_s": missed * dt,
             "mode": mode,
-            "time_s": e * s.dt_s,
+            "time_s": e * dt,
             "reward_terms": dict(zip(self.reward_terms, weighted, strict=True)),
         }
         if done:
@@ -255,31 +284,35 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _covered_m(self) -> float:
         e, n = self._e, self._n
-        return (e // n) * self._cycle_dist + self._tables.cum_dist.item(self._off + e % n)
+        return (e // n) * self._cycle_dist + self._lists.cum_dist[self._off + e % n]
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
-        nt = self._ntab
+        lists = self._lists
         e, E, n = self._e, self._E, self._n
         k = self._off + e % n
         if e < E:
-            x = [self._soc, nt.speed.item(k), nt.accel.item(k), nt.wheel.item(k)]
+            x = [self._soc, lists.speed[k], lists.accel[k], lists.wheel[k]]
         else:
+            nt = self._ntab
             x = [self._soc, self._final_speed, nt.end_accel, nt.end_wheel]
-        if self.settings.book_keeper:
+        if self._full_bk:
             stats = self._bk.statistics()
             x.append(stats[FUEL_L_PER_100KM])
         else:
             x.append(self._bk.fuel_l_per_100km())
         x.append((E - e) / E)
         ep = self._ep_dist
-        x.append((ep - self._covered_m()) / ep if ep > 0.0 else 0.0)
-        if self.settings.book_keeper:
+        if ep > 0.0:  # (_covered_m, inline)
+            x.append((ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep)
+        else:
+            x.append(0.0)
+        if self._full_bk:
             x += stats[:_N_BK]
-        if self.settings.preview_s:
+        if self._preview:
             j = self._preview_j
             ahead = e + j
-            x += (nt.preview[(ahead - 1) % n + 1 + self._off] * (ahead <= E)).tolist()
+            x += (self._ntab.preview[(ahead - 1) % n + 1 + self._off] * (ahead <= E)).tolist()
         return self._normalise.one(x)
 
     # ------------------------------------------------------------------ render

@@ -83,7 +83,7 @@ def _pos(x):
 
 
 class RewardFamily:
-    """Base class: a name, term names, default weights and :meth:`raw_terms`."""
+    """Base class: a name, term names, default weights and :meth:`raw`."""
 
     name: str = ""
     terms: tuple[str, ...] = ()
@@ -113,12 +113,26 @@ class RewardFamily:
         #: weights in the order of :attr:`terms`
         self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
 
-    def raw_terms(self, s: IntervalSums) -> tuple:
-        """The unweighted terms, in the order of :attr:`terms`."""
+    def raw(
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> tuple:
+        """The unweighted terms, in the order of :attr:`terms`, from the fields of
+        :class:`IntervalSums` given one by one (the single env's fast path)."""
         raise NotImplementedError
 
+    def raw_terms(self, s: IntervalSums) -> tuple:
+        """The unweighted terms, in the order of :attr:`terms`."""
+        return self.raw(*s)
+
+    def weighted(
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> list:
+        """The weighted terms from the fields of :class:`IntervalSums` given one by one."""
+        raw = self.raw(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done)
+        return [w * x for w, x in zip(self.weights, raw, strict=True)]
+
     def weighted_terms(self, s: IntervalSums) -> list:
-        return [w * x for w, x in zip(self.weights, self.raw_terms(s), strict=True)]
+        return self.weighted(*s)
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -139,13 +153,13 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw_terms(self, s: IntervalSums) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
         c = self.context
         return (
-            -s.fuel_g,
-            -s.battery_j * c.fuel_g_per_battery_j,
-            -_pos(abs(s.soc - s.soc_target) - c.soc_band) * s.done,
-            -s.unmet_j * 1e-3,
+            -fuel_g,
+            -battery_j * c.fuel_g_per_battery_j,
+            -_pos(abs(soc - soc_target) - c.soc_band) * done,
+            -unmet_j * 1e-3,
         )
 
 
@@ -160,12 +174,12 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw_terms(self, s: IntervalSums) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
         c = self.context
         return (
-            s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s),
-            (s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min),
-            -s.unmet_j * 1e-3,
+            steps - fuel_g / (c.full_load_fuel_gps * c.dt_s),
+            (soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min),
+            -unmet_j * 1e-3,
         )
 
 
