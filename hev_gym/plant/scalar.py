@@ -132,7 +132,14 @@ class ScalarStepper:
             )
             for r in range(n_rows)
         ]
+        # the row of every sample (a sample that starts no step has row -1, as in the table)
+        self._row_at = [self._rows[r] for r in self._row_of_sample]
         self._bat = p.battery
+        self._ideal = p.battery.model == "ideal"
+        self._soc_min = p.battery.soc_min
+        self._soc_max = p.battery.soc_max
+        self._capacity_j = p.battery.capacity_j
+        self._eta_c = p.battery.converter_efficiency
         self._ctl = p.control
         gb = p.gearbox
         self._eta_gb = gb.gearbox_efficiency
@@ -170,61 +177,82 @@ class ScalarStepper:
 
     def step(self, cycle_index: int, t: int, soc: float, ema: float, gen: float) -> ScalarStep:
         """Advance the vehicle from sample ``t`` of cycle ``cycle_index`` by one step."""
+        # (hot path: constants are read into locals, ``min``/``max`` of two floats are written
+        # as the comparisons they make, ``max(x, 0.0)`` as ``0.0 if x < 0.0 else x`` -- the
+        # same result for every float, NaN and signed zeros included)
         (
             braking, traction, accelerating, cruising, standstill, wheel_w, es_speed, slip,
             drag_w, engine_max_w, es_engaged_kin, pmax, eta_path, cap_ws, cap_es, regen_kin,
             gear,
-        ) = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
+        ) = self._row_at[self._offset[cycle_index] + t]
         slots = self._slots
         eff = self._eff
         nk = len(eff)
-        bat = self._bat
         dt = self.dt_s
+        soc_min = self._soc_min
+        soc_max = self._soc_max
         phase = (
             BRAKING if braking else ACCELERATING if accelerating else CRUISING if cruising
             else STANDSTILL
         )
 
         # battery limits (terminal, then DC link)
-        if bat.model == "ideal":
-            dis_term = max(soc - bat.soc_min, 0.0) * bat.capacity_j / dt
-            chg_term = max(bat.soc_max - soc, 0.0) * bat.capacity_j / dt
+        if self._ideal:
+            x = soc - soc_min
+            dis_term = (0.0 if x < 0.0 else x) * self._capacity_j / dt
+            x = soc_max - soc
+            chg_term = (0.0 if x < 0.0 else x) * self._capacity_j / dt
         else:
+            bat = self._bat
             ocv = _interp(soc, bat.rint_soc, bat.rint_ocv_v)
             res = _interp(soc, bat.rint_soc, bat.rint_resistance_ohm)
             q_as = bat.capacity_ah * 3600.0
-            i_dis = min(max(soc - bat.soc_min, 0.0) * q_as / dt, ocv / (2.0 * res))
-            i_chg = max(bat.soc_max - soc, 0.0) * q_as / dt
+            i_dis = min(max(soc - soc_min, 0.0) * q_as / dt, ocv / (2.0 * res))
+            i_chg = max(soc_max - soc, 0.0) * q_as / dt
             dis_term = max(ocv * i_dis - i_dis * i_dis * res, 0.0)
             chg_term = ocv * i_chg + i_chg * i_chg * res
-        link_dis_max = dis_term * bat.converter_efficiency
-        link_chg_max = chg_term / bat.converter_efficiency
+        eta_c = self._eta_c
+        link_dis_max = dis_term * eta_c
+        link_chg_max = chg_term / eta_c
 
         m = [0.0] * nk
         gen_mech = None
         es_engaged = False
 
         if accelerating:
-            if soc > bat.soc_min and ema > 0.0:
+            if soc > soc_min and ema > 0.0:
                 request = ema * wheel_w
                 assist = [0.0] * nk
                 for caps in (cap_ws, cap_es):
-                    share = min(1.0, _div(request, sum(caps)))
+                    tot = sum(caps)
+                    share = request / tot if (tot > _TINY_W or tot < -_TINY_W) else 0.0
+                    if not share < 1.0:  # min(1.0, share)
+                        share = 1.0
                     for k in slots:
                         if caps[k] > 0.0:
                             assist[k] += pmax[k] * share
-                    request = max(request - sum([c * share for c in caps]), 0.0)
+                    request = request - sum([c * share for c in caps])
+                    if request < 0.0:
+                        request = 0.0
                 elec = 0.0
                 for k in range(nk):
                     elec += assist[k] / eff[k]
-                scale = min(1.0, _div(link_dis_max, elec) + (elec <= _TINY_W))
+                scale = (
+                    link_dis_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0
+                ) + (elec <= _TINY_W)
+                if not scale < 1.0:
+                    scale = 1.0
                 for k in slots:
                     m[k] += assist[k] * scale
         elif cruising:
-            if gen > 0.0 and self._gen_slots:
+            gen_slots = self._gen_slots
+            if gen > 0.0 and gen_slots:
                 gen_mech = [0.0] * nk
-                for k in self._gen_slots:
-                    gen_mech[k] = min(gen * self._rated[k], pmax[k])
+                rated = self._rated
+                for k in gen_slots:
+                    g = gen * rated[k]
+                    p = pmax[k]
+                    gen_mech[k] = p if p < g else g
                 self._fit_charge(gen_mech, link_chg_max)
                 for k in slots:
                     m[k] -= gen_mech[k]
@@ -238,7 +266,7 @@ class ScalarStepper:
                 self._fit_charge(idle_gen, link_chg_max)
                 for k in slots:
                     m[k] -= idle_gen[k]
-        elif soc < bat.soc_max:  # braking, and the battery takes charge
+        elif soc < soc_max:  # braking, and the battery takes charge
             es_engaged = es_engaged_kin
             regen = list(regen_kin)
             self._fit_charge(regen, link_chg_max)
@@ -246,18 +274,22 @@ class ScalarStepper:
                 m[k] -= regen[k]
 
         motored = es_engaged
+        es_slots = self._es_slots
         if traction:
             engine_w = self._engine_power(wheel_w, m, slip)
             if engine_w > engine_max_w:
                 self._resolve_shortfall(
                     wheel_w, m, gen_mech or [0.0] * nk, engine_max_w, slip, pmax, eta_path,
-                    link_dis_max, soc > bat.soc_min,
+                    link_dis_max, soc > soc_min,
                 )
                 engine_w = self._engine_power(wheel_w, m, slip)
-            engine_w = min(max(engine_w, 0.0), engine_max_w)
-            if engine_w <= _TINY_W and self._es_slots:
+            if engine_w < 0.0:  # min(max(engine_w, 0.0), engine_max_w)
+                engine_w = 0.0
+            if engine_max_w < engine_w:
+                engine_w = engine_max_w
+            if engine_w <= _TINY_W and es_slots:
                 es_motoring = False
-                for k in self._es_slots:
+                for k in es_slots:
                     if m[k] > _TINY_W:
                         es_motoring = True
                 if es_motoring:
@@ -282,7 +314,7 @@ class ScalarStepper:
                 engine_on = False
             else:
                 es_active = False
-                for k in self._es_slots:
+                for k in es_slots:
                     if abs(m[k]) > _TINY_W:
                         es_active = True
                 engine_on = engine_w > _TINY_W or es_active
@@ -303,7 +335,11 @@ class ScalarStepper:
             engine_on = not self._engine_stop or self._ctl.engine_idles_when_braking
             engine_speed = self._idle if engine_on else 0.0
         if engine_on:
-            fuel_g = self._fuel(engine_speed, _div(engine_w, engine_speed)) * dt
+            torque = (
+                engine_w / engine_speed
+                if (engine_speed > _TINY_W or engine_speed < -_TINY_W) else 0.0
+            )
+            fuel_g = self._fuel(engine_speed, torque) * dt
         else:
             fuel_g = 0.0
 
@@ -312,22 +348,38 @@ class ScalarStepper:
         crank_w = 0.0
         if coupled:
             crank_w = engine_w
-            for k in self._es_slots:
+            for k in es_slots:
                 crank_w += m[k]
-        slip_loss_w = max(crank_w, 0.0) * (1.0 - slip)
+        slip_loss_w = (0.0 if crank_w < 0.0 else crank_w) * (1.0 - slip)
         gbin_node = crank_w - slip_loss_w
         for k in self._gbin_slots:
             gbin_node += m[k]
-        gbout_node = _through(gbin_node, self._eta_gb)
+        eta = self._eta_gb
+        gbout_node = gbin_node * eta if gbin_node > 0.0 else gbin_node / eta
         for k in self._gbout_slots:
             gbout_node += m[k]
         rear_m = 0.0
         for k in self._rear_slots:
             rear_m += m[k]
-        supplied_w = _through(gbout_node, self._eta_fd) + _through(rear_m, self._eta_rd)
-        unmet_w = max(wheel_w - supplied_w, 0.0) if traction else 0.0
-        friction_w = max(supplied_w - wheel_w, 0.0) if braking else 0.0
-        missed = unmet_w > 1e-6 * max(abs(wheel_w), 1.0)
+        eta = self._eta_fd
+        eta_rd = self._eta_rd
+        supplied_w = (gbout_node * eta if gbout_node > 0.0 else gbout_node / eta) + (
+            rear_m * eta_rd if rear_m > 0.0 else rear_m / eta_rd
+        )
+        if traction:
+            unmet_w = wheel_w - supplied_w
+            if unmet_w < 0.0:
+                unmet_w = 0.0
+        else:
+            unmet_w = 0.0
+        if braking:
+            friction_w = supplied_w - wheel_w
+            if friction_w < 0.0:
+                friction_w = 0.0
+        else:
+            friction_w = 0.0
+        a = abs(wheel_w)
+        missed = unmet_w > 1e-6 * (1.0 if a < 1.0 else a)
 
         # electrical side and battery
         link_w = 0.0
@@ -342,11 +394,10 @@ class ScalarStepper:
                 link_w += x * eff[k]
                 if x < -_TINY_W:
                     generating = True
-        eta_c = bat.converter_efficiency
         term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
-        if bat.model == "ideal":
+        if self._ideal:
             chem_j = term_w * dt
-            soc_next = soc - chem_j / bat.capacity_j
+            soc_next = soc - chem_j / self._capacity_j
         else:
             disc = max(ocv * ocv - 4.0 * res * term_w, 0.0)
             current = 2.0 * term_w / (ocv + disc**0.5)
@@ -372,8 +423,13 @@ class ScalarStepper:
     # ------------------------------------------------------------------ helpers
     def _fit_charge(self, mech: list[float], link_max: float) -> None:
         """In place: scale generating magnitudes to what the battery takes."""
-        elec = sum(mech[k] * self._eff[k] for k in range(len(mech)))
-        scale = min(1.0, _div(link_max, elec) + (elec <= _TINY_W))
+        eff = self._eff
+        elec = sum([mech[k] * eff[k] for k in range(len(mech))])
+        scale = (
+            link_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0
+        ) + (elec <= _TINY_W)
+        if not scale < 1.0:  # min(1.0, scale)
+            scale = 1.0
         for k in range(len(mech)):
             mech[k] *= scale
 
@@ -382,13 +438,17 @@ class ScalarStepper:
         rear = 0.0
         for k in self._rear_slots:
             rear += m[k]
-        gbout = _back(wheel_w - _through(rear, self._eta_rd), self._eta_fd)
+        eta = self._eta_rd
+        gbout = wheel_w - (rear * eta if rear > 0.0 else rear / eta)
+        eta = self._eta_fd
+        gbout = gbout / eta if gbout > 0.0 else gbout * eta
         for k in self._gbout_slots:
             gbout -= m[k]
-        gbin = _back(gbout, self._eta_gb)
+        eta = self._eta_gb
+        gbin = gbout / eta if gbout > 0.0 else gbout * eta
         for k in self._gbin_slots:
             gbin -= m[k]
-        crank = _div(gbin, slip)
+        crank = gbin / slip if (slip > _TINY_W or slip < -_TINY_W) else 0.0
         for k in self._es_slots:
             crank -= m[k]
         return crank
@@ -405,19 +465,23 @@ class ScalarStepper:
         keep = min(max(_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0), 1.0)
         out = [no_gen[k] - gen_mech[k] * keep for k in range(n)]
         still = e_nogen > engine_max_w
+        if not (still and can_discharge):
+            # no spare assistance: share 0, extra 0, scale 1 (what the general case computes)
+            for k in range(n):
+                m[k] = out[k] + 0.0
+            return
         deficit = (e_nogen - engine_max_w) * slip * (self._eta_gb * self._eta_fd)
+        eff = self._eff
         spare = [
-            max(pmax[k] - max(out[k], 0.0), 0.0)
-            if (self._assist[k] and still and can_discharge) else 0.0
+            max(pmax[k] - max(out[k], 0.0), 0.0) if self._assist[k] else 0.0
             for k in range(n)
         ]
-        share = min(1.0, _div(deficit, sum(spare[k] * eta_path[k] for k in range(n))))
-        used = sum(
-            (out[k] / self._eff[k] if out[k] > 0.0 else out[k] * self._eff[k])
-            for k in self._slots
-        )
+        share = min(1.0, _div(deficit, sum([spare[k] * eta_path[k] for k in range(n)])))
+        used = sum([
+            (out[k] / eff[k] if out[k] > 0.0 else out[k] * eff[k]) for k in self._slots
+        ])
         extra = [spare[k] * share for k in range(n)]
-        elec = sum(extra[k] / self._eff[k] for k in range(n))
+        elec = sum([extra[k] / eff[k] for k in range(n)])
         scale = min(1.0, _div(max(link_dis_max - used, 0.0), elec) + (elec <= _TINY_W))
         for k in range(n):
             m[k] = out[k] + extra[k] * scale
