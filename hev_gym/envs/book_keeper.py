@@ -248,9 +248,11 @@ class BookKeeper:
         s = self.window_sums()
         fuel, dist = s[:, self._fuel], s[:, self._dist]
         out = np.zeros(self.num)
-        np.divide(fuel, dist, out=out, where=dist > 0.0)
+        driven = dist > 0.0
+        np.divide(fuel, dist, out=out, where=driven)
         out *= self._l_per_100km
-        out[(dist <= 0.0) & (fuel > 0.0)] = np.inf
+        if not driven.all():  # (once every vehicle has driven, nothing is left to mark)
+            out[(dist <= 0.0) & (fuel > 0.0)] = np.inf
         return out
 
 

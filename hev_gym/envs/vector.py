@@ -234,6 +234,7 @@ class PowerManagerVectorEnv(VectorEnv):
         self._cycle_dist = tb.dist[ci]
         self._final_speed = self._ntab.final_speed[ci]
         self._has_dist = self._ep_dist > 0.0
+        self._all_have_dist = bool(self._has_dist.all())
 
     # ------------------------------------------------------------------ step
     def step(
@@ -242,19 +243,25 @@ class PowerManagerVectorEnv(VectorEnv):
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
         n = self.num_envs
-        a = np.asarray(actions, dtype=np.float64)
+        a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=np.float64)
         if a.shape != (n, *ACTION_SHAPE):
             raise ValueError(
                 f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"
             )
-        if 0.0 <= a.min() and a.max() <= 1.0:  # the usual case (NaN fails it too)
+        # the range test on the caller's array (float32 from the action space: half the
+        # bytes), the float64 copy after it (float32 -> float64 is exact)
+        if a.dtype.kind == "f" and 0.0 <= a.min() and a.max() <= 1.0:  # (NaN fails it too)
             clipped = np.zeros(n, dtype=bool)
+            # the applied action, as the info reports it (a copy: never the caller's array)
+            action_info = a.astype(np.float32)
+            ema = a[:, 0].astype(np.float64)
+            gen = a[:, 1].astype(np.float64)
         else:
             a = check_action(a)
             c = np.clip(a, 0.0, 1.0)
             clipped = (c != a).any(axis=1)
-            a = c
-        ema, gen = a.T.copy()
+            action_info = c.astype(np.float32)
+            ema, gen = c.T.copy()
 
         s = self.settings
         auto = self._autoreset
@@ -279,13 +286,14 @@ class PowerManagerVectorEnv(VectorEnv):
             trace_rows = np.take(rows, self._off + t, axis=0)
             if live is None:
                 soc[:] = r.soc_next
-                fuel = r.fuel_g.copy()
-                battery = r.audit.battery_chemical_j.copy()
-                unmet = r.audit.unmet_demand_j.copy()
+                # (the step's arrays are fresh and used nowhere else: no copies)
+                fuel = r.fuel_g
+                battery = r.audit.battery_chemical_j
+                unmet = r.audit.unmet_demand_j
                 missed = r.missed.astype(np.int64)
                 soc_sum = soc.copy()
                 steps = 1
-                mode = r.mode.copy()
+                mode = r.mode
                 e += 1
                 t += 1
                 bk.update(trace_rows, r.fuel_g, r.gear, driving)
@@ -319,7 +327,7 @@ class PowerManagerVectorEnv(VectorEnv):
         )
         reward = np.zeros(n)
         for i, v in enumerate(weighted):
-            reward = reward + v
+            np.add(reward, v, out=reward)
             self._term_sums[i] += v
         if any_auto:
             reward[auto] = 0.0
@@ -331,7 +339,6 @@ class PowerManagerVectorEnv(VectorEnv):
         reset_info = self._reset_envs(np.flatnonzero(auto)) if any_auto else None
 
         # infos, as a SyncVectorEnv of single envs assembles them
-        action_info = a.astype(np.float32)
         if any_auto:
             action_info[auto] = 0.0
         infos: dict[str, Any] = {}
@@ -413,8 +420,12 @@ class PowerManagerVectorEnv(VectorEnv):
         np.divide(E - e, E, out=x[5])
         covered = self._rep * self._cycle_dist
         covered += np.take(self._tables.cum_dist, k)
-        x[6] = 0.0
-        np.divide(self._ep_dist - covered, self._ep_dist, out=x[6], where=self._has_dist)
+        if self._all_have_dist:
+            np.subtract(self._ep_dist, covered, out=x[6])
+            np.divide(x[6], self._ep_dist, out=x[6])
+        else:
+            x[6] = 0.0
+            np.divide(self._ep_dist - covered, self._ep_dist, out=x[6], where=self._has_dist)
         i = _N_CORE
         if self.settings.book_keeper:
             x[i : i + _N_BK] = stats[:, :_N_BK].T
