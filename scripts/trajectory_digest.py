@@ -119,23 +119,25 @@ def digests(steps: int) -> dict[str, str]:
     return out
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument("--write")
-    group.add_argument("--check")
-    parser.add_argument("--steps", type=int, default=3000)
-    args = parser.parse_args()
-    got = digests(args.steps)
+    group.add_argument("--write", help="write the digests to this JSON file")
+    group.add_argument("--check", help="compare with the digests in this JSON file")
+    parser.add_argument("--steps", type=int, default=3000, help="single-env steps per case")
+    args = parser.parse_args(argv)
     if args.write:
+        got = digests(args.steps)
         with open(args.write, "w") as f:
-            json.dump(got, f, indent=1)
+            json.dump({"steps": args.steps, "digests": got}, f, indent=1)
+            f.write("\n")
         print(f"wrote {len(got)} digests")
         return 0
     with open(args.check) as f:
         ref = json.load(f)
-    bad = [k for k in ref if ref[k] != got.get(k)]
-    for k in ref:
+    got = digests(ref["steps"])
+    bad = [k for k in ref["digests"] if ref["digests"][k] != got.get(k)]
+    for k in ref["digests"]:
         print(("OK  " if k not in bad else "DIFF") + f" {k}")
     print("all identical" if not bad else f"{len(bad)} differ")
     return 1 if bad else 0
