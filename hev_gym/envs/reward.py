@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from operator import mul
 from typing import Any, ClassVar, NamedTuple
 
 __all__ = [
@@ -129,7 +130,9 @@ class RewardFamily:
     ) -> list:
         """The weighted terms from the fields of :class:`IntervalSums` given one by one."""
         raw = self.raw(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done)
-        return [w * x for w, x in zip(self.weights, raw, strict=True)]
+        # w * x for each term (map: no comprehension frame; the envs zip the result with
+        # the term names strictly, so a family whose raw() and terms disagree still fails)
+        return list(map(mul, self.weights, raw))
 
     def weighted_terms(self, s: IntervalSums) -> list:
         return self.weighted(*s)

@@ -51,6 +51,9 @@ class ScalarStep(NamedTuple):
     machine_power_w: tuple[float, ...]  #: shaft power per machine slot, + motoring
 
 
+_new_step = tuple.__new__
+
+
 def _div(num: float, den: float) -> float:
     """``_safe_div`` of core: 0 where |den| <= 1e-9."""
     return num / den if abs(den) > _TINY_W else 0.0
@@ -415,10 +418,10 @@ class ScalarStepper:
             regenerated_j = (-supplied_w - engine_brake_w) * dt
         else:
             regenerated_j = 0.0
-        return ScalarStep(
+        return _new_step(ScalarStep, (  # ScalarStep(...) without its Python-level __new__
             soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
             chem_j, regenerated_j, friction_w * dt, gear, engine_w, tuple(m),
-        )
+        ))
 
     # ------------------------------------------------------------------ helpers
     def _fit_charge(self, mech: list[float], link_max: float) -> None:
