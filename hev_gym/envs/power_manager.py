@@ -190,7 +190,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             gen = min(max(gen, 0.0), 1.0)
         e, n, off, E = self._e, self._n, self._off, self._E
         e0 = e
-        stop = min(e + self._decision_steps, E)  # the plant steps of this env step
+        stop = e + self._decision_steps  # the plant steps of this env step: e ... stop - 1
+        if stop > E:
+            stop = E
         soc = self._soc
         bk = self._bk
         lists = self._lists

@@ -169,8 +169,17 @@ class ScalarStepper:
         k = eng.ref_torque_nm * eng.ref_speed_radps / eng.lhv_j_per_g
 
         def fuel(w: float, t: float) -> float:
-            x = min(max(w, lo), hi) * inv_ref_w
-            tau = min(max(t, 0.0), peak) * inv_ref_t
+            # min(max(w, lo), hi) and min(max(t, 0.0), peak), as comparisons
+            if lo > w:
+                w = lo
+            if hi < w:
+                w = hi
+            if 0.0 > t:
+                t = 0.0
+            if peak < t:
+                t = peak
+            x = w * inv_ref_w
+            tau = t * inv_ref_t
             g = (((g02 * tau + g11 * x) + g01) * tau + ((g20 * x + g10) * x + g00)) * x * tau * k
             g += (b2 * x + b1) * x + b0
             noload = (a2 * x + a1) * x + c0
