@@ -1,0 +1,95 @@
+"""Train the shipped agents and install them in ``agents/pretrained/``.
+
+    python scripts/train_pretrained.py --out runs/pretrained [--configs C-3,P-4] [--seeds 0,1,2]
+        [--timesteps N] [--algo ppo] [--jobs 2] [--install]
+
+Each agent is one ``hev-gym train`` run (the exact command and the commit are recorded in the
+agent file and in ``agents/pretrained/MANIFEST.md``); ``--install`` copies each finished
+run's ``model.zip`` to ``agents/pretrained/<config>_<kW>kW_s<seed>.zip`` and its learning
+curve beside it. Run it from a clean checkout so that the recorded commit is exact (a dirty
+tree is recorded as ``<sha>+dirty``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEST = ROOT / "agents" / "pretrained"
+
+
+def command(algo: str, config: str, em_kw: float, seed: int, timesteps: int,
+            out: Path) -> list[str]:
+    return ["hev-gym", "train", "--algo", algo, "--config", config, "--em-kw", f"{em_kw:g}",
+            "--cycles", "train", "--eval-cycles", "test", "--timesteps", str(timesteps),
+            "--seed", str(seed), "--out", str(out), "--no-progress"]
+
+
+def manifest(rows: list[dict]) -> str:
+    lines = [
+        "# Pretrained agents",
+        "",
+        "Written by `scripts/train_pretrained.py --install`. Each agent file also holds its",
+        "command, commit, hyper-parameters and versions (`hev_gym_agent.json` inside the zip).",
+        "",
+        "| file | algo | config | kW | seed | steps | train wall time [s] | commit | command |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['file']}` | {r['algo']} | {r['config']} | {r['em_kw']:g} | {r['seed']} | "
+            f"{r['timesteps']} | {r['wall_time_s']:.0f} | `{r['commit']}` | `{r['command']}` |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="runs/pretrained")
+    ap.add_argument("--configs", default="C-3,P-4")
+    ap.add_argument("--em-kw", type=float, default=16.0)
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--timesteps", type=int, default=2_000_000)
+    ap.add_argument("--algo", default="ppo")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--install", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    runs = [(c, int(s)) for c in args.configs.split(",") for s in args.seeds.split(",")]
+
+    def one(run: tuple[str, int]) -> dict:
+        config, seed = run
+        d = out / f"{config}_{args.em_kw:g}kW_s{seed}"
+        cmd = command(args.algo, config, args.em_kw, seed, args.timesteps, d)
+        if (d / "run.json").exists():
+            cmd.append("--resume")  # finish (or no-op on) a run that is there already
+        subprocess.run(cmd, check=True)
+        meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
+        return {"dir": d, "config": config, "seed": seed, "algo": args.algo,
+                "em_kw": args.em_kw, "timesteps": meta["timesteps_done"],
+                "wall_time_s": meta.get("wall_time_s", 0.0), "commit": meta["commit"],
+                "command": meta["command"]}
+
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(one, runs))
+    if args.install:
+        DEST.mkdir(parents=True, exist_ok=True)
+        for r in rows:
+            stem = f"{r['config']}_{r['em_kw']:g}kW_s{r['seed']}"
+            shutil.copyfile(r["dir"] / "model.zip", DEST / f"{stem}.zip")
+            shutil.copyfile(r["dir"] / "learning_curve.csv", DEST / f"{stem}.curve.csv")
+            r["file"] = f"{stem}.zip"
+        (DEST / "MANIFEST.md").write_text(manifest(rows), encoding="utf-8")
+    for r in rows:
+        print(r["config"], r["seed"], r["timesteps"], r["commit"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
