@@ -37,7 +37,7 @@ ALGOS: dict[str, str] = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "dqn": "DQN"}
 #: algorithms that act on the thesis tables' discrete action set
 DISCRETE_ALGOS = frozenset({"dqn"})
 #: env keyword arguments the training run sets itself (not allowed under [env])
-_RUN_ENV_KEYS = frozenset({"config", "em_kw", "cycle", "soc_init", "render_mode"})
+_RUN_ENV_KEYS = frozenset({"config", "em_kw", "cycle", "soc_init", "soc_target", "render_mode"})
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,7 @@ class TrainConfig:
     soc_init: tuple[float, float] = (0.65, 0.95)
     reward_scale: float = 0.1
     soc_shaping: float = 0.0
+    soc_target: float = 0.8
     eval_every_steps: int = 100_000
     checkpoint_every_steps: int = 100_000
     env: Mapping[str, Any] = field(default_factory=dict)
@@ -72,11 +73,13 @@ class TrainConfig:
         if not (isinstance(self.soc_shaping, (int, float)) and math.isfinite(self.soc_shaping)
                 and self.soc_shaping >= 0):
             raise ParameterError(f"soc_shaping must be a number >= 0, got {self.soc_shaping!r}")
+        if not (isinstance(self.soc_target, (int, float)) and 0.0 <= self.soc_target <= 1.0):
+            raise ParameterError(f"soc_target must be a number in [0, 1], got {self.soc_target!r}")
         clash = sorted(set(self.env) & _RUN_ENV_KEYS)
         if clash:
             raise ParameterError(
                 f"[env] must not set {', '.join(clash)}: the training run sets them "
-                "(--config, --em-kw, --cycles; soc_init at the top level)"
+                "(--config, --em-kw, --cycles; soc_init and soc_target at the top level)"
             )
         _check_model_kwargs(self.algo, self.model)
 

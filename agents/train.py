@@ -107,15 +107,16 @@ def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence
 
     venv = gym.make_vec(ENV_ID, num_envs=cfg.num_envs, vectorization_mode="vector_entry_point",
                         config=config, em_kw=em_kw, cycle=list(cycles),
-                        soc_init=cfg.soc_init, **dict(cfg.env))
+                        soc_init=cfg.soc_init, soc_target=cfg.soc_target, **dict(cfg.env))
     if cfg.discrete:
         venv = ThesisDiscreteVectorActions(venv)
-    return _learner_reward_class()(SB3VecEnv(venv), cfg.reward_scale, cfg.soc_shaping)
+    return _learner_reward_class()(SB3VecEnv(venv), cfg.reward_scale, cfg.soc_shaping,
+                                   cfg.soc_target)
 
 
-def soc_potential(soc: np.ndarray, soc_start: np.ndarray, coefficient: float) -> np.ndarray:
-    """Φ = −coefficient · (SOC − SOC at the episode's start)², the shaping potential."""
-    return -coefficient * (soc - soc_start) ** 2
+def soc_potential(soc: np.ndarray, soc_target: float, coefficient: float) -> np.ndarray:
+    """Φ = −coefficient · (SOC − soc_target)², the shaping potential."""
+    return -coefficient * (np.asarray(soc, dtype=np.float64) - soc_target) ** 2
 
 
 def _learner_reward_class():
@@ -124,28 +125,28 @@ def _learner_reward_class():
     class LearnerReward(VecEnvWrapper):
         """The reward the learner sees: ``scale · (r + Φ(s') − Φ(s))``.
 
-        Φ (:func:`soc_potential`) is zero at an episode's start, so over an episode the
-        extra terms telescope to Φ(final SOC) = −k (SOC_T − SOC_0)²: a quadratic terminal
-        penalty on the charge an episode gains or loses — the env's own charge-sustaining
-        aim — handed out step by step as the SOC drifts, so that the learner hears of it
-        when it acts. (The discounted form ``γ Φ(s') − Φ(s)`` would keep the optimal policy
-        exactly, but it pays ``(1 − γ) k (SOC − SOC_0)²`` per step for *being* away from the
-        start, which on episodes of 1000–1900 steps taught our agents to drift.) It reads
-        SOC from the observation (field 0, unnormalised). The ``episode`` infos and the
-        metrics keep the env's unscaled, unshaped returns.
+        Over an episode the extra terms telescope to Φ(s_T) − Φ(s_0) with Φ = −k (SOC −
+        target)² (:func:`soc_potential`): a quadratic terminal penalty on ending away from
+        the target SOC — the env's own charge-sustaining aim (its ``soc_target`` is the
+        same) — handed out step by step as the SOC drifts, so the learner hears of it when
+        it acts. (The discounted form ``γ Φ(s') − Φ(s)`` would keep the optimal policy
+        exactly, but it pays ``(1 − γ) k (SOC − target)²`` per step for *being* away from
+        the target, which on episodes of 1000–1900 steps taught our agents to drift.) It
+        reads SOC from the observation (field 0, unnormalised). The ``episode`` infos and
+        the metrics keep the env's unscaled, unshaped returns.
         """
 
-        def __init__(self, venv: Any, scale: float, coefficient: float) -> None:
+        def __init__(self, venv: Any, scale: float, coefficient: float,
+                     soc_target: float) -> None:
             super().__init__(venv)
             self.scale = float(scale)
             self.coefficient = float(coefficient)
-            self._soc_start = np.zeros(self.num_envs)
+            self.soc_target = float(soc_target)
             self._phi = np.zeros(self.num_envs)
 
         def reset(self):
             obs = self.venv.reset()
-            self._soc_start = obs[:, 0].astype(np.float64)
-            self._phi = np.zeros(self.num_envs)
+            self._phi = soc_potential(obs[:, 0], self.soc_target, self.coefficient)
             return obs
 
         def step_wait(self):
@@ -155,12 +156,11 @@ def _learner_reward_class():
                 soc_next = obs[:, 0].astype(np.float64)
                 for i in np.flatnonzero(dones):  # the episode's last state, not the reset's
                     soc_next[i] = float(infos[i]["terminal_observation"][0])
-                phi_next = soc_potential(soc_next, self._soc_start, self.coefficient)
+                phi_next = soc_potential(soc_next, self.soc_target, self.coefficient)
                 r += phi_next - self._phi
-                self._phi = phi_next
-                if dones.any():  # new episodes start at potential 0
-                    self._soc_start[dones] = obs[dones, 0]
-                    self._phi[dones] = 0.0
+                # a new episode starts from the potential of its own first state
+                self._phi = np.where(dones, soc_potential(obs[:, 0], self.soc_target,
+                                                          self.coefficient), phi_next)
             return obs, (r * self.scale).astype(np.float32), dones, infos
 
     return LearnerReward

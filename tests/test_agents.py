@@ -265,18 +265,19 @@ def test_cli_user_errors_are_one_line(tmp_path, capsys, argv, message):
 
 
 def test_learner_reward_is_the_env_reward_plus_a_telescoping_potential():
-    """The shaped return is the env's return + Φ(final SOC) (Φ(start) = 0); the episode
+    """The shaped return is the env's return + Φ(final SOC) − Φ(initial SOC); the episode
     infos keep the env's own return."""
     from hev_gym.agents.config import TrainConfig
     from hev_gym.agents.train import make_train_env, soc_potential
 
     k, scale = 5000.0, 0.5
     cfg = TrainConfig(algo="ppo", num_envs=3, soc_init=(0.7, 0.9), reward_scale=scale,
-                      soc_shaping=k)
+                      soc_shaping=k, soc_target=0.8)
     env = make_train_env(cfg, "C-3", 16.0, ["THESIS-URBAN"])
     env.seed(3)
     obs = env.reset()
     soc0 = obs[:, 0].astype(np.float64)
+    assert np.ptp(soc0) > 0  # drawn per sub-env
     shaped = np.zeros(3)
     rng = np.random.default_rng(0)
     for _ in range(200):  # one 200 s cycle: every sub-env ends on the last step
@@ -285,7 +286,7 @@ def test_learner_reward_is_the_env_reward_plus_a_telescoping_potential():
     assert dones.all()
     env_return = np.array([i["episode"]["r"] for i in infos])
     soc_end = np.array([i["terminal_observation"][0] for i in infos], dtype=np.float64)
-    expected = env_return + soc_potential(soc_end, soc0, k)
+    expected = env_return + soc_potential(soc_end, 0.8, k) - soc_potential(soc0, 0.8, k)
     np.testing.assert_allclose(shaped, expected, rtol=1e-4, atol=1e-3)
     assert not np.allclose(shaped, env_return)  # the potential did something
     env.close()
