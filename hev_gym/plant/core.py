@@ -273,6 +273,11 @@ class StepResult(NamedTuple):
     missed: np.ndarray  #: bool: the powertrain could not follow the trace this step
     gen_curtailed_w: np.ndarray  #: generation asked but not given (engine limit or full battery)
     audit: EnergyAudit
+    #: the machine power command of :meth:`Plant.apply_power` minus the one applied [W],
+    #: nonzero where it lay outside :meth:`Plant.power_limits` (> 0: a motoring command
+    #: cut, < 0: a generating one); zeros for :meth:`Plant.apply` (no such command), None
+    #: with ``full=False`` from it
+    command_limited_w: np.ndarray | None = None
 
 
 def _through(power_w: np.ndarray, efficiency: float) -> np.ndarray:
@@ -290,6 +295,22 @@ def _vec(x, shape: tuple[int]) -> np.ndarray:
     if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64:
         return x
     return np.broadcast_to(np.asarray(x, dtype=float), shape)
+
+
+def _inverse2(y, c1, s1, c2, s2) -> np.ndarray:
+    """Inverse at ``y >= 0`` of the increasing two-piece linear map with slope ``s1`` on
+    [0, c1] and ``s2`` on [c1, c1 + c2], capped at c1 + c2 (arrays (N,))."""
+    y1 = s1 * c1
+    first = _safe_div(y, s1)
+    second = c1 + _safe_div(y - y1, s2)
+    return np.minimum(np.where(y <= y1, first, second), c1 + c2)
+
+
+def split_command_w(low_w, high_w, fraction):
+    """The machine power command ``fraction`` (0-1) of the way from ``low_w`` to ``high_w``
+    (:meth:`Plant.power_limits`), one formula for every caller so that they agree to the
+    last bit: the env's ``action_type="power_split"`` and DP."""
+    return low_w + fraction * (high_w - low_w)
 
 
 def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
@@ -570,31 +591,14 @@ class Plant:
         pt = self.powertrains
         eng = self.engine
         bat = p.battery
-        gb = p.gearbox
         ctl = p.control
-        eta_gb, eta_fd, eta_rd = (
-            gb.gearbox_efficiency,
-            gb.final_drive_efficiency,
-            gb.rear_reduction_efficiency,
-        )
-        moving = kin.moving
         standstill = kin.standstill
         braking = kin.braking
-        traction = kin.traction
         accelerating = kin.accelerating
         cruising = kin.cruising
-        gear = kin.gear
-        es_speed = kin.es_speed_radps
-        slip = kin.slip
         wheel_w = kin.wheel_w
-        m_speed = kin.m_speed_radps
         m_pmax = kin.m_pmax_w
-        eta_path = kin.eta_path
-        drag_w = kin.drag_w
-        engine_max_w = kin.engine_max_w
         idle = eng.idle_speed_radps
-        m_eff = pt.efficiency
-        phase = braking * BRAKING + accelerating * ACCELERATING + cruising * CRUISING
 
         # --- battery limits, as DC-link power ------------------------------------------
         dis_term_max, chg_term_max = batt.terminal_power_limits_w(bat, soc, dt_s)
@@ -645,12 +649,196 @@ class Plant:
         if np.any(regen_ok):
             m_power -= self._fit_charge(kin.regen_mech_w * regen_ok, link_chg_max)
 
+        if full:
+            gen_request_w = (gen_request + idle_request).sum(0)
+            gen_mask = self._generate & (gen_ok | idle_ok)
+        else:
+            gen_request_w = gen_mask = None
+        return self._finish(
+            kin, soc, m_power, dt_s, full, link_dis_max, es_engaged, idle_gen.sum(0),
+            gen_mech, gen_request_w, gen_mask, np.zeros(n) if full else None,
+        )
+
+    # ------------------------------------------------------------------ power split
+    def power_limits(
+        self, kin: Kinematics, soc: np.ndarray, dt_s: float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The feasible range ``(low_w, high_w)`` of the machine power command of
+        :meth:`apply_power` at this step and SOC, each (N,) [W] (the machines' total shaft
+        power, + motoring, - generating; ``low_w <= high_w``).
+
+        * **traction** (accelerating or cruising): from the most generation the generating
+          machines' envelope, the battery's charge window and the engine's full load allow
+          on top of the demand, up to the most motoring that the assisting machines'
+          envelope, the battery's discharge window and the demand itself (machines alone
+          meeting it, engine off) allow. Where the engine alone cannot meet the demand the
+          range starts at the motoring that tops it up (and is the single most-motoring
+          point if even that falls short: the rest is unmet demand).
+        * **braking**: from the regeneration the braked axles' machines can take (their
+          axle's share, envelope, battery; nothing at ``soc_max``) up to 0 (friction brakes
+          take what the machines do not).
+        * **standstill**: from the idle charge of the engine-side generating machines
+          (envelope, the idling engine's full load, battery; with ``charge_at_idle``) up to
+          0; (0, 0) where there are none.
+        """
+        return self._split(kin, _vec(soc, (self.size,)), dt_s)[:2]
+
+    def apply_power(
+        self,
+        kin: Kinematics,
+        soc: np.ndarray,
+        machine_power_w: np.ndarray,
+        dt_s: float = 1.0,
+        full: bool = True,
+    ) -> StepResult:
+        """A step with the machines' total shaft power commanded directly (the full power
+        split; :meth:`apply` is the thesis' (EMA, GEN) gating instead).
+
+        :param machine_power_w: (N,) [W], + motoring, - generating (braking: regeneration,
+            standstill: charging at idle). Limited to :meth:`power_limits`; what was cut is
+            ``StepResult.command_limited_w`` (the generation part also ``gen_curtailed_w``).
+
+        The command is shared among the machines by a fixed rule: motoring by the assisting
+        machines, the wheel-side ones first (so the engine can stop), in proportion to their
+        envelope power; generating while driving by every generating machine in proportion
+        to its envelope; regenerating in proportion to each braked axle's machines' take
+        (the axle's share of the ideal brake distribution); charging at idle by the
+        engine-side generating machines in proportion to their envelope. The engine
+        supplies the rest of the demand and is off where the machines meet it alone
+        (engine-side machines driving alone also motor its drag, as in :meth:`apply`).
+        The energy audit closes as for :meth:`apply`; SOC stays inside its window.
+        """
+        shape = (self.size,)
+        soc = _vec(soc, shape)
+        command = _vec(machine_power_w, shape)
+        low, high, sp = self._split(kin, soc, dt_s)
+        applied = np.minimum(np.maximum(command, low), high)
+        motor = np.maximum(applied, 0.0)
+        absorb = np.maximum(-applied, 0.0)
+        m_power = (
+            sp["cap1"] * np.minimum(1.0, _safe_div(motor, sp["c1"]))
+            + sp["cap2"] * np.clip(_safe_div(motor - sp["c1"], sp["c2"]), 0.0, 1.0)
+            - sp["absorb"] * np.minimum(1.0, _safe_div(absorb, sp["absorb"].sum(0)))
+        )
+        regen_ok = kin.braking & (soc < self.params.battery.soc_max)
+        es_engaged = kin.es_engaged & regen_ok
+        idle_gen_w = np.where(kin.standstill, -m_power.sum(0), 0.0)
+        if full:
+            driving_gen = kin.traction | kin.standstill
+            gen_request_w = np.where(driving_gen, np.maximum(-command, 0.0), 0.0)
+            gen_mask = self._generate & driving_gen
+        else:
+            gen_request_w = gen_mask = None
+        return self._finish(
+            kin, soc, m_power, dt_s, full, sp["link_dis"], es_engaged, idle_gen_w,
+            None, gen_request_w, gen_mask, command - applied,
+        )
+
+    def _split(self, kin: Kinematics, soc: np.ndarray, dt_s: float):
+        """(low_w, high_w, parts) of :meth:`power_limits`; ``parts`` are the allocation's
+        pieces :meth:`apply_power` reuses: ``cap1``/``cap2`` (K, N) the wheel-side /
+        engine-side assisting machines' envelope while in traction, ``c1``/``c2`` their
+        sums, ``absorb`` (K, N) the generating machines' most (magnitudes) in this phase,
+        ``link_dis`` the battery's DC-link discharge limit."""
+        p = self.params
+        bat = p.battery
+        gb = p.gearbox
+        eff = self.powertrains.efficiency
+        traction, braking, standstill = kin.traction, kin.braking, kin.standstill
+        pmax, eta_path = kin.m_pmax_w, kin.eta_path
+        dis_term, chg_term = batt.terminal_power_limits_w(bat, soc, dt_s)
+        link_dis = dis_term * bat.converter_efficiency
+        link_chg = chg_term / bat.converter_efficiency
+
+        # motoring (traction): wheel-side machines first, then engine-side ones; per W of
+        # command, each piece draws e1 / e2 W from the DC link and gives w1 / w2 W at the
+        # wheels (all flows run forward while the engine supplies >= 0)
+        cap1 = np.where(self._assist & ~self._es & traction, pmax, 0.0)
+        cap2 = np.where(self._assist & self._es & traction, pmax, 0.0)
+        c1, c2 = cap1.sum(0), cap2.sum(0)
+        e1, e2 = _safe_div((cap1 / eff).sum(0), c1), _safe_div((cap2 / eff).sum(0), c2)
+        w1, w2 = _safe_div((cap1 * eta_path).sum(0), c1), _safe_div((cap2 * eta_path).sum(0), c2)
+        wheel_w = np.where(traction, kin.wheel_w, 0.0)
+        p_battery = _inverse2(link_dis, c1, e1, c2, e2)
+        p_demand = _inverse2(wheel_w, c1, w1, c2, w2)
+        high_traction = np.minimum(np.minimum(c1 + c2, p_battery), p_demand)
+        # the engine's full load: machines must give at least the wheel power it cannot
+        eta_front = gb.gearbox_efficiency * gb.final_drive_efficiency * kin.slip
+        need_w = wheel_w - eta_front * kin.engine_max_w
+        p_need = np.minimum(_inverse2(np.maximum(need_w, 0.0), c1, w1, c2, w2), high_traction)
+
+        # generating while driving: the engine's power is linear in the generation (all
+        # flows run forward), so its full load bounds it through one slope
+        gen_cap = np.where(self._generate & traction, pmax, 0.0)
+        cg = gen_cap.sum(0)
+        e0 = self._engine_power(wheel_w, np.zeros_like(pmax), kin.slip, traction)
+        e_all = self._engine_power(wheel_w, -gen_cap, kin.slip, traction)
+        slope = _safe_div(e_all - e0, cg)  # engine W per W generated, >= 1
+        g_engine = np.maximum(_safe_div(kin.engine_max_w - e0, slope), 0.0)
+        g_battery = _safe_div(link_chg, _safe_div((gen_cap * eff).sum(0), cg))
+        gen_traction = np.minimum(np.minimum(cg, g_engine), g_battery)
+        low_traction = np.where(need_w > 0.0, p_need, -gen_traction)
+
+        # braking: the kinematics' regeneration (each axle's share), fitted to the battery
+        regen = kin.regen_mech_w * (braking & (soc < bat.soc_max))
+        regen_fit = self._fit_charge(regen, link_chg)
+        # standstill: the engine-side generating machines, turned by the idling engine
+        idle_cap = np.where(self._idle_charger & standstill, pmax, 0.0)
+        if not p.control.charge_at_idle:
+            idle_cap = np.zeros_like(idle_cap)
+        idle_w = self.engine.idle_speed_radps
+        idle_engine_max_w = float(self.engine.max_torque_nm(idle_w)) * idle_w
+        ci = idle_cap.sum(0)
+        idle_most = np.minimum(np.minimum(ci, idle_engine_max_w), _safe_div(
+            link_chg, _safe_div((idle_cap * eff).sum(0), ci)))
+
+        low = np.where(traction, low_traction,
+                       np.where(braking, -regen_fit.sum(0), -idle_most))
+        high = np.where(traction, high_traction, 0.0)
+        absorb = np.where(traction, gen_cap, np.where(braking, regen, idle_cap))
+        parts = {"cap1": cap1, "cap2": cap2, "c1": c1, "c2": c2, "absorb": absorb,
+                 "link_dis": link_dis}
+        return low, high, parts
+
+    def _finish(
+        self, kin, soc, m_power, dt_s, full, link_dis_max, es_engaged, idle_gen_w,
+        shortfall_gen_w, gen_request_w, gen_mask, command_limited_w,
+    ) -> StepResult:
+        """The rest of a step once the machines' shaft powers ``m_power`` (K, N) are
+        decided (by the gating in :meth:`apply`, by the command in :meth:`apply_power`): the
+        engine supplies what they leave, then fuel, power flow, battery, modes and audit.
+
+        ``shortfall_gen_w`` (K, N): the generation :meth:`apply` may give up where the
+        engine falls short (and then top up with the assisting machines); None for
+        :meth:`apply_power`, whose command range already keeps the engine within its
+        envelope (beyond it the deficit is unmet demand). ``gen_request_w`` (N,) and
+        ``gen_mask`` (K, N): generation asked and the machines that give it (``full`` only).
+        """
+        p = self.params
+        pt = self.powertrains
+        eng = self.engine
+        bat = p.battery
+        gb = p.gearbox
+        ctl = p.control
+        eta_gb, eta_fd, eta_rd = (
+            gb.gearbox_efficiency,
+            gb.final_drive_efficiency,
+            gb.rear_reduction_efficiency,
+        )
+        moving, standstill, braking = kin.moving, kin.standstill, kin.braking
+        traction = kin.traction
+        phase = braking * BRAKING + kin.accelerating * ACCELERATING + kin.cruising * CRUISING
+        gear, es_speed, slip, wheel_w = kin.gear, kin.es_speed_radps, kin.slip, kin.wheel_w
+        m_speed, m_pmax, eta_path = kin.m_speed_radps, kin.m_pmax_w, kin.eta_path
+        drag_w, engine_max_w = kin.drag_w, kin.engine_max_w
+        idle = eng.idle_speed_radps
+        m_eff = pt.efficiency
         # --- engine: whatever the machines leave, within its envelope ---------------------
         engine_w = self._engine_power(wheel_w, m_power, slip, traction)
         short = traction & (engine_w > engine_max_w)
-        if np.any(short):
+        if shortfall_gen_w is not None and np.any(short):
             m_power = self._resolve_shortfall(
-                short, wheel_w, m_power, gen_mech, engine_max_w, slip,
+                short, wheel_w, m_power, shortfall_gen_w, engine_max_w, slip,
                 m_pmax, eta_path, link_dis_max, soc > bat.soc_min,
             )
             engine_w = self._engine_power(wheel_w, m_power, slip, traction)
@@ -659,8 +847,8 @@ class Plant:
         engine_w = np.clip(engine_w, 0.0, engine_max_w)
         gen_curtailed = None
         if full:
-            gen_given = -np.minimum(m_power, 0.0) * (self._generate & (gen_ok | idle_ok))
-            gen_curtailed = np.maximum((gen_request + idle_request - gen_given).sum(0), 0.0)
+            gen_given = (-np.minimum(m_power, 0.0) * gen_mask).sum(0)
+            gen_curtailed = np.maximum(gen_request_w - gen_given, 0.0)
 
         # engine-side machines driving alone: they motor the unfuelled engine if they and the
         # battery can also cover its drag; otherwise the engine runs fuelled at no load
@@ -689,12 +877,12 @@ class Plant:
         # --- engine state and fuel --------------------------------------------------------
         es_active = (self._es & (np.abs(m_power) > _TINY_W)).any(axis=0)
         runs_for_traction = traction & ((engine_w > _TINY_W) | es_active) & ~motored
-        idles = (standstill & (~pt.engine_stop | (idle_gen.sum(0) > _TINY_W))) | (
+        idles = (standstill & (~pt.engine_stop | (idle_gen_w > _TINY_W))) | (
             braking & ~es_engaged & (~pt.engine_stop | ctl.engine_idles_when_braking)
         )
         engine_on = runs_for_traction | idles
         # standstill idle charging: the engine turns the engine-side machines, clutch open
-        engine_w = np.where(standstill, idle_gen.sum(0), engine_w)
+        engine_w = np.where(standstill, idle_gen_w, engine_w)
         engine_w = np.where(braking & ~es_engaged, 0.0, engine_w)
         spinning = engine_on | motored
         engine_speed = np.where(spinning, np.where(traction | es_engaged, es_speed, idle), 0.0)
@@ -792,6 +980,7 @@ class Plant:
             missed=missed,
             gen_curtailed_w=gen_curtailed,
             audit=EnergyAudit(**{f: terms.get(f) for f in EnergyAudit._fields}),
+            command_limited_w=command_limited_w,
         )
 
     # ------------------------------------------------------------------ helpers

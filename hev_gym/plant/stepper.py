@@ -14,7 +14,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
-from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult
+from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult, split_command_w
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
 
@@ -99,6 +99,47 @@ class CycleStepper:
         """
         row = self._row_of_sample[self._offset[cycle_index] + t]
         return self.plant.apply(self.kinematics_rows(row), soc, ema, gen, self.dt_s, full)
+
+    def power_limits(
+        self, cycle_index: np.ndarray, t: np.ndarray, soc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``Plant.power_limits`` of each vehicle's step: the (low, high) machine power
+        command [W] (arguments as for :meth:`step`)."""
+        row = self._row_of_sample[self._offset[cycle_index] + t]
+        return self.plant.power_limits(self.kinematics_rows(row), soc, self.dt_s)
+
+    def step_power(
+        self,
+        cycle_index: np.ndarray,
+        t: np.ndarray,
+        soc: np.ndarray,
+        machine_power_w: np.ndarray,
+        full: bool = True,
+    ) -> StepResult:
+        """Advance every vehicle by one step with the machines' total shaft power commanded
+        (``Plant.apply_power``; + motoring [W]), limited to :meth:`power_limits`."""
+        row = self._row_of_sample[self._offset[cycle_index] + t]
+        return self.plant.apply_power(
+            self.kinematics_rows(row), soc, machine_power_w, self.dt_s, full
+        )
+
+    def step_split(
+        self,
+        cycle_index: np.ndarray,
+        t: np.ndarray,
+        soc: np.ndarray,
+        fraction: np.ndarray,
+        full: bool = True,
+    ) -> StepResult:
+        """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
+        the high end of :meth:`power_limits` (``split_command_w``; the env's
+        ``action_type="power_split"``)."""
+        row = self._row_of_sample[self._offset[cycle_index] + t]
+        kin = self.kinematics_rows(row)
+        low, high = self.plant.power_limits(kin, soc, self.dt_s)
+        return self.plant.apply_power(
+            kin, soc, split_command_w(low, high, fraction), self.dt_s, full
+        )
 
     def kinematics_rows(self, rows: np.ndarray | slice) -> Kinematics:
         """The precomputed kinematics of table rows ``rows`` (an index array or a slice)."""
