@@ -306,3 +306,71 @@ def test_whole_cycle_audit_closes_for_every_configuration(battery):
     else:
         hybrid = plant.powertrains.is_hybrid
         assert np.all(res.audit.battery_loss_j[hybrid] > 0)
+
+
+# --------------------------------------------------------------------------- power split
+
+
+commands = st.one_of(
+    st.tuples(st.just("fraction"), fractions),
+    st.tuples(st.just("watts"), st.one_of(st.just(0.0), st.floats(-80e3, 80e3))),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches, st.data(), st.sampled_from(["ideal", "rint"]))
+def test_power_split_step_invariants(rows, data, battery):
+    """``Plant.apply_power``: every invariant of the (EMA, GEN) step (audit closes to 1e-9,
+    SOC inside its window, envelopes, braking and standstill balances), and the command is
+    limited to ``power_limits`` -- never silently: ``command_limited_w`` is what was cut,
+    zero for a command inside the range; the machines' shaft powers add up to the applied
+    command (engine-side machines driving alone may add the engine's drag, motoring it)."""
+    params = IDEAL if battery == "ideal" else RINT
+    plant = Plant(
+        batch_powertrains([r["config"] for r in rows], [r["em_kw"] for r in rows]), params
+    )
+    col = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0] if k != "config"}
+    kin = plant.kinematics(col["v0"], col["v1"], col["grade"], 1.0)
+    low, high = plant.power_limits(kin, col["soc"], 1.0)
+    assert np.all(low <= high)
+    kinds, values = zip(*[data.draw(commands) for _ in rows], strict=True)
+    is_fraction = np.array([k == "fraction" for k in kinds])
+    values = np.array(values, dtype=float)
+    command = np.where(is_fraction, low + values * (high - low), values)
+    r = plant.apply_power(kin, col["soc"], command, 1.0)
+    _check_common(plant, col, r)
+    applied = command - r.command_limited_w
+    assert np.all(applied >= low - 1e-9) and np.all(applied <= high + 1e-9)
+    inside = (command >= low) & (command <= high)
+    assert np.all(r.command_limited_w[inside] == 0.0)
+    assert np.all(np.abs(r.command_limited_w[~inside]) > 0.0)
+    total = r.machine_power_w.sum(0)
+    motored = (r.engine_torque_nm < 0.0) & (r.phase != BRAKING)
+    np.testing.assert_allclose(total[~motored], applied[~motored], rtol=1e-9, atol=1e-6)
+    assert np.all(total[motored] >= applied[motored] - 1e-6)
+
+
+def test_power_split_range_closed_form():
+    """P-4 16 kW at 10 m/s, +0.3 m/s^2: the range's top is the rear machine meeting the
+    whole demand through its reduction (engine off, no fuel, mode M); its bottom is the
+    machine's envelope as a generator (the engine, far from full load, drives the rest);
+    a command beyond the top is cut to it and reported."""
+    from hev_gym.plant.core import MODE_M
+
+    plant = Plant(batch_powertrains(["P-4"], 16.0))
+    kin = plant.kinematics(9.85, 10.15, 0.0, 1.0)
+    low, high = plant.power_limits(kin, 0.8, 1.0)
+    eta_rd = plant.params.gearbox.rear_reduction_efficiency
+    assert high[0] == pytest.approx(kin.wheel_w[0] / eta_rd, rel=1e-12)
+    assert high[0] < kin.m_pmax_w[0, 0]  # the demand, not the envelope, binds
+    assert low[0] == pytest.approx(-kin.m_pmax_w[0, 0], rel=1e-12)
+    r = plant.apply_power(kin, 0.8, high + 5e3, 1.0)
+    assert r.command_limited_w[0] == pytest.approx(5e3, rel=1e-9)
+    assert not r.engine_on[0] and r.fuel_g[0] == 0.0 and r.mode[0] == MODE_M
+    assert r.unmet_w[0] == pytest.approx(0.0, abs=1e-6)
+    r = plant.apply_power(kin, 0.8, low, 1.0)
+    assert r.engine_on[0] and r.command_limited_w[0] == 0.0
+    assert r.machine_power_w[0, 0] == pytest.approx(low[0], rel=1e-12)
+    # at the window's bottom the battery gives nothing: no motoring
+    low_b, high_b = plant.power_limits(kin, plant.params.battery.soc_min, 1.0)
+    assert high_b[0] == 0.0 and low_b[0] == pytest.approx(low[0])

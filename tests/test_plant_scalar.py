@@ -81,3 +81,49 @@ def test_lean_apply_equals_full_apply_on_what_it_computes():
     for g in lean.audit._fields:
         if getattr(lean.audit, g) is not None:
             np.testing.assert_array_equal(getattr(lean.audit, g), getattr(full.audit, g), g)
+
+
+@pytest.mark.parametrize("params", list(PARAMS))
+@pytest.mark.parametrize("config", list_configs())
+def test_scalar_power_split_equals_batched(config, params):
+    """``ScalarStepper.step_power`` / ``step_split`` / ``power_limits`` equal the batched
+    ``Plant.apply_power`` / ``power_limits``: commands inside, at the ends of and beyond the
+    feasible range, SOCs at the window's bounds and inside it."""
+    stepper = CycleStepper(config, 16.0, CYCLES, num_vehicles=1, params=PARAMS[params])
+    fast = ScalarStepper(stepper)
+    rng = np.random.default_rng(abs(hash((config, params, "split"))) % 2**32)
+    bat = stepper.params.battery
+    for _ in range(2):
+        c = int(rng.integers(len(CYCLES)))
+        t0 = int(rng.integers(0, stepper.n_steps[c] - 120))
+        soc = float(rng.choice([bat.soc_min, bat.soc_max, rng.uniform(bat.soc_min, bat.soc_max)]))
+        for t in range(t0, t0 + 120):
+            args = (np.array([c]), np.array([t]), np.array([soc]))
+            low, high = stepper.power_limits(*args)
+            got_low, got_high = fast.power_limits(c, t, soc)
+            np.testing.assert_allclose([got_low, got_high], [low[0], high[0]],
+                                       rtol=1e-12, atol=1e-9)
+            if rng.uniform() < 0.5:
+                frac = float(rng.choice([0.0, 1.0, rng.uniform()]))
+                ref = stepper.step_split(*args, np.array([frac]))
+                got = fast.step_split(c, t, soc, frac)
+            else:  # raw watts, often outside the range: limited the same way
+                cmd = float(rng.uniform(-60e3, 60e3))
+                ref = stepper.step_power(*args, np.array([cmd]))
+                got = fast.step_power(c, t, soc, cmd)
+            for f in FIELDS:
+                np.testing.assert_allclose(
+                    getattr(got, f), getattr(ref, f)[0], rtol=1e-12, atol=1e-9,
+                    err_msg=f"{config} {params} {f} at cycle {c} t {t}",
+                )
+            a = ref.audit
+            for f in ("battery_chemical_j", "regenerated_j", "friction_brake_j"):
+                np.testing.assert_allclose(getattr(got, f), getattr(a, f)[0],
+                                           rtol=1e-12, atol=1e-9, err_msg=f)
+            np.testing.assert_allclose(got.machine_power_w, ref.machine_power_w[:, 0],
+                                       rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(
+                got.engine_power_w, ref.engine_speed_radps[0] * ref.engine_torque_nm[0],
+                rtol=1e-9, atol=1e-6,
+            )
+            soc = got.soc_next

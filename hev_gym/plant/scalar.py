@@ -26,6 +26,7 @@ from hev_gym.plant.core import (
     MODE_O,
     MODE_R,
     STANDSTILL,
+    split_command_w,  # power split
 )
 from hev_gym.plant.engine import WillansEngine
 from hev_gym.plant.stepper import CycleStepper
@@ -421,3 +422,248 @@ class ScalarStepper:
         scale = min(1.0, _div(max(link_dis_max - used, 0.0), elec) + (elec <= _TINY_W))
         for k in range(n):
             m[k] = out[k] + extra[k] * scale
+
+    # ------------------------------------------------------------------ power split
+    # (the full machine/engine power split: mirrors Plant.power_limits / Plant.apply_power;
+    # tests/test_plant_scalar.py proves them equal. ``step`` above is untouched by it.)
+    def _battery_link_limits(self, soc: float):
+        """(DC-link discharge limit, DC-link charge limit, OCV, R) at ``soc`` (as ``step``)."""
+        bat = self._bat
+        dt = self.dt_s
+        ocv = res = 0.0
+        if bat.model == "ideal":
+            dis_term = max(soc - bat.soc_min, 0.0) * bat.capacity_j / dt
+            chg_term = max(bat.soc_max - soc, 0.0) * bat.capacity_j / dt
+        else:
+            ocv = _interp(soc, bat.rint_soc, bat.rint_ocv_v)
+            res = _interp(soc, bat.rint_soc, bat.rint_resistance_ohm)
+            q_as = bat.capacity_ah * 3600.0
+            i_dis = min(max(soc - bat.soc_min, 0.0) * q_as / dt, ocv / (2.0 * res))
+            i_chg = max(bat.soc_max - soc, 0.0) * q_as / dt
+            dis_term = max(ocv * i_dis - i_dis * i_dis * res, 0.0)
+            chg_term = ocv * i_chg + i_chg * i_chg * res
+        eta_c = bat.converter_efficiency
+        return dis_term * eta_c, chg_term / eta_c, ocv, res
+
+    def _split(self, row, soc: float, link_dis: float, link_chg: float):
+        """(low, high, cap1, cap2, c1, c2, absorb) of ``Plant._split`` for one vehicle."""
+        (
+            braking, traction, _acc, _cru, _still, wheel_w, _es_speed, slip,
+            _drag, engine_max_w, _es_eng, pmax, eta_path, _cws, _ces, regen_kin, _gear,
+        ) = row
+        eff = self._eff
+        nk = len(eff)
+        zeros = [0.0] * nk
+        if traction:
+            cap1 = [pmax[k] if self._assist[k] and not self._es[k] else 0.0 for k in range(nk)]
+            cap2 = [pmax[k] if self._assist[k] and self._es[k] else 0.0 for k in range(nk)]
+            c1, c2 = sum(cap1), sum(cap2)
+            e1 = _div(sum([cap1[k] / eff[k] for k in range(nk)]), c1)
+            e2 = _div(sum([cap2[k] / eff[k] for k in range(nk)]), c2)
+            w1 = _div(sum([cap1[k] * eta_path[k] for k in range(nk)]), c1)
+            w2 = _div(sum([cap2[k] * eta_path[k] for k in range(nk)]), c2)
+            p_battery = _inverse2(link_dis, c1, e1, c2, e2)
+            p_demand = _inverse2(wheel_w, c1, w1, c2, w2)
+            high = min(min(c1 + c2, p_battery), p_demand)
+            need = wheel_w - self._eta_gb * self._eta_fd * slip * engine_max_w
+            gen_cap = [pmax[k] if self._generate[k] else 0.0 for k in range(nk)]
+            if need > 0.0:
+                low = min(_inverse2(need, c1, w1, c2, w2), high)
+            else:
+                cg = sum(gen_cap)
+                e0 = self._engine_power(wheel_w, zeros, slip)
+                e_all = self._engine_power(wheel_w, [-g for g in gen_cap], slip)
+                slope = _div(e_all - e0, cg)
+                g_engine = max(_div(engine_max_w - e0, slope), 0.0)
+                g_battery = _div(link_chg, _div(sum([gen_cap[k] * eff[k] for k in range(nk)]),
+                                                cg))
+                low = -min(min(cg, g_engine), g_battery)
+            return low, high, cap1, cap2, c1, c2, gen_cap
+        if braking:
+            regen = list(regen_kin) if soc < self._bat.soc_max else list(zeros)
+            fitted = list(regen)
+            self._fit_charge(fitted, link_chg)
+            return -sum(fitted), 0.0, zeros, zeros, 0.0, 0.0, regen
+        idle_cap = [
+            pmax[k] if self._idle_charger[k] and self._ctl.charge_at_idle else 0.0
+            for k in range(nk)
+        ]
+        ci = sum(idle_cap)
+        most = min(min(ci, self._idle_engine_max_w),
+                   _div(link_chg, _div(sum([idle_cap[k] * eff[k] for k in range(nk)]), ci)))
+        return -most, 0.0, zeros, zeros, 0.0, 0.0, idle_cap
+
+    def power_limits(self, cycle_index: int, t: int, soc: float) -> tuple[float, float]:
+        """``Plant.power_limits`` of the step: the (low, high) machine power command [W]."""
+        row = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
+        link_dis, link_chg, _, _ = self._battery_link_limits(soc)
+        return self._split(row, soc, link_dis, link_chg)[:2]
+
+    def step_split(self, cycle_index: int, t: int, soc: float, fraction: float) -> ScalarStep:
+        """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
+        the high end of :meth:`power_limits` (``split_command_w``)."""
+        return self.step_power(cycle_index, t, soc, fraction, relative=True)
+
+    def step_power(
+        self, cycle_index: int, t: int, soc: float, machine_power_w: float,
+        relative: bool = False,
+    ) -> ScalarStep:
+        """``Plant.apply_power`` for one vehicle: the machines' total shaft power commanded
+        [W] (+ motoring), limited to :meth:`power_limits` (``relative``: the argument is the
+        fraction of :meth:`step_split`)."""
+        row = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
+        braking, es_engaged_kin = row[0], row[10]
+        link_dis, link_chg, ocv, res = self._battery_link_limits(soc)
+        low, high, cap1, cap2, c1, c2, absorb = self._split(row, soc, link_dis, link_chg)
+        command = split_command_w(low, high, machine_power_w) if relative else machine_power_w
+        applied = min(max(command, low), high)
+        motor = max(applied, 0.0)
+        take = max(-applied, 0.0)
+        s1 = min(1.0, _div(motor, c1))
+        s2 = min(max(_div(motor - c1, c2), 0.0), 1.0)
+        sa = min(1.0, _div(take, sum(absorb)))
+        m = [cap1[k] * s1 + cap2[k] * s2 - absorb[k] * sa for k in range(len(self._eff))]
+        es_engaged = braking and soc < self._bat.soc_max and es_engaged_kin
+        return self._finish_power(
+            row, soc, m, es_engaged, link_dis, ocv, res,
+        )
+
+    def _finish_power(self, row, soc, m, es_engaged, link_dis_max, ocv, res) -> ScalarStep:
+        """The tail of ``step`` (engine, fuel, power flow, battery, mode) once the machine
+        powers ``m`` are set, without the shortfall resolution (mirror of Plant._finish
+        with ``shortfall_gen_w=None``)."""
+        (
+            braking, traction, accelerating, cruising, standstill, wheel_w, es_speed, slip,
+            drag_w, engine_max_w, _es_eng, pmax, _eta, _cws, _ces, _regen, gear,
+        ) = row
+        slots = self._slots
+        eff = self._eff
+        nk = len(eff)
+        bat = self._bat
+        dt = self.dt_s
+        phase = (
+            BRAKING if braking else ACCELERATING if accelerating else CRUISING if cruising
+            else STANDSTILL
+        )
+        motored = es_engaged
+        if traction:
+            engine_w = self._engine_power(wheel_w, m, slip)
+            engine_w = min(max(engine_w, 0.0), engine_max_w)
+            if engine_w <= _TINY_W and self._es_slots:
+                es_motoring = False
+                for k in self._es_slots:
+                    if m[k] > _TINY_W:
+                        es_motoring = True
+                if es_motoring:
+                    spare = [0.0] * nk
+                    for k in self._es_assist_slots:
+                        spare[k] = max(pmax[k] - m[k], 0.0)
+                    used_link = 0.0
+                    for k in slots:
+                        used_link += m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]
+                    spare_link = max(link_dis_max - used_link, 0.0)
+                    tot = sum(spare)
+                    frac = _div(drag_w, tot)
+                    need_link = 0.0
+                    for k in range(nk):
+                        need_link += spare[k] * frac / eff[k]
+                    if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
+                        motored = True
+                        for k in slots:
+                            m[k] += spare[k] * frac
+            if motored:
+                engine_w = -drag_w
+                engine_on = False
+            else:
+                es_active = False
+                for k in self._es_slots:
+                    if abs(m[k]) > _TINY_W:
+                        es_active = True
+                engine_on = engine_w > _TINY_W or es_active
+            engine_speed = es_speed if (engine_on or motored) else 0.0
+        elif standstill:
+            engine_w = 0.0
+            for x in m:
+                if x < 0.0:
+                    engine_w -= x
+            engine_on = not self._engine_stop or engine_w > _TINY_W
+            engine_speed = self._idle if engine_on else 0.0
+        elif es_engaged:
+            engine_w = -drag_w
+            engine_on = False
+            engine_speed = es_speed
+        else:
+            engine_w = 0.0
+            engine_on = not self._engine_stop or self._ctl.engine_idles_when_braking
+            engine_speed = self._idle if engine_on else 0.0
+        if engine_on:
+            fuel_g = self._fuel(engine_speed, _div(engine_w, engine_speed)) * dt
+        else:
+            fuel_g = 0.0
+
+        coupled = traction or es_engaged
+        crank_w = 0.0
+        if coupled:
+            crank_w = engine_w
+            for k in self._es_slots:
+                crank_w += m[k]
+        slip_loss_w = max(crank_w, 0.0) * (1.0 - slip)
+        gbin_node = crank_w - slip_loss_w
+        for k in self._gbin_slots:
+            gbin_node += m[k]
+        gbout_node = _through(gbin_node, self._eta_gb)
+        for k in self._gbout_slots:
+            gbout_node += m[k]
+        rear_m = 0.0
+        for k in self._rear_slots:
+            rear_m += m[k]
+        supplied_w = _through(gbout_node, self._eta_fd) + _through(rear_m, self._eta_rd)
+        unmet_w = max(wheel_w - supplied_w, 0.0) if traction else 0.0
+        friction_w = max(supplied_w - wheel_w, 0.0) if braking else 0.0
+        missed = unmet_w > 1e-6 * max(abs(wheel_w), 1.0)
+
+        link_w = 0.0
+        motoring = generating = False
+        for k in slots:
+            x = m[k]
+            if x > 0.0:
+                link_w += x / eff[k]
+                if x > _TINY_W:
+                    motoring = True
+            else:
+                link_w += x * eff[k]
+                if x < -_TINY_W:
+                    generating = True
+        eta_c = bat.converter_efficiency
+        term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
+        if bat.model == "ideal":
+            chem_j = term_w * dt
+            soc_next = soc - chem_j / bat.capacity_j
+        else:
+            disc = max(ocv * ocv - 4.0 * res * term_w, 0.0)
+            current = 2.0 * term_w / (ocv + disc**0.5)
+            chem_j = ocv * current * dt
+            soc_next = soc - current * dt / (bat.capacity_ah * 3600.0)
+
+        if generating:
+            mode = MODE_R if braking else MODE_G
+        elif traction:
+            mode = (MODE_A if engine_on else MODE_M) if motoring else MODE_E
+        else:
+            mode = MODE_I if engine_on else MODE_O
+        if braking:
+            engine_brake_w = drag_w / (self._eta_gb * self._eta_fd) if es_engaged else 0.0
+            regenerated_j = (-supplied_w - engine_brake_w) * dt
+        else:
+            regenerated_j = 0.0
+        return ScalarStep(
+            soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
+            chem_j, regenerated_j, friction_w * dt, gear, engine_w, tuple(m),
+        )
+
+
+def _inverse2(y: float, c1: float, s1: float, c2: float, s2: float) -> float:
+    """``core._inverse2`` for Python floats."""
+    y1 = s1 * c1
+    x = _div(y, s1) if y <= y1 else c1 + _div(y - y1, s2)
+    return min(x, c1 + c2)
