@@ -64,6 +64,7 @@ from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.envs.common import episode_metrics
 from hev_gym.envs.observation import field_names, observation_fields
 from hev_gym.errors import HevGymError, ParameterError
+from hev_gym.plant import battery as batt
 from hev_gym.plant.core import (
     ACCELERATING,
     BRAKING,
@@ -75,6 +76,7 @@ from hev_gym.plant.core import (
     StepResult,
     load_params,
     params_from_mapping,
+    split_command_w,
 )
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import (
@@ -94,11 +96,13 @@ from hev_gym.plant.stepper import CycleStepper
 __all__ = [
     "ACTION_FREE",
     "BOUNDARY_METHODS",
+    "CONTROLS",
     "EMA_ONLY",
     "FINAL_MODES",
     "FINAL_SOC_TOLERANCE",
     "GEN_ONLY",
     "OBJECTIVES",
+    "POWER_SPLIT",
     "DPInfeasibleError",
     "DPPolicy",
     "DPResult",
@@ -111,6 +115,10 @@ ENV_ID = "hev_gym/PowerManager-v0"
 FINAL_MODES = ("ge", "eq")
 OBJECTIVES = ("soc_corrected", "fuel")
 BOUNDARY_METHODS = ("line", "none")
+#: what DP decides: the env's (EMA, GEN) action grid, or the machine/engine power split
+#: itself (the machines' total shaft power as a fraction of its feasible range at each step,
+#: ``Plant.power_limits``; the env's ``action_type="power_split"``)
+CONTROLS = ("ema_gen", "power_split")
 
 #: next SOCs this far outside the feasible band still count as on its edge: rounding (the
 #: batched and the scalar plant agree to ~1e-15 a step; a trajectory riding a boundary line
@@ -127,10 +135,14 @@ _OWN_CALL = 3000
 _PAD_POINTS = 32
 _PLANTS_KEPT = 8
 _DEFAULT_BATCH = 16384
+#: power split: answer the SOCs where the battery's limits cannot bind from one plant
+#: evaluation (DPSolver._evaluate_step_free; exact, tested against False)
+_BATTERY_FREE_SHORTCUT = True
 _MAX_SWEEPS = 60  # boundary-line sweeps (2 for the ideal battery, 7-10 for rint)
 
 #: what a step's outcome depends on (codes of :func:`action_dependence`)
 ACTION_FREE, EMA_ONLY, GEN_ONLY = 0, 1, 2
+POWER_SPLIT = 3  #: (power-split control) the step's machine power range can be nonzero
 _FIXED, _BY_EMA, _BY_GEN = ACTION_FREE, EMA_ONLY, GEN_ONLY
 
 
@@ -166,16 +178,30 @@ def action_levels(name: str, levels: int | Sequence[float]) -> np.ndarray:
     return values
 
 
-def action_dependence(stepper: CycleStepper, cycle_index: int = 0) -> np.ndarray:
+def action_dependence(
+    stepper: CycleStepper, cycle_index: int = 0, control: str = "ema_gen"
+) -> np.ndarray:
     """What each step of a cycle's outcome depends on, from its kinematics (the plant's
     gating, MODEL.md §6): :data:`EMA_ONLY` while accelerating, :data:`GEN_ONLY` while cruising
     and, if an engine-side machine can charge at idle (and ``charge_at_idle``), at standstill;
     :data:`ACTION_FREE` otherwise (braking regenerates whatever the action). Shape (n_steps,).
+
+    ``control="power_split"``: :data:`POWER_SPLIT` where the machine power command's range
+    (``Plant.power_limits``) can be nonzero -- traction steps of a hybrid, braking steps with
+    regeneration, standstill with an idle charger -- and :data:`ACTION_FREE` elsewhere.
     """
     kin = stepper.kinematics_of(cycle_index)
     pt = stepper.plant.powertrains
     idle_charger = bool((pt.present & pt.engine_side & pt.can_generate)[:, 0].any())
     kind = np.full(kin.wheel_w.shape, ACTION_FREE, dtype=np.int64)
+    if control == "power_split":
+        machines = bool((pt.present & (pt.can_assist | pt.can_generate))[:, 0].any())
+        if machines:
+            kind[kin.traction] = POWER_SPLIT
+        kind[kin.braking & (kin.regen_mech_w.sum(axis=0) > 0.0)] = POWER_SPLIT
+        if idle_charger and stepper.params.control.charge_at_idle:
+            kind[kin.standstill] = POWER_SPLIT
+        return kind
     kind[kin.accelerating] = EMA_ONLY
     kind[kin.cruising] = GEN_ONLY
     if idle_charger and stepper.params.control.charge_at_idle:
@@ -206,11 +232,14 @@ class DPResult:
     objective: str
     unmet_cost_g_per_kj: float
     boundary: str
-    ema_levels: tuple[float, ...]
-    gen_levels: tuple[float, ...]
+    ema_levels: tuple[float, ...]  #: () for ``control="power_split"``
+    gen_levels: tuple[float, ...]  #: () for ``control="power_split"``
     soc_grid: np.ndarray  #: (P,) SOC grid over the battery window
-    actions: np.ndarray  #: (T, 2) (EMA, GEN) applied at each step (exact in float32)
-    action_index: np.ndarray  #: (T,) index ``i_ema * len(gen_levels) + i_gen``
+    #: (T, 2) (EMA, GEN) applied at each step, or (T, 1) the power-split fraction (exact
+    #: in float32)
+    actions: np.ndarray
+    #: (T,) index ``i_ema * len(gen_levels) + i_gen`` (power split: into ``power_levels``)
+    action_index: np.ndarray
     #: (T, 2) whether EMA / GEN changes the step's outcome; a component that does not is
     #: held at its previous value (the first level before any decision)
     action_matters: np.ndarray
@@ -238,6 +267,11 @@ class DPResult:
     timings_s: Mapping[str, float]  #: setup, boundary, backward, forward
     plant_evaluations: int  #: (SOC, action, step) triples evaluated by the batched plant
     batch_size: int  #: vehicles per batched plant call
+    control: str = "ema_gen"  #: :data:`CONTROLS`
+    #: the power-split fractions of the grid (``control="power_split"``; () otherwise)
+    power_levels: tuple[float, ...] = ()
+    #: (T,) the machines' total shaft power applied [W] (+ motoring; power split only)
+    machine_power_w: np.ndarray | None = None
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -250,7 +284,10 @@ class DPResult:
 
     @property
     def n_actions(self) -> int:
-        """Control levels: the number of (EMA, GEN) pairs of the grid."""
+        """Control levels: the number of (EMA, GEN) pairs of the grid (power split: of
+        fractions)."""
+        if self.control == "power_split":
+            return len(self.power_levels)
         return len(self.ema_levels) * len(self.gen_levels)
 
     @property
@@ -327,14 +364,19 @@ class DPResult:
             "decision_interval_s": 1,
             "params": self.params,
             "engine": self.engine,
+            **({"action_type": "power_split"} if self.control == "power_split" else {}),
         }
 
     def summary(self) -> str:
         """One line: grid, cost, fuel, final SOC, time."""
+        grid = (
+            f"{len(self.power_levels)} power-split levels" if self.control == "power_split"
+            else f"{len(self.ema_levels)} EMA x {len(self.gen_levels)} GEN "
+            f"({self.n_actions} actions)"
+        )
         return (
             f"DP {self.config.name} {self.em_kw:g} kW {self.cycle.name}: "
-            f"{self.soc_points} SOC x {len(self.ema_levels)} EMA x {len(self.gen_levels)} GEN "
-            f"({self.n_actions} actions), final {self.final}: "
+            f"{self.soc_points} SOC x {grid}, final {self.final}: "
             f"{self.soc_corrected_fuel_l_per_100km:.4f} L/100 km SOC-corrected "
             f"({self.fuel_l_per_100km:.4f} raw), SOC {self.soc_init:.4f} -> {self.soc_final:.4f}, "
             f"{self.compute_time_s:.3f} s"
@@ -465,6 +507,8 @@ def solve_dp(
     params: PlantParams | Mapping[str, Any] | str | os.PathLike[str] | None = None,
     engine: EngineModel | None = None,
     batch_size: int | None = None,
+    control: str = "ema_gen",
+    power_levels: int | Sequence[float] = 41,
 ) -> DPResult:
     """The optimal (EMA, GEN) sequence over ``cycle`` by dynamic programming.
 
@@ -487,6 +531,14 @@ def solve_dp(
     :param boundary: ``"line"`` (the boundary-line method) or ``"none"`` (plain grid).
     :param batch_size: vehicles per ``CycleStepper.step`` call for the steps evaluated in
         batches (default 16384); steps with many (SOC, action) pairs get calls of their own.
+    :param control: ``"ema_gen"`` (the env's (EMA, GEN) grid: ``ema_levels`` x
+        ``gen_levels``) or ``"power_split"`` (the machine/engine power split itself: at each
+        step the machines' total shaft power is ``power_levels`` fractions of its feasible
+        range ``Plant.power_limits`` -- 0 the most generating, 1 the most motoring -- as the
+        env's ``action_type="power_split"`` takes it; ``ema_levels`` and ``gen_levels``
+        are then unused).
+    :param power_levels: the power-split fractions (:func:`action_levels`; default 41,
+        2.5 % of the range apart).
     :raises DPInfeasibleError: no action sequence of the grid meets the final constraint.
     """
     t_setup = time.perf_counter()
@@ -531,14 +583,22 @@ def solve_dp(
         raise ParameterError(f"soc_points must be a whole number >= 3, got {soc_points!r}")
     if soc_points < 3:
         raise ParameterError(f"soc_points must be >= 3, got {soc_points}")
-    ema = action_levels("ema_levels", ema_levels)
-    gen = action_levels("gen_levels", gen_levels)
+    if control not in CONTROLS:
+        raise ParameterError(f"control must be one of {', '.join(CONTROLS)}, got {control!r}")
+    power = control == "power_split"
+    if power:
+        # the solver's first action component carries the fraction, the second is unused
+        ema = action_levels("power_levels", power_levels)
+        gen = np.zeros(1)
+    else:
+        ema = action_levels("ema_levels", ema_levels)
+        gen = action_levels("gen_levels", gen_levels)
     size = _DEFAULT_BATCH if batch_size is None else batch_size
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise ParameterError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
 
     solver = _Solver(spec, em_kw, cyc, soc0, target, ema, gen, int(soc_points), final, tol,
-                     objective, unmet_cost, boundary, plant_params, engine, int(size))
+                     objective, unmet_cost, boundary, plant_params, engine, int(size), power)
     timings = {"setup": time.perf_counter() - t_setup}
     t0 = time.perf_counter()
     solver.boundary_lines()
@@ -561,8 +621,10 @@ def solve_dp(
         objective=objective,
         unmet_cost_g_per_kj=unmet_cost,
         boundary=boundary,
-        ema_levels=tuple(ema.tolist()),
-        gen_levels=tuple(gen.tolist()),
+        ema_levels=() if power else tuple(ema.tolist()),
+        gen_levels=() if power else tuple(gen.tolist()),
+        control=control,
+        power_levels=tuple(ema.tolist()) if power else (),
         soc_grid=solver.grid,
         cost_to_go=solver.J,
         soc_lower=solver.lo,
@@ -585,8 +647,10 @@ class _Solver:
     """The state of one DP run (see :func:`solve_dp`)."""
 
     def __init__(self, spec, em_kw, cycle, soc0, soc_target, ema, gen, n_soc, final, tol,
-                 objective, unmet_cost, boundary, params, engine, batch_size) -> None:
+                 objective, unmet_cost, boundary, params, engine, batch_size,
+                 power=False) -> None:
         self.M = batch_size
+        self.power = power  # control="power_split": ema holds the fractions
         self.stepper = CycleStepper(spec, em_kw, [cycle], batch_size, params, engine)
         self.params = self.stepper.params
         bat = self.params.battery
@@ -603,6 +667,7 @@ class _Solver:
         self.grid[0], self.grid[-1] = self.soc_min, self.soc_max
         self.T = T = int(self.stepper.n_steps[0])
         self.evaluations = 0
+        self.evaluations_free = 0  # (SOC, action, step) triples answered by step_battery
         self._ci = np.zeros(batch_size, dtype=np.int64)
         self.spec, self.em_kw, self.engine = spec, em_kw, engine
         self._plants: dict[int, Plant] = {}
@@ -615,7 +680,12 @@ class _Solver:
             [kin.braking, kin.accelerating, kin.cruising], [BRAKING, ACCELERATING, CRUISING],
             STANDSTILL,
         )
-        self.kind = action_dependence(self.stepper)
+        if power:
+            # the fraction rides in the EMA slot: the steps it matters at are _BY_EMA
+            dep = action_dependence(self.stepper, control="power_split")
+            self.kind = np.where(dep == POWER_SPLIT, _BY_EMA, _FIXED)
+        else:
+            self.kind = action_dependence(self.stepper)
         # each kind's classes of actions: (ema, gen) applied, and the levels they stand for
         self.class_ema = {
             _FIXED: ema[:1], _BY_EMA: ema, _BY_GEN: np.full(gen.size, ema[0]),
@@ -666,7 +736,10 @@ class _Solver:
             args = [x[a:b] for x in (t, soc, ema, gen)]
             if b - a < M:  # pad with copies of the first triple
                 args = [np.concatenate([x, np.full(M - x.size, x[0])]) for x in args]
-            r = self.stepper.step(self._ci, *args)
+            if self.power:
+                r = self.stepper.step_split(self._ci, args[0], args[1], args[2])
+            else:
+                r = self.stepper.step(self._ci, *args)
             nxt[a:b] = r.soc_next[: b - a]
             cost[a:b] = self.step_cost(r)[: b - a]
         self.evaluations += n
@@ -954,7 +1027,61 @@ class _Solver:
     def evaluate_step(self, t: int, socs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(next SOC, step cost), shape (classes, len(socs)), of every class of step ``t``:
         one ``Plant.apply`` on the step's kinematics broadcast (no gather); the SOCs are
-        padded to a multiple of _PAD_POINTS so that few plant sizes are needed."""
+        padded to a multiple of _PAD_POINTS so that few plant sizes are needed. Power split:
+        :meth:`_evaluate_step_free` where the battery's limits cannot bind."""
+        if self.power and _BATTERY_FREE_SHORTCUT:
+            out = self._evaluate_step_free(t, socs)
+            if out is not None:
+                return out
+        return self._evaluate_step_full(t, socs)[:2]
+
+    def _evaluate_step_free(self, t: int, socs: np.ndarray):
+        """Power split, exactly: at SOCs where the battery could take or give every machine's
+        whole envelope, its limits bind nowhere in the step (``Plant._split``, the engine's
+        motoring by its machines), so the machine powers, fuel and terminal power are those
+        at any one such SOC, and only the battery's own step depends on SOC. The plant runs
+        at one of them (and at the others, near the window's bounds); the rest is
+        ``step_battery``, the plant's own last stage -- bit for bit the plant's answer
+        (tested). None when fewer than two SOCs qualify."""
+        bat = self.params.battery
+        dt = self.stepper.dt_s
+        pmax = self._kin.m_pmax_w[:, t]
+        pt = self.stepper.plant.powertrains
+        present, eff = pt.present[:, 0], pt.efficiency[:, 0]
+        need_dis = float(np.sum(np.where(present, pmax / eff, 0.0)))
+        need_chg = float(np.sum(np.where(present, pmax * eff, 0.0)))
+        dis, chg = batt.terminal_power_limits_w(bat, socs, dt)
+        margin = 1.0 + 1e-6  # against rounding in the sums compared
+        free = (
+            (socs > self.soc_min) & (socs < self.soc_max)
+            & (dis * bat.converter_efficiency >= need_dis * margin + 1e-6)
+            & (chg / bat.converter_efficiency >= need_chg * margin + 1e-6)
+        )
+        n_free = int(free.sum())
+        if n_free < 2:
+            return None
+        ref = int(np.argmax(free))
+        others = np.flatnonzero(~free)
+        run = np.concatenate([socs[ref : ref + 1], socs[others]])
+        nxt_run, cost_run, r, padded = self._evaluate_step_full(t, run)
+        nc = nxt_run.shape[0]
+        at_ref = slice(0, nc * padded, padded)  # the reference SOC's column of each class
+        step = batt.step_battery(bat, socs[free][None, :], r.battery_power_w[at_ref][:, None], dt)
+        cost = r.fuel_g[at_ref][:, None]
+        if self.k_battery:
+            cost = cost + step.chemical_j * self.k_battery
+        if self.k_unmet:
+            cost = cost + r.unmet_w[at_ref][:, None] * self.k_unmet
+        nxt = np.empty((nc, socs.size))
+        out_cost = np.empty((nc, socs.size))
+        nxt[:, free], out_cost[:, free] = step.soc_next, cost
+        nxt[:, others], out_cost[:, others] = nxt_run[:, 1:], cost_run[:, 1:]
+        self.evaluations_free += nc * (n_free - 1)
+        return nxt, out_cost
+
+    def _evaluate_step_full(self, t: int, socs: np.ndarray):
+        """:meth:`evaluate_step` on the plant for every SOC: (next SOC, cost, the plant's
+        StepResult, the padded SOC count)."""
         k = int(self.kind[t])
         m = socs.size
         padded = -(-m // _PAD_POINTS) * _PAD_POINTS
@@ -964,13 +1091,19 @@ class _Solver:
         n = nc * padded
         kin = Kinematics(*[np.broadcast_to(f[..., t : t + 1], (*f.shape[:-1], n))
                            for f in self._kin])
-        r = self._plant(n).apply(
-            kin, np.tile(socs, nc), np.repeat(self.class_ema[k], padded),
-            np.repeat(self.class_gen[k], padded), self.stepper.dt_s,
-        )
+        plant, soc_n = self._plant(n), np.tile(socs, nc)
+        if self.power:
+            low, high = plant.power_limits(kin, soc_n, self.stepper.dt_s)
+            command = split_command_w(low, high, np.repeat(self.class_ema[k], padded))
+            r = plant.apply_power(kin, soc_n, command, self.stepper.dt_s)
+        else:
+            r = plant.apply(
+                kin, soc_n, np.repeat(self.class_ema[k], padded),
+                np.repeat(self.class_gen[k], padded), self.stepper.dt_s,
+            )
         self.evaluations += nc * m
         return (r.soc_next.reshape(nc, padded)[:, :m],
-                self.step_cost(r).reshape(nc, padded)[:, :m])
+                self.step_cost(r).reshape(nc, padded)[:, :m], r, padded)
 
     def backward(self) -> None:
         """The cost-to-go for t = T-1 ... 0 at each step's points. A step with many (SOC,
@@ -1040,16 +1173,21 @@ class _Solver:
         step_cost = np.empty(T)
         unmet = np.empty(T)
         missed = np.zeros(T, dtype=bool)
-        actions = np.empty((T, 2))
+        width = 1 if self.power else 2
+        actions = np.empty((T, width))
         index = np.empty(T, dtype=np.int64)
-        matters = np.zeros((T, 2), dtype=bool)
+        matters = np.zeros((T, width), dtype=bool)
+        machine_w = np.empty(T)
         s = self.soc0
         soc[0] = s
         i_ema = i_gen = 0  # held components start at the first level
         for t in range(T):
             k = int(self.kind[t])
             ce, cg = self.class_ema[k].tolist(), self.class_gen[k].tolist()
-            outs = [fast.step(0, t, s, e, g) for e, g in zip(ce, cg, strict=True)]
+            if self.power:
+                outs = [fast.step_split(0, t, s, e) for e in ce]
+            else:
+                outs = [fast.step(0, t, s, e, g) for e, g in zip(ce, cg, strict=True)]
             xs, js = self.nodes(t + 1)
             nxt = np.array([r.soc_next for r in outs])
             costs = np.array([r.fuel_g + r.battery_chemical_j * k_bat + r.unmet_w * k_unmet
@@ -1063,9 +1201,15 @@ class _Solver:
                 i_ema = j
             elif k == _BY_GEN:
                 i_gen = j
-            matters[t] = (k == _BY_EMA, k == _BY_GEN)
-            actions[t] = (self.ema[i_ema], self.gen[i_gen])
-            index[t] = i_ema * n_gen + i_gen
+            if self.power:
+                matters[t] = k == _BY_EMA
+                actions[t] = self.ema[i_ema]
+                index[t] = i_ema
+            else:
+                matters[t] = (k == _BY_EMA, k == _BY_GEN)
+                actions[t] = (self.ema[i_ema], self.gen[i_gen])
+                index[t] = i_ema * n_gen + i_gen
+            machine_w[t] = sum(r.machine_power_w)
             s = r.soc_next
             soc[t + 1] = s
             fuel[t] = r.fuel_g
@@ -1084,6 +1228,7 @@ class _Solver:
             "step_cost_g": step_cost,
             "unmet_demand_j": unmet,
             "missed": missed,
+            "machine_power_w": machine_w if self.power else None,
         }
 
     def _check_final(self, s: float) -> None:
@@ -1105,7 +1250,9 @@ class _Solver:
             " Regeneration is forced while braking and charging is limited by the action "
             "grid: widen the tolerance, use final='ge', or add GEN levels."
         )
+        grid = (f"{self.ema.size} power-split levels" if self.power else
+                f"{self.ema.size} EMA x {self.gen.size} GEN levels")
         return DPInfeasibleError(
-            f"no action sequence of the grid ({self.ema.size} EMA x {self.gen.size} GEN "
-            f"levels) reaches {want} on cycle {self.stepper.cycles[0].name!r}{where}.{hint}"
+            f"no action sequence of the grid ({grid}) reaches {want} on cycle "
+            f"{self.stepper.cycles[0].name!r}{where}.{hint}"
         )
