@@ -76,7 +76,6 @@ from hev_gym.plant.core import (
     StepResult,
     load_params,
     params_from_mapping,
-    split_command_w,
 )
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import (
@@ -136,7 +135,7 @@ _PAD_POINTS = 32
 _PLANTS_KEPT = 8
 _DEFAULT_BATCH = 16384
 #: power split: answer the SOCs where the battery's limits cannot bind from one plant
-#: evaluation (DPSolver._evaluate_step_free; exact, tested against False)
+#: evaluation per step and level (_Solver.prepare_battery_free; exact, tested)
 _BATTERY_FREE_SHORTCUT = True
 _MAX_SWEEPS = 60  # boundary-line sweeps (2 for the ideal battery, 7-10 for rint)
 
@@ -1028,60 +1027,105 @@ class _Solver:
         """(next SOC, step cost), shape (classes, len(socs)), of every class of step ``t``:
         one ``Plant.apply`` on the step's kinematics broadcast (no gather); the SOCs are
         padded to a multiple of _PAD_POINTS so that few plant sizes are needed. Power split:
-        :meth:`_evaluate_step_free` where the battery's limits cannot bind."""
-        if self.power and _BATTERY_FREE_SHORTCUT:
-            out = self._evaluate_step_free(t, socs)
-            if out is not None:
-                return out
-        return self._evaluate_step_full(t, socs)[:2]
+        from :meth:`prepare_battery_free` where the battery's limits cannot bind."""
+        if t in self._free:
+            return self._evaluate_step_free(t, socs)
+        return self._evaluate_step_full(t, socs)
 
-    def _evaluate_step_free(self, t: int, socs: np.ndarray):
-        """Power split, exactly: at SOCs where the battery could take or give every machine's
-        whole envelope, its limits bind nowhere in the step (``Plant._split``, the engine's
-        motoring by its machines), so the machine powers, fuel and terminal power are those
-        at any one such SOC, and only the battery's own step depends on SOC. The plant runs
-        at one of them (and at the others, near the window's bounds); the rest is
-        ``step_battery``, the plant's own last stage -- bit for bit the plant's answer
-        (tested). None when fewer than two SOCs qualify."""
+    def battery_free(self, t: np.ndarray, socs: np.ndarray) -> np.ndarray:
+        """Where (power split) the battery could take or give every machine's whole
+        envelope at step ``t[i]`` and SOC ``socs[i]``: its limits then bind nowhere in the
+        step (``Plant._split``, the engine motored by its machines), so machine powers,
+        fuel and terminal power are the same at every such SOC of the step, and only the
+        battery's own step depends on SOC."""
         bat = self.params.battery
-        dt = self.stepper.dt_s
-        pmax = self._kin.m_pmax_w[:, t]
         pt = self.stepper.plant.powertrains
-        present, eff = pt.present[:, 0], pt.efficiency[:, 0]
-        need_dis = float(np.sum(np.where(present, pmax / eff, 0.0)))
-        need_chg = float(np.sum(np.where(present, pmax * eff, 0.0)))
-        dis, chg = batt.terminal_power_limits_w(bat, socs, dt)
+        present, eff = pt.present[:, :1], pt.efficiency[:, :1]
+        pmax = self._kin.m_pmax_w[:, t]
+        need_dis = np.where(present, pmax / eff, 0.0).sum(0)
+        need_chg = np.where(present, pmax * eff, 0.0).sum(0)
+        dis, chg = batt.terminal_power_limits_w(bat, socs, self.stepper.dt_s)
         margin = 1.0 + 1e-6  # against rounding in the sums compared
-        free = (
+        return (
             (socs > self.soc_min) & (socs < self.soc_max)
             & (dis * bat.converter_efficiency >= need_dis * margin + 1e-6)
             & (chg / bat.converter_efficiency >= need_chg * margin + 1e-6)
         )
-        n_free = int(free.sum())
-        if n_free < 2:
-            return None
-        ref = int(np.argmax(free))
-        others = np.flatnonzero(~free)
-        run = np.concatenate([socs[ref : ref + 1], socs[others]])
-        nxt_run, cost_run, r, padded = self._evaluate_step_full(t, run)
-        nc = nxt_run.shape[0]
-        at_ref = slice(0, nc * padded, padded)  # the reference SOC's column of each class
-        step = batt.step_battery(bat, socs[free][None, :], r.battery_power_w[at_ref][:, None], dt)
-        cost = r.fuel_g[at_ref][:, None]
+
+    def prepare_battery_free(self, steps: Sequence[int]) -> None:
+        """Power split, exactly: for each of ``steps`` with at least two battery-free SOCs
+        (:meth:`battery_free`), the plant at the first of them for every level -- all steps
+        in batched calls before the backward pass, so that the pass only runs the battery's
+        own step (``step_battery``, the plant's last stage) for the others: bit for bit the
+        plant's answer (tested against ``_BATTERY_FREE_SHORTCUT = False``)."""
+        self._free = {}
+        chosen, refs = [], []
+        for t in steps:
+            socs = self._points[t][0]
+            free = self.battery_free(np.full(socs.size, t), socs)
+            if free.sum() >= 2:
+                chosen.append(t)
+                refs.append(float(socs[int(np.argmax(free))]))
+                self._free[t] = free
+        if not chosen:
+            return
+        levels = self.class_ema[_BY_EMA]
+        nc = levels.size
+        t_flat = np.repeat(np.array(chosen, dtype=np.int64), nc)
+        soc_flat = np.repeat(np.array(refs), nc)
+        u_flat = np.tile(levels, len(chosen))
+        n, M = t_flat.size, self.M
+        out = {f: np.empty(n) for f in ("fuel_g", "battery_power_w", "unmet_w")}
+        for a in range(0, n, M):
+            b = min(a + M, n)
+            args = [x[a:b] for x in (t_flat, soc_flat, u_flat)]
+            if b - a < M:
+                args = [np.concatenate([x, np.full(M - x.size, x[0])]) for x in args]
+            r = self.stepper.step_split(self._ci, *args, full=False)
+            for f, v in out.items():
+                v[a:b] = getattr(r, f)[: b - a]
+        self.evaluations += n
+        # the SOCs that are not battery-free (near the window's bounds): the plant, also
+        # for all steps at once
+        others = [self._points[t][0][~self._free[t]] for t in chosen]
+        with_others = [i for i, o in enumerate(others) if o.size]
+        run: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if with_others:
+            nxt, cost = self.evaluate(*self._triples([chosen[i] for i in with_others],
+                                                     [others[i] for i in with_others]))
+            a = 0
+            for i in with_others:
+                m = nc * others[i].size
+                run[i] = (nxt[a : a + m].reshape(nc, -1), cost[a : a + m].reshape(nc, -1))
+                a += m
+        for i, t in enumerate(chosen):
+            seg = slice(i * nc, (i + 1) * nc)
+            free = self._free[t]
+            self._free[t] = (free, out["fuel_g"][seg], out["battery_power_w"][seg],
+                             out["unmet_w"][seg], run.get(i))
+
+    def _evaluate_step_free(self, t: int, socs: np.ndarray):
+        """:meth:`evaluate_step` from the step's reference evaluation
+        (:meth:`prepare_battery_free`) and the plant at the SOCs that are not battery-free."""
+        free, fuel, term_w, unmet, run = self._free.pop(t)
+        bat = self.params.battery
+        step = batt.step_battery(bat, socs[free][None, :], term_w[:, None], self.stepper.dt_s)
+        cost = fuel[:, None]
         if self.k_battery:
             cost = cost + step.chemical_j * self.k_battery
         if self.k_unmet:
-            cost = cost + r.unmet_w[at_ref][:, None] * self.k_unmet
+            cost = cost + unmet[:, None] * self.k_unmet
+        nc = fuel.size
         nxt = np.empty((nc, socs.size))
         out_cost = np.empty((nc, socs.size))
         nxt[:, free], out_cost[:, free] = step.soc_next, cost
-        nxt[:, others], out_cost[:, others] = nxt_run[:, 1:], cost_run[:, 1:]
-        self.evaluations_free += nc * (n_free - 1)
+        if run is not None:
+            nxt[:, ~free], out_cost[:, ~free] = run
+        self.evaluations_free += nc * int(free.sum())
         return nxt, out_cost
 
     def _evaluate_step_full(self, t: int, socs: np.ndarray):
-        """:meth:`evaluate_step` on the plant for every SOC: (next SOC, cost, the plant's
-        StepResult, the padded SOC count)."""
+        """:meth:`evaluate_step` on the plant for every SOC."""
         k = int(self.kind[t])
         m = socs.size
         padded = -(-m // _PAD_POINTS) * _PAD_POINTS
@@ -1093,9 +1137,8 @@ class _Solver:
                            for f in self._kin])
         plant, soc_n = self._plant(n), np.tile(socs, nc)
         if self.power:
-            low, high = plant.power_limits(kin, soc_n, self.stepper.dt_s)
-            command = split_command_w(low, high, np.repeat(self.class_ema[k], padded))
-            r = plant.apply_power(kin, soc_n, command, self.stepper.dt_s)
+            r = plant.apply_split(kin, soc_n, np.repeat(self.class_ema[k], padded),
+                                  self.stepper.dt_s)
         else:
             r = plant.apply(
                 kin, soc_n, np.repeat(self.class_ema[k], padded),
@@ -1103,7 +1146,7 @@ class _Solver:
             )
         self.evaluations += nc * m
         return (r.soc_next.reshape(nc, padded)[:, :m],
-                self.step_cost(r).reshape(nc, padded)[:, :m], r, padded)
+                self.step_cost(r).reshape(nc, padded)[:, :m])
 
     def backward(self) -> None:
         """The cost-to-go for t = T-1 ... 0 at each step's points. A step with many (SOC,
@@ -1117,6 +1160,11 @@ class _Solver:
         self.terminal_nodes()
         size = [self.n_classes(t) * self._points[t][0].size for t in range(T)]
         small = np.array([0 < n < _OWN_CALL for n in size], dtype=bool)
+        self._free: dict = {}
+        if self.power and _BATTERY_FREE_SHORTCUT:
+            self.prepare_battery_free(
+                [t for t in range(T) if size[t] >= _OWN_CALL and self.kind[t] == _BY_EMA]
+            )
         queues = {p: deque(int(t) for t in np.flatnonzero(small & (self.phase == p))[::-1])
                   for p in (STANDSTILL, BRAKING, ACCELERATING, CRUISING)}
         cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}

@@ -708,10 +708,27 @@ class Plant:
         (engine-side machines driving alone also motor its drag, as in :meth:`apply`).
         The energy audit closes as for :meth:`apply`; SOC stays inside its window.
         """
+        return self._apply_power(kin, soc, machine_power_w, dt_s, full, relative=False)
+
+    def apply_split(
+        self,
+        kin: Kinematics,
+        soc: np.ndarray,
+        fraction: np.ndarray,
+        dt_s: float = 1.0,
+        full: bool = True,
+    ) -> StepResult:
+        """:meth:`apply_power` with the command ``fraction`` (0-1, (N,)) of the way from the
+        low to the high end of :meth:`power_limits` (:func:`split_command_w`), the range
+        computed once."""
+        return self._apply_power(kin, soc, fraction, dt_s, full, relative=True)
+
+    def _apply_power(self, kin, soc, value, dt_s, full, relative) -> StepResult:
         shape = (self.size,)
         soc = _vec(soc, shape)
-        command = _vec(machine_power_w, shape)
         low, high, sp = self._split(kin, soc, dt_s)
+        value = _vec(value, shape)
+        command = split_command_w(low, high, value) if relative else value
         applied = np.minimum(np.maximum(command, low), high)
         motor = np.maximum(applied, 0.0)
         absorb = np.maximum(-applied, 0.0)

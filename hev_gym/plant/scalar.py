@@ -426,6 +426,8 @@ class ScalarStepper:
     # ------------------------------------------------------------------ power split
     # (the full machine/engine power split: mirrors Plant.power_limits / Plant.apply_power;
     # tests/test_plant_scalar.py proves them equal. ``step`` above is untouched by it.)
+    _split_memo: tuple | None = None  # (key, value) of step_power's last range
+
     def _battery_link_limits(self, soc: float):
         """(DC-link discharge limit, DC-link charge limit, OCV, R) at ``soc`` (as ``step``)."""
         bat = self._bat
@@ -513,8 +515,16 @@ class ScalarStepper:
         fraction of :meth:`step_split`)."""
         row = self._rows[self._row_of_sample[self._offset[cycle_index] + t]]
         braking, es_engaged_kin = row[0], row[10]
-        link_dis, link_chg, ocv, res = self._battery_link_limits(soc)
-        low, high, cap1, cap2, c1, c2, absorb = self._split(row, soc, link_dis, link_chg)
+        # one entry of memory: a caller trying every level at one (step, SOC) -- DP's
+        # forward pass -- computes the range once (a pure function of both)
+        key = (cycle_index, t, soc)
+        if self._split_memo is not None and self._split_memo[0] == key:
+            link_dis, ocv, res, split = self._split_memo[1]
+        else:
+            link_dis, link_chg, ocv, res = self._battery_link_limits(soc)
+            split = self._split(row, soc, link_dis, link_chg)
+            self._split_memo = (key, (link_dis, ocv, res, split))
+        low, high, cap1, cap2, c1, c2, absorb = split
         command = split_command_w(low, high, machine_power_w) if relative else machine_power_w
         applied = min(max(command, low), high)
         motor = max(applied, 0.0)

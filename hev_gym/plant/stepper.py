@@ -14,7 +14,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
-from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult, split_command_w
+from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
 
@@ -132,14 +132,10 @@ class CycleStepper:
         full: bool = True,
     ) -> StepResult:
         """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
-        the high end of :meth:`power_limits` (``split_command_w``; the env's
+        the high end of :meth:`power_limits` (``Plant.apply_split``; the env's
         ``action_type="power_split"``)."""
         row = self._row_of_sample[self._offset[cycle_index] + t]
-        kin = self.kinematics_rows(row)
-        low, high = self.plant.power_limits(kin, soc, self.dt_s)
-        return self.plant.apply_power(
-            kin, soc, split_command_w(low, high, fraction), self.dt_s, full
-        )
+        return self.plant.apply_split(self.kinematics_rows(row), soc, fraction, self.dt_s, full)
 
     def kinematics_rows(self, rows: np.ndarray | slice) -> Kinematics:
         """The precomputed kinematics of table rows ``rows`` (an index array or a slice)."""
