@@ -1,7 +1,8 @@
 """Dynamic programming speed and grid convergence on this machine (docs/dp.md).
 
 Prints the time of :func:`hev_gym.baselines.dp.solve_dp` for C-3 16 kW from SOC 0.8
-(final SOC >= initial, fuel objective) on NEDC and THESIS-URBAN at 401 SOC points and three
+(final SOC >= initial, fuel objective) on NEDC and THESIS-URBAN at 401 SOC points: the full
+machine/engine power split at 41 levels (``control="power_split"``) and three (EMA, GEN)
 action grids: 41 EMA levels x GEN 0 (41 control levels), 9 EMA x 5 GEN (45) and the thesis'
 5 x 5 (25); the median of repetitions, with its parts (setup, boundary lines, backward pass,
 forward pass) and the plant evaluations. The issue's target: under 2 s on NEDC at >= 401 SOC
@@ -23,12 +24,23 @@ import numpy as np
 from hev_gym.baselines.dp import DPInfeasibleError, solve_dp
 
 TARGET_S = 2.0
-GRIDS = ((41, 1), (9, 5), (5, 5))  # (EMA levels, GEN levels)
+#: (EMA levels, GEN levels), or ("split", power levels)
+GRIDS = (("split", 41), (41, 1), (9, 5), (5, 5))
+
+
+def _grid_kw(ema, gen) -> dict:
+    if ema == "split":
+        return {"control": "power_split", "power_levels": gen}
+    return {"ema_levels": ema, "gen_levels": gen}
+
+
+def _grid_name(ema, gen) -> str:
+    return f"power split, {gen} levels" if ema == "split" else f"{ema} x {gen}"
 
 
 def _timed(cycle: str, ema: int, gen: int, soc_points: int, repeat: int):
-    runs = [solve_dp("C-3", 16.0, cycle, 0.8, ema_levels=ema, gen_levels=gen,
-                     soc_points=soc_points) for _ in range(repeat)]
+    runs = [solve_dp("C-3", 16.0, cycle, 0.8, soc_points=soc_points, **_grid_kw(ema, gen))
+            for _ in range(repeat)]
     times = [r.compute_time_s for r in runs]
     best = runs[int(np.argsort(times)[len(times) // 2])]  # the median run
     return statistics.median(times), best
@@ -37,8 +49,9 @@ def _timed(cycle: str, ema: int, gen: int, soc_points: int, repeat: int):
 def speed(cycles: tuple[str, ...], grids, soc_points: int, repeat: int) -> None:
     print(f"DP time, C-3 16 kW, SOC 0.8, final >= initial, {soc_points} SOC points "
           f"(median of {repeat})")
-    print("| cycle | EMA x GEN levels | control levels | time [s] | setup / boundary / "
-          "backward / forward [s] | plant evaluations | fuel [L/100 km] | vs 2 s |")
+    print("| cycle | EMA x GEN levels (or power split) | control levels | time [s] | "
+          "setup / boundary / backward / forward [s] | plant evaluations | fuel [L/100 km] | "
+          "vs 2 s |")
     print("|---|---|---|---|---|---|---|---|")
     for cycle in cycles:
         for ema, gen in grids:
@@ -46,7 +59,7 @@ def speed(cycles: tuple[str, ...], grids, soc_points: int, repeat: int) -> None:
             parts = " / ".join(f"{r.timings_s[k]:.3f}"
                                for k in ("setup", "boundary", "backward", "forward"))
             verdict = "under" if t < TARGET_S else "OVER"
-            print(f"| {cycle} | {ema} x {gen} | {r.n_actions} | {t:.2f} | {parts} | "
+            print(f"| {cycle} | {_grid_name(ema, gen)} | {r.n_actions} | {t:.2f} | {parts} | "
                   f"{r.plant_evaluations:,} | {r.fuel_l_per_100km:.4f} | {verdict} |")
 
 
@@ -56,14 +69,16 @@ def convergence(points=(101, 201, 401, 801, 1601)) -> None:
     print("| config | cycle | levels | boundary | " + " | ".join(f"{p}" for p in points) + " |")
     print("|---|---|---|---|" + "---|" * len(points))
     for config in ("C-3", "P-4"):
-        for cycle, (ema, gen) in (("THESIS-URBAN", (5, 5)), ("THESIS-URBAN", (41, 1)),
-                                  ("NEDC", (5, 5)), ("NEDC", (41, 1))):
+        for cycle, (ema, gen) in (
+            ("THESIS-URBAN", (5, 5)), ("THESIS-URBAN", (41, 1)), ("THESIS-URBAN", ("split", 41)),
+            ("NEDC", (5, 5)), ("NEDC", (41, 1)), ("NEDC", ("split", 41)),
+        ):
             for boundary in ("line", "none"):
                 cells, prev = [], None
                 for p in points:
                     try:
-                        c = solve_dp(config, 16.0, cycle, 0.8, ema_levels=ema, gen_levels=gen,
-                                     soc_points=p, boundary=boundary).cost_g
+                        c = solve_dp(config, 16.0, cycle, 0.8, soc_points=p,
+                                     boundary=boundary, **_grid_kw(ema, gen)).cost_g
                     except DPInfeasibleError:
                         cells.append("infeasible")
                         prev = None
@@ -71,7 +86,7 @@ def convergence(points=(101, 201, 401, 801, 1601)) -> None:
                     change = "" if prev is None else f" ({100 * (c - prev) / prev:+.2f} %)"
                     cells.append(f"{c:.3f}{change}")
                     prev = c
-                print(f"| {config} | {cycle} | {ema} x {gen} | {boundary} | "
+                print(f"| {config} | {cycle} | {_grid_name(ema, gen)} | {boundary} | "
                       + " | ".join(cells) + " |")
 
 
@@ -84,7 +99,7 @@ def main() -> None:
     print(f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}\n")
     if args.quick:
-        speed(("THESIS-URBAN",), ((5, 5),), 101, 1)
+        speed(("THESIS-URBAN",), ((5, 5), ("split", 41)), 101, 1)
         return
     speed(("NEDC", "THESIS-URBAN"), GRIDS, 401, args.repeat)
     if args.convergence:

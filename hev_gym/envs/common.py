@@ -40,6 +40,7 @@ from hev_gym.plant.simulate import (
 from hev_gym.plant.stepper import CycleStepper
 
 __all__ = [
+    "ACTION_TYPES",
     "DEFAULTS",
     "OPTION_KEYS",
     "RENDER_MODES",
@@ -80,7 +81,12 @@ DEFAULTS: dict[str, Any] = {
     "params": None,
     "engine": None,
     "render_mode": None,
+    "action_type": "ema_gen",
 }
+
+#: what the action is: the thesis' (EMA, GEN), or the machine/engine power split itself
+#: (one fraction of the machines' feasible power range, Plant.power_limits)
+ACTION_TYPES = ("ema_gen", "power_split")
 
 _SOC_LIMIT_TOLERANCE = 1e-9  # SOC this close to a window bound has reached it
 
@@ -110,6 +116,7 @@ class EnvSettings:
     engine: EngineModel | None
     render_mode: str | None
     dt_s: float = 1.0  #: plant step (every Cycle is 1 Hz)
+    action_type: str = "ema_gen"  #: ACTION_TYPES
 
     @property
     def fields(self) -> tuple[FieldSpec, ...]:
@@ -302,7 +309,12 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         raise ValueError(
             f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}"
         )
+    if a["action_type"] not in ACTION_TYPES:
+        raise ValueError(
+            f"action_type must be one of {', '.join(ACTION_TYPES)}, got {a['action_type']!r}"
+        )
     settings = EnvSettings(
+        action_type=a["action_type"],
         config=config,
         em_kw=em_kw,
         cycles=cycles,
@@ -527,6 +539,8 @@ class NormalisedTables:
 
 #: the action: (EMA, GEN)
 ACTION_SHAPE = (2,)
+#: the action with ``action_type="power_split"``: the machine power fraction
+SPLIT_ACTION_SHAPE = (1,)
 
 
 def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Box]:
@@ -540,5 +554,6 @@ def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Bo
     env.observation_field_names = field_names(s.fields)
     env._normalise = Normaliser(s.fields, NormalisedTables.FIELDS)
     env._tables = CycleTables(s)
-    action_space = spaces.Box(0.0, 1.0, ACTION_SHAPE, dtype=np.float32)
+    shape = SPLIT_ACTION_SHAPE if s.action_type == "power_split" else ACTION_SHAPE
+    action_space = spaces.Box(0.0, 1.0, shape, dtype=np.float32)
     return observation_space(s.fields), action_space

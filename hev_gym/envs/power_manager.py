@@ -21,6 +21,7 @@ from hev_gym.envs.common import (
     ACTION_SHAPE,
     DEFAULTS,
     RENDER_MODES,
+    SPLIT_ACTION_SHAPE,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
@@ -150,6 +151,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
                 "the episode has ended (or never started): call reset() before step()"
             )
         a = np.asarray(action, dtype=np.float64)
+        split = self.settings.action_type == "power_split"  # power-split action mode
+        if split:
+            a = self._split_as_pair(a, action)
         if a.shape != ACTION_SHAPE:
             raise ValueError(
                 f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
@@ -167,7 +171,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         rows = self._tables.bk_rows
         bk = self._bk
         full_bk = s.book_keeper
-        plant_step = self._fast.step
+        plant_step = self._split_step if split else self._fast.step
         ci = self._ci
         dt = s.dt_s
         history = self._render_history if self.render_mode is not None else None
@@ -219,7 +223,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._missed += missed
 
         info: dict[str, Any] = {
-            "action": np.array((ema, gen), dtype=np.float32),
+            "action": np.array((ema,) if split else (ema, gen), dtype=np.float32),
             "action_clipped": clipped,
             "soc": soc,
             "fuel_g": fuel,
@@ -235,6 +239,24 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             info["episode_metrics"] = self._metrics()
         return self._observe(), reward, terminated, truncated, info
 
+    # --- power-split action mode (action_type="power_split") -------------------------
+    @staticmethod
+    def _split_as_pair(a: np.ndarray, action: Any) -> np.ndarray:
+        """The power-split action (the machine power fraction), checked, as (fraction, 0):
+        ``step`` then clips and reports it as it does EMA."""
+        if a.shape != SPLIT_ACTION_SHAPE:
+            raise ValueError(
+                f"action must have shape {SPLIT_ACTION_SHAPE} (the machine power fraction, "
+                f"action_type='power_split'), got shape {a.shape}"
+            )
+        if not math.isfinite(float(a[0])):
+            raise ValueError(f"action must be finite (a fraction in [0, 1]), got {action!r}")
+        return np.array((a[0], 0.0))
+
+    def _split_step(self, ci: int, t: int, soc: float, fraction: float, _gen: float):
+        return self._fast.step_split(ci, t, soc, fraction)
+
+    # --- end of the power-split action mode -------------------------------------------
     def _metrics(self) -> dict[str, Any]:
         s = self.settings
         return episode_metrics(
@@ -321,6 +343,16 @@ thereby fuel and SOC.
 |---|---|---|
 | 0 | EMA | while accelerating, the machines supply this fraction of the demanded wheel power |
 | 1 | GEN | while cruising (and at standstill where a machine can charge at idle), every generating machine draws this fraction of its rated power from the engine |
+
+With `action_type="power_split"` the action is instead the full machine/engine power split,
+`Box(0, 1, (1,), float32)`: the machines' total shaft power at every plant step is this
+fraction of the way from the low to the high end of its feasible range at that step and SOC
+(`hev_gym.plant.Plant.power_limits`: 0 the most generating -- regenerating while braking,
+charging at idle at standstill -- that the machines' envelope, the battery's window and the
+engine's full load allow; 1 the most motoring, up to the machines meeting the demand alone
+with the engine off), in every phase and without the gating below; the plant shares it among
+the machines by a fixed rule (`Plant.apply_power`). The single env only (the vector env takes
+(EMA, GEN)); `hev_gym.baselines.dp` plans in it (`control="power_split"`).
 
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or
@@ -430,6 +462,7 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `params` | `{params!r}` | plant parameters: a `PlantParams`, a dict of sections or a TOML path |
 | `engine` | `{engine!r}` | engine model (default: the calibrated 1.8 L diesel) |
 | `render_mode` | `{render_mode!r}` | None, "rgb_array" or "human" (`render()` draws with `hev_gym.envs.render`) |
+| `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN) or `"power_split"` (the machine power fraction; single env only) |
 
 Invalid arguments raise `ValueError` naming what was wrong and what is valid.
 

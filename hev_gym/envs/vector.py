@@ -92,6 +92,11 @@ class PowerManagerVectorEnv(VectorEnv):
         self.settings: EnvSettings
         self.single_observation_space, self.single_action_space = init_common(self, kwargs)
         s = self.settings
+        if s.action_type != "ema_gen":  # --- power split: single env only ---
+            raise ValueError(
+                f"action_type={s.action_type!r} is offered by the single env only "
+                "(gymnasium.make); the vector env takes action_type='ema_gen'"
+            )
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
