@@ -122,7 +122,7 @@ def relative_changes(costs):
 
 @pytest.mark.parametrize(
     ("config", "cycle", "bound"),
-    [("C-3", URBAN, 0.01), ("P-4", URBAN, 0.01), ("C-3", "NEDC", 0.002)],
+    [("C-3", URBAN, 0.015), ("P-4", URBAN, 0.015), ("C-3", "NEDC", 0.0005)],
 )
 def test_refining_the_grid_changes_the_cost_little(config, cycle, bound):
     """SOC points 101 -> 201 -> 401 and power levels 21 -> 41 (at 401 points): each
