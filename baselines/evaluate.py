@@ -3,9 +3,12 @@
 ``evaluate(policy, ...)`` drives one deterministic episode of ``hev_gym/PowerManager-v0`` with
 the named baseline (through its SB3-style ``predict``) and returns the env's episode metrics
 plus ``percent_above_dp``: how much more fuel the policy used than the dynamic-programming
-optimum on the same configuration, cycle and initial SOC *ending with at least the policy's
-own final SOC* (equal final-SOC conditions, so the raw fuels compare; DP is cached on disk,
-see :func:`dp_reference`). ``hev-gym evaluate`` prints the same as JSON.
+optimum over the full machine/engine power split (``solve_dp(control="power_split")``) on the
+same configuration, cycle and initial SOC *ending with at least the policy's own final SOC*
+(equal final-SOC conditions, so the raw fuels compare; DP is cached on disk, see
+:func:`dp_reference`). It is below every baseline on every shipped cycle for C-3 and P-4 by
+at least 2.7 % (measured, docs/dp.md; the (EMA, GEN)-grid DP was not, by up to 0.4 %).
+``hev-gym evaluate`` prints the same as JSON.
 """
 
 from __future__ import annotations
@@ -36,8 +39,9 @@ THESIS_TABLE_FOR_CYCLE = {
     "NEDC": "nedc",
     "THESIS-NEDC": "nedc",
 }
-#: DP grid of the protocol (the DP module's documentation gives its convergence)
-DP_GRID = {"soc_points": 401, "ema_levels": 9, "gen_levels": 5}
+#: DP of the protocol: the full power split (docs/dp.md gives its convergence and that it is
+#: below every baseline on every shipped cycle for C-3 and P-4)
+DP_GRID = {"soc_points": 401, "control": "power_split", "power_levels": 41}
 
 
 def _constant(env: gym.Env, cycle: Cycle, ema: float | None = None, gen: float | None = None,

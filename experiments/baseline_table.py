@@ -25,8 +25,8 @@ def table(configs=CONFIGS, cycles=CYCLES, policies=POLICIES, em_kw: float = 16.0
     lines = [
         f"SOC-corrected fuel [L/100 km] (% above DP; ΔSOC), {em_kw:g} kW, from SOC 0.8. "
         "% above DP: the policy's fuel against DP's least fuel ending at the policy's own "
-        "final SOC (401 SOC points × 9 EMA × 5 GEN); DP's discretisation error is a few "
-        "tenths of a percent, so small negative values are within it.",
+        "final SOC, over the full machine/engine power split (401 SOC points × 41 levels); "
+        "the `dp` column is that DP's own plan (final SOC >= initial).",
         "",
         "| config | cycle | " + " | ".join(policies) + " |",
         "|---|---|" + "---|" * len(policies),

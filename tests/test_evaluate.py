@@ -33,8 +33,8 @@ def test_every_policy_evaluates_with_the_protocol_metrics(policy):
         # DP's discretisation (measured a few tenths of a percent on this 200 s cycle)
         assert abs(r["percent_above_dp"]) < 1.0
         assert r["charge_sustaining"]
-    if policy in ("thesis", "constant"):
-        assert r["percent_above_dp"] > -1.0  # DP at equal final SOC is the lower bound
+    else:  # DP over the power split at equal final SOC is the lower bound
+        assert r["percent_above_dp"] >= 0.0
     json.dumps(r)
 
 

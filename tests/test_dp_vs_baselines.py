@@ -1,0 +1,43 @@
+"""DP (the protocol's reference: the full power split) is at most every baseline, on every
+shipped cycle, for C-3 and P-4 at 16 kW, at equal final SOC (``percent_above_dp`` >= 0:
+DP solved for the policy's own final SOC, final >= it). No tolerance: the smallest margin
+measured is +2.7 % (docs/dp.md), far above DP's grid-refinement error (< 0.05 % on NEDC,
+< 1.5 % on the 200 s cycles). The full sweep is slow (~10 min); the default run keeps the
+strongest baselines on the short cycles."""
+
+from __future__ import annotations
+
+import pytest
+
+from hev_gym.baselines.evaluate import evaluate
+from hev_gym.cycles import list_cycles
+
+BASELINES = [("thesis", {}), ("thesis-auto", {}), ("rule", {}), ("bcs", {}), ("ecms", {}),
+             ("aecms", {}), ("constant", {"ema": 0.5, "gen": 0.5}),
+             ("constant", {"ema": 1.0, "gen": 0.25})]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+
+
+def _check(policy, kw, config, cycle):
+    r = evaluate(policy, config, 16.0, cycle, **kw)
+    assert r["percent_above_dp"] is not None, r.get("dp_note")
+    assert r["percent_above_dp"] >= 0.0, (policy, kw, config, cycle, r["percent_above_dp"])
+
+
+@pytest.mark.parametrize("config", ["C-3", "P-4"])
+@pytest.mark.parametrize(("policy", "kw"), [("ecms", {}), ("aecms", {}), ("bcs", {})])
+def test_dp_at_most_the_strongest_baselines_on_the_short_cycles(policy, kw, config):
+    for cycle in ("THESIS-URBAN", "ECE-15"):
+        _check(policy, kw, config, cycle)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cycle", list_cycles())
+@pytest.mark.parametrize("config", ["C-3", "P-4"])
+def test_dp_at_most_every_baseline_on_every_shipped_cycle(config, cycle):
+    for policy, kw in BASELINES:
+        _check(policy, kw, config, cycle)
