@@ -1,4 +1,5 @@
-"""Dynamic programming over the env's (EMA, GEN) action grid: the optimum for a known cycle.
+"""Dynamic programming over the power split or the env's (EMA, GEN) grid: the optimum for a
+known cycle.
 
 The reference every other controller is measured against (MODEL.md §10, issue 4): for one
 powertrain, one cycle and one initial SOC, the (EMA, GEN) sequence -- one action per 1 s plant
@@ -38,8 +39,12 @@ method, its measured accuracy and speed.
   SOC: at step ``t``, the action minimising (step cost + interpolated cost-to-go of the SOC it
   leads to). Its simulation is the reported trajectory and cost.
 
-The full machine/engine power-split mode of issue 4 needs a plant input that commands machine
-power directly; it is not implemented (docs/dp.md says what the plant would need).
+* **Power split** (``control="power_split"``): instead of the (EMA, GEN) grid, the machines'
+  total shaft power at every step as ``power_levels`` fractions of its feasible range
+  (``Plant.power_limits``; the plant's ``apply_split``), in every phase -- the full
+  machine/engine split of issue 4; replayed by the env's ``action_type="power_split"``. Where
+  the battery's limits cannot bind, a step's outcome is the same at every SOC but for the
+  battery's own step: the plant runs once per step and level there (exact, tested).
 
     from hev_gym.baselines.dp import solve_dp, DPPolicy
     res = solve_dp("C-3", 16, "THESIS-URBAN", soc_init=0.8)
