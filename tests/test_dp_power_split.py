@@ -199,3 +199,30 @@ def test_env_power_split_action_checks():
     with pytest.raises(ValueError, match="single env only"):
         gym.make_vec("hev_gym/PowerManager-v0", num_envs=2,
                      vectorization_mode="vector_entry_point", action_type="power_split")
+
+
+@pytest.mark.parametrize("config", ["C-3", "P-1", "P-4"])
+@pytest.mark.parametrize("battery", ["ideal", "rint"])
+def test_next_soc_rises_with_soc(config, battery):
+    """What the boundary lines and the reachable band rest on: the extreme fractions' (0 the
+    most charging, 1 the least) next SOC is a non-decreasing function of SOC at every step.
+    The intermediate ones' is too, except within ~0.007 of ``soc_max``: there the range's low
+    end is the battery's charge limit, which moves with SOC, and a motoring command at a
+    fraction below ~0.27 of the range then falls faster with SOC than SOC rises (measured:
+    by 3e-11 per 1e-9; docs/dp.md). It only costs interpolation accuracy there: the lines
+    and the band use the extremes, and the reported trajectory is the plant's."""
+    cycle = hev_gym.load_cycle(URBAN)
+    socs = np.concatenate(([0.6, 0.6 + 1e-9, 0.601, 0.603], np.linspace(0.6, 1.0, 25)[1:-1],
+                           [0.997, 0.999, 1 - 1e-9, 1.0]))
+    levels = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    steps = np.arange(cycle.n_samples - 1)
+    t, a, s = (g.ravel() for g in np.meshgrid(steps, np.arange(levels.size),
+                                              np.arange(socs.size), indexing="ij"))
+    params = hev_gym.PlantParams(battery=hev_gym.plant.battery.BatteryParams(model=battery))
+    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=t.size, params=params)
+    r = stepper.step_split(np.zeros(t.size, int), t, socs[s], levels[a])
+    nxt = r.soc_next.reshape(steps.size, levels.size, socs.size)
+    rises = np.diff(nxt, axis=-1) >= -1e-15
+    assert np.all(rises[:, [0, -1], :])
+    inner = (socs[:-1] >= 0.601) & (socs[1:] <= 0.99)
+    assert np.all(rises[:, :, inner])
