@@ -2,8 +2,8 @@
 shipped cycle, for C-3 and P-4 at 16 kW, at equal final SOC (``percent_above_dp`` >= 0:
 DP solved for the policy's own final SOC, final >= it). No tolerance: the smallest margin
 measured is +2.7 % (docs/dp.md), far above DP's grid-refinement error (< 0.05 % on NEDC,
-< 1.5 % on the 200 s cycles). The full sweep is slow (~10 min); the default run keeps the
-strongest baselines on the short cycles."""
+< 1.5 % on the 200 s cycles). The full sweep is slow (~15 min); the default run keeps two
+strong baselines on the short cycles."""
 
 from __future__ import annotations
 
@@ -29,10 +29,10 @@ def _check(policy, kw, config, cycle):
 
 
 @pytest.mark.parametrize("config", ["C-3", "P-4"])
-@pytest.mark.parametrize(("policy", "kw"), [("ecms", {}), ("aecms", {}), ("bcs", {})])
-def test_dp_at_most_the_strongest_baselines_on_the_short_cycles(policy, kw, config):
-    for cycle in ("THESIS-URBAN", "ECE-15"):
-        _check(policy, kw, config, cycle)
+@pytest.mark.parametrize(("policy", "cycle"), [("aecms", "THESIS-URBAN"), ("bcs", "ECE-15")])
+def test_dp_at_most_strong_baselines_on_short_cycles(policy, cycle, config):
+    """(ECMS on THESIS-URBAN for C-3: tests/test_evaluate.py.)"""
+    _check(policy, {}, config, cycle)
 
 
 @pytest.mark.slow
