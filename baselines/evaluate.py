@@ -6,8 +6,9 @@ plus ``percent_above_dp``: how much more fuel the policy used than the dynamic-p
 optimum over the full machine/engine power split (``solve_dp(control="power_split")``) on the
 same configuration, cycle and initial SOC *ending with at least the policy's own final SOC*
 (equal final-SOC conditions, so the raw fuels compare; DP is cached on disk, see
-:func:`dp_reference`). It is below every baseline on every shipped cycle for C-3 and P-4 by
-at least 2.7 % (measured, docs/dp.md; the (EMA, GEN)-grid DP was not, by up to 0.4 %).
+:func:`dp_reference`). It is below every baseline on every shipped cycle for C-3 and P-4
+(measured, docs/dp.md: by 0.2 % at the least, THESIS-HIGHWAY; the (EMA, GEN)-grid DP was
+above some baselines on almost every cycle, by up to 1.7 %).
 ``hev-gym evaluate`` prints the same as JSON.
 """
 
