@@ -3,7 +3,8 @@ shipped cycle, for C-3 and P-4 at 16 kW, at equal final SOC (``percent_above_dp`
 DP solved for the policy's own final SOC, final >= it). No tolerance: DP's cost is that of
 a real trajectory of the plant (the forward simulation, replayed by the env), so it being
 below a policy is a fact, not an estimate; refining DP's grid moves it down, not up, in
-trend. The smallest margin measured is +0.2 % (P-4, THESIS-HIGHWAY, A-ECMS; docs/dp.md). The full sweep is slow (~15 min); the default run keeps two
+trend. The smallest margin measured is +0.2 % (P-4, THESIS-HIGHWAY, A-ECMS; docs/dp.md).
+The full sweep is slow (~15 min); the default run keeps two
 strong baselines on the short cycles."""
 
 from __future__ import annotations
