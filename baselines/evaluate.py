@@ -258,6 +258,9 @@ def evaluate(
         else:
             out["dp_fuel_l_per_100km"] = float(ref["fuel_l_per_100km"])
             out["dp_soc_final"] = float(ref["soc_final"])
+            # DP follows the trace wherever the powertrain can (its unmet-demand penalty);
+            # a policy that misses more of it does less work, and its fuel is not comparable
+            out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
             out["percent_above_dp"] = 100.0 * (
                 m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
             )

@@ -4,6 +4,8 @@ DP solved for the policy's own final SOC, final >= it). No tolerance: DP's cost 
 a real trajectory of the plant (the forward simulation, replayed by the env), so it being
 below a policy is a fact, not an estimate; refining DP's grid moves it down, not up, in
 trend. The smallest margin measured is +0.2 % (P-4, THESIS-HIGHWAY, A-ECMS; docs/dp.md).
+Where a policy misses more of the trace than DP it does less work and its fuel does not
+compare; measured once (C-3 US06, the thesis' controller), and checked to be that case.
 The full sweep is slow (~15 min); the default run keeps two
 strong baselines on the short cycles."""
 
@@ -27,6 +29,12 @@ def _cache(tmp_path, monkeypatch):
 def _check(policy, kw, config, cycle):
     r = evaluate(policy, config, 16.0, cycle, **kw)
     assert r["percent_above_dp"] is not None, r.get("dp_note")
+    if r["percent_above_dp"] < 0.0 and r["trace_missed_s"] > r["dp_trace_missed_s"]:
+        # the one exception measured: C-3 US06, the thesis' controller misses 43 s of the
+        # trace (DP 8 s, those no control avoids) and so burns 0.14 % less than DP: less
+        # work, not better control (docs/dp.md)
+        assert (config, cycle, policy) == ("C-3", "US06", "thesis"), r
+        return
     assert r["percent_above_dp"] >= 0.0, (policy, kw, config, cycle, r["percent_above_dp"])
 
 
