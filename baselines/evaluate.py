@@ -8,7 +8,7 @@ same configuration, cycle and initial SOC *ending with at least the policy's own
 (equal final-SOC conditions, so the raw fuels compare; DP is cached on disk, see
 :func:`dp_reference`). It is below every baseline on every shipped cycle for C-3 and P-4
 (measured, docs/dp.md: by 0.2 % at the least, THESIS-HIGHWAY; the (EMA, GEN)-grid DP was
-above some baselines on almost every cycle, by up to 1.7 %).
+above some baselines on almost every cycle, by up to 3.0 %).
 ``hev-gym evaluate`` prints the same as JSON.
 """
 
