@@ -386,8 +386,8 @@ fraction of the way from the low to the high end of its feasible range at that s
 charging at idle at standstill -- that the machines' envelope, the battery's window and the
 engine's full load allow; 1 the most motoring, up to the machines meeting the demand alone
 with the engine off), in every phase and without the gating below; the plant shares it among
-the machines by a fixed rule (`Plant.apply_power`). The single env only (the vector env takes
-(EMA, GEN)); `hev_gym.baselines.dp` plans in it (`control="power_split"`).
+the machines by a fixed rule (`Plant.apply_power`). The vector env offers it too (actions
+`(N, 1)`); `hev_gym.baselines.dp` plans in it (`control="power_split"`).
 
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or
@@ -497,7 +497,7 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `params` | `{params!r}` | plant parameters: a `PlantParams`, a dict of sections or a TOML path |
 | `engine` | `{engine!r}` | engine model (default: the calibrated 1.8 L diesel) |
 | `render_mode` | `{render_mode!r}` | None, "rgb_array" or "human" (`render()` draws with `hev_gym.envs.render`) |
-| `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN) or `"power_split"` (the machine power fraction; single env only) |
+| `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN) or `"power_split"` (the machine power fraction) |
 
 Invalid arguments raise `ValueError` naming what was wrong and what is valid.
 

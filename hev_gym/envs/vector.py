@@ -42,6 +42,7 @@ from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
     RENDER_MODES,
+    SPLIT_ACTION_SHAPE,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
@@ -92,11 +93,7 @@ class PowerManagerVectorEnv(VectorEnv):
         self.settings: EnvSettings
         self.single_observation_space, self.single_action_space = init_common(self, kwargs)
         s = self.settings
-        if s.action_type != "ema_gen":  # --- power split: single env only ---
-            raise ValueError(
-                f"action_type={s.action_type!r} is offered by the single env only "
-                "(gymnasium.make); the vector env takes action_type='ema_gen'"
-            )
+        self._split = s.action_type == "power_split"  # the action is the power fraction
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
@@ -249,6 +246,14 @@ class PowerManagerVectorEnv(VectorEnv):
             raise ResetNeeded("call reset() before step()")
         n = self.num_envs
         a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=np.float64)
+        split = self._split
+        if split:  # (fraction,) per sub-env, checked and clipped like EMA with GEN 0
+            if a.shape != (n, *SPLIT_ACTION_SHAPE):
+                raise ValueError(
+                    f"actions must have shape ({n}, 1) (one machine power fraction per "
+                    f"sub-env, action_type='power_split'), got {a.shape}"
+                )
+            a = np.concatenate([np.asarray(a, dtype=np.float64), np.zeros((n, 1))], axis=1)
         if a.shape != (n, *ACTION_SHAPE):
             raise ValueError(
                 f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"
@@ -286,7 +291,10 @@ class PowerManagerVectorEnv(VectorEnv):
                 live = stepped & (e < self._E) & ~terminated
                 if not live.any():
                     break
-            r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
+            if split:
+                r = self._stepper.step_split(self._ci, t, soc, ema, full=False)
+            else:
+                r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
             driving = r.phase != STANDSTILL
             trace_rows = np.take(rows, self._off + t, axis=0)
             if live is None:
@@ -350,7 +358,7 @@ class PowerManagerVectorEnv(VectorEnv):
         if reset_info is not None and not stepped.any():  # every sub-env just reset
             self._autoreset = done.copy()
             return self._observe(), reward, terminated, truncated, reset_info
-        self._put(infos, "action", action_info, stepped)
+        self._put(infos, "action", action_info[:, :1] if split else action_info, stepped)
         self._put(infos, "action_clipped", clipped & stepped, stepped)
         self._put(infos, "fuel_g", fuel, stepped)
         self._put(infos, "battery_chemical_j", battery, stepped)
