@@ -5,9 +5,10 @@ algorithm, the powertrain (``config``, ``em_kw``), the env keyword arguments the
 observation depends on, the action set, the training cycles and steps, the seed, the command
 and the commit that produced it. stable-baselines3 ignores the member, so the file still
 loads with ``PPO.load``; :func:`load_agent` reads both and returns an :class:`Agent` with
-stable-baselines3's ``predict`` protocol that always answers with a continuous (EMA, GEN)
-action (a DQN's discrete choice mapped through the thesis' 25 % grid), so every agent drives
-the plain ``hev_gym/PowerManager-v0`` like any baseline.
+stable-baselines3's ``predict`` protocol that answers with the env's own action — (EMA, GEN)
+(a DQN's discrete choice mapped through the thesis' 25 % grid), or the machine power fraction
+of an agent trained with ``action_type="power_split"`` — so every agent drives the plain
+``hev_gym/PowerManager-v0`` (made with the agent's ``env_kwargs``) like any baseline.
 
 Files are written atomically (a temporary file renamed over the target): an interrupted save
 never leaves a truncated agent behind.
@@ -115,7 +116,9 @@ class Agent:
 
     def predict(self, observation: np.ndarray, state: Any = None,
                 episode_start: np.ndarray | None = None, deterministic: bool = True):
-        """(EMA, GEN) for ``observation`` (one or a batch), and the recurrent state (None)."""
+        """The env action for ``observation`` (one or a batch) — (EMA, GEN), or the power
+        fraction of an agent trained with ``action_type="power_split"`` — and the recurrent
+        state (None)."""
         action, state = self.model.predict(observation, state, episode_start, deterministic)
         if self.metadata.get("action") == "thesis-discrete":
             from hev_gym.envs.wrappers import THESIS_ACTIONS

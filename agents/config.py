@@ -81,6 +81,11 @@ class TrainConfig:
                 f"[env] must not set {', '.join(clash)}: the training run sets them "
                 "(--config, --em-kw, --cycles; soc_init and soc_target at the top level)"
             )
+        if self.discrete and self.env.get("action_type", "ema_gen") != "ema_gen":
+            raise ParameterError(
+                f"algo {self.algo!r} acts on the thesis' discrete (EMA, GEN) grid: [env] "
+                f"action_type must be 'ema_gen', got {self.env['action_type']!r}"
+            )
         _check_model_kwargs(self.algo, self.model)
 
     @property

@@ -89,6 +89,7 @@ def test_shipped_hyperparameters_load_for_every_algo():
         ('algo = "ppo"\nnum_envs = 0\n', "num_envs must be an integer >= 1"),
         ('algo = "ppo"\nsoc_init = [0.9, 0.5]\n', "soc_init must be"),
         ("algo = \n", "invalid TOML"),
+        ('algo = "ppo"\n[env]\nsoc_target = 0.7\n', r"\[env\] must not set soc_target"),
     ],
 )
 def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
@@ -96,6 +97,13 @@ def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
     p.write_text(text, encoding="utf-8")
     with pytest.raises(ParameterError, match=message):
         load_train_config("ppo", p)
+
+
+def test_dqn_needs_the_discrete_ema_gen_grid(tmp_path):
+    p = tmp_path / "h.toml"
+    p.write_text('algo = "dqn"\n[env]\naction_type = "power_split"\n', encoding="utf-8")
+    with pytest.raises(ParameterError, match="action_type must be 'ema_gen'"):
+        load_train_config("dqn", p)
 
 
 def test_unknown_algo():
