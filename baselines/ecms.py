@@ -101,7 +101,10 @@ class ECMSPolicy:
 
 
 class AdaptiveECMSPolicy(ECMSPolicy):
-    """A-ECMS: ``s = s0 + kp * (soc_target - soc)``; charge-sustaining without tuning.
+    """A-ECMS: ``s = s0 + kp * (soc_target - soc)``; holds SOC near its target without
+    tuning per cycle, but cannot spend beforehand what a cycle's last deceleration
+    regenerates (measured: C-3 NEDC ends +0.12, nearly all of it in the final stop from
+    120 km/h; kp = 100 changes nothing there) — docs/baselines.md.
 
     :param soc_target: default the env's initial SOC (the middle of its range).
     :param kp: SOC feedback gain [1 per unit SOC].
