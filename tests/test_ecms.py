@@ -70,3 +70,21 @@ def test_bad_arguments():
         ECMSPolicy(env, 2.0, ema_levels=0)
     with pytest.raises(ParameterError):
         AdaptiveECMSPolicy(env, kp=-1.0)
+
+
+@pytest.mark.parametrize("config", ["C-3", "P-4"])
+@pytest.mark.parametrize("cycle", ["THESIS-URBAN", "UDDS"])
+def test_adaptive_ecms_holds_its_target_without_tuning(config, cycle):
+    """What A-ECMS claims (docs/baselines.md): within ±0.02 of its target, one (s0, kp) for
+    every cycle, on cycles whose last stop regenerates little; and what it does not: NEDC's
+    final stop from 120 km/h leaves it well above (a causal controller cannot spend that
+    charge beforehand)."""
+    env = _env(config, cycle)
+    m = run_episode(env, AdaptiveECMSPolicy(env))
+    assert abs(m["delta_soc"]) <= 0.02, m["delta_soc"]
+
+
+def test_adaptive_ecms_cannot_anticipate_the_last_deceleration():
+    env = _env("C-3", "NEDC")
+    m = run_episode(env, AdaptiveECMSPolicy(env))
+    assert m["delta_soc"] > 0.05 and not m["charge_sustaining"]
