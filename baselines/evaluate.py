@@ -19,6 +19,7 @@ import json
 import math
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -214,15 +215,37 @@ def _jsonable(v: Any) -> bool:
     return True
 
 
-def run_episode(env: gym.Env, policy: Any) -> dict[str, Any]:
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """What an episode applied, env step by env step (``evaluate(..., record=True)``): enough
+    to replay it through the plant (:mod:`hev_gym.experiments.trace`).
+
+    ``actions`` (S, 2) is ``info["action"]`` (the applied, clipped (EMA, GEN)); ``time_s``,
+    ``soc`` and ``fuel_g`` (S,) are ``info``'s episode time, SOC and fuel after each env step;
+    ``settings`` are the env's (plant parameters, engine, decision interval)."""
+
+    settings: Any
+    cycle: Cycle
+    soc_init: float
+    actions: np.ndarray
+    time_s: np.ndarray
+    soc: np.ndarray
+    fuel_g: np.ndarray
+
+
+def run_episode(env: gym.Env, policy: Any,
+                record: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """One deterministic episode of ``policy`` (SB3 ``predict``) on ``env``, from
-    ``reset(seed=0)``; returns the env's episode metrics."""
+    ``reset(seed=0)``; returns the env's episode metrics. ``record``, if given, receives
+    each step's ``info`` (without the episode metrics)."""
     obs, _ = env.reset(seed=0)
     state, start = None, np.array([True])
     while True:
         action, state = policy.predict(obs, state, start, deterministic=True)
         obs, _, terminated, truncated, info = env.step(action)
         start = np.array([False])
+        if record is not None:
+            record.append({k: v for k, v in info.items() if k != "episode_metrics"})
         if terminated or truncated:
             return info["episode_metrics"]
 
@@ -240,8 +263,12 @@ def evaluate(
     table: str | None = None,
     with_dp: bool = True,
     use_cache: bool = True,
+    record: bool = False,
 ) -> dict[str, Any]:
-    """Drive one deterministic episode with ``policy`` and return its metrics (JSON-able)."""
+    """Drive one deterministic episode with ``policy`` and return its metrics (JSON-able).
+
+    ``record=True`` adds ``"_episode"``, an :class:`EpisodeRecord` of the actions applied
+    (not JSON-able; for replaying the episode through the plant)."""
     agent = None
     if policy == "pretrained" or policy.startswith("agent:"):
         agent = _load_policy_agent(policy, config, em_kw)
@@ -263,7 +290,8 @@ def evaluate(
         env_kwargs.update(result.env_kwargs())
     env = gym.make(ENV_ID, **env_kwargs)
     controller = make_policy(env, cyc, **opts)
-    m = run_episode(env, controller)
+    steps: list[dict[str, Any]] | None = [] if record else None
+    m = run_episode(env, controller, steps)
     env.close()
     out: dict[str, Any] = {
         "policy": policy,
@@ -293,4 +321,12 @@ def evaluate(
             out["percent_above_dp"] = 100.0 * (
                 m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
             )
+    if steps is not None:
+        out["_episode"] = EpisodeRecord(
+            settings=env.unwrapped.settings, cycle=cyc, soc_init=float(m["soc_init"]),
+            actions=np.array([s["action"] for s in steps], dtype=np.float64).reshape(-1, 2),
+            time_s=np.array([s["time_s"] for s in steps], dtype=np.float64),
+            soc=np.array([s["soc"] for s in steps], dtype=np.float64),
+            fuel_g=np.array([s["fuel_g"] for s in steps], dtype=np.float64),
+        )
     return out

@@ -172,6 +172,31 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    import shlex
+
+    from hev_gym.experiments.benchmark import run_benchmark
+
+    def log(line: str) -> None:
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    result = run_benchmark(
+        args.out, quick=args.quick, configs=args.configs, em_kw=args.em_kw,
+        agents_dir=args.agents, train_cycles=args.train_cycles, test_cycles=args.test_cycles,
+        controllers=args.controllers, command=shlex.join(["hev-gym", *args.argv]),
+        log=None if args.quiet else log,
+    )
+    counts: dict[str, int] = {}
+    for c in result.checks:
+        counts[c["status"]] = counts.get(c["status"], 0) + 1
+    checks = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "none"
+    print(f"benchmark: {result.n_agents} agent(s), {len(result.summaries)} set summaries, "
+          f"target checks {checks}, {result.run_time_s:.0f} s -> {result.out / 'report.md'}, "
+          f"{result.out / 'report.html'}")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from hev_gym.errors import ParameterError
 
@@ -268,6 +293,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false",
                    help="no TensorBoard log")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("benchmark", help="agents vs the baselines and DP on the benchmark "
+                                         "cycles; writes a Markdown and an HTML report")
+    p.add_argument("--quick", action="store_true",
+                   help="one train and one test cycle, the agents' lowest seed (minutes)")
+    p.add_argument("--out", default="results/benchmark",
+                   help="report directory (results/benchmark)")
+    p.add_argument("--configs", default="C-3,P-4", help="configurations, comma-separated "
+                                                        "(C-3,P-4)")
+    p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
+    p.add_argument("--agents", metavar="DIR", help="benchmark the agents in DIR "
+                   "(<config>_<kW>kW_s<seed>.zip) instead of the shipped ones")
+    p.add_argument("--train-cycles", help="replace the train set (a set name or cycles)")
+    p.add_argument("--test-cycles", help="replace the test set (a set name or cycles)")
+    p.add_argument("--controllers", help="baselines to run, comma-separated (all: thesis, "
+                   "thesis-auto, rule, bcs, ecms, aecms, dp)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=_cmd_benchmark)
 
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
     p.add_argument("study", choices=("appendix-a", "chapter-7"), help="which study")

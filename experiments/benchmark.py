@@ -1,0 +1,561 @@
+"""The benchmark (``hev-gym benchmark``): trained agents against every baseline and DP.
+
+Every cell is one run of the evaluation protocol,
+:func:`hev_gym.baselines.evaluate.evaluate`: one deterministic episode of
+``hev_gym/PowerManager-v0`` from SOC 0.8 on one configuration, machine rating and cycle, with
+DP on the same problem ending at the run's own final SOC (``percent_above_dp``). The
+controllers are the trained agents (every seed found: the shipped ones in
+``hev_gym/agents/pretrained/``, or a directory of yours, named
+``<config>_<kW>kW_s<seed>.zip`` either way), the thesis' power manager with the table for the
+cycle (``thesis``) and with driving-mode recognition (``thesis-auto``), the rule-based
+controller, BCS, ECMS, A-ECMS and DP itself. The cycles are the benchmark protocol's train and
+test sets (:mod:`hev_gym.agents.protocol`: agents train on the modal cycles and are tested on
+measured transient ones they never saw).
+
+Outputs (in ``out``; every file written to a temporary name and renamed, ``results.json``
+last, so a file present is complete and a ``results.json`` present means the run finished):
+
+==================  ==========================================================================
+``results.csv``     one row per controller x seed x configuration x cycle, every metric
+``results.json``    the rows, the per-cycle seed statistics, the set summaries, the target
+                    checks with their measured margins, the replay checks, run time, versions
+``report.md``       headline table, target checks, per-cycle tables, figures
+``report.html``     the same, self-contained (figures embedded, inline CSS, no network)
+``headline.md``     the headline tables alone (for the README)
+``figures/*.png``   learning curves, SOC traces, power split, engine operating points
+==================  ==========================================================================
+
+``quick=True`` runs one training and one test cycle and the agents' lowest seed (a few
+minutes on a 2-core machine); the defaults run both sets in full.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_gym.errors import ParameterError
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_CONFIGS",
+    "QUICK_CYCLES",
+    "RESULT_FIELDS",
+    "TARGETS",
+    "AgentFile",
+    "BenchmarkResult",
+    "find_agents",
+    "run_benchmark",
+    "set_summaries",
+    "target_checks",
+]
+
+#: the baselines, in the report's order before ranking
+CONTROLLERS: tuple[str, ...] = ("thesis", "thesis-auto", "rule", "bcs", "ecms", "aecms", "dp")
+AGENT = "agent"
+DEFAULT_CONFIGS: tuple[str, ...] = ("C-3", "P-4")
+DEFAULT_EM_KW = 16.0
+SOC_INIT = 0.8
+#: --quick: one cycle of each set (the thesis' 200 s urban profile; US06, the shortest test
+#: cycle, 600 s of aggressive measured driving)
+QUICK_CYCLES: dict[str, tuple[str, ...]] = {"train": ("THESIS-URBAN",), "test": ("US06",)}
+#: the cycle of each set whose traces are drawn, when the set has it (else its first cycle)
+TRACE_CYCLES = {"train": "NEDC", "test": "WLTC-3B"}
+#: controllers whose traces are drawn (the agent of the lowest seed first)
+TRACE_CONTROLLERS = (AGENT, "dp", "thesis")
+#: the issue's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
+#: agent's least saving against the thesis' power manager on both sets [%]
+TARGETS = {"dp": {"train": 5.0, "test": 8.0}, "thesis": 5.0}
+SETS = ("train", "test")
+
+RESULT_FIELDS = (
+    "controller", "seed", "config", "em_kw", "set", "cycle", "soc_init", "soc_final",
+    "delta_soc", "charge_sustaining", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
+    "fuel_g", "soc_corrected_fuel_g", "distance_km", "duration_s", "trace_missed_s",
+    "unmet_demand_j", "constraint_violations", "percent_above_dp", "dp_fuel_l_per_100km",
+    "dp_soc_final", "percent_above_dp_soc_corrected", "percent_better_than_thesis",
+    "dp_note", "agent_file", "eval_time_s",
+)
+#: the metrics the set summaries average (mean over the set's cycles, then over seeds)
+SUMMARY_METRICS = (
+    "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km", "percent_above_dp",
+    "percent_above_dp_soc_corrected", "percent_better_than_thesis", "delta_soc",
+)
+
+
+@dataclass(frozen=True)
+class AgentFile:
+    """One trained agent found for the benchmark."""
+
+    config: str
+    em_kw: float
+    seed: int
+    path: Path
+    metadata: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def algo(self) -> str:
+        return str(self.metadata.get("algo", "?"))
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    """What :func:`run_benchmark` wrote and found."""
+
+    out: Path
+    files: tuple[Path, ...]
+    checks: list[dict[str, Any]]
+    summaries: list[dict[str, Any]]
+    run_time_s: float
+    n_agents: int
+
+
+# ------------------------------------------------------------------------------ agents
+def _agent_paths(directory: Path, config: str, em_kw: float) -> list[tuple[int, Path]]:
+    from hev_gym.plant.powertrain import get_config
+
+    stem = f"{get_config(config).name}_{float(em_kw):g}kW_s"
+    found = []
+    for p in directory.glob(f"{stem}*.zip"):
+        seed = p.stem[len(stem):]
+        if seed.isdigit():
+            found.append((int(seed), p))
+    return sorted(found)
+
+
+def find_agents(configs: Sequence[str], em_kw: float,
+                agents_dir: str | os.PathLike[str] | None = None) -> dict[str, list[AgentFile]]:
+    """The agents of each configuration at ``em_kw`` kW, by seed: the shipped ones
+    (``agents_dir=None``) or those in ``agents_dir``, named ``<config>_<kW>kW_s<seed>.zip``.
+
+    Each file's metadata is read and checked (an hev-gym agent, trained for that powertrain).
+    A directory given that does not exist, or holds no agent for any of ``configs``, is an
+    error; no shipped agent is not (the benchmark then ranks the baselines)."""
+    from hev_gym.agents.artifact import PRETRAINED, read_metadata
+    from hev_gym.plant.powertrain import get_config
+
+    directory = PRETRAINED if agents_dir is None else Path(agents_dir)
+    if agents_dir is not None and not directory.is_dir():
+        raise ParameterError(f"--agents {agents_dir}: not a directory")
+    out: dict[str, list[AgentFile]] = {}
+    for config in configs:
+        name = get_config(config).name
+        agents = []
+        for seed, path in _agent_paths(directory, name, em_kw):
+            meta = read_metadata(path)
+            if meta.get("config") != name or float(meta.get("em_kw", math.nan)) != float(em_kw):
+                raise ParameterError(
+                    f"{path} is named for {name} at {float(em_kw):g} kW but was trained for "
+                    f"{meta.get('config')} at {meta.get('em_kw')} kW"
+                )
+            agents.append(AgentFile(name, float(em_kw), seed, path, meta))
+        out[name] = agents
+    if agents_dir is not None and not any(out.values()):
+        wanted = ", ".join(f"{c}_{float(em_kw):g}kW_s<seed>.zip" for c in out)
+        present = sorted(p.name for p in directory.glob("*.zip"))
+        raise ParameterError(
+            f"--agents {agents_dir}: no agent named {wanted} "
+            f"(found: {', '.join(present) or 'no .zip files'}); agents are written by "
+            "`hev-gym train` (its model.zip), renamed to that pattern"
+        )
+    return out
+
+
+# ------------------------------------------------------------------------------- stats
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def stat(values: Sequence[Any]) -> dict[str, Any]:
+    """Mean, sample standard deviation (None for one value), min, max and count of the
+    finite numbers in ``values`` (all None when there are none)."""
+    vals = [float(v) for v in values if _finite(v)]
+    if not vals:
+        return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
+    a = np.asarray(vals)
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if a.size > 1 else None,
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+def _fill_relative(rows: list[dict[str, Any]]) -> None:
+    """Each row's SOC-corrected fuel against DP's and the thesis' on the same cycle [%]."""
+    ref: dict[tuple, dict[str, float]] = {}
+    for r in rows:
+        if r["controller"] in ("dp", "thesis"):
+            ref.setdefault((r["config"], r["cycle"]), {})[r["controller"]] = \
+                r["soc_corrected_fuel_l_per_100km"]
+    for r in rows:
+        f = r["soc_corrected_fuel_l_per_100km"]
+        refs = ref.get((r["config"], r["cycle"]), {})
+        dp, thesis = refs.get("dp"), refs.get("thesis")
+        r["percent_above_dp_soc_corrected"] = (
+            100.0 * (f / dp - 1.0) if _finite(dp) and _finite(f) and dp > 0 else None)
+        r["percent_better_than_thesis"] = (
+            100.0 * (1.0 - f / thesis) if _finite(thesis) and _finite(f) and thesis > 0
+            else None)
+
+
+def cycle_stats(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The agents' spread over seeds on each cycle (mean, std, min, max per metric)."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["controller"] == AGENT:
+            groups.setdefault((r["config"], r["set"], r["cycle"]), []).append(r)
+    out = []
+    for (config, set_name, cycle), rs in groups.items():
+        out.append({
+            "controller": AGENT, "config": config, "set": set_name, "cycle": cycle,
+            "seeds": [r["seed"] for r in rs],
+            **{m: stat([r[m] for r in rs]) for m in SUMMARY_METRICS},
+            "charge_sustaining": sum(bool(r["charge_sustaining"]) for r in rs),
+            "constraint_violations": sum(int(r["constraint_violations"]) for r in rs),
+            "runs": len(rs),
+        })
+    return out
+
+
+def set_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per configuration, set and controller: each metric's mean over the set's cycles,
+    computed per seed, then its statistics over the seeds (baselines: one "seed");
+    charge-sustaining runs and constraint violations counted over all runs."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["config"], r["set"], r["controller"]), []).append(r)
+    out = []
+    for (config, set_name, controller), rs in groups.items():
+        by_seed: dict[Any, list[dict[str, Any]]] = {}
+        for r in rs:
+            by_seed.setdefault(r["seed"], []).append(r)
+        entry: dict[str, Any] = {
+            "config": config, "set": set_name, "controller": controller,
+            "seeds": [s for s in by_seed if s is not None],
+            "cycles": sorted({r["cycle"] for r in rs}),
+        }
+        for m in SUMMARY_METRICS:
+            per_seed = []
+            for srows in by_seed.values():
+                vals = [r[m] for r in srows]
+                # a seed's mean only over every cycle of the set (else it is not comparable)
+                per_seed.append(float(np.mean(vals)) if all(_finite(v) for v in vals) else None)
+            entry[m] = stat(per_seed)
+            entry[m]["missing"] = sum(v is None for v in per_seed)
+        entry["charge_sustaining"] = sum(bool(r["charge_sustaining"]) for r in rs)
+        entry["constraint_violations"] = sum(int(r["constraint_violations"]) for r in rs)
+        entry["runs"] = len(rs)
+        out.append(entry)
+    return out
+
+
+def _summary(summaries, config, set_name, controller) -> dict[str, Any] | None:
+    for s in summaries:
+        if (s["config"], s["set"], s["controller"]) == (config, set_name, controller):
+            return s
+    return None
+
+
+def target_checks(summaries: list[dict[str, Any]], configs: Sequence[str]) -> list[dict[str, Any]]:
+    """The issue's targets for the agents, per configuration, from the set summaries:
+
+    * SOC-corrected fuel within 5 % of DP's on the training cycles and 8 % on the test cycles
+      (mean over the set's cycles of the % above DP's charge-sustaining SOC-corrected fuel,
+      averaged over seeds);
+    * at least 5 % less SOC-corrected fuel than the thesis' power manager on both sets;
+    * charge-sustaining on every cycle of both sets (every seed).
+
+    ``status`` is PASS or MISS from the measured value, or n/a (with the reason) when the
+    agents or a reference are missing; ``margin`` is how far inside (+) or outside (-) the
+    target the measurement is, in the target's unit."""
+    checks: list[dict[str, Any]] = []
+    for config in configs:
+        for set_name in SETS:
+            agent = _summary(summaries, config, set_name, AGENT)
+            have_set = any(s["config"] == config and s["set"] == set_name for s in summaries)
+            if not have_set:
+                continue
+            limit = TARGETS["dp"][set_name]
+            checks.append(_check(
+                config, set_name, f"agent within {limit:g} % of DP",
+                "percent_above_dp_soc_corrected", agent, f"<= {limit:g} %", limit, "le",
+                has_ref=_summary(summaries, config, set_name, "dp") is not None, ref="dp",
+            ))
+            better = TARGETS["thesis"]
+            checks.append(_check(
+                config, set_name, f"agent at least {better:g} % better than thesis",
+                "percent_better_than_thesis", agent, f">= {better:g} %", better, "ge",
+                has_ref=_summary(summaries, config, set_name, "thesis") is not None,
+                ref="thesis",
+            ))
+            entry: dict[str, Any] = {
+                "config": config, "set": set_name, "check": "agent charge-sustaining",
+                "metric": "charge_sustaining", "target": "every run",
+            }
+            if agent is None:
+                entry.update(status="n/a", measured=None, margin=None, detail="no agents")
+            else:
+                k, n = agent["charge_sustaining"], agent["runs"]
+                entry.update(status="PASS" if k == n else "MISS", measured=k / n,
+                             margin=k - n, detail=f"{k}/{n} runs (seeds x cycles)")
+            checks.append(entry)
+    return checks
+
+
+def _check(config, set_name, name, metric, agent, target, limit, sense, has_ref, ref):
+    entry: dict[str, Any] = {"config": config, "set": set_name, "check": name,
+                             "metric": metric, "target": target}
+    if agent is None:
+        entry.update(status="n/a", measured=None, margin=None, detail="no agents")
+        return entry
+    if not has_ref:
+        entry.update(status="n/a", measured=None, margin=None,
+                     detail=f"the {ref} controller was not run")
+        return entry
+    s = agent[metric]
+    if s["mean"] is None or s["missing"]:
+        entry.update(status="n/a", measured=None, margin=None,
+                     detail=f"{metric} missing for {s['missing']} seed(s)")
+        return entry
+    measured = s["mean"]
+    margin = limit - measured if sense == "le" else measured - limit
+    worst = s["max"] if sense == "le" else s["min"]
+    detail = f"mean over {s['n']} seed(s)"
+    if s["n"] > 1:
+        detail += f"; worst seed {worst:+.2f} %, std {s['std']:.2f}"
+    entry.update(status="PASS" if margin >= 0 else "MISS", measured=measured, margin=margin,
+                 detail=detail)
+    return entry
+
+
+# --------------------------------------------------------------------------------- run
+def _resolve_sets(quick: bool, train_cycles, test_cycles) -> dict[str, tuple[str, ...]]:
+    from hev_gym.agents.protocol import CYCLE_SETS, resolve_cycles
+
+    base = QUICK_CYCLES if quick else CYCLE_SETS
+    sets = {
+        "train": resolve_cycles(train_cycles) if train_cycles else base["train"],
+        "test": resolve_cycles(test_cycles) if test_cycles else base["test"],
+    }
+    both = sorted(set(sets["train"]) & set(sets["test"]))
+    if both:
+        raise ParameterError(f"cycle(s) {', '.join(both)} in both the train and the test set")
+    return sets
+
+
+def _resolve_controllers(controllers) -> tuple[str, ...]:
+    if controllers is None:
+        return CONTROLLERS
+    names = [c.strip() for c in controllers.split(",")] if isinstance(controllers, str) \
+        else [str(c) for c in controllers]
+    names = [c for c in names if c]
+    bad = [c for c in names if c not in CONTROLLERS]
+    if bad or not names:
+        raise ParameterError(
+            f"unknown controller(s) {', '.join(bad) or '(none given)'}; valid: "
+            f"{', '.join(CONTROLLERS)} (the agents are always run when found)"
+        )
+    return tuple(dict.fromkeys(names))
+
+
+def _trace_cycle(set_cycles: Sequence[str], set_name: str) -> str:
+    pref = TRACE_CYCLES[set_name]
+    return pref if pref in set_cycles else set_cycles[0]
+
+
+def _row(controller: str, seed: int | None, agent: AgentFile | None, config: str,
+         em_kw: float, set_name: str, m: dict[str, Any], secs: float) -> dict[str, Any]:
+    row = {k: m.get(k) for k in RESULT_FIELDS}
+    row.update(controller=controller, seed=seed, config=config, em_kw=float(em_kw),
+               set=set_name, agent_file=str(agent.path) if agent else None,
+               eval_time_s=round(secs, 3))
+    row["charge_sustaining"] = bool(row["charge_sustaining"])
+    row["constraint_violations"] = int(row["constraint_violations"])
+    for k, v in row.items():  # numpy scalars -> Python numbers
+        if isinstance(v, np.generic):
+            row[k] = v.item()
+    return row
+
+
+def run_benchmark(
+    out: str | os.PathLike[str] = "results/benchmark",
+    *,
+    quick: bool = False,
+    configs: Sequence[str] = DEFAULT_CONFIGS,
+    em_kw: float = DEFAULT_EM_KW,
+    agents_dir: str | os.PathLike[str] | None = None,
+    train_cycles: str | Sequence[str] | None = None,
+    test_cycles: str | Sequence[str] | None = None,
+    controllers: str | Sequence[str] | None = None,
+    command: str | None = None,
+    log: Callable[[str], None] | None = None,
+) -> BenchmarkResult:
+    """Run the benchmark and write its report into ``out`` (see the module docstring).
+
+    :param quick: one cycle of each set (:data:`QUICK_CYCLES`) and each configuration's agent
+        of the lowest seed.
+    :param configs: powertrains (names); agents are looked up for each.
+    :param agents_dir: a directory of agents ``<config>_<kW>kW_s<seed>.zip`` to benchmark
+        instead of the shipped ones.
+    :param train_cycles, test_cycles: replace a set (a set name or comma-separated cycles).
+    :param controllers: a subset of :data:`CONTROLLERS` (default all).
+    :param log: called with one line per run (progress).
+    """
+    from hev_gym.agents.train import source_commit
+    from hev_gym.baselines.evaluate import DP_GRID, evaluate
+    from hev_gym.experiments import benchmark_report
+    from hev_gym.experiments.trace import replay, replay_error
+    from hev_gym.plant.powertrain import get_config
+
+    t_start = time.perf_counter()
+    say = log or (lambda _line: None)
+    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
+        raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
+    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) else \
+        list(configs)
+    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
+    if not configs:
+        raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")
+    sets = _resolve_sets(quick, train_cycles, test_cycles)
+    baselines = _resolve_controllers(controllers)
+    agents = find_agents(configs, em_kw, agents_dir)
+    if quick:
+        agents = {c: a[:1] for c, a in agents.items()}
+    agents_note = None
+    if any(agents.values()):
+        from hev_gym.errors import MissingExtraError, require_extra
+
+        try:
+            require_extra("train", "stable_baselines3", "torch")
+        except MissingExtraError as exc:
+            if agents_dir is not None:  # asked for explicitly: an error
+                raise
+            agents_note = f"the agents were not run: {exc}"
+            agents = {c: [] for c in agents}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    plan = []  # (config, set, cycle, controller, agent)
+    for config in configs:
+        for set_name in SETS:
+            for cycle in sets[set_name]:
+                for a in agents[config]:
+                    plan.append((config, set_name, cycle, AGENT, a))
+                for c in baselines:
+                    plan.append((config, set_name, cycle, c, None))
+    trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
+    rows: list[dict[str, Any]] = []
+    traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
+    replay_checks = []
+    for i, (config, set_name, cycle, controller, agent) in enumerate(plan, 1):
+        policy = f"agent:{agent.path}" if agent else controller
+        first_seed = agent is None or agent.seed == agents[config][0].seed
+        record = (cycle == trace_cycles[set_name] and controller in TRACE_CONTROLLERS
+                  and first_seed)
+        t0 = time.perf_counter()
+        m = evaluate(policy, config, em_kw, cycle, SOC_INIT, record=record)
+        secs = time.perf_counter() - t0
+        rows.append(_row(controller, agent.seed if agent else None, agent, config, em_kw,
+                         set_name, m, secs))
+        label = f"{controller} s{agent.seed}" if agent else controller
+        above = m.get("percent_above_dp")
+        say(f"[{i}/{len(plan)}] {config} {cycle:<15} {label:<12} "
+            f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected"
+            + (f", {above:+6.2f} % above DP" if above is not None else "")
+            + f"  ({secs:.1f} s)")
+        if record:
+            trace = replay(m["_episode"])
+            err = replay_error(trace, m["_episode"])
+            replay_checks.append({"config": config, "cycle": cycle, "controller": controller,
+                                  "seed": agent.seed if agent else None, **err})
+            traces[(config, set_name, controller)] = trace
+    _fill_relative(rows)
+    summaries = set_summaries(rows)
+    checks = target_checks(summaries, configs)
+    eval_s = time.perf_counter() - t_start
+
+    import hev_gym
+
+    meta = {
+        "format": "hev-gym-benchmark/1",
+        "hev_gym_version": hev_gym.__version__,
+        "commit": source_commit(),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command": command,
+        "settings": {
+            "quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
+            "soc_init": SOC_INIT, "sets": {k: list(v) for k, v in sets.items()},
+            "controllers": [AGENT, *baselines] if any(agents.values()) else list(baselines),
+            "agents_source": str(agents_dir) if agents_dir is not None else "pretrained",
+            "dp_grid": dict(DP_GRID), "trace_cycles": trace_cycles, "targets": TARGETS,
+        },
+        "agents": {c: [{"seed": a.seed, "path": str(a.path), "algo": a.algo,
+                        "timesteps": a.metadata.get("timesteps"),
+                        "train_cycles": a.metadata.get("train_cycles"),
+                        "commit": a.metadata.get("commit")} for a in agents[c]]
+                   for c in configs},
+        "agents_note": agents_note,
+    }
+    doc = {
+        **meta,
+        "rows": rows,
+        "cycle_stats": cycle_stats(rows),
+        "summaries": summaries,
+        "checks": checks,
+        "replay_checks": replay_checks,
+    }
+    written = benchmark_report.write_report(out, doc, agents, traces)
+    total = time.perf_counter() - t_start
+    doc["run_time_s"] = {"total": round(total, 3), "runs": round(eval_s, 3),
+                         "report": round(total - eval_s, 3)}
+    doc["figures"] = [p.name for p in written if p.suffix == ".png"]
+    results = out / "results.json"
+    _atomic_write(results, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return BenchmarkResult(out=out, files=(*written, results), checks=checks,
+                           summaries=summaries, run_time_s=total,
+                           n_agents=sum(len(a) for a in agents.values()))
+
+
+# ------------------------------------------------------------------------------- files
+def _atomic_write(path: Path, data: str | bytes) -> None:
+    """Write via a temporary file and rename: no half-written file is ever left as complete."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        if isinstance(data, bytes):
+            tmp.write_bytes(data)
+        else:
+            tmp.write_text(data, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def csv_value(v: Any) -> str:
+    """How ``results.csv`` writes a value (None as empty; floats in full precision)."""
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def results_csv(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RESULT_FIELDS)
+    for r in rows:
+        w.writerow([csv_value(r.get(k)) for k in RESULT_FIELDS])
+    return buf.getvalue()
