@@ -232,6 +232,20 @@ class EpisodeRecord:
     soc: np.ndarray
     fuel_g: np.ndarray
 
+    @classmethod
+    def from_steps(cls, env: gym.Env, soc_init: float,
+                   steps: list[dict[str, Any]]) -> EpisodeRecord:
+        """The record of an episode of ``env`` (one cycle) from ``run_episode``'s ``record``."""
+        settings = env.unwrapped.settings
+        (cycle,) = settings.cycles
+        return cls(
+            settings=settings, cycle=cycle, soc_init=float(soc_init),
+            actions=np.array([s["action"] for s in steps], dtype=np.float64).reshape(-1, 2),
+            time_s=np.array([s["time_s"] for s in steps], dtype=np.float64),
+            soc=np.array([s["soc"] for s in steps], dtype=np.float64),
+            fuel_g=np.array([s["fuel_g"] for s in steps], dtype=np.float64),
+        )
+
 
 def run_episode(env: gym.Env, policy: Any,
                 record: list[dict[str, Any]] | None = None) -> dict[str, Any]:
@@ -322,11 +336,5 @@ def evaluate(
                 m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
             )
     if steps is not None:
-        out["_episode"] = EpisodeRecord(
-            settings=env.unwrapped.settings, cycle=cyc, soc_init=float(m["soc_init"]),
-            actions=np.array([s["action"] for s in steps], dtype=np.float64).reshape(-1, 2),
-            time_s=np.array([s["time_s"] for s in steps], dtype=np.float64),
-            soc=np.array([s["soc"] for s in steps], dtype=np.float64),
-            fuel_g=np.array([s["fuel_g"] for s in steps], dtype=np.float64),
-        )
+        out["_episode"] = EpisodeRecord.from_steps(env, m["soc_init"], steps)
     return out

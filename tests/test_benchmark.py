@@ -1,0 +1,338 @@
+"""``hev-gym benchmark``: end to end on short cycles with tiny agents trained here, the
+consistency of its files, the no-agents case, user errors, and the replay behind its traces."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import re
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from hev_gym.agents.train import train
+from hev_gym.cli import main
+from hev_gym.experiments.benchmark import (
+    AGENT,
+    RESULT_FIELDS,
+    TARGETS,
+    csv_value,
+    run_benchmark,
+    set_summaries,
+    stat,
+    target_checks,
+)
+
+#: short cycles: the thesis' 200 s urban profile to train on, ECE-15 (195 s) to test on
+CYCLES = ["--train-cycles", "THESIS-URBAN", "--test-cycles", "ECE-15"]
+SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One DP cache for the module (DP on these cycles is fast, but need not be repeated)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("HEV_GYM_CACHE", str(tmp_path_factory.mktemp("cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def agents_dir(tmp_path_factory):
+    """Two tiny PPO agents for C-3 at 16 kW, named as the benchmark expects."""
+    root = tmp_path_factory.mktemp("agents")
+    hp = root / "ppo.toml"
+    hp.write_text('algo = "ppo"\nnum_envs = 2\neval_every_steps = 64\n'
+                  "checkpoint_every_steps = 10000\n[model]\nn_steps = 32\nbatch_size = 64\n"
+                  "n_epochs = 1\n", encoding="utf-8")
+    out = root / "agents"
+    out.mkdir()
+    for seed in SEEDS:
+        res = train("ppo", timesteps=128, seed=seed, out=root / f"run{seed}", hyperparams=hp,
+                    cycles="THESIS-URBAN", eval_cycles="ECE-15", progress=False,
+                    tensorboard=False)
+        shutil.copy(res.model_path, out / f"C-3_16kW_s{seed}.zip")
+        shutil.copy(res.out / "learning_curve.csv", out / f"C-3_16kW_s{seed}.curve.csv")
+    return out
+
+
+@pytest.fixture(scope="module")
+def quick_run(cache, agents_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "report"
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "C-3", "--agents",
+               str(agents_dir), "--out", str(out), *CYCLES])
+    assert rc == 0
+    return out
+
+
+def read_csv(path):
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+# ------------------------------------------------------------------------ end to end
+def test_quick_benchmark_writes_every_file(quick_run):
+    out = quick_run
+    for name in ("report.md", "report.html", "headline.md", "results.csv", "results.json"):
+        assert (out / name).is_file(), name
+    figures = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert figures == ["learning_curves_C-3.png", "operating_points_C-3.png",
+                       "power_split_C-3.png", "soc_C-3.png"]
+    assert not list(out.glob(".*tmp*")) and not list((out / "figures").glob(".*tmp*"))
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["settings"]["quick"] and doc["settings"]["sets"] == {
+        "train": ["THESIS-URBAN"], "test": ["ECE-15"]}
+    assert doc["hev_gym_version"] and doc["run_time_s"]["total"] > 0
+    assert sorted(doc["figures"]) == figures
+    # --quick: the lowest seed only; every baseline on every cycle
+    assert [a["seed"] for a in doc["agents"]["C-3"]] == [0]
+    ran = {(r["controller"], r["seed"], r["cycle"]) for r in doc["rows"]}
+    expected = {(c, None, cyc) for c in ("thesis", "thesis-auto", "rule", "bcs", "ecms",
+                                         "aecms", "dp") for cyc in ("THESIS-URBAN", "ECE-15")}
+    expected |= {(AGENT, 0, cyc) for cyc in ("THESIS-URBAN", "ECE-15")}
+    assert ran == expected and len(doc["rows"]) == len(expected)
+    # the report holds the headline, the checks and every figure
+    md = (out / "report.md").read_text()
+    head = (out / "headline.md").read_text()
+    table = [ln for ln in head.splitlines() if ln.startswith("|")]
+    assert table and all(ln in md for ln in table)
+    assert "agent (PPO, 1 seed)" in head
+    for name in figures:
+        assert f"(figures/{name})" in md
+    assert "## Target checks" in md and ("PASS" in md or "MISS" in md)
+
+
+def test_results_csv_matches_results_json(quick_run):
+    doc = json.loads((quick_run / "results.json").read_text())
+    rows = read_csv(quick_run / "results.csv")
+    assert list(rows[0]) == list(RESULT_FIELDS)
+    assert len(rows) == len(doc["rows"])
+    for got, want in zip(rows, doc["rows"], strict=True):
+        assert got == {k: csv_value(want[k]) for k in RESULT_FIELDS}
+
+
+def test_html_is_self_contained(quick_run):
+    text = (quick_run / "report.html").read_text()
+    assert text.startswith("<!DOCTYPE html>") and "<style>" in text
+    for ref in ("http://", "https://", "<link", "<script", "@import", "url(", "//cdn"):
+        assert ref not in text, ref
+    srcs = re.findall(r'src="([^"]*)"', text)
+    assert len(srcs) == 4 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    for s in srcs:
+        assert base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert re.findall(r'href="([^"]*)"', text) == []
+
+
+def test_target_checks_are_computed_from_the_table(quick_run):
+    """Recompute every check from results.csv alone, with the thresholds of the issue."""
+    doc = json.loads((quick_run / "results.json").read_text())
+    rows = read_csv(quick_run / "results.csv")
+    fuel = {(r["controller"], r["cycle"]): float(r["soc_corrected_fuel_l_per_100km"])
+            for r in rows}
+    checks = {(c["set"], c["metric"]): c for c in doc["checks"]}
+    assert len(doc["checks"]) == 6
+    for set_name, cycles in doc["settings"]["sets"].items():
+        agent = [r for r in rows if r["controller"] == AGENT and r["set"] == set_name]
+        assert {r["cycle"] for r in agent} == set(cycles)
+        vs_dp = [100 * (float(r["soc_corrected_fuel_l_per_100km"]) / fuel[("dp", r["cycle"])]
+                        - 1) for r in agent]
+        vs_thesis = [100 * (1 - float(r["soc_corrected_fuel_l_per_100km"])
+                            / fuel[("thesis", r["cycle"])]) for r in agent]
+        c = checks[(set_name, "percent_above_dp_soc_corrected")]
+        assert c["measured"] == pytest.approx(np.mean(vs_dp), rel=1e-12, abs=1e-12)
+        limit = TARGETS["dp"][set_name]
+        assert c["margin"] == pytest.approx(limit - np.mean(vs_dp), abs=1e-12)
+        assert c["status"] == ("PASS" if np.mean(vs_dp) <= limit else "MISS")
+        c = checks[(set_name, "percent_better_than_thesis")]
+        assert c["measured"] == pytest.approx(np.mean(vs_thesis), rel=1e-12, abs=1e-12)
+        assert c["status"] == ("PASS" if np.mean(vs_thesis) >= TARGETS["thesis"] else "MISS")
+        c = checks[(set_name, "charge_sustaining")]
+        sustained = sum(r["charge_sustaining"] == "True" for r in agent)
+        assert c["status"] == ("PASS" if sustained == len(agent) else "MISS")
+        # each row's own relative columns agree with the fuels
+        for r, v in zip(agent, vs_dp, strict=True):
+            assert float(r["percent_above_dp_soc_corrected"]) == pytest.approx(v, abs=1e-12)
+    md = (quick_run / "report.md").read_text()
+    for c in doc["checks"]:
+        assert f"| {c['config']} | {c['set']} | {c['check']} |" in md
+
+
+def test_replays_reproduce_the_env(quick_run):
+    doc = json.loads((quick_run / "results.json").read_text())
+    got = {(r["controller"], r["cycle"]) for r in doc["replay_checks"]}
+    assert got == {(c, cyc) for c in (AGENT, "dp", "thesis") for cyc in ("THESIS-URBAN",
+                                                                          "ECE-15")}
+    for r in doc["replay_checks"]:
+        assert max(r["soc_max_rel"], r["step_fuel_max_rel"], r["total_fuel_rel"]) <= 1e-9, r
+
+
+def test_every_seed_with_mean_and_spread(cache, agents_dir, tmp_path):
+    res = run_benchmark(tmp_path / "r", configs=["C-3"], agents_dir=agents_dir,
+                        train_cycles="THESIS-URBAN", test_cycles="ECE-15",
+                        controllers="thesis,dp")
+    doc = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert [a["seed"] for a in doc["agents"]["C-3"]] == list(SEEDS)
+    assert res.n_agents == 2
+    s = next(s for s in doc["summaries"] if s["controller"] == AGENT and s["set"] == "train")
+    per_seed = [r["soc_corrected_fuel_l_per_100km"] for r in doc["rows"]
+                if r["controller"] == AGENT and r["set"] == "train"]
+    assert s["seeds"] == [0, 1] and s["runs"] == 2
+    assert s["soc_corrected_fuel_l_per_100km"]["mean"] == pytest.approx(np.mean(per_seed))
+    assert s["soc_corrected_fuel_l_per_100km"]["std"] == pytest.approx(np.std(per_seed, ddof=1))
+    head = (tmp_path / "r" / "headline.md").read_text()
+    assert "agent (PPO, 2 seeds)" in head and " ± " in head
+
+
+# ------------------------------------------------------------------------- no agents
+def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
+    import hev_gym.agents.artifact as artifact
+
+    empty = tmp_path / "none"
+    empty.mkdir()
+    monkeypatch.setattr(artifact, "PRETRAINED", empty)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # the `plot` extra missing, too
+    out = tmp_path / "r"
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "C-3", "--controllers",
+               "thesis,rule,dp", "--out", str(out), *CYCLES])
+    assert rc == 0
+    assert "0 agent(s)" in capsys.readouterr().out
+    md = (out / "report.md").read_text()
+    assert "No trained agents were found" in md and "no agents found" in md
+    assert "Figures unavailable: matplotlib is not installed" in md
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["checks"] and all(c["status"] == "n/a" for c in doc["checks"])
+    assert {r["controller"] for r in doc["rows"]} == {"thesis", "rule", "dp"}
+    assert not (out / "figures").exists() or not list((out / "figures").glob("*.png"))
+    head = (out / "headline.md").read_text()
+    assert head.count("| thesis |") == 1 and head.count("| dp |") == 1
+
+
+# ----------------------------------------------------------------------- user errors
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--configs", "X-9"], "unknown configuration 'X-9'"),
+        (["--agents", "MISSING"], "not a directory"),
+        (["--agents", "EMPTY"], "no agent named C-3_16kW_s<seed>.zip"),
+        (["--controllers", "dp,magic"], "unknown controller(s) magic"),
+        (["--train-cycles", "NEDC", "--test-cycles", "NEDC"], "in both the train and the test"),
+        (["--test-cycles", "MARS"], "unknown cycle or cycle set 'MARS'"),
+        (["--em-kw", "-3"], "--em-kw must be a number > 0"),
+    ],
+)
+def test_user_errors_are_one_line(tmp_path, capsys, args, message):
+    (tmp_path / "EMPTY").mkdir()
+    (tmp_path / "EMPTY" / "model.zip").write_bytes(b"")
+    args = [str(tmp_path / a) if a in ("MISSING", "EMPTY") else a for a in args]
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "C-3", "--out",
+               str(tmp_path / "out"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert message in err and "Traceback" not in err and err.count("\n") == 1
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_a_misnamed_agent_is_refused(agents_dir, tmp_path, capsys):
+    d = tmp_path / "agents"
+    d.mkdir()
+    shutil.copy(agents_dir / "C-3_16kW_s0.zip", d / "P-4_16kW_s0.zip")
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "P-4", "--agents", str(d),
+               "--out", str(tmp_path / "out")])
+    assert rc == 2
+    assert "named for P-4 at 16 kW but was trained for C-3" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------- summaries, checks
+def _rows(agent_fuel, dp_fuel, thesis_fuel, cs=True):
+    rows = []
+    for set_name, cycles in (("train", ("A", "B")), ("test", ("C",))):
+        for cyc in cycles:
+            for seed, f in enumerate(agent_fuel[cyc]):
+                rows.append({"controller": AGENT, "seed": seed, "config": "C-3",
+                             "set": set_name, "cycle": cyc,
+                             "soc_corrected_fuel_l_per_100km": f, "charge_sustaining": cs,
+                             "constraint_violations": 0})
+            for c, f in (("dp", dp_fuel[cyc]), ("thesis", thesis_fuel[cyc])):
+                rows.append({"controller": c, "seed": None, "config": "C-3", "set": set_name,
+                             "cycle": cyc, "soc_corrected_fuel_l_per_100km": f,
+                             "charge_sustaining": True, "constraint_violations": 0})
+    from hev_gym.experiments.benchmark import SUMMARY_METRICS, _fill_relative
+
+    for r in rows:
+        for m in SUMMARY_METRICS:
+            r.setdefault(m, 0.0)
+    _fill_relative(rows)
+    return rows
+
+
+def test_target_checks_pass_and_miss_at_their_thresholds():
+    dp = {"A": 5.0, "B": 6.0, "C": 7.0}
+    thesis = {"A": 6.0, "B": 7.0, "C": 8.0}
+    # train: agent 3 % and 5 % above DP -> mean 4 % (inside 5 %); test: 9 % above (outside 8)
+    agent = {"A": [5.15, 5.15], "B": [6.3, 6.3], "C": [7.63, 7.63]}
+    checks = {(c["set"], c["metric"]): c
+              for c in target_checks(set_summaries(_rows(agent, dp, thesis)), ["C-3"])}
+    c = checks[("train", "percent_above_dp_soc_corrected")]
+    assert c["measured"] == pytest.approx(4.0) and c["status"] == "PASS"
+    assert c["margin"] == pytest.approx(1.0)
+    c = checks[("test", "percent_above_dp_soc_corrected")]
+    assert c["measured"] == pytest.approx(9.0) and c["status"] == "MISS"
+    assert c["margin"] == pytest.approx(-1.0)
+    c = checks[("test", "percent_better_than_thesis")]  # 1 - 7.63 / 8
+    assert c["measured"] == pytest.approx(100 * (1 - 7.63 / 8)) and c["status"] == "MISS"
+    assert checks[("train", "charge_sustaining")]["status"] == "PASS"
+    bad = target_checks(set_summaries(_rows(agent, dp, thesis, cs=False)), ["C-3"])
+    assert {c["status"] for c in bad if c["metric"] == "charge_sustaining"} == {"MISS"}
+
+
+def test_spread_over_seeds():
+    s = stat([1.0, 2.0, 4.0, None, float("nan")])
+    assert s["n"] == 3 and s["mean"] == pytest.approx(7 / 3) and s["min"] == 1 and s["max"] == 4
+    assert s["std"] == pytest.approx(np.std([1, 2, 4], ddof=1))
+    assert stat([3.0])["std"] is None and stat([])["mean"] is None
+    rows = _rows({"A": [5.0, 5.5], "B": [6.0, 6.5], "C": [7.0, 7.5]},
+                 {"A": 5.0, "B": 6.0, "C": 7.0}, {"A": 6.0, "B": 7.0, "C": 8.0})
+    s = next(s for s in set_summaries(rows) if s["controller"] == AGENT and s["set"] == "train")
+    f = s["soc_corrected_fuel_l_per_100km"]
+    assert f["mean"] == pytest.approx(5.75) and f["min"] == pytest.approx(5.5)
+    assert f["max"] == pytest.approx(6.0) and s["runs"] == 4
+
+
+# --------------------------------------------------------------------------- replay
+def test_replay_reproduces_the_env_step_by_step():
+    """Several plant steps per env step and a cycle repeated: the replay's SOC after every
+    env step and fuel of every env step equal the env's (relative 1e-9)."""
+    import gymnasium as gym
+
+    from hev_gym.baselines.evaluate import EpisodeRecord, run_episode
+    from hev_gym.experiments.trace import replay, replay_error
+
+    env = gym.make("hev_gym/PowerManager-v0", config="P-4", em_kw=12, cycle="THESIS-URBAN",
+                   soc_init=0.7, decision_interval_s=7, duration_s=450)
+    rng = np.random.default_rng(3)
+
+    class Random:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return rng.uniform(-0.2, 1.2, size=2).astype(np.float32), None  # some clipped
+
+    steps: list = []
+    m = run_episode(env, Random(), steps)
+    rec = EpisodeRecord.from_steps(env, 0.7, steps)
+    trace = replay(rec)
+    assert trace.soc.size == 451 and rec.actions.shape == (len(steps), 2)
+    assert np.all((rec.actions >= 0) & (rec.actions <= 1))
+    err = replay_error(trace, rec)
+    assert max(err.values()) <= 1e-9, err
+    assert trace.soc[-1] == pytest.approx(m["soc_final"], rel=1e-9)
+    assert trace.fuel_g.sum() == pytest.approx(m["fuel_g"], rel=1e-9)
+    # friction brakes only ever take power
+    assert np.all(trace.friction_brake_w >= 0)
+    # a record whose actions differ is caught
+    wrong = EpisodeRecord(rec.settings, rec.cycle, rec.soc_init, 1.0 - rec.actions,
+                          rec.time_s, rec.soc, rec.fuel_g)
+    assert max(replay_error(replay(wrong), rec).values()) > 1e-6
