@@ -144,7 +144,7 @@ def check_blocks(doc: dict[str, Any]) -> list[Block]:
         f"SOC-corrected fuel saved against the thesis' power manager (table for the cycle), "
         f"% (target: ≥ {TARGETS['thesis']:g} % on both sets). *Margin*: how far inside (+) "
         "or outside (−) the target."))
-    if not doc["checks"] or all(c["status"] == "n/a" for c in doc["checks"]):
+    if not any(doc["agents"].values()):
         blocks.append(("p", "**No trained agents were found, so no target can be checked.** "
                             f"({_agent_source(doc)}; benchmark your own with `hev-gym "
                             "benchmark --agents DIR`.)"))
