@@ -336,6 +336,10 @@ def _check(config, set_name, name, metric, agent, target, limit, sense, has_ref,
     detail = f"mean over {s['n']} seed(s)"
     if s["n"] > 1:
         detail += f"; worst seed {worst:+.2f} %, std {s['std']:.2f}"
+    off = agent["runs"] - agent["charge_sustaining"]
+    if off:
+        detail += (f"; {off}/{agent['runs']} runs not charge-sustaining (their SOC "
+                   "correction, not equal charge, makes the comparison)")
     entry.update(status="PASS" if margin >= 0 else "MISS", measured=measured, margin=margin,
                  detail=detail)
     return entry

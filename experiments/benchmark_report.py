@@ -74,16 +74,15 @@ def _controllers(doc: dict[str, Any]) -> list[str]:
 
 
 def _ranked(doc: dict[str, Any], config: str) -> list[str]:
-    """Controllers by mean % above DP on the test set, then on the train set (the protocol's
-    comparison at equal final SOC; a controller without it last)."""
+    """Controllers by % above DP (the protocol's comparison at equal final SOC), the mean of
+    the train set's mean and the test set's mean; a controller without it last."""
 
-    def key(c: str) -> tuple:
-        out = []
-        for set_name in ("test", "train"):
+    def key(c: str) -> float:
+        means = []
+        for set_name in SETS:
             s = _summary(doc, config, set_name, c)
-            m = s["percent_above_dp"]["mean"] if s else None
-            out.append(math.inf if m is None else m)
-        return tuple(out)
+            means.append(s["percent_above_dp"]["mean"] if s else None)
+        return math.inf if any(m is None for m in means) else float(np.mean(means))
 
     present = [c for c in _controllers(doc) if any(
         _summary(doc, config, s, c) for s in SETS)]
@@ -100,8 +99,8 @@ def headline_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[B
         f"test (never seen in training): {', '.join(sets['test'])}. Agents: mean ± std over "
         "seeds (min–max). *% above DP*: fuel against DP's least fuel ending at the run's own "
         "final SOC (the evaluation protocol). *CS*: charge-sustaining runs (|ΔSOC| ≤ 0.01); "
-        "*viol.*: seconds the powertrain could not follow the trace. Ranked by mean % "
-        "above DP on the test set."))
+        "*viol.*: seconds the powertrain could not follow the trace (the fuel of demand "
+        "not met is saved). Ranked by % above DP, the mean of the two sets' means."))
     for config in st["configs"]:
         blocks.append(("h", 3, f"{config}, {st['em_kw']:g} kW"))
         if not agents.get(config):
@@ -359,9 +358,11 @@ def _new_figure(w: float, h: float):
     return Figure(figsize=(w, h), layout="constrained")
 
 
-def learning_curve_figure(config: str, agents: Sequence[Any]) -> tuple[Any, list[str]]:
+def learning_curve_figure(config: str, agents: Sequence[Any],
+                          doc: dict[str, Any] | None = None) -> tuple[Any, list[str]]:
     """Mean SOC-corrected fuel over the training and the test cycles vs step, per seed, from
-    each agent's ``<stem>.curve.csv`` (None when no agent has one), and notes."""
+    each agent's ``<stem>.curve.csv`` (None when no agent has one), and notes. Where a
+    curve's cycles are the benchmark's set, DP's and the thesis' means on it are drawn too."""
     from hev_gym.agents.artifact import curve_path
     from hev_gym.agents.train import read_curve
 
@@ -390,6 +391,13 @@ def learning_curve_figure(config: str, agents: Sequence[Any]) -> tuple[Any, list
             mean = [np.mean([r["soc_corrected_fuel_l_per_100km"] for r in rows
                              if r["set"] == set_name and r["step"] == s]) for s in steps]
             ax.plot(steps, mean, marker="o", ms=3, label=f"s{a.seed} ({a.algo})")
+        seen = {r["cycle"] for _, rows in curves for r in rows if r["set"] == set_name}
+        if doc is not None and seen and seen == set(doc["settings"]["sets"][set_name]):
+            for c in ("dp", "thesis"):
+                ref = _summary(doc, config, set_name, c)
+                m = ref["soc_corrected_fuel_l_per_100km"]["mean"] if ref else None
+                if m is not None:
+                    ax.axhline(m, color=_COLOURS[c], ls="--", lw=1, label=f"{c} (benchmark)")
         ax.set_title(f"{config}: {set_name} cycles (the run's own)")
         ax.set_xlabel("training step")
         ax.grid(alpha=0.3)
@@ -503,7 +511,7 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
     for config in st["configs"]:
         found = agents.get(config, [])
         if found:
-            fig, n = learning_curve_figure(config, found)
+            fig, n = learning_curve_figure(config, found, doc)
             notes += n
             if fig is not None:
                 add(f"learning_curves_{config}.png", fig,
