@@ -338,8 +338,7 @@ def _check(config, set_name, name, metric, agent, target, limit, sense, has_ref,
         detail += f"; worst seed {worst:+.2f} %, std {s['std']:.2f}"
     off = agent["runs"] - agent["charge_sustaining"]
     if off:
-        detail += (f"; {off}/{agent['runs']} runs not charge-sustaining (their SOC "
-                   "correction, not equal charge, makes the comparison)")
+        detail += f"; {off}/{agent['runs']} runs not charge-sustaining (compared SOC-corrected)"
     entry.update(status="PASS" if margin >= 0 else "MISS", measured=measured, margin=margin,
                  detail=detail)
     return entry
