@@ -220,7 +220,8 @@ class EpisodeRecord:
     """What an episode applied, env step by env step (``evaluate(..., record=True)``): enough
     to replay it through the plant (:mod:`hev_gym.experiments.trace`).
 
-    ``actions`` (S, 2) is ``info["action"]`` (the applied, clipped (EMA, GEN)); ``time_s``,
+    ``actions`` (S, A) is ``info["action"]`` (the applied, clipped (EMA, GEN), or the
+    power-split fraction with ``action_type="power_split"``); ``time_s``,
     ``soc`` and ``fuel_g`` (S,) are ``info``'s episode time, SOC and fuel after each env step;
     ``settings`` are the env's (plant parameters, engine, decision interval)."""
 
@@ -240,7 +241,8 @@ class EpisodeRecord:
         (cycle,) = settings.cycles
         return cls(
             settings=settings, cycle=cycle, soc_init=float(soc_init),
-            actions=np.array([s["action"] for s in steps], dtype=np.float64).reshape(-1, 2),
+            actions=np.array([s["action"] for s in steps], dtype=np.float64).reshape(
+                len(steps), -1),
             time_s=np.array([s["time_s"] for s in steps], dtype=np.float64),
             soc=np.array([s["soc"] for s in steps], dtype=np.float64),
             fuel_g=np.array([s["fuel_g"] for s in steps], dtype=np.float64),

@@ -84,8 +84,8 @@ RESULT_FIELDS = (
     "delta_soc", "charge_sustaining", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
     "fuel_g", "soc_corrected_fuel_g", "distance_km", "duration_s", "trace_missed_s",
     "unmet_demand_j", "constraint_violations", "percent_above_dp", "dp_fuel_l_per_100km",
-    "dp_soc_final", "percent_above_dp_soc_corrected", "percent_better_than_thesis",
-    "dp_note", "agent_file", "eval_time_s",
+    "dp_soc_final", "dp_trace_missed_s", "percent_above_dp_soc_corrected",
+    "percent_better_than_thesis", "dp_note", "agent_file", "eval_time_s",
 )
 #: the metrics the set summaries average (mean over the set's cycles, then over seeds)
 SUMMARY_METRICS = (

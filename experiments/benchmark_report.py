@@ -224,8 +224,8 @@ def build_blocks(doc: dict[str, Any], agents: dict[str, list[Any]],
         f"hev-gym {doc['hev_gym_version']} ({commit}), {doc['created_utc']}; {mode} run "
         f"({'`' + doc['command'] + '`' if doc.get('command') else 'Python API'}). "
         f"Configurations {', '.join(st['configs'])} at {st['em_kw']:g} kW; controllers "
-        f"{', '.join(st['controllers'])}; DP grid {st['dp_grid']['soc_points']} SOC points × "
-        f"{st['dp_grid']['ema_levels']} EMA × {st['dp_grid']['gen_levels']} GEN."))
+        f"{', '.join(st['controllers'])}; DP "
+        f"{', '.join(f'{k} {v}' for k, v in st['dp_grid'].items())}."))
     lines = []
     for config in st["configs"]:
         found = agents.get(config, [])

@@ -4,7 +4,8 @@ The env reports a few numbers per step (SOC, fuel, the mode); the figures need t
 and the engine's operating point. :func:`replay` takes the actions an episode applied
 (``evaluate(..., record=True)``, :class:`hev_gym.baselines.evaluate.EpisodeRecord`) and drives
 them through a :class:`hev_gym.plant.stepper.CycleStepper` built from the env's own settings
-(same powertrain, parameters and engine), with ``full=True`` outputs. :func:`replay_error`
+(same powertrain, parameters, engine and action mode: ``step`` for (EMA, GEN),
+``step_split`` for the power split), with ``full=True`` outputs. :func:`replay_error`
 says how far the replay is from what the env itself reported (SOC after every env step, fuel
 of every env step); the benchmark records it and its test holds it to 1e-9.
 """
@@ -25,8 +26,7 @@ class Trace(NamedTuple):
     speed_mps: np.ndarray  #: (T + 1,) the trace's speed at each sample
     soc: np.ndarray  #: (T + 1,)
     fuel_g: np.ndarray  #: (T,)
-    ema: np.ndarray  #: (T,) the action applied in the step
-    gen: np.ndarray  #: (T,)
+    action: np.ndarray  #: (T, A) the action applied in the step ((EMA, GEN) or the split)
     engine_on: np.ndarray  #: (T,) bool, fuelled
     engine_speed_radps: np.ndarray  #: (T,)
     engine_torque_nm: np.ndarray  #: (T,)
@@ -60,9 +60,14 @@ def replay(episode: Any) -> Trace:
     soc = np.empty(total + 1)
     soc[0] = float(episode.soc_init)
     ci = np.zeros(1, dtype=np.int64)
+    split = getattr(s, "action_type", "ema_gen") == "power_split"
     for e in range(total):
-        r = stepper.step(ci, np.array([e % n]), soc[e:e + 1], actions[e:e + 1, 0],
-                         actions[e:e + 1, 1], full=True)
+        t = np.array([e % n])
+        if split:  # the machine power fraction (action_type="power_split")
+            r = stepper.step_split(ci, t, soc[e:e + 1], actions[e:e + 1, 0], full=True)
+        else:
+            r = stepper.step(ci, t, soc[e:e + 1], actions[e:e + 1, 0], actions[e:e + 1, 1],
+                             full=True)
         soc[e + 1] = float(r.soc_next[0])
         out["fuel_g"][e] = float(r.fuel_g[0])
         out["engine_speed_radps"][e] = float(r.engine_speed_radps[0])
@@ -79,8 +84,7 @@ def replay(episode: Any) -> Trace:
         time_s=samples * dt,
         speed_mps=np.asarray(cycle.speed_mps)[k],
         soc=soc,
-        ema=actions[:, 0],
-        gen=actions[:, 1],
+        action=actions,
         engine_on=engine_on,
         engine_power_w=out["engine_speed_radps"] * out["engine_torque_nm"],
         mode=mode,

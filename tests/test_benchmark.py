@@ -304,27 +304,29 @@ def test_spread_over_seeds():
 
 
 # --------------------------------------------------------------------------- replay
-def test_replay_reproduces_the_env_step_by_step():
-    """Several plant steps per env step and a cycle repeated: the replay's SOC after every
-    env step and fuel of every env step equal the env's (relative 1e-9)."""
+@pytest.mark.parametrize(("action_type", "width"), [("ema_gen", 2), ("power_split", 1)])
+def test_replay_reproduces_the_env_step_by_step(action_type, width):
+    """Several plant steps per env step and a cycle repeated, in both action modes: the
+    replay's SOC after every env step and fuel of every env step equal the env's (1e-9)."""
     import gymnasium as gym
 
     from hev_gym.baselines.evaluate import EpisodeRecord, run_episode
     from hev_gym.experiments.trace import replay, replay_error
 
     env = gym.make("hev_gym/PowerManager-v0", config="P-4", em_kw=12, cycle="THESIS-URBAN",
-                   soc_init=0.7, decision_interval_s=7, duration_s=450)
+                   soc_init=0.7, decision_interval_s=7, duration_s=450,
+                   action_type=action_type)
     rng = np.random.default_rng(3)
 
     class Random:
         def predict(self, obs, state=None, episode_start=None, deterministic=True):
-            return rng.uniform(-0.2, 1.2, size=2).astype(np.float32), None  # some clipped
+            return rng.uniform(-0.2, 1.2, size=width).astype(np.float32), None  # some clipped
 
     steps: list = []
     m = run_episode(env, Random(), steps)
     rec = EpisodeRecord.from_steps(env, 0.7, steps)
     trace = replay(rec)
-    assert trace.soc.size == 451 and rec.actions.shape == (len(steps), 2)
+    assert trace.soc.size == 451 and rec.actions.shape == (len(steps), width)
     assert np.all((rec.actions >= 0) & (rec.actions <= 1))
     err = replay_error(trace, rec)
     assert max(err.values()) <= 1e-9, err
