@@ -67,10 +67,15 @@ def main(argv: list[str] | None = None) -> int:
         config, seed = run
         d = out / f"{config}_{args.em_kw:g}kW_s{seed}"
         cmd = command(args.algo, config, args.em_kw, seed, args.timesteps, d)
+        meta = None
         if (d / "run.json").exists():
-            cmd.append("--resume")  # finish (or no-op on) a run that is there already
-        subprocess.run(cmd, check=True)
-        meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
+            meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
+            if not (meta.get("completed") and meta["timesteps_done"] >= args.timesteps):
+                cmd.append("--resume")  # finish a run that was interrupted
+                meta = None
+        if meta is None:  # (a completed run is installed as it is: its record stays its own)
+            subprocess.run(cmd, check=True)
+            meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
         return {"dir": d, "config": config, "seed": seed, "algo": args.algo,
                 "em_kw": args.em_kw, "timesteps": meta["timesteps_done"],
                 "wall_time_s": meta.get("wall_time_s", 0.0), "commit": meta["commit"],
