@@ -25,3 +25,17 @@ def test_readme_python_block_runs(index, capsys):
     pytest.importorskip("stable_baselines3")
     code = _python_blocks()[index]
     exec(compile(code, f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
+
+
+def _bash_blocks() -> list[str]:
+    return re.findall(r"```bash\n(.*?)```", README.read_text(encoding="utf-8"), re.S)
+
+
+def test_first_command_runs_the_benchmark_and_second_is_ci():
+    """The front door: the first command sets up and runs the main job, the second is the
+    test command that `.ci/run` runs."""
+    first, second = (b.strip() for b in _bash_blocks()[:2])
+    assert first == 'pip install ".[train,plot]" && hev-gym benchmark'
+    assert second == 'pip install -e ".[test]" && python -m pytest'
+    ci = (README.parent / ".ci" / "run").read_text(encoding="utf-8")
+    assert 'python -m pip install -e ".[test]" && python -m pytest' in ci
