@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,7 +77,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     try:
         with zipfile.ZipFile(path) as archive:
             raw = archive.read(META_MEMBER) if META_MEMBER in archive.namelist() else None
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
         raise AgentFileError(f"{path} is not a readable agent file ({exc})") from None
     if raw is None:
         raise AgentFileError(
@@ -87,7 +88,9 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
         raise AgentFileError(f"{path}: its {META_MEMBER} is damaged") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    if not isinstance(meta, dict):
+        raise AgentFileError(f"{path}: its {META_MEMBER} is damaged (not a JSON object)")
+    if meta.get("format") != FORMAT:
         raise AgentFileError(f"{path}: unknown agent format {meta.get('format')!r}; "
                              f"this hev-gym reads {FORMAT!r}")
     return meta

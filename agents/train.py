@@ -13,8 +13,9 @@ directory holds everything a run needs and produces:
 ``model.zip``              the final agent (:mod:`hev_gym.agents.artifact`), written when
                            the run completes
 ``checkpoints/``           ``step_<N>.zip`` every ``checkpoint_every_steps`` steps (and
-                           the replay buffer of SAC, TD3 and DQN); ``latest.json`` names
-                           the newest *complete* checkpoint and is written last
+                           ``replay_buffer_<N>.pkl``, the replay buffer of SAC, TD3 and
+                           DQN); ``latest.json`` names the newest *complete* checkpoint
+                           and is written last (files it does not name are never loaded)
 ``learning_curve.csv``     every ``eval_every_steps``: each training and test cycle driven
                            once, deterministically, from SOC 0.8 (SOC-corrected fuel,
                            ΔSOC, charge sustenance)
@@ -79,8 +80,11 @@ class TrainResult:
 # ----------------------------------------------------------------------------- helpers
 def _atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def source_commit() -> str | None:
@@ -282,13 +286,20 @@ class _Run:
         name = f"step_{n}.zip"
         save_agent(model, self.ckpt_dir / name, self.metadata(model, checkpoint=True))
         entry: dict[str, Any] = {"steps": n, "file": name}
-        if self.off_policy:
+        if self.off_policy:  # one buffer per step, so latest.json's model and buffer agree
+            buffer = f"replay_buffer_{n}.pkl"
             tmp = self.ckpt_dir / f".replay_buffer.{os.getpid()}.tmp.pkl"
-            model.save_replay_buffer(tmp)
-            os.replace(tmp, self.ckpt_dir / "replay_buffer.pkl")
-            entry["replay_buffer"] = "replay_buffer.pkl"
+            try:
+                model.save_replay_buffer(tmp)
+                os.replace(tmp, self.ckpt_dir / buffer)
+            finally:
+                tmp.unlink(missing_ok=True)
+            entry["replay_buffer"] = buffer
         _write_curve(self.curve_path, self.curve)
         _atomic_write_text(self.ckpt_dir / "latest.json", json.dumps(entry, indent=1))
+        for old in self.ckpt_dir.glob("replay_buffer*.pkl"):  # only latest.json's is needed
+            if old.name != entry.get("replay_buffer"):
+                old.unlink(missing_ok=True)
         self.write_run_json(n, completed=False)
 
     def record_curve(self, model: Any, step: int) -> None:

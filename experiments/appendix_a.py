@@ -609,8 +609,11 @@ EXPLANATION = """## Why the numbers differ
 def _atomic_write(path: Path, text: str) -> None:
     """Write via a temporary file and rename, so no half-written file is left as complete."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _csv_text(records: list[dict[str, Any]]) -> str:
@@ -643,6 +646,8 @@ def reproduce(out_dir: str | Path, params: PlantParams | None = None) -> str:
     out.mkdir(parents=True, exist_ok=True)
     records, compute_s = run_sweep(sweep_runs(), params)
     checks = trend_checks(records)
+    # summary.json is written last: present, it says the files beside it are from one finished run
+    (out / "summary.json").unlink(missing_ok=True)
     _atomic_write(out / "appendix_a.csv", _csv_text(records))
     _atomic_write(out / "appendix_a.md", _appendix_markdown(records))
     _atomic_write(out / "summary.md", summary_markdown(records, checks, compute_s))

@@ -520,6 +520,9 @@ def run_benchmark(
         "checks": checks,
         "replay_checks": replay_checks,
     }
+    # results.json is written last and says the run finished: an earlier run's must not vouch
+    # for this run's report files if writing them fails (e.g. the disk fills up)
+    (out / "results.json").unlink(missing_ok=True)
     written = benchmark_report.write_report(out, doc, agents, traces)
     total = time.perf_counter() - t_start
     doc["run_time_s"] = {"total": round(total, 3), "runs": round(eval_s, 3),

@@ -1,4 +1,10 @@
-"""The ``hev-gym`` command line. User errors print one line and exit with status 2."""
+"""The ``hev-gym`` command line. User errors print one line and exit with status 2.
+
+So do operating-system errors on the files a command reads or writes (disk full, permission
+denied, a directory where a file should be): one line naming the file, status 2. Every output
+file is written to a temporary name and renamed, so such a failure leaves no file that looks
+complete (``docs/robustness.md``).
+"""
 
 from __future__ import annotations
 
@@ -334,6 +340,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(getattr(exc, "exit_code", EXIT_USER_ERROR))
     except BrokenPipeError:  # e.g. piped into `head`
         return 0
+    except OSError as exc:  # disk full, permission denied, ...: the file and the reason
+        where = f" ({exc.filename})" if exc.filename else ""
+        sys.stderr.write(f"hev-gym: error: {exc.strerror or exc}{where}\n")
+        return EXIT_USER_ERROR
 
 
 if __name__ == "__main__":  # pragma: no cover

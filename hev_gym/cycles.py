@@ -45,6 +45,7 @@ from hev_gym.errors import HevGymError
 from hev_gym.units import KMH_PER_MPS, MPS_PER_KMH, MPS_PER_MPH
 
 __all__ = [
+    "MAX_FILE_BYTES",
     "MAX_SAMPLES",
     "STANDSTILL_SPEED_MPS",
     "Cycle",
@@ -66,6 +67,11 @@ MAX_SAMPLES = 10_000_000
 
 MAX_LINE_BYTES = 65_536
 """Longest CSV line accepted; anything longer is not a cycle table."""
+
+MAX_FILE_BYTES = 64 * 1024 * 1024
+"""Largest CSV file read (64 MiB), refused before reading. A 1 Hz trace needs about 13 MB per
+million samples (11.6 days), so this admits some 5 million samples -- two months at 1 Hz or six
+days at 10 Hz -- read in about 10 s; longer traces are meant to be split or resampled."""
 
 # Shipped cycles, in the documented order: European regulation, thesis, WLTP, US EPA.
 _SHIPPED: tuple[str, ...] = (
@@ -604,7 +610,8 @@ def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cyc
         File not found or unreadable, not UTF-8, empty or fewer than 2 data rows, missing,
         unknown, unit-less or duplicate columns, wrong number of cells, non-numeric, NaN or
         infinite cells, negative speed, time not strictly increasing, fewer than 2 samples at
-        1 Hz, or more than ``MAX_SAMPLES`` rows or samples. The message names the line and column.
+        1 Hz, more than ``MAX_SAMPLES`` rows or samples, or a file larger than
+        ``MAX_FILE_BYTES``. The message names the line and column.
     """
     p = Path(path)
     label = str(p)
@@ -617,6 +624,13 @@ def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cyc
     except OSError as exc:
         raise CycleError(f"cannot read cycle file {label}: {exc.strerror or exc}") from None
     with f:
+        size = os.fstat(f.fileno()).st_size  # 0 for pipes and devices: MAX_LINE_BYTES guards
+        if size > MAX_FILE_BYTES:
+            raise CycleError(
+                f"{label}: the file is {size / 1e6:.1f} MB, larger than the "
+                f"{MAX_FILE_BYTES // 2**20} MiB a cycle CSV may be; split the trace or "
+                "resample it to 1 Hz"
+            )
         lines = _Lines(f, label)
         t_raw, v_raw, g_raw = array("d"), array("d"), array("d")
         columns: _Columns | None = None

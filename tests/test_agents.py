@@ -172,7 +172,9 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
         train("sac", timesteps=1000, seed=0, out=out, hyperparams=hp, **SHORT)
     latest = json.loads((out / "checkpoints" / "latest.json").read_text())
     assert latest["steps"] >= 400 and (out / "checkpoints" / latest["file"]).is_file()
-    assert (out / "checkpoints" / "replay_buffer.pkl").is_file()
+    assert (out / "checkpoints" / latest["replay_buffer"]).is_file()
+    assert [p.name for p in (out / "checkpoints").glob("replay_buffer*")] == [
+        latest["replay_buffer"]]
     assert not (out / "model.zip").exists()  # an interrupted run has no final model
     assert not json.loads((out / "run.json").read_text())["completed"]
     monkeypatch.setattr(tr, "evaluate_model", real)
