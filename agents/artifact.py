@@ -81,8 +81,8 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise AgentFileError(f"{path} is not a readable agent file ({exc})") from None
     if raw is None:
         raise AgentFileError(
-            f"{path} is a zip file but not an hev-gym agent (no {META_MEMBER}); "
-            "agents are written by `hev-gym train`"
+            f"{path} is a zip file but not an hev-gym agent, or a truncated one (no "
+            f"{META_MEMBER}); agents are written by `hev-gym train`"
         )
     try:
         meta = json.loads(raw.decode("utf-8"))
@@ -149,7 +149,9 @@ def load_agent(path: str | Path) -> Agent:
     try:
         cls = algo_class(meta["algo"])
         model = cls.load(path, device="cpu")
-    except (KeyError, ParameterError) as exc:
+    except KeyError as exc:
+        raise AgentFileError(f"{path}: its {META_MEMBER} is damaged (no {exc} entry)") from None
+    except ParameterError as exc:
         raise AgentFileError(f"{path}: {exc}") from None
     except Exception as exc:
         raise AgentFileError(f"{path}: the model cannot be loaded ({type(exc).__name__}: "
