@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parent.parent
 def one_line_error(capsys, argv, *fragments, code=2):
     """Run the CLI; assert a one-line ``hev-gym: error:`` and status ``code``; return it."""
     rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
+    _, err = capsys.readouterr()
     assert rc == code, err
     assert "Traceback" not in err
     lines = err.splitlines()
@@ -266,7 +266,7 @@ def test_refused_actions_leave_the_vector_env_untouched():
             envs.step(bad)
     good = np.full((2, 2), 0.5, np.float32)
     a, b = envs.step(good), ref.step(good)
-    for x, y in zip(a[:4], b[:4]):
+    for x, y in zip(a[:4], b[:4], strict=True):
         np.testing.assert_array_equal(x, y)
 
 
@@ -511,8 +511,8 @@ def test_damaged_latest_json_is_a_clear_error(tmp_path):
           "tensorboard": False, "hyperparams": hp, "out": tmp_path / "run"}
     train("ppo", timesteps=64, **kw)
     (tmp_path / "run" / "checkpoints" / "latest.json").write_text('{"file": "step_9')
-    with pytest.raises(ParameterError, match="latest.json is damaged or names a missing "
-                                             "checkpoint; delete"):
+    with pytest.raises(ParameterError, match=r"latest\.json is damaged or names a missing "
+                                             r"checkpoint; delete"):
         train("ppo", timesteps=128, resume=True, **kw)
 
 
@@ -545,14 +545,15 @@ def test_disk_full_in_appendix_a_is_one_line_and_leaves_no_complete_marker(
 def test_disk_full_mid_write_keeps_the_previous_file_whole(tmp_path, monkeypatch):
     from hev_gym.experiments import appendix_a, benchmark
 
+    real = Path.write_text
+
+    def half(self, data, *a, **k):
+        real(self, data[: len(data) // 2], *a, **k)
+        raise enospc(self)
+
     for write in (appendix_a._atomic_write, benchmark._atomic_write):
         target = tmp_path / "results.json"
         target.write_text("previous, complete")
-        real = Path.write_text
-
-        def half(self, data, *a, **k):
-            real(self, data[: len(data) // 2], *a, **k)
-            raise enospc(self)
 
         monkeypatch.setattr(Path, "write_text", half)
         with pytest.raises(OSError):
