@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,18 +77,20 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     try:
         with zipfile.ZipFile(path) as archive:
             raw = archive.read(META_MEMBER) if META_MEMBER in archive.namelist() else None
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
         raise AgentFileError(f"{path} is not a readable agent file ({exc})") from None
     if raw is None:
         raise AgentFileError(
-            f"{path} is a zip file but not an hev-gym agent (no {META_MEMBER}); "
-            "agents are written by `hev-gym train`"
+            f"{path} is a zip file but not an hev-gym agent, or a truncated one (no "
+            f"{META_MEMBER}); agents are written by `hev-gym train`"
         )
     try:
         meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
         raise AgentFileError(f"{path}: its {META_MEMBER} is damaged") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    if not isinstance(meta, dict):
+        raise AgentFileError(f"{path}: its {META_MEMBER} is damaged (not a JSON object)")
+    if meta.get("format") != FORMAT:
         raise AgentFileError(f"{path}: unknown agent format {meta.get('format')!r}; "
                              f"this hev-gym reads {FORMAT!r}")
     return meta
@@ -146,7 +149,9 @@ def load_agent(path: str | Path) -> Agent:
     try:
         cls = algo_class(meta["algo"])
         model = cls.load(path, device="cpu")
-    except (KeyError, ParameterError) as exc:
+    except KeyError as exc:
+        raise AgentFileError(f"{path}: its {META_MEMBER} is damaged (no {exc} entry)") from None
+    except ParameterError as exc:
         raise AgentFileError(f"{path}: {exc}") from None
     except Exception as exc:
         raise AgentFileError(f"{path}: the model cannot be loaded ({type(exc).__name__}: "
