@@ -1,0 +1,588 @@
+"""Named sweeps run cell by cell, locally or on Ray (``hev-gym sweep NAME --out DIR``).
+
+A sweep is a named list of *cells*; a cell is a pure function of its parameters whose result
+is JSON. The sweeps:
+
+==============  ==============================================================================
+``appendix-a``  the thesis' Appendix-A study (:mod:`hev_gym.experiments.appendix_a`): one cell
+                per hybrid x thesis cycle (24 runs each, batched through the plant), one for
+                the conventional van, one for the regenerative-braking evaluation;
+                ``results.csv`` is ``reproduce appendix-a``'s ``appendix_a.csv``
+``benchmark``   configuration x set x cycle x controller, each one run of the evaluation
+                protocol (:func:`hev_gym.baselines.evaluate.evaluate`), the benchmark's rows
+``train``       one :func:`hev_gym.agents.train.train` run per seed (the ``[train]`` extra)
+==============  ==============================================================================
+
+Files in ``DIR``:
+
+=====================  =======================================================================
+``sweep.json``         the manifest: name, parameters, the cells (id and parameters)
+``cells/<id>.json``    one finished cell (id, parameters, result), written the moment it ends
+``runs/<id>/``         a ``train`` cell's training run (agent, learning curve, ``run.json``)
+``results.csv``        every row, in the manifest's cell order, written when all cells are done
+``results.json``       name, parameters and the same rows
+``run_log.json``       one entry per invocation: backend, host, start and end (UTC), wall time
+                       of each cell computed, the cells skipped as already done
+=====================  =======================================================================
+
+Guarantees: every file is written to a temporary name and renamed, so a file present is
+complete. A sweep started again in the same ``DIR`` skips the cells whose file exists and
+reads back with the same parameters, and computes only the rest; ``results.*`` appear only
+once every cell is done. ``results.*`` and the cell files hold no time, host or path outside
+``DIR``: the ``local`` and ``ray`` backends write them byte for byte the same (tested).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import io
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hev_gym.errors import Interrupted, ParameterError
+
+__all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
+           "build_sweep", "run_cell", "run_sweep"]
+
+FORMAT = "hev-gym-sweep/1"
+BACKENDS = ("local", "ray")
+SWEEPS = ("appendix-a", "benchmark", "train")
+_SAFE = re.compile(r"[^A-Za-z0-9_.+-]")
+
+
+class SweepInterrupted(Interrupted):
+    """The sweep stopped by the user; the finished cells are kept (run it again to resume)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell: a file-safe id and the JSON parameters its function is called with."""
+
+    id: str
+    params: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A named sweep: its parameters, its cells, and how their results combine."""
+
+    name: str
+    params: dict[str, Any]
+    cells: tuple[Cell, ...]
+    #: (cell, result) pairs in cell order -> the rows of results.json
+    rows: Callable[[list[tuple[Cell, Any]]], list[dict[str, Any]]]
+    #: the rows -> results.csv
+    csv: Callable[[list[dict[str, Any]]], str]
+
+    def manifest(self) -> dict[str, Any]:
+        return {"format": FORMAT, "name": self.name, "parameters": self.params,
+                "cells": [{"id": c.id, "params": c.params} for c in self.cells]}
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What :func:`run_sweep` did."""
+
+    out: Path
+    name: str
+    cells: int
+    computed: tuple[str, ...]
+    skipped: tuple[str, ...]
+    wall_time_s: float
+    files: tuple[Path, ...] = field(default=())
+
+
+# ------------------------------------------------------------------------------ files
+def _dumps(obj: Any) -> str:
+    """The one JSON form of every file of a sweep (sorted keys; NaN is an error)."""
+    return json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write via a temporary file and rename: no half-written file is ever left as complete."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _cell_id(*parts: Any) -> str:
+    return _SAFE.sub("_", "_".join(str(p) for p in parts))
+
+
+def _kw(em_kw: float) -> str:
+    return f"{em_kw:g}kW"
+
+
+def _jsonable(value: Any) -> Any:
+    """numpy scalars -> Python numbers, non-finite floats -> None, recursively."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+# ------------------------------------------------------------------------ appendix-a
+def _appendix_cells(configs: Sequence[str] | None) -> tuple[dict[str, Any], tuple[Cell, ...]]:
+    from hev_gym.experiments import appendix_a as aa
+
+    wanted = aa.HYBRIDS if configs is None else tuple(configs)
+    bad = [c for c in wanted if c not in aa.HYBRIDS]
+    if bad or not wanted:
+        raise ParameterError(f"appendix-a: unknown hybrid(s) {', '.join(bad) or '(none)'}; "
+                             f"valid: {', '.join(aa.HYBRIDS)}")
+    cells = []
+    for config in aa.HYBRIDS:  # the thesis' table order, whatever order was asked
+        if config in wanted:
+            for key in aa.CYCLES:
+                cells.append(Cell(_cell_id(config, key), {"group": "sweep", "config": config,
+                                                          "cycle": key}))
+    if configs is None:
+        cells.append(Cell("conventional", {"group": "conventional"}))
+        cells.append(Cell("regen", {"group": "regen"}))
+    params = {"configs": list(configs) if configs is not None else None}
+    return params, tuple(cells)
+
+
+def _appendix_runs(p: dict[str, Any]):
+    from hev_gym.experiments import appendix_a as aa
+
+    runs = [r for r in aa.sweep_runs() if r.group == p["group"]]
+    if p["group"] == "sweep":
+        runs = [r for r in runs if r.config == p["config"] and r.cycle_key == p["cycle"]]
+    return runs
+
+
+def _appendix_cell(p: dict[str, Any]) -> list[dict[str, Any]]:
+    from hev_gym.experiments import appendix_a as aa
+
+    records, _ = aa.run_sweep(_appendix_runs(p))
+    return records
+
+
+def _appendix_rows(done: list[tuple[Cell, Any]]) -> list[dict[str, Any]]:
+    return [rec for _, records in done for rec in records]
+
+
+def _appendix_csv(rows: list[dict[str, Any]]) -> str:
+    from hev_gym.experiments import appendix_a as aa
+
+    return aa._csv_text(rows)
+
+
+# ------------------------------------------------------------------------- benchmark
+def _benchmark_fields() -> tuple[str, ...]:
+    from hev_gym.experiments.benchmark import RESULT_FIELDS
+
+    return tuple(f for f in RESULT_FIELDS if f != "eval_time_s")
+
+
+def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycles,
+                     controllers, with_dp: bool) -> tuple[dict[str, Any], tuple[Cell, ...]]:
+    from hev_gym.experiments.benchmark import SETS, _resolve_controllers, _resolve_sets
+    from hev_gym.plant.powertrain import get_config
+
+    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
+        raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
+    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
+        else list(configs)
+    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
+    if not configs:
+        raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")
+    sets = _resolve_sets(quick, train_cycles, test_cycles)
+    ctrls = _resolve_controllers(controllers)
+    params = {"quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
+              "sets": {k: list(v) for k, v in sets.items()}, "controllers": list(ctrls),
+              "with_dp": bool(with_dp)}
+    cells = []
+    for config in configs:
+        for set_name in SETS:
+            for cycle in sets[set_name]:
+                for c in ctrls:
+                    cells.append(Cell(_cell_id(config, _kw(em_kw), set_name, cycle, c),
+                                      {"config": config, "em_kw": float(em_kw),
+                                       "set": set_name, "cycle": cycle, "controller": c,
+                                       "with_dp": bool(with_dp)}))
+    return params, tuple(cells)
+
+
+def _benchmark_cell(p: dict[str, Any]) -> dict[str, Any]:
+    from hev_gym.baselines.evaluate import evaluate
+    from hev_gym.experiments.benchmark import SOC_INIT
+
+    m = evaluate(p["controller"], p["config"], p["em_kw"], p["cycle"], SOC_INIT,
+                 with_dp=p["with_dp"])
+    return _jsonable(m)
+
+
+def _benchmark_rows(done: list[tuple[Cell, Any]]) -> list[dict[str, Any]]:
+    from hev_gym.experiments.benchmark import _fill_relative
+
+    fields = _benchmark_fields()
+    rows = []
+    for cell, m in done:
+        p = cell.params
+        row = {k: m.get(k) for k in fields}
+        row.update(controller=p["controller"], seed=None, config=p["config"],
+                   em_kw=p["em_kw"], set=p["set"], agent_file=None)
+        row["charge_sustaining"] = bool(row["charge_sustaining"])
+        row["constraint_violations"] = int(row["constraint_violations"])
+        rows.append(row)
+    _fill_relative(rows)
+    return [_jsonable(r) for r in rows]
+
+
+def _benchmark_csv(rows: list[dict[str, Any]]) -> str:
+    import csv
+
+    from hev_gym.experiments.benchmark import csv_value
+
+    fields = _benchmark_fields()
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(fields)
+    for r in rows:
+        w.writerow([csv_value(r.get(k)) for k in fields])
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------- train
+TRAIN_DEFAULT_TIMESTEPS = 16_384  # one PPO rollout of the shipped settings (32 envs x 512)
+TRAIN_FIELDS = ("algo", "config", "em_kw", "seed", "timesteps", "set", "cycle",
+                "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km", "delta_soc",
+                "charge_sustaining", "trace_missed_s", "policy_sha256", "model")
+
+
+def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles: str,
+                 eval_cycles: str, hyperparams: str | None
+                 ) -> tuple[dict[str, Any], tuple[Cell, ...]]:
+    from hev_gym.agents.config import load_train_config
+    from hev_gym.agents.protocol import resolve_cycles
+    from hev_gym.plant.powertrain import get_config
+
+    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
+        raise ParameterError(f"--timesteps must be an integer >= 1, got {timesteps!r}")
+    seeds = [int(s) for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
+             if str(s).strip() != ""]
+    if not seeds or any(s < 0 for s in seeds):
+        raise ParameterError("--seeds must be integers >= 0, comma-separated (e.g. 0,1,2)")
+    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
+        else list(configs)
+    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
+    if not configs:
+        raise ParameterError("no configuration given (e.g. --configs C-3)")
+    # the settings themselves go into the manifest (a file named by path could change)
+    cfg = load_train_config(algo, hyperparams).to_dict()
+    train_c, eval_c = list(resolve_cycles(cycles)), list(resolve_cycles(eval_cycles))
+    params = {"algo": algo, "configs": configs, "em_kw": float(em_kw),
+              "seeds": list(dict.fromkeys(seeds)), "timesteps": timesteps, "cycles": train_c,
+              "eval_cycles": eval_c, "train_config": cfg}
+    cells = tuple(
+        Cell(_cell_id(algo, config, _kw(em_kw), f"s{seed}"),
+             {"algo": algo, "config": config, "em_kw": float(em_kw), "seed": seed,
+              "timesteps": timesteps, "cycles": train_c, "eval_cycles": eval_c,
+              "train_config": cfg})
+        for config in configs for seed in params["seeds"])
+    return params, cells
+
+
+def _policy_digest(model_path: Path) -> str:
+    """SHA-256 of the policy's parameters (the zip itself holds timestamps)."""
+    import hashlib
+
+    from hev_gym.agents.artifact import load_agent
+
+    agent = load_agent(model_path)
+    h = hashlib.sha256()
+    for name, tensor in sorted(agent.model.policy.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _train_cell(p: dict[str, Any], out: Path) -> dict[str, Any]:
+    from hev_gym.errors import require_extra
+
+    require_extra("train", "stable_baselines3", "torch")
+    from hev_gym.agents.train import train
+
+    run_dir = out / "runs" / _cell_id(p["algo"], p["config"], _kw(p["em_kw"]), f"s{p['seed']}")
+    if run_dir.exists():  # left by an interrupted sweep: the cell is not done, start afresh
+        shutil.rmtree(run_dir)
+    res = train(p["algo"], config=p["config"], em_kw=p["em_kw"], cycles=p["cycles"],
+                timesteps=p["timesteps"], seed=p["seed"], out=run_dir,
+                eval_cycles=p["eval_cycles"], progress=False, tensorboard=False,
+                overrides=p["train_config"])
+    return _jsonable({"timesteps": res.timesteps, "final_curve": res.final_curve,
+                      "policy_sha256": _policy_digest(res.model_path),
+                      "model": res.model_path.relative_to(out).as_posix()})
+
+
+def _train_rows(done: list[tuple[Cell, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for cell, r in done:
+        p = cell.params
+        for c in r["final_curve"]:
+            rows.append({"algo": p["algo"], "config": p["config"], "em_kw": p["em_kw"],
+                         "seed": p["seed"], "timesteps": r["timesteps"], "set": c["set"],
+                         "cycle": c["cycle"], **{k: c.get(k) for k in TRAIN_FIELDS[7:12]},
+                         "policy_sha256": r["policy_sha256"], "model": r["model"]})
+    return rows
+
+
+def _train_csv(rows: list[dict[str, Any]]) -> str:
+    import csv
+
+    from hev_gym.experiments.benchmark import csv_value
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(TRAIN_FIELDS)
+    for r in rows:
+        w.writerow([csv_value(r.get(k)) for k in TRAIN_FIELDS])
+    return buf.getvalue()
+
+
+# -------------------------------------------------------------------------- registry
+def build_sweep(name: str, **options: Any) -> Sweep:
+    """The sweep ``name`` with its options (each sweep's own; others are errors).
+
+    * ``appendix-a``: ``configs`` (a subset of the hybrids; default all, plus the
+      conventional van and the regenerative-braking cells).
+    * ``benchmark``: ``quick``, ``configs`` (C-3,P-4), ``em_kw`` (16), ``train_cycles``,
+      ``test_cycles``, ``controllers`` (all baselines), ``with_dp`` (True).
+    * ``train``: ``algo`` (ppo), ``configs`` (C-3), ``em_kw``, ``seeds`` (0,1,2),
+      ``timesteps`` (16384), ``cycles`` (train), ``eval_cycles`` (test), ``hyperparams``.
+    """
+    allowed = {
+        "appendix-a": {"configs": None},
+        "benchmark": {"quick": False, "configs": "C-3,P-4", "em_kw": 16.0,
+                      "train_cycles": None, "test_cycles": None, "controllers": None,
+                      "with_dp": True},
+        "train": {"algo": "ppo", "configs": "C-3", "em_kw": 16.0, "seeds": "0,1,2",
+                  "timesteps": TRAIN_DEFAULT_TIMESTEPS, "cycles": "train",
+                  "eval_cycles": "test", "hyperparams": None},
+    }
+    if name not in allowed:
+        raise ParameterError(f"unknown sweep {name!r}; valid: {', '.join(SWEEPS)}")
+    extra = sorted(k for k, v in options.items() if v is not None and k not in allowed[name])
+    if extra:
+        raise ParameterError(f"option(s) {', '.join(extra)} do not apply to sweep {name!r}")
+    kw = {**allowed[name], **{k: v for k, v in options.items() if v is not None}}
+    if name == "appendix-a":
+        configs = kw["configs"]
+        if isinstance(configs, str):
+            configs = [c.strip() for c in configs.split(",") if c.strip()]
+        params, cells = _appendix_cells(configs)
+        return Sweep(name, params, cells, _appendix_rows, _appendix_csv)
+    if name == "benchmark":
+        params, cells = _benchmark_cells(**kw)
+        return Sweep(name, params, cells, _benchmark_rows, _benchmark_csv)
+    params, cells = _train_cells(**kw)
+    return Sweep(name, params, cells, _train_rows, _train_csv)
+
+
+#: the cell function of each sweep: (parameters, output directory) -> JSON-able result
+CELL_FUNCTIONS: dict[str, Callable[[dict[str, Any], Path], Any]] = {
+    "appendix-a": lambda p, _out: _appendix_cell(p),
+    "benchmark": lambda p, _out: _benchmark_cell(p),
+    "train": _train_cell,
+}
+
+
+def run_cell(name: str, params: dict[str, Any], out: str) -> tuple[Any, float]:
+    """Compute one cell of sweep ``name`` (what a worker runs); returns (result, seconds)."""
+    t0 = time.perf_counter()
+    result = CELL_FUNCTIONS[name](params, Path(out))
+    return _jsonable(result), time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------- backends
+Task = tuple[Cell, Any, float]  # a finished cell: (cell, result, seconds)
+
+
+def _local(name: str, cells: Sequence[Cell], out: Path, workers: int) -> Iterator[Task]:
+    if workers <= 1:
+        for cell in cells:
+            result, secs = run_cell(name, cell.params, str(out))
+            yield cell, result, secs
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        pending = {pool.submit(run_cell, name, c.params, str(out)): c for c in cells}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    cell = pending.pop(fut)
+                    result, secs = fut.result()
+                    yield cell, result, secs
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _ray(name: str, cells: Sequence[Cell], out: Path, workers: int,
+         address: str | None) -> Iterator[Task]:
+    from hev_gym.errors import require_extra
+
+    require_extra("distributed", "ray")
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_cell)
+        pending = {remote.remote(name, c.params, str(out)): c for c in cells}
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    cell = pending.pop(ref)
+                    result, secs = ray.get(ref)
+                    yield cell, result, secs
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------------------- run
+def _read_cell(path: Path, cell: Cell) -> tuple[bool, Any]:
+    """(True, result) if ``path`` is this cell's complete file, else (False, None)."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, None
+    if not isinstance(doc, dict) or doc.get("id") != cell.id or \
+            doc.get("params") != json.loads(_dumps(cell.params)) or "result" not in doc:
+        return False, None
+    return True, doc["result"]
+
+
+def _utc() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def run_sweep(
+    sweep: Sweep,
+    out: str | os.PathLike[str],
+    *,
+    backend: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    log: Callable[[str], None] | None = None,
+) -> SweepResult:
+    """Run ``sweep`` into ``out`` (see the module docstring), skipping finished cells.
+
+    :param backend: ``local`` (in this process, or a pool of ``workers`` processes) or
+        ``ray`` (one Ray task per cell; ``ray.init(address)`` or a local instance of
+        ``workers`` CPUs).
+    :param log: called with one line per cell finished.
+    :raises SweepInterrupted: on Ctrl-C, after writing the run log; the finished cells stay.
+    """
+    if backend not in BACKENDS:
+        raise ParameterError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"--workers must be an integer >= 1, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise ParameterError("--address applies to --backend ray only")
+    say = log or (lambda _line: None)
+    t_start = time.perf_counter()
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path, cells_dir = out / "sweep.json", out / "cells"
+    manifest = json.loads(_dumps(sweep.manifest()))
+    if manifest_path.exists():
+        try:
+            old = json.loads(manifest_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = None
+        if old is not None and old != manifest:
+            raise ParameterError(f"{out} holds another sweep ({old.get('name')!r} with other "
+                                 "parameters); choose another --out")
+    _atomic_write(manifest_path, _dumps(manifest))
+    cells_dir.mkdir(exist_ok=True)
+
+    results: dict[str, Any] = {}
+    skipped = []
+    for cell in sweep.cells:
+        ok, result = _read_cell(cells_dir / f"{cell.id}.json", cell)
+        if ok:
+            results[cell.id] = result
+            skipped.append(cell.id)
+    todo = [c for c in sweep.cells if c.id not in results]
+    entry: dict[str, Any] = {
+        "started_utc": _utc(), "backend": backend, "workers": workers, "address": address,
+        "host": platform.node(), "pid": os.getpid(), "skipped": skipped, "cells_s": {},
+    }
+    say(f"sweep {sweep.name}: {len(sweep.cells)} cells, {len(skipped)} already done, "
+        f"{len(todo)} to run ({backend})")
+    computed: list[str] = []
+    interrupted = False
+    try:
+        tasks = _local(sweep.name, todo, out, workers) if backend == "local" else \
+            _ray(sweep.name, todo, out, workers, address)
+        for cell, result, secs in tasks:
+            _atomic_write(cells_dir / f"{cell.id}.json",
+                          _dumps({"id": cell.id, "params": cell.params, "result": result}))
+            results[cell.id] = json.loads(_dumps(result))
+            computed.append(cell.id)
+            entry["cells_s"][cell.id] = round(secs, 3)
+            say(f"[{len(results)}/{len(sweep.cells)}] {cell.id} ({secs:.2f} s)")
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        entry["finished_utc"] = _utc()
+        entry["wall_time_s"] = round(time.perf_counter() - t_start, 3)
+        entry["completed"] = len(results) == len(sweep.cells) and not interrupted
+        _append_log(out / "run_log.json", entry)
+    if interrupted:
+        raise SweepInterrupted(
+            f"interrupted with {len(results)}/{len(sweep.cells)} cells done (kept in "
+            f"{cells_dir}); run the same command again to resume")
+    rows = sweep.rows([(c, results[c.id]) for c in sweep.cells])
+    _atomic_write(out / "results.csv", sweep.csv(rows))
+    _atomic_write(out / "results.json", _dumps({"format": FORMAT, "name": sweep.name,
+                                                "parameters": sweep.params, "rows": rows}))
+    return SweepResult(out=out, name=sweep.name, cells=len(sweep.cells),
+                       computed=tuple(computed), skipped=tuple(skipped),
+                       wall_time_s=time.perf_counter() - t_start,
+                       files=(out / "results.csv", out / "results.json"))
+
+
+def _append_log(path: Path, entry: dict[str, Any]) -> None:
+    try:
+        log = json.loads(path.read_text(encoding="utf-8"))
+        runs = log["runs"] if isinstance(log, dict) and isinstance(log.get("runs"), list) \
+            else []
+    except (OSError, ValueError):
+        runs = []
+    _atomic_write(path, json.dumps({"runs": [*runs, entry]}, indent=1) + "\n")
