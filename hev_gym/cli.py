@@ -225,6 +225,28 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from hev_gym.experiments.sweep import build_sweep, run_sweep
+
+    def log(line: str) -> None:
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    sweep = build_sweep(
+        args.name, configs=args.configs, quick=args.quick or None, em_kw=args.em_kw,
+        train_cycles=args.train_cycles, test_cycles=args.test_cycles,
+        controllers=args.controllers, with_dp=False if args.no_dp else None, algo=args.algo,
+        seeds=args.seeds, timesteps=args.timesteps, cycles=args.cycles,
+        eval_cycles=args.eval_cycles, hyperparams=args.hyperparams,
+    )
+    result = run_sweep(sweep, args.out, backend=args.backend, workers=args.workers,
+                       address=args.address, log=None if args.quiet else log)
+    print(f"sweep {result.name}: {result.cells} cells ({len(result.computed)} computed, "
+          f"{len(result.skipped)} already done), {result.wall_time_s:.1f} s "
+          f"({args.backend}) -> {result.out / 'results.csv'}, {result.out / 'results.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hev-gym",
@@ -326,6 +348,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--days", type=float,
                    help="chapter-7: days of continuous NEDC driving (90, three months)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("sweep", help="run a named sweep cell by cell, locally or on Ray; "
+                                     "resumable (docs/sweeps.md)")
+    p.add_argument("name", choices=("appendix-a", "benchmark", "train"), help="which sweep")
+    p.add_argument("--out", required=True, help="sweep directory (run again to resume)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local processes, or Ray (the [distributed] extra) (local)")
+    p.add_argument("--address", help="ray: the cluster to join (default: a local instance)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local: processes; ray: CPUs of the local instance (1)")
+    p.add_argument("--configs", help="appendix-a: hybrids (all); benchmark: configurations "
+                                     "(C-3,P-4); train: configurations (C-3)")
+    p.add_argument("--em-kw", type=float, help="benchmark, train: machine rating [kW] (16)")
+    p.add_argument("--quick", action="store_true",
+                   help="benchmark: one train and one test cycle")
+    p.add_argument("--train-cycles", help="benchmark: replace the train set")
+    p.add_argument("--test-cycles", help="benchmark: replace the test set")
+    p.add_argument("--controllers", help="benchmark: baselines, comma-separated (all)")
+    p.add_argument("--no-dp", action="store_true",
+                   help="benchmark: skip the DP reference of each run")
+    p.add_argument("--algo", choices=("ppo", "sac", "td3", "dqn"), help="train: (ppo)")
+    p.add_argument("--seeds", help="train: seeds, comma-separated (0,1,2)")
+    p.add_argument("--timesteps", type=int, help="train: env steps per run (16384)")
+    p.add_argument("--cycles", help="train: training cycles (train)")
+    p.add_argument("--eval-cycles", help="train: learning-curve cycles (test)")
+    p.add_argument("--hyperparams", help="train: TOML file over the shipped hyper-parameters")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=_cmd_sweep)
     return parser
 
 

@@ -1,0 +1,213 @@
+"""`hev-gym sweep`: cell files, resume after a kill, the local and Ray backends byte-identical."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hev_gym.cli import main
+from hev_gym.experiments import appendix_a
+from hev_gym.experiments import sweep as sw
+
+SMALL_APPENDIX = {"configs": "C-3,P-4"}  # 4 cells of 24 runs
+#: two baselines on two short cycles, no DP: 4 cells of a few seconds
+SMALL_BENCHMARK = {"configs": "C-3", "train_cycles": "THESIS-URBAN", "test_cycles": "ECE-15",
+                   "controllers": "rule,thesis", "with_dp": False}
+TINY_PPO = ('algo = "ppo"\nnum_envs = 2\neval_every_steps = 10000\n'
+            "checkpoint_every_steps = 10000\n[model]\nn_steps = 32\nbatch_size = 64\n"
+            "n_epochs = 1\n")
+
+
+def files_of(out):
+    """Every output file that must not depend on the backend: path -> bytes."""
+    paths = [out / "results.csv", out / "results.json", out / "sweep.json",
+             *sorted((out / "cells").glob("*"))]
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in paths}
+
+
+def leftovers(out):
+    return sorted(p.name for p in out.rglob(".*tmp*"))
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """Count the calls of a sweep's cell function; raise KeyboardInterrupt at call ``stop``."""
+    originals = dict(sw.CELL_FUNCTIONS)
+
+    def install(name, stop=None):
+        real = originals[name]
+        calls: list[str] = []
+
+        def cell(params, out):
+            if stop is not None and len(calls) + 1 == stop:
+                raise KeyboardInterrupt
+            calls.append(json.dumps(params, sort_keys=True))
+            return real(params, out)
+
+        monkeypatch.setitem(sw.CELL_FUNCTIONS, name, cell)
+        return calls
+
+    return install
+
+
+def test_appendix_a_sweep_is_the_reproduced_study(tmp_path):
+    res = sw.run_sweep(sw.build_sweep("appendix-a"), tmp_path / "sweep")
+    assert res.cells == 22 and len(res.computed) == 22 and not res.skipped
+    appendix_a.reproduce(tmp_path / "rep")
+    assert (tmp_path / "sweep" / "results.csv").read_bytes() == \
+        (tmp_path / "rep" / "appendix_a.csv").read_bytes()
+    doc = json.loads((tmp_path / "sweep" / "results.json").read_text())
+    assert doc["name"] == "appendix-a" and len(doc["rows"]) == 490
+    manifest = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
+    assert [c["id"] for c in manifest["cells"]][-2:] == ["conventional", "regen"]
+    assert len(list((tmp_path / "sweep" / "cells").glob("*.json"))) == 22
+
+
+def test_kill_then_resume_redoes_no_finished_cell(tmp_path, counted):
+    sweep = sw.build_sweep("appendix-a", **SMALL_APPENDIX)
+    ref = tmp_path / "uninterrupted"
+    sw.run_sweep(sweep, ref)
+
+    out = tmp_path / "killed"
+    calls = counted("appendix-a", stop=3)  # the third cell is "killed"
+    with pytest.raises(sw.SweepInterrupted, match="2/4 cells done"):
+        sw.run_sweep(sweep, out)
+    assert len(calls) == 2
+    done = sorted(p.stem for p in (out / "cells").glob("*.json"))
+    assert done == sorted(c.id for c in sweep.cells[:2])
+    assert not (out / "results.csv").exists() and not (out / "results.json").exists()
+    assert not leftovers(out)
+    log = json.loads((out / "run_log.json").read_text())["runs"]
+    assert len(log) == 1 and not log[0]["completed"]
+
+    calls = counted("appendix-a")
+    res = sw.run_sweep(sweep, out)
+    assert len(calls) == 2  # only the two unfinished cells
+    assert set(res.computed) == {c.id for c in sweep.cells[2:]}
+    assert set(res.skipped) == {c.id for c in sweep.cells[:2]}
+    assert files_of(out) == files_of(ref)
+    assert [r["completed"] for r in json.loads((out / "run_log.json").read_text())["runs"]] \
+        == [False, True]
+
+    calls = counted("appendix-a")  # a finished sweep: nothing recomputed, same files
+    sw.run_sweep(sweep, out)
+    assert calls == [] and files_of(out) == files_of(ref)
+
+
+def test_damaged_cell_file_is_recomputed(tmp_path, counted):
+    sweep = sw.build_sweep("appendix-a", **SMALL_APPENDIX)
+    out = tmp_path / "s"
+    sw.run_sweep(sweep, out)
+    good = files_of(out)
+    first = out / "cells" / f"{sweep.cells[0].id}.json"
+    first.write_text(first.read_text()[:100])  # truncated: not a complete file
+    (out / "results.csv").unlink()
+    calls = counted("appendix-a")
+    sw.run_sweep(sweep, out)
+    assert len(calls) == 1 and files_of(out) == good
+
+
+def test_local_pool_writes_the_same_bytes(tmp_path):
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    sw.run_sweep(sweep, tmp_path / "seq")
+    sw.run_sweep(sweep, tmp_path / "pool", workers=2)
+    assert files_of(tmp_path / "seq") == files_of(tmp_path / "pool")
+
+
+def test_benchmark_sweep_rows_are_the_protocol(tmp_path, monkeypatch):
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+    from hev_gym.baselines.evaluate import evaluate
+
+    sw.run_sweep(sw.build_sweep("benchmark", **SMALL_BENCHMARK), tmp_path / "b")
+    rows = json.loads((tmp_path / "b" / "results.json").read_text())["rows"]
+    assert [(r["set"], r["cycle"], r["controller"]) for r in rows] == [
+        ("train", "THESIS-URBAN", "rule"), ("train", "THESIS-URBAN", "thesis"),
+        ("test", "ECE-15", "rule"), ("test", "ECE-15", "thesis")]
+    m = evaluate("rule", "C-3", 16.0, "ECE-15", 0.8, with_dp=False)
+    assert rows[2]["soc_corrected_fuel_l_per_100km"] == m["soc_corrected_fuel_l_per_100km"]
+    assert rows[2]["percent_better_than_thesis"] == pytest.approx(
+        100 * (1 - rows[2]["soc_corrected_fuel_l_per_100km"]
+               / rows[3]["soc_corrected_fuel_l_per_100km"]))
+    assert "eval_time_s" not in rows[0]
+    header = (tmp_path / "b" / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["controller", "seed", "config"] and len(header) == len(rows[0])
+
+
+def test_train_sweep_one_run_per_seed(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    hp = tmp_path / "ppo.toml"
+    hp.write_text(TINY_PPO, encoding="utf-8")
+    sweep = sw.build_sweep("train", seeds="0,1", timesteps=64, cycles="THESIS-URBAN",
+                           eval_cycles="ECE-15", hyperparams=str(hp))
+    out = tmp_path / "t"
+    (out / "runs" / "ppo_C-3_16kW_s1").mkdir(parents=True)  # a killed run's leftovers
+    (out / "runs" / "ppo_C-3_16kW_s1" / "run.json").write_text("{}")
+    sw.run_sweep(sweep, out)
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [(r["seed"], r["set"], r["cycle"]) for r in rows] == [
+        (0, "train", "THESIS-URBAN"), (0, "test", "ECE-15"),
+        (1, "train", "THESIS-URBAN"), (1, "test", "ECE-15")]
+    assert rows[0]["policy_sha256"] != rows[2]["policy_sha256"]
+    assert (out / rows[0]["model"]).is_file()
+    again = sw.run_sweep(sweep, out)
+    assert again.computed == () and len(again.skipped) == 2
+
+
+def test_cli_sweep_and_its_user_errors(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert main(["sweep", "appendix-a", "--configs", "C-3", "--out", str(out), "--quiet"]) == 0
+    assert "2 cells (2 computed, 0 already done)" in capsys.readouterr().out
+    for argv, msg in [
+        (["sweep", "appendix-a", "--out", str(out)], "holds another sweep"),
+        (["sweep", "appendix-a", "--configs", "X-9", "--out", str(tmp_path / "x")],
+         "unknown hybrid"),
+        (["sweep", "appendix-a", "--seeds", "1", "--out", str(tmp_path / "x")],
+         "do not apply to sweep 'appendix-a'"),
+        (["sweep", "appendix-a", "--address", "a:1", "--out", str(tmp_path / "x")],
+         "--address applies to --backend ray only"),
+        (["sweep", "appendix-a", "--workers", "0", "--out", str(tmp_path / "x")],
+         "--workers must be"),
+        (["sweep", "benchmark", "--controllers", "nope", "--out", str(tmp_path / "x")],
+         "unknown controller"),
+    ]:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert msg in err and err.count("\n") == 1, err
+
+
+# ---------------------------------------------------------------------------- Ray
+@pytest.fixture(scope="module")
+def ray_instance():
+    """A local Ray instance of 2 CPUs for the module (the [distributed] extra)."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.mark.parametrize("name, options", [("appendix-a", SMALL_APPENDIX),
+                                           ("benchmark", SMALL_BENCHMARK)])
+def test_ray_backend_writes_the_same_bytes_as_local(ray_instance, tmp_path, monkeypatch,
+                                                    name, options):
+    sweep = sw.build_sweep(name, **options)
+    sw.run_sweep(sweep, tmp_path / "local")
+    res = sw.run_sweep(sweep, tmp_path / "ray", backend="ray", workers=2)
+    assert len(res.computed) == len(sweep.cells)
+    assert files_of(tmp_path / "ray") == files_of(tmp_path / "local")
+    assert not leftovers(tmp_path / "ray")
+    log = json.loads((tmp_path / "ray" / "run_log.json").read_text())["runs"]
+    assert log[-1]["backend"] == "ray" and log[-1]["completed"]
+    assert ray_instance.is_initialized()  # an instance the sweep did not start is left up
+
+
+def test_ray_backend_resumes_a_local_sweep(ray_instance, tmp_path, counted):
+    sweep = sw.build_sweep("appendix-a", **SMALL_APPENDIX)
+    sw.run_sweep(sweep, tmp_path / "ref")
+    calls = counted("appendix-a", stop=2)
+    with pytest.raises(sw.SweepInterrupted):
+        sw.run_sweep(sweep, tmp_path / "s")
+    assert len(calls) == 1
+    res = sw.run_sweep(sweep, tmp_path / "s", backend="ray")
+    assert len(res.skipped) == 1 and len(res.computed) == 3
+    assert files_of(tmp_path / "s") == files_of(tmp_path / "ref")
