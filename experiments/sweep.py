@@ -530,6 +530,8 @@ def run_sweep(
                                  "parameters); choose another --out")
     _atomic_write(manifest_path, _dumps(manifest))
     cells_dir.mkdir(exist_ok=True)
+    for stale in cells_dir.glob(".*.tmp-*"):  # a killed process's unfinished write
+        stale.unlink(missing_ok=True)
 
     results: dict[str, Any] = {}
     skipped = []
@@ -547,9 +549,9 @@ def run_sweep(
         f"{len(todo)} to run ({backend})")
     computed: list[str] = []
     interrupted = False
+    tasks = _local(sweep.name, todo, out, workers) if backend == "local" else \
+        _ray(sweep.name, todo, out, workers, address)
     try:
-        tasks = _local(sweep.name, todo, out, workers) if backend == "local" else \
-            _ray(sweep.name, todo, out, workers, address)
         for cell, result, secs in tasks:
             _atomic_write(cells_dir / f"{cell.id}.json",
                           _dumps({"id": cell.id, "params": cell.params, "result": result}))
@@ -560,6 +562,7 @@ def run_sweep(
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        tasks.close()  # cancels what is still queued (and stops a Ray instance it started)
         entry["finished_utc"] = _utc()
         entry["wall_time_s"] = round(time.perf_counter() - t_start, 3)
         entry["completed"] = len(results) == len(sweep.cells) and not interrupted

@@ -103,9 +103,10 @@ def test_damaged_cell_file_is_recomputed(tmp_path, counted):
     first = out / "cells" / f"{sweep.cells[0].id}.json"
     first.write_text(first.read_text()[:100])  # truncated: not a complete file
     (out / "results.csv").unlink()
+    (out / "cells" / f".{first.name}.tmp-99999").write_text("{")  # a killed write
     calls = counted("appendix-a")
     sw.run_sweep(sweep, out)
-    assert len(calls) == 1 and files_of(out) == good
+    assert len(calls) == 1 and files_of(out) == good and not leftovers(out)
 
 
 def test_local_pool_writes_the_same_bytes(tmp_path):
