@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -212,3 +214,20 @@ def test_ray_backend_resumes_a_local_sweep(ray_instance, tmp_path, counted):
     res = sw.run_sweep(sweep, tmp_path / "s", backend="ray")
     assert len(res.skipped) == 1 and len(res.computed) == 3
     assert files_of(tmp_path / "s") == files_of(tmp_path / "ref")
+
+
+def test_ray_backend_joins_a_running_instance_by_address(ray_instance, tmp_path):
+    """A second driver (the CLI, in its own process) on the module's instance (--address)."""
+    address = ray_instance.get_runtime_context().gcs_address
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    sw.run_sweep(sweep, tmp_path / "local")
+    proc = subprocess.run(
+        [sys.executable, "-m", "hev_gym.cli", "sweep", "appendix-a", "--configs", "C-3",
+         "--out", str(tmp_path / "ray"), "--backend", "ray", "--address", address, "--quiet"],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "2 cells (2 computed" in proc.stdout
+    assert files_of(tmp_path / "ray") == files_of(tmp_path / "local")
+    log = json.loads((tmp_path / "ray" / "run_log.json").read_text())["runs"]
+    assert log[-1]["address"] == address
+    assert ray_instance.is_initialized()  # the instance it joined is still up
