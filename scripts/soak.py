@@ -256,13 +256,16 @@ class Soak:
         self._ep_res.clear()
 
 
-def run_soak(steps: int = 100_000_000, envs: int = 4096, seed: int = 0,
+def run_soak(steps: int = 100_000_000, envs: int = 512, seed: int = 0,
              check_audit_every: int = 1, configs: list[str] | None = None,
              cycles: list[str] | None = None, progress: bool = False) -> dict[str, Any]:
     """Run the soak; returns the record (printed by :func:`summary`).
 
     :param steps: env-steps in all (at least; split evenly over the pairs, whole batches).
-    :param envs: sub-envs per vector env.
+    :param envs: sub-envs per vector env. Each vector env runs ``steps / (pairs * envs)``
+        steps, which must be several times the longest episode (FTP-75, 1874 steps) for
+        every cycle's episodes to end: 512 gives 8878 at 10^8 steps (4096 gave 1110, and
+        the five cycles longer than that never finished an episode).
     :param check_audit_every: replay every K-th sub-env's steps with the audit (1: all of
         them, 0: none).
     :param configs, cycles: subsets (default: every shipped one; the tests use fewer).
@@ -341,7 +344,9 @@ def run_soak(steps: int = 100_000_000, envs: int = 4096, seed: int = 0,
         "action_types": list(ACTION_TYPES),
         "cycles": cycles,
         "per_pair": soak.per_pair,
-        "episodes_per_cycle": dict(sorted(soak.cycle_episodes.items())),
+        "episodes_per_cycle": {c: soak.cycle_episodes.get(c, 0) for c in cycles},
+        "cycles_without_finished_episode": [c for c in cycles
+                                            if soak.cycle_episodes.get(c, 0) == 0],
         "wall_s": round(wall, 3),
         "env_steps_per_s": round(soak.env_steps / wall, 1),
         "nonfinite_count": soak.nonfinite,
@@ -458,6 +463,9 @@ def summary(rec: dict[str, Any]) -> str:
         f"{a['max_episode_relative_residual']:.3g} (tolerance {a['rtol']:g}); failures "
         f"{a['failures']}; replay vs env max difference {a['max_replay_difference']:.3g}",
     ]
+    if rec["cycles_without_finished_episode"]:
+        lines.append("  note: no episode of " + ", ".join(rec["cycles_without_finished_episode"])
+                     + " ended (driven, but the budget per vector env is shorter than them)")
     for f in rec["failures"][:5]:
         lines.append(f"  FAILURE {f}")
     return "\n".join(lines)
@@ -467,7 +475,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100_000_000,
                         help="env-steps in all (split evenly over the config/action pairs)")
-    parser.add_argument("--envs", type=int, default=4096, help="sub-envs per vector env")
+    parser.add_argument("--envs", type=int, default=512,
+                        help="sub-envs per vector env (fewer: longer runs, every cycle ends)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the record here (JSON)")
     parser.add_argument("--check-audit-every", type=int, default=1,

@@ -75,6 +75,7 @@ def test_tiny_soak_finishes_episodes_and_audits_each():
     _assert_clean(rec)
     assert rec["episodes_finished"] >= 16
     assert sum(rec["episodes_per_cycle"].values()) == rec["episodes_finished"]
+    assert rec["cycles_without_finished_episode"] == []
     a = rec["audit"]
     assert a["audited_episodes_finished"] == rec["episodes_finished"]
     # every plant step the env took was replayed (autoreset steps take none)
@@ -121,3 +122,4 @@ def test_full_soak_of_10_to_the_8_env_steps(tmp_path):
     _assert_clean(rec)
     assert rec["env_steps"] >= 100_000_000
     assert rec["audit"]["audited_episodes_finished"] == rec["episodes_finished"]
+    assert rec["cycles_without_finished_episode"] == []  # every cycle's episode end ran
