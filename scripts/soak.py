@@ -275,6 +275,7 @@ def run_soak(steps: int = 100_000_000, envs: int = 512, seed: int = 0,
     pairs = [(c, a) for c in configs for a in ACTION_TYPES]
     calls = max(1, math.ceil(steps / (len(pairs) * envs)))
     soak = Soak(check_audit_every)
+    commit = _commit()  # the code that runs (taken at the start: edits during a run don't count)
     t_start = time.perf_counter()
     for k, (config, action_type) in enumerate(pairs):
         t_pair = time.perf_counter()
@@ -372,7 +373,7 @@ def run_soak(steps: int = 100_000_000, envs: int = 512, seed: int = 0,
         },
         "failures": soak.failures,
         "machine": _machine(),
-        "commit": _commit(),
+        "commit": commit,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
@@ -416,6 +417,7 @@ def _machine() -> dict[str, Any]:
 
 
 def _commit() -> dict[str, Any]:
+    """HEAD of the repository and whether tracked files differ from it."""
     try:
         head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], check=True,
                               capture_output=True, text=True).stdout.strip()
