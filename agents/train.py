@@ -48,6 +48,7 @@ import numpy as np
 from hev_gym.agents.artifact import Agent, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles
+from hev_gym.atomic import atomic_write
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env", "train"]
@@ -78,13 +79,7 @@ class TrainResult:
 
 
 # ----------------------------------------------------------------------------- helpers
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+_atomic_write_text = atomic_write
 
 
 def source_commit() -> str | None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.atomic import atomic_write
 from hev_gym.cycles import load_cycle
 from hev_gym.experiments import merit
 from hev_gym.params import replace
@@ -606,14 +606,7 @@ EXPLANATION = """## Why the numbers differ
 
 
 # ---------------------------------------------------------------------------- files
-def _atomic_write(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so no half-written file is left as complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+_atomic_write = atomic_write
 
 
 def _csv_text(records: list[dict[str, Any]]) -> str:

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.atomic import atomic_write
 from hev_gym.errors import ParameterError
 
 __all__ = [
@@ -536,17 +537,7 @@ def run_benchmark(
 
 
 # ------------------------------------------------------------------------------- files
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    """Write via a temporary file and rename: no half-written file is ever left as complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        if isinstance(data, bytes):
-            tmp.write_bytes(data)
-        else:
-            tmp.write_text(data, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+_atomic_write = atomic_write
 
 
 def csv_value(v: Any) -> str:

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.atomic import atomic_write
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import PlantParams
@@ -841,11 +842,7 @@ def differences_markdown(study: Study) -> str:
 
 
 # ---------------------------------------------------------------------------- files
-def _atomic_write(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so no half-written file is left as complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+_atomic_write = atomic_write
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:

@@ -31,13 +31,13 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import os
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from hev_gym.atomic import atomic_write
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.plant.core import PlantParams
 from hev_gym.plant.engine import default_engine
@@ -335,11 +335,7 @@ def markdown(runs: list[Run]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so no half-written file is left as complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+_atomic_write = atomic_write
 
 
 def write(out: Path, cycles=CYCLES) -> tuple[list[Run], str]:

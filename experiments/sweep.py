@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hev_gym.atomic import atomic_write
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
@@ -107,14 +108,7 @@ def _dumps(obj: Any) -> str:
     return json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    """Write via a temporary file and rename: no half-written file is ever left as complete."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+_atomic_write = atomic_write
 
 
 def _cell_id(*parts: Any) -> str:
