@@ -300,28 +300,10 @@ class ScalarStepper:
                 engine_w = 0.0
             if engine_max_w < engine_w:
                 engine_w = engine_max_w
-            if engine_w <= _TINY_W and es_slots:
-                es_motoring = False
-                for k in es_slots:
-                    if m[k] > _TINY_W:
-                        es_motoring = True
-                if es_motoring:
-                    spare = [0.0] * nk
-                    for k in self._es_assist_slots:
-                        spare[k] = max(pmax[k] - m[k], 0.0)
-                    used_link = 0.0
-                    for k in slots:
-                        used_link += m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]
-                    spare_link = max(link_dis_max - used_link, 0.0)
-                    tot = sum(spare)
-                    frac = _div(drag_w, tot)
-                    need_link = 0.0
-                    for k in range(nk):
-                        need_link += spare[k] * frac / eff[k]
-                    if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
-                        motored = True
-                        for k in slots:
-                            m[k] += spare[k] * frac
+            if engine_w <= _TINY_W and es_slots and self._motor_unfuelled_engine(
+                m, pmax, eff, link_dis_max, drag_w, slip
+            ):
+                motored = True
             if motored:
                 engine_w = -drag_w
                 engine_on = False
@@ -434,6 +416,33 @@ class ScalarStepper:
         ))
 
     # ------------------------------------------------------------------ helpers
+    def _motor_unfuelled_engine(self, m: list[float], pmax: list[float], eff: list[float],
+                                link_dis_max: float, drag_w: float, slip: float) -> bool:
+        """When the engine-side machines motor while the engine is not needed, they must
+        also turn the unfuelled engine: add its drag ``drag_w`` to them (in proportion to
+        their spare power, into ``m``) if the clutch is closed and they and the link can
+        carry it; True if they do (MODEL.md §6, the batched plant's rule)."""
+        nk = len(eff)
+        if not any(m[k] > _TINY_W for k in self._es_slots):
+            return False
+        spare = [0.0] * nk
+        for k in self._es_assist_slots:
+            spare[k] = max(pmax[k] - m[k], 0.0)
+        used_link = 0.0
+        for k in self._slots:
+            used_link += m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]
+        spare_link = max(link_dis_max - used_link, 0.0)
+        tot = sum(spare)
+        frac = _div(drag_w, tot)
+        need_link = 0.0
+        for k in range(nk):
+            need_link += spare[k] * frac / eff[k]
+        if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
+            for k in self._slots:
+                m[k] += spare[k] * frac
+            return True
+        return False
+
     def _fit_charge(self, mech: list[float], link_max: float) -> None:
         """In place: scale generating magnitudes to what the battery takes."""
         eff = self._eff
@@ -624,7 +633,6 @@ class ScalarStepper:
         ) = row
         slots = self._slots
         eff = self._eff
-        nk = len(eff)
         bat = self._bat
         dt = self.dt_s
         phase = (
@@ -635,28 +643,10 @@ class ScalarStepper:
         if traction:
             engine_w = self._engine_power(wheel_w, m, slip)
             engine_w = min(max(engine_w, 0.0), engine_max_w)
-            if engine_w <= _TINY_W and self._es_slots:
-                es_motoring = False
-                for k in self._es_slots:
-                    if m[k] > _TINY_W:
-                        es_motoring = True
-                if es_motoring:
-                    spare = [0.0] * nk
-                    for k in self._es_assist_slots:
-                        spare[k] = max(pmax[k] - m[k], 0.0)
-                    used_link = 0.0
-                    for k in slots:
-                        used_link += m[k] / eff[k] if m[k] > 0.0 else m[k] * eff[k]
-                    spare_link = max(link_dis_max - used_link, 0.0)
-                    tot = sum(spare)
-                    frac = _div(drag_w, tot)
-                    need_link = 0.0
-                    for k in range(nk):
-                        need_link += spare[k] * frac / eff[k]
-                    if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
-                        motored = True
-                        for k in slots:
-                            m[k] += spare[k] * frac
+            if engine_w <= _TINY_W and self._es_slots and self._motor_unfuelled_engine(
+                m, pmax, eff, link_dis_max, drag_w, slip
+            ):
+                motored = True
             if motored:
                 engine_w = -drag_w
                 engine_on = False
