@@ -6,7 +6,7 @@ below a policy is a fact, not an estimate; refining DP's grid moves it down, not
 trend. The smallest margin measured is +0.2 % (P-4, THESIS-HIGHWAY, A-ECMS; docs/dp.md).
 Where a policy misses more of the trace than DP it does less work and its fuel does not
 compare; measured once (C-3 US06, the thesis' controller), and checked to be that case.
-The full sweep is slow (~15 min); the default run keeps two
+The full sweep is slow (22 cases, 253 s on this 2-core machine idle); the default run keeps two
 strong baselines on the short cycles."""
 
 from __future__ import annotations
