@@ -549,10 +549,16 @@ def csv_value(v: Any) -> str:
     return str(v)
 
 
-def results_csv(rows: list[dict[str, Any]]) -> str:
+def rows_csv(rows: list[dict[str, Any]], fields: Sequence[str]) -> str:
+    """``rows`` as CSV text with the columns ``fields`` (missing entries empty; see
+    :func:`csv_value`)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(RESULT_FIELDS)
+    w.writerow(fields)
     for r in rows:
-        w.writerow([csv_value(r.get(k)) for k in RESULT_FIELDS])
+        w.writerow([csv_value(r.get(k)) for k in fields])
     return buf.getvalue()
+
+
+def results_csv(rows: list[dict[str, Any]]) -> str:
+    return rows_csv(rows, RESULT_FIELDS)

@@ -35,7 +35,6 @@ once every cell is done. ``results.*`` and the cell files hold no time, host or 
 from __future__ import annotations
 
 import datetime as _dt
-import io
 import json
 import math
 import os
@@ -245,17 +244,9 @@ def _benchmark_rows(done: list[tuple[Cell, Any]]) -> list[dict[str, Any]]:
 
 
 def _benchmark_csv(rows: list[dict[str, Any]]) -> str:
-    import csv
+    from hev_gym.experiments.benchmark import rows_csv
 
-    from hev_gym.experiments.benchmark import csv_value
-
-    fields = _benchmark_fields()
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(fields)
-    for r in rows:
-        w.writerow([csv_value(r.get(k)) for k in fields])
-    return buf.getvalue()
+    return rows_csv(rows, _benchmark_fields())
 
 
 # ----------------------------------------------------------------------------- train
@@ -343,16 +334,9 @@ def _train_rows(done: list[tuple[Cell, Any]]) -> list[dict[str, Any]]:
 
 
 def _train_csv(rows: list[dict[str, Any]]) -> str:
-    import csv
+    from hev_gym.experiments.benchmark import rows_csv
 
-    from hev_gym.experiments.benchmark import csv_value
-
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(TRAIN_FIELDS)
-    for r in rows:
-        w.writerow([csv_value(r.get(k)) for k in TRAIN_FIELDS])
-    return buf.getvalue()
+    return rows_csv(rows, TRAIN_FIELDS)
 
 
 # -------------------------------------------------------------------------- registry
