@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 
 from hev_gym.cycles import Cycle, load_cycle
-from hev_gym.envs.common import episode_metrics
+from hev_gym.envs.common import episode_metrics, parse_params
 from hev_gym.envs.observation import field_names, observation_fields
 from hev_gym.errors import HevGymError, ParameterError
 from hev_gym.plant import battery as batt
@@ -79,8 +79,6 @@ from hev_gym.plant.core import (
     Plant,
     PlantParams,
     StepResult,
-    load_params,
-    params_from_mapping,
 )
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import (
@@ -475,16 +473,6 @@ def _cycle(value: str | os.PathLike[str] | Cycle) -> Cycle:
     raise ParameterError(f"cycle must be a name, a CSV path or a hev_gym.Cycle, got {value!r}")
 
 
-def _params(value: PlantParams | Mapping[str, Any] | str | os.PathLike[str] | None):
-    if value is None:
-        return PlantParams()
-    if isinstance(value, PlantParams):
-        return value
-    if isinstance(value, Mapping):
-        return params_from_mapping(value, where="params")
-    return load_params(value)
-
-
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ParameterError(f"{name} must be a number, got {value!r}")
@@ -551,7 +539,7 @@ def solve_dp(
     if em_kw <= 0:
         raise ParameterError(f"em_kw must be > 0 kW, got {em_kw!r}")
     cyc = _cycle(cycle)
-    plant_params = _params(params)
+    plant_params = parse_params(params)
     bat = plant_params.battery
     soc0 = _number("soc_init", soc_init)
     if not bat.soc_min <= soc0 <= bat.soc_max:

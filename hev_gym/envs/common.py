@@ -50,6 +50,7 @@ __all__ = [
     "episode_metrics",
     "full_load_fuel_gps",
     "parse_cycles",
+    "parse_params",
     "parse_settings",
     "parse_soc_init",
 ]
@@ -226,7 +227,8 @@ def parse_soc_init(value: Any, params: PlantParams) -> tuple[float, float]:
     return lo, hi
 
 
-def _parse_params(value: Any) -> PlantParams:
+def parse_params(value: Any) -> PlantParams:
+    """``params`` (a PlantParams, a mapping of sections, a TOML path, or None) as PlantParams."""
     if value is None:
         return PlantParams()
     if isinstance(value, PlantParams):
@@ -249,7 +251,7 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
             f"unknown argument(s) {', '.join(unknown)}; valid: {', '.join(DEFAULTS)}"
         )
     a = {**DEFAULTS, **kwargs}
-    params = _parse_params(a["params"])
+    params = parse_params(a["params"])
     config = get_config(a["config"])
     em_kw = _finite("em_kw", a["em_kw"])
     if em_kw <= 0:
