@@ -65,6 +65,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._full_bk = s.book_keeper
         self._preview = s.preview_s > 0
         self._terminate_on_soc_limit = s.terminate_on_soc_limit
+        self._split = s.action_type == "power_split"  # the action is the power fraction
         self._weighted = self.reward_family.weighted
         self._needs_reset = True
         self._render_history = None
@@ -170,7 +171,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ResetNeeded(
                 "the episode has ended (or never started): call reset() before step()"
             )
-        split = self.settings.action_type == "power_split"  # power-split action mode
+        split = self._split
         if split:
             action = self._split_as_pair(np.asarray(action, dtype=np.float64), action)
         if type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
