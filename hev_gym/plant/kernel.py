@@ -1,0 +1,893 @@
+"""The plant step compiled (numba): one vehicle per call, or a batch in one loop.
+
+The environments step vehicles on precomputed cycles (:class:`~hev_gym.plant.stepper.CycleStepper`):
+everything the trace implies is in a table, and what is left per step -- the action's effect on
+machines, engine, fuel and battery -- is a few dozen floating-point operations with branches.
+numpy's per-call overhead makes that cost ~0.3 ms for one vehicle and ~1 ms for 4096; compiled,
+it costs well under a microsecond per vehicle. The functions here mirror
+:meth:`hev_gym.plant.core.Plant.apply` / :meth:`~hev_gym.plant.core.Plant.apply_power` operation
+by operation, and ``tests/test_plant_scalar.py`` proves them equal on random trajectories for
+every configuration. Any change to the batched plant must be made here too (the test fails
+otherwise).
+
+Everything is passed as plain arrays (numba compiles each function once per process -- cached
+on disk -- whatever the configuration or cycles):
+
+* ``kin`` (rows, K_COLS + 5 nk): one row per step of the stepper's table (columns ``K_*``; the
+  machine fields per slot from column ``K_M``, ``M_*`` blocks of nk);
+* ``slot`` (S_ROWS, nk): the configuration's machine slots (efficiency, rating, role flags);
+* ``c``: scalar constants (``C_*``: battery, gearbox, control switches, engine);
+* ``rint`` (3, L): SOC, open-circuit voltage and resistance of the rint battery;
+* ``emap`` (1 + speeds, 1 + torques): a map engine's fuel map, axes in row and column 0;
+* ``work`` (W_ROWS, nk): scratch; row ``W_M`` holds the step's machine shaft powers afterwards.
+
+Python's ``min``/``max`` of two floats are written as the comparisons they make (``_min``,
+``_max``) and sums run in the order Python's ``sum`` takes: the results are the same floats.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from hev_gym.plant.engine import MapEngine, WillansEngine
+
+from hev_gym.plant.core import (
+    _TINY_W,
+    ACCELERATING,
+    BRAKING,
+    CRUISING,
+    MODE_A,
+    MODE_E,
+    MODE_G,
+    MODE_I,
+    MODE_M,
+    MODE_O,
+    MODE_R,
+    STANDSTILL,
+)
+
+# --- kinematics table columns (flags as 0.0 / 1.0)
+(K_BRAKING, K_TRACTION, K_ACCELERATING, K_CRUISING, K_STANDSTILL, K_WHEEL_W, K_ES_SPEED,
+ K_SLIP, K_DRAG_W, K_ENGINE_MAX_W, K_ES_ENGAGED, K_GEAR) = range(12)
+K_M = 12  #: first machine column; blocks of nk per M_* field
+M_PMAX, M_ETA_PATH, M_CAP_WS, M_CAP_ES, M_REGEN = range(5)
+KIN_FIELDS = (  # Kinematics fields behind the columns, in order (K_GEAR: gear while moving)
+    "braking", "traction", "accelerating", "cruising", "standstill", "wheel_w",
+    "es_speed_radps", "slip", "drag_w", "engine_max_w", "es_engaged",
+)
+M_FIELDS = ("m_pmax_w", "eta_path", "assist_cap_ws_w", "assist_cap_es_w", "regen_mech_w")
+
+# --- machine slot rows
+(S_PRESENT, S_EFF, S_RATED, S_ES, S_GBIN, S_GBOUT, S_REAR, S_ASSIST, S_GENERATE,
+ S_IDLE_CHARGER) = range(10)
+S_ROWS = 10
+
+# --- scalar constants
+(C_DT, C_SOC_MIN, C_SOC_MAX, C_CAPACITY_J, C_CAPACITY_AS, C_ETA_C, C_IDEAL, C_ENGINE_STOP,
+ C_CHARGE_AT_IDLE, C_IDLES_BRAKING, C_ETA_GB, C_ETA_FD, C_ETA_RD, C_IDLE_RADPS,
+ C_IDLE_ENGINE_MAX_W, C_ENGINE_KIND,
+ # Willans engine (C_ENGINE_KIND 0)
+ C_W_LO, C_W_HI, C_W_INV_REF_W, C_W_INV_REF_T, C_W_PEAK, C_W_A1, C_W_A2, C_W_C0, C_W_B0,
+ C_W_B1, C_W_B2, C_W_G00, C_W_G10, C_W_G20, C_W_G01, C_W_G11, C_W_G02, C_W_K,
+ # map engine (C_ENGINE_KIND 1): clamps of speed and torque
+ C_MAP_W_LO, C_MAP_W_HI, C_MAP_T_LO, C_MAP_T_HI,
+ # the layout of ``par``: machine slots, rint table length, fuel map size
+ C_NK, C_RINT_LEN, C_MAP_ROWS, C_MAP_COLS) = range(42)
+C_SIZE = 42
+ENGINE_WILLANS, ENGINE_MAP = 0, 1
+
+# --- scratch rows
+(W_M, W_ASSIST, W_GEN, W_TMP, W_SPARE, W_NOGEN, W_OUT, W_EXTRA, W_CAP1, W_CAP2,
+ W_ABSORB, W_ZERO) = range(12)
+W_ROWS = 12
+
+# --- rows of ``par``, the one parameter array an entry point takes (a numba call costs
+# ~0.15 us per array argument: one array instead of six)
+P_SLOT = 0
+P_WORK = P_SLOT + S_ROWS
+P_C = P_WORK + W_ROWS
+P_RINT = P_C + 1
+P_EMAP = P_RINT + 3
+
+# --- the batch kernel's output rows
+(O_SOC_NEXT, O_FUEL_G, O_PHASE, O_MODE, O_UNMET_W, O_MISSED, O_BATTERY_CHEMICAL_J,
+ O_GEAR) = range(8)
+O_ROWS = 8
+
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+@njit(inline="always", **_JIT)
+def _min(a, b):
+    return b if b < a else a  # Python's min(a, b)
+
+
+@njit(inline="always", **_JIT)
+def _max(a, b):
+    return b if b > a else a  # Python's max(a, b)
+
+
+@njit(inline="always", **_JIT)
+def _div(num, den):
+    return num / den if (den > _TINY_W or den < -_TINY_W) else 0.0
+
+
+@njit(inline="always", **_JIT)
+def _through(p, eta):
+    return p * eta if p > 0.0 else p / eta
+
+
+@njit(**_JIT)
+def _interp(x, xs, ys):
+    """np.interp for a scalar on a small table (bisect_right)."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    lo, hi = 0, n
+    while lo < hi:  # bisect_right
+        mid = (lo + hi) // 2
+        if x < xs[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    i = lo - 1
+    return ys[i] + (x - xs[i]) * (ys[i + 1] - ys[i]) / (xs[i + 1] - xs[i])
+
+
+@njit(**_JIT)
+def _searchsorted_right(xs, x):
+    lo, hi = 0, xs.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < xs[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(**_JIT)
+def _fuel_gps(c, emap, w, t):
+    """The engine's fuel rate [g/s] at shaft speed ``w`` and torque ``t``."""
+    if c[C_ENGINE_KIND] == ENGINE_WILLANS:  # WillansEngine.fuel_rate_gps
+        lo = c[C_W_LO]
+        hi = c[C_W_HI]
+        peak = c[C_W_PEAK]
+        if lo > w:
+            w = lo
+        if hi < w:
+            w = hi
+        if 0.0 > t:
+            t = 0.0
+        if peak < t:
+            t = peak
+        x = w * c[C_W_INV_REF_W]
+        tau = t * c[C_W_INV_REF_T]
+        g = (((c[C_W_G02] * tau + c[C_W_G11] * x) + c[C_W_G01]) * tau
+             + ((c[C_W_G20] * x + c[C_W_G10]) * x + c[C_W_G00])) * x * tau * c[C_W_K]
+        g += (c[C_W_B2] * x + c[C_W_B1]) * x + c[C_W_B0]
+        noload = (c[C_W_A2] * x + c[C_W_A1]) * x + c[C_W_C0]
+        return g if g > noload else noload
+    # MapEngine.fuel_rate_gps: bilinear with clamping
+    ns = emap.shape[0] - 1
+    nt = emap.shape[1] - 1
+    s = emap[1:, 0]
+    q = emap[0, 1:]
+    w = min(max(w, c[C_MAP_W_LO]), c[C_MAP_W_HI])
+    t = min(max(t, c[C_MAP_T_LO]), c[C_MAP_T_HI])
+    i = min(max(_searchsorted_right(s, w) - 1, 0), ns - 2)
+    j = min(max(_searchsorted_right(q, t) - 1, 0), nt - 2)
+    u = (w - s[i]) / (s[i + 1] - s[i])
+    v = (t - q[j]) / (q[j + 1] - q[j])
+    f00, f01 = emap[1 + i, 1 + j], emap[1 + i, 2 + j]
+    f10, f11 = emap[2 + i, 1 + j], emap[2 + i, 2 + j]
+    lo_ = f00 + v * (f01 - f00)
+    hi_ = f10 + v * (f11 - f10)
+    out = lo_ + u * (hi_ - lo_)
+    return out if out > 0.0 else 0.0
+
+
+@njit(**_JIT)
+def _battery_limits(c, rint, soc):
+    """(DC-link discharge limit, DC-link charge limit, OCV, R) at ``soc``."""
+    dt = c[C_DT]
+    ocv = res = 0.0
+    if c[C_IDEAL] != 0.0:
+        x = soc - c[C_SOC_MIN]
+        dis_term = (0.0 if x < 0.0 else x) * c[C_CAPACITY_J] / dt
+        x = c[C_SOC_MAX] - soc
+        chg_term = (0.0 if x < 0.0 else x) * c[C_CAPACITY_J] / dt
+    else:
+        ocv = _interp(soc, rint[0], rint[1])
+        res = _interp(soc, rint[0], rint[2])
+        q_as = c[C_CAPACITY_AS]
+        i_dis = _min(_max(soc - c[C_SOC_MIN], 0.0) * q_as / dt, ocv / (2.0 * res))
+        i_chg = _max(c[C_SOC_MAX] - soc, 0.0) * q_as / dt
+        dis_term = _max(ocv * i_dis - i_dis * i_dis * res, 0.0)
+        chg_term = ocv * i_chg + i_chg * i_chg * res
+    eta_c = c[C_ETA_C]
+    return dis_term * eta_c, chg_term / eta_c, ocv, res
+
+
+@njit(**_JIT)
+def _fit_charge(slot, mech, link_max):
+    """In place: scale generating magnitudes ``mech`` to what the battery takes."""
+    nk = mech.shape[0]
+    elec = 0.0
+    for k in range(nk):
+        elec += mech[k] * slot[S_EFF, k]
+    scale = (link_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0) + (
+        1.0 if elec <= _TINY_W else 0.0
+    )
+    if not scale < 1.0:
+        scale = 1.0
+    for k in range(nk):
+        mech[k] *= scale
+
+
+@njit(**_JIT)
+def _engine_power(c, slot, wheel_w, m, slip):
+    """Crank power of the engine in a traction step (Plant._engine_power)."""
+    nk = m.shape[0]
+    rear = 0.0
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_REAR, k] != 0.0:
+            rear += m[k]
+    eta = c[C_ETA_RD]
+    gbout = wheel_w - (rear * eta if rear > 0.0 else rear / eta)
+    eta = c[C_ETA_FD]
+    gbout = gbout / eta if gbout > 0.0 else gbout * eta
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_GBOUT, k] != 0.0:
+            gbout -= m[k]
+    eta = c[C_ETA_GB]
+    gbin = gbout / eta if gbout > 0.0 else gbout * eta
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_GBIN, k] != 0.0:
+            gbin -= m[k]
+    crank = gbin / slip if (slip > _TINY_W or slip < -_TINY_W) else 0.0
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0:
+            crank -= m[k]
+    return crank
+
+
+@njit(**_JIT)
+def _resolve_shortfall(c, slot, work, wheel_w, engine_max_w, slip, pmax, eta_path,
+                       link_dis_max, can_discharge):
+    """In place on ``work[W_M]``: Plant._resolve_shortfall for one vehicle (``work[W_GEN]``:
+    the generation commanded, zeros if none)."""
+    m = work[W_M]
+    gen_mech = work[W_GEN]
+    no_gen = work[W_NOGEN]
+    out = work[W_OUT]
+    nk = m.shape[0]
+    for k in range(nk):
+        no_gen[k] = m[k] + gen_mech[k]
+    e_full = _engine_power(c, slot, wheel_w, m, slip)
+    e_nogen = _engine_power(c, slot, wheel_w, no_gen, slip)
+    keep = _min(_max(_div(engine_max_w - e_nogen, e_full - e_nogen), 0.0), 1.0)
+    for k in range(nk):
+        out[k] = no_gen[k] - gen_mech[k] * keep
+    still = e_nogen > engine_max_w
+    if not (still and can_discharge):
+        for k in range(nk):
+            m[k] = out[k] + 0.0
+        return
+    deficit = (e_nogen - engine_max_w) * slip * (c[C_ETA_GB] * c[C_ETA_FD])
+    spare = work[W_SPARE]
+    tot = 0.0
+    for k in range(nk):
+        spare[k] = _max(pmax[k] - _max(out[k], 0.0), 0.0) if slot[S_ASSIST, k] != 0.0 else 0.0
+        tot += spare[k] * eta_path[k]
+    share = _min(1.0, _div(deficit, tot))
+    used = 0.0
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0:
+            eff = slot[S_EFF, k]
+            used += out[k] / eff if out[k] > 0.0 else out[k] * eff
+    extra = work[W_EXTRA]
+    elec = 0.0
+    for k in range(nk):
+        extra[k] = spare[k] * share
+        elec += extra[k] / slot[S_EFF, k]
+    scale = _min(1.0, _div(_max(link_dis_max - used, 0.0), elec)
+                 + (1.0 if elec <= _TINY_W else 0.0))
+    for k in range(nk):
+        m[k] = out[k] + extra[k] * scale
+
+
+@njit(**_JIT)
+def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
+    """When the engine-side machines motor while the engine is not needed, they must also
+    turn the unfuelled engine: add its drag (in proportion to their spare power) if the
+    clutch is closed and they and the link can carry it; True if they do."""
+    m = work[W_M]
+    nk = m.shape[0]
+    any_es = False
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0 and m[k] > _TINY_W:
+            any_es = True
+    if not any_es:
+        return False
+    spare = work[W_SPARE]
+    for k in range(nk):
+        spare[k] = 0.0
+        if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0 and slot[S_ASSIST, k] != 0.0:
+            spare[k] = _max(pmax[k] - m[k], 0.0)
+    used_link = 0.0
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0:
+            eff = slot[S_EFF, k]
+            used_link += m[k] / eff if m[k] > 0.0 else m[k] * eff
+    spare_link = _max(link_dis_max - used_link, 0.0)
+    tot = 0.0
+    for k in range(nk):
+        tot += spare[k]
+    frac = _div(drag_w, tot)
+    need_link = 0.0
+    for k in range(nk):
+        need_link += spare[k] * frac / slot[S_EFF, k]
+    if slip >= 1.0 and tot >= drag_w and spare_link >= need_link:
+        for k in range(nk):
+            if slot[S_PRESENT, k] != 0.0:
+                m[k] += spare[k] * frac
+        return True
+    return False
+
+
+@njit(**_JIT)
+def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
+            resolve, has_gen):
+    """The step once the machine powers ``work[W_M]`` are set: engine (with the shortfall
+    resolution of Plant.apply if ``resolve``), fuel, power flow, battery, mode."""
+    m = work[W_M]
+    nk = m.shape[0]
+    row = kin[r]
+    braking = row[K_BRAKING] != 0.0
+    traction = row[K_TRACTION] != 0.0
+    standstill = row[K_STANDSTILL] != 0.0
+    wheel_w = row[K_WHEEL_W]
+    slip = row[K_SLIP]
+    drag_w = row[K_DRAG_W]
+    engine_max_w = row[K_ENGINE_MAX_W]
+    dt = c[C_DT]
+    if braking:
+        phase = BRAKING
+    elif row[K_ACCELERATING] != 0.0:
+        phase = ACCELERATING
+    elif row[K_CRUISING] != 0.0:
+        phase = CRUISING
+    else:
+        phase = STANDSTILL
+    has_es = False
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0:
+            has_es = True
+
+    motored = es_engaged
+    if traction:
+        engine_w = _engine_power(c, slot, wheel_w, m, slip)
+        if resolve and engine_w > engine_max_w:
+            if not has_gen:
+                work[W_GEN, :] = 0.0
+            pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
+            eta_path = row[K_M + M_ETA_PATH * nk:K_M + (M_ETA_PATH + 1) * nk]
+            _resolve_shortfall(c, slot, work, wheel_w, engine_max_w, slip, pmax, eta_path,
+                               link_dis_max, soc > c[C_SOC_MIN])
+            engine_w = _engine_power(c, slot, wheel_w, m, slip)
+        if engine_w < 0.0:
+            engine_w = 0.0
+        if engine_max_w < engine_w:
+            engine_w = engine_max_w
+        if engine_w <= _TINY_W and has_es:
+            pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
+            if _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
+                motored = True
+        if motored:
+            engine_w = -drag_w
+            engine_on = False
+        else:
+            es_active = False
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0 and abs(m[k]) > _TINY_W:
+                    es_active = True
+            engine_on = engine_w > _TINY_W or es_active
+        engine_speed = row[K_ES_SPEED] if (engine_on or motored) else 0.0
+    elif standstill:
+        engine_w = 0.0
+        for k in range(nk):
+            if m[k] < 0.0:
+                engine_w -= m[k]
+        engine_on = c[C_ENGINE_STOP] == 0.0 or engine_w > _TINY_W
+        engine_speed = c[C_IDLE_RADPS] if engine_on else 0.0
+    elif es_engaged:  # braking through the closed clutch, engine motored
+        engine_w = -drag_w
+        engine_on = False
+        engine_speed = row[K_ES_SPEED]
+    else:  # braking, declutched
+        engine_w = 0.0
+        engine_on = c[C_ENGINE_STOP] == 0.0 or c[C_IDLES_BRAKING] != 0.0
+        engine_speed = c[C_IDLE_RADPS] if engine_on else 0.0
+    if engine_on:
+        fuel_g = _fuel_gps(c, emap, engine_speed, _div(engine_w, engine_speed)) * dt
+    else:
+        fuel_g = 0.0
+
+    # forward flow
+    crank_w = 0.0
+    if traction or es_engaged:
+        crank_w = engine_w
+        for k in range(nk):
+            if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0:
+                crank_w += m[k]
+    slip_loss_w = (0.0 if crank_w < 0.0 else crank_w) * (1.0 - slip)
+    gbin_node = crank_w - slip_loss_w
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_GBIN, k] != 0.0:
+            gbin_node += m[k]
+    gbout_node = _through(gbin_node, c[C_ETA_GB])
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_GBOUT, k] != 0.0:
+            gbout_node += m[k]
+    rear_m = 0.0
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0 and slot[S_REAR, k] != 0.0:
+            rear_m += m[k]
+    supplied_w = _through(gbout_node, c[C_ETA_FD]) + _through(rear_m, c[C_ETA_RD])
+    unmet_w = 0.0
+    if traction:
+        unmet_w = wheel_w - supplied_w
+        if unmet_w < 0.0:
+            unmet_w = 0.0
+    friction_w = 0.0
+    if braking:
+        friction_w = supplied_w - wheel_w
+        if friction_w < 0.0:
+            friction_w = 0.0
+    a = abs(wheel_w)
+    missed = unmet_w > 1e-6 * (1.0 if a < 1.0 else a)
+
+    # electrical side and battery
+    link_w = 0.0
+    motoring = generating = False
+    for k in range(nk):
+        if slot[S_PRESENT, k] != 0.0:
+            x = m[k]
+            eff = slot[S_EFF, k]
+            if x > 0.0:
+                link_w += x / eff
+                if x > _TINY_W:
+                    motoring = True
+            else:
+                link_w += x * eff
+                if x < -_TINY_W:
+                    generating = True
+    eta_c = c[C_ETA_C]
+    term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
+    if c[C_IDEAL] != 0.0:
+        chem_j = term_w * dt
+        soc_next = soc - chem_j / c[C_CAPACITY_J]
+    else:
+        disc = _max(ocv * ocv - 4.0 * res * term_w, 0.0)
+        current = 2.0 * term_w / (ocv + disc**0.5)
+        chem_j = ocv * current * dt
+        soc_next = soc - current * dt / c[C_CAPACITY_AS]
+
+    if generating:
+        mode = MODE_R if braking else MODE_G
+    elif traction:
+        mode = (MODE_A if engine_on else MODE_M) if motoring else MODE_E
+    else:
+        mode = MODE_I if engine_on else MODE_O
+    regenerated_j = 0.0
+    if braking:
+        engine_brake_w = drag_w / (c[C_ETA_GB] * c[C_ETA_FD]) if es_engaged else 0.0
+        regenerated_j = (-supplied_w - engine_brake_w) * dt
+    return (soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
+            chem_j, regenerated_j, friction_w * dt, int(row[K_GEAR]), engine_w)
+
+
+@njit(**_JIT)
+def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
+    """Plant.apply for one vehicle on table row ``r`` with action (EMA, GEN): the tuple of
+    :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``)."""
+    row = kin[r]
+    nk = work.shape[1]
+    pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
+    soc_min = c[C_SOC_MIN]
+    link_dis_max, link_chg_max, ocv, res = _battery_limits(c, rint, soc)
+    m = work[W_M]
+    m[:] = 0.0
+    has_gen = False
+    es_engaged = False
+    if row[K_ACCELERATING] != 0.0:
+        if soc > soc_min and ema > 0.0:
+            cap_ws = row[K_M + M_CAP_WS * nk:K_M + (M_CAP_WS + 1) * nk]
+            cap_es = row[K_M + M_CAP_ES * nk:K_M + (M_CAP_ES + 1) * nk]
+            request = ema * row[K_WHEEL_W]
+            assist = work[W_ASSIST]
+            assist[:] = 0.0
+            for caps in (cap_ws, cap_es):
+                tot = 0.0
+                for k in range(nk):
+                    tot += caps[k]
+                share = request / tot if (tot > _TINY_W or tot < -_TINY_W) else 0.0
+                if not share < 1.0:
+                    share = 1.0
+                for k in range(nk):
+                    if slot[S_PRESENT, k] != 0.0 and caps[k] > 0.0:
+                        assist[k] += pmax[k] * share
+                taken = 0.0
+                for k in range(nk):
+                    taken += caps[k] * share
+                request = request - taken
+                if request < 0.0:
+                    request = 0.0
+            elec = 0.0
+            for k in range(nk):
+                elec += assist[k] / slot[S_EFF, k]
+            scale = (link_dis_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0) + (
+                1.0 if elec <= _TINY_W else 0.0
+            )
+            if not scale < 1.0:
+                scale = 1.0
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0:
+                    m[k] += assist[k] * scale
+    elif row[K_CRUISING] != 0.0:
+        any_gen = False
+        for k in range(nk):
+            if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+                any_gen = True
+        if gen > 0.0 and any_gen:
+            has_gen = True
+            gen_mech = work[W_GEN]
+            gen_mech[:] = 0.0
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+                    g = gen * slot[S_RATED, k]
+                    p = pmax[k]
+                    gen_mech[k] = p if p < g else g
+            _fit_charge(slot, gen_mech, link_chg_max)
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0:
+                    m[k] -= gen_mech[k]
+    elif row[K_STANDSTILL] != 0.0:
+        any_idle = False
+        for k in range(nk):
+            if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
+                any_idle = True
+        if gen > 0.0 and c[C_CHARGE_AT_IDLE] != 0.0 and any_idle:
+            idle_gen = work[W_TMP]
+            idle_gen[:] = 0.0
+            tot = 0.0
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
+                    idle_gen[k] = _min(gen * slot[S_RATED, k], pmax[k])
+            for k in range(nk):
+                tot += idle_gen[k]
+            sc = _min(1.0, _div(c[C_IDLE_ENGINE_MAX_W], tot))
+            for k in range(nk):
+                idle_gen[k] = idle_gen[k] * sc
+            _fit_charge(slot, idle_gen, link_chg_max)
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0:
+                    m[k] -= idle_gen[k]
+    elif soc < c[C_SOC_MAX]:  # braking, and the battery takes charge
+        es_engaged = row[K_ES_ENGAGED] != 0.0
+        regen = work[W_TMP]
+        for k in range(nk):
+            regen[k] = row[K_M + M_REGEN * nk + k]
+        _fit_charge(slot, regen, link_chg_max)
+        for k in range(nk):
+            if slot[S_PRESENT, k] != 0.0:
+                m[k] -= regen[k]
+    return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
+                   True, has_gen)
+
+
+@njit(**_JIT)
+def _inverse2(y, c1, s1, c2, s2):
+    y1 = s1 * c1
+    x = _div(y, s1) if y <= y1 else c1 + _div(y - y1, s2)
+    return _min(x, c1 + c2)
+
+
+@njit(**_JIT)
+def _split(kin, r, slot, c, work, soc, link_dis, link_chg):
+    """(low, high, c1, c2) of Plant._split for one vehicle; the capabilities in
+    ``work[W_CAP1]``, ``work[W_CAP2]`` and what absorbs negative commands in
+    ``work[W_ABSORB]``."""
+    row = kin[r]
+    nk = work.shape[1]
+    pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
+    cap1 = work[W_CAP1]
+    cap2 = work[W_CAP2]
+    absorb = work[W_ABSORB]
+    cap1[:] = 0.0
+    cap2[:] = 0.0
+    if row[K_TRACTION] != 0.0:
+        wheel_w = row[K_WHEEL_W]
+        slip = row[K_SLIP]
+        engine_max_w = row[K_ENGINE_MAX_W]
+        eta_path = row[K_M + M_ETA_PATH * nk:K_M + (M_ETA_PATH + 1) * nk]
+        c1 = c2 = 0.0
+        for k in range(nk):
+            if slot[S_ASSIST, k] != 0.0:
+                if slot[S_ES, k] != 0.0:
+                    cap2[k] = pmax[k]
+                else:
+                    cap1[k] = pmax[k]
+        for k in range(nk):
+            c1 += cap1[k]
+        for k in range(nk):
+            c2 += cap2[k]
+        s1e = s2e = s1w = s2w = 0.0
+        for k in range(nk):
+            s1e += cap1[k] / slot[S_EFF, k]
+        for k in range(nk):
+            s2e += cap2[k] / slot[S_EFF, k]
+        for k in range(nk):
+            s1w += cap1[k] * eta_path[k]
+        for k in range(nk):
+            s2w += cap2[k] * eta_path[k]
+        e1 = _div(s1e, c1)
+        e2 = _div(s2e, c2)
+        w1 = _div(s1w, c1)
+        w2 = _div(s2w, c2)
+        p_battery = _inverse2(link_dis, c1, e1, c2, e2)
+        p_demand = _inverse2(wheel_w, c1, w1, c2, w2)
+        high = _min(_min(c1 + c2, p_battery), p_demand)
+        need = wheel_w - c[C_ETA_GB] * c[C_ETA_FD] * slip * engine_max_w
+        for k in range(nk):
+            absorb[k] = pmax[k] if slot[S_GENERATE, k] != 0.0 else 0.0
+        if need > 0.0:
+            low = _min(_inverse2(need, c1, w1, c2, w2), high)
+        else:
+            cg = 0.0
+            for k in range(nk):
+                cg += absorb[k]
+            tmp = work[W_TMP]
+            zero = work[W_ZERO]
+            for k in range(nk):
+                zero[k] = 0.0
+                tmp[k] = -absorb[k]
+            e0 = _engine_power(c, slot, wheel_w, zero, slip)
+            e_all = _engine_power(c, slot, wheel_w, tmp, slip)
+            slope = _div(e_all - e0, cg)
+            g_engine = _max(_div(engine_max_w - e0, slope), 0.0)
+            se = 0.0
+            for k in range(nk):
+                se += absorb[k] * slot[S_EFF, k]
+            g_battery = _div(link_chg, _div(se, cg))
+            low = -_min(_min(cg, g_engine), g_battery)
+        return low, high, c1, c2
+    if row[K_BRAKING] != 0.0:
+        fitted = work[W_TMP]
+        for k in range(nk):
+            absorb[k] = row[K_M + M_REGEN * nk + k] if soc < c[C_SOC_MAX] else 0.0
+            fitted[k] = absorb[k]
+        _fit_charge(slot, fitted, link_chg)
+        tot = 0.0
+        for k in range(nk):
+            tot += fitted[k]
+        return -tot, 0.0, 0.0, 0.0
+    at_idle = c[C_CHARGE_AT_IDLE] != 0.0
+    for k in range(nk):
+        absorb[k] = pmax[k] if slot[S_IDLE_CHARGER, k] != 0.0 and at_idle else 0.0
+    ci = 0.0
+    for k in range(nk):
+        ci += absorb[k]
+    se = 0.0
+    for k in range(nk):
+        se += absorb[k] * slot[S_EFF, k]
+    most = _min(_min(ci, c[C_IDLE_ENGINE_MAX_W]), _div(link_chg, _div(se, ci)))
+    return -most, 0.0, 0.0, 0.0
+
+
+@njit(**_JIT)
+def _power_limits_one(kin, slot, c, rint, work, r, soc):
+    """Plant.power_limits of one vehicle's step: the (low, high) machine power command [W]."""
+    link_dis, link_chg, _, _ = _battery_limits(c, rint, soc)
+    low, high, _, _ = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
+    return low, high
+
+
+@njit(**_JIT)
+def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, relative):
+    """Plant.apply_power for one vehicle: the machines' total shaft power ``value`` [W]
+    (+ motoring) limited to the step's power limits; ``relative``: ``value`` is the fraction
+    of Plant.apply_split (split_command_w). Returns what :func:`step_one` returns."""
+    row = kin[r]
+    nk = work.shape[1]
+    link_dis, link_chg, ocv, res = _battery_limits(c, rint, soc)
+    low, high, c1, c2 = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
+    command = low + value * (high - low) if relative else value  # split_command_w
+    applied = _min(_max(command, low), high)
+    motor = _max(applied, 0.0)
+    take = _max(-applied, 0.0)
+    cap1 = work[W_CAP1]
+    cap2 = work[W_CAP2]
+    absorb = work[W_ABSORB]
+    s1 = _min(1.0, _div(motor, c1))
+    s2 = _min(_max(_div(motor - c1, c2), 0.0), 1.0)
+    tot = 0.0
+    for k in range(nk):
+        tot += absorb[k]
+    sa = _min(1.0, _div(take, tot))
+    m = work[W_M]
+    for k in range(nk):
+        m[k] = cap1[k] * s1 + cap2[k] * s2 - absorb[k] * sa
+    es_engaged = (row[K_BRAKING] != 0.0 and soc < c[C_SOC_MAX]
+                  and row[K_ES_ENGAGED] != 0.0)
+    return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis, ocv, res,
+                   False, False)
+
+
+@njit(inline="always", **_JIT)
+def _views(par):
+    """(slot, c, rint, emap, work) inside ``par``."""
+    c = par[P_C]
+    nk = int(c[C_NK])
+    slot = par[P_SLOT:P_SLOT + S_ROWS, :nk]
+    work = par[P_WORK:P_WORK + W_ROWS, :nk]
+    rint = par[P_RINT:P_RINT + 3, :int(c[C_RINT_LEN])]
+    emap = par[P_EMAP:P_EMAP + int(c[C_MAP_ROWS]), :int(c[C_MAP_COLS])]
+    return slot, c[:C_SIZE], rint, emap, work
+
+
+@njit(**_JIT)
+def step_one(kin, par, r, soc, ema, gen):
+    """Plant.apply for one vehicle on table row ``r`` with action (EMA, GEN): the fields of
+    :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in the work row
+    ``P_WORK + W_M`` of ``par``)."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen)
+
+
+@njit(**_JIT)
+def step_power_one(kin, par, r, soc, value, relative):
+    """Plant.apply_power for one vehicle (see :func:`_step_power_one`); returns what
+    :func:`step_one` returns."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, relative)
+
+
+@njit(**_JIT)
+def power_limits_one(kin, par, r, soc):
+    """Plant.power_limits of one vehicle's step: the (low, high) machine power command [W]."""
+    slot, c, rint, _, work = _views(par)
+    return _power_limits_one(kin, slot, c, rint, work, r, soc)
+
+
+@njit(**_JIT)
+def step_batch(kin, par, rows, soc, ema, gen, split, out):
+    """Every vehicle ``i`` one step on table row ``rows[i]``: (EMA, GEN) = (``ema[i]``,
+    ``gen[i]``), or with ``split`` the power-split fraction ``ema[i]``. Writes the rows
+    ``O_*`` of ``out`` (O_ROWS, N)."""
+    slot, c, rint, emap, work = _views(par)
+    for i in range(rows.shape[0]):
+        if split:
+            res = _step_power_one(kin, slot, c, rint, emap, work, rows[i], soc[i], ema[i], True)
+        else:
+            res = _step_one(kin, slot, c, rint, emap, work, rows[i], soc[i], ema[i], gen[i])
+        out[O_SOC_NEXT, i] = res[0]
+        out[O_FUEL_G, i] = res[1]
+        out[O_PHASE, i] = res[2]
+        out[O_MODE, i] = res[3]
+        out[O_UNMET_W, i] = res[6]
+        out[O_MISSED, i] = res[7]
+        out[O_BATTERY_CHEMICAL_J, i] = res[9]
+        out[O_GEAR, i] = res[12]
+
+
+
+class KernelArrays(NamedTuple):
+    """The arrays the kernel reads for one powertrain on one stepper's cycles (see the module
+    docstring), and the table row of every sample (-1: the sample starts no step)."""
+
+    kin: np.ndarray
+    par: np.ndarray
+    row_of_sample: np.ndarray
+
+
+def supports(engine) -> bool:
+    """True if the kernel computes ``engine``'s fuel rate (WillansEngine, MapEngine); other
+    engine models step through the batched plant."""
+    return type(engine) in (WillansEngine, MapEngine)
+
+
+def pack(stepper) -> KernelArrays:
+    """The kernel's arrays for :class:`~hev_gym.plant.stepper.CycleStepper` ``stepper``
+    (vehicle 0's configuration: every vehicle of a stepper has the same one)."""
+    plant = stepper.plant
+    p = plant.params
+    pt = plant.powertrains
+    eng = plant.engine
+    if not supports(eng):
+        raise TypeError(f"the compiled plant step has no fuel model for {type(eng).__name__}")
+    kn = stepper.kinematics_rows(slice(None))
+    nk = pt.present.shape[0]
+    cols = [np.asarray(getattr(kn, f), dtype=np.float64) for f in KIN_FIELDS]
+    cols.append(np.where(kn.moving, kn.gear, 0).astype(np.float64))
+    for f in M_FIELDS:
+        cols.extend(np.asarray(getattr(kn, f), dtype=np.float64))
+    assert len(cols) == K_M + len(M_FIELDS) * nk
+    kin = np.ascontiguousarray(np.stack(cols, axis=1))
+
+    slot = np.zeros((S_ROWS, nk))
+    slot[S_PRESENT] = pt.present[:, 0]
+    slot[S_EFF] = pt.efficiency[:, 0]
+    slot[S_RATED] = pt.rated_power_w[:, 0]
+    slot[S_ES] = plant._es[:, 0]
+    slot[S_GBIN] = plant._gbin[:, 0]
+    slot[S_GBOUT] = plant._gbout[:, 0]
+    slot[S_REAR] = plant._rear[:, 0]
+    slot[S_ASSIST] = plant._assist[:, 0]
+    slot[S_GENERATE] = plant._generate[:, 0]
+    slot[S_IDLE_CHARGER] = plant._idle_charger[:, 0]
+
+    bat, gb, ctl = p.battery, p.gearbox, p.control
+    c = np.zeros(C_SIZE)
+    c[C_DT] = stepper.dt_s
+    c[C_SOC_MIN], c[C_SOC_MAX] = bat.soc_min, bat.soc_max
+    c[C_CAPACITY_J] = bat.capacity_j
+    c[C_CAPACITY_AS] = bat.capacity_ah * 3600.0
+    c[C_ETA_C] = bat.converter_efficiency
+    c[C_IDEAL] = bat.model == "ideal"
+    c[C_ENGINE_STOP] = bool(pt.engine_stop[0])
+    c[C_CHARGE_AT_IDLE] = ctl.charge_at_idle
+    c[C_IDLES_BRAKING] = ctl.engine_idles_when_braking
+    c[C_ETA_GB], c[C_ETA_FD] = gb.gearbox_efficiency, gb.final_drive_efficiency
+    c[C_ETA_RD] = gb.rear_reduction_efficiency
+    idle = float(eng.idle_speed_radps)
+    c[C_IDLE_RADPS] = idle
+    c[C_IDLE_ENGINE_MAX_W] = float(eng.max_torque_nm(idle)) * idle
+    rint = np.zeros((3, 2))
+    if bat.model != "ideal":
+        rint = np.array([bat.rint_soc, bat.rint_ocv_v, bat.rint_resistance_ohm], dtype=float)
+    emap = np.zeros((3, 3))
+    if type(eng) is WillansEngine:
+        c[C_ENGINE_KIND] = ENGINE_WILLANS
+        c[C_W_LO], c[C_W_HI] = eng.idle_speed_radps, eng.max_speed_radps
+        c[C_W_INV_REF_W] = 1.0 / eng.ref_speed_radps
+        c[C_W_INV_REF_T] = 1.0 / eng.ref_torque_nm
+        c[C_W_PEAK] = eng.peak_torque_nm
+        a1, a2 = eng.noload_coeffs_gps
+        xi = eng.idle_speed_radps / eng.ref_speed_radps
+        c[C_W_A1], c[C_W_A2] = a1, a2
+        c[C_W_C0] = eng.idle_fuel_gps - xi * (a1 + a2 * xi)
+        c[C_W_B0], c[C_W_B1], c[C_W_B2] = eng.willans_offset_gps
+        (c[C_W_G00], c[C_W_G10], c[C_W_G20], c[C_W_G01], c[C_W_G11],
+         c[C_W_G02]) = eng.inverse_efficiency
+        c[C_W_K] = eng.ref_torque_nm * eng.ref_speed_radps / eng.lhv_j_per_g
+    else:
+        c[C_ENGINE_KIND] = ENGINE_MAP
+        s, t = np.asarray(eng.speed_axis_radps, float), np.asarray(eng.torque_axis_nm, float)
+        emap = np.zeros((s.size + 1, t.size + 1))
+        emap[1:, 0], emap[0, 1:] = s, t
+        emap[1:, 1:] = eng.fuel_map_gps
+        c[C_MAP_W_LO] = max(eng.idle_speed_radps, s[0])
+        c[C_MAP_W_HI] = min(eng.max_speed_radps, s[-1])
+        c[C_MAP_T_LO] = min(max(t[0], 0.0), t[-1])
+        c[C_MAP_T_HI] = t[-1]
+    c[C_NK] = nk
+    c[C_RINT_LEN] = rint.shape[1]
+    c[C_MAP_ROWS], c[C_MAP_COLS] = emap.shape
+    par = np.zeros((P_EMAP + emap.shape[0], max(nk, C_SIZE, rint.shape[1], emap.shape[1])))
+    par[P_SLOT:P_SLOT + S_ROWS, :nk] = slot
+    par[P_C, :C_SIZE] = c
+    par[P_RINT:P_RINT + 3, :rint.shape[1]] = rint
+    par[P_EMAP:, :emap.shape[1]] = emap
+    return KernelArrays(kin, par, stepper._row_of_sample.copy())
+
+
+def work_row(par: np.ndarray) -> np.ndarray:
+    """The machine shaft powers of the last one-vehicle step [W] (a view into ``par``)."""
+    return par[P_WORK + W_M, :int(par[P_C, C_NK])]
