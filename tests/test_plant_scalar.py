@@ -1,7 +1,9 @@
-"""The scalar fast path (hev_gym.plant.scalar) equals the batched plant step.
+"""The compiled plant step (hev_gym.plant.kernel) equals the batched numpy plant step.
 
 Random trajectories for every configuration, both battery models and both braking semantics:
-each step of the scalar path is compared with the batched ``Plant.apply`` on the same inputs.
+each step of the one-vehicle path (``ScalarStepper``) is compared with the batched
+``Plant.apply`` on the same inputs; the batch kernel (``CycleStepper.step_lean``, the vector
+env's step) must equal ``Plant.apply(full=False)`` bit for bit.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from hev_gym.cycles import load_cycle
 from hev_gym.plant import PlantParams, list_configs
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.core import ControlParams
+from hev_gym.plant.engine import MapEngine, WillansEngine, default_engine
 from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.stepper import CycleStepper
 
@@ -127,3 +130,100 @@ def test_scalar_power_split_equals_batched(config, params):
                 rtol=1e-9, atol=1e-6,
             )
             soc = got.soc_next
+
+
+@pytest.mark.parametrize("params", list(PARAMS))
+@pytest.mark.parametrize("config", list_configs())
+def test_batch_kernel_is_bit_identical_to_the_batched_plant(config, params):
+    """``step_lean`` (compiled) and ``step(full=False)`` (numpy) agree to the last bit and
+    dtype, both action types, SOCs at the window's bounds and inside it."""
+    n = 600
+    stepper = CycleStepper(config, 16.0, CYCLES, num_vehicles=n, params=PARAMS[params])
+    assert stepper.kernel is not None
+    rng = np.random.default_rng(abs(hash((config, params, "batch"))) % 2**32)
+    bat = stepper.params.battery
+    ci = rng.integers(len(CYCLES), size=n)
+    t = np.array([rng.integers(stepper.n_steps[c]) for c in ci])
+    soc = rng.choice([bat.soc_min, bat.soc_max, 0.5 * (bat.soc_min + bat.soc_max)], size=n)
+    soc[: n // 2] = rng.uniform(bat.soc_min, bat.soc_max, n // 2)
+    ema = rng.choice([0.0, 1.0, 0.5, 0.25], size=n)
+    ema[: n // 2] = rng.uniform(size=n // 2)
+    gen = rng.uniform(size=n)
+    for split in (False, True):
+        got = stepper.step_lean(ci, t, soc, ema, None if split else gen)
+        ref = (stepper.step_split(ci, t, soc, ema, full=False) if split
+               else stepper.step(ci, t, soc, ema, gen, full=False))
+        want = {
+            "soc_next": ref.soc_next, "fuel_g": ref.fuel_g, "phase": ref.phase,
+            "mode": ref.mode, "gear": ref.gear, "missed": ref.missed,
+            "battery_chemical_j": ref.audit.battery_chemical_j,
+            "unmet_demand_j": ref.audit.unmet_demand_j,
+        }
+        assert set(want) == set(got._fields)
+        for f, v in want.items():
+            g = getattr(got, f)
+            assert g.dtype == v.dtype, f
+            np.testing.assert_array_equal(g, v, err_msg=f"{config} {params} split={split} {f}")
+
+
+def _map_engine() -> MapEngine:
+    """The default engine tabulated on a coarse grid (a measured map's kind of model)."""
+    eng = default_engine()
+    speeds = np.linspace(eng.idle_speed_radps, eng.max_speed_radps, 9)
+    torques = np.linspace(0.0, eng.peak_torque_nm, 7)
+    return MapEngine(
+        speed_axis_radps=speeds,
+        torque_axis_nm=torques,
+        fuel_map_gps=eng.fuel_rate_gps(speeds[:, None], torques[None, :]),
+        full_load_speed_radps=np.asarray(eng.full_load_speed_radps),
+        full_load_torque_nm=np.asarray(eng.full_load_torque_nm),
+        drag_torque_nm_curve=eng.drag_torque_nm(np.asarray(eng.full_load_speed_radps)),
+    )
+
+
+class _OtherEngine(WillansEngine):
+    """An engine model the kernel does not know (a subclass may compute fuel its own way)."""
+
+
+@pytest.mark.parametrize("engine", ["map", "other"])
+def test_engines_beyond_the_default(engine):
+    """A map engine runs compiled, an unknown engine model through the batched plant; either
+    way the one-vehicle and the batch steps equal ``Plant.apply``."""
+    eng = _map_engine() if engine == "map" else _OtherEngine()
+    for config in ("P-2", "C-3"):
+        one = CycleStepper(config, 16.0, CYCLES, num_vehicles=1, engine=eng)
+        fast = ScalarStepper(one)
+        assert fast.compiled == (engine == "map")
+        assert (one.kernel is None) == (engine == "other")
+        rng = np.random.default_rng(7)
+        soc = 0.8
+        for t in range(200, 320):
+            ema, gen = rng.uniform(size=2)
+            ref = one.step(np.array([0]), np.array([t]), np.array([soc]),
+                           np.array([ema]), np.array([gen]))
+            got = fast.step(0, t, soc, ema, gen)
+            for f in FIELDS:
+                np.testing.assert_allclose(getattr(got, f), getattr(ref, f)[0],
+                                           rtol=1e-12, atol=1e-9, err_msg=f"{engine} {f}")
+            low, high = fast.power_limits(0, t, soc)
+            ref_low, ref_high = one.power_limits(np.array([0]), np.array([t]), np.array([soc]))
+            np.testing.assert_allclose([low, high], [ref_low[0], ref_high[0]], rtol=1e-12,
+                                       atol=1e-9)
+            soc = got.soc_next
+        n = 300
+        many = CycleStepper(config, 16.0, CYCLES, num_vehicles=n, engine=eng)
+        ci = rng.integers(len(CYCLES), size=n)
+        t = np.array([rng.integers(many.n_steps[c]) for c in ci])
+        soc = rng.uniform(0.6, 1.0, n)
+        ema, gen = rng.uniform(size=(2, n))
+        got = many.step_lean(ci, t, soc, ema, gen)
+        ref = many.step(ci, t, soc, ema, gen, full=False)
+        np.testing.assert_array_equal(got.soc_next, ref.soc_next)
+        np.testing.assert_array_equal(got.fuel_g, ref.fuel_g)
+        np.testing.assert_array_equal(got.mode, ref.mode)
+
+
+def test_unknown_engine_needs_a_one_vehicle_stepper():
+    stepper = CycleStepper("P-2", 16.0, CYCLES, num_vehicles=2, engine=_OtherEngine())
+    with pytest.raises(ValueError, match="one-vehicle stepper"):
+        ScalarStepper(stepper)

@@ -127,13 +127,13 @@ def test_one_plant_call_per_plant_step():
     envs = make_vec(8, cycle=[URBAN, "ECE-15"], decision_interval_s=5)
     envs.reset(seed=0)
     calls = []
-    real = envs._stepper.step
+    real = envs._stepper.step_lean
 
     def counting(*args, **kwargs):
         calls.append(args[0].shape)
         return real(*args, **kwargs)
 
-    envs._stepper.step = counting
+    envs._stepper.step_lean = counting
     for _ in range(10):
         envs.step(np.full((8, 2), 0.5, np.float32))
     assert len(calls) == 50 and set(calls) == {(8,)}

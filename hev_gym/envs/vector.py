@@ -291,18 +291,15 @@ class PowerManagerVectorEnv(VectorEnv):
                 live = stepped & (e < self._E) & ~terminated
                 if not live.any():
                     break
-            if split:
-                r = self._stepper.step_split(self._ci, t, soc, ema, full=False)
-            else:
-                r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
+            r = self._stepper.step_lean(self._ci, t, soc, ema, None if split else gen)
             driving = r.phase != STANDSTILL
             trace_rows = np.take(rows, self._off + t, axis=0)
             if live is None:
                 soc[:] = r.soc_next
                 # (the step's arrays are fresh and used nowhere else: no copies)
                 fuel = r.fuel_g
-                battery = r.audit.battery_chemical_j
-                unmet = r.audit.unmet_demand_j
+                battery = r.battery_chemical_j
+                unmet = r.unmet_demand_j
                 missed = r.missed.astype(np.int64)
                 soc_sum = soc.copy()
                 steps = 1
@@ -313,8 +310,8 @@ class PowerManagerVectorEnv(VectorEnv):
             else:
                 np.copyto(soc, r.soc_next, where=live)
                 fuel += np.where(live, r.fuel_g, 0.0)
-                battery += np.where(live, r.audit.battery_chemical_j, 0.0)
-                unmet += np.where(live, r.audit.unmet_demand_j, 0.0)
+                battery += np.where(live, r.battery_chemical_j, 0.0)
+                unmet += np.where(live, r.unmet_demand_j, 0.0)
                 missed += r.missed & live
                 soc_sum += np.where(live, soc, 0.0)
                 steps = steps + live

@@ -92,12 +92,7 @@ P_C = P_WORK + W_ROWS
 P_RINT = P_C + 1
 P_EMAP = P_RINT + 3
 
-# --- the batch kernel's output rows
-(O_SOC_NEXT, O_FUEL_G, O_PHASE, O_MODE, O_UNMET_W, O_MISSED, O_BATTERY_CHEMICAL_J,
- O_GEAR) = range(8)
-O_ROWS = 8
-
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True, "_nrt": False}
 
 
 @njit(inline="always", **_JIT)
@@ -122,21 +117,15 @@ def _through(p, eta):
 
 @njit(**_JIT)
 def _interp(x, xs, ys):
-    """np.interp for a scalar on a small table (bisect_right)."""
+    """np.interp for a scalar on a small table, computed as numpy computes it."""
     n = xs.shape[0]
-    if x <= xs[0]:
-        return ys[0]
     if x >= xs[n - 1]:
         return ys[n - 1]
-    lo, hi = 0, n
-    while lo < hi:  # bisect_right
-        mid = (lo + hi) // 2
-        if x < xs[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    i = lo - 1
-    return ys[i] + (x - xs[i]) * (ys[i + 1] - ys[i]) / (xs[i + 1] - xs[i])
+    if x <= xs[0]:
+        return ys[0]
+    j = _searchsorted_right(xs, x) - 1
+    slope = (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j])
+    return slope * (x - xs[j]) + ys[j]
 
 
 @njit(**_JIT)
@@ -475,7 +464,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         soc_next = soc - chem_j / c[C_CAPACITY_J]
     else:
         disc = _max(ocv * ocv - 4.0 * res * term_w, 0.0)
-        current = 2.0 * term_w / (ocv + disc**0.5)
+        current = 2.0 * term_w / (ocv + np.sqrt(disc))  # np.sqrt, as the batched plant
         chem_j = ocv * current * dt
         soc_next = soc - current * dt / c[C_CAPACITY_AS]
 
@@ -767,25 +756,28 @@ def power_limits_one(kin, par, r, soc):
 
 
 @njit(**_JIT)
-def step_batch(kin, par, rows, soc, ema, gen, split, out):
-    """Every vehicle ``i`` one step on table row ``rows[i]``: (EMA, GEN) = (``ema[i]``,
-    ``gen[i]``), or with ``split`` the power-split fraction ``ema[i]``. Writes the rows
-    ``O_*`` of ``out`` (O_ROWS, N)."""
+def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+               soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+               unmet_demand_j):
+    """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
+    (EMA, GEN) = (``ema[i]``, ``gen[i]``), or with ``split`` the power-split fraction
+    ``ema[i]``. Writes the step's results into the arrays after ``split``."""
     slot, c, rint, emap, work = _views(par)
-    for i in range(rows.shape[0]):
+    dt = c[C_DT]
+    for i in range(soc.shape[0]):
+        r = row_of_sample[offset[cycle_index[i]] + t[i]]
         if split:
-            res = _step_power_one(kin, slot, c, rint, emap, work, rows[i], soc[i], ema[i], True)
+            res = _step_power_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], True)
         else:
-            res = _step_one(kin, slot, c, rint, emap, work, rows[i], soc[i], ema[i], gen[i])
-        out[O_SOC_NEXT, i] = res[0]
-        out[O_FUEL_G, i] = res[1]
-        out[O_PHASE, i] = res[2]
-        out[O_MODE, i] = res[3]
-        out[O_UNMET_W, i] = res[6]
-        out[O_MISSED, i] = res[7]
-        out[O_BATTERY_CHEMICAL_J, i] = res[9]
-        out[O_GEAR, i] = res[12]
-
+            res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i])
+        soc_next[i] = res[0]
+        fuel_g[i] = res[1]
+        phase[i] = res[2]
+        mode[i] = res[3]
+        missed[i] = res[7]
+        battery_chemical_j[i] = res[9]
+        unmet_demand_j[i] = res[6] * dt
+        gear[i] = res[12]
 
 
 class KernelArrays(NamedTuple):

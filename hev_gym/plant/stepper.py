@@ -9,14 +9,29 @@ only this, so the way a step is computed can be made faster without touching the
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
+from hev_gym.plant import kernel
 from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
+
+
+class LeanStep(NamedTuple):
+    """What the vector env reads of a step, per vehicle (:meth:`CycleStepper.step_lean`)."""
+
+    soc_next: np.ndarray
+    fuel_g: np.ndarray
+    phase: np.ndarray  #: int codes, PHASE_NAMES
+    mode: np.ndarray  #: int codes into MODE_LETTERS
+    gear: np.ndarray  #: 0-based gear index
+    missed: np.ndarray  #: bool
+    battery_chemical_j: np.ndarray  #: stored energy given up (+ discharge)
+    unmet_demand_j: np.ndarray
 
 
 class CycleStepper:
@@ -78,6 +93,8 @@ class CycleStepper:
         for i, f in enumerate(kin):
             self._blocks.setdefault((f.dtype.str, f.ndim), []).append(i)
         self._tables = {key: np.stack([kin[i] for i in idx]) for key, idx in self._blocks.items()}
+        #: the compiled step's arrays (None: an engine model it does not know)
+        self.kernel = kernel.pack(self) if kernel.supports(self.plant.engine) else None
 
     def step(
         self,
@@ -99,6 +116,34 @@ class CycleStepper:
         """
         row = self._row_of_sample[self._offset[cycle_index] + t]
         return self.plant.apply(self.kinematics_rows(row), soc, ema, gen, self.dt_s, full)
+
+    def step_lean(
+        self,
+        cycle_index: np.ndarray,
+        t: np.ndarray,
+        soc: np.ndarray,
+        action: np.ndarray,
+        gen: np.ndarray | None = None,
+    ) -> LeanStep:
+        """:meth:`step` (``gen`` given) or :meth:`step_split` (``gen`` None: ``action`` is the
+        power-split fraction) with only the results the vector env reads, in fresh arrays;
+        compiled (:mod:`hev_gym.plant.kernel`), or through the batched plant for an engine
+        model the kernel does not know. Arguments as for :meth:`step` (int64 / float64)."""
+        if self.kernel is None:
+            r = (self.step_split(cycle_index, t, soc, action, full=False) if gen is None
+                 else self.step(cycle_index, t, soc, action, gen, full=False))
+            return LeanStep(r.soc_next, r.fuel_g, r.phase, r.mode, r.gear, r.missed,
+                            r.audit.battery_chemical_j, r.audit.unmet_demand_j)
+        n = soc.shape[0]
+        out = LeanStep(
+            np.empty(n), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64),
+            np.empty(n, np.int64), np.empty(n, bool), np.empty(n), np.empty(n),
+        )
+        kernel.step_batch(
+            self.kernel.kin, self.kernel.par, self.kernel.row_of_sample, self._offset,
+            cycle_index, t, soc, action, action if gen is None else gen, gen is None, *out,
+        )
+        return out
 
     def power_limits(
         self, cycle_index: np.ndarray, t: np.ndarray, soc: np.ndarray
