@@ -32,8 +32,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from hev_gym.plant.engine import MapEngine, WillansEngine
-
 from hev_gym.plant.core import (
     _TINY_W,
     ACCELERATING,
@@ -48,6 +46,7 @@ from hev_gym.plant.core import (
     MODE_R,
     STANDSTILL,
 )
+from hev_gym.plant.engine import MapEngine, WillansEngine
 
 # --- kinematics table columns (flags as 0.0 / 1.0)
 (K_BRAKING, K_TRACTION, K_ACCELERATING, K_CRUISING, K_STANDSTILL, K_WHEEL_W, K_ES_SPEED,
