@@ -748,6 +748,15 @@ def step_power_one(kin, par, r, soc, value, relative):
 
 
 @njit(**_JIT)
+def step_split_one(kin, par, r, soc, fraction, _gen):
+    """Plant.apply_split for one vehicle: :func:`step_one`'s signature and result with the
+    power-split ``fraction`` in place of EMA (``_gen`` unused), so that a caller can hold
+    either function."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, True)
+
+
+@njit(**_JIT)
 def power_limits_one(kin, par, r, soc):
     """Plant.power_limits of one vehicle's step: the (low, high) machine power command [W]."""
     slot, c, rint, _, work = _views(par)

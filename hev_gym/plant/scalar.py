@@ -45,81 +45,93 @@ class ScalarStepper:
     """One vehicle on the cycles of ``stepper`` (a :class:`CycleStepper`; one vehicle, or any
     batch size when its engine is one the kernel models).
 
-    ``step(cycle_index, t, soc, ema, gen)`` takes and returns Python numbers.
+    ``step(cycle_index, t, soc, ema, gen)`` takes and returns Python numbers. A caller on a hot
+    path can skip the wrapper: ``step_fn(kin, par, row(cycle_index, t), soc, ema, gen)`` (and
+    ``split_fn`` with the power-split fraction for EMA) return the fields of
+    :class:`ScalarStep` but the last, which :attr:`machine_w` holds after the call.
     """
 
     def __init__(self, stepper: CycleStepper) -> None:
         self.stepper = stepper
         self.dt_s = stepper.dt_s
-        self._offset = stepper._offset.tolist()
+        self.offset = stepper._offset.tolist()
+        self.row_of_sample = stepper._row_of_sample.tolist()
         self.compiled = kernel.supports(stepper.plant.engine)
         if self.compiled:
             a = kernel.pack(stepper)
-            self._kin, self._par = a.kin, a.par
-            self._row_of_sample = a.row_of_sample.tolist()
-            self._machine_w = kernel.work_row(a.par)  # written by every step
-            self._step_one = kernel.step_one
-        elif stepper.num_vehicles != 1:
-            raise ValueError(
-                "ScalarStepper needs a one-vehicle stepper for an engine model the compiled "
-                f"kernel does not know ({type(stepper.plant.engine).__name__})"
-            )
+            self.kin, self.par = a.kin, a.par
+            #: the machine shaft powers of the last step [W] (a view the kernel writes)
+            self.machine_w = kernel.work_row(a.par)
+            self.step_fn = kernel.step_one
+            self.split_fn = kernel.step_split_one
+        else:
+            if stepper.num_vehicles != 1:
+                raise ValueError(
+                    "ScalarStepper needs a one-vehicle stepper for an engine model the "
+                    f"compiled kernel does not know ({type(stepper.plant.engine).__name__})"
+                )
+            self.kin = self.par = None
+            self.machine_w = np.zeros(stepper.plant.powertrains.present.shape[0])
+            self.step_fn = self._batched_step
+            self.split_fn = self._batched_split
+
+    def row(self, cycle_index: int, t: int) -> int:
+        """The table row of the step from sample ``t`` of cycle ``cycle_index``."""
+        return self.row_of_sample[self.offset[cycle_index] + t]
 
     def step(self, cycle_index: int, t: int, soc: float, ema: float, gen: float) -> ScalarStep:
         """Advance the vehicle from sample ``t`` of cycle ``cycle_index`` by one step."""
-        if not self.compiled:
-            return self._batched("step", cycle_index, t, soc, ema, gen)
-        res = self._step_one(
-            self._kin, self._par, self._row_of_sample[self._offset[cycle_index] + t],
-            soc, ema, gen,
-        )
-        return _new_step(ScalarStep, (*res, tuple(self._machine_w.tolist())))
+        res = self.step_fn(self.kin, self.par, self.row(cycle_index, t), soc, ema, gen)
+        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
     def power_limits(self, cycle_index: int, t: int, soc: float) -> tuple[float, float]:
         """``Plant.power_limits`` of the step: the (low, high) machine power command [W]."""
+        r = self.row(cycle_index, t)
         if not self.compiled:
-            low, high = self.stepper.power_limits(*self._vehicle(cycle_index, t, soc))
+            st = self.stepper
+            low, high = st.plant.power_limits(st.kinematics_rows(np.array([r])),
+                                              np.array([soc]), self.dt_s)
             return float(low[0]), float(high[0])
-        return kernel.power_limits_one(
-            self._kin, self._par, self._row_of_sample[self._offset[cycle_index] + t], soc
-        )
+        return kernel.power_limits_one(self.kin, self.par, r, soc)
 
     def step_split(self, cycle_index: int, t: int, soc: float, fraction: float) -> ScalarStep:
         """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
         the high end of :meth:`power_limits` (``split_command_w``)."""
-        return self.step_power(cycle_index, t, soc, fraction, relative=True)
+        res = self.split_fn(self.kin, self.par, self.row(cycle_index, t), soc, fraction, 0.0)
+        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
     def step_power(
-        self, cycle_index: int, t: int, soc: float, machine_power_w: float,
-        relative: bool = False,
+        self, cycle_index: int, t: int, soc: float, machine_power_w: float
     ) -> ScalarStep:
         """``Plant.apply_power`` for one vehicle: the machines' total shaft power commanded
-        [W] (+ motoring), limited to :meth:`power_limits` (``relative``: the argument is the
-        fraction of :meth:`step_split`)."""
-        if not self.compiled:
-            return self._batched("step_split" if relative else "step_power",
-                                 cycle_index, t, soc, machine_power_w)
-        res = kernel.step_power_one(
-            self._kin, self._par, self._row_of_sample[self._offset[cycle_index] + t], soc,
-            machine_power_w, relative,
-        )
-        return _new_step(ScalarStep, (*res, tuple(self._machine_w.tolist())))
+        [W] (+ motoring), limited to :meth:`power_limits`."""
+        r = self.row(cycle_index, t)
+        if self.compiled:
+            res = kernel.step_power_one(self.kin, self.par, r, soc, machine_power_w, False)
+        else:
+            res = self._batched("apply_power", r, soc, machine_power_w)
+        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
     # --- engines the kernel does not model: the batched plant, one vehicle ------------------
-    @staticmethod
-    def _vehicle(cycle_index: int, t: int, soc: float) -> tuple[np.ndarray, ...]:
-        return np.array([cycle_index]), np.array([t]), np.array([soc])
+    def _batched_step(self, _kin, _par, r: int, soc: float, ema: float, gen: float) -> tuple:
+        return self._batched("apply", r, soc, ema, gen)
 
-    def _batched(self, method: str, cycle_index: int, t: int, soc: float, *action) -> ScalarStep:
-        r = getattr(self.stepper, method)(
-            *self._vehicle(cycle_index, t, soc), *(np.array([a]) for a in action)
+    def _batched_split(self, _kin, _par, r: int, soc: float, fraction: float, _gen) -> tuple:
+        return self._batched("apply_split", r, soc, fraction)
+
+    def _batched(self, method: str, r: int, soc: float, *action: float) -> tuple:
+        st = self.stepper
+        res = getattr(st.plant, method)(
+            st.kinematics_rows(np.array([r])), np.array([soc]),
+            *(np.array([a]) for a in action), self.dt_s,
         )
-        a = r.audit
-        return ScalarStep(
-            float(r.soc_next[0]), float(r.fuel_g[0]), int(r.phase[0]), int(r.mode[0]),
-            bool(r.engine_on[0]), float(r.wheel_power_w[0]), float(r.unmet_w[0]),
-            bool(r.missed[0]), float(r.battery_power_w[0]), float(a.battery_chemical_j[0]),
-            float(a.regenerated_j[0]), float(a.friction_brake_j[0]), int(r.gear[0]),
-            float(r.engine_speed_radps[0] * r.engine_torque_nm[0]),
-            tuple(r.machine_power_w[:, 0].tolist()),
+        a = res.audit
+        self.machine_w[:] = res.machine_power_w[:, 0]
+        return (
+            float(res.soc_next[0]), float(res.fuel_g[0]), int(res.phase[0]),
+            int(res.mode[0]), bool(res.engine_on[0]), float(res.wheel_power_w[0]),
+            float(res.unmet_w[0]), bool(res.missed[0]), float(res.battery_power_w[0]),
+            float(a.battery_chemical_j[0]), float(a.regenerated_j[0]),
+            float(a.friction_brake_j[0]), int(res.gear[0]),
+            float(res.engine_speed_radps[0] * res.engine_torque_nm[0]),
         )
