@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import hev_gym  # noqa: F401  (registers hev_gym/PowerManager-v0)
+from hev_gym.agents.protocol import TRAIN_CYCLES
 
 ENV_ID = "hev_gym/PowerManager-v0"
 ENV_KWARGS = {"config": "C-3", "em_kw": 16.0, "cycle": "NEDC"}
@@ -40,9 +41,10 @@ def _single_env_rate(env: gym.Env, actions, steps: int, repeat: int) -> float:
     return statistics.median(rates)
 
 
-def _vector_rate(num_envs: int, steps: int, repeat: int) -> float:
+def _vector_rate(num_envs: int, steps: int, repeat: int, **kwargs) -> float:
     envs = gym.make_vec(
-        ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **ENV_KWARGS
+        ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
+        **{**ENV_KWARGS, **kwargs},
     )
     rng = np.random.default_rng(0)
     actions = rng.uniform(0, 1, (steps, num_envs, 2)).astype(np.float32)
@@ -98,6 +100,13 @@ def main() -> None:
         rate = _vector_rate(n, vsteps, repeat)
         print(f"native vector env, {n:>4} envs: {rate:,.0f} env-steps/s"
               + (" (target >= 5,000,000 at 4096)" if n == 4096 else ""))
+    # The sub-envs above start together on one cycle and stay in step (every sub-env takes
+    # the same branch of the plant step); on the five training cycles with random initial
+    # SOCs they drift apart, and the compiled plant step pays for the mixed branches.
+    vsteps = 50 if args.quick else 250
+    rate = _vector_rate(4096, vsteps, repeat, cycle=list(TRAIN_CYCLES), soc_init=(0.6, 0.9))
+    print(f"native vector env, 4096 envs on the {len(TRAIN_CYCLES)} training cycles, "
+          f"out of step: {rate:,.0f} env-steps/s")
 
     timesteps = 4096 if args.quick else 16_384
     ours_ppo = _ppo_rate(lambda: gym.make(ENV_ID, **ENV_KWARGS), timesteps)
