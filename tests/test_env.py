@@ -496,6 +496,37 @@ def test_reward_is_the_sum_of_its_terms(reward):
     assert m["reward_terms"] == pytest.approx(sums, rel=1e-12, abs=1e-12)
 
 
+@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
+def test_weighted_by_name_is_the_weighted_terms_bit_for_bit(reward):
+    """The shipped families' weighted_by_name (the single env's inlined fast path) equals
+    the generic w * raw for every float, signed zeros included; a subclass that changes
+    raw() gets the generic weighted_by_name, which calls it."""
+    env = make(reward=reward, reward_weights={"violation": 0.0, "soc": -2.0})
+    fam = env.unwrapped.reward_family
+    rng = np.random.default_rng(0)
+    for k in range(300):
+        v = [float(x) for x in rng.normal(0.0, 10.0, 4)]
+        if k % 3 == 0:
+            v = [[0.0, -0.0][int(j)] for j in rng.integers(0, 2, 4)]
+        soc, target = ([0.7, 0.7, 0.75, 0.9, 0.6][k % 5], [0.7, 0.72, 0.5][k % 3])
+        args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2))
+        fast = fam.weighted_by_name(*args)
+        generic = dict(zip(fam.terms, fam.weighted(*args), strict=True))
+        assert list(fast) == list(fam.terms)
+        assert [math.copysign(1.0, x) for x in fast.values()] == [
+            math.copysign(1.0, x) for x in generic.values()]
+        assert list(fast.values()) == list(generic.values())
+
+    class Doubled(type(fam)):
+        def raw(self, *args):
+            return tuple(2.0 * x for x in super().raw(*args))
+
+    twice = Doubled(fam.context, dict(zip(fam.terms, fam.weights, strict=True)))
+    args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True)
+    assert list(twice.weighted_by_name(*args).values()) == [
+        2.0 * x for x in fam.weighted_by_name(*args).values()]
+
+
 def test_default_weights_and_overrides():
     env = make().unwrapped
     assert dict(zip(env.reward_terms, env.reward_family.weights, strict=True)) == {

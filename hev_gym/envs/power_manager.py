@@ -66,7 +66,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._preview = s.preview_s > 0
         self._terminate_on_soc_limit = s.terminate_on_soc_limit
         self._split = s.action_type == "power_split"  # the action is the power fraction
-        self._weighted = self.reward_family.weighted
+        self._weighted = self.reward_family.weighted_by_name
         self._needs_reset = True
         self._render_history = None
         self._init_episode(0, s.soc_init[0])
@@ -240,12 +240,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = e >= E and not terminated
         done = terminated or truncated
 
-        weighted = self._weighted(
-            fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
-        )
+        terms = self._weighted(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
         reward = 0.0
         sums = self._term_sums
-        for i, v in enumerate(weighted):
+        for i, v in enumerate(terms.values()):
             reward = reward + v
             sums[i] += v
         self._return += reward
@@ -264,7 +262,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             "trace_missed_s": missed * dt,
             "mode": mode,
             "time_s": e * dt,
-            "reward_terms": dict(zip(self.reward_terms, weighted, strict=True)),
+            "reward_terms": terms,
         }
         if done:
             self._needs_reset = True

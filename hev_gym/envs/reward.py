@@ -137,6 +137,24 @@ class RewardFamily:
     def weighted_terms(self, s: IntervalSums) -> list:
         return self.weighted(*s)
 
+    def weighted_by_name(
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> dict:
+        """The weighted terms by name, in the order of :attr:`terms` (``info["reward_terms"]``
+        of the single env), from the fields of :class:`IntervalSums` given one by one."""
+        raw = self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done)
+        return dict(zip(self.terms, raw, strict=True))
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # the shipped families' weighted_by_name() inline their raw() and the weights: a
+        # subclass that changes raw() or weighted() and not weighted_by_name() gets the
+        # generic one, which calls them
+        if ("raw" in cls.__dict__ or "weighted" in cls.__dict__) and (
+            "weighted_by_name" not in cls.__dict__
+        ):
+            cls.weighted_by_name = RewardFamily.weighted_by_name
+
 
 class ChargeSustainingReward(RewardFamily):
     name = "charge-sustaining"
@@ -165,6 +183,22 @@ class ChargeSustainingReward(RewardFamily):
             -unmet_j * 1e-3,
         )
 
+    def weighted_by_name(
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> dict:
+        # raw() and the weights inline, the dict built at once (the single env's hot path);
+        # the same operations in the same order as w * raw, so the same values (signed
+        # zeros included)
+        w_fuel, w_battery, w_soc, w_violation = self.weights
+        c = self.context
+        x = abs(soc - soc_target) - c.soc_band
+        return {
+            "fuel": w_fuel * -fuel_g,
+            "battery": w_battery * (-battery_j * c.fuel_g_per_battery_j),
+            "soc": w_soc * (-(x * (x > 0.0)) * done),  # (-_pos(x) * done)
+            "violation": w_violation * (-unmet_j * 1e-3),
+        }
+
 
 class ThesisMeritReward(RewardFamily):
     name = "thesis-merit"
@@ -184,6 +218,18 @@ class ThesisMeritReward(RewardFamily):
             (soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min),
             -unmet_j * 1e-3,
         )
+
+    def weighted_by_name(
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> dict:
+        # raw() and the weights inline, as ChargeSustainingReward.weighted_by_name
+        w_fuel, w_soc, w_violation = self.weights
+        c = self.context
+        return {
+            "fuel": w_fuel * (steps - fuel_g / (c.full_load_fuel_gps * c.dt_s)),
+            "soc": w_soc * ((soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min)),
+            "violation": w_violation * (-unmet_j * 1e-3),
+        }
 
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {
