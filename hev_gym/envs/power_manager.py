@@ -42,6 +42,7 @@ __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
 
 _N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
 _N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
+_FLOAT32 = np.dtype(np.float32)
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -149,6 +150,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._n = int(tb.n[ci])
         self._off = int(tb.off[ci])
         self._E = int(tb.episode_steps[ci])
+        self._episode = (self._n, self._off, self._E, ci)  # what step() reads, in one
         self._ep_dist = float(tb.episode_dist[ci])
         self._cycle_dist = float(tb.dist[ci])
         self._final_speed = float(self._ntab.final_speed[ci])
@@ -174,10 +176,15 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         split = self._split
         if split:
             action = self._split_as_pair(np.asarray(action, dtype=np.float64), action)
+        # the action's float32 copy for the info, if it is the caller's float32 array
+        # within the bounds (a copy: never the caller's array); else built from (ema, gen)
+        applied = None
         if type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
             action.dtype.kind == "f"
         ):  # the usual case: tolist() gives the floats np.asarray(..., float64) would
             ema, gen = action.tolist()
+            if action.dtype is _FLOAT32:  # (the action space's samples)
+                applied = action
         else:
             a = np.asarray(action, dtype=np.float64)
             if a.shape != ACTION_SHAPE:
@@ -191,24 +198,26 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             if not (math.isfinite(ema) and math.isfinite(gen)):
                 raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
             clipped = True
+            applied = None
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
-        e, n, off, E = self._e, self._n, self._off, self._E
-        e0 = e
+        e = e0 = self._e
+        n, off, E, ci = self._episode  # (one attribute for four)
         stop = e + self._decision_steps  # the plant steps of this env step: e ... stop - 1
         if stop > E:
             stop = E
         soc = self._soc
         bk = self._bk
         lists = self._lists
-        bk_rows = lists.bk_rows if self._full_bk else None
+        full_bk = self._full_bk
+        bk_rows = lists.bk_rows
         bk_dist = lists.bk_dist
         plant_step = self._split_step if split else self._plant_step
-        ci = self._ci
         dt = self._dt
         history = self._render_history if self.render_mode is not None else None
+        at_limit = self.settings.soc_at_limit if self._terminate_on_soc_limit else None
         fuel = battery = unmet = soc_sum = 0.0
-        missed = mode = 0
+        missed = 0
         terminated = False
         while e < stop:
             t = e % n
@@ -220,8 +229,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             unmet += r.unmet_w * dt
             missed += r.missed
             soc_sum += soc
-            mode = r.mode
-            if bk_rows is not None:
+            if full_bk:
                 bk.update(bk_rows[off + t], f, r.gear, r.phase != STANDSTILL)
             else:
                 bk.update_fuel(bk_dist[off + t], f)
@@ -231,9 +239,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
                     e * dt, self._tables.speed.item(off + t + 1), soc,
                     r.engine_power_w, sum(r.machine_power_w), r.friction_brake_j / dt,
                 )
-            if self._terminate_on_soc_limit and self.settings.soc_at_limit(soc):
+            if at_limit is not None and at_limit(soc):
                 terminated = True
                 break
+        mode = r.mode  # of the last plant step (there is at least one: e < E on entry)
         steps = e - e0
         self._e = e
         self._soc = soc
@@ -253,7 +262,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._missed += missed
 
         info: dict[str, Any] = {
-            "action": np.array((ema,) if split else (ema, gen), dtype=np.float32),
+            "action": applied.copy() if applied is not None
+            else np.array((ema,) if split else (ema, gen), dtype=np.float32),
             "action_clipped": clipped,
             "soc": soc,
             "fuel_g": fuel,
