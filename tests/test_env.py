@@ -150,6 +150,39 @@ def test_pickle_and_continue_identically(env_id):
             assert_same(env.reset(), clone.reset())
 
 
+@pytest.mark.parametrize("kw", [
+    {"decision_interval_s": 7, "soc_init": 0.605, "terminate_on_soc_limit": True,
+     "cycle": "US06", "em_kw": 40.0},
+    {"book_keeper": True, "preview_s": 4, "window_mode": "block", "fuel_window_s": 20,
+     "decision_interval_s": 3, "cycle": [URBAN, "ECE-15"], "repetitions": 2},
+    {"duration_s": 333, "cycle": "ECE-15", "soc_init": (0.6, 0.9)},
+])
+def test_observation_table_gives_the_observations_built_per_step(kw, monkeypatch):
+    """The per-cycle table of the time-only fields (PowerManagerEnv._obs_table_of_episode)
+    changes no observation: the same trajectories without it (every observation built and
+    normalised per step), off its grid too (a termination inside a decision interval)."""
+    from hev_gym.envs import power_manager
+
+    def trajectory():
+        env = make(**kw)
+        act = _random_actions(2)
+        out = [env.reset(seed=4)]
+        for k in range(400):
+            out.append(env.step(act(k)))
+            if out[-1][2] or out[-1][3]:
+                out.append(env.reset(options={"cycle": "ECE-15"} if k % 2 else None))
+        return out
+
+    assert make(**kw).unwrapped._obs_table is not None
+    with_table = trajectory()
+    monkeypatch.setattr(power_manager, "_OBS_TABLE_MAX", 0)
+    assert make(**kw).unwrapped._obs_table is None
+    assert_same(trajectory(), with_table)
+    if kw.get("terminate_on_soc_limit"):
+        ends = [s[4]["time_s"] for s in with_table if len(s) == 5 and s[2]]
+        assert ends and any(t % 7 for t in ends)  # a termination off the table's grid
+
+
 # ---------------------------------------------------------------------------- episode ends
 
 

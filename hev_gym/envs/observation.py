@@ -236,6 +236,18 @@ class Normaliser:
         """Index of the first element of field ``name``."""
         return self._start[name]
 
+    def affine(self, j: int) -> tuple[float, float, float, float]:
+        """``(scale, offset, low, high)`` of element ``j`` (not prenormalised): :meth:`one`
+        maps its value ``v`` onto ``min(max(v * scale + offset, low), high)``, written as
+        ``low if y < low else high if y > high else y``. A clip-only element (identity map)
+        has ``(1.0, -0.0)``: ``v * 1.0 + -0.0`` is ``v`` for every float, signed zeros and NaN
+        included, so the result is :meth:`one`'s."""
+        for i, ab, lo, hi in self._rows:
+            if i == j:
+                a, b = (1.0, -0.0) if ab is None else ab
+                return a, b, lo, hi
+        raise ValueError(f"element {j} is prenormalised (or out of range)")
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
         for j, ab, lo, hi in self._rows:
             y = x[j]

@@ -42,7 +42,11 @@ __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
 
 _N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
 _N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
+_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
 _FLOAT32 = np.dtype(np.float32)
+#: the largest observation table (_obs_table_of_episode) built per cycle, in elements (1 MB,
+#: built in about 50 ms); longer episodes build every observation per step
+_OBS_TABLE_MAX = 1 << 18
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -70,6 +74,13 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._weighted = self.reward_family.weighted_by_name
         self._needs_reset = True
         self._render_history = None
+        # the observation: per cycle, a table of the fields that depend on the time only
+        # (_obs_table_of_episode); the others' normalisation, for _observe
+        self._obs_tables: dict[int, np.ndarray | None] = {}
+        norm = self._normalise
+        self._soc_affine = norm.affine(norm.start("soc"))
+        self._fuel_affine = norm.affine(norm.start("fuel_window_l_per_100km"))
+        self._bk_affine = [norm.affine(_N_CORE + i) for i in range(_N_BK)] if s.book_keeper else []
         self._init_episode(0, s.soc_init[0])
 
     # ------------------------------------------------------------------ plant
@@ -98,13 +109,15 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
-        for derived in ("_stepper", "_fast", "_plant_step", "_lists"):
+        for derived in ("_stepper", "_fast", "_plant_step", "_lists", "_obs_tables", "_obs_table"):
             del state[derived]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._build_plant()
+        self._obs_tables = {}
+        self._obs_table = self._obs_table_of_episode()
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -166,6 +179,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._term_sums = [0.0] * len(self._weights)
         self._return = 0.0
         self._bk.reset()
+        self._obs_table = self._obs_table_of_episode()
 
     # ------------------------------------------------------------------ step
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -321,32 +335,84 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
-        lists = self._lists
-        e, E, n = self._e, self._E, self._n
-        k = self._off + e % n
-        if e < E:
-            x = [self._soc, lists.speed[k], lists.accel[k], lists.wheel[k]]
-        else:
-            nt = self._ntab
-            x = [self._soc, self._final_speed, nt.end_accel, nt.end_wheel]
+        e = self._e
+        table = self._obs_table
+        d = self._decision_steps
+        if table is None or (e % d and e != self._E):  # (off the grid: a termination)
+            if self._full_bk:
+                stats = self._bk.statistics()
+                x = self._physical(e, self._soc, stats[FUEL_L_PER_100KM], stats)
+            else:
+                x = self._physical(e, self._soc, self._bk.fuel_l_per_100km(), None)
+            return self._normalise.one(x)
+        # the fields that depend on e only from the episode's table (one row copy instead of
+        # building, normalising and converting the list); the others normalised here, as
+        # Normaliser.one does (Normaliser.affine)
+        obs = table[-(-e // d)].copy()  # (the row of e = ceil(e / d); the last one is E's)
+        a, b, lo, hi = self._soc_affine
+        v = self._soc * a + b
+        obs[0] = lo if v < lo else hi if v > hi else v
+        a, b, lo, hi = self._fuel_affine
         if self._full_bk:
             stats = self._bk.statistics()
-            x.append(stats[FUEL_L_PER_100KM])
+            v = stats[FUEL_L_PER_100KM] * a + b
+            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+            bk = []
+            for x, (a, b, lo, hi) in zip(stats[:_N_BK], self._bk_affine, strict=True):
+                v = x * a + b
+                bk.append(lo if v < lo else hi if v > hi else v)
+            obs[_N_CORE : _N_CORE + _N_BK] = bk
         else:
-            x.append(self._bk.fuel_l_per_100km())
-        x.append((E - e) / E)
+            v = self._bk.fuel_l_per_100km() * a + b
+            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+        return obs
+
+    def _physical(self, e: int, soc: float, fuel_window: float, stats: Any) -> list[float]:
+        """The observation before normalisation at plant step ``e`` of the episode, with the
+        given SOC, window fuel consumption and Book Keeper statistics (with
+        ``book_keeper``)."""
+        lists = self._lists
+        n, off, E, _ = self._episode
+        k = off + e % n
         ep = self._ep_dist
         if ep > 0.0:  # (_covered_m, inline)
-            x.append((ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep)
+            left = (ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep
         else:
-            x.append(0.0)
+            left = 0.0
+        if e < E:
+            x = [soc, lists.speed[k], lists.accel[k], lists.wheel[k], fuel_window,
+                 (E - e) / E, left]
+        else:  # no upcoming step: the final speed, no acceleration, no demand
+            nt = self._ntab
+            x = [soc, self._final_speed, nt.end_accel, nt.end_wheel, fuel_window,
+                 (E - e) / E, left]
         if self._full_bk:
             x += stats[:_N_BK]
         if self._preview:
             j = self._preview_j
             ahead = e + j
-            x += (self._ntab.preview[(ahead - 1) % n + 1 + self._off] * (ahead <= E)).tolist()
-        return self._normalise.one(x)
+            x += (self._ntab.preview[(ahead - 1) % n + 1 + off] * (ahead <= E)).tolist()
+        return x
+
+    def _obs_table_of_episode(self) -> np.ndarray | None:
+        """The normalised observations at the plant steps e = 0, d, 2d, ... and E where the
+        episode's env steps end (d: decision_steps), with SOC, window fuel consumption and
+        Book Keeper statistics 0 (``_observe`` writes those): one row per env step of the
+        episode, the same values as :meth:`_physical` and ``Normaliser.one`` give. Built once
+        per cycle; None (every observation built per step) if it would be large."""
+        ci = self._ci
+        if ci not in self._obs_tables:
+            d, E = self._decision_steps, self._E
+            rows = -(-E // d) + 1
+            table = None
+            if rows * self.observation_space.shape[0] <= _OBS_TABLE_MAX:
+                zeros = [0.0] * _N_BK if self._full_bk else None
+                one = self._normalise.one
+                table = np.array([
+                    one(self._physical(min(j * d, E), 0.0, 0.0, zeros)) for j in range(rows)
+                ])
+            self._obs_tables[ci] = table
+        return self._obs_tables[ci]
 
     # ------------------------------------------------------------------ render
     def render(self) -> Any:
