@@ -530,25 +530,31 @@ def test_reward_is_the_sum_of_its_terms(reward):
 
 
 @pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
-def test_weighted_by_name_is_the_weighted_terms_bit_for_bit(reward):
-    """The shipped families' weighted_by_name (the single env's inlined fast path) equals
-    the generic w * raw for every float, signed zeros included; a subclass that changes
-    raw() gets the generic weighted_by_name, which calls it."""
+def test_step_reward_is_the_generic_one_bit_for_bit(reward):
+    """The shipped families' step_reward (the single env's inlined fast path) equals the
+    generic RewardFamily.step_reward (w * raw, summed in order) for every float, signed
+    zeros included, sums too; a subclass that changes raw() gets the generic step_reward,
+    which calls it."""
+    from hev_gym.envs.reward import RewardFamily
+
     env = make(reward=reward, reward_weights={"violation": 0.0, "soc": -2.0})
     fam = env.unwrapped.reward_family
     rng = np.random.default_rng(0)
+    signs = lambda xs: [math.copysign(1.0, x) for x in xs]  # noqa: E731
+    fast_sums, generic_sums = [0.0] * len(fam.terms), [0.0] * len(fam.terms)
     for k in range(300):
         v = [float(x) for x in rng.normal(0.0, 10.0, 4)]
         if k % 3 == 0:
             v = [[0.0, -0.0][int(j)] for j in rng.integers(0, 2, 4)]
         soc, target = ([0.7, 0.7, 0.75, 0.9, 0.6][k % 5], [0.7, 0.72, 0.5][k % 3])
         args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2))
-        fast = fam.weighted_by_name(*args)
-        generic = dict(zip(fam.terms, fam.weighted(*args), strict=True))
-        assert list(fast) == list(fam.terms)
-        assert [math.copysign(1.0, x) for x in fast.values()] == [
-            math.copysign(1.0, x) for x in generic.values()]
-        assert list(fast.values()) == list(generic.values())
+        reward, terms = fam.step_reward(fast_sums, *args)
+        ref_reward, ref_terms = RewardFamily.step_reward(fam, generic_sums, *args)
+        assert list(terms) == list(fam.terms)
+        assert list(terms.values()) == list(ref_terms.values())
+        assert signs(terms.values()) == signs(ref_terms.values())
+        assert (reward, signs([reward])) == (ref_reward, signs([ref_reward]))
+        assert fast_sums == generic_sums and signs(fast_sums) == signs(generic_sums)
 
     class Doubled(type(fam)):
         def raw(self, *args):
@@ -556,8 +562,9 @@ def test_weighted_by_name_is_the_weighted_terms_bit_for_bit(reward):
 
     twice = Doubled(fam.context, dict(zip(fam.terms, fam.weights, strict=True)))
     args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True)
-    assert list(twice.weighted_by_name(*args).values()) == [
-        2.0 * x for x in fam.weighted_by_name(*args).values()]
+    sums = [0.0] * len(fam.terms)
+    assert list(twice.step_reward(sums, *args)[1].values()) == [
+        2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
 
 
 def test_default_weights_and_overrides():

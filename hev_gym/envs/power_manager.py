@@ -71,7 +71,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._preview = s.preview_s > 0
         self._terminate_on_soc_limit = s.terminate_on_soc_limit
         self._split = s.action_type == "power_split"  # the action is the power fraction
-        self._weighted = self.reward_family.weighted_by_name
+        self._step_reward = self.reward_family.step_reward
         self._needs_reset = True
         self._render_history = None
         # the observation: per cycle, a table of the fields that depend on the time only
@@ -263,12 +263,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = e >= E and not terminated
         done = terminated or truncated
 
-        terms = self._weighted(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
-        reward = 0.0
-        sums = self._term_sums
-        for i, v in enumerate(terms.values()):
-            reward = reward + v
-            sums[i] += v
+        reward, terms = self._step_reward(
+            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
+        )
         self._return += reward
         self._fuel_g += fuel
         self._battery_j += battery

@@ -137,23 +137,33 @@ class RewardFamily:
     def weighted_terms(self, s: IntervalSums) -> list:
         return self.weighted(*s)
 
-    def weighted_by_name(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
-    ) -> dict:
-        """The weighted terms by name, in the order of :attr:`terms` (``info["reward_terms"]``
-        of the single env), from the fields of :class:`IntervalSums` given one by one."""
-        raw = self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done)
-        return dict(zip(self.terms, raw, strict=True))
+    def step_reward(
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> tuple[float, dict]:
+        """The single env's step: ``(reward, terms)``, the weighted terms by name in the order
+        of :attr:`terms` (``info["reward_terms"]``) and their sum in that order from 0.0 (the
+        reward); each term is added to ``sums`` (the episode's running sums, a list in the
+        order of :attr:`terms`). The fields of :class:`IntervalSums` come one by one."""
+        terms = dict(zip(
+            self.terms,
+            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done),
+            strict=True,
+        ))
+        reward = 0.0
+        for i, v in enumerate(terms.values()):
+            reward = reward + v
+            sums[i] += v
+        return reward, terms
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        # the shipped families' weighted_by_name() inline their raw() and the weights: a
-        # subclass that changes raw() or weighted() and not weighted_by_name() gets the
-        # generic one, which calls them
+        # the shipped families' step_reward() inline their raw(), the weights and the sums: a
+        # subclass that changes raw() or weighted() and not step_reward() gets the generic
+        # one, which calls them
         if ("raw" in cls.__dict__ or "weighted" in cls.__dict__) and (
-            "weighted_by_name" not in cls.__dict__
+            "step_reward" not in cls.__dict__
         ):
-            cls.weighted_by_name = RewardFamily.weighted_by_name
+            cls.step_reward = RewardFamily.step_reward
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -183,20 +193,25 @@ class ChargeSustainingReward(RewardFamily):
             -unmet_j * 1e-3,
         )
 
-    def weighted_by_name(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
-    ) -> dict:
-        # raw() and the weights inline, the dict built at once (the single env's hot path);
-        # the same operations in the same order as w * raw, so the same values (signed
-        # zeros included)
+    def step_reward(
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> tuple[float, dict]:
+        # raw(), the weights and the sums inline (the single env's hot path): the same
+        # operations in the same order as the generic step_reward, so the same values
+        # (signed zeros included)
         w_fuel, w_battery, w_soc, w_violation = self.weights
         c = self.context
         x = abs(soc - soc_target) - c.soc_band
-        return {
-            "fuel": w_fuel * -fuel_g,
-            "battery": w_battery * (-battery_j * c.fuel_g_per_battery_j),
-            "soc": w_soc * (-(x * (x > 0.0)) * done),  # (-_pos(x) * done)
-            "violation": w_violation * (-unmet_j * 1e-3),
+        fuel = w_fuel * -fuel_g
+        battery = w_battery * (-battery_j * c.fuel_g_per_battery_j)
+        soc_term = w_soc * (-(x * (x > 0.0)) * done)  # (-_pos(x) * done)
+        violation = w_violation * (-unmet_j * 1e-3)
+        sums[0] += fuel
+        sums[1] += battery
+        sums[2] += soc_term
+        sums[3] += violation
+        return 0.0 + fuel + battery + soc_term + violation, {
+            "fuel": fuel, "battery": battery, "soc": soc_term, "violation": violation
         }
 
 
@@ -219,16 +234,20 @@ class ThesisMeritReward(RewardFamily):
             -unmet_j * 1e-3,
         )
 
-    def weighted_by_name(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
-    ) -> dict:
-        # raw() and the weights inline, as ChargeSustainingReward.weighted_by_name
+    def step_reward(
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+    ) -> tuple[float, dict]:
+        # inline, as ChargeSustainingReward.step_reward
         w_fuel, w_soc, w_violation = self.weights
         c = self.context
-        return {
-            "fuel": w_fuel * (steps - fuel_g / (c.full_load_fuel_gps * c.dt_s)),
-            "soc": w_soc * ((soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min)),
-            "violation": w_violation * (-unmet_j * 1e-3),
+        fuel = w_fuel * (steps - fuel_g / (c.full_load_fuel_gps * c.dt_s))
+        soc_term = w_soc * ((soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min))
+        violation = w_violation * (-unmet_j * 1e-3)
+        sums[0] += fuel
+        sums[1] += soc_term
+        sums[2] += violation
+        return 0.0 + fuel + soc_term + violation, {
+            "fuel": fuel, "soc": soc_term, "violation": violation
         }
 
 
