@@ -278,6 +278,7 @@ class ScalarBookKeeper:
         self.decay = math.exp(-float(dt_s) / float(window_s))
         self._scale = [1e5 / fuel_density_g_per_l if s[3] is None else s[3] for s in STATISTICS]
         self._pairs = [(s[1], s[2]) for s in STATISTICS]
+        self._l_per_100km = self._scale[FUEL_L_PER_100KM]
         self.reset()
 
     def reset(self) -> None:
@@ -301,15 +302,14 @@ class ScalarBookKeeper:
     def update_fuel(self, distance_m: float, fuel_g: float) -> None:
         """Add one plant step, distance and fuel only (``statistics=False``)."""
         s = self.sums
-        if self.block_steps == 0:
+        if self.block_steps:
+            s[DIST] = s[DIST] + distance_m
+            s[FUEL] = s[FUEL] + 0.0 + fuel_g
+            self._close(list(s))
+        else:
             d = self.decay
             s[DIST] = s[DIST] * d + distance_m
             s[FUEL] = s[FUEL] * d + 0.0 + fuel_g
-        else:
-            s[DIST] = s[DIST] + distance_m
-            s[FUEL] = s[FUEL] + 0.0 + fuel_g
-        if self.block_steps:
-            self._close(list(s))
 
     def _close(self, s: list[float]) -> None:
         if self.block_steps:
@@ -334,5 +334,5 @@ class ScalarBookKeeper:
     def fuel_l_per_100km(self) -> float:
         s = self.sums if self.published is None else self.published
         if s[DIST] > 0.0:
-            return s[FUEL] / s[DIST] * self._scale[FUEL_L_PER_100KM]
+            return s[FUEL] / s[DIST] * self._l_per_100km
         return math.inf if s[FUEL] > 0.0 else 0.0

@@ -193,12 +193,16 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the action's float32 copy for the info, if it is the caller's float32 array
         # within the bounds (a copy: never the caller's array); else built from (ema, gen)
         applied = None
-        if type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
-            action.dtype.kind == "f"
-        ):  # the usual case: tolist() gives the floats np.asarray(..., float64) would
+        if type(action) is np.ndarray and action.dtype is _FLOAT32 and (
+            action.shape == ACTION_SHAPE
+        ):  # the usual case (the action space's samples): tolist() gives the floats
+            # np.asarray(..., float64) would
             ema, gen = action.tolist()
-            if action.dtype is _FLOAT32:  # (the action space's samples)
-                applied = action
+            applied = action
+        elif type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
+            action.dtype.kind == "f"
+        ):
+            ema, gen = action.tolist()
         else:
             a = np.asarray(action, dtype=np.float64)
             if a.shape != ACTION_SHAPE:
