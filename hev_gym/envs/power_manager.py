@@ -44,9 +44,11 @@ _N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
 _N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
 _FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
 _FLOAT32 = np.dtype(np.float32)
-#: the largest observation table (_obs_table_of_episode) built per cycle, in elements (1 MB,
-#: built in about 50 ms); longer episodes build every observation per step
-_OBS_TABLE_MAX = 1 << 18
+#: the largest observation table (_obs_table_of_episode) built per cycle [bytes] (4 MB: about
+#: 29,000 rows of 7 fields, built in about 45 ms); longer episodes build every observation
+#: per step
+_OBS_TABLE_MAX = 1 << 22
+_ARRAY_OBJECT_BYTES = 112  # the size of a row's view object (sys.getsizeof), on 64 bits
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -76,7 +78,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._render_history = None
         # the observation: per cycle, a table of the fields that depend on the time only
         # (_obs_table_of_episode); the others' normalisation, for _observe
-        self._obs_tables: dict[int, np.ndarray | None] = {}
+        self._obs_tables: dict[int, list[np.ndarray] | None] = {}
         norm = self._normalise
         self._soc_affine = norm.affine(norm.start("soc"))
         self._fuel_affine = norm.affine(norm.start("fuel_window_l_per_100km"))
@@ -395,7 +397,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             x += (self._ntab.preview[(ahead - 1) % n + 1 + off] * (ahead <= E)).tolist()
         return x
 
-    def _obs_table_of_episode(self) -> np.ndarray | None:
+    def _obs_table_of_episode(self) -> list[np.ndarray] | None:
         """The normalised observations at the plant steps e = 0, d, 2d, ... and E where the
         episode's env steps end (d: decision_steps), with SOC, window fuel consumption and
         Book Keeper statistics 0 (``_observe`` writes those): one row per env step of the
@@ -406,12 +408,15 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             d, E = self._decision_steps, self._E
             rows = -(-E // d) + 1
             table = None
-            if rows * self.observation_space.shape[0] <= _OBS_TABLE_MAX:
+            row_bytes = 4 * self.observation_space.shape[0] + _ARRAY_OBJECT_BYTES
+            if rows * row_bytes <= _OBS_TABLE_MAX:
                 zeros = [0.0] * _N_BK if self._full_bk else None
                 one = self._normalise.one
-                table = np.array([
+                # a list of the 2-D array's rows (views): indexing a list and copying a view
+                # is cheaper than making the view at every step
+                table = list(np.array([
                     one(self._physical(min(j * d, E), 0.0, 0.0, zeros)) for j in range(rows)
-                ])
+                ]))
             self._obs_tables[ci] = table
         return self._obs_tables[ci]
 
