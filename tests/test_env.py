@@ -686,13 +686,16 @@ def test_scalar_and_batched_book_keepers_agree(mode):
             if mask is None or mask[j]:
                 s.update(rows[k].tolist(), float(fuel[j]), int(gear[j]), bool(driving[j]))
         if mask is None or mask[0]:
-            scalar_fuel.update_fuel(float(rows[k, bkm.DIST]), float(fuel[0]))
+            window = scalar_fuel.update_fuel(float(rows[k, bkm.DIST]), float(fuel[0]))
+            assert window == scalar_fuel.fuel_l_per_100km()  # (what update_fuel returns)
         stats = batched.statistics()
         for j, s in enumerate(scalars):
             assert s.statistics() == stats[j].tolist()
         assert fuel_only.fuel_l_per_100km()[0] == scalar_fuel.fuel_l_per_100km()
         np.testing.assert_array_equal(fuel_only.fuel_l_per_100km(), stats[:, -1])
     assert batched.sums.shape == sums_shape  # O(1) memory: nothing grows
+    for d, f, expected in ((0.0, 0.0, 0.0), (0.0, 1.0, math.inf), (10.0, 1.0, 1e4 / 835)):
+        assert bkm.ScalarBookKeeper(60.0, mode, statistics=False).update_fuel(d, f) == expected
 
 
 def test_book_keeper_block_window_reports_the_last_completed_block():

@@ -299,17 +299,23 @@ class ScalarBookKeeper:
         self.prev_gear = gear if driving else -1
         self._close(s)
 
-    def update_fuel(self, distance_m: float, fuel_g: float) -> None:
-        """Add one plant step, distance and fuel only (``statistics=False``)."""
+    def update_fuel(self, distance_m: float, fuel_g: float) -> float:
+        """Add one plant step, distance and fuel only (``statistics=False``); returns the
+        window's fuel consumption after it (:meth:`fuel_l_per_100km`, which the single env
+        observes: one call fewer per step)."""
         s = self.sums
         if self.block_steps:
             s[DIST] = s[DIST] + distance_m
             s[FUEL] = s[FUEL] + 0.0 + fuel_g
             self._close(list(s))
-        else:
-            d = self.decay
-            s[DIST] = s[DIST] * d + distance_m
-            s[FUEL] = s[FUEL] * d + 0.0 + fuel_g
+            return self.fuel_l_per_100km()
+        d = self.decay
+        dist = s[DIST] = s[DIST] * d + distance_m
+        fuel = s[FUEL] = s[FUEL] * d + 0.0 + fuel_g
+        # (fuel_l_per_100km, inline: nothing is published in the exponential mode)
+        if dist > 0.0:
+            return fuel / dist * self._l_per_100km
+        return math.inf if fuel > 0.0 else 0.0
 
     def _close(self, s: list[float]) -> None:
         if self.block_steps:

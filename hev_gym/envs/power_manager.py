@@ -223,7 +223,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             gen = min(max(gen, 0.0), 1.0)
         e = e0 = self._e
         n, off, E, ci = self._episode  # (one attribute for four)
-        stop = e + self._decision_steps  # the plant steps of this env step: e ... stop - 1
+        d = self._decision_steps
+        stop = e + d  # the plant steps of this env step: e ... stop - 1
         if stop > E:
             stop = E
         soc = self._soc
@@ -252,7 +253,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             if full_bk:
                 bk.update(bk_rows[off + t], f, r.gear, r.phase != STANDSTILL)
             else:
-                bk.update_fuel(bk_dist[off + t], f)
+                fuel_window = bk.update_fuel(bk_dist[off + t], f)
             e += 1
             if history is not None:
                 history.record(
@@ -294,7 +295,23 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if done:
             self._needs_reset = True
             info["episode_metrics"] = self._metrics()
-        return self._observe(), reward, terminated, truncated, info
+        rows = self._obs_table
+        if rows is None or terminated:  # (a termination may stop off the table's grid)
+            return self._observe(), reward, terminated, truncated, info
+        # the observation: the fields that depend on e only from the episode's table (one row
+        # copy instead of building, normalising and converting the list as _observe does);
+        # the others normalised here as Normaliser.one does (Normaliser.affine)
+        obs = rows[-(-e // d)].copy()  # (the row of e = ceil(e / d): e = 0, d, 2d, ... or E)
+        a, b, lo, hi = self._soc_affine
+        v = soc * a + b
+        obs[0] = lo if v < lo else hi if v > hi else v
+        if full_bk:
+            self._write_statistics(obs)
+        else:
+            a, b, lo, hi = self._fuel_affine
+            v = fuel_window * a + b  # (the Book Keeper's last update returned it)
+            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+        return obs, reward, terminated, truncated, info
 
     # --- power-split action mode (action_type="power_split") -------------------------
     @staticmethod
@@ -338,37 +355,27 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
-        e = self._e
-        table = self._obs_table
-        d = self._decision_steps
-        if table is None or (e % d and e != self._E):  # (off the grid: a termination)
-            if self._full_bk:
-                stats = self._bk.statistics()
-                x = self._physical(e, self._soc, stats[FUEL_L_PER_100KM], stats)
-            else:
-                x = self._physical(e, self._soc, self._bk.fuel_l_per_100km(), None)
-            return self._normalise.one(x)
-        # the fields that depend on e only from the episode's table (one row copy instead of
-        # building, normalising and converting the list); the others normalised here, as
-        # Normaliser.one does (Normaliser.affine)
-        obs = table[-(-e // d)].copy()  # (the row of e = ceil(e / d); the last one is E's)
-        a, b, lo, hi = self._soc_affine
-        v = self._soc * a + b
-        obs[0] = lo if v < lo else hi if v > hi else v
-        a, b, lo, hi = self._fuel_affine
+        """The observation, built and normalised field by field (at reset, and where step()
+        has no table row: see there)."""
         if self._full_bk:
             stats = self._bk.statistics()
-            v = stats[FUEL_L_PER_100KM] * a + b
-            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
-            bk = []
-            for x, (a, b, lo, hi) in zip(stats[:_N_BK], self._bk_affine, strict=True):
-                v = x * a + b
-                bk.append(lo if v < lo else hi if v > hi else v)
-            obs[_N_CORE : _N_CORE + _N_BK] = bk
+            x = self._physical(self._e, self._soc, stats[FUEL_L_PER_100KM], stats)
         else:
-            v = self._bk.fuel_l_per_100km() * a + b
-            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
-        return obs
+            x = self._physical(self._e, self._soc, self._bk.fuel_l_per_100km(), None)
+        return self._normalise.one(x)
+
+    def _write_statistics(self, obs: np.ndarray) -> None:
+        """The window's fuel consumption and the Book Keeper's statistics into ``obs``,
+        normalised as Normaliser.one does (``book_keeper=True``)."""
+        stats = self._bk.statistics()
+        a, b, lo, hi = self._fuel_affine
+        v = stats[FUEL_L_PER_100KM] * a + b
+        obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+        normalised = []
+        for x, (a, b, lo, hi) in zip(stats[:_N_BK], self._bk_affine, strict=True):
+            v = x * a + b
+            normalised.append(lo if v < lo else hi if v > hi else v)
+        obs[_N_CORE : _N_CORE + _N_BK] = normalised
 
     def _physical(self, e: int, soc: float, fuel_window: float, stats: Any) -> list[float]:
         """The observation before normalisation at plant step ``e`` of the episode, with the
