@@ -150,6 +150,39 @@ def test_pickle_and_continue_identically(env_id):
             assert_same(env.reset(), clone.reset())
 
 
+@pytest.mark.parametrize("kw", [
+    {"decision_interval_s": 7, "soc_init": 0.605, "terminate_on_soc_limit": True,
+     "cycle": "US06", "em_kw": 40.0},
+    {"book_keeper": True, "preview_s": 4, "window_mode": "block", "fuel_window_s": 20,
+     "decision_interval_s": 3, "cycle": [URBAN, "ECE-15"], "repetitions": 2},
+    {"duration_s": 333, "cycle": "ECE-15", "soc_init": (0.6, 0.9)},
+])
+def test_observation_table_gives_the_observations_built_per_step(kw, monkeypatch):
+    """The per-cycle table of the time-only fields (PowerManagerEnv._obs_table_of_episode)
+    changes no observation: the same trajectories without it (every observation built and
+    normalised per step), off its grid too (a termination inside a decision interval)."""
+    from hev_gym.envs import power_manager
+
+    def trajectory():
+        env = make(**kw)
+        act = _random_actions(2)
+        out = [env.reset(seed=4)]
+        for k in range(400):
+            out.append(env.step(act(k)))
+            if out[-1][2] or out[-1][3]:
+                out.append(env.reset(options={"cycle": "ECE-15"} if k % 2 else None))
+        return out
+
+    assert make(**kw).unwrapped._obs_table is not None
+    with_table = trajectory()
+    monkeypatch.setattr(power_manager, "_OBS_TABLE_MAX", 0)
+    assert make(**kw).unwrapped._obs_table is None
+    assert_same(trajectory(), with_table)
+    if kw.get("terminate_on_soc_limit"):
+        ends = [s[4]["time_s"] for s in with_table if len(s) == 5 and s[2]]
+        assert ends and any(t % 7 for t in ends)  # a termination off the table's grid
+
+
 # ---------------------------------------------------------------------------- episode ends
 
 
@@ -496,6 +529,44 @@ def test_reward_is_the_sum_of_its_terms(reward):
     assert m["reward_terms"] == pytest.approx(sums, rel=1e-12, abs=1e-12)
 
 
+@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
+def test_step_reward_is_the_generic_one_bit_for_bit(reward):
+    """The shipped families' step_reward (the single env's inlined fast path) equals the
+    generic RewardFamily.step_reward (w * raw, summed in order) for every float, signed
+    zeros included, sums too; a subclass that changes raw() gets the generic step_reward,
+    which calls it."""
+    from hev_gym.envs.reward import RewardFamily
+
+    env = make(reward=reward, reward_weights={"violation": 0.0, "soc": -2.0})
+    fam = env.unwrapped.reward_family
+    rng = np.random.default_rng(0)
+    signs = lambda xs: [math.copysign(1.0, x) for x in xs]  # noqa: E731
+    fast_sums, generic_sums = [0.0] * len(fam.terms), [0.0] * len(fam.terms)
+    for k in range(300):
+        v = [float(x) for x in rng.normal(0.0, 10.0, 4)]
+        if k % 3 == 0:
+            v = [[0.0, -0.0][int(j)] for j in rng.integers(0, 2, 4)]
+        soc, target = ([0.7, 0.7, 0.75, 0.9, 0.6][k % 5], [0.7, 0.72, 0.5][k % 3])
+        args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2))
+        reward, terms = fam.step_reward(fast_sums, *args)
+        ref_reward, ref_terms = RewardFamily.step_reward(fam, generic_sums, *args)
+        assert list(terms) == list(fam.terms)
+        assert list(terms.values()) == list(ref_terms.values())
+        assert signs(terms.values()) == signs(ref_terms.values())
+        assert (reward, signs([reward])) == (ref_reward, signs([ref_reward]))
+        assert fast_sums == generic_sums and signs(fast_sums) == signs(generic_sums)
+
+    class Doubled(type(fam)):
+        def raw(self, *args):
+            return tuple(2.0 * x for x in super().raw(*args))
+
+    twice = Doubled(fam.context, dict(zip(fam.terms, fam.weights, strict=True)))
+    args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True)
+    sums = [0.0] * len(fam.terms)
+    assert list(twice.step_reward(sums, *args)[1].values()) == [
+        2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
+
+
 def test_default_weights_and_overrides():
     env = make().unwrapped
     assert dict(zip(env.reward_terms, env.reward_family.weights, strict=True)) == {
@@ -615,13 +686,16 @@ def test_scalar_and_batched_book_keepers_agree(mode):
             if mask is None or mask[j]:
                 s.update(rows[k].tolist(), float(fuel[j]), int(gear[j]), bool(driving[j]))
         if mask is None or mask[0]:
-            scalar_fuel.update_fuel(float(rows[k, bkm.DIST]), float(fuel[0]))
+            window = scalar_fuel.update_fuel(float(rows[k, bkm.DIST]), float(fuel[0]))
+            assert window == scalar_fuel.fuel_l_per_100km()  # (what update_fuel returns)
         stats = batched.statistics()
         for j, s in enumerate(scalars):
             assert s.statistics() == stats[j].tolist()
         assert fuel_only.fuel_l_per_100km()[0] == scalar_fuel.fuel_l_per_100km()
         np.testing.assert_array_equal(fuel_only.fuel_l_per_100km(), stats[:, -1])
     assert batched.sums.shape == sums_shape  # O(1) memory: nothing grows
+    for d, f, expected in ((0.0, 0.0, 0.0), (0.0, 1.0, math.inf), (10.0, 1.0, 1e4 / 835)):
+        assert bkm.ScalarBookKeeper(60.0, mode, statistics=False).update_fuel(d, f) == expected
 
 
 def test_book_keeper_block_window_reports_the_last_completed_block():

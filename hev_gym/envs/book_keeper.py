@@ -278,6 +278,7 @@ class ScalarBookKeeper:
         self.decay = math.exp(-float(dt_s) / float(window_s))
         self._scale = [1e5 / fuel_density_g_per_l if s[3] is None else s[3] for s in STATISTICS]
         self._pairs = [(s[1], s[2]) for s in STATISTICS]
+        self._l_per_100km = self._scale[FUEL_L_PER_100KM]
         self.reset()
 
     def reset(self) -> None:
@@ -298,18 +299,23 @@ class ScalarBookKeeper:
         self.prev_gear = gear if driving else -1
         self._close(s)
 
-    def update_fuel(self, distance_m: float, fuel_g: float) -> None:
-        """Add one plant step, distance and fuel only (``statistics=False``)."""
+    def update_fuel(self, distance_m: float, fuel_g: float) -> float:
+        """Add one plant step, distance and fuel only (``statistics=False``); returns the
+        window's fuel consumption after it (:meth:`fuel_l_per_100km`, which the single env
+        observes: one call fewer per step)."""
         s = self.sums
-        if self.block_steps == 0:
-            d = self.decay
-            s[DIST] = s[DIST] * d + distance_m
-            s[FUEL] = s[FUEL] * d + 0.0 + fuel_g
-        else:
+        if self.block_steps:
             s[DIST] = s[DIST] + distance_m
             s[FUEL] = s[FUEL] + 0.0 + fuel_g
-        if self.block_steps:
             self._close(list(s))
+            return self.fuel_l_per_100km()
+        d = self.decay
+        dist = s[DIST] = s[DIST] * d + distance_m
+        fuel = s[FUEL] = s[FUEL] * d + 0.0 + fuel_g
+        # (fuel_l_per_100km, inline: nothing is published in the exponential mode)
+        if dist > 0.0:
+            return fuel / dist * self._l_per_100km
+        return math.inf if fuel > 0.0 else 0.0
 
     def _close(self, s: list[float]) -> None:
         if self.block_steps:
@@ -334,5 +340,5 @@ class ScalarBookKeeper:
     def fuel_l_per_100km(self) -> float:
         s = self.sums if self.published is None else self.published
         if s[DIST] > 0.0:
-            return s[FUEL] / s[DIST] * self._scale[FUEL_L_PER_100KM]
+            return s[FUEL] / s[DIST] * self._l_per_100km
         return math.inf if s[FUEL] > 0.0 else 0.0

@@ -42,6 +42,13 @@ __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
 
 _N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
 _N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
+_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
+_FLOAT32 = np.dtype(np.float32)
+#: the largest observation table (_obs_table_of_episode) built per cycle [bytes] (4 MB: about
+#: 29,000 rows of 7 fields, built in about 45 ms); longer episodes build every observation
+#: per step
+_OBS_TABLE_MAX = 1 << 22
+_ARRAY_OBJECT_BYTES = 112  # the size of a row's view object (sys.getsizeof), on 64 bits
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -66,9 +73,16 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._preview = s.preview_s > 0
         self._terminate_on_soc_limit = s.terminate_on_soc_limit
         self._split = s.action_type == "power_split"  # the action is the power fraction
-        self._weighted = self.reward_family.weighted
+        self._step_reward = self.reward_family.step_reward
         self._needs_reset = True
         self._render_history = None
+        # the observation: per cycle, a table of the fields that depend on the time only
+        # (_obs_table_of_episode); the others' normalisation, for _observe
+        self._obs_tables: dict[int, list[np.ndarray] | None] = {}
+        norm = self._normalise
+        self._soc_affine = norm.affine(norm.start("soc"))
+        self._fuel_affine = norm.affine(norm.start("fuel_window_l_per_100km"))
+        self._bk_affine = [norm.affine(_N_CORE + i) for i in range(_N_BK)] if s.book_keeper else []
         self._init_episode(0, s.soc_init[0])
 
     # ------------------------------------------------------------------ plant
@@ -97,13 +111,15 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
-        for derived in ("_stepper", "_fast", "_plant_step", "_lists"):
+        for derived in ("_stepper", "_fast", "_plant_step", "_lists", "_obs_tables", "_obs_table"):
             del state[derived]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._build_plant()
+        self._obs_tables = {}
+        self._obs_table = self._obs_table_of_episode()
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -149,6 +165,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._n = int(tb.n[ci])
         self._off = int(tb.off[ci])
         self._E = int(tb.episode_steps[ci])
+        self._episode = (self._n, self._off, self._E, ci)  # what step() reads, in one
         self._ep_dist = float(tb.episode_dist[ci])
         self._cycle_dist = float(tb.dist[ci])
         self._final_speed = float(self._ntab.final_speed[ci])
@@ -164,6 +181,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._term_sums = [0.0] * len(self._weights)
         self._return = 0.0
         self._bk.reset()
+        self._obs_table = self._obs_table_of_episode()
 
     # ------------------------------------------------------------------ step
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -174,9 +192,18 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         split = self._split
         if split:
             action = self._split_as_pair(np.asarray(action, dtype=np.float64), action)
-        if type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
+        # the action's float32 copy for the info, if it is the caller's float32 array
+        # within the bounds (a copy: never the caller's array); else built from (ema, gen)
+        applied = None
+        if type(action) is np.ndarray and action.dtype is _FLOAT32 and (
+            action.shape == ACTION_SHAPE
+        ):  # the usual case (the action space's samples): tolist() gives the floats
+            # np.asarray(..., float64) would
+            ema, gen = action.tolist()
+            applied = action
+        elif type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
             action.dtype.kind == "f"
-        ):  # the usual case: tolist() gives the floats np.asarray(..., float64) would
+        ):
             ema, gen = action.tolist()
         else:
             a = np.asarray(action, dtype=np.float64)
@@ -191,24 +218,27 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             if not (math.isfinite(ema) and math.isfinite(gen)):
                 raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
             clipped = True
+            applied = None
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
-        e, n, off, E = self._e, self._n, self._off, self._E
-        e0 = e
-        stop = e + self._decision_steps  # the plant steps of this env step: e ... stop - 1
+        e = e0 = self._e
+        n, off, E, ci = self._episode  # (one attribute for four)
+        d = self._decision_steps
+        stop = e + d  # the plant steps of this env step: e ... stop - 1
         if stop > E:
             stop = E
         soc = self._soc
         bk = self._bk
         lists = self._lists
-        bk_rows = lists.bk_rows if self._full_bk else None
+        full_bk = self._full_bk
+        bk_rows = lists.bk_rows
         bk_dist = lists.bk_dist
         plant_step = self._split_step if split else self._plant_step
-        ci = self._ci
         dt = self._dt
         history = self._render_history if self.render_mode is not None else None
+        at_limit = self.settings.soc_at_limit if self._terminate_on_soc_limit else None
         fuel = battery = unmet = soc_sum = 0.0
-        missed = mode = 0
+        missed = 0
         terminated = False
         while e < stop:
             t = e % n
@@ -220,34 +250,29 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             unmet += r.unmet_w * dt
             missed += r.missed
             soc_sum += soc
-            mode = r.mode
-            if bk_rows is not None:
+            if full_bk:
                 bk.update(bk_rows[off + t], f, r.gear, r.phase != STANDSTILL)
             else:
-                bk.update_fuel(bk_dist[off + t], f)
+                fuel_window = bk.update_fuel(bk_dist[off + t], f)
             e += 1
             if history is not None:
                 history.record(
                     e * dt, self._tables.speed.item(off + t + 1), soc,
                     r.engine_power_w, sum(r.machine_power_w), r.friction_brake_j / dt,
                 )
-            if self._terminate_on_soc_limit and self.settings.soc_at_limit(soc):
+            if at_limit is not None and at_limit(soc):
                 terminated = True
                 break
+        mode = r.mode  # of the last plant step (there is at least one: e < E on entry)
         steps = e - e0
         self._e = e
         self._soc = soc
         truncated = e >= E and not terminated
         done = terminated or truncated
 
-        weighted = self._weighted(
-            fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
+        reward, terms = self._step_reward(
+            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
         )
-        reward = 0.0
-        sums = self._term_sums
-        for i, v in enumerate(weighted):
-            reward = reward + v
-            sums[i] += v
         self._return += reward
         self._fuel_g += fuel
         self._battery_j += battery
@@ -255,7 +280,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._missed += missed
 
         info: dict[str, Any] = {
-            "action": np.array((ema,) if split else (ema, gen), dtype=np.float32),
+            "action": applied.copy() if applied is not None
+            else np.array((ema,) if split else (ema, gen), dtype=np.float32),
             "action_clipped": clipped,
             "soc": soc,
             "fuel_g": fuel,
@@ -264,12 +290,28 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             "trace_missed_s": missed * dt,
             "mode": mode,
             "time_s": e * dt,
-            "reward_terms": dict(zip(self.reward_terms, weighted, strict=True)),
+            "reward_terms": terms,
         }
         if done:
             self._needs_reset = True
             info["episode_metrics"] = self._metrics()
-        return self._observe(), reward, terminated, truncated, info
+        rows = self._obs_table
+        if rows is None or terminated:  # (a termination may stop off the table's grid)
+            return self._observe(), reward, terminated, truncated, info
+        # the observation: the fields that depend on e only from the episode's table (one row
+        # copy instead of building, normalising and converting the list as _observe does);
+        # the others normalised here as Normaliser.one does (Normaliser.affine)
+        obs = rows[-(-e // d)].copy()  # (the row of e = ceil(e / d): e = 0, d, 2d, ... or E)
+        a, b, lo, hi = self._soc_affine
+        v = soc * a + b
+        obs[0] = lo if v < lo else hi if v > hi else v
+        if full_bk:
+            self._write_statistics(obs)
+        else:
+            a, b, lo, hi = self._fuel_affine
+            v = fuel_window * a + b  # (the Book Keeper's last update returned it)
+            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+        return obs, reward, terminated, truncated, info
 
     # --- power-split action mode (action_type="power_split") -------------------------
     @staticmethod
@@ -313,32 +355,77 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
-        lists = self._lists
-        e, E, n = self._e, self._E, self._n
-        k = self._off + e % n
-        if e < E:
-            x = [self._soc, lists.speed[k], lists.accel[k], lists.wheel[k]]
-        else:
-            nt = self._ntab
-            x = [self._soc, self._final_speed, nt.end_accel, nt.end_wheel]
+        """The observation, built and normalised field by field (at reset, and where step()
+        has no table row: see there)."""
         if self._full_bk:
             stats = self._bk.statistics()
-            x.append(stats[FUEL_L_PER_100KM])
+            x = self._physical(self._e, self._soc, stats[FUEL_L_PER_100KM], stats)
         else:
-            x.append(self._bk.fuel_l_per_100km())
-        x.append((E - e) / E)
+            x = self._physical(self._e, self._soc, self._bk.fuel_l_per_100km(), None)
+        return self._normalise.one(x)
+
+    def _write_statistics(self, obs: np.ndarray) -> None:
+        """The window's fuel consumption and the Book Keeper's statistics into ``obs``,
+        normalised as Normaliser.one does (``book_keeper=True``)."""
+        stats = self._bk.statistics()
+        a, b, lo, hi = self._fuel_affine
+        v = stats[FUEL_L_PER_100KM] * a + b
+        obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
+        normalised = []
+        for x, (a, b, lo, hi) in zip(stats[:_N_BK], self._bk_affine, strict=True):
+            v = x * a + b
+            normalised.append(lo if v < lo else hi if v > hi else v)
+        obs[_N_CORE : _N_CORE + _N_BK] = normalised
+
+    def _physical(self, e: int, soc: float, fuel_window: float, stats: Any) -> list[float]:
+        """The observation before normalisation at plant step ``e`` of the episode, with the
+        given SOC, window fuel consumption and Book Keeper statistics (with
+        ``book_keeper``)."""
+        lists = self._lists
+        n, off, E, _ = self._episode
+        k = off + e % n
         ep = self._ep_dist
         if ep > 0.0:  # (_covered_m, inline)
-            x.append((ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep)
+            left = (ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep
         else:
-            x.append(0.0)
+            left = 0.0
+        if e < E:
+            x = [soc, lists.speed[k], lists.accel[k], lists.wheel[k], fuel_window,
+                 (E - e) / E, left]
+        else:  # no upcoming step: the final speed, no acceleration, no demand
+            nt = self._ntab
+            x = [soc, self._final_speed, nt.end_accel, nt.end_wheel, fuel_window,
+                 (E - e) / E, left]
         if self._full_bk:
             x += stats[:_N_BK]
         if self._preview:
             j = self._preview_j
             ahead = e + j
-            x += (self._ntab.preview[(ahead - 1) % n + 1 + self._off] * (ahead <= E)).tolist()
-        return self._normalise.one(x)
+            x += (self._ntab.preview[(ahead - 1) % n + 1 + off] * (ahead <= E)).tolist()
+        return x
+
+    def _obs_table_of_episode(self) -> list[np.ndarray] | None:
+        """The normalised observations at the plant steps e = 0, d, 2d, ... and E where the
+        episode's env steps end (d: decision_steps), with SOC, window fuel consumption and
+        Book Keeper statistics 0 (``_observe`` writes those): one row per env step of the
+        episode, the same values as :meth:`_physical` and ``Normaliser.one`` give. Built once
+        per cycle; None (every observation built per step) if it would be large."""
+        ci = self._ci
+        if ci not in self._obs_tables:
+            d, E = self._decision_steps, self._E
+            rows = -(-E // d) + 1
+            table = None
+            row_bytes = 4 * self.observation_space.shape[0] + _ARRAY_OBJECT_BYTES
+            if rows * row_bytes <= _OBS_TABLE_MAX:
+                zeros = [0.0] * _N_BK if self._full_bk else None
+                one = self._normalise.one
+                # a list of the 2-D array's rows (views): indexing a list and copying a view
+                # is cheaper than making the view at every step
+                table = list(np.array([
+                    one(self._physical(min(j * d, E), 0.0, 0.0, zeros)) for j in range(rows)
+                ]))
+            self._obs_tables[ci] = table
+        return self._obs_tables[ci]
 
     # ------------------------------------------------------------------ render
     def render(self) -> Any:
