@@ -106,12 +106,18 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             bk_rows=tb.bk_rows.tolist(),
             bk_dist=tb.bk_rows[:, DIST].tolist(),
         )
-        self._plant_step = self._fast.step
+        # the compiled plant step, called without a wrapper on the hot path: (kin, par, row,
+        # soc, EMA or the power-split fraction, GEN) -> the fields of ScalarStep
+        f = self._fast
+        self._plant = (
+            f.split_fn if self.settings.action_type == "power_split" else f.step_fn,
+            f.kin, f.par, f.row_of_sample, f.offset,
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
-        for derived in ("_stepper", "_fast", "_plant_step", "_lists", "_obs_tables", "_obs_table"):
+        for derived in ("_stepper", "_fast", "_plant", "_lists", "_obs_tables", "_obs_table"):
             del state[derived]
         return state
 
@@ -233,7 +239,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         full_bk = self._full_bk
         bk_rows = lists.bk_rows
         bk_dist = lists.bk_dist
-        plant_step = self._split_step if split else self._plant_step
+        plant_step, kin, par, row_of_sample, offset = self._plant
+        first_row = offset[ci]  # (the table row of sample t is row_of_sample[first_row + t])
         dt = self._dt
         history = self._render_history if self.render_mode is not None else None
         at_limit = self.settings.soc_at_limit if self._terminate_on_soc_limit else None
@@ -242,28 +249,29 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = False
         while e < stop:
             t = e % n
-            r = plant_step(ci, t, soc, ema, gen)
-            soc = r.soc_next
-            f = r.fuel_g
+            (
+                soc, f, phase, mode, _engine_on, _wheel_w, unmet_w, miss, _battery_w,
+                battery_j, _regenerated_j, friction_j, gear, engine_w,
+            ) = plant_step(kin, par, row_of_sample[first_row + t], soc, ema, gen)
             fuel += f
-            battery += r.battery_chemical_j
-            unmet += r.unmet_w * dt
-            missed += r.missed
+            battery += battery_j
+            unmet += unmet_w * dt
+            missed += miss
             soc_sum += soc
             if full_bk:
-                bk.update(bk_rows[off + t], f, r.gear, r.phase != STANDSTILL)
+                bk.update(bk_rows[off + t], f, gear, phase != STANDSTILL)
             else:
                 fuel_window = bk.update_fuel(bk_dist[off + t], f)
             e += 1
             if history is not None:
                 history.record(
                     e * dt, self._tables.speed.item(off + t + 1), soc,
-                    r.engine_power_w, sum(r.machine_power_w), r.friction_brake_j / dt,
+                    engine_w, sum(self._fast.machine_w.tolist()), friction_j / dt,
                 )
             if at_limit is not None and at_limit(soc):
                 terminated = True
                 break
-        mode = r.mode  # of the last plant step (there is at least one: e < E on entry)
+        # (mode: of the last plant step; there is at least one, e < E on entry)
         steps = e - e0
         self._e = e
         self._soc = soc
@@ -326,9 +334,6 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if not math.isfinite(float(a[0])):
             raise ValueError(f"action must be finite (a fraction in [0, 1]), got {action!r}")
         return np.array((a[0], 0.0))
-
-    def _split_step(self, ci: int, t: int, soc: float, fraction: float, _gen: float):
-        return self._fast.step_split(ci, t, soc, fraction)
 
     # --- end of the power-split action mode -------------------------------------------
     def _metrics(self) -> dict[str, Any]:

@@ -788,6 +788,19 @@ def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, s
         gear[i] = res[12]
 
 
+def entry_point(dispatcher, *example):
+    """``dispatcher`` compiled for the types of ``example`` (called once with it), as the
+    function that skips numba's per-call type dispatch (~0.2 us of a ~0.8 us call): for a hot
+    caller whose argument types never change. Falls back to ``dispatcher`` itself where numba
+    offers no single compiled entry point."""
+    dispatcher(*example)
+    try:
+        (only,) = dispatcher.overloads.values()
+        return only.entry_point
+    except (AttributeError, ValueError):  # several signatures, or numba's internals moved
+        return dispatcher
+
+
 class KernelArrays(NamedTuple):
     """The arrays the kernel reads for one powertrain on one stepper's cycles (see the module
     docstring), and the table row of every sample (-1: the sample starts no step)."""

@@ -62,8 +62,10 @@ class ScalarStepper:
             self.kin, self.par = a.kin, a.par
             #: the machine shaft powers of the last step [W] (a view the kernel writes)
             self.machine_w = kernel.work_row(a.par)
-            self.step_fn = kernel.step_one
-            self.split_fn = kernel.step_split_one
+            example = (a.kin, a.par, 0, 0.5 * (a.par[kernel.P_C, kernel.C_SOC_MIN]
+                                               + a.par[kernel.P_C, kernel.C_SOC_MAX]), 0.0, 0.0)
+            self.step_fn = kernel.entry_point(kernel.step_one, *example)
+            self.split_fn = kernel.entry_point(kernel.step_split_one, *example)
         else:
             if stepper.num_vehicles != 1:
                 raise ValueError(
