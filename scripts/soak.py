@@ -14,7 +14,7 @@ Checked at every step, on every sub-env:
 * every observation inside ``observation_space``;
 * ``info["soc"]`` inside the battery's SOC window [soc_min, soc_max] (exactly: no tolerance).
 
-The energy audit: the vector env runs the plant with ``full=False`` (no audit), so every
+The energy audit: the vector env runs the compiled plant step (no audit), so every
 plant step of the *audited* sub-envs (sub-env index ``i % check_audit_every == 0``, all
 their episodes from first to last step) is replayed with ``full=True`` through a separate
 :class:`~hev_gym.plant.stepper.CycleStepper` of the same powertrain, from the SOC, cycle,
@@ -22,7 +22,7 @@ step and applied action the env reported (``info["soc"]``, ``info["cycle"]``,
 ``info["action"]``). For every replayed step, ``|audit.residual_j()| <= 1e-9 *
 audit.scale()`` (the plant tests' tolerance), and per episode ``|sum residual| <= 1e-9 *
 sum scale``; the replay must also reproduce the env's next SOC, fuel and battery energy
-(``full=False`` and ``full=True`` agree; bit-exact in practice, checked to 1e-12).
+(the compiled step and ``full=True`` agree; bit-exact in practice, checked to 1e-12).
 
 Writes a JSON record (atomically) and prints a summary; exits 1 if any check failed.
 
