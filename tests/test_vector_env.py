@@ -90,6 +90,35 @@ def test_identical_to_single_envs(case):
     assert ends >= 1  # autoresets were exercised
 
 
+@pytest.mark.parametrize("case", list(CASES))
+def test_observation_table_gives_the_observations_built_per_step(case, monkeypatch):
+    """The observation table of the fields that depend on the time only
+    (PowerManagerVectorEnv._build_obs_table) changes nothing: the same trajectories with
+    every observation built per step."""
+    from hev_gym.envs import vector
+
+    def trajectory():
+        envs = make_vec(4, **CASES[case])
+        out = [envs.reset(seed=5)]
+        rng = np.random.default_rng(1)
+        for k in range(230):
+            actions = rng.uniform(-0.1, 1.1, (4, 2)).astype(np.float32)
+            if case == "SOC limit":
+                actions[:, 0] = 1.0  # drain the battery
+            out.append(envs.step(actions))
+            if k == 150:  # a cycle the env did not know yet: the table grows
+                out.append(envs.reset(options={"cycle": "NEDC", "reset_mask": np.array(
+                    [True, False, True, False])}))
+        return envs, out
+
+    envs, with_table = trajectory()
+    assert envs._obs_table is not None
+    monkeypatch.setattr(vector, "_OBS_TABLE_MAX", 0)
+    envs, without = trajectory()
+    assert envs._obs_table is None
+    assert_same(without, with_table)
+
+
 def test_seeds_derive_from_the_reset_seed():
     kw = {"cycle": [URBAN, "ECE-15"], "soc_init": (0.6, 1.0)}
     envs = make_vec(4, **kw)

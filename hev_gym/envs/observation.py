@@ -248,6 +248,21 @@ class Normaliser:
                 return a, b, lo, hi
         raise ValueError(f"element {j} is prenormalised (or out of range)")
 
+    def column(self, j: int, values: np.ndarray) -> np.ndarray:
+        """Element ``j`` (not prenormalised) of N observations, ``values`` (N,) float64,
+        normalised as :meth:`__call__` does it (the same operations): a new float64 array."""
+        for i, ab, lo, hi in self._rows:
+            if i == j:
+                if ab is None:
+                    y = np.maximum(values, lo)
+                else:
+                    y = values * ab[0]
+                    y += ab[1]
+                    np.maximum(y, lo, out=y)
+                np.minimum(y, hi, out=y)
+                return y
+        raise ValueError(f"element {j} is prenormalised (or out of range)")
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
         for j, ab, lo, hi in self._rows:
             y = x[j]

@@ -30,7 +30,7 @@ ended inside it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from gymnasium.error import ResetNeeded
@@ -56,6 +56,23 @@ __all__ = ["PowerManagerVectorEnv"]
 
 _N_CORE = 7
 _N_BK = 9
+_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
+#: the largest observation table (_build_obs_table) [bytes]: 8 MB, about 300,000 rows of 7
+#: fields; beyond, every observation is built per step
+_OBS_TABLE_MAX = 1 << 23
+
+
+class _Cycles(NamedTuple):
+    """Per sub-env (or per observation-table row) copies of its cycle's table entries."""
+
+    n: np.ndarray
+    off: np.ndarray
+    E: np.ndarray
+    ep_dist: np.ndarray
+    cycle_dist: np.ndarray
+    final_speed: np.ndarray
+    has_dist: np.ndarray
+    all_have_dist: bool
 
 
 def check_action(action: Any) -> np.ndarray:
@@ -99,11 +116,11 @@ class PowerManagerVectorEnv(VectorEnv):
         n = self.num_envs
         self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
                               s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
         self.reward_terms = self.reward_family.terms
         self._x = np.zeros((self.single_observation_space.shape[0], n))  # physical, (D, N)
-        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._rngs: list[np.random.Generator | None] = [None] * n
         # per sub-env episode state
         self._ci = np.zeros(n, dtype=np.int64)
@@ -126,7 +143,7 @@ class PowerManagerVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        del state["_stepper"]
+        del state["_stepper"], state["_obs_table"]  # (rebuilt on unpickling)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -141,6 +158,27 @@ class PowerManagerVectorEnv(VectorEnv):
             self._normalise, self._tables, self.settings.preview_s > 0
         )
         self._bk_rows = np.ascontiguousarray(self._tables.bk_rows[:, list(self._bk.columns)])
+        self._build_obs_table()
+
+    def _build_obs_table(self) -> None:
+        """The normalised observation at every plant step e = 0 ... E of every known cycle's
+        episode with SOC, window fuel consumption and Book Keeper statistics 0 (``_observe``
+        writes those), rows ``_obs_first[c] + e``: the fields that depend on the time only,
+        built by the code that builds them per step (``_time_fields``, the Normaliser), so the
+        same values. None if it would be large (every observation is then built per step)."""
+        tb = self._tables
+        rows = tb.episode_steps + 1
+        self._obs_first = np.concatenate(([0], np.cumsum(rows)[:-1]))
+        dim = self.single_observation_space.shape[0]
+        if int(rows.sum()) * dim * 4 > _OBS_TABLE_MAX:
+            self._obs_table = None
+            return
+        ci = np.repeat(np.arange(len(tb.cycles)), rows)
+        e = np.arange(ci.size) - self._obs_first[ci]
+        c = self._cycles_of(ci)
+        x = np.zeros((dim, ci.size))
+        self._time_fields(x, e, e % c.n, e // c.n, c)
+        self._obs_table = self._normalise(x)
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -228,15 +266,19 @@ class PowerManagerVectorEnv(VectorEnv):
 
     def _gather_cycle_data(self) -> None:
         """Per sub-env copies of its cycle's table entries (after a change of cycle)."""
-        tb, ci = self._tables, self._ci
-        self._n = tb.n[ci]
-        self._off = tb.off[ci]
-        self._E = tb.episode_steps[ci]
-        self._ep_dist = tb.episode_dist[ci]
-        self._cycle_dist = tb.dist[ci]
-        self._final_speed = self._ntab.final_speed[ci]
-        self._has_dist = self._ep_dist > 0.0
-        self._all_have_dist = bool(self._has_dist.all())
+        self._cycles = c = self._cycles_of(self._ci)
+        self._n, self._off, self._E, self._cycle_dist = c.n, c.off, c.E, c.cycle_dist
+        self._obs_row0 = self._obs_first[self._ci]  # (the observation table's rows)
+
+    def _cycles_of(self, ci: np.ndarray) -> _Cycles:
+        tb = self._tables
+        ep_dist = tb.episode_dist[ci]
+        has_dist = ep_dist > 0.0
+        return _Cycles(
+            n=tb.n[ci], off=tb.off[ci], E=tb.episode_steps[ci], ep_dist=ep_dist,
+            cycle_dist=tb.dist[ci], final_speed=self._ntab.final_speed[ci],
+            has_dist=has_dist, all_have_dist=bool(has_dist.all()),
+        )
 
     # ------------------------------------------------------------------ step
     def step(
@@ -412,43 +454,65 @@ class PowerManagerVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
+        table = self._obs_table
+        norm = self._normalise
+        full_bk = self.settings.book_keeper
+        if table is None:  # every field built and normalised here
+            x = self._x  # (D, N)
+            x[0] = self._soc
+            if full_bk:
+                stats = self._bk.statistics()
+                x[_FUEL_WINDOW] = stats[:, FUEL_L_PER_100KM]
+                x[_N_CORE : _N_CORE + _N_BK] = stats[:, :_N_BK].T
+            else:
+                x[_FUEL_WINDOW] = self._bk.fuel_l_per_100km()
+            self._time_fields(x, self._e, self._t, self._rep, self._cycles)
+            return norm(x)
+        # the fields that depend on the time only: the sub-envs' rows of the table (one
+        # gather instead of building, normalising and transposing them); the others
+        # normalised here as the Normaliser does (Normaliser.column)
+        obs = np.take(table, self._obs_row0 + self._e, axis=0)  # (a fresh (N, D) float32)
+        obs[:, 0] = norm.column(0, self._soc)
+        if full_bk:
+            stats = self._bk.statistics()
+            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, stats[:, FUEL_L_PER_100KM])
+            for i in range(_N_BK):
+                obs[:, _N_CORE + i] = norm.column(_N_CORE + i, stats[:, i])
+        else:
+            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, self._bk.fuel_l_per_100km())
+        return obs
+
+    def _time_fields(self, x: np.ndarray, e, t, rep, c: _Cycles) -> None:
+        """The fields that depend on the episode's time only, physical, into ``x`` (D, M):
+        speed, acceleration and wheel power of the upcoming step, time and distance remaining,
+        the preview; of the plant steps ``e`` (``t = e % n``, ``rep = e // n``) of the
+        cycles ``c`` (one per column: the sub-envs, or the observation table's rows)."""
         nt = self._ntab
-        x = self._x  # (D, N)
-        e, E, n = self._e, self._E, self._n
-        k = self._off + self._t
-        x[0] = self._soc
+        E = c.E
+        k = c.off + t
         np.take(nt.speed, k, out=x[1])
         np.take(nt.accel, k, out=x[2])
         np.take(nt.wheel, k, out=x[3])
         ended = e >= E
         if ended.any():  # no upcoming step: the final speed, no acceleration, no demand
-            x[1, ended] = self._final_speed[ended]
+            x[1, ended] = c.final_speed[ended]
             x[2, ended] = nt.end_accel
             x[3, ended] = nt.end_wheel
-        if self.settings.book_keeper:
-            stats = self._bk.statistics()
-            x[4] = stats[:, FUEL_L_PER_100KM]
-        else:
-            x[4] = self._bk.fuel_l_per_100km()
         np.divide(E - e, E, out=x[5])
-        covered = self._rep * self._cycle_dist
+        covered = rep * c.cycle_dist
         covered += np.take(self._tables.cum_dist, k)
-        if self._all_have_dist:
-            np.subtract(self._ep_dist, covered, out=x[6])
-            np.divide(x[6], self._ep_dist, out=x[6])
+        if c.all_have_dist:
+            np.subtract(c.ep_dist, covered, out=x[6])
+            np.divide(x[6], c.ep_dist, out=x[6])
         else:
             x[6] = 0.0
-            np.divide(self._ep_dist - covered, self._ep_dist, out=x[6], where=self._has_dist)
-        i = _N_CORE
-        if self.settings.book_keeper:
-            x[i : i + _N_BK] = stats[:, :_N_BK].T
-            i += _N_BK
+            np.divide(c.ep_dist - covered, c.ep_dist, out=x[6], where=c.has_dist)
         if self.settings.preview_s:
+            i = _N_CORE + (_N_BK if self.settings.book_keeper else 0)
             j = self._preview_j  # (H, 1)
             ahead = e + j
-            idx = (ahead - 1) % n + 1 + self._off
+            idx = (ahead - 1) % c.n + 1 + c.off
             x[i:] = nt.preview[idx] * (ahead <= E)
-        return self._normalise(x)
 
 
 def _masked(values: dict[str, Any], mask: np.ndarray, n: int) -> dict[str, Any]:
