@@ -567,6 +567,27 @@ def test_step_reward_is_the_generic_one_bit_for_bit(reward):
         2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
 
 
+@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
+def test_array_weighted_terms_are_the_generic_ones_bit_for_bit(reward):
+    """The shipped families' weighted_terms on arrays (the vector env's in-place fast path)
+    equals the generic w * raw byte for byte, signed zeros included, with one or several
+    plant steps per env step."""
+    from hev_gym.envs.reward import IntervalSums, RewardFamily
+
+    fam = make(reward=reward, reward_weights={"soc": -2.0}).unwrapped.reward_family
+    rng = np.random.default_rng(3)
+    n = 257
+    for steps in (1, rng.integers(0, 5, n)):
+        v = rng.normal(0.0, 10.0, (4, n))
+        v[:, ::3] = np.where(rng.uniform(size=(4, (n + 2) // 3)) < 0.5, 0.0, -0.0)
+        soc = rng.choice([0.7, 0.75, 0.9, 0.6], n)
+        target = rng.choice([0.7, 0.72, 0.5], n)
+        s = IntervalSums(*v, steps, soc, target, rng.uniform(size=n) < 0.3)
+        fast = np.asarray(fam.weighted_terms(s))
+        generic = np.asarray(RewardFamily.weighted_terms(fam, s))
+        assert fast.dtype == generic.dtype and fast.tobytes() == generic.tobytes()
+
+
 def test_default_weights_and_overrides():
     env = make().unwrapped
     assert dict(zip(env.reward_terms, env.reward_family.weights, strict=True)) == {

@@ -43,6 +43,8 @@ from dataclasses import dataclass
 from operator import mul
 from typing import Any, ClassVar, NamedTuple
 
+import numpy as np
+
 __all__ = [
     "REWARD_FAMILIES",
     "IntervalSums",
@@ -157,13 +159,13 @@ class RewardFamily:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        # the shipped families' step_reward() inline their raw(), the weights and the sums: a
-        # subclass that changes raw() or weighted() and not step_reward() gets the generic
-        # one, which calls them
-        if ("raw" in cls.__dict__ or "weighted" in cls.__dict__) and (
-            "step_reward" not in cls.__dict__
-        ):
-            cls.step_reward = RewardFamily.step_reward
+        # the shipped families' step_reward() and weighted_terms() inline their raw() and the
+        # weights: a subclass that changes raw() or weighted() and not these gets the generic
+        # ones, which call them
+        if "raw" in cls.__dict__ or "weighted" in cls.__dict__:
+            for fast in ("step_reward", "weighted_terms"):
+                if fast not in cls.__dict__:
+                    setattr(cls, fast, getattr(RewardFamily, fast))
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -214,6 +216,32 @@ class ChargeSustainingReward(RewardFamily):
             "fuel": fuel, "battery": battery, "soc": soc_term, "violation": violation
         }
 
+    def weighted_terms(self, s: IntervalSums):
+        if not isinstance(s.fuel_g, np.ndarray):
+            return self.weighted(*s)
+        # the vector env's batch: raw() and the weights inline, computed in place in one
+        # (terms, N) array (no temporaries); the same operations in the same order as w * raw
+        w_fuel, w_battery, w_soc, w_violation = self.weights
+        c = self.context
+        out = np.empty((4, s.fuel_g.size))
+        fuel, battery, soc, violation = out
+        np.negative(s.fuel_g, out=fuel)
+        fuel *= w_fuel
+        np.negative(s.battery_j, out=battery)
+        battery *= c.fuel_g_per_battery_j
+        battery *= w_battery
+        np.subtract(s.soc, s.soc_target, out=soc)
+        np.absolute(soc, out=soc)
+        soc -= c.soc_band
+        soc *= soc > 0.0  # (_pos)
+        np.negative(soc, out=soc)
+        soc *= s.done
+        soc *= w_soc
+        np.negative(s.unmet_j, out=violation)
+        violation *= 1e-3
+        violation *= w_violation
+        return out
+
 
 class ThesisMeritReward(RewardFamily):
     name = "thesis-merit"
@@ -249,6 +277,26 @@ class ThesisMeritReward(RewardFamily):
         return 0.0 + fuel + soc_term + violation, {
             "fuel": fuel, "soc": soc_term, "violation": violation
         }
+
+    def weighted_terms(self, s: IntervalSums):
+        if not isinstance(s.fuel_g, np.ndarray):
+            return self.weighted(*s)
+        # inline and in place, as ChargeSustainingReward.weighted_terms
+        w_fuel, w_soc, w_violation = self.weights
+        c = self.context
+        out = np.empty((3, s.fuel_g.size))
+        fuel, soc, violation = out
+        np.divide(s.fuel_g, c.full_load_fuel_gps * c.dt_s, out=fuel)
+        np.subtract(s.steps, fuel, out=fuel)
+        fuel *= w_fuel
+        np.multiply(s.steps, c.soc_min, out=soc)
+        np.subtract(s.soc_sum, soc, out=soc)
+        soc /= c.soc_max - c.soc_min
+        soc *= w_soc
+        np.negative(s.unmet_j, out=violation)
+        violation *= 1e-3
+        violation *= w_violation
+        return out
 
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {

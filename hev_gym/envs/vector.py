@@ -381,9 +381,9 @@ class PowerManagerVectorEnv(VectorEnv):
             IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
         )
         reward = np.zeros(n)
-        for i, v in enumerate(weighted):
+        for v in weighted:
             np.add(reward, v, out=reward)
-            self._term_sums[i] += v
+        self._term_sums += weighted  # (every term at once: the shipped families give a 2-D array)
         if any_auto:
             reward[auto] = 0.0
         self._return += reward
