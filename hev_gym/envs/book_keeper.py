@@ -247,12 +247,15 @@ class BookKeeper:
         """``(N,)`` the window's fuel consumption (the last of :meth:`statistics`)."""
         s = self.window_sums()
         fuel, dist = s[:, self._fuel], s[:, self._dist]
-        out = np.zeros(self.num)
         driven = dist > 0.0
+        if driven.all():  # (once every vehicle has driven: a plain division)
+            out = fuel / dist
+            out *= self._l_per_100km
+            return out
+        out = np.zeros(self.num)
         np.divide(fuel, dist, out=out, where=driven)
         out *= self._l_per_100km
-        if not driven.all():  # (once every vehicle has driven, nothing is left to mark)
-            out[(dist <= 0.0) & (fuel > 0.0)] = np.inf
+        out[(dist <= 0.0) & (fuel > 0.0)] = np.inf
         return out
 
 

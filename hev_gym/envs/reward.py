@@ -80,6 +80,13 @@ class RewardContext:
     soc_band: float
 
 
+def _weigh(term: np.ndarray, weight: float) -> None:
+    """``term *= weight`` in place; skipped for a weight of 1.0 (``x * 1.0`` is ``x`` for
+    every float, signed zeros and NaN included: one pass fewer)."""
+    if weight != 1.0:
+        term *= weight
+
+
 def _pos(x):
     """max(x, 0) for floats and arrays alike."""
     return x * (x > 0.0)
@@ -226,20 +233,20 @@ class ChargeSustainingReward(RewardFamily):
         out = np.empty((4, s.fuel_g.size))
         fuel, battery, soc, violation = out
         np.negative(s.fuel_g, out=fuel)
-        fuel *= w_fuel
+        _weigh(fuel, w_fuel)
         np.negative(s.battery_j, out=battery)
         battery *= c.fuel_g_per_battery_j
-        battery *= w_battery
+        _weigh(battery, w_battery)
         np.subtract(s.soc, s.soc_target, out=soc)
         np.absolute(soc, out=soc)
         soc -= c.soc_band
         soc *= soc > 0.0  # (_pos)
         np.negative(soc, out=soc)
         soc *= s.done
-        soc *= w_soc
+        _weigh(soc, w_soc)
         np.negative(s.unmet_j, out=violation)
         violation *= 1e-3
-        violation *= w_violation
+        _weigh(violation, w_violation)
         return out
 
 
@@ -288,14 +295,14 @@ class ThesisMeritReward(RewardFamily):
         fuel, soc, violation = out
         np.divide(s.fuel_g, c.full_load_fuel_gps * c.dt_s, out=fuel)
         np.subtract(s.steps, fuel, out=fuel)
-        fuel *= w_fuel
+        _weigh(fuel, w_fuel)
         np.multiply(s.steps, c.soc_min, out=soc)
         np.subtract(s.soc_sum, soc, out=soc)
         soc /= c.soc_max - c.soc_min
-        soc *= w_soc
+        _weigh(soc, w_soc)
         np.negative(s.unmet_j, out=violation)
         violation *= 1e-3
-        violation *= w_violation
+        _weigh(violation, w_violation)
         return out
 
 

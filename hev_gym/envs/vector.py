@@ -178,7 +178,9 @@ class PowerManagerVectorEnv(VectorEnv):
         c = self._cycles_of(ci)
         x = np.zeros((dim, ci.size))
         self._time_fields(x, e, e % c.n, e // c.n, c)
-        self._obs_table = self._normalise(x)
+        # each row one opaque item (np.take gathers items of this size several times faster
+        # than the rows of a 2-D float32 array)
+        self._obs_table = self._normalise(x).view(np.dtype((np.void, 4 * dim))).ravel()
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -306,8 +308,7 @@ class PowerManagerVectorEnv(VectorEnv):
             clipped = np.zeros(n, dtype=bool)
             # the applied action, as the info reports it (a copy: never the caller's array)
             action_info = a.astype(np.float32)
-            ema = a[:, 0].astype(np.float64)
-            gen = a[:, 1].astype(np.float64)
+            ema, gen = a.T.astype(np.float64, order="C")  # (one pass; contiguous rows)
         else:
             a = check_action(a)
             c = np.clip(a, 0.0, 1.0)
@@ -370,7 +371,11 @@ class PowerManagerVectorEnv(VectorEnv):
                 rep += wrapped
             if s.terminate_on_soc_limit:
                 terminated |= s.soc_at_limit(soc) & (stepped if live is None else live)
-        truncated = stepped & (e >= self._E) & ~terminated
+        truncated = e >= self._E
+        if any_auto:
+            truncated &= stepped
+        if s.terminate_on_soc_limit:
+            truncated &= ~terminated
         done = terminated | truncated
         if any_auto:  # the sub-envs that reset take no step: nothing of theirs counts
             for x in (fuel, battery, unmet, soc_sum, missed, mode):
@@ -400,26 +405,29 @@ class PowerManagerVectorEnv(VectorEnv):
         if reset_info is not None and not stepped.any():  # every sub-env just reset
             self._autoreset = done.copy()
             return self._observe(), reward, terminated, truncated, reset_info
-        self._put(infos, "action", action_info[:, :1] if split else action_info, stepped)
-        self._put(infos, "action_clipped", clipped & stepped, stepped)
-        self._put(infos, "fuel_g", fuel, stepped)
-        self._put(infos, "battery_chemical_j", battery, stepped)
-        self._put(infos, "unmet_demand_j", unmet, stepped)
-        self._put(infos, "trace_missed_s", missed * s.dt_s, stepped)
-        self._put(infos, "mode", mode, stepped)
+        # every "_key" mask is a row of one fresh array (one copy of stepped for all keys)
+        masks = iter(np.repeat(stepped[None], 10 + len(self.reward_terms), axis=0))
+        put = self._put
+        put(infos, "action", action_info[:, :1] if split else action_info, next(masks))
+        put(infos, "action_clipped", clipped & stepped if any_auto else clipped, next(masks))
+        put(infos, "fuel_g", fuel, next(masks))
+        put(infos, "battery_chemical_j", battery, next(masks))
+        put(infos, "unmet_demand_j", unmet, next(masks))
+        put(infos, "trace_missed_s", missed * s.dt_s, next(masks))
+        put(infos, "mode", mode, next(masks))
         time_s = e * s.dt_s
         if any_auto:
             time_s[auto] = 0.0
-        self._put(infos, "time_s", time_s, stepped)
+        put(infos, "time_s", time_s, next(masks))
         terms: dict[str, Any] = {}
         for name, v in zip(self.reward_terms, weighted, strict=True):
-            self._put(terms, name, np.where(stepped, v, 0.0) if any_auto else v, stepped)
-        self._put(infos, "reward_terms", terms, stepped)
+            put(terms, name, np.where(stepped, v, 0.0) if any_auto else v, next(masks))
+        put(infos, "reward_terms", terms, next(masks))
         if reset_info is not None:
             infos["cycle"], infos["_cycle"] = reset_info["cycle"], reset_info["_cycle"]
             infos["soc"], infos["_soc"] = soc.copy(), np.ones(n, dtype=bool)
         else:
-            self._put(infos, "soc", soc.copy(), stepped)
+            put(infos, "soc", soc.copy(), next(masks))
         if done.any():
             infos["episode_metrics"] = self._metrics(done)
             infos["_episode_metrics"] = done.copy()
@@ -428,8 +436,10 @@ class PowerManagerVectorEnv(VectorEnv):
 
     @staticmethod
     def _put(infos: dict[str, Any], key: str, value: Any, mask: np.ndarray) -> None:
+        """``infos[key]`` and its mask ``infos["_" + key]`` (``mask``: a fresh array, which
+        ``infos`` keeps)."""
         infos[key] = value
-        infos[f"_{key}"] = mask.copy()
+        infos[f"_{key}"] = mask
 
     def _metrics(self, done: np.ndarray) -> dict[str, Any]:
         s = self.settings
@@ -471,7 +481,8 @@ class PowerManagerVectorEnv(VectorEnv):
         # the fields that depend on the time only: the sub-envs' rows of the table (one
         # gather instead of building, normalising and transposing them); the others
         # normalised here as the Normaliser does (Normaliser.column)
-        obs = np.take(table, self._obs_row0 + self._e, axis=0)  # (a fresh (N, D) float32)
+        # (a fresh (N, D) float32 array: the gathered rows seen as floats)
+        obs = np.take(table, self._obs_row0 + self._e).view(np.float32).reshape(self.num_envs, -1)
         obs[:, 0] = norm.column(0, self._soc)
         if full_bk:
             stats = self._bk.statistics()
