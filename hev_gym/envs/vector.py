@@ -338,7 +338,7 @@ class PowerManagerVectorEnv(VectorEnv):
                 r = self._stepper.step_split(self._ci, t, soc, ema, full=False)
             else:
                 r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
-            driving = r.phase != STANDSTILL
+            driving = r.phase != STANDSTILL if bk.full else None  # (gear changes only)
             trace_rows = np.take(rows, self._off + t, axis=0)
             if live is None:
                 soc[:] = r.soc_next
@@ -346,8 +346,11 @@ class PowerManagerVectorEnv(VectorEnv):
                 fuel = r.fuel_g
                 battery = r.audit.battery_chemical_j
                 unmet = r.audit.unmet_demand_j
-                missed = r.missed.astype(np.int64)
-                soc_sum = soc.copy()
+                # a sum over the plant steps, or zeroed below for the sub-envs that reset: a
+                # copy; else the plant's array, and SOC itself (read only)
+                several = s.decision_steps > 1 or any_auto
+                missed = r.missed.astype(np.int64) if several else r.missed
+                soc_sum = soc.copy() if several else soc
                 steps = 1
                 mode = r.mode
                 e += 1
@@ -385,9 +388,9 @@ class PowerManagerVectorEnv(VectorEnv):
         weighted = self.reward_family.weighted_terms(
             IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
         )
-        reward = np.zeros(n)
-        for v in weighted:
-            np.add(reward, v, out=reward)
+        reward = np.add(weighted[0], 0.0)  # (0.0 + the first term, a fresh array)
+        for v in weighted[1:]:
+            reward += v
         self._term_sums += weighted  # (every term at once: the shipped families give a 2-D array)
         if any_auto:
             reward[auto] = 0.0
@@ -401,45 +404,40 @@ class PowerManagerVectorEnv(VectorEnv):
         # infos, as a SyncVectorEnv of single envs assembles them
         if any_auto:
             action_info[auto] = 0.0
-        infos: dict[str, Any] = {}
         if reset_info is not None and not stepped.any():  # every sub-env just reset
             self._autoreset = done.copy()
             return self._observe(), reward, terminated, truncated, reset_info
         # every "_key" mask is a row of one fresh array (one copy of stepped for all keys)
-        masks = iter(np.repeat(stepped[None], 10 + len(self.reward_terms), axis=0))
-        put = self._put
-        put(infos, "action", action_info[:, :1] if split else action_info, next(masks))
-        put(infos, "action_clipped", clipped & stepped if any_auto else clipped, next(masks))
-        put(infos, "fuel_g", fuel, next(masks))
-        put(infos, "battery_chemical_j", battery, next(masks))
-        put(infos, "unmet_demand_j", unmet, next(masks))
-        put(infos, "trace_missed_s", missed * s.dt_s, next(masks))
-        put(infos, "mode", mode, next(masks))
+        m = iter(np.repeat(stepped[None], 10 + len(self.reward_terms), axis=0))
         time_s = e * s.dt_s
         if any_auto:
             time_s[auto] = 0.0
-        put(infos, "time_s", time_s, next(masks))
         terms: dict[str, Any] = {}
         for name, v in zip(self.reward_terms, weighted, strict=True):
-            put(terms, name, np.where(stepped, v, 0.0) if any_auto else v, next(masks))
-        put(infos, "reward_terms", terms, next(masks))
+            terms[name] = np.where(stepped, v, 0.0) if any_auto else v
+            terms[f"_{name}"] = next(m)
+        infos: dict[str, Any] = {
+            "action": action_info[:, :1] if split else action_info, "_action": next(m),
+            "action_clipped": clipped & stepped if any_auto else clipped,
+            "_action_clipped": next(m),
+            "fuel_g": fuel, "_fuel_g": next(m),
+            "battery_chemical_j": battery, "_battery_chemical_j": next(m),
+            "unmet_demand_j": unmet, "_unmet_demand_j": next(m),
+            "trace_missed_s": missed * s.dt_s, "_trace_missed_s": next(m),
+            "mode": mode, "_mode": next(m),
+            "time_s": time_s, "_time_s": next(m),
+            "reward_terms": terms, "_reward_terms": next(m),
+        }
         if reset_info is not None:
             infos["cycle"], infos["_cycle"] = reset_info["cycle"], reset_info["_cycle"]
             infos["soc"], infos["_soc"] = soc.copy(), np.ones(n, dtype=bool)
         else:
-            put(infos, "soc", soc.copy(), next(masks))
+            infos["soc"], infos["_soc"] = soc.copy(), next(m)
         if done.any():
             infos["episode_metrics"] = self._metrics(done)
             infos["_episode_metrics"] = done.copy()
         self._autoreset = done.copy()
         return self._observe(), reward, terminated, truncated, infos
-
-    @staticmethod
-    def _put(infos: dict[str, Any], key: str, value: Any, mask: np.ndarray) -> None:
-        """``infos[key]`` and its mask ``infos["_" + key]`` (``mask``: a fresh array, which
-        ``infos`` keeps)."""
-        infos[key] = value
-        infos[f"_{key}"] = mask
 
     def _metrics(self, done: np.ndarray) -> dict[str, Any]:
         s = self.settings
