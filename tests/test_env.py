@@ -422,6 +422,38 @@ def test_observation_table_agrees_with_the_space(book_keeper, preview_s):
         "time_remaining_frac", "distance_remaining_frac"]
 
 
+def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
+    """The envs' fast paths give the values of the Normaliser's full paths for every element
+    they cover, signed zeros, NaN and infinities included: column those of __call__ (the
+    vector env), affine those of one (the single env)."""
+    env = make(book_keeper=True, preview_s=2).unwrapped
+    norm = env._normalise
+    rng = np.random.default_rng(5)
+    n = 64
+    special = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-310, -1e-310, 1.0, -1.0]
+    x = rng.normal(0.0, 30.0, (env.observation_space.shape[0], n))
+    x[:, : len(special)] = special
+    dynamic = [0, 4, *range(7, 16)]  # the elements that are not prenormalised
+    full = x.copy()
+    for j, ab, lo, hi in norm._rows:  # __call__'s arithmetic, kept in float64
+        y = full[j]
+        if ab is not None:
+            y *= ab[0]
+            y += ab[1]
+        np.maximum(y, lo, out=y)
+        np.minimum(y, hi, out=y)
+    for j in dynamic:
+        assert norm.column(j, x[j]).tobytes() == full[j].tobytes()
+    for k in range(n):
+        ref = norm.one(x[:, k].tolist())
+        got = ref.copy()
+        for j in dynamic:
+            a, b, lo, hi = norm.affine(j)
+            y = float(x[j, k]) * a + b
+            got[j] = lo if y < lo else hi if y > hi else y
+        assert got.tobytes() == ref.tobytes()
+
+
 def test_docstring_and_docs_show_the_generated_tables():
     table = render_observation_table(observation_fields(True, 1), preview_label=DOC_PREVIEW_LABEL)
     doc = PowerManagerEnv.__doc__

@@ -116,6 +116,7 @@ class PowerManagerVectorEnv(VectorEnv):
         n = self.num_envs
         self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
                               s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        self._trace_rows = np.empty((n, len(self._bk.columns)))  # each plant step's, for it
         self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
@@ -339,7 +340,9 @@ class PowerManagerVectorEnv(VectorEnv):
             else:
                 r = self._stepper.step(self._ci, t, soc, ema, gen, full=False)
             driving = r.phase != STANDSTILL if bk.full else None  # (gear changes only)
-            trace_rows = np.take(rows, self._off + t, axis=0)
+            # (into a buffer: the Book Keeper adds them at once; mode="clip": the indices are
+            # in range, and "raise" with out= would copy through a temporary)
+            trace_rows = np.take(rows, self._off + t, axis=0, out=self._trace_rows, mode="clip")
             if live is None:
                 soc[:] = r.soc_next
                 # (the step's arrays are fresh and used nowhere else: no copies)
