@@ -422,6 +422,38 @@ def test_observation_table_agrees_with_the_space(book_keeper, preview_s):
         "time_remaining_frac", "distance_remaining_frac"]
 
 
+def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
+    """The envs' fast paths give the values of the Normaliser's full paths for every element
+    they cover, signed zeros, NaN and infinities included: column those of __call__ (the
+    vector env), affine those of one (the single env)."""
+    env = make(book_keeper=True, preview_s=2).unwrapped
+    norm = env._normalise
+    rng = np.random.default_rng(5)
+    n = 64
+    special = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-310, -1e-310, 1.0, -1.0]
+    x = rng.normal(0.0, 30.0, (env.observation_space.shape[0], n))
+    x[:, : len(special)] = special
+    dynamic = [0, 4, *range(7, 16)]  # the elements that are not prenormalised
+    full = x.copy()
+    for j, ab, lo, hi in norm._rows:  # __call__'s arithmetic, kept in float64
+        y = full[j]
+        if ab is not None:
+            y *= ab[0]
+            y += ab[1]
+        np.maximum(y, lo, out=y)
+        np.minimum(y, hi, out=y)
+    for j in dynamic:
+        assert norm.column(j, x[j]).tobytes() == full[j].tobytes()
+    for k in range(n):
+        ref = norm.one(x[:, k].tolist())
+        got = ref.copy()
+        for j in dynamic:
+            a, b, lo, hi = norm.affine(j)
+            y = float(x[j, k]) * a + b
+            got[j] = lo if y < lo else hi if y > hi else y
+        assert got.tobytes() == ref.tobytes()
+
+
 def test_docstring_and_docs_show_the_generated_tables():
     table = render_observation_table(observation_fields(True, 1), preview_label=DOC_PREVIEW_LABEL)
     doc = PowerManagerEnv.__doc__
@@ -565,6 +597,27 @@ def test_step_reward_is_the_generic_one_bit_for_bit(reward):
     sums = [0.0] * len(fam.terms)
     assert list(twice.step_reward(sums, *args)[1].values()) == [
         2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
+
+
+@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
+def test_array_weighted_terms_are_the_generic_ones_bit_for_bit(reward):
+    """The shipped families' weighted_terms on arrays (the vector env's in-place fast path)
+    equals the generic w * raw byte for byte, signed zeros included, with one or several
+    plant steps per env step."""
+    from hev_gym.envs.reward import IntervalSums, RewardFamily
+
+    fam = make(reward=reward, reward_weights={"soc": -2.0}).unwrapped.reward_family
+    rng = np.random.default_rng(3)
+    n = 257
+    for steps in (1, rng.integers(0, 5, n)):
+        v = rng.normal(0.0, 10.0, (4, n))
+        v[:, ::3] = np.where(rng.uniform(size=(4, (n + 2) // 3)) < 0.5, 0.0, -0.0)
+        soc = rng.choice([0.7, 0.75, 0.9, 0.6], n)
+        target = rng.choice([0.7, 0.72, 0.5], n)
+        s = IntervalSums(*v, steps, soc, target, rng.uniform(size=n) < 0.3)
+        fast = np.asarray(fam.weighted_terms(s))
+        generic = np.asarray(RewardFamily.weighted_terms(fam, s))
+        assert fast.dtype == generic.dtype and fast.tobytes() == generic.tobytes()
 
 
 def test_default_weights_and_overrides():

@@ -30,7 +30,7 @@ ended inside it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from gymnasium.error import ResetNeeded
@@ -56,6 +56,23 @@ __all__ = ["PowerManagerVectorEnv"]
 
 _N_CORE = 7
 _N_BK = 9
+_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
+#: the largest observation table (_build_obs_table) [bytes]: 8 MB, about 300,000 rows of 7
+#: fields; beyond, every observation is built per step
+_OBS_TABLE_MAX = 1 << 23
+
+
+class _Cycles(NamedTuple):
+    """Per sub-env (or per observation-table row) copies of its cycle's table entries."""
+
+    n: np.ndarray
+    off: np.ndarray
+    E: np.ndarray
+    ep_dist: np.ndarray
+    cycle_dist: np.ndarray
+    final_speed: np.ndarray
+    has_dist: np.ndarray
+    all_have_dist: bool
 
 
 def check_action(action: Any) -> np.ndarray:
@@ -99,11 +116,12 @@ class PowerManagerVectorEnv(VectorEnv):
         n = self.num_envs
         self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
                               s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        self._trace_rows = np.empty((n, len(self._bk.columns)))  # each plant step's, for it
+        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
         self.reward_terms = self.reward_family.terms
         self._x = np.zeros((self.single_observation_space.shape[0], n))  # physical, (D, N)
-        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._rngs: list[np.random.Generator | None] = [None] * n
         # per sub-env episode state
         self._ci = np.zeros(n, dtype=np.int64)
@@ -126,7 +144,7 @@ class PowerManagerVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        del state["_stepper"]
+        del state["_stepper"], state["_obs_table"]  # (rebuilt on unpickling)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -141,6 +159,29 @@ class PowerManagerVectorEnv(VectorEnv):
             self._normalise, self._tables, self.settings.preview_s > 0
         )
         self._bk_rows = np.ascontiguousarray(self._tables.bk_rows[:, list(self._bk.columns)])
+        self._build_obs_table()
+
+    def _build_obs_table(self) -> None:
+        """The normalised observation at every plant step e = 0 ... E of every known cycle's
+        episode with SOC, window fuel consumption and Book Keeper statistics 0 (``_observe``
+        writes those), rows ``_obs_first[c] + e``: the fields that depend on the time only,
+        built by the code that builds them per step (``_time_fields``, the Normaliser), so the
+        same values. None if it would be large (every observation is then built per step)."""
+        tb = self._tables
+        rows = tb.episode_steps + 1
+        self._obs_first = np.concatenate(([0], np.cumsum(rows)[:-1]))
+        dim = self.single_observation_space.shape[0]
+        if int(rows.sum()) * dim * 4 > _OBS_TABLE_MAX:
+            self._obs_table = None
+            return
+        ci = np.repeat(np.arange(len(tb.cycles)), rows)
+        e = np.arange(ci.size) - self._obs_first[ci]
+        c = self._cycles_of(ci)
+        x = np.zeros((dim, ci.size))
+        self._time_fields(x, e, e % c.n, e // c.n, c)
+        # each row one opaque item (np.take gathers items of this size several times faster
+        # than the rows of a 2-D float32 array)
+        self._obs_table = self._normalise(x).view(np.dtype((np.void, 4 * dim))).ravel()
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -228,15 +269,19 @@ class PowerManagerVectorEnv(VectorEnv):
 
     def _gather_cycle_data(self) -> None:
         """Per sub-env copies of its cycle's table entries (after a change of cycle)."""
-        tb, ci = self._tables, self._ci
-        self._n = tb.n[ci]
-        self._off = tb.off[ci]
-        self._E = tb.episode_steps[ci]
-        self._ep_dist = tb.episode_dist[ci]
-        self._cycle_dist = tb.dist[ci]
-        self._final_speed = self._ntab.final_speed[ci]
-        self._has_dist = self._ep_dist > 0.0
-        self._all_have_dist = bool(self._has_dist.all())
+        self._cycles = c = self._cycles_of(self._ci)
+        self._n, self._off, self._E, self._cycle_dist = c.n, c.off, c.E, c.cycle_dist
+        self._obs_row0 = self._obs_first[self._ci]  # (the observation table's rows)
+
+    def _cycles_of(self, ci: np.ndarray) -> _Cycles:
+        tb = self._tables
+        ep_dist = tb.episode_dist[ci]
+        has_dist = ep_dist > 0.0
+        return _Cycles(
+            n=tb.n[ci], off=tb.off[ci], E=tb.episode_steps[ci], ep_dist=ep_dist,
+            cycle_dist=tb.dist[ci], final_speed=self._ntab.final_speed[ci],
+            has_dist=has_dist, all_have_dist=bool(has_dist.all()),
+        )
 
     # ------------------------------------------------------------------ step
     def step(
@@ -264,8 +309,7 @@ class PowerManagerVectorEnv(VectorEnv):
             clipped = np.zeros(n, dtype=bool)
             # the applied action, as the info reports it (a copy: never the caller's array)
             action_info = a.astype(np.float32)
-            ema = a[:, 0].astype(np.float64)
-            gen = a[:, 1].astype(np.float64)
+            ema, gen = a.T.astype(np.float64, order="C")  # (one pass; contiguous rows)
         else:
             a = check_action(a)
             c = np.clip(a, 0.0, 1.0)
@@ -292,16 +336,21 @@ class PowerManagerVectorEnv(VectorEnv):
                 if not live.any():
                     break
             r = self._stepper.step_lean(self._ci, t, soc, ema, None if split else gen)
-            driving = r.phase != STANDSTILL
-            trace_rows = np.take(rows, self._off + t, axis=0)
+            driving = r.phase != STANDSTILL if bk.full else None  # (gear changes only)
+            # (into a buffer: the Book Keeper adds them at once; mode="clip": the indices are
+            # in range, and "raise" with out= would copy through a temporary)
+            trace_rows = np.take(rows, self._off + t, axis=0, out=self._trace_rows, mode="clip")
             if live is None:
                 soc[:] = r.soc_next
                 # (the step's arrays are fresh and used nowhere else: no copies)
                 fuel = r.fuel_g
                 battery = r.battery_chemical_j
                 unmet = r.unmet_demand_j
-                missed = r.missed.astype(np.int64)
-                soc_sum = soc.copy()
+                # a sum over the plant steps, or zeroed below for the sub-envs that reset: a
+                # copy; else the plant's array, and SOC itself (read only)
+                several = s.decision_steps > 1 or any_auto
+                missed = r.missed.astype(np.int64) if several else r.missed
+                soc_sum = soc.copy() if several else soc
                 steps = 1
                 mode = r.mode
                 e += 1
@@ -325,7 +374,11 @@ class PowerManagerVectorEnv(VectorEnv):
                 rep += wrapped
             if s.terminate_on_soc_limit:
                 terminated |= s.soc_at_limit(soc) & (stepped if live is None else live)
-        truncated = stepped & (e >= self._E) & ~terminated
+        truncated = e >= self._E
+        if any_auto:
+            truncated &= stepped
+        if s.terminate_on_soc_limit:
+            truncated &= ~terminated
         done = terminated | truncated
         if any_auto:  # the sub-envs that reset take no step: nothing of theirs counts
             for x in (fuel, battery, unmet, soc_sum, missed, mode):
@@ -335,10 +388,10 @@ class PowerManagerVectorEnv(VectorEnv):
         weighted = self.reward_family.weighted_terms(
             IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
         )
-        reward = np.zeros(n)
-        for i, v in enumerate(weighted):
-            np.add(reward, v, out=reward)
-            self._term_sums[i] += v
+        reward = np.add(weighted[0], 0.0)  # (0.0 + the first term, a fresh array)
+        for v in weighted[1:]:
+            reward += v
+        self._term_sums += weighted  # (every term at once: the shipped families give a 2-D array)
         if any_auto:
             reward[auto] = 0.0
         self._return += reward
@@ -351,40 +404,40 @@ class PowerManagerVectorEnv(VectorEnv):
         # infos, as a SyncVectorEnv of single envs assembles them
         if any_auto:
             action_info[auto] = 0.0
-        infos: dict[str, Any] = {}
         if reset_info is not None and not stepped.any():  # every sub-env just reset
             self._autoreset = done.copy()
             return self._observe(), reward, terminated, truncated, reset_info
-        self._put(infos, "action", action_info[:, :1] if split else action_info, stepped)
-        self._put(infos, "action_clipped", clipped & stepped, stepped)
-        self._put(infos, "fuel_g", fuel, stepped)
-        self._put(infos, "battery_chemical_j", battery, stepped)
-        self._put(infos, "unmet_demand_j", unmet, stepped)
-        self._put(infos, "trace_missed_s", missed * s.dt_s, stepped)
-        self._put(infos, "mode", mode, stepped)
+        # every "_key" mask is a row of one fresh array (one copy of stepped for all keys)
+        m = iter(np.repeat(stepped[None], 10 + len(self.reward_terms), axis=0))
         time_s = e * s.dt_s
         if any_auto:
             time_s[auto] = 0.0
-        self._put(infos, "time_s", time_s, stepped)
         terms: dict[str, Any] = {}
         for name, v in zip(self.reward_terms, weighted, strict=True):
-            self._put(terms, name, np.where(stepped, v, 0.0) if any_auto else v, stepped)
-        self._put(infos, "reward_terms", terms, stepped)
+            terms[name] = np.where(stepped, v, 0.0) if any_auto else v
+            terms[f"_{name}"] = next(m)
+        infos: dict[str, Any] = {
+            "action": action_info[:, :1] if split else action_info, "_action": next(m),
+            "action_clipped": clipped & stepped if any_auto else clipped,
+            "_action_clipped": next(m),
+            "fuel_g": fuel, "_fuel_g": next(m),
+            "battery_chemical_j": battery, "_battery_chemical_j": next(m),
+            "unmet_demand_j": unmet, "_unmet_demand_j": next(m),
+            "trace_missed_s": missed * s.dt_s, "_trace_missed_s": next(m),
+            "mode": mode, "_mode": next(m),
+            "time_s": time_s, "_time_s": next(m),
+            "reward_terms": terms, "_reward_terms": next(m),
+        }
         if reset_info is not None:
             infos["cycle"], infos["_cycle"] = reset_info["cycle"], reset_info["_cycle"]
             infos["soc"], infos["_soc"] = soc.copy(), np.ones(n, dtype=bool)
         else:
-            self._put(infos, "soc", soc.copy(), stepped)
+            infos["soc"], infos["_soc"] = soc.copy(), next(m)
         if done.any():
             infos["episode_metrics"] = self._metrics(done)
             infos["_episode_metrics"] = done.copy()
         self._autoreset = done.copy()
         return self._observe(), reward, terminated, truncated, infos
-
-    @staticmethod
-    def _put(infos: dict[str, Any], key: str, value: Any, mask: np.ndarray) -> None:
-        infos[key] = value
-        infos[f"_{key}"] = mask.copy()
 
     def _metrics(self, done: np.ndarray) -> dict[str, Any]:
         s = self.settings
@@ -409,43 +462,66 @@ class PowerManagerVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
+        table = self._obs_table
+        norm = self._normalise
+        full_bk = self.settings.book_keeper
+        if table is None:  # every field built and normalised here
+            x = self._x  # (D, N)
+            x[0] = self._soc
+            if full_bk:
+                stats = self._bk.statistics()
+                x[_FUEL_WINDOW] = stats[:, FUEL_L_PER_100KM]
+                x[_N_CORE : _N_CORE + _N_BK] = stats[:, :_N_BK].T
+            else:
+                x[_FUEL_WINDOW] = self._bk.fuel_l_per_100km()
+            self._time_fields(x, self._e, self._t, self._rep, self._cycles)
+            return norm(x)
+        # the fields that depend on the time only: the sub-envs' rows of the table (one
+        # gather instead of building, normalising and transposing them); the others
+        # normalised here as the Normaliser does (Normaliser.column)
+        # (a fresh (N, D) float32 array: the gathered rows seen as floats)
+        obs = np.take(table, self._obs_row0 + self._e).view(np.float32).reshape(self.num_envs, -1)
+        obs[:, 0] = norm.column(0, self._soc)
+        if full_bk:
+            stats = self._bk.statistics()
+            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, stats[:, FUEL_L_PER_100KM])
+            for i in range(_N_BK):
+                obs[:, _N_CORE + i] = norm.column(_N_CORE + i, stats[:, i])
+        else:
+            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, self._bk.fuel_l_per_100km())
+        return obs
+
+    def _time_fields(self, x: np.ndarray, e, t, rep, c: _Cycles) -> None:
+        """The fields that depend on the episode's time only, physical, into ``x`` (D, M):
+        speed, acceleration and wheel power of the upcoming step, time and distance remaining,
+        the preview; of the plant steps ``e`` (``t = e % n``, ``rep = e // n``) of the
+        cycles ``c`` (one per column: the sub-envs, or the observation table's rows)."""
         nt = self._ntab
-        x = self._x  # (D, N)
-        e, E, n = self._e, self._E, self._n
-        k = self._off + self._t
-        x[0] = self._soc
+        E = c.E
+        k = c.off + t
         np.take(nt.speed, k, out=x[1])
         np.take(nt.accel, k, out=x[2])
         np.take(nt.wheel, k, out=x[3])
         ended = e >= E
         if ended.any():  # no upcoming step: the final speed, no acceleration, no demand
-            x[1, ended] = self._final_speed[ended]
+            x[1, ended] = c.final_speed[ended]
             x[2, ended] = nt.end_accel
             x[3, ended] = nt.end_wheel
-        if self.settings.book_keeper:
-            stats = self._bk.statistics()
-            x[4] = stats[:, FUEL_L_PER_100KM]
-        else:
-            x[4] = self._bk.fuel_l_per_100km()
         np.divide(E - e, E, out=x[5])
-        covered = self._rep * self._cycle_dist
+        covered = rep * c.cycle_dist
         covered += np.take(self._tables.cum_dist, k)
-        if self._all_have_dist:
-            np.subtract(self._ep_dist, covered, out=x[6])
-            np.divide(x[6], self._ep_dist, out=x[6])
+        if c.all_have_dist:
+            np.subtract(c.ep_dist, covered, out=x[6])
+            np.divide(x[6], c.ep_dist, out=x[6])
         else:
             x[6] = 0.0
-            np.divide(self._ep_dist - covered, self._ep_dist, out=x[6], where=self._has_dist)
-        i = _N_CORE
-        if self.settings.book_keeper:
-            x[i : i + _N_BK] = stats[:, :_N_BK].T
-            i += _N_BK
+            np.divide(c.ep_dist - covered, c.ep_dist, out=x[6], where=c.has_dist)
         if self.settings.preview_s:
+            i = _N_CORE + (_N_BK if self.settings.book_keeper else 0)
             j = self._preview_j  # (H, 1)
             ahead = e + j
-            idx = (ahead - 1) % n + 1 + self._off
+            idx = (ahead - 1) % c.n + 1 + c.off
             x[i:] = nt.preview[idx] * (ahead <= E)
-        return self._normalise(x)
 
 
 def _masked(values: dict[str, Any], mask: np.ndarray, n: int) -> dict[str, Any]:
