@@ -8,11 +8,15 @@ env's step) must equal ``Plant.apply(full=False)`` bit for bit.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+
+import numba
 import numpy as np
 import pytest
 
 from hev_gym.cycles import load_cycle
-from hev_gym.plant import PlantParams, list_configs
+from hev_gym.plant import PlantParams, kernel, list_configs
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.core import ControlParams
 from hev_gym.plant.engine import MapEngine, WillansEngine, default_engine
@@ -227,3 +231,62 @@ def test_unknown_engine_needs_a_one_vehicle_stepper():
     stepper = CycleStepper("P-2", 16.0, CYCLES, num_vehicles=2, engine=_OtherEngine())
     with pytest.raises(ValueError, match="one-vehicle stepper"):
         ScalarStepper(stepper)
+
+
+def _batch_inputs(stepper, n, seed):
+    rng = np.random.default_rng(seed)
+    ci = rng.integers(len(CYCLES), size=n)
+    t = np.array([rng.integers(stepper.n_steps[c]) for c in ci])
+    return ci, t, rng.uniform(0.6, 1.0, n), rng.uniform(size=n), rng.uniform(size=n)
+
+
+def test_parallel_batch_equals_the_serial_one():
+    """Batches of PARALLEL_MIN_VEHICLES or more step on numba's threads: bit-identical to the
+    serial loop, whatever the thread count (numba.set_num_threads)."""
+    n = kernel.PARALLEL_MIN_VEHICLES + 37
+    stepper = CycleStepper("C-3", 16.0, CYCLES, num_vehicles=n)
+    args = _batch_inputs(stepper, n, 3)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        serial = stepper.step_lean(*args)
+        results = []
+        for threads in range(2, numba.config.NUMBA_NUM_THREADS + 1):
+            numba.set_num_threads(threads)
+            results.append(stepper.step_lean(*args))
+            results.append(stepper.step_lean(*args[:4]))  # the power split
+            numba.set_num_threads(1)
+            results.append(stepper.step_lean(*args[:4]))
+    finally:
+        numba.set_num_threads(before)
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here")
+    for k in range(0, len(results), 3):
+        for a, b in zip(serial, results[k], strict=True):
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(results[k + 1], results[k + 2], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork()")
+def test_a_forked_child_steps_serially_without_hanging():
+    """GNU OpenMP's threads do not survive fork(): after a parallel step in the parent, a
+    forked child must still step a large batch (serially), not hang."""
+    n = kernel.PARALLEL_MIN_VEHICLES
+    stepper = CycleStepper("P-2", 16.0, CYCLES, num_vehicles=n)
+    args = _batch_inputs(stepper, n, 4)
+    want = stepper.step_lean(*args).soc_next.sum()
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+
+    def child():
+        queue.put(float(stepper.step_lean(*args).soc_next.sum()))
+
+    proc = ctx.Process(target=child)
+    proc.start()
+    proc.join(timeout=120)
+    if proc.is_alive():
+        proc.kill()
+        pytest.fail("the forked child hung stepping the batch")
+    assert proc.exitcode == 0
+    assert queue.get(timeout=10) == want

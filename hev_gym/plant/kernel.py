@@ -27,10 +27,13 @@ Python's ``min``/``max`` of two floats are written as the comparisons they make 
 
 from __future__ import annotations
 
+import os
+import threading
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from hev_gym.plant.core import (
     _TINY_W,
@@ -329,7 +332,7 @@ def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
     return False
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
             resolve, has_gen):
     """The step once the machine powers ``work[W_M]`` are set: engine (with the shortfall
@@ -764,15 +767,13 @@ def power_limits_one(kin, par, r, soc):
 
 
 @njit(**_JIT)
-def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
-               soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-               unmet_demand_j):
-    """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
-    (EMA, GEN) = (``ema[i]``, ``gen[i]``), or with ``split`` the power-split fraction
-    ``ema[i]``. Writes the step's results into the arrays after ``split``."""
+def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+                 soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                 unmet_demand_j, lo, hi):
+    """Vehicles ``lo`` to ``hi - 1`` of :func:`step_batch` (``par``: this range's scratch)."""
     slot, c, rint, emap, work = _views(par)
     dt = c[C_DT]
-    for i in range(soc.shape[0]):
+    for i in range(lo, hi):
         r = row_of_sample[offset[cycle_index[i]] + t[i]]
         if split:
             res = _step_power_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], True)
@@ -786,6 +787,67 @@ def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, s
         battery_chemical_j[i] = res[9]
         unmet_demand_j[i] = res[6] * dt
         gear[i] = res[12]
+
+
+@njit(**_JIT)
+def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+               soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+               unmet_demand_j):
+    """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
+    (EMA, GEN) = (``ema[i]``, ``gen[i]``), or with ``split`` the power-split fraction
+    ``ema[i]``. Writes the step's results into the arrays after ``split``."""
+    _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+                 soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                 unmet_demand_j, 0, soc.shape[0])
+
+
+@njit(**{**_JIT, "parallel": True})
+def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen,
+                        split, soc_next, fuel_g, phase, mode, gear, missed,
+                        battery_chemical_j, unmet_demand_j):
+    """:func:`step_batch` in ``pars.shape[0]`` ranges on numba's threads, each with its own
+    ``par`` (scratch); every vehicle's result is the serial one, bit for bit."""
+    n = soc.shape[0]
+    chunks = pars.shape[0]
+    for j in prange(chunks):
+        _batch_range(kin, pars[j], row_of_sample, offset, cycle_index, t, soc, ema, gen,
+                     split, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                     unmet_demand_j, j * n // chunks, (j + 1) * n // chunks)
+
+
+#: batches at least this large step on numba's threads (numba.get_num_threads(); smaller ones
+#: gain nothing from the threads' start-up)
+PARALLEL_MIN_VEHICLES = 1024
+# One parallel step at a time in this process: numba's "workqueue" threading layer (its
+# fallback where neither TBB nor OpenMP is installed) aborts on concurrent launches.
+_PARALLEL_LOCK = threading.Lock()
+# GNU OpenMP's threads do not survive fork(): a forked child steps serially.
+_parallel_ok = True
+
+
+def _after_fork_in_child() -> None:
+    global _parallel_ok
+    _parallel_ok = False
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, split, out) -> None:
+    """:func:`step_batch` into ``out`` (the result arrays), on numba's threads for a batch of
+    at least :data:`PARALLEL_MIN_VEHICLES` when more than one is set
+    (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial)."""
+    threads = numba.get_num_threads() if soc.shape[0] >= PARALLEL_MIN_VEHICLES else 1
+    if threads > 1 and _parallel_ok:
+        pars = arrays.scratch.get(threads)
+        if pars is None:
+            pars = arrays.scratch[threads] = np.stack([arrays.par] * threads)
+        with _PARALLEL_LOCK:
+            step_batch_parallel(arrays.kin, pars, arrays.row_of_sample, offset, cycle_index,
+                                t, soc, ema, gen, split, *out)
+        return
+    step_batch(arrays.kin, arrays.par, arrays.row_of_sample, offset, cycle_index, t, soc,
+               ema, gen, split, *out)
 
 
 def entry_point(dispatcher, *example):
@@ -808,6 +870,8 @@ class KernelArrays(NamedTuple):
     kin: np.ndarray
     par: np.ndarray
     row_of_sample: np.ndarray
+    #: per-thread copies of ``par`` for :func:`run_batch`, by thread count (filled lazily)
+    scratch: dict
 
 
 def supports(engine) -> bool:
@@ -898,7 +962,7 @@ def pack(stepper) -> KernelArrays:
     par[P_C, :C_SIZE] = c
     par[P_RINT:P_RINT + 3, :rint.shape[1]] = rint
     par[P_EMAP:, :emap.shape[1]] = emap
-    return KernelArrays(kin, par, stepper._row_of_sample.copy())
+    return KernelArrays(kin, par, stepper._row_of_sample.copy(), {})
 
 
 def work_row(par: np.ndarray) -> np.ndarray:

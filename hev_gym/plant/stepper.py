@@ -139,10 +139,8 @@ class CycleStepper:
             np.empty(n), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64),
             np.empty(n, np.int64), np.empty(n, bool), np.empty(n), np.empty(n),
         )
-        kernel.step_batch(
-            self.kernel.kin, self.kernel.par, self.kernel.row_of_sample, self._offset,
-            cycle_index, t, soc, action, action if gen is None else gen, gen is None, *out,
-        )
+        kernel.run_batch(self.kernel, self._offset, cycle_index, t, soc, action,
+                         action if gen is None else gen, gen is None, out)
         return out
 
     def power_limits(
