@@ -2,9 +2,10 @@
 
 Prints: single-env ``step()`` throughput of ``hev_gym/PowerManager-v0`` and ``CartPole-v1``
 (both through ``gymnasium.make``, the same loop, actions drawn beforehand); the native vector
-env's env-steps per second at 64, 1024 and 4096 envs; and stable-baselines3 PPO training
-steps per second on our env and on CartPole (same hyper-parameters). Figures are medians of
-repetitions; a script that prints figures, not a timed test.
+env's env-steps per second at 64, 1024 and 4096 envs (numba's threads from 1024, as the env
+runs by default); and stable-baselines3 PPO training steps per second on our env and on
+CartPole (same hyper-parameters). Figures are medians of repetitions; a script that prints
+figures, not a timed test.
 
     python benchmarks/bench_env.py [--quick]
 """
@@ -18,6 +19,7 @@ import statistics
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 import hev_gym  # noqa: F401  (registers hev_gym/PowerManager-v0)
@@ -95,6 +97,19 @@ def main() -> None:
           f"({1e6 / ours_rate:.1f} us), CartPole-v1 {cart_rate:,.0f} steps/s "
           f"({1e6 / cart_rate:.1f} us); ratio {ours_rate / cart_rate:.2f}x (target >= 1.0x)")
 
+    # PPO before the vector env: the 4096-env runs leave the process slower for a while
+    # (numba's thread pool, hundreds of MB just freed), which would be charged to whichever
+    # learner ran next; two interleaved runs each, medians
+    timesteps = 4096 if args.quick else 16_384
+    r_ours, r_cart = [], []
+    for _ in range(2):
+        r_ours.append(_ppo_rate(lambda: gym.make(ENV_ID, **ENV_KWARGS), timesteps))
+        r_cart.append(_ppo_rate(lambda: gym.make("CartPole-v1"), timesteps))
+    ours_ppo, cart_ppo = statistics.median(r_ours), statistics.median(r_cart)
+    print(f"SB3 PPO training ({timesteps} steps, MlpPolicy, n_steps 1024, 1 env): ours "
+          f"{ours_ppo:,.0f} steps/s, CartPole {cart_ppo:,.0f} steps/s; ratio "
+          f"{ours_ppo / cart_ppo:.2f}x (target >= 0.9x)")
+
     for n in (64, 1024, 4096):
         vsteps = max(20, 200_000 // n) if args.quick else max(50, 1_000_000 // n)
         rate = _vector_rate(n, vsteps, repeat)
@@ -107,13 +122,16 @@ def main() -> None:
     rate = _vector_rate(4096, vsteps, repeat, cycle=list(TRAIN_CYCLES), soc_init=(0.6, 0.9))
     print(f"native vector env, 4096 envs on the {len(TRAIN_CYCLES)} training cycles, "
           f"out of step: {rate:,.0f} env-steps/s")
-
-    timesteps = 4096 if args.quick else 16_384
-    ours_ppo = _ppo_rate(lambda: gym.make(ENV_ID, **ENV_KWARGS), timesteps)
-    cart_ppo = _ppo_rate(lambda: gym.make("CartPole-v1"), timesteps)
-    print(f"SB3 PPO training ({timesteps} steps, MlpPolicy, n_steps 1024, 1 env): ours "
-          f"{ours_ppo:,.0f} steps/s, CartPole {cart_ppo:,.0f} steps/s; ratio "
-          f"{ours_ppo / cart_ppo:.2f}x (target >= 0.9x)")
+    # and on one thread (numba.set_num_threads(1)): what the threads add
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        vsteps = max(20, 200_000 // 4096) if args.quick else max(50, 1_000_000 // 4096)
+        rate = _vector_rate(4096, vsteps, repeat)
+    finally:
+        numba.set_num_threads(threads)
+    print(f"native vector env, 4096 envs, serial plant step (1 of {threads} threads): "
+          f"{rate:,.0f} env-steps/s")
 
 
 if __name__ == "__main__":
