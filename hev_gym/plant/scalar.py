@@ -56,9 +56,9 @@ class ScalarStepper:
         self.dt_s = stepper.dt_s
         self.offset = stepper._offset.tolist()
         self.row_of_sample = stepper._row_of_sample.tolist()
-        self.compiled = kernel.supports(stepper.plant.engine)
+        self.compiled = stepper.kernel is not None
         if self.compiled:
-            a = kernel.pack(stepper)
+            a = stepper.kernel  # (its scratch rows are shared: steps are not concurrent)
             self.kin, self.par = a.kin, a.par
             #: the machine shaft powers of the last step [W] (a view the kernel writes)
             self.machine_w = kernel.work_row(a.par)
