@@ -99,10 +99,10 @@ def main() -> None:
 
     # PPO before the vector env: the 4096-env runs leave the process slower for a while
     # (numba's thread pool, hundreds of MB just freed), which would be charged to whichever
-    # learner ran next; two interleaved runs each, medians
+    # learner ran next; three interleaved runs each, medians
     timesteps = 4096 if args.quick else 16_384
     r_ours, r_cart = [], []
-    for _ in range(2):
+    for _ in range(3):
         r_ours.append(_ppo_rate(lambda: gym.make(ENV_ID, **ENV_KWARGS), timesteps))
         r_cart.append(_ppo_rate(lambda: gym.make("CartPole-v1"), timesteps))
     ours_ppo, cart_ppo = statistics.median(r_ours), statistics.median(r_cart)
