@@ -10,10 +10,11 @@ by operation, and ``tests/test_plant_scalar.py`` proves them equal on random tra
 every configuration. Any change to the batched plant must be made here too (the test fails
 otherwise).
 
-Everything is passed as plain arrays (numba compiles each function once per process -- cached
-on disk -- whatever the configuration or cycles):
+Everything is passed as two plain float64 arrays, whatever the configuration or cycles (numba
+compiles each function once -- cached on disk -- and a call costs ~0.15 us per array
+argument): ``kin`` and ``par``, whose row blocks (``P_*``) hold the rest (:func:`_views`):
 
-* ``kin`` (rows, K_COLS + 5 nk): one row per step of the stepper's table (columns ``K_*``; the
+* ``kin`` (rows, K_M + 5 nk): one row per step of the stepper's table (columns ``K_*``; the
   machine fields per slot from column ``K_M``, ``M_*`` blocks of nk);
 * ``slot`` (S_ROWS, nk): the configuration's machine slots (efficiency, rating, role flags);
 * ``c``: scalar constants (``C_*``: battery, gearbox, control switches, engine);
@@ -22,7 +23,10 @@ on disk -- whatever the configuration or cycles):
 * ``work`` (W_ROWS, nk): scratch; row ``W_M`` holds the step's machine shaft powers afterwards.
 
 Python's ``min``/``max`` of two floats are written as the comparisons they make (``_min``,
-``_max``) and sums run in the order Python's ``sum`` takes: the results are the same floats.
+``_max``), sums run in numpy's order over the slots and the rint table is interpolated as
+``np.interp`` does: the batch kernel gives the batched plant's floats to the last bit.
+Compiled without numba's reference counting (``_nrt=False``: nothing here allocates), which
+would otherwise cost more than the arithmetic. ``NUMBA_DISABLE_JIT=1`` runs it all as Python.
 """
 
 from __future__ import annotations
