@@ -194,7 +194,9 @@ class Normaliser:
     are normalised here. Call it with a ``(D, N)`` array (field-major, as the vector env fills
     it) to get ``(N, D)`` ``float32`` observations, or use :meth:`one` with a list of D floats
     (the single env): both do the same float64 arithmetic, then round to float32, so they agree
-    exactly.
+    exactly -- as numbers: a zero lying on a clip bound may come out as -0.0 from one and +0.0
+    from the other (numpy's ``maximum``/``minimum`` and Python's comparisons pick a different
+    one of two equal zeros).
     """
 
     def __init__(self, fields: Sequence[FieldSpec], prenormalised: Sequence[str] = ()) -> None:
