@@ -159,18 +159,24 @@ def load_agent(path: str | Path) -> Agent:
     return Agent(model=model, metadata=meta, path=path)
 
 
-def pretrained_paths(config: str, em_kw: float) -> list[Path]:
-    """The shipped agents for ``config`` at ``em_kw`` kW, one per training seed
-    (``<config>_<em_kw>kW_s<seed>.zip``), by seed; empty if none is shipped."""
+def agent_files(directory: Path, config: str, em_kw: float) -> list[tuple[int, Path]]:
+    """``(seed, path)`` of the agent files in ``directory`` named for ``config`` at ``em_kw``
+    kW (``<config>_<em_kw>kW_s<seed>.zip``), by seed."""
     from hev_gym.plant.powertrain import get_config
 
     stem = f"{get_config(config).name}_{float(em_kw):g}kW_s"
     found = []
-    for p in PRETRAINED.glob(f"{stem}*.zip"):
+    for p in directory.glob(f"{stem}*.zip"):
         seed = p.stem[len(stem):]
         if seed.isdigit():
             found.append((int(seed), p))
-    return [p for _, p in sorted(found)]
+    return sorted(found)
+
+
+def pretrained_paths(config: str, em_kw: float) -> list[Path]:
+    """The shipped agents for ``config`` at ``em_kw`` kW, one per training seed
+    (``<config>_<em_kw>kW_s<seed>.zip``), by seed; empty if none is shipped."""
+    return [p for _, p in agent_files(PRETRAINED, config, em_kw)]
 
 
 def pretrained_path(config: str, em_kw: float) -> Path:

@@ -123,18 +123,6 @@ class BenchmarkResult:
 
 
 # ------------------------------------------------------------------------------ agents
-def _agent_paths(directory: Path, config: str, em_kw: float) -> list[tuple[int, Path]]:
-    from hev_gym.plant.powertrain import get_config
-
-    stem = f"{get_config(config).name}_{float(em_kw):g}kW_s"
-    found = []
-    for p in directory.glob(f"{stem}*.zip"):
-        seed = p.stem[len(stem):]
-        if seed.isdigit():
-            found.append((int(seed), p))
-    return sorted(found)
-
-
 def find_agents(configs: Sequence[str], em_kw: float,
                 agents_dir: str | os.PathLike[str] | None = None) -> dict[str, list[AgentFile]]:
     """The agents of each configuration at ``em_kw`` kW, by seed: the shipped ones
@@ -143,7 +131,7 @@ def find_agents(configs: Sequence[str], em_kw: float,
     Each file's metadata is read and checked (an hev-gym agent, trained for that powertrain).
     A directory given that does not exist, or holds no agent for any of ``configs``, is an
     error; no shipped agent is not (the benchmark then ranks the baselines)."""
-    from hev_gym.agents.artifact import PRETRAINED, read_metadata
+    from hev_gym.agents.artifact import PRETRAINED, agent_files, read_metadata
     from hev_gym.plant.powertrain import get_config
 
     directory = PRETRAINED if agents_dir is None else Path(agents_dir)
@@ -153,7 +141,7 @@ def find_agents(configs: Sequence[str], em_kw: float,
     for config in configs:
         name = get_config(config).name
         agents = []
-        for seed, path in _agent_paths(directory, name, em_kw):
+        for seed, path in agent_files(directory, name, em_kw):
             meta = read_metadata(path)
             if meta.get("config") != name or float(meta.get("em_kw", math.nan)) != float(em_kw):
                 raise ParameterError(
