@@ -494,6 +494,7 @@ def mode_schedule_study(
     import gymnasium as gym
 
     import hev_gym  # noqa: F401
+    from hev_gym.baselines.evaluate import run_episode
     from hev_gym.baselines.thesis import FIG_6_16, FIG_6_16_SEGMENTS_S, ModeSchedule
 
     out: list[dict[str, Any]] = []
@@ -503,20 +504,13 @@ def mode_schedule_study(
                        cycle="THESIS-URBAN", soc_init=soc_init)
         density = env.unwrapped.settings.params.fuel.density_g_per_l
         sched = ModeSchedule.for_env(env, case)
-        obs, _ = env.reset()
-        fuel, soc, dist = [], [soc_init], []
-        cyc = env.unwrapped.settings.cycles[0]
-        v = cyc.speed_mps
-        while True:
-            action, _ = sched.predict(obs)
-            obs, _, term, trunc, info = env.step(action)
-            fuel.append(info["fuel_g"])
-            soc.append(info["soc"])
-            if term or trunc:
-                break
+        steps: list[dict[str, Any]] = []
+        run_episode(env, sched, record=steps)  # (one cycle, fixed initial SOC: no randomness)
+        v = env.unwrapped.settings.cycles[0].speed_mps
         env.close()
         dist = 0.5 * (v[:-1] + v[1:])
-        fuel_a, soc_a = np.array(fuel), np.array(soc)
+        fuel_a = np.array([i["fuel_g"] for i in steps])
+        soc_a = np.array([soc_init] + [i["soc"] for i in steps])
         bounds = list(FIG_6_16_SEGMENTS_S)
         for k in range(len(bounds) - 1):
             a, b = bounds[k], bounds[k + 1]
