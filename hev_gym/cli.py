@@ -178,20 +178,22 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _log_line(line: str) -> None:
+    """Progress of a long command: one line on stderr, at once."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     import shlex
 
     from hev_gym.experiments.benchmark import run_benchmark
 
-    def log(line: str) -> None:
-        sys.stderr.write(line + "\n")
-        sys.stderr.flush()
-
     result = run_benchmark(
         args.out, quick=args.quick, configs=args.configs, em_kw=args.em_kw,
         agents_dir=args.agents, train_cycles=args.train_cycles, test_cycles=args.test_cycles,
         controllers=args.controllers, command=shlex.join(["hev-gym", *args.argv]),
-        log=None if args.quiet else log,
+        log=None if args.quiet else _log_line,
     )
     counts: dict[str, int] = {}
     for c in result.checks:
@@ -228,10 +230,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from hev_gym.experiments.sweep import build_sweep, run_sweep
 
-    def log(line: str) -> None:
-        sys.stderr.write(line + "\n")
-        sys.stderr.flush()
-
     sweep = build_sweep(
         args.name, configs=args.configs, quick=args.quick or None, em_kw=args.em_kw,
         train_cycles=args.train_cycles, test_cycles=args.test_cycles,
@@ -240,7 +238,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         eval_cycles=args.eval_cycles, hyperparams=args.hyperparams,
     )
     result = run_sweep(sweep, args.out, backend=args.backend, workers=args.workers,
-                       address=args.address, log=None if args.quiet else log)
+                       address=args.address, log=None if args.quiet else _log_line)
     print(f"sweep {result.name}: {result.cells} cells ({len(result.computed)} computed, "
           f"{len(result.skipped)} already done), {result.wall_time_s:.1f} s "
           f"({args.backend}) -> {result.out / 'results.csv'}, {result.out / 'results.json'}")
