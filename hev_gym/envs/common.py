@@ -29,6 +29,7 @@ from hev_gym.envs.observation import (
     observation_space,
 )
 from hev_gym.envs.reward import REWARD_FAMILIES, RewardContext, RewardFamily, make_reward
+from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
 from hev_gym.plant.powertrain import PowertrainSpec, get_config
@@ -41,6 +42,7 @@ from hev_gym.plant.stepper import CycleStepper
 
 __all__ = [
     "ACTION_TYPES",
+    "ActionType",
     "DEFAULTS",
     "OPTION_KEYS",
     "RENDER_MODES",
@@ -83,11 +85,60 @@ DEFAULTS: dict[str, Any] = {
     "engine": None,
     "render_mode": None,
     "action_type": "ema_gen",
+    "equivalence_factor_range": (1.5, 4.5),
 }
 
-#: what the action is: the thesis' (EMA, GEN), or the machine/engine power split itself
-#: (one fraction of the machines' feasible power range, Plant.power_limits)
-ACTION_TYPES = ("ema_gen", "power_split")
+
+@dataclass(frozen=True)
+class ActionType:
+    """What an ``action_type`` is: its Box, and how the plant step reads it.
+
+    The envs check and clip every action type alike as a value ``u`` in [0, 1] per element
+    (``u = (a - low) / (high - low)``); :meth:`action` turns it back into the agent's units
+    (the info's ``action``) and :meth:`command` into the value the compiled step takes.
+    """
+
+    name: str
+    shape: tuple[int, ...]
+    low: float
+    high: float
+    #: the kernel's command mode (hev_gym.plant.kernel.COMMAND_*); None: (EMA, GEN)
+    command_mode: int | None
+    meaning: str
+
+    def unit(self, a):
+        """The action in [0, 1] (floats or arrays)."""
+        return a if self.low == 0.0 and self.high == 1.0 else (a - self.low) / (
+            self.high - self.low)
+
+    def action(self, u):
+        """The action of ``u`` in [0, 1], in the agent's units."""
+        return u if self.low == 0.0 and self.high == 1.0 else self.low + u * (
+            self.high - self.low)
+
+    def command(self, u, settings: EnvSettings):
+        """The value of ``u`` the plant step takes (the fraction, the engine-share action,
+        the equivalence factor)."""
+        if self.name == "equivalence_factor":
+            s_lo, s_hi = settings.equivalence_factor_range
+            return s_lo + u * (s_hi - s_lo)
+        return self.action(u)
+
+
+#: what the action is: the thesis' (EMA, GEN); or the machine/engine power split itself, as
+#: a fraction of the machines' feasible power range (Plant.power_limits), as the engine-share
+#: action (hev_gym.plant.commands), or as the equivalence factor of an ECMS that resolves it
+ACTION_TYPES: dict[str, ActionType] = {
+    t.name: t for t in (
+        ActionType("ema_gen", (2,), 0.0, 1.0, None, "(EMA, GEN)"),
+        ActionType("power_split", (1,), 0.0, 1.0, kernel.COMMAND_FRACTION,
+                   "the machine power fraction"),
+        ActionType("engine_share", (1,), -1.0, 1.0, kernel.COMMAND_ENGINE_SHARE,
+                   "the engine-share action"),
+        ActionType("equivalence_factor", (1,), -1.0, 1.0, kernel.COMMAND_EQUIVALENCE,
+                   "the equivalence factor"),
+    )
+}
 
 _SOC_LIMIT_TOLERANCE = 1e-9  # SOC this close to a window bound has reached it
 
@@ -118,6 +169,12 @@ class EnvSettings:
     render_mode: str | None
     dt_s: float = 1.0  #: plant step (every Cycle is 1 Hz)
     action_type: str = "ema_gen"  #: ACTION_TYPES
+    #: the equivalence factors of the equivalence-factor action's ends (-1 and 1)
+    equivalence_factor_range: tuple[float, float] = (1.5, 4.5)
+
+    @property
+    def action(self) -> ActionType:
+        return ACTION_TYPES[self.action_type]
 
     @property
     def fields(self) -> tuple[FieldSpec, ...]:
@@ -146,6 +203,7 @@ class EnvSettings:
             soc_max=p.battery.soc_max,
             full_load_fuel_gps=full_load_fuel_gps(engine),
             soc_band=self.soc_band,
+            lhv_j_per_g=p.fuel.lhv_j_per_g,
         )
         return make_reward(self.reward, ctx, self.reward_weights)
 
@@ -315,8 +373,18 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         raise ValueError(
             f"action_type must be one of {', '.join(ACTION_TYPES)}, got {a['action_type']!r}"
         )
+    ef = a["equivalence_factor_range"]
+    if not (isinstance(ef, (list, tuple)) and len(ef) == 2):
+        raise ValueError(f"equivalence_factor_range must be (low, high), got {ef!r}")
+    ef = (_finite("equivalence_factor_range low", ef[0]),
+          _finite("equivalence_factor_range high", ef[1]))
+    if not 0.0 < ef[0] < ef[1]:
+        raise ValueError(
+            f"equivalence_factor_range must be (low, high) with 0 < low < high, got {ef!r}"
+        )
     settings = EnvSettings(
         action_type=a["action_type"],
+        equivalence_factor_range=ef,
         config=config,
         em_kw=em_kw,
         cycles=cycles,
@@ -556,6 +624,6 @@ def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Bo
     env.observation_field_names = field_names(s.fields)
     env._normalise = Normaliser(s.fields, NormalisedTables.FIELDS)
     env._tables = CycleTables(s)
-    shape = SPLIT_ACTION_SHAPE if s.action_type == "power_split" else ACTION_SHAPE
-    action_space = spaces.Box(0.0, 1.0, shape, dtype=np.float32)
+    t = s.action
+    action_space = spaces.Box(t.low, t.high, t.shape, dtype=np.float32)
     return observation_space(s.fields), action_space

@@ -22,7 +22,6 @@ from hev_gym.envs.common import (
     ACTION_SHAPE,
     DEFAULTS,
     RENDER_MODES,
-    SPLIT_ACTION_SHAPE,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
@@ -72,7 +71,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._full_bk = s.book_keeper
         self._preview = s.preview_s > 0
         self._terminate_on_soc_limit = s.terminate_on_soc_limit
-        self._split = s.action_type == "power_split"  # the action is the power fraction
+        # the action is a power command (one value, checked and clipped as EMA is)
+        self._split = s.action.command_mode is not None
         self._step_reward = self.reward_family.step_reward
         self._needs_reset = True
         self._render_history = None
@@ -109,9 +109,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the compiled plant step, called without a wrapper on the hot path: (kin, par, row,
         # soc, EMA or the power-split fraction, GEN) -> the fields of ScalarStep
         f = self._fast
+        step_fn = {"ema_gen": f.step_fn, "power_split": f.split_fn,
+                   "engine_share": f.share_fn, "equivalence_factor": f.ecms_fn}
         self._plant = (
-            f.split_fn if self.settings.action_type == "power_split" else f.step_fn,
-            f.kin, f.par, f.row_of_sample, f.offset,
+            step_fn[self.settings.action_type], f.kin, f.par, f.row_of_sample, f.offset,
         )
 
     def __getstate__(self) -> dict[str, Any]:
@@ -197,7 +198,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         split = self._split
         if split:
-            action = self._split_as_pair(np.asarray(action, dtype=np.float64), action)
+            action = self._command_as_pair(np.asarray(action, dtype=np.float64), action)
         # the action's float32 copy for the info, if it is the caller's float32 array
         # within the bounds (a copy: never the caller's array); else built from (ema, gen)
         applied = None
@@ -227,6 +228,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             applied = None
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
+        if split:  # the command's value in [0, 1] as the plant step takes it
+            unit = ema
+            ema = self.settings.action.command(unit, self.settings)
         e = e0 = self._e
         n, off, E, ci = self._episode  # (one attribute for four)
         d = self._decision_steps
@@ -289,7 +293,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
         info: dict[str, Any] = {
             "action": applied.copy() if applied is not None
-            else np.array((ema,) if split else (ema, gen), dtype=np.float32),
+            else np.array((self.settings.action.action(unit),) if split else (ema, gen),
+                          dtype=np.float32),
             "action_clipped": clipped,
             "soc": soc,
             "fuel_g": fuel,
@@ -321,21 +326,22 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
         return obs, reward, terminated, truncated, info
 
-    # --- power-split action mode (action_type="power_split") -------------------------
-    @staticmethod
-    def _split_as_pair(a: np.ndarray, action: Any) -> np.ndarray:
-        """The power-split action (the machine power fraction), checked, as (fraction, 0):
-        ``step`` then clips and reports it as it does EMA."""
-        if a.shape != SPLIT_ACTION_SHAPE:
+    # --- power-command action types (power_split, engine_share, equivalence_factor) ------
+    def _command_as_pair(self, a: np.ndarray, action: Any) -> np.ndarray:
+        """A power-command action, checked, as (u, 0) with u its value in [0, 1]
+        (``ActionType.unit``): ``step`` then clips and reports it as it does EMA."""
+        t = self.settings.action
+        if a.shape != t.shape:
             raise ValueError(
-                f"action must have shape {SPLIT_ACTION_SHAPE} (the machine power fraction, "
-                f"action_type='power_split'), got shape {a.shape}"
+                f"action must have shape {t.shape} ({t.meaning}, action_type={t.name!r}), "
+                f"got shape {a.shape}"
             )
         if not math.isfinite(float(a[0])):
-            raise ValueError(f"action must be finite (a fraction in [0, 1]), got {action!r}")
-        return np.array((a[0], 0.0))
+            raise ValueError(
+                f"action must be finite (in [{t.low:g}, {t.high:g}]), got {action!r}"
+            )
+        return np.array((t.unit(a[0]), 0.0))
 
-    # --- end of the power-split action mode -------------------------------------------
     def _metrics(self) -> dict[str, Any]:
         s = self.settings
         return episode_metrics(
@@ -482,6 +488,22 @@ with the engine off), in every phase and without the gating below; the plant sha
 the machines by a fixed rule (`Plant.apply_power`). The vector env offers it too (actions
 `(N, 1)`); `hev_gym.baselines.dp` plans in it (`control="power_split"`).
 
+Two more power-split action types are built for learning agents, each `Box(-1, 1, (1,),
+float32)` with its centre a sensible controller (`hev_gym.plant.commands`):
+
+* `action_type="engine_share"`: 0 is the engine alone meeting the demand; below 0 the
+  machines generate (-1 the most the step allows), above 0 they assist, linearly up to the
+  most motoring at 0.5; from 0.5 on the machines meet the demand alone with the engine off
+  where they can (engine off is a quarter of the action space, not a point). While braking,
+  everything from -0.5 up regenerates what the battery and the braked axles take; below, the
+  regeneration falls to none at -1. At standstill, below 0 charges at idle.
+* `action_type="equivalence_factor"`: the agent sets the equivalence factor `s` of an ECMS
+  that the env resolves at every plant step: of 41 evenly spaced commands over the feasible
+  range and the engine-alone one, the plant applies the one of least `fuel_g + s x
+  battery_chemical_j / LHV`. The action maps linearly onto `equivalence_factor_range`
+  (default (1.5, 4.5): 0 is s = 3.0, which holds the charge of the shipped configurations on
+  the modal cycles).
+
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or
 infinite values and a wrong shape raise `ValueError`. `hev_gym.envs.wrappers.ThesisDiscreteActions`
@@ -511,6 +533,9 @@ every weighted term (they sum to the reward). `reward` chooses the family:
 
 {reward_table}
 
+`"soc-feedback"` is the adaptive ECMS cost as a reward: its step-by-step optimum holds the
+charge, where the default's credit for stored energy (1/0.3078 = 3.25 g of fuel per g of
+battery energy, more than charging costs at the margin) pays an agent to fill the battery.
 The default, `"charge-sustaining"`, makes charge-sustaining fuel minimisation the task: fuel
 plus the SOC-equivalent fuel of the battery energy used (summed over an episode, `fuel +
 battery` is minus the SOC-corrected fuel, `SOC_CORRECTION_EFFICIENCY` = 0.3078), plus a
@@ -590,7 +615,8 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `params` | `{params!r}` | plant parameters: a `PlantParams`, a dict of sections or a TOML path |
 | `engine` | `{engine!r}` | engine model (default: the calibrated 1.8 L diesel) |
 | `render_mode` | `{render_mode!r}` | None, "rgb_array" or "human" (`render()` draws with `hev_gym.envs.render`) |
-| `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN) or `"power_split"` (the machine power fraction) |
+| `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN), `"power_split"` (the machine power fraction), `"engine_share"` or `"equivalence_factor"` (see Action Space) |
+| `equivalence_factor_range` | `{equivalence_factor_range!r}` | the equivalence factors of the `"equivalence_factor"` action's -1 and 1 |
 
 Invalid arguments raise `ValueError` naming what was wrong and what is valid.
 
@@ -603,7 +629,8 @@ envs seeded `seed, seed + 1, ...`.
 
 ## Version History
 
-* v0: Initial version.
+* v0: Initial version; the `engine_share` and `equivalence_factor` action types and the
+  `soc-feedback` reward were added later (the defaults and every earlier option unchanged).
 """  # noqa: E501 (Markdown table rows)
 
 

@@ -24,6 +24,24 @@ Default weights: fuel 1, battery 1, soc 1000 (g per unit of SOC beyond the band:
 1 %, about three times the fuel equivalent of the charge itself), violation 1 (g per kJ, about
 13 times the fuel equivalent of the missing work).
 
+``"soc-feedback"``: charge-sustaining fuel minimisation whose step-by-step optimum holds the
+charge: the adaptive ECMS cost, ``fuel + (s0 + kp (SOC_target - SOC)) x battery energy / LHV``,
+with the terms named after its parts.
+
+* ``fuel`` = -(fuel burnt) [g];
+* ``battery`` = -(net battery energy used) / LHV [g]: weighted by the equivalence factor
+  ``s0`` (default 3.0, which holds the charge of the shipped configurations over the modal
+  training cycles: C-3 2.8-2.95, P-4 3.0-3.2, THESIS-HIGHWAY lower);
+* ``soc_feedback`` = -(net battery energy used) / LHV x (SOC_target - SOC) [g]: weighted by
+  the feedback gain ``kp`` (default 20): below the target, battery energy is dearer (and
+  charging pays more), above it cheaper;
+* ``soc``, ``violation`` as for ``"charge-sustaining"``.
+
+The ``"charge-sustaining"`` family credits stored energy at 1/0.3078 = 3.25, more than charging
+costs at the margin: its own step-by-step optimum fills the battery. Summed over an episode,
+``fuel + battery + soc_feedback`` is not the SOC-corrected fuel (the metrics in ``info`` say
+that); it is a shaping whose greedy optimum is the adaptive ECMS.
+
 ``"thesis-merit"``: per plant step, in the spirit of the thesis' merit function (eq. 6.35,
 J = w1 (FC_max - FC)/(FC_max - FC_min) + w2 (1 - (SOC_max - SOC)/(SOC_max - SOC_min))) with
 FC_min = 0, FC_max the engine's full-load fuel rate and the SOC window as SOC_min, SOC_max:
@@ -78,6 +96,7 @@ class RewardContext:
     soc_max: float
     full_load_fuel_gps: float
     soc_band: float
+    lhv_j_per_g: float  #: the fuel's lower heating value
 
 
 def _weigh(term: np.ndarray, weight: float) -> None:
@@ -250,6 +269,36 @@ class ChargeSustainingReward(RewardFamily):
         return out
 
 
+class SocFeedbackReward(RewardFamily):
+    name = "soc-feedback"
+    terms = ("fuel", "battery", "soc_feedback", "soc", "violation")
+    default_weights: ClassVar[Mapping[str, float]] = {
+        "fuel": 1.0, "battery": 3.0, "soc_feedback": 20.0, "soc": 1000.0, "violation": 1.0
+    }
+    units: ClassVar[Mapping[str, str]] = {
+        "fuel": "g", "battery": "g", "soc_feedback": "g", "soc": "-", "violation": "kJ"
+    }
+    descriptions: ClassVar[Mapping[str, str]] = {
+        "fuel": "−(fuel burnt in the step)",
+        "battery": "−(net battery energy used) / LHV; its weight is the equivalence factor s0",
+        "soc_feedback": "−(net battery energy used) / LHV × (SOC_target − SOC_end); its weight "
+                        "is the SOC feedback gain kp",
+        "soc": "as for `charge-sustaining`",
+        "violation": "as for `charge-sustaining`",
+    }
+
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
+        c = self.context
+        energy_g = battery_j / c.lhv_j_per_g
+        return (
+            -fuel_g,
+            -energy_g,
+            -energy_g * (soc_target - soc),
+            -_pos(abs(soc - soc_target) - c.soc_band) * done,
+            -unmet_j * 1e-3,
+        )
+
+
 class ThesisMeritReward(RewardFamily):
     name = "thesis-merit"
     terms = ("fuel", "soc", "violation")
@@ -308,6 +357,7 @@ class ThesisMeritReward(RewardFamily):
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {
     ChargeSustainingReward.name: ChargeSustainingReward,
+    SocFeedbackReward.name: SocFeedbackReward,
     ThesisMeritReward.name: ThesisMeritReward,
 }
 

@@ -42,7 +42,6 @@ from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
     RENDER_MODES,
-    SPLIT_ACTION_SHAPE,
     EnvSettings,
     NormalisedTables,
     episode_metrics,
@@ -110,7 +109,8 @@ class PowerManagerVectorEnv(VectorEnv):
         self.settings: EnvSettings
         self.single_observation_space, self.single_action_space = init_common(self, kwargs)
         s = self.settings
-        self._split = s.action_type == "power_split"  # the action is the power fraction
+        # the action is a power command (one value per sub-env, checked and clipped as EMA)
+        self._split = s.action.command_mode is not None
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
@@ -292,13 +292,15 @@ class PowerManagerVectorEnv(VectorEnv):
         n = self.num_envs
         a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=np.float64)
         split = self._split
-        if split:  # (fraction,) per sub-env, checked and clipped like EMA with GEN 0
-            if a.shape != (n, *SPLIT_ACTION_SHAPE):
+        kind = self.settings.action
+        if split:  # (u,) per sub-env (ActionType.unit), checked and clipped like EMA, GEN 0
+            if a.shape != (n, *kind.shape):
                 raise ValueError(
-                    f"actions must have shape ({n}, 1) (one machine power fraction per "
-                    f"sub-env, action_type='power_split'), got {a.shape}"
+                    f"actions must have shape ({n}, 1) (one {kind.meaning[4:]} per "
+                    f"sub-env, action_type={kind.name!r}), got {a.shape}"
                 )
-            a = np.concatenate([np.asarray(a, dtype=np.float64), np.zeros((n, 1))], axis=1)
+            a = np.concatenate([kind.unit(np.asarray(a, dtype=np.float64)), np.zeros((n, 1))],
+                               axis=1)
         if a.shape != (n, *ACTION_SHAPE):
             raise ValueError(
                 f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"
@@ -316,6 +318,10 @@ class PowerManagerVectorEnv(VectorEnv):
             clipped = (c != a).any(axis=1)
             action_info = c.astype(np.float32)
             ema, gen = c.T.copy()
+        command = ema
+        if split:  # the command's value as the plant step takes it; the info in agent units
+            command = kind.command(ema, self.settings)
+            action_info = kind.action(ema)[:, None].astype(np.float32)
 
         s = self.settings
         auto = self._autoreset
@@ -335,7 +341,8 @@ class PowerManagerVectorEnv(VectorEnv):
                 live = stepped & (e < self._E) & ~terminated
                 if not live.any():
                     break
-            r = self._stepper.step_lean(self._ci, t, soc, ema, None if split else gen)
+            r = self._stepper.step_lean(self._ci, t, soc, command, None if split else gen,
+                                        kind.command_mode)
             driving = r.phase != STANDSTILL if bk.full else None  # (gear changes only)
             # (into a buffer: the Book Keeper adds them at once; mode="clip": the indices are
             # in range, and "raise" with out= would copy through a temporary)
@@ -417,7 +424,7 @@ class PowerManagerVectorEnv(VectorEnv):
             terms[name] = np.where(stepped, v, 0.0) if any_auto else v
             terms[f"_{name}"] = next(m)
         infos: dict[str, Any] = {
-            "action": action_info[:, :1] if split else action_info, "_action": next(m),
+            "action": action_info, "_action": next(m),
             "action_clipped": clipped & stepped if any_auto else clipped,
             "_action_clipped": next(m),
             "fuel_g": fuel, "_fuel_g": next(m),

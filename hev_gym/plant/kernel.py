@@ -53,6 +53,7 @@ from hev_gym.plant.core import (
     MODE_R,
     STANDSTILL,
 )
+from hev_gym.plant import commands
 from hev_gym.plant.engine import MapEngine, WillansEngine
 
 # --- kinematics table columns (flags as 0.0 / 1.0)
@@ -81,8 +82,10 @@ S_ROWS = 10
  # map engine (C_ENGINE_KIND 1): clamps of speed and torque
  C_MAP_W_LO, C_MAP_W_HI, C_MAP_T_LO, C_MAP_T_HI,
  # the layout of ``par``: machine slots, rint table length, fuel map size
- C_NK, C_RINT_LEN, C_MAP_ROWS, C_MAP_COLS) = range(42)
-C_SIZE = 42
+ C_NK, C_RINT_LEN, C_MAP_ROWS, C_MAP_COLS,
+ # the fuel's lower heating value [J/g] (the equivalence-factor command's ECMS)
+ C_LHV) = range(43)
+C_SIZE = 43
 ENGINE_WILLANS, ENGINE_MAP = 0, 1
 
 # --- scratch rows
@@ -99,6 +102,17 @@ P_RINT = P_C + 1
 P_EMAP = P_RINT + 3
 
 _JIT = {"cache": True, "error_model": "numpy", "nogil": True, "_nrt": False}
+
+# --- what the value of a power-command step means (``mode`` of :func:`step_command_one` and
+# of the batch step; MODE_EMA_GEN: the thesis' (EMA, GEN) gating, Plant.apply)
+MODE_EMA_GEN = 0
+COMMAND_FRACTION = 1  #: the fraction of the feasible range (Plant.apply_split)
+COMMAND_ENGINE_SHARE = 2  #: the engine-share action (commands.engine_share_command_w)
+COMMAND_EQUIVALENCE = 3  #: the ECMS equivalence factor s (:func:`_step_ecms_one`)
+COMMAND_POWER_W = 4  #: the command itself [W] (Plant.apply_power)
+
+_engine_share_command_w = commands.engine_share_command_w
+_neutral_command_w = commands.neutral_command_w
 
 
 @njit(inline="always", **_JIT)
@@ -695,15 +709,21 @@ def _power_limits_one(kin, slot, c, rint, work, r, soc):
 
 
 @njit(**_JIT)
-def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, relative):
-    """Plant.apply_power for one vehicle: the machines' total shaft power ``value`` [W]
-    (+ motoring) limited to the step's power limits; ``relative``: ``value`` is the fraction
-    of Plant.apply_split (split_command_w). Returns what :func:`step_one` returns."""
+def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode):
+    """Plant.apply_power for one vehicle: the machines' total shaft power command given by
+    ``value`` as ``mode`` says (``COMMAND_*``: watts, the fraction of Plant.apply_split, the
+    engine-share action), limited to the step's power limits. Returns what
+    :func:`step_one` returns."""
     row = kin[r]
     nk = work.shape[1]
     link_dis, link_chg, ocv, res = _battery_limits(c, rint, soc)
     low, high, c1, c2 = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
-    command = low + value * (high - low) if relative else value  # split_command_w
+    if mode == COMMAND_FRACTION:
+        command = low + value * (high - low)  # split_command_w
+    elif mode == COMMAND_ENGINE_SHARE:
+        command = _engine_share_command_w(low, high, value, row[K_BRAKING] != 0.0)
+    else:
+        command = value
     applied = _min(_max(command, low), high)
     motor = _max(applied, 0.0)
     take = _max(-applied, 0.0)
@@ -723,6 +743,43 @@ def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, relative):
                   and row[K_ES_ENGAGED] != 0.0)
     return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis, ocv, res,
                    False, False)
+
+
+@njit(**_JIT)
+def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
+    """The command of least equivalent fuel ``fuel_g + s * battery_chemical_j / LHV`` among
+    :data:`~hev_gym.plant.commands.ECMS_CANDIDATES` evenly spaced commands over the step's
+    feasible range and the neutral one (the first of equal costs: the most generating)."""
+    link_dis, link_chg, _, _ = _battery_limits(c, rint, soc)
+    low, high, _, _ = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
+    n = commands.ECMS_CANDIDATES
+    best_w = low
+    best = np.inf
+    for j in range(n + 1):
+        if j == n:
+            command = _neutral_command_w(low, high)
+        elif j == n - 1:
+            command = high  # exactly the top (engine off where the machines can)
+        else:
+            command = low + (j / (n - 1)) * (high - low)
+        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, COMMAND_POWER_W)
+        cost = res[1] + s * res[9] / c[C_LHV]
+        if cost < best:
+            best = cost
+            best_w = command
+        if high <= low:  # one feasible command
+            break
+    return best_w
+
+
+@njit(**_JIT)
+def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode):
+    """One step with a power command (``mode`` a ``COMMAND_*``; :data:`COMMAND_EQUIVALENCE`
+    resolves the equivalence factor ``value`` into the command by :func:`_ecms_command_w`)."""
+    if mode == COMMAND_EQUIVALENCE:
+        value = _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, value)
+        mode = COMMAND_POWER_W
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode)
 
 
 @njit(inline="always", **_JIT)
@@ -748,10 +805,11 @@ def step_one(kin, par, r, soc, ema, gen):
 
 @njit(**_JIT)
 def step_power_one(kin, par, r, soc, value, relative):
-    """Plant.apply_power for one vehicle (see :func:`_step_power_one`); returns what
-    :func:`step_one` returns."""
+    """Plant.apply_power for one vehicle (``relative``: ``value`` is the fraction of
+    Plant.apply_split, else watts); returns what :func:`step_one` returns."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, relative)
+    mode = COMMAND_FRACTION if relative else COMMAND_POWER_W
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode)
 
 
 @njit(**_JIT)
@@ -760,7 +818,31 @@ def step_split_one(kin, par, r, soc, fraction, _gen):
     power-split ``fraction`` in place of EMA (``_gen`` unused), so that a caller can hold
     either function."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, True)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, COMMAND_FRACTION)
+
+
+@njit(**_JIT)
+def step_share_one(kin, par, r, soc, action, _gen):
+    """:func:`step_split_one` for the engine-share ``action`` (in [-1, 1];
+    :func:`~hev_gym.plant.commands.engine_share_command_w`)."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action,
+                           COMMAND_ENGINE_SHARE)
+
+
+@njit(**_JIT)
+def step_ecms_one(kin, par, r, soc, s, _gen):
+    """:func:`step_split_one` for the equivalence factor ``s``: the command of least
+    equivalent fuel among the ECMS candidates (:func:`_ecms_command_w`)."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, COMMAND_EQUIVALENCE)
+
+
+@njit(**_JIT)
+def ecms_command_one(kin, par, r, soc, s):
+    """The machine power command [W] the equivalence factor ``s`` chooses at this step."""
+    slot, c, rint, emap, work = _views(par)
+    return _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s)
 
 
 @njit(**_JIT)
@@ -771,7 +853,7 @@ def power_limits_one(kin, par, r, soc):
 
 
 @njit(**_JIT)
-def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
                  soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
                  unmet_demand_j, lo, hi):
     """Vehicles ``lo`` to ``hi - 1`` of :func:`step_batch` (``par``: this range's scratch)."""
@@ -779,8 +861,8 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
     dt = c[C_DT]
     for i in range(lo, hi):
         r = row_of_sample[offset[cycle_index[i]] + t[i]]
-        if split:
-            res = _step_power_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], True)
+        if command != MODE_EMA_GEN:
+            res = _step_command_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], command)
         else:
             res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i])
         soc_next[i] = res[0]
@@ -794,20 +876,21 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
 
 
 @njit(**_JIT)
-def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
                soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
                unmet_demand_j):
     """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
-    (EMA, GEN) = (``ema[i]``, ``gen[i]``), or with ``split`` the power-split fraction
-    ``ema[i]``. Writes the step's results into the arrays after ``split``."""
-    _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, split,
+    (EMA, GEN) = (``ema[i]``, ``gen[i]``) with ``command`` = :data:`MODE_EMA_GEN`, else the
+    power command ``ema[i]`` of mode ``command`` (``COMMAND_*``). Writes the step's results
+    into the arrays after ``command``."""
+    _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
                  soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
                  unmet_demand_j, 0, soc.shape[0])
 
 
 @njit(**{**_JIT, "parallel": True})
 def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen,
-                        split, soc_next, fuel_g, phase, mode, gear, missed,
+                        command, soc_next, fuel_g, phase, mode, gear, missed,
                         battery_chemical_j, unmet_demand_j):
     """:func:`step_batch` in ``pars.shape[0]`` ranges on numba's threads, each with its own
     ``par`` (scratch); every vehicle's result is the serial one, bit for bit."""
@@ -815,7 +898,7 @@ def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, e
     chunks = pars.shape[0]
     for j in prange(chunks):
         _batch_range(kin, pars[j], row_of_sample, offset, cycle_index, t, soc, ema, gen,
-                     split, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                     command, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
                      unmet_demand_j, j * n // chunks, (j + 1) * n // chunks)
 
 
@@ -837,7 +920,7 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
-def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, split, out) -> None:
+def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, command, out) -> None:
     """:func:`step_batch` into ``out`` (the result arrays), on numba's threads for a batch of
     at least :data:`PARALLEL_MIN_VEHICLES` when more than one is set
     (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial)."""
@@ -848,10 +931,10 @@ def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, split
             pars = arrays.scratch[threads] = np.stack([arrays.par] * threads)
         with _PARALLEL_LOCK:
             step_batch_parallel(arrays.kin, pars, arrays.row_of_sample, offset, cycle_index,
-                                t, soc, ema, gen, split, *out)
+                                t, soc, ema, gen, command, *out)
         return
     step_batch(arrays.kin, arrays.par, arrays.row_of_sample, offset, cycle_index, t, soc,
-               ema, gen, split, *out)
+               ema, gen, command, *out)
 
 
 def entry_point(dispatcher, *example):
@@ -961,6 +1044,7 @@ def pack(stepper) -> KernelArrays:
     c[C_NK] = nk
     c[C_RINT_LEN] = rint.shape[1]
     c[C_MAP_ROWS], c[C_MAP_COLS] = emap.shape
+    c[C_LHV] = p.fuel.lhv_j_per_g
     par = np.zeros((P_EMAP + emap.shape[0], max(nk, C_SIZE, rint.shape[1], emap.shape[1])))
     par[P_SLOT:P_SLOT + S_ROWS, :nk] = slot
     par[P_C, :C_SIZE] = c

@@ -48,7 +48,9 @@ class ScalarStepper:
     ``step(cycle_index, t, soc, ema, gen)`` takes and returns Python numbers. A caller on a hot
     path can skip the wrapper: ``step_fn(kin, par, row(cycle_index, t), soc, ema, gen)`` (and
     ``split_fn`` with the power-split fraction for EMA) return the fields of
-    :class:`ScalarStep` but the last, which :attr:`machine_w` holds after the call.
+    :class:`ScalarStep` but the last, which :attr:`machine_w` holds after the call;
+    ``share_fn`` / ``ecms_fn`` the same with the engine-share action / the equivalence factor
+    (:mod:`hev_gym.plant.commands`).
     """
 
     def __init__(self, stepper: CycleStepper) -> None:
@@ -66,6 +68,8 @@ class ScalarStepper:
                                                + a.par[kernel.P_C, kernel.C_SOC_MAX]), 0.0, 0.0)
             self.step_fn = kernel.entry_point(kernel.step_one, *example)
             self.split_fn = kernel.entry_point(kernel.step_split_one, *example)
+            self.share_fn = kernel.entry_point(kernel.step_share_one, *example)
+            self.ecms_fn = kernel.entry_point(kernel.step_ecms_one, *example)
         else:
             if stepper.num_vehicles != 1:
                 raise ValueError(
@@ -76,6 +80,7 @@ class ScalarStepper:
             self.machine_w = np.zeros(stepper.plant.powertrains.present.shape[0])
             self.step_fn = self._batched_step
             self.split_fn = self._batched_split
+            self.share_fn = self.ecms_fn = self._needs_kernel
 
     def row(self, cycle_index: int, t: int) -> int:
         """The table row of the step from sample ``t`` of cycle ``cycle_index``."""
@@ -114,7 +119,21 @@ class ScalarStepper:
             res = self._batched("apply_power", r, soc, machine_power_w)
         return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
+    def ecms_command_w(self, cycle_index: int, t: int, soc: float, s: float) -> float:
+        """The machine power command [W] the equivalence factor ``s`` chooses at this step
+        (the equivalence-factor action's ECMS; compiled plant step only)."""
+        if not self.compiled:
+            self._needs_kernel()
+        return kernel.ecms_command_one(self.kin, self.par, self.row(cycle_index, t), soc, s)
+
     # --- engines the kernel does not model: the batched plant, one vehicle ------------------
+    def _needs_kernel(self, *_args) -> tuple:
+        raise ValueError(
+            "the engine-share and equivalence-factor actions need the compiled plant step, "
+            f"which has no fuel model for {type(self.stepper.plant.engine).__name__} "
+            "(WillansEngine and MapEngine have one)"
+        )
+
     def _batched_step(self, _kin, _par, r: int, soc: float, ema: float, gen: float) -> tuple:
         return self._batched("apply", r, soc, ema, gen)
 

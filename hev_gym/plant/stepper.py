@@ -124,12 +124,20 @@ class CycleStepper:
         soc: np.ndarray,
         action: np.ndarray,
         gen: np.ndarray | None = None,
+        command: int = kernel.COMMAND_FRACTION,
     ) -> LeanStep:
-        """:meth:`step` (``gen`` given) or :meth:`step_split` (``gen`` None: ``action`` is the
-        power-split fraction) with only the results the vector env reads, in fresh arrays;
-        compiled (:mod:`hev_gym.plant.kernel`), or through the batched plant for an engine
-        model the kernel does not know. Arguments as for :meth:`step` (int64 / float64)."""
+        """:meth:`step` (``gen`` given) or a power-command step (``gen`` None: ``action`` is
+        the command of mode ``command``, a ``kernel.COMMAND_*``: by default the power-split
+        fraction of :meth:`step_split`) with only the results the vector env reads, in fresh
+        arrays; compiled (:mod:`hev_gym.plant.kernel`), or through the batched plant for an
+        engine model the kernel does not know (the fraction only). Arguments as for
+        :meth:`step` (int64 / float64)."""
         if self.kernel is None:
+            if gen is None and command != kernel.COMMAND_FRACTION:
+                raise ValueError(
+                    "this action type needs the compiled plant step, which has no fuel model "
+                    f"for {type(self.plant.engine).__name__} (WillansEngine and MapEngine have one)"
+                )
             r = (self.step_split(cycle_index, t, soc, action, full=False) if gen is None
                  else self.step(cycle_index, t, soc, action, gen, full=False))
             return LeanStep(r.soc_next, r.fuel_g, r.phase, r.mode, r.gear, r.missed,
@@ -140,7 +148,8 @@ class CycleStepper:
             np.empty(n, np.int64), np.empty(n, bool), np.empty(n), np.empty(n),
         )
         kernel.run_batch(self.kernel, self._offset, cycle_index, t, soc, action,
-                         action if gen is None else gen, gen is None, out)
+                         action if gen is None else gen,
+                         kernel.MODE_EMA_GEN if gen is not None else command, out)
         return out
 
     def power_limits(
