@@ -87,6 +87,7 @@ from hev_gym.plant.powertrain import (
     batch_powertrains,
     get_config,
 )
+from hev_gym.plant.commands import engine_share_of_command
 from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
@@ -369,6 +370,24 @@ class DPResult:
             **({"action_type": "power_split"} if self.control == "power_split" else {}),
         }
 
+    def engine_share_actions(self) -> np.ndarray:
+        """(T, 1) the plan as the env's ``action_type="engine_share"`` actions (float32): each
+        step's applied machine power command as the engine-share action that gives it at the
+        plan's SOC (:func:`hev_gym.plant.commands.engine_share_of_command`); power-split plans
+        only. Replayed, they follow the plan to float32 rounding of the action."""
+        if self.control != "power_split" or self.machine_power_w is None:
+            raise ValueError("engine_share_actions() needs a plan of control='power_split'")
+        stepper = CycleStepper(self.config, self.em_kw, [self.cycle], 1, self.params,
+                               self.engine)
+        fast = ScalarStepper(stepper)
+        braking = stepper.kinematics_of(0).braking
+        out = np.empty((self.n_steps, 1), dtype=np.float32)
+        for e in range(self.n_steps):
+            low, high = fast.power_limits(0, e, float(self.soc[e]))
+            out[e, 0] = engine_share_of_command(low, high, float(self.machine_power_w[e]),
+                                                bool(braking[e]))
+        return out
+
     def summary(self) -> str:
         """One line: grid, cost, fuel, final SOC, time."""
         grid = (
@@ -413,9 +432,15 @@ class DPPolicy:
     initial SOC and parameters, one cycle per episode, ``decision_interval_s=1``).
     """
 
-    def __init__(self, result: DPResult) -> None:
+    def __init__(self, result: DPResult, action_type: str | None = None) -> None:
+        """``action_type="engine_share"`` replays a power-split plan as engine-share actions
+        (:meth:`DPResult.engine_share_actions`); None: the plan's own actions."""
         self.result = result
-        self._actions = result.actions.astype(np.float32)
+        if action_type not in (None, "engine_share"):
+            raise ValueError(f"action_type must be None or 'engine_share', got {action_type!r}")
+        self.action_type = action_type
+        self._actions = (result.engine_share_actions() if action_type == "engine_share"
+                         else result.actions.astype(np.float32))
         self._index, lo, hi, olo, ohi = _time_field()
         self._scale = (hi - lo) / (ohi - olo)
         self._low, self._olo = lo, olo
@@ -459,7 +484,10 @@ class DPPolicy:
                 f"{', '.join(clash)}: fixed by the plan (it is for one drive of its cycle, "
                 "from its initial SOC, one action per second)"
             )
-        return gym.make(ENV_ID, **self.result.env_kwargs(), **kwargs)
+        env_kwargs = self.result.env_kwargs()
+        if self.action_type is not None:
+            env_kwargs["action_type"] = self.action_type
+        return gym.make(ENV_ID, **env_kwargs, **kwargs)
 
 
 # ---------------------------------------------------------------------------- the solver

@@ -373,6 +373,13 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         raise ValueError(
             f"action_type must be one of {', '.join(ACTION_TYPES)}, got {a['action_type']!r}"
         )
+    if a["action_type"] in ("engine_share", "equivalence_factor") and engine is not None and (
+        not kernel.supports(engine)
+    ):
+        raise ValueError(
+            f"action_type={a['action_type']!r} needs the compiled plant step, which has no "
+            f"fuel model for {type(engine).__name__} (WillansEngine and MapEngine have one)"
+        )
     ef = a["equivalence_factor_range"]
     if not (isinstance(ef, (list, tuple)) and len(ef) == 2):
         raise ValueError(f"equivalence_factor_range must be (low, high), got {ef!r}")
