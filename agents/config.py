@@ -52,13 +52,18 @@ class TrainConfig:
     soc_target: float = 0.8
     eval_every_steps: int = 100_000
     checkpoint_every_steps: int = 100_000
+    #: a baseline to clone before learning (agents/warm_start.py); "" for none
+    warm_start: str = ""
+    warm_start_socs: int = 5  #: initial SOCs per training cycle of the warm start
+    warm_start_epochs: int = 30  #: least-squares passes over the warm start's steps
     env: Mapping[str, Any] = field(default_factory=dict)
     model: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ParameterError(f"unknown algo {self.algo!r}; valid: {', '.join(ALGOS)}")
-        for name in ("num_envs", "eval_every_steps", "checkpoint_every_steps"):
+        for name in ("num_envs", "eval_every_steps", "checkpoint_every_steps",
+                     "warm_start_socs", "warm_start_epochs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ParameterError(f"{name} must be an integer >= 1, got {v!r}")
@@ -87,6 +92,12 @@ class TrainConfig:
                 f"action_type must be 'ema_gen', got {self.env['action_type']!r}"
             )
         _check_model_kwargs(self.algo, self.model)
+        if not isinstance(self.warm_start, str):
+            raise ParameterError(f"warm_start must be a baseline's name or '', got "
+                                 f"{self.warm_start!r}")
+        if self.warm_start and self.algo != "ppo":
+            raise ParameterError(f"warm_start clones a baseline into PPO's policy; algo is "
+                                 f"{self.algo!r}")
 
     @property
     def discrete(self) -> bool:

@@ -18,7 +18,9 @@ directory holds everything a run needs and produces:
                            and is written last (files it does not name are never loaded)
 ``learning_curve.csv``     every ``eval_every_steps``: each training and test cycle driven
                            once, deterministically, from SOC 0.8 (SOC-corrected fuel,
-                           ΔSOC, charge sustenance)
+                           ΔSOC, charge sustenance), and ``wall_time_s``: the training's
+                           wall-clock seconds so far (the curve's own evaluations not
+                           counted; a resumed run continues the count)
 ``tensorboard/``           SB3's training scalars and the learning-curve figures
 =========================  ============================================================
 
@@ -38,6 +40,7 @@ import json
 import math
 import os
 import subprocess
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +60,7 @@ ENV_ID = "hev_gym/PowerManager-v0"
 EVAL_SOC_INIT = 0.8
 CURVE_FIELDS = (
     "step", "set", "cycle", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
-    "delta_soc", "charge_sustaining", "trace_missed_s",
+    "delta_soc", "charge_sustaining", "trace_missed_s", "wall_time_s",
 )
 #: run.json entries that must agree for --resume
 _RUN_IDENTITY = ("algo", "config", "em_kw", "cycles", "eval_cycles", "seed", "train_config")
@@ -204,6 +207,8 @@ def read_curve(path: Path) -> list[dict[str, Any]]:
             **r, "step": int(r["step"]),
             **{k: float(r[k]) for k in ("soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
                                         "delta_soc", "trace_missed_s")},
+            # (curves written before wall_time_s was recorded have none)
+            "wall_time_s": float(r.get("wall_time_s") or "nan"),
             "charge_sustaining": r["charge_sustaining"] == "True",
         })
     return out
@@ -214,7 +219,7 @@ def _write_curve(path: Path, rows: list[dict[str, Any]]) -> None:
     w = csv.DictWriter(buf, fieldnames=CURVE_FIELDS, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: r[k] for k in CURVE_FIELDS})
+        w.writerow({k: r.get(k, "") for k in CURVE_FIELDS})
     _atomic_write_text(path, buf.getvalue())
 
 
@@ -256,6 +261,16 @@ class _Run:
         self.curve: list[dict[str, Any]] = []
         self.next_eval = 0
         self.next_checkpoint = cfg.checkpoint_every_steps
+        # the training's wall clock: seconds before this process (a resumed run), the
+        # process' start, and the time spent on the curve's evaluations (not counted)
+        self.notes: dict[str, Any] = {}  #: what run.json reports besides the identity
+        self.wall_before_s = 0.0
+        self.started = time.perf_counter()
+        self.eval_s = 0.0
+
+    def wall_time_s(self) -> float:
+        """Training wall-clock seconds so far, the curve's evaluations not counted."""
+        return self.wall_before_s + time.perf_counter() - self.started - self.eval_s
 
     @property
     def off_policy(self) -> bool:
@@ -301,11 +316,15 @@ class _Run:
         if any(r["step"] == step for r in self.curve):
             return
         ident = self.identity
+        wall = self.wall_time_s()
+        t0 = time.perf_counter()
         rows = evaluate_model(model, self.cfg.discrete, ident["config"], ident["em_kw"],
                               {"train": ident["cycles"], "test": ident["eval_cycles"]},
                               dict(self.cfg.env))
+        self.eval_s += time.perf_counter() - t0
         for r in rows:
             r["step"] = step
+            r["wall_time_s"] = round(wall, 3)
         self.curve.extend(rows)
         _write_curve(self.curve_path, self.curve)
         logger = getattr(model, "_logger", None)
@@ -331,13 +350,15 @@ class _Run:
             "seed": ident["seed"], "train_config": self.cfg.to_dict(),
             "command": ident.get("command"), "commit": ident.get("commit"),
             "checkpoint": checkpoint,
+            "train_wall_time_s": round(self.wall_time_s(), 3),
             "versions": {"hev_gym": hev_gym.__version__, "stable_baselines3":
                          stable_baselines3.__version__, "torch": torch.__version__},
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         }
 
     def write_run_json(self, steps: int, completed: bool, **extra: Any) -> None:
-        doc = {**self.identity, "timesteps_done": steps, "completed": completed, **extra}
+        doc = {**self.identity, "timesteps_done": steps, "completed": completed,
+               **self.notes, **extra}
         _atomic_write_text(self.out / "run.json", json.dumps(doc, indent=1))
 
 
@@ -379,8 +400,6 @@ def train(
 
     ``overrides`` replaces top-level settings of the configuration (e.g. ``{"num_envs": 4,
     "eval_every_steps": 500}`` for a short test run)."""
-    import time
-
     import torch
 
     from hev_gym.plant.powertrain import get_config
@@ -410,10 +429,13 @@ def train(
     run = _Run(out, cfg, identity)
     latest = None
     if resume:
-        _check_resume(out, identity)
+        prev = _check_resume(out, identity)
+        run.notes = {k: prev[k] for k in ("warm_start_steps", "warm_start_mse") if k in prev}
         latest = run.latest()
         run.curve = [r for r in read_curve(run.curve_path)
                      if latest is not None and r["step"] <= latest["steps"]]
+        walls = [r["wall_time_s"] for r in run.curve if math.isfinite(r["wall_time_s"])]
+        run.wall_before_s = max(walls, default=0.0)
     elif (out / "run.json").exists():
         raise ParameterError(f"{out} already holds a training run; pass --resume to continue "
                              "it, or choose another --out")
@@ -437,8 +459,16 @@ def train(
         else:
             model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
                         **dict(cfg.model))
+        if latest is None and cfg.warm_start:
+            from hev_gym.agents import warm_start
+
+            data = warm_start.collect(cfg, identity["config"], em_kw, train_cycles,
+                                      float(getattr(model, "gamma", 0.99)))
+            errors = warm_start.fit(model, data, cfg.warm_start_epochs, seed)
+            run.notes.update(warm_start_steps=len(data), warm_start_mse=errors)
         done = int(model.num_timesteps)
-        run.record_curve(model, done)  # the curve's first point: the untrained (or resumed) agent
+        # the curve's first point: the untrained (warm-started, or resumed) agent
+        run.record_curve(model, done)
         run.next_eval = (done // cfg.eval_every_steps + 1) * cfg.eval_every_steps
         run.next_checkpoint = (done // cfg.checkpoint_every_steps + 1) * cfg.checkpoint_every_steps
         run.write_run_json(done, completed=False)
@@ -458,7 +488,8 @@ def train(
         run.record_curve(model, steps)
         model_path = save_agent(model, out / "model.zip", run.metadata(model))
         wall = time.perf_counter() - t0
-        run.write_run_json(steps, completed=True, wall_time_s=round(wall, 3))
+        run.write_run_json(steps, completed=True, wall_time_s=round(wall, 3),
+                           train_wall_time_s=round(run.wall_time_s(), 3))
     finally:
         torch.set_num_threads(threads)
         env.close()

@@ -70,6 +70,7 @@ from hev_gym.envs.common import episode_metrics, parse_params
 from hev_gym.envs.observation import field_names, observation_fields
 from hev_gym.errors import HevGymError, ParameterError
 from hev_gym.plant import battery as batt
+from hev_gym.plant.commands import engine_share_of_command
 from hev_gym.plant.core import (
     ACCELERATING,
     BRAKING,
@@ -87,7 +88,6 @@ from hev_gym.plant.powertrain import (
     batch_powertrains,
     get_config,
 )
-from hev_gym.plant.commands import engine_share_of_command
 from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,

@@ -129,6 +129,10 @@ def test_every_algorithm_trains_on_the_vector_env_and_evaluates(tmp_path, algo):
     curve = read_curve(out / "learning_curve.csv")
     final = {(r["set"], r["cycle"]) for r in curve if r["step"] == res.timesteps}
     assert final == {("train", "THESIS-URBAN"), ("test", "ECE-15")}
+    # ... against the training's wall clock too: 0 at step 0, rising, within the run's time
+    walls = [r["wall_time_s"] for r in curve]
+    assert walls[0] >= 0.0 and walls == sorted(walls) and walls[-1] > walls[0]
+    assert walls[-1] <= run["wall_time_s"] and meta["train_wall_time_s"] >= walls[-1]
     # the agent drives the plain env through the evaluation protocol
     m = evaluate(f"agent:{res.model_path}", cycle="THESIS-URBAN", with_dp=False)
     row = next(r for r in curve if r["step"] == res.timesteps and r["set"] == "train")

@@ -28,7 +28,13 @@ from hev_gym.envs.observation import (
     observation_fields,
     observation_space,
 )
-from hev_gym.envs.reward import REWARD_FAMILIES, RewardContext, RewardFamily, make_reward
+from hev_gym.envs.reward import (
+    KINETIC_REGEN_SHARE,
+    REWARD_FAMILIES,
+    RewardContext,
+    RewardFamily,
+    make_reward,
+)
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -42,10 +48,10 @@ from hev_gym.plant.stepper import CycleStepper
 
 __all__ = [
     "ACTION_TYPES",
-    "ActionType",
     "DEFAULTS",
     "OPTION_KEYS",
     "RENDER_MODES",
+    "ActionType",
     "CycleTables",
     "EnvSettings",
     "NormalisedTables",
@@ -204,6 +210,9 @@ class EnvSettings:
             full_load_fuel_gps=full_load_fuel_gps(engine),
             soc_band=self.soc_band,
             lhv_j_per_g=p.fuel.lhv_j_per_g,
+            kinetic_soc_per_mps2=KINETIC_REGEN_SHARE * (
+                p.vehicle.base_mass_kg + self.config.battery_mass_kg
+            ) / (2.0 * p.battery.capacity_j),
         )
         return make_reward(self.reward, ctx, self.reward_weights)
 

@@ -74,6 +74,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the action is a power command (one value, checked and clipped as EMA is)
         self._split = s.action.command_mode is not None
         self._step_reward = self.reward_family.step_reward
+        ctx = self.reward_family.context
+        self._kinetic = ctx.kinetic_soc_per_mps2 if self.reward_family.kinetic_reference else 0.0
         self._needs_reset = True
         self._render_history = None
         # the observation: per cycle, a table of the fields that depend on the time only
@@ -282,8 +284,12 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = e >= E and not terminated
         done = terminated or truncated
 
+        target = self._soc_target
+        if self._kinetic:  # the reward's reference counts the charge the motion returns
+            v = self._tables.speed.item(off + e % n)
+            target = target - self._kinetic * v * v
         reward, terms = self._step_reward(
-            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done
+            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, target, done
         )
         self._return += reward
         self._fuel_g += fuel

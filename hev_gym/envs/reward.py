@@ -32,10 +32,15 @@ with the terms named after its parts.
 * ``battery`` = -(net battery energy used) / LHV [g]: weighted by the equivalence factor
   ``s0`` (default 3.0, which holds the charge of the shipped configurations over the modal
   training cycles: C-3 2.8-2.95, P-4 3.0-3.2, THESIS-HIGHWAY lower);
-* ``soc_feedback`` = -(net battery energy used) / LHV x (SOC_target - SOC) [g]: weighted by
-  the feedback gain ``kp`` (default 20): below the target, battery energy is dearer (and
-  charging pays more), above it cheaper;
-* ``soc``, ``violation`` as for ``"charge-sustaining"``.
+* ``soc_feedback`` = -(net battery energy used) / LHV x (SOC_ref - SOC) [g]: weighted by
+  the feedback gain ``kp`` (default 20): below the reference, battery energy is dearer (and
+  charging pays more), above it cheaper. The reference SOC_ref = SOC_target - κ v² counts
+  the charge the vehicle's motion will return when it stops as held (κ =
+  ``KINETIC_REGEN_SHARE`` x mass / (2 x capacity), v the speed at the step's end): a causal
+  controller cannot know when the last stop comes, and without it ends every cycle that
+  finishes with a stop from speed high (C-3 NEDC +0.13);
+* ``soc``, ``violation`` as for ``"charge-sustaining"`` (``soc`` against SOC_ref: the same as
+  SOC_target for an episode that ends at a standstill).
 
 The ``"charge-sustaining"`` family credits stored energy at 1/0.3078 = 3.25, more than charging
 costs at the margin: its own step-by-step optimum fills the battery. Summed over an episode,
@@ -97,6 +102,15 @@ class RewardContext:
     full_load_fuel_gps: float
     soc_band: float
     lhv_j_per_g: float  #: the fuel's lower heating value
+    #: SOC a stop from 1 m/s returns to the battery, per (m/s)² (families with
+    #: ``kinetic_reference``): KINETIC_REGEN_SHARE x vehicle mass / (2 x battery capacity)
+    kinetic_soc_per_mps2: float = 0.0
+
+
+#: the share of the vehicle's kinetic energy a stop returns to the battery, for the
+#: ``soc-feedback`` family's reference: C-3 at 16 kW regains +0.13 of SOC in NEDC's last stop
+#: from 120 km/h (a training cycle), 0.56 of its kinetic energy over the 4.68 MJ battery
+KINETIC_REGEN_SHARE = 0.56
 
 
 def _weigh(term: np.ndarray, weight: float) -> None:
@@ -116,6 +130,9 @@ class RewardFamily:
 
     name: str = ""
     terms: tuple[str, ...] = ()
+    #: the envs pass ``soc_target - kinetic_soc_per_mps2 x speed²`` (speed at the step's end)
+    #: as the target: the charge the vehicle's motion will still return is counted as held
+    kinetic_reference: ClassVar[bool] = False
     default_weights: ClassVar[Mapping[str, float]] = {}
     units: ClassVar[Mapping[str, str]] = {}
     descriptions: ClassVar[Mapping[str, str]] = {}
@@ -271,6 +288,7 @@ class ChargeSustainingReward(RewardFamily):
 
 class SocFeedbackReward(RewardFamily):
     name = "soc-feedback"
+    kinetic_reference = True
     terms = ("fuel", "battery", "soc_feedback", "soc", "violation")
     default_weights: ClassVar[Mapping[str, float]] = {
         "fuel": 1.0, "battery": 3.0, "soc_feedback": 20.0, "soc": 1000.0, "violation": 1.0
@@ -281,8 +299,8 @@ class SocFeedbackReward(RewardFamily):
     descriptions: ClassVar[Mapping[str, str]] = {
         "fuel": "−(fuel burnt in the step)",
         "battery": "−(net battery energy used) / LHV; its weight is the equivalence factor s0",
-        "soc_feedback": "−(net battery energy used) / LHV × (SOC_target − SOC_end); its weight "
-                        "is the SOC feedback gain kp",
+        "soc_feedback": "−(net battery energy used) / LHV × (SOC_ref − SOC_end), SOC_ref = "
+                        "SOC_target − κ v_end²; its weight is the SOC feedback gain kp",
         "soc": "as for `charge-sustaining`",
         "violation": "as for `charge-sustaining`",
     }

@@ -392,8 +392,13 @@ class PowerManagerVectorEnv(VectorEnv):
                 x[auto] = 0
             steps = np.where(auto, 0, steps)
 
+        target = self._soc_target
+        family = self.reward_family
+        if family.kinetic_reference:  # as the single env: the charge the motion returns
+            v = self._tables.speed[self._off + t]
+            target = target - family.context.kinetic_soc_per_mps2 * v * v
         weighted = self.reward_family.weighted_terms(
-            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, self._soc_target, done)
+            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, target, done)
         )
         reward = np.add(weighted[0], 0.0)  # (0.0 + the first term, a fresh array)
         for v in weighted[1:]:

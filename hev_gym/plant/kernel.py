@@ -39,6 +39,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from hev_gym.plant import commands
 from hev_gym.plant.core import (
     _TINY_W,
     ACCELERATING,
@@ -53,7 +54,6 @@ from hev_gym.plant.core import (
     MODE_R,
     STANDSTILL,
 )
-from hev_gym.plant import commands
 from hev_gym.plant.engine import MapEngine, WillansEngine
 
 # --- kinematics table columns (flags as 0.0 / 1.0)
