@@ -15,6 +15,7 @@ Both follow stable-baselines3's ``predict`` protocol.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -130,18 +131,31 @@ class AdaptiveECMSPolicy(ECMSPolicy):
 
 def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
                             tolerance: float = CHARGE_SUSTAINING_TOLERANCE,
-                            iterations: int = 14, **kwargs: Any) -> tuple[float, dict]:
+                            iterations: int = 14,
+                            make_policy: Callable[[gym.Env, float], Any] | None = None,
+                            **kwargs: Any) -> tuple[float, dict]:
     """The constant ``s`` that ends the env's episode charge-sustaining (|dSOC| <= tolerance),
     by bisection (a larger ``s`` makes battery energy dearer, so dSOC rises with ``s``).
 
-    Returns ``(s, episode_metrics)``; if no ``s`` in [low, high] gets within the tolerance,
-    the closest one found is returned (its metrics say ``charge_sustaining`` False).
+    ``make_policy(env, s)`` builds the controller of a given ``s`` (default
+    :class:`ECMSPolicy` over the (EMA, GEN) grid, with ``kwargs``; the power-split ECMS of
+    :mod:`hev_gym.baselines.ecms_split` passes its own). Returns ``(s, episode_metrics)``; if
+    no ``s`` in [low, high] gets within the tolerance, the closest one found is returned (its
+    metrics say ``charge_sustaining`` False).
     """
+    if make_policy is None:
+        def make_policy(e: gym.Env, s: float) -> ECMSPolicy:
+            return ECMSPolicy(e, s, **kwargs)
+    elif kwargs:
+        raise ParameterError(f"tune_equivalence_factor: {', '.join(kwargs)} given with "
+                             "make_policy (pass them to make_policy instead)")
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise ParameterError(f"need finite low < high, got low={low!r}, high={high!r}")
     best: tuple[float, float, dict] | None = None
     lo, hi = float(low), float(high)
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        m = run_episode(env, ECMSPolicy(env, mid, **kwargs))
+        m = run_episode(env, make_policy(env, mid))
         d = m["delta_soc"]
         if best is None or abs(d) < abs(best[1]):
             best = (mid, d, m)

@@ -44,6 +44,13 @@ THESIS_TABLE_FOR_CYCLE = {
 #: DP of the protocol: the full power split (docs/dp.md gives its convergence and that it is
 #: below every baseline on every shipped cycle for C-3 and P-4)
 DP_GRID = {"soc_points": 401, "control": "power_split", "power_levels": 41}
+#: the DP over each track's own action space (``percent_above_own_dp``): the power split's is
+#: the protocol's; the (EMA, GEN) track's is the gated grid in 12.5 % x 25 % steps (not a
+#: lower bound for continuous EMA and GEN: docs/dp.md)
+OWN_DP_GRIDS: dict[str, dict[str, Any]] = {
+    "power_split": DP_GRID,
+    "ema_gen": {"soc_points": 401, "control": "ema_gen", "ema_levels": 9, "gen_levels": 5},
+}
 
 
 def _constant(env: gym.Env, cycle: Cycle, ema: float | None = None, gen: float | None = None,
@@ -87,6 +94,25 @@ def _aecms(env: gym.Env, cycle: Cycle, **_: Any):
     return AdaptiveECMSPolicy(env)
 
 
+def _ecms_split(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.ecms_split import SplitECMSPolicy, tune_split_equivalence_factor
+
+    s, _ = tune_split_equivalence_factor(env)  # charge-sustaining on this very cycle
+    return SplitECMSPolicy(env, s)
+
+
+def _aecms_split(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.ecms_split import AdaptiveSplitECMSPolicy
+
+    return AdaptiveSplitECMSPolicy(env)  # the powertrain's (s0, kp): never the cycle's
+
+
+def _env_kwargs_split(cycle: Cycle, **_: Any) -> dict[str, Any]:
+    from hev_gym.baselines.ecms_split import ACTION_TYPE
+
+    return {"action_type": ACTION_TYPE}
+
+
 def _rule(env: gym.Env, cycle: Cycle, **_: Any):
     from hev_gym.baselines.rules import RuleBasedPolicy
 
@@ -120,7 +146,29 @@ POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | No
     "bcs": (_bcs, None),
     "ecms": (_ecms, None),
     "aecms": (_aecms, None),
+    "ecms-split": (_ecms_split, _env_kwargs_split),
+    "aecms-split": (_aecms_split, _env_kwargs_split),
     "dp": (_dp, None),
+}
+#: the policies that know the evaluated cycle in advance (not causal): DP plans over it, ECMS
+#: and ECMS-split tune their factor on it, the thesis' controller runs the table chosen for it
+#: (``thesis-auto`` recognises the driving mode instead)
+KNOWS_CYCLE = frozenset({"dp", "ecms", "ecms-split", "thesis"})
+
+#: the benchmark's tracks: the action space a controller decides in. ``ema_gen``: the thesis'
+#: (EMA, GEN) action (EMA only while accelerating, GEN only while cruising); ``power_split``:
+#: the machine/engine power split itself, set directly or through the engine-share or the
+#: equivalence-factor action. Each track's own DP is the DP over that action space.
+TRACKS: dict[str, str] = {
+    "ema_gen": "the thesis' (EMA, GEN) action",
+    "power_split": "the machine/engine power split",
+}
+#: the track of each env ``action_type``
+ACTION_TYPE_TRACK: dict[str, str] = {
+    "ema_gen": "ema_gen",
+    "power_split": "power_split",
+    "engine_share": "power_split",
+    "equivalence_factor": "power_split",
 }
 
 
@@ -165,35 +213,42 @@ def cache_dir() -> Path:
     return Path(root) / "dp"
 
 
-def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float) -> str:
+def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float,
+            grid: dict[str, Any]) -> str:
     spec = get_config(config)
     h = hashlib.sha256()
     h.update(repr((spec, float(em_kw), float(soc_init), round(float(soc_target), 9),
-                   sorted(DP_GRID.items()))).encode())
+                   sorted(grid.items()))).encode())
     h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())
     h.update(np.ascontiguousarray(cycle.grade_rad).tobytes())
     return h.hexdigest()[:24]
 
 
 def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
-                 soc_target: float | None = None, use_cache: bool = True) -> dict[str, Any]:
+                 soc_target: float | None = None, use_cache: bool = True,
+                 track: str = "power_split") -> dict[str, Any]:
     """DP's metrics on this problem: the least fuel that ends at SOC >= ``soc_target``
-    (default the initial SOC), from the cache when present (written atomically).
+    (default the initial SOC), from the cache when present (written atomically). ``track``:
+    the action space DP plans over (:data:`OWN_DP_GRIDS`; default the power split, the
+    protocol's optimum).
 
     Called with a policy's own final SOC this is the strict equal-final-SOC comparison: the
     two then end with the same charge, so their raw fuel compares directly.
     """
     from hev_gym.baselines.dp import solve_dp
 
+    if track not in OWN_DP_GRIDS:
+        raise ParameterError(f"unknown track {track!r}; valid: {', '.join(OWN_DP_GRIDS)}")
+    grid = OWN_DP_GRIDS[track]
     target = float(soc_init if soc_target is None else soc_target)
-    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target)}.json"
+    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target, grid)}.json"
     if use_cache and path.is_file():
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             pass  # a damaged cache entry is recomputed
     result = solve_dp(config, em_kw, cycle, soc_init, soc_target=target, final="ge",
-                      objective="fuel", **DP_GRID)
+                      objective="fuel", **grid)
     metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
     if use_cache:
         try:
@@ -213,6 +268,38 @@ def _jsonable(v: Any) -> bool:
     except (TypeError, ValueError):
         return False
     return True
+
+
+def percent_above_dp(metrics: dict[str, Any], config: str, em_kw: float, cycle: Cycle,
+                     soc_init: float, *, track: str = "power_split",
+                     use_cache: bool = True) -> tuple[float, dict[str, Any]]:
+    """How much more fuel an episode (its ``metrics``) used than DP over ``track``'s action
+    space ending at the episode's own final SOC [%], and DP's metrics.
+
+    :raises DPInfeasibleError: DP over that action space cannot end there."""
+    ref = dp_reference(config, em_kw, cycle, soc_init, soc_target=metrics["soc_final"],
+                       use_cache=use_cache, track=track)
+    return 100.0 * (metrics["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0), ref
+
+
+def _against_dp(out: dict[str, Any], m: dict[str, Any], config: str, em_kw: float,
+                cyc: Cycle, soc_init: float, use_cache: bool, track: str,
+                prefix: str) -> dict[str, Any] | None:
+    """Fill ``out[...percent_above_(own_)dp]`` and ``out[prefix + "dp_fuel_l_per_100km"]``
+    (:func:`percent_above_dp` over ``track``), or ``prefix + "dp_note"`` when that DP has no
+    solution; returns DP's metrics (None if infeasible)."""
+    from hev_gym.baselines.dp import DPInfeasibleError
+
+    key = "percent_above_own_dp" if prefix else "percent_above_dp"
+    try:
+        out[key], ref = percent_above_dp(m, config, em_kw, cyc, soc_init, track=track,
+                                         use_cache=use_cache)
+    except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
+        out[key] = None  # grid cannot: said, not hidden
+        out[f"{prefix}dp_note"] = str(exc)
+        return None
+    out[f"{prefix}dp_fuel_l_per_100km"] = float(ref["fuel_l_per_100km"])
+    return ref
 
 
 @dataclass(frozen=True)
@@ -309,34 +396,35 @@ def evaluate(
     steps: list[dict[str, Any]] | None = [] if record else None
     m = run_episode(env, controller, steps)
     env.close()
+    track = ACTION_TYPE_TRACK[env.unwrapped.settings.action_type]
     out: dict[str, Any] = {
         "policy": policy,
         "config": get_config(config).name,
         "em_kw": float(em_kw),
         "cycle": cyc.name,
+        "track": track,
+        "knows_cycle": policy in KNOWS_CYCLE,
         **{k: v for k, v in m.items() if _jsonable(v)},
         # steps the powertrain could not follow the trace (SOC cannot leave its window)
         "constraint_violations": round(m["trace_missed_s"] / float(cyc.time_s[1] - cyc.time_s[0])),
     }
+    if agent is not None:  # which file (``pretrained``: the one pretrained_path chose)
+        out["agent_file"] = str(agent.path)
     if with_dp or policy == "dp":
         # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
-        from hev_gym.baselines.dp import DPInfeasibleError
-
-        try:
-            ref = dp_reference(config, em_kw, cyc, soc_init, soc_target=m["soc_final"],
-                               use_cache=use_cache)
-        except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
-            out["percent_above_dp"] = None  # grid cannot: said, not hidden
-            out["dp_note"] = str(exc)
+        ref = _against_dp(out, m, config, em_kw, cyc, soc_init, use_cache, "power_split", "")
+        if track == "power_split":  # the track's own DP is the protocol's
+            out["percent_above_own_dp"] = out["percent_above_dp"]
+            out["own_dp_fuel_l_per_100km"] = out.get("dp_fuel_l_per_100km")
+            if "dp_note" in out:
+                out["own_dp_note"] = out["dp_note"]
         else:
-            out["dp_fuel_l_per_100km"] = float(ref["fuel_l_per_100km"])
+            _against_dp(out, m, config, em_kw, cyc, soc_init, use_cache, track, "own_")
+        if ref is not None:
             out["dp_soc_final"] = float(ref["soc_final"])
             # DP follows the trace wherever the powertrain can (its unmet-demand penalty);
             # a policy that misses more of it does less work, and its fuel is not comparable
             out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
-            out["percent_above_dp"] = 100.0 * (
-                m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
-            )
     if steps is not None:
         out["_episode"] = EpisodeRecord.from_steps(env, m["soc_init"], steps)
     return out

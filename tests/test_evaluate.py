@@ -13,7 +13,8 @@ from hev_gym.errors import ParameterError
 KEYS = ("config", "cycle", "duration_s", "distance_km", "fuel_g", "fuel_l_per_100km",
         "soc_init", "soc_final", "delta_soc", "soc_corrected_fuel_l_per_100km",
         "charge_sustaining", "charge_sustaining_tolerance", "trace_missed_s",
-        "constraint_violations", "percent_above_dp")
+        "constraint_violations", "percent_above_dp", "track", "knows_cycle",
+        "percent_above_own_dp")
 
 
 @pytest.fixture(autouse=True)
@@ -33,15 +34,26 @@ def test_every_policy_evaluates_with_the_protocol_metrics(policy):
         # DP's discretisation (measured a few tenths of a percent on this 200 s cycle)
         assert abs(r["percent_above_dp"]) < 1.0
         assert r["charge_sustaining"]
-    else:  # DP over the power split at equal final SOC is the lower bound
+    elif r["track"] == "ema_gen":  # DP over the power split at equal final SOC is below
         assert r["percent_above_dp"] >= 0.0
+    else:  # the env's ECMS resolves the split finer than DP's 41 levels (it adds the
+        # engine-alone command): up to ~1 % below on this short cycle, DP's discretisation
+        assert r["percent_above_dp"] >= -1.5
+    assert r["track"] == ("power_split" if policy in ("dp", "ecms-split", "aecms-split")
+                          else "ema_gen")
+    assert r["knows_cycle"] is (policy in ("dp", "ecms", "ecms-split", "thesis"))
+    if r["track"] == "power_split":  # its own DP is the power-split DP
+        assert r["percent_above_own_dp"] == r["percent_above_dp"]
+    else:  # the (EMA, GEN)-grid DP: a different, higher optimum
+        assert r["own_dp_fuel_l_per_100km"] > r["dp_fuel_l_per_100km"]
+        assert r["percent_above_own_dp"] < r["percent_above_dp"]
     json.dumps(r)
 
 
 def test_dp_reference_is_cached_and_reused():
     a = evaluate("constant", "P-4", 16.0, "THESIS-URBAN", ema=1.0, gen=0.0)
     files = list(cache_dir().glob("*.json"))
-    assert len(files) == 1
+    assert len(files) == 2  # the power-split DP and the policy's own, the (EMA, GEN) grid's
     b = evaluate("constant", "P-4", 16.0, "THESIS-URBAN", ema=1.0, gen=0.0)
     assert a == b
     assert not list(cache_dir().glob(".*tmp"))  # no half-written entry left
@@ -64,6 +76,13 @@ def test_cli_evaluate_json(capsys):
         assert k in r
     assert main(["evaluate", "--policy", "constant", "--cycle", "THESIS-URBAN"]) == 2
     assert "--ema and --gen" in capsys.readouterr().err
+
+
+def test_power_split_track_policies_run_on_the_equivalence_factor_action():
+    r = evaluate("aecms-split", "C-3", 16.0, "THESIS-URBAN", with_dp=False, record=True)
+    assert r["_episode"].settings.action_type == "equivalence_factor"
+    assert r["track"] == "power_split" and not r["knows_cycle"]
+    assert "percent_above_own_dp" not in r  # no DP asked for
 
 
 def test_duration_repeats_the_cycle():

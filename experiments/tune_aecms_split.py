@@ -1,0 +1,126 @@
+"""Choose ``aecms-split``'s ``(s0, kp)`` per powertrain on the benchmark's training cycles.
+
+    python experiments/tune_aecms_split.py [--configs C-3,P-4] [--em-kw 16]
+        [--s0 2.6,2.7,...] [--kp 5,10,20,40,80]
+
+For every ``(s0, kp)`` of a small grid, one deterministic episode of
+:class:`~hev_gym.baselines.ecms_split.AdaptiveSplitECMSPolicy` from SOC 0.8 on each cycle of
+the *training* set (:data:`hev_gym.agents.protocol.TRAIN_CYCLES`; the test cycles are never
+run here), scored by the evaluation protocol's ``percent_above_dp`` (fuel against the
+power-split DP ending at the run's own final SOC). **Objective** (:func:`choose`): charge
+sustenance first, then fuel --
+
+1. the candidates with the most training cycles charge-sustaining (|ΔSOC| <= 0.01);
+2. of those, the ones whose largest |ΔSOC| over the training cycles is within the
+   charge-sustaining tolerance (0.01) of the least among them (the CS count alone is a step
+   function: a weak feedback that holds two cycles inside the band while draining the others
+   by 0.07 would pass it);
+3. of those, the least mean ``percent_above_dp`` over the training set.
+
+EUDC, NEDC and THESIS-HIGHWAY end above the band for every candidate: their last braking
+(from 120 km/h, resp. the highway's) regenerates after the last chance to spend it, which no
+causal controller foresees. Prints the table of every candidate and the chosen pair per
+powertrain; the chosen values are copied by hand into ``AECMS_SPLIT_SETTINGS``
+(``baselines/ecms_split.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+#: the default grid: s0 around the bisection's charge-sustaining factors (C-3 2.7-2.95,
+#: P-4 2.2-3.2 on the training cycles), kp from gentle to stiff
+S0_GRID = (2.6, 2.7, 2.8, 2.9, 3.0, 3.1, 3.2)
+KP_GRID = (5.0, 10.0, 20.0, 40.0, 80.0)
+SOC_INIT = 0.8
+
+
+def score(config: str, em_kw: float, s0: float, kp: float,
+          cycles: Sequence[str]) -> dict[str, Any]:
+    """The candidate's runs on ``cycles``: per cycle ΔSOC, CS and % above DP, and the means."""
+    import gymnasium as gym
+
+    import hev_gym  # noqa: F401  (registers the env)
+    from hev_gym.baselines.ecms_split import ACTION_TYPE, AdaptiveSplitECMSPolicy
+    from hev_gym.baselines.evaluate import ENV_ID, percent_above_dp, run_episode
+    from hev_gym.cycles import load_cycle
+
+    per_cycle = {}
+    for name in cycles:
+        cyc = load_cycle(name)
+        env = gym.make(ENV_ID, config=config, em_kw=em_kw, cycle=cyc, soc_init=SOC_INIT,
+                       action_type=ACTION_TYPE)
+        m = run_episode(env, AdaptiveSplitECMSPolicy(env, s0=s0, kp=kp))
+        env.close()
+        pct, _ = percent_above_dp(m, config, em_kw, cyc, SOC_INIT)
+        per_cycle[name] = {"delta_soc": float(m["delta_soc"]),
+                           "charge_sustaining": bool(m["charge_sustaining"]),
+                           "percent_above_dp": float(pct)}
+    vals = list(per_cycle.values())
+    return {
+        "s0": s0, "kp": kp, "cycles": per_cycle,
+        "cs": sum(v["charge_sustaining"] for v in vals),
+        "mean_percent_above_dp": float(np.mean([v["percent_above_dp"] for v in vals])),
+        "mean_abs_delta_soc": float(np.mean([abs(v["delta_soc"]) for v in vals])),
+        "max_abs_delta_soc": float(np.max([abs(v["delta_soc"]) for v in vals])),
+    }
+
+
+def choose(candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The objective (module docstring): the most CS cycles; of those, the largest |ΔSOC|
+    within the charge-sustaining tolerance of the least; of those, the least mean % above
+    DP."""
+    from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE
+
+    most = max(c["cs"] for c in candidates)
+    cs = [c for c in candidates if c["cs"] == most]
+    least = min(c["max_abs_delta_soc"] for c in cs)
+    held = [c for c in cs if c["max_abs_delta_soc"] <= least + CHARGE_SUSTAINING_TOLERANCE]
+    return min(held, key=lambda c: (c["mean_percent_above_dp"], c["max_abs_delta_soc"]))
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x.strip())
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hev_gym.agents.protocol import TRAIN_CYCLES
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", default="C-3,P-4")
+    ap.add_argument("--em-kw", type=float, default=16.0)
+    ap.add_argument("--s0", type=_floats, default=S0_GRID)
+    ap.add_argument("--kp", type=_floats, default=KP_GRID)
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    for config in [c.strip() for c in args.configs.split(",") if c.strip()]:
+        rows = [score(config, args.em_kw, s0, kp, TRAIN_CYCLES)
+                for s0 in args.s0 for kp in args.kp]
+        best = choose(rows)
+        print(f"\n{config}, {args.em_kw:g} kW, from SOC {SOC_INIT:g}; training cycles "
+              f"{', '.join(TRAIN_CYCLES)} (% above power-split DP at the run's own final SOC "
+              "/ ΔSOC)")
+        print("| s0 | kp | " + " | ".join(TRAIN_CYCLES) + " | CS | mean % above DP | "
+              "max abs ΔSOC | |")
+        print("|---" * (len(TRAIN_CYCLES) + 6) + "|")
+        for r in rows:
+            cells = [f"{r['cycles'][c]['percent_above_dp']:+.2f} / "
+                     f"{r['cycles'][c]['delta_soc']:+.3f}" for c in TRAIN_CYCLES]
+            mark = " **chosen**" if r is best else ""
+            print(f"| {r['s0']:g} | {r['kp']:g} | " + " | ".join(cells)
+                  + f" | {r['cs']}/{len(TRAIN_CYCLES)} | {r['mean_percent_above_dp']:+.3f}"
+                  + f" | {r['max_abs_delta_soc']:.3f} |{mark} |")
+        print(f"chosen for {config} at {args.em_kw:g} kW: s0 = {best['s0']:g}, "
+              f"kp = {best['kp']:g}")
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
