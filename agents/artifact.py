@@ -33,8 +33,11 @@ __all__ = [
     "FORMAT",
     "META_MEMBER",
     "PRETRAINED",
+    "RANKING",
     "Agent",
     "AgentFileError",
+    "agent_files",
+    "agent_track",
     "curve_path",
     "load_agent",
     "pretrained_path",
@@ -44,7 +47,9 @@ __all__ = [
 
 META_MEMBER = "hev_gym_agent.json"
 FORMAT = "hev-gym-agent/1"
-#: where the shipped agents lie, inside the package
+#: where the shipped agents lie, inside the package: one directory per benchmark track
+#: (``pretrained/ema_gen/``, ``pretrained/power_split/``), each with its ``MANIFEST.md``, and
+#: the benchmark's ranking of them (:data:`RANKING`)
 PRETRAINED = Path(__file__).resolve().parent / "pretrained"
 
 
@@ -159,38 +164,100 @@ def load_agent(path: str | Path) -> Agent:
     return Agent(model=model, metadata=meta, path=path)
 
 
+def agent_track(metadata: Mapping[str, Any]) -> str:
+    """The benchmark track of an agent (``hev_gym.baselines.evaluate.TRACKS``): that of the
+    ``action_type`` it was trained with (its ``env_kwargs``; default the thesis' (EMA, GEN))."""
+    from hev_gym.baselines.evaluate import ACTION_TYPE_TRACK
+
+    action_type = dict(metadata.get("env_kwargs") or {}).get("action_type", "ema_gen")
+    if action_type not in ACTION_TYPE_TRACK:
+        raise AgentFileError(f"unknown action_type {action_type!r} in the agent's "
+                             f"{META_MEMBER}; valid: {', '.join(ACTION_TYPE_TRACK)}")
+    return ACTION_TYPE_TRACK[action_type]
+
+
 def agent_files(directory: Path, config: str, em_kw: float) -> list[tuple[int, Path]]:
-    """``(seed, path)`` of the agent files in ``directory`` named for ``config`` at ``em_kw``
-    kW (``<config>_<em_kw>kW_s<seed>.zip``), by seed."""
+    """``(seed, path)`` of the agent files named for ``config`` at ``em_kw`` kW
+    (``<config>_<em_kw>kW_s<seed>.zip``) in ``directory`` and in its track subdirectories
+    (``directory/<track>/``, :data:`hev_gym.baselines.evaluate.TRACKS`), by directory (the
+    top first, then the tracks in their order) and seed."""
+    from hev_gym.baselines.evaluate import TRACKS
     from hev_gym.plant.powertrain import get_config
 
     stem = f"{get_config(config).name}_{float(em_kw):g}kW_s"
     found = []
-    for p in directory.glob(f"{stem}*.zip"):
-        seed = p.stem[len(stem):]
-        if seed.isdigit():
-            found.append((int(seed), p))
-    return sorted(found)
+    for rank, d in enumerate([directory, *(directory / t for t in TRACKS)]):
+        for p in d.glob(f"{stem}*.zip"):
+            seed = p.stem[len(stem):]
+            if seed.isdigit():
+                found.append((rank, int(seed), p))
+    return [(seed, p) for _, seed, p in sorted(found)]
 
 
-def pretrained_paths(config: str, em_kw: float) -> list[Path]:
-    """The shipped agents for ``config`` at ``em_kw`` kW, one per training seed
-    (``<config>_<em_kw>kW_s<seed>.zip``), by seed; empty if none is shipped."""
-    return [p for _, p in agent_files(PRETRAINED, config, em_kw)]
+def directory_track(path: Path) -> str | None:
+    """The track an agent file's directory names (``.../<track>/<file>.zip``), or None."""
+    from hev_gym.baselines.evaluate import TRACKS
+
+    return path.parent.name if path.parent.name in TRACKS else None
+
+
+def pretrained_paths(config: str, em_kw: float, track: str | None = None) -> list[Path]:
+    """The shipped agents for ``config`` at ``em_kw`` kW (``PRETRAINED/<track>/
+    <config>_<em_kw>kW_s<seed>.zip``), of every track or of ``track``, by track and seed;
+    empty if none is shipped."""
+    paths = [p for _, p in agent_files(PRETRAINED, config, em_kw)]
+    return paths if track is None else [p for p in paths if directory_track(p) == track]
+
+
+#: the ranking of the shipped agents by the benchmark (``agent_ranking.json`` of a full
+#: ``hev-gym benchmark`` run on them, copied here): ``--policy pretrained``'s choice
+RANKING = "ranking.json"
+#: the track ``--policy pretrained`` prefers when the ranking does not cover what is shipped
+PREFERRED_TRACKS = ("power_split", "ema_gen")
+
+
+def _ranked_best(config: str, em_kw: float, shipped: list[Path]) -> Path | None:
+    """The best shipped agent by :data:`RANKING`, if it ranks exactly the shipped files."""
+    path = PRETRAINED / RANKING
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        entries = [e for e in doc["agents"] if (e["config"], float(e["em_kw"]))
+                   == (config, float(em_kw))]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # a damaged ranking: the fallback rule
+    have = {p.relative_to(PRETRAINED).as_posix() for p in shipped}
+    if not entries or {e["file"] for e in entries} != have:
+        return None  # stale (agents added or removed since): the fallback rule
+    best = min(entries, key=lambda e: e["rank"])
+    return PRETRAINED / best["file"]
 
 
 def pretrained_path(config: str, em_kw: float) -> Path:
     """The shipped agent ``--policy pretrained`` uses for ``config`` at ``em_kw`` kW: the
-    one of the lowest seed."""
+    benchmark's best (rank 1 in :data:`RANKING`: the least mean % above DP over the
+    *training* cycles) when the ranking covers exactly the agents shipped for that
+    powertrain; otherwise the lowest seed of the first track of :data:`PREFERRED_TRACKS`
+    that has one."""
     from hev_gym.plant.powertrain import get_config
 
-    paths = pretrained_paths(config, em_kw)
+    name = get_config(config).name
+    paths = pretrained_paths(name, em_kw)
     if not paths:
-        shipped = sorted(p.stem for p in PRETRAINED.glob("*.zip"))
+        shipped = sorted(p.relative_to(PRETRAINED).as_posix()
+                         for p in PRETRAINED.glob("**/*.zip"))
         raise ParameterError(
-            f"no pretrained agent for {get_config(config).name} at {float(em_kw):g} kW; "
+            f"no pretrained agent for {name} at {float(em_kw):g} kW; "
             f"shipped: {', '.join(shipped) or 'none'} (train one with `hev-gym train`)"
         )
+    best = _ranked_best(name, em_kw, paths)
+    if best is not None:
+        return best
+    for track in PREFERRED_TRACKS:
+        of_track = [p for p in paths if directory_track(p) == track]
+        if of_track:
+            return of_track[0]
     return paths[0]
 
 

@@ -1,12 +1,15 @@
-"""Train the shipped agents and install them in ``agents/pretrained/``.
+"""Train the shipped agents and install them in ``agents/pretrained/<track>/``.
 
     python scripts/train_pretrained.py --out runs/pretrained [--configs C-3,P-4] [--seeds 0,1,2]
         [--timesteps N] [--algo ppo] [--jobs 2] [--install]
 
 Each agent is one ``hev-gym train`` run (the exact command and the commit are recorded in the
 agent file and in ``agents/pretrained/MANIFEST.md``); ``--install`` copies each finished
-run's ``model.zip`` to ``agents/pretrained/<config>_<kW>kW_s<seed>.zip`` and its learning
-curve beside it. Run it from a clean checkout so that the recorded commit is exact (a dirty
+run's ``model.zip`` to ``agents/pretrained/<track>/<config>_<kW>kW_s<seed>.zip`` (the track of
+the agent's ``action_type``: ``ema_gen`` or ``power_split``) and its learning curve beside it,
+and rewrites that track's ``MANIFEST.md``. Then run the full benchmark on the shipped agents
+and copy its ``agent_ranking.json`` to ``agents/pretrained/ranking.json``: ``hev-gym evaluate
+--policy pretrained`` takes the agent it ranks first (docs/benchmark.md). Run it from a clean checkout so that the recorded commit is exact (a dirty
 tree is recorded as ``<sha>+dirty``).
 """
 
@@ -21,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEST = ROOT / "agents" / "pretrained"
+PRETRAINED = ROOT / "agents" / "pretrained"
 
 
 def command(algo: str, config: str, em_kw: float, seed: int, timesteps: int,
@@ -33,7 +36,7 @@ def command(algo: str, config: str, em_kw: float, seed: int, timesteps: int,
 
 def manifest(rows: list[dict]) -> str:
     lines = [
-        "# Pretrained agents",
+        "# Pretrained agents: one track",
         "",
         "Written by `scripts/train_pretrained.py --install`. Each agent file also holds its",
         "command, commit, hyper-parameters and versions (`hev_gym_agent.json` inside the zip).",
@@ -84,13 +87,21 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         rows = list(pool.map(one, runs))
     if args.install:
-        DEST.mkdir(parents=True, exist_ok=True)
+        from hev_gym.agents.artifact import agent_track, read_metadata
+
+        by_track: dict[str, list[dict]] = {}
         for r in rows:
+            track = agent_track(read_metadata(r["dir"] / "model.zip"))
+            dest = PRETRAINED / track
+            dest.mkdir(parents=True, exist_ok=True)
             stem = f"{r['config']}_{r['em_kw']:g}kW_s{r['seed']}"
-            shutil.copyfile(r["dir"] / "model.zip", DEST / f"{stem}.zip")
-            shutil.copyfile(r["dir"] / "learning_curve.csv", DEST / f"{stem}.curve.csv")
+            shutil.copyfile(r["dir"] / "model.zip", dest / f"{stem}.zip")
+            shutil.copyfile(r["dir"] / "learning_curve.csv", dest / f"{stem}.curve.csv")
             r["file"] = f"{stem}.zip"
-        (DEST / "MANIFEST.md").write_text(manifest(rows), encoding="utf-8")
+            by_track.setdefault(track, []).append(r)
+        for track, track_rows in by_track.items():
+            (PRETRAINED / track / "MANIFEST.md").write_text(manifest(track_rows),
+                                                            encoding="utf-8")
     for r in rows:
         print(r["config"], r["seed"], r["timesteps"], r["commit"])
     return 0

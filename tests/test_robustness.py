@@ -290,7 +290,7 @@ def test_discrete_actions_out_of_range_are_refused():
 def _agent_copy(tmp_path) -> Path:
     from hev_gym.agents.artifact import PRETRAINED
 
-    src = sorted(PRETRAINED.glob("*.zip"))[0]
+    src = sorted(PRETRAINED.glob("*/*.zip"))[0]  # agents/pretrained/<track>/
     return Path(shutil.copy(src, tmp_path / "agent.zip"))
 
 

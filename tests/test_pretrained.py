@@ -1,0 +1,131 @@
+"""The shipped agents' layout (one directory per benchmark track), its package data, and which
+agent ``--policy pretrained`` takes."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import sys
+import zipfile
+from pathlib import Path, PurePosixPath
+
+import pytest
+
+from hev_gym.agents import artifact
+from hev_gym.agents.artifact import (
+    META_MEMBER,
+    PRETRAINED,
+    RANKING,
+    agent_track,
+    pretrained_path,
+    pretrained_paths,
+    read_metadata,
+)
+from hev_gym.baselines.evaluate import TRACKS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_shipped_agents_lie_in_their_tracks_directory_with_a_true_manifest():
+    assert not list(PRETRAINED.glob("*.zip"))  # none outside a track directory
+    zips = sorted(PRETRAINED.glob("**/*.zip"))
+    assert zips, "no shipped agent"
+    for p in zips:
+        assert p.parent.name in TRACKS and p.parent.parent == PRETRAINED, p
+        assert agent_track(read_metadata(p)) == p.parent.name, p
+        assert p.with_name(f"{p.stem}.curve.csv").is_file(), p
+    for track in TRACKS:
+        d = PRETRAINED / track
+        here = sorted(p.name for p in d.glob("*.zip")) if d.is_dir() else []
+        if not here:
+            continue
+        listed = re.findall(r"^\| `([^`]+\.zip)` \|", (d / "MANIFEST.md").read_text(),
+                            flags=re.M)
+        assert sorted(listed) == here, track
+    # the existing (EMA, GEN) agents are the thesis track
+    assert [p.name for p in pretrained_paths("C-3", 16, track="ema_gen")] == [
+        f"C-3_16kW_s{s}.zip" for s in (0, 1, 2)]
+
+
+def test_package_data_covers_every_shipped_file():
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:
+        import tomli as tomllib
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    patterns = data["tool"]["setuptools"]["package-data"]["hev_gym.agents"]
+    for p in PRETRAINED.glob("**/*"):
+        if p.is_dir():
+            continue
+        rel = PurePosixPath(p.relative_to(ROOT / "agents").as_posix())
+        assert any(len(PurePosixPath(pat).parts) == len(rel.parts) and rel.match(pat)
+                   for pat in patterns), rel
+
+
+def _with_action_type(src: Path, dest: Path, action_type: str) -> Path:
+    """A copy of agent file ``src`` whose metadata says it was trained on ``action_type``
+    (enough for the layout's rules; its model is not loaded)."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item)
+            if item.filename == META_MEMBER:
+                meta = json.loads(raw)
+                meta.setdefault("env_kwargs", {})["action_type"] = action_type
+                raw = json.dumps(meta).encode()
+            zout.writestr(item, raw)
+    return dest
+
+
+@pytest.fixture()
+def layout(tmp_path, monkeypatch):
+    """ema_gen/ with seeds 0 and 1 (copies of the shipped agents), power_split/ seed 0."""
+    root = tmp_path / "pretrained"
+    for seed in (0, 1):
+        (root / "ema_gen").mkdir(parents=True, exist_ok=True)
+        shutil.copy(PRETRAINED / "ema_gen" / f"C-3_16kW_s{seed}.zip",
+                    root / "ema_gen" / f"C-3_16kW_s{seed}.zip")
+    _with_action_type(PRETRAINED / "ema_gen" / "C-3_16kW_s0.zip",
+                      root / "power_split" / "C-3_16kW_s0.zip", "equivalence_factor")
+    monkeypatch.setattr(artifact, "PRETRAINED", root)
+    return root
+
+
+def _rank(root: Path, files: list[str]) -> None:
+    (root / RANKING).write_text(json.dumps({"agents": [
+        {"config": "C-3", "em_kw": 16.0, "file": f, "rank": k}
+        for k, f in enumerate(files, 1)]}))
+
+
+def test_pretrained_prefers_the_ranking_then_the_power_split_track(layout):
+    rel = lambda p: p.relative_to(layout).as_posix()  # noqa: E731
+    assert [rel(p) for p in artifact.pretrained_paths("C-3", 16)] == [
+        "ema_gen/C-3_16kW_s0.zip", "ema_gen/C-3_16kW_s1.zip", "power_split/C-3_16kW_s0.zip"]
+    # no ranking: the power-split track's lowest seed
+    assert rel(pretrained_path("C-3", 16)) == "power_split/C-3_16kW_s0.zip"
+    # a ranking of exactly what is shipped: its first
+    _rank(layout, ["ema_gen/C-3_16kW_s1.zip", "power_split/C-3_16kW_s0.zip",
+                   "ema_gen/C-3_16kW_s0.zip"])
+    assert rel(pretrained_path("C-3", 16)) == "ema_gen/C-3_16kW_s1.zip"
+    # stale (an agent shipped since is not ranked): the fallback rule
+    _rank(layout, ["ema_gen/C-3_16kW_s1.zip", "ema_gen/C-3_16kW_s0.zip"])
+    assert rel(pretrained_path("C-3", 16)) == "power_split/C-3_16kW_s0.zip"
+    (layout / RANKING).write_text("{not json")
+    assert rel(pretrained_path("C-3", 16)) == "power_split/C-3_16kW_s0.zip"
+    # no power-split agent: the (EMA, GEN) track's lowest seed
+    shutil.rmtree(layout / "power_split")
+    (layout / RANKING).unlink()
+    assert rel(pretrained_path("C-3", 16)) == "ema_gen/C-3_16kW_s0.zip"
+
+
+def test_evaluate_pretrained_drives_the_chosen_agent(layout, tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    from hev_gym.baselines.evaluate import evaluate
+
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+    _rank(layout, ["ema_gen/C-3_16kW_s1.zip", "power_split/C-3_16kW_s0.zip",
+                   "ema_gen/C-3_16kW_s0.zip"])
+    r = evaluate("pretrained", "C-3", 16, "THESIS-URBAN", with_dp=False)
+    assert r["agent_file"] == str(layout / "ema_gen" / "C-3_16kW_s1.zip")
+    assert r["track"] == "ema_gen" and r["knows_cycle"] is False
