@@ -34,9 +34,9 @@ from hev_gym.plant.powertrain import get_config
 from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE
 
 __all__ = [
+    "ACTION_TYPE",
     "AECMS_SPLIT_DEFAULT",
     "AECMS_SPLIT_SETTINGS",
-    "ACTION_TYPE",
     "AdaptiveSplitECMSPolicy",
     "SplitECMSPolicy",
     "aecms_split_settings",

@@ -1,31 +1,44 @@
-"""The benchmark (``hev-gym benchmark``): trained agents against every baseline and DP.
+"""The benchmark (``hev-gym benchmark``): trained agents against every baseline and DP, in tracks.
 
 Every cell is one run of the evaluation protocol,
 :func:`hev_gym.baselines.evaluate.evaluate`: one deterministic episode of
 ``hev_gym/PowerManager-v0`` from SOC 0.8 on one configuration, machine rating and cycle, with
-DP on the same problem ending at the run's own final SOC (``percent_above_dp``). The
-controllers are the trained agents (every seed found: the shipped ones in
-``hev_gym/agents/pretrained/``, or a directory of yours, named
-``<config>_<kW>kW_s<seed>.zip`` either way), the thesis' power manager with the table for the
-cycle (``thesis``) and with driving-mode recognition (``thesis-auto``), the rule-based
-controller, BCS, ECMS, A-ECMS and DP itself. The cycles are the benchmark protocol's train and
-test sets (:mod:`hev_gym.agents.protocol`: agents train on the modal cycles and are tested on
-measured transient ones they never saw).
+DP on the same problem ending at the run's own final SOC: over the power split
+(``percent_above_dp``, the one optimum) and over the run's own action space
+(``percent_above_own_dp``). The controllers fall into two **tracks**, by the action space they
+decide in (:data:`hev_gym.baselines.evaluate.TRACKS`): the thesis' (EMA, GEN) action --
+``thesis`` (the table for the cycle), ``thesis-auto`` (driving-mode recognition), the
+rule-based controller, BCS, ECMS, A-ECMS and the (EMA, GEN) agents; its own DP is the (EMA,
+GEN) grid's -- and the machine/engine power split -- ``ecms-split``, ``aecms-split``, DP
+itself and the power-split agents; its own DP is the power-split DP. Each row also says
+whether the controller knows the cycle in advance (``knows_cycle``: DP, ECMS and ECMS-split
+are tuned on or planned over it, the thesis' table is chosen for it). The agents are every
+seed found: the shipped ones in ``hev_gym/agents/pretrained/<track>/``, or a directory of
+yours (flat or with track subdirectories), named ``<config>_<kW>kW_s<seed>.zip``; an agent's
+track is that of the ``action_type`` in its metadata, and each track's agents are a
+controller of their own (``agent-ema_gen``, ``agent-power_split``). The cycles are the
+benchmark protocol's train and test sets (:mod:`hev_gym.agents.protocol`: agents train on the
+modal cycles and are tested on measured transient ones they never saw).
 
 Outputs (in ``out``; every file written to a temporary name and renamed, ``results.json``
 last, so a file present is complete and a ``results.json`` present means the run finished):
 
-==================  ==========================================================================
-``results.csv``     one row per controller x seed x configuration x cycle, every metric
-``results.json``    the rows, the per-cycle seed statistics, the set summaries, the target
-                    checks with their measured margins, the replay checks, run time, versions
-``report.md``       headline table, target checks, per-cycle tables, figures
-``report.html``     the same, self-contained (figures embedded, inline CSS, no network)
-``headline.md``     the headline tables alone (for the README)
-``figures/*.png``   learning curves, SOC traces, power split, engine operating points
-==================  ==========================================================================
+======================  ======================================================================
+``results.csv``         one row per controller x seed x configuration x cycle, every metric
+``results.json``        the rows, the per-cycle seed statistics, the set summaries, the target
+                        checks with their measured margins, the replay checks, run time,
+                        versions
+``report.md``           headline (the best causal controller and each track's agents), target
+                        checks, per-cycle tables, figures
+``report.html``         the same, self-contained (figures embedded, inline CSS, no network)
+``headline.md``         the headline tables alone (for the README)
+``agent_ranking.json``  every agent, ranked by mean % above DP over the training cycles
+                        (copied to ``agents/pretrained/ranking.json``: ``--policy
+                        pretrained``'s choice); written when agents ran
+``figures/*.png``       learning curves, SOC traces, power split, engine operating points
+======================  ======================================================================
 
-``quick=True`` runs one training and one test cycle and the agents' lowest seed (a few
+``quick=True`` runs one training and one test cycle and each track's lowest seed (a few
 minutes on a 2-core machine); the defaults run both sets in full.
 """
 
@@ -63,8 +76,20 @@ __all__ = [
 ]
 
 #: the baselines, in the report's order before ranking
-CONTROLLERS: tuple[str, ...] = ("thesis", "thesis-auto", "rule", "bcs", "ecms", "aecms", "dp")
+CONTROLLERS: tuple[str, ...] = ("thesis", "thesis-auto", "rule", "bcs", "ecms", "aecms",
+                                 "ecms-split", "aecms-split", "dp")
+#: the agents' controller names: ``agent-<track>`` (one per track found, e.g. ``agent-ema_gen``)
 AGENT = "agent"
+
+
+def agent_controller(track: str) -> str:
+    """The benchmark's controller name of the agents of ``track``."""
+    return f"{AGENT}-{track}"
+
+
+def is_agent(controller: str) -> bool:
+    return controller.startswith(f"{AGENT}-")
+
 DEFAULT_CONFIGS: tuple[str, ...] = ("C-3", "P-4")
 DEFAULT_EM_KW = 16.0
 SOC_INIT = 0.8
@@ -73,24 +98,27 @@ SOC_INIT = 0.8
 QUICK_CYCLES: dict[str, tuple[str, ...]] = {"train": ("THESIS-URBAN",), "test": ("US06",)}
 #: the cycle of each set whose traces are drawn, when the set has it (else its first cycle)
 TRACE_CYCLES = {"train": "NEDC", "test": "WLTC-3B"}
-#: controllers whose traces are drawn (the agent of the lowest seed first)
-TRACE_CONTROLLERS = (AGENT, "dp", "thesis")
+#: baselines whose traces are drawn, after each track's agent of the lowest seed
+TRACE_CONTROLLERS = ("dp", "thesis", "aecms-split")
 #: the issue's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
 #: agent's least saving against the thesis' power manager on both sets [%]
 TARGETS = {"dp": {"train": 5.0, "test": 8.0}, "thesis": 5.0}
 SETS = ("train", "test")
 
 RESULT_FIELDS = (
-    "controller", "seed", "config", "em_kw", "set", "cycle", "soc_init", "soc_final",
+    "controller", "track", "knows_cycle", "seed", "config", "em_kw", "set", "cycle",
+    "soc_init", "soc_final",
     "delta_soc", "charge_sustaining", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
     "fuel_g", "soc_corrected_fuel_g", "distance_km", "duration_s", "trace_missed_s",
     "unmet_demand_j", "constraint_violations", "percent_above_dp", "dp_fuel_l_per_100km",
-    "dp_soc_final", "dp_trace_missed_s", "percent_above_dp_soc_corrected",
+    "dp_soc_final", "dp_trace_missed_s", "percent_above_own_dp", "own_dp_fuel_l_per_100km",
+    "own_dp_note", "percent_above_dp_soc_corrected",
     "percent_better_than_thesis", "dp_note", "agent_file", "eval_time_s",
 )
 #: the metrics the set summaries average (mean over the set's cycles, then over seeds)
 SUMMARY_METRICS = (
     "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km", "percent_above_dp",
+    "percent_above_own_dp",
     "percent_above_dp_soc_corrected", "percent_better_than_thesis", "delta_soc",
 )
 
@@ -109,6 +137,21 @@ class AgentFile:
     def algo(self) -> str:
         return str(self.metadata.get("algo", "?"))
 
+    @property
+    def track(self) -> str:
+        """The benchmark track of the action it was trained with (its metadata)."""
+        from hev_gym.agents.artifact import agent_track
+
+        return agent_track(self.metadata)
+
+    @property
+    def action_type(self) -> str:
+        return str(dict(self.metadata.get("env_kwargs") or {}).get("action_type", "ema_gen"))
+
+    @property
+    def controller(self) -> str:
+        return agent_controller(self.track)
+
 
 @dataclass(frozen=True)
 class BenchmarkResult:
@@ -125,13 +168,23 @@ class BenchmarkResult:
 # ------------------------------------------------------------------------------ agents
 def find_agents(configs: Sequence[str], em_kw: float,
                 agents_dir: str | os.PathLike[str] | None = None) -> dict[str, list[AgentFile]]:
-    """The agents of each configuration at ``em_kw`` kW, by seed: the shipped ones
-    (``agents_dir=None``) or those in ``agents_dir``, named ``<config>_<kW>kW_s<seed>.zip``.
+    """The agents of each configuration at ``em_kw`` kW, by track and seed: the shipped ones
+    (``agents_dir=None``: ``hev_gym/agents/pretrained/<track>/``) or those in ``agents_dir``
+    or its track subdirectories (``agents_dir/<track>/``), named
+    ``<config>_<kW>kW_s<seed>.zip``. An agent's track is that of the ``action_type`` it was
+    trained with (its metadata), whatever directory it lies in; a track directory holding
+    an agent of the other track, or two agents of one track and seed, is an error.
 
     Each file's metadata is read and checked (an hev-gym agent, trained for that powertrain).
     A directory given that does not exist, or holds no agent for any of ``configs``, is an
     error; no shipped agent is not (the benchmark then ranks the baselines)."""
-    from hev_gym.agents.artifact import PRETRAINED, agent_files, read_metadata
+    from hev_gym.agents.artifact import (
+        PRETRAINED,
+        agent_files,
+        agent_track,
+        directory_track,
+        read_metadata,
+    )
     from hev_gym.plant.powertrain import get_config
 
     directory = PRETRAINED if agents_dir is None else Path(agents_dir)
@@ -140,7 +193,8 @@ def find_agents(configs: Sequence[str], em_kw: float,
     out: dict[str, list[AgentFile]] = {}
     for config in configs:
         name = get_config(config).name
-        agents = []
+        agents: list[AgentFile] = []
+        seen: dict[tuple[str, int], Path] = {}
         for seed, path in agent_files(directory, name, em_kw):
             meta = read_metadata(path)
             if meta.get("config") != name or float(meta.get("em_kw", math.nan)) != float(em_kw):
@@ -148,17 +202,43 @@ def find_agents(configs: Sequence[str], em_kw: float,
                     f"{path} is named for {name} at {float(em_kw):g} kW but was trained for "
                     f"{meta.get('config')} at {meta.get('em_kw')} kW"
                 )
+            track, in_dir = agent_track(meta), directory_track(path)
+            if in_dir is not None and in_dir != track:
+                raise ParameterError(
+                    f"{path} lies in the {in_dir} track's directory but was trained for the "
+                    f"{track} track (action_type "
+                    f"{dict(meta.get('env_kwargs') or {}).get('action_type', 'ema_gen')!r}); "
+                    f"move it to {path.parent.parent / track}"
+                )
+            if (track, seed) in seen:
+                raise ParameterError(
+                    f"two {track} agents of seed {seed} for {name}: {seen[(track, seed)]} and "
+                    f"{path}; keep one"
+                )
+            seen[(track, seed)] = path
             agents.append(AgentFile(name, float(em_kw), seed, path, meta))
-        out[name] = agents
+        out[name] = sorted(agents, key=lambda a: (_track_order(a.track), a.seed))
     if agents_dir is not None and not any(out.values()):
         wanted = ", ".join(f"{c}_{float(em_kw):g}kW_s<seed>.zip" for c in out)
-        present = sorted(p.name for p in directory.glob("*.zip"))
+        present = sorted(p.relative_to(directory).as_posix()
+                         for p in directory.glob("**/*.zip"))
         raise ParameterError(
-            f"--agents {agents_dir}: no agent named {wanted} "
+            f"--agents {agents_dir}: no agent named {wanted} in it or its track directories "
             f"(found: {', '.join(present) or 'no .zip files'}); agents are written by "
             "`hev-gym train` (its model.zip), renamed to that pattern"
         )
     return out
+
+
+def _track_order(track: str) -> int:
+    from hev_gym.baselines.evaluate import TRACKS
+
+    return list(TRACKS).index(track)
+
+
+def agent_controllers(agents: Sequence[AgentFile]) -> list[str]:
+    """The agent controllers of ``agents`` (one per track), in the tracks' order."""
+    return list(dict.fromkeys(a.controller for a in agents))
 
 
 # ------------------------------------------------------------------------------- stats
@@ -201,15 +281,18 @@ def _fill_relative(rows: list[dict[str, Any]]) -> None:
 
 
 def cycle_stats(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The agents' spread over seeds on each cycle (mean, std, min, max per metric)."""
+    """Each track's agents' spread over seeds on each cycle (mean, std, min, max per
+    metric)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        if r["controller"] == AGENT:
-            groups.setdefault((r["config"], r["set"], r["cycle"]), []).append(r)
+        if is_agent(r["controller"]):
+            groups.setdefault((r["controller"], r["config"], r["set"], r["cycle"]),
+                              []).append(r)
     out = []
-    for (config, set_name, cycle), rs in groups.items():
+    for (controller, config, set_name, cycle), rs in groups.items():
         out.append({
-            "controller": AGENT, "config": config, "set": set_name, "cycle": cycle,
+            "controller": controller, "track": rs[0].get("track"),
+            "config": config, "set": set_name, "cycle": cycle,
             "seeds": [r["seed"] for r in rs],
             **{m: stat([r[m] for r in rs]) for m in SUMMARY_METRICS},
             "charge_sustaining": sum(bool(r["charge_sustaining"]) for r in rs),
@@ -233,6 +316,7 @@ def set_summaries(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             by_seed.setdefault(r["seed"], []).append(r)
         entry: dict[str, Any] = {
             "config": config, "set": set_name, "controller": controller,
+            "track": rs[0].get("track"), "knows_cycle": rs[0].get("knows_cycle"),
             "seeds": [s for s in by_seed if s is not None],
             "cycles": sorted({r["cycle"] for r in rs}),
         }
@@ -272,35 +356,48 @@ def target_checks(summaries: list[dict[str, Any]], configs: Sequence[str]) -> li
     target the measurement is, in the target's unit."""
     checks: list[dict[str, Any]] = []
     for config in configs:
-        for set_name in SETS:
-            agent = _summary(summaries, config, set_name, AGENT)
-            have_set = any(s["config"] == config and s["set"] == set_name for s in summaries)
-            if not have_set:
-                continue
-            limit = TARGETS["dp"][set_name]
-            checks.append(_check(
-                config, set_name, f"agent within {limit:g} % of DP",
-                "percent_above_dp_soc_corrected", agent, f"<= {limit:g} %", limit, "le",
-                has_ref=_summary(summaries, config, set_name, "dp") is not None, ref="dp",
-            ))
-            better = TARGETS["thesis"]
-            checks.append(_check(
-                config, set_name, f"agent at least {better:g} % better than thesis",
-                "percent_better_than_thesis", agent, f">= {better:g} %", better, "ge",
-                has_ref=_summary(summaries, config, set_name, "thesis") is not None,
-                ref="thesis",
-            ))
-            entry: dict[str, Any] = {
-                "config": config, "set": set_name, "check": "agent charge-sustaining",
-                "metric": "charge_sustaining", "target": "every run",
-            }
-            if agent is None:
-                entry.update(status="n/a", measured=None, margin=None, detail="no agents")
-            else:
-                k, n = agent["charge_sustaining"], agent["runs"]
-                entry.update(status="PASS" if k == n else "MISS", measured=k / n,
-                             margin=k - n, detail=f"{k}/{n} runs (seeds x cycles)")
-            checks.append(entry)
+        # every track's agents are checked (the same targets); none found: one n/a set
+        found = list(dict.fromkeys(s["controller"] for s in summaries
+                                   if s["config"] == config and is_agent(s["controller"])))
+        for controller in found or [None]:
+            checks += _agent_checks(summaries, config, controller)
+    return checks
+
+
+def _agent_checks(summaries, config, controller) -> list[dict[str, Any]]:
+    checks: list[dict[str, Any]] = []
+    who = controller or AGENT
+    for set_name in SETS:
+        agent = _summary(summaries, config, set_name, controller) if controller else None
+        have_set = any(s["config"] == config and s["set"] == set_name for s in summaries)
+        if not have_set:
+            continue
+        limit = TARGETS["dp"][set_name]
+        checks.append(_check(
+            config, set_name, f"{who} within {limit:g} % of DP",
+            "percent_above_dp_soc_corrected", agent, f"<= {limit:g} %", limit, "le",
+            has_ref=_summary(summaries, config, set_name, "dp") is not None, ref="dp",
+        ))
+        better = TARGETS["thesis"]
+        checks.append(_check(
+            config, set_name, f"{who} at least {better:g} % better than thesis",
+            "percent_better_than_thesis", agent, f">= {better:g} %", better, "ge",
+            has_ref=_summary(summaries, config, set_name, "thesis") is not None,
+            ref="thesis",
+        ))
+        entry: dict[str, Any] = {
+            "config": config, "set": set_name, "check": f"{who} charge-sustaining",
+            "metric": "charge_sustaining", "target": "every run",
+        }
+        if agent is None:
+            entry.update(status="n/a", measured=None, margin=None, detail="no agents")
+        else:
+            k, n = agent["charge_sustaining"], agent["runs"]
+            entry.update(status="PASS" if k == n else "MISS", measured=k / n,
+                         margin=k - n, detail=f"{k}/{n} runs (seeds x cycles)")
+        checks.append(entry)
+    for c in checks:
+        c["controller"] = controller
     return checks
 
 
@@ -398,16 +495,16 @@ def run_benchmark(
     """Run the benchmark and write its report into ``out`` (see the module docstring).
 
     :param quick: one cycle of each set (:data:`QUICK_CYCLES`) and each configuration's agent
-        of the lowest seed.
+        of the lowest seed in each track.
     :param configs: powertrains (names); agents are looked up for each.
-    :param agents_dir: a directory of agents ``<config>_<kW>kW_s<seed>.zip`` to benchmark
-        instead of the shipped ones.
+    :param agents_dir: a directory of agents ``<config>_<kW>kW_s<seed>.zip`` (at its top or
+        in its track subdirectories) to benchmark instead of the shipped ones.
     :param train_cycles, test_cycles: replace a set (a set name or comma-separated cycles).
     :param controllers: a subset of :data:`CONTROLLERS` (default all).
     :param log: called with one line per run (progress).
     """
     from hev_gym.agents.train import source_commit
-    from hev_gym.baselines.evaluate import DP_GRID, evaluate
+    from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS, evaluate
     from hev_gym.experiments import benchmark_report
     from hev_gym.experiments.trace import replay, replay_error
     from hev_gym.plant.powertrain import get_config
@@ -424,8 +521,10 @@ def run_benchmark(
     sets = _resolve_sets(quick, train_cycles, test_cycles)
     baselines = _resolve_controllers(controllers)
     agents = find_agents(configs, em_kw, agents_dir)
-    if quick:
-        agents = {c: a[:1] for c, a in agents.items()}
+    if quick:  # each track's lowest seed
+        agents = {c: [a for i, a in enumerate(found)
+                      if all(b.track != a.track for b in found[:i])]
+                  for c, found in agents.items()}
     agents_note = None
     if any(agents.values()):
         from hev_gym.errors import MissingExtraError, require_extra
@@ -445,7 +544,7 @@ def run_benchmark(
         for set_name in SETS:
             for cycle in sets[set_name]:
                 for a in agents[config]:
-                    plan.append((config, set_name, cycle, AGENT, a))
+                    plan.append((config, set_name, cycle, a.controller, a))
                 for c in baselines:
                     plan.append((config, set_name, cycle, c, None))
     trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
@@ -454,9 +553,10 @@ def run_benchmark(
     replay_checks = []
     for i, (config, set_name, cycle, controller, agent) in enumerate(plan, 1):
         policy = f"agent:{agent.path}" if agent else controller
-        first_seed = agent is None or agent.seed == agents[config][0].seed
-        record = (cycle == trace_cycles[set_name] and controller in TRACE_CONTROLLERS
-                  and first_seed)
+        first_seed = agent is not None and agent is next(
+            a for a in agents[config] if a.track == agent.track)
+        record = cycle == trace_cycles[set_name] and (controller in TRACE_CONTROLLERS
+                                                      or first_seed)
         t0 = time.perf_counter()
         m = evaluate(policy, config, em_kw, cycle, SOC_INIT, record=record)
         secs = time.perf_counter() - t0
@@ -490,11 +590,17 @@ def run_benchmark(
         "settings": {
             "quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
             "soc_init": SOC_INIT, "sets": {k: list(v) for k, v in sets.items()},
-            "controllers": [AGENT, *baselines] if any(agents.values()) else list(baselines),
+            "controllers": [*dict.fromkeys(c for a in agents.values()
+                                           for c in agent_controllers(a)), *baselines],
+            "tracks": dict(TRACKS),
             "agents_source": str(agents_dir) if agents_dir is not None else "pretrained",
-            "dp_grid": dict(DP_GRID), "trace_cycles": trace_cycles, "targets": TARGETS,
+            "dp_grid": dict(DP_GRID), "own_dp_grids": {k: dict(v) for k, v in
+                                                       OWN_DP_GRIDS.items()},
+            "trace_cycles": trace_cycles, "targets": TARGETS,
         },
         "agents": {c: [{"seed": a.seed, "path": str(a.path), "algo": a.algo,
+                        "track": a.track, "action_type": a.action_type,
+                        "controller": a.controller,
                         "timesteps": a.metadata.get("timesteps"),
                         "train_cycles": a.metadata.get("train_cycles"),
                         "commit": a.metadata.get("commit")} for a in agents[c]]
@@ -513,6 +619,18 @@ def run_benchmark(
     # for this run's report files if writing them fails (e.g. the disk fills up)
     (out / "results.json").unlink(missing_ok=True)
     written = benchmark_report.write_report(out, doc, agents, traces)
+    ranking_path = out / RANKING_FILE
+    if any(agents.values()):
+        from hev_gym.agents.artifact import PRETRAINED
+
+        root = PRETRAINED if agents_dir is None else Path(agents_dir)
+        ranking = agent_ranking(rows, agents, root)
+        ranking.update(commit=meta["commit"], created_utc=meta["created_utc"],
+                       sets=meta["settings"]["sets"], quick=bool(quick))
+        _atomic_write(ranking_path, json.dumps(ranking, indent=1, allow_nan=False) + "\n")
+        written.append(ranking_path)
+    else:
+        ranking_path.unlink(missing_ok=True)  # an earlier run's
     total = time.perf_counter() - t_start
     doc["run_time_s"] = {"total": round(total, 3), "runs": round(eval_s, 3),
                          "report": round(total - eval_s, 3)}
@@ -526,6 +644,43 @@ def run_benchmark(
 
 # ------------------------------------------------------------------------------- files
 _atomic_write = atomic_write
+#: the agents ranked (copied to ``agents/pretrained/ranking.json`` it is ``hev-gym evaluate
+#: --policy pretrained``'s choice: hev_gym.agents.artifact.pretrained_path)
+RANKING_FILE = "agent_ranking.json"
+
+
+def agent_ranking(rows: list[dict[str, Any]], agents: dict[str, list[AgentFile]],
+                  root: Path) -> dict[str, Any]:
+    """Every agent file, per powertrain, ranked by its mean ``percent_above_dp`` over the
+    *training* cycles (the test cycles choose nothing: their mean is reported, not used);
+    an agent without a value on every training cycle ranks last. ``file`` is relative to
+    ``root`` (the agents' directory)."""
+    from hev_gym.agents.artifact import FORMAT as AGENT_FORMAT
+
+    entries = []
+    for config, found in agents.items():
+        ranked = []
+        for a in found:
+            means = {}
+            for set_name in SETS:
+                vals = [r["percent_above_dp"] for r in rows
+                        if r["agent_file"] == str(a.path) and r["set"] == set_name]
+                means[set_name] = (float(np.mean(vals)) if vals and all(_finite(v)
+                                                                       for v in vals) else None)
+            try:
+                file = a.path.relative_to(root).as_posix()
+            except ValueError:
+                file = str(a.path)
+            ranked.append({"config": config, "em_kw": a.em_kw, "file": file, "track": a.track,
+                           "action_type": a.action_type, "algo": a.algo, "seed": a.seed,
+                           "percent_above_dp": means})
+        ranked.sort(key=lambda e: (e["percent_above_dp"]["train"] is None,
+                                   e["percent_above_dp"]["train"] or 0.0))
+        for k, e in enumerate(ranked, 1):
+            e["rank"] = k
+        entries += ranked
+    return {"format": "hev-gym-agent-ranking/1", "agent_format": AGENT_FORMAT,
+            "key": "mean percent_above_dp over the training cycles", "agents": entries}
 
 
 def csv_value(v: Any) -> str:

@@ -21,16 +21,21 @@ from typing import Any
 import numpy as np
 
 from hev_gym.experiments.benchmark import (
-    AGENT,
     SETS,
     TARGETS,
+    TRACE_CONTROLLERS,
     _atomic_write,
+    agent_controller,
+    is_agent,
     results_csv,
 )
 
 Block = tuple  # ("h", level, text) | ("p", text) | ("table", header, rows) | ("fig", name, caption)
 
-_COLOURS = {AGENT: "#1f77b4", "dp": "#2ca02c", "thesis": "#d62728"}
+_COLOURS = {agent_controller("ema_gen"): "#1f77b4", agent_controller("power_split"): "#9467bd",
+            "dp": "#2ca02c", "thesis": "#d62728", "aecms-split": "#ff7f0e"}
+#: how the report names the tracks
+TRACK_LABELS = {"ema_gen": "(EMA, GEN)", "power_split": "power split"}
 _RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
 
 
@@ -54,11 +59,28 @@ def fmt_stat(s: dict[str, Any] | None, digits: int = 3, signed: bool = False,
 
 
 def _label(controller: str, agents: Sequence[Any]) -> str:
-    if controller != AGENT:
+    if not is_agent(controller):
         return controller
-    algos = sorted({a.algo for a in agents})
-    n = len(agents)
-    return f"agent ({'/'.join(a.upper() for a in algos)}, {n} seed{'s' if n != 1 else ''})"
+    mine = [a for a in agents if a.controller == controller]
+    algos = sorted({a.algo for a in mine})
+    kinds = sorted({a.action_type for a in mine} - {a.track for a in mine})  # if not implied
+    n = len(mine)
+    return (f"{controller} ({'/'.join(a.upper() for a in algos)}, "
+            + "".join(f"{k}, " for k in kinds) + f"{n} seed{'s' if n != 1 else ''})")
+
+
+def _track_cell(s: dict[str, Any] | None) -> str:
+    return TRACK_LABELS.get(s.get("track"), str(s.get("track"))) if s else "–"
+
+
+def _mean_of_sets(doc, config, controller, metric="percent_above_dp") -> float | None:
+    """The mean of the train set's and the test set's mean of ``metric`` (None if a set has
+    none): the headline's ranking key."""
+    means = []
+    for set_name in SETS:
+        s = _summary(doc, config, set_name, controller)
+        means.append(s[metric]["mean"] if s else None)
+    return None if any(m is None for m in means) else float(np.mean(means))
 
 
 # ---------------------------------------------------------------------------- blocks
@@ -78,15 +100,55 @@ def _ranked(doc: dict[str, Any], config: str) -> list[str]:
     the train set's mean and the test set's mean; a controller without it last."""
 
     def key(c: str) -> float:
-        means = []
-        for set_name in SETS:
-            s = _summary(doc, config, set_name, c)
-            means.append(s["percent_above_dp"]["mean"] if s else None)
-        return math.inf if any(m is None for m in means) else float(np.mean(means))
+        m = _mean_of_sets(doc, config, c)
+        return math.inf if m is None else m
 
     present = [c for c in _controllers(doc) if any(
         _summary(doc, config, s, c) for s in SETS)]
     return sorted(present, key=key)
+
+
+def _pair(doc, config, controller, metric="percent_above_dp") -> str:
+    cells = []
+    for set_name in SETS:
+        s = _summary(doc, config, set_name, controller)
+        cells.append(fmt_stat(s[metric] if s else None, 1, signed=True))
+    return " / ".join(cells)
+
+
+def best_lines(doc: dict[str, Any], config: str, agents: Sequence[Any]) -> str:
+    """The headline's sentence: the best causal controller (the least mean of the two sets'
+    mean % above DP among those that do not know the cycle in advance, DP excluded) and
+    each track's agents."""
+    tracks = doc["settings"].get("tracks") or {}
+
+    def causal(c: str) -> bool:
+        s = next((_summary(doc, config, x, c) for x in SETS if _summary(doc, config, x, c)),
+                 None)
+        return s is not None and s.get("knows_cycle") is False
+
+    ranked = [c for c in _ranked(doc, config)
+              if causal(c) and _mean_of_sets(doc, config, c) is not None]
+    parts = []
+    if ranked:
+        best = ranked[0]
+        s = _summary(doc, config, SETS[0], best)
+        parts.append(f"**Best causal controller**: {_label(best, agents)} ({_track_cell(s)} "
+                     f"track), {_pair(doc, config, best)} % above DP (train / test)")
+    else:
+        parts.append("**Best causal controller**: none ran on both sets")
+    per_track = []
+    for track in tracks:
+        c = agent_controller(track)
+        label = TRACK_LABELS.get(track, track)
+        if any(_summary(doc, config, x, c) for x in SETS):
+            per_track.append(f"{label}: {_label(c, agents)}, {_pair(doc, config, c)} % above DP, "
+                             f"{_pair(doc, config, c, 'percent_above_own_dp')} % above its "
+                             "own DP")
+        else:
+            per_track.append(f"{label}: none")
+    parts.append("**Best agent of each track** — " + "; ".join(per_track))
+    return ". ".join(parts) + "."
 
 
 def headline_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[Block]:
@@ -97,8 +159,13 @@ def headline_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[B
         f"Mean over each set's cycles, {st['em_kw']:g} kW machines, one deterministic "
         f"episode per cycle from SOC {st['soc_init']:g}. Train: {', '.join(sets['train'])}; "
         f"test (never seen in training): {', '.join(sets['test'])}. Agents: mean ± std over "
-        "seeds (min–max). *% above DP*: fuel against DP's least fuel ending at the run's own "
-        "final SOC (the evaluation protocol). *CS*: charge-sustaining runs (|ΔSOC| ≤ 0.01); "
+        "seeds (min–max). *Track*: the action space the controller decides in — the thesis' "
+        "(EMA, GEN) or the machine/engine power split. *Knows cycle*: tuned on or planned "
+        "over the evaluated cycle in advance (not causal). *% above DP*: fuel against the "
+        "power-split DP's least fuel ending at the run's own final SOC (the evaluation "
+        "protocol: the one optimum); *% above own DP*: the same against DP over the "
+        "controller's own action space (the (EMA, GEN) grid's for that track, which "
+        "continuous EMA and GEN can beat). *CS*: charge-sustaining runs (|ΔSOC| ≤ 0.01); "
         "*viol.*: seconds the powertrain could not follow the trace (the fuel of demand "
         "not met is saved). Ranked by % above DP, the mean of the two sets' means."))
     for config in st["configs"]:
@@ -106,20 +173,26 @@ def headline_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[B
         if not agents.get(config):
             blocks.append(("p", f"No trained agent for {config} at {st['em_kw']:g} kW "
                                 f"({_agent_source(doc)}): baselines only."))
-        header = ["controller"]
+        blocks.append(("p", best_lines(doc, config, agents.get(config, []))))
+        header = ["controller", "track", "knows cycle"]
         for set_name in SETS:
             header += [f"{set_name}: SOC-corr. fuel [L/100 km]", f"{set_name}: % above DP",
-                       f"{set_name}: CS", f"{set_name}: viol."]
+                       f"{set_name}: % above own DP", f"{set_name}: CS", f"{set_name}: viol."]
         rows = []
         for c in _ranked(doc, config):
-            cells = [_label(c, agents.get(config, []))]
+            first = next((_summary(doc, config, x, c) for x in SETS
+                          if _summary(doc, config, x, c)), None)
+            knows = first.get("knows_cycle") if first else None
+            cells = [_label(c, agents.get(config, [])), _track_cell(first),
+                     "–" if knows is None else ("yes" if knows else "no")]
             for set_name in SETS:
                 s = _summary(doc, config, set_name, c)
                 if s is None:
-                    cells += ["–"] * 4
+                    cells += ["–"] * 5
                     continue
                 cells += [fmt_stat(s["soc_corrected_fuel_l_per_100km"]),
                           fmt_stat(s["percent_above_dp"], 1, signed=True),
+                          fmt_stat(s["percent_above_own_dp"], 1, signed=True),
                           f"{s['charge_sustaining']}/{s['runs']}",
                           str(s["constraint_violations"])]
             rows.append(cells)
@@ -170,10 +243,11 @@ def cycle_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[Bloc
     blocks: list[Block] = [("h", 2, "Per cycle")]
     blocks.append(("p",
         "One deterministic episode per controller and cycle (agents: mean ± std over seeds, "
-        "min–max). *% above DP*: at the run's own final SOC (raw fuel); *vs DP (SOC-corr.)*: "
+        "min–max). *% above DP*: at the run's own final SOC (raw fuel); *% above own DP*: the "
+        "same against DP over the controller's own action space; *vs DP (SOC-corr.)*: "
         "SOC-corrected fuel against DP's charge-sustaining run; *vs thesis*: SOC-corrected "
         "fuel saved against `thesis`."))
-    stats = {(s["config"], s["cycle"]): s for s in doc["cycle_stats"]}
+    stats = {(s["controller"], s["config"], s["cycle"]): s for s in doc["cycle_stats"]}
     for config in st["configs"]:
         blocks.append(("h", 3, config))
         rows = []
@@ -185,14 +259,15 @@ def cycle_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[Bloc
                           == (config, cycle, c)]
                     if not rs:
                         continue
-                    if c == AGENT:
-                        s = stats[(config, cycle)]
+                    if is_agent(c):
+                        s = stats[(c, config, cycle)]
                         cells = [fmt_stat(s["soc_corrected_fuel_l_per_100km"]),
                                  fmt_stat(s["fuel_l_per_100km"]),
                                  fmt_stat(s["delta_soc"], 3, signed=True),
                                  f"{s['charge_sustaining']}/{s['runs']}",
                                  str(s["constraint_violations"]),
                                  fmt_stat(s["percent_above_dp"], 1, signed=True),
+                                 fmt_stat(s["percent_above_own_dp"], 1, signed=True),
                                  fmt_stat(s["percent_above_dp_soc_corrected"], 1, signed=True),
                                  fmt_stat(s["percent_better_than_thesis"], 1, signed=True)]
                     else:
@@ -203,12 +278,14 @@ def cycle_blocks(doc: dict[str, Any], agents: dict[str, list[Any]]) -> list[Bloc
                                  "yes" if r["charge_sustaining"] else "no",
                                  str(r["constraint_violations"]),
                                  _num(r["percent_above_dp"], 1, signed=True),
+                                 _num(r.get("percent_above_own_dp"), 1, signed=True),
                                  _num(r["percent_above_dp_soc_corrected"], 1, signed=True),
                                  _num(r["percent_better_than_thesis"], 1, signed=True)]
                     rows.append([set_name, cycle, _label(c, agents.get(config, [])), *cells])
         blocks.append(("table", ["set", "cycle", "controller", "SOC-corr. fuel [L/100 km]",
                                  "fuel [L/100 km]", "ΔSOC", "CS", "viol.", "% above DP",
-                                 "vs DP (SOC-corr.) [%]", "vs thesis [%]"], rows))
+                                 "% above own DP", "vs DP (SOC-corr.) [%]", "vs thesis [%]"],
+                        rows))
     return blocks
 
 
@@ -390,7 +467,8 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
                 continue
             mean = [np.mean([r["soc_corrected_fuel_l_per_100km"] for r in rows
                              if r["set"] == set_name and r["step"] == s]) for s in steps]
-            ax.plot(steps, mean, marker="o", ms=3, label=f"s{a.seed} ({a.algo})")
+            ax.plot(steps, mean, marker="o", ms=3,
+                    label=f"s{a.seed} ({a.algo}, {TRACK_LABELS.get(a.track, a.track)})")
         seen = {r["cycle"] for _, rows in curves for r in rows if r["set"] == set_name}
         if doc is not None and seen and seen == set(doc["settings"]["sets"][set_name]):
             for c in ("dp", "thesis"):
@@ -406,9 +484,16 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
     return fig, notes
 
 
+def _trace_controllers(config: str, traces: dict) -> list[str]:
+    """The controllers drawn for ``config``: each track's agent, then the traced baselines."""
+    have = {c for (cfg, _, c) in traces if cfg == config}
+    agents = sorted(c for c in have if is_agent(c))
+    return [*agents, *(c for c in TRACE_CONTROLLERS if c in have)]
+
+
 def _trace_items(config: str, traces: dict, cycles: dict[str, str]):
     for set_name in SETS:
-        for c in (AGENT, "dp", "thesis"):
+        for c in _trace_controllers(config, traces):
             t = traces.get((config, set_name, c))
             if t is not None:
                 yield set_name, cycles[set_name], c, t
@@ -419,7 +504,7 @@ def soc_figure(config: str, traces: dict, cycles: dict[str, str]):
     axes = fig.subplots(1, 2)
     for ax, set_name in zip(axes, SETS, strict=True):
         for _, _, c, t in [x for x in _trace_items(config, traces, cycles) if x[0] == set_name]:
-            ax.plot(t.time_s, t.soc, color=_COLOURS[c], lw=1.2, label=c)
+            ax.plot(t.time_s, t.soc, color=_COLOURS.get(c), lw=1.2, label=c)
         ax.set_title(f"{config}: {cycles[set_name]} ({set_name})")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("SOC")
@@ -429,8 +514,7 @@ def soc_figure(config: str, traces: dict, cycles: dict[str, str]):
 
 
 def power_split_figure(config: str, traces: dict, cycles: dict[str, str]):
-    items = list(_trace_items(config, traces, cycles))
-    ctrls = [c for c in (AGENT, "dp", "thesis") if any(x[2] == c for x in items)]
+    ctrls = _trace_controllers(config, traces)
     fig = _new_figure(12, 2.3 * len(ctrls) + 0.6)
     axes = np.atleast_2d(fig.subplots(len(ctrls), 2, squeeze=False))
     for i, c in enumerate(ctrls):
@@ -460,8 +544,7 @@ def operating_points_figure(config: str, traces: dict, cycles: dict[str, str]):
     from hev_gym.plant.engine import default_engine
 
     eng = default_engine()
-    items = list(_trace_items(config, traces, cycles))
-    ctrls = [c for c in (AGENT, "dp", "thesis") if any(x[2] == c for x in items)]
+    ctrls = _trace_controllers(config, traces)
     speed = np.linspace(eng.idle_speed_radps, eng.max_speed_radps, 120)
     tmax = np.asarray(eng.max_torque_nm(speed), dtype=float)
     frac = np.linspace(0.02, 1.0, 100)
@@ -485,7 +568,7 @@ def operating_points_figure(config: str, traces: dict, cycles: dict[str, str]):
                 continue
             on = t.engine_on & (t.engine_torque_nm > 0)
             ax.scatter(t.engine_speed_radps[on] * _RPM_PER_RADPS, t.engine_torque_nm[on],
-                       s=5, alpha=0.35, marker=marker, color=_COLOURS[c],
+                       s=5, alpha=0.35, marker=marker, color=_COLOURS.get(c),
                        label=f"{cycles[set_name]} ({int(on.sum())} s)")
         ax.set_title(f"{config}: {c}", fontsize=10)
         ax.set_xlabel("engine speed [rpm]")
@@ -517,7 +600,9 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
                 add(f"learning_curves_{config}.png", fig,
                     f"{config}: learning curves — mean SOC-corrected fuel over the run's "
                     "training and test cycles (from SOC 0.8) vs training step, per seed")
-        who = "agent (lowest seed) vs DP vs thesis" if found else "DP vs thesis (no agent)"
+        drawn = _trace_controllers(config, traces)
+        who = (" vs ".join(drawn) + (" (agents: the lowest seed of each track)" if found
+                                     else " (no agent)"))
         if any(k[0] == config for k in traces):
             add(f"soc_{config}.png", soc_figure(config, traces, cycles),
                 f"{config}: SOC on {cycles['train']} (train) and {cycles['test']} (test), "

@@ -5,7 +5,9 @@ and the engine's operating point. :func:`replay` takes the actions an episode ap
 (``evaluate(..., record=True)``, :class:`hev_gym.baselines.evaluate.EpisodeRecord`) and drives
 them through a :class:`hev_gym.plant.stepper.CycleStepper` built from the env's own settings
 (same powertrain, parameters, engine and action mode: ``step`` for (EMA, GEN),
-``step_split`` for the power split), with ``full=True`` outputs. :func:`replay_error`
+``step_split`` for the power split; the engine-share and the equivalence-factor actions are
+first resolved into the machine power command the env's step took, then ``step_power``),
+with ``full=True`` outputs. :func:`replay_error`
 says how far the replay is from what the env itself reported (SOC after every env step, fuel
 of every env step); the benchmark records it and its test holds it to 1e-9.
 """
@@ -60,11 +62,16 @@ def replay(episode: Any) -> Trace:
     soc = np.empty(total + 1)
     soc[0] = float(episode.soc_init)
     ci = np.zeros(1, dtype=np.int64)
-    split = getattr(s, "action_type", "ema_gen") == "power_split"
+    action_type = getattr(s, "action_type", "ema_gen")
+    command_w = _command_resolver(s, stepper) if action_type not in (
+        "ema_gen", "power_split") else None
     for e in range(total):
         t = np.array([e % n])
-        if split:  # the machine power fraction (action_type="power_split")
+        if action_type == "power_split":  # the machine power fraction
             r = stepper.step_split(ci, t, soc[e:e + 1], actions[e:e + 1, 0], full=True)
+        elif command_w is not None:  # engine share, equivalence factor: the command [W]
+            w = command_w(int(t[0]), float(soc[e]), float(actions[e, 0]))
+            r = stepper.step_power(ci, t, soc[e:e + 1], np.array([w]), full=True)
         else:
             r = stepper.step(ci, t, soc[e:e + 1], actions[e:e + 1, 0], actions[e:e + 1, 1],
                              full=True)
@@ -93,6 +100,29 @@ def replay(episode: Any) -> Trace:
                                    "machine_power_w", "friction_brake_w", "wheel_power_w",
                                    "battery_power_w")},
     )
+
+
+def _command_resolver(settings: Any, stepper: Any):
+    """``(t, soc, action) -> machine power command [W]`` of a power-command action type:
+    the engine-share rule (:func:`hev_gym.plant.commands.engine_share_command_w`) or the
+    env's ECMS for the equivalence factor (the compiled step's own choice)."""
+    from hev_gym.plant.commands import engine_share_command_w
+    from hev_gym.plant.scalar import ScalarStepper
+
+    kind = settings.action
+    scalar = ScalarStepper(stepper)
+    if settings.action_type == "equivalence_factor":
+        def resolve(t: int, soc: float, a: float) -> float:
+            return scalar.ecms_command_w(0, t, soc, float(kind.command(kind.unit(a), settings)))
+    elif settings.action_type == "engine_share":
+        def resolve(t: int, soc: float, a: float) -> float:
+            low, high = scalar.power_limits(0, t, soc)
+            row = stepper._row_of_sample[stepper._offset[0] + t]
+            braking = bool(stepper.kinematics_rows(np.array([row])).braking[0])
+            return engine_share_command_w(low, high, a, braking)
+    else:
+        raise ValueError(f"cannot replay action_type {settings.action_type!r}")
+    return resolve
 
 
 def replay_error(trace: Trace, episode: Any) -> dict[str, float]:

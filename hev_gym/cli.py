@@ -282,7 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="one policy on one configuration and cycle, vs DP")
     p.add_argument("--policy", required=True, metavar="NAME",
-                   help=f"{', '.join(POLICIES)}, pretrained (the shipped agent), or "
+                   help=f"{', '.join(POLICIES)}, pretrained (the benchmark's best shipped "
+                        "agent for the powertrain), or "
                         "agent:PATH.zip (an agent of `hev-gym train`)")
     p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
     src = p.add_mutually_exclusive_group()
@@ -329,12 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--configs", default="C-3,P-4", help="configurations, comma-separated "
                                                         "(C-3,P-4)")
     p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
-    p.add_argument("--agents", metavar="DIR", help="benchmark the agents in DIR "
+    p.add_argument("--agents", metavar="DIR", help="benchmark the agents in DIR or its track "
+                   "directories DIR/ema_gen/, DIR/power_split/ "
                    "(<config>_<kW>kW_s<seed>.zip) instead of the shipped ones")
     p.add_argument("--train-cycles", help="replace the train set (a set name or cycles)")
     p.add_argument("--test-cycles", help="replace the test set (a set name or cycles)")
     p.add_argument("--controllers", help="baselines to run, comma-separated (all: thesis, "
-                   "thesis-auto, rule, bcs, ecms, aecms, dp)")
+                   "thesis-auto, rule, bcs, ecms, aecms, ecms-split, aecms-split, dp)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_cmd_benchmark)
 

@@ -9,8 +9,8 @@ run's ``model.zip`` to ``agents/pretrained/<track>/<config>_<kW>kW_s<seed>.zip``
 the agent's ``action_type``: ``ema_gen`` or ``power_split``) and its learning curve beside it,
 and rewrites that track's ``MANIFEST.md``. Then run the full benchmark on the shipped agents
 and copy its ``agent_ranking.json`` to ``agents/pretrained/ranking.json``: ``hev-gym evaluate
---policy pretrained`` takes the agent it ranks first (docs/benchmark.md). Run it from a clean checkout so that the recorded commit is exact (a dirty
-tree is recorded as ``<sha>+dirty``).
+--policy pretrained`` takes the agent it ranks first (docs/benchmark.md). Run it from a clean
+checkout so that the recorded commit is exact (a dirty tree is recorded as ``<sha>+dirty``).
 """
 
 from __future__ import annotations

@@ -18,15 +18,19 @@ pytest.importorskip("stable_baselines3")
 from hev_gym.agents.train import train
 from hev_gym.cli import main
 from hev_gym.experiments.benchmark import (
-    AGENT,
+    CONTROLLERS,
     RESULT_FIELDS,
     TARGETS,
+    agent_controller,
     csv_value,
     run_benchmark,
     set_summaries,
     stat,
     target_checks,
 )
+
+AGENT = agent_controller("ema_gen")
+SPLIT_AGENT = agent_controller("power_split")
 
 #: short cycles: the thesis' 200 s urban profile to train on, ECE-15 (195 s) to test on
 CYCLES = ["--train-cycles", "THESIS-URBAN", "--test-cycles", "ECE-15"]
@@ -42,23 +46,40 @@ def cache(tmp_path_factory):
     mp.undo()
 
 
-@pytest.fixture(scope="module")
-def agents_dir(tmp_path_factory):
-    """Two tiny PPO agents for C-3 at 16 kW, named as the benchmark expects."""
-    root = tmp_path_factory.mktemp("agents")
-    hp = root / "ppo.toml"
+def _tiny_agent(root, seed, env_toml=""):
+    hp = root / f"ppo{seed}{len(env_toml)}.toml"
     hp.write_text('algo = "ppo"\nnum_envs = 2\neval_every_steps = 64\n'
                   "checkpoint_every_steps = 10000\n[model]\nn_steps = 32\nbatch_size = 64\n"
-                  "n_epochs = 1\n", encoding="utf-8")
+                  "n_epochs = 1\n" + env_toml, encoding="utf-8")
+    return train("ppo", timesteps=128, seed=seed, out=root / f"run{seed}{len(env_toml)}",
+                 hyperparams=hp, cycles="THESIS-URBAN", eval_cycles="ECE-15", progress=False,
+                 tensorboard=False)
+
+
+@pytest.fixture(scope="module")
+def agents_dir(tmp_path_factory):
+    """Two tiny PPO agents for C-3 at 16 kW on the (EMA, GEN) action, named as the benchmark
+    expects, at the top of the directory."""
+    root = tmp_path_factory.mktemp("agents")
     out = root / "agents"
     out.mkdir()
     for seed in SEEDS:
-        res = train("ppo", timesteps=128, seed=seed, out=root / f"run{seed}", hyperparams=hp,
-                    cycles="THESIS-URBAN", eval_cycles="ECE-15", progress=False,
-                    tensorboard=False)
+        res = _tiny_agent(root, seed)
         shutil.copy(res.model_path, out / f"C-3_16kW_s{seed}.zip")
         shutil.copy(res.out / "learning_curve.csv", out / f"C-3_16kW_s{seed}.curve.csv")
     return out
+
+
+@pytest.fixture(scope="module")
+def two_tracks_dir(tmp_path_factory, agents_dir):
+    """The layout of the shipped agents: ``ema_gen/`` (the two above) and ``power_split/``
+    (a tiny agent on the equivalence-factor action, seed 0 like one of the others)."""
+    root = tmp_path_factory.mktemp("tracks")
+    shutil.copytree(agents_dir, root / "ema_gen")
+    res = _tiny_agent(root, 0, '[env]\naction_type = "equivalence_factor"\n')
+    (root / "power_split").mkdir()
+    shutil.copy(res.model_path, root / "power_split" / "C-3_16kW_s0.zip")
+    return root
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +114,9 @@ def test_quick_benchmark_writes_every_file(quick_run):
     assert [a["seed"] for a in doc["agents"]["C-3"]] == [0]
     ran = {(r["controller"], r["seed"], r["cycle"]) for r in doc["rows"]}
     expected = {(c, None, cyc) for c in ("thesis", "thesis-auto", "rule", "bcs", "ecms",
-                                         "aecms", "dp") for cyc in ("THESIS-URBAN", "ECE-15")}
+                                         "aecms", "ecms-split", "aecms-split", "dp")
+                for cyc in ("THESIS-URBAN", "ECE-15")}
+    assert set(CONTROLLERS) == {c for c, _, _ in expected}
     expected |= {(AGENT, 0, cyc) for cyc in ("THESIS-URBAN", "ECE-15")}
     assert ran == expected and len(doc["rows"]) == len(expected)
     # the report holds the headline, the checks and every figure
@@ -101,7 +124,7 @@ def test_quick_benchmark_writes_every_file(quick_run):
     head = (out / "headline.md").read_text()
     table = [ln for ln in head.splitlines() if ln.startswith("|")]
     assert table and all(ln in md for ln in table)
-    assert "agent (PPO, 1 seed)" in head
+    assert f"{AGENT} (PPO, 1 seed)" in head
     for name in figures:
         assert f"(figures/{name})" in md
     assert "## Target checks" in md and ("PASS" in md or "MISS" in md)
@@ -165,10 +188,80 @@ def test_target_checks_are_computed_from_the_table(quick_run):
 def test_replays_reproduce_the_env(quick_run):
     doc = json.loads((quick_run / "results.json").read_text())
     got = {(r["controller"], r["cycle"]) for r in doc["replay_checks"]}
-    assert got == {(c, cyc) for c in (AGENT, "dp", "thesis") for cyc in ("THESIS-URBAN",
-                                                                          "ECE-15")}
+    assert got == {(c, cyc) for c in (AGENT, "dp", "thesis", "aecms-split")
+                   for cyc in ("THESIS-URBAN", "ECE-15")}
     for r in doc["replay_checks"]:
         assert max(r["soc_max_rel"], r["step_fuel_max_rel"], r["total_fuel_rel"]) <= 1e-9, r
+
+
+def test_every_row_says_its_track_and_both_dp_columns(quick_run):
+    """Each row: its track, whether it knows the cycle, % above the power-split DP and above
+    DP over its own action space (the (EMA, GEN) grid's for that track, re-solved at the
+    run's own final SOC); the headline names the best causal controller of the table."""
+    doc = json.loads((quick_run / "results.json").read_text())
+    split = {"ecms-split", "aecms-split", "dp"}
+    for r in doc["rows"]:
+        c = r["controller"]
+        assert r["track"] == ("power_split" if c in split else "ema_gen"), c
+        assert r["knows_cycle"] is (c in ("dp", "ecms", "ecms-split", "thesis")), c
+        if r["track"] == "power_split":
+            assert r["percent_above_own_dp"] == r["percent_above_dp"]
+        else:
+            assert r["own_dp_fuel_l_per_100km"] > r["dp_fuel_l_per_100km"], c
+            assert r["percent_above_own_dp"] == pytest.approx(
+                100 * (r["fuel_l_per_100km"] / r["own_dp_fuel_l_per_100km"] - 1), abs=1e-9)
+    means = {}
+    for srow in doc["summaries"]:
+        if srow["knows_cycle"] is False:
+            means.setdefault(srow["controller"], []).append(srow["percent_above_dp"]["mean"])
+    best = min(means, key=lambda c: np.mean(means[c]))
+    head = (quick_run / "headline.md").read_text()
+    label = f"{AGENT} (PPO, 1 seed)" if best == AGENT else best
+    assert f"**Best causal controller**: {label} (" in head
+    assert "**Best agent of each track** — (EMA, GEN): " in head and "power split: none" in head
+    assert "| track | knows cycle |" in head and "% above own DP" in head
+
+
+def test_agents_of_two_tracks(cache, two_tracks_dir, tmp_path):
+    """Agents in track directories: each track's agents are a controller of their own, on
+    their own action (the agent file's env_kwargs), ranked for --policy pretrained by the
+    training cycles."""
+    out = tmp_path / "r"
+    res = run_benchmark(out, quick=True, configs=["C-3"], agents_dir=two_tracks_dir,
+                        train_cycles="THESIS-URBAN", test_cycles="ECE-15",
+                        controllers="dp")
+    doc = json.loads((out / "results.json").read_text())
+    assert res.n_agents == 2  # --quick: each track's lowest seed
+    assert [(a["controller"], a["seed"], a["action_type"]) for a in doc["agents"]["C-3"]] == [
+        (AGENT, 0, "ema_gen"), (SPLIT_AGENT, 0, "equivalence_factor")]
+    rows = {(r["controller"], r["cycle"]): r for r in doc["rows"]}
+    r = rows[(SPLIT_AGENT, "ECE-15")]
+    assert r["track"] == "power_split" and r["percent_above_own_dp"] == r["percent_above_dp"]
+    assert rows[(AGENT, "ECE-15")]["track"] == "ema_gen"
+    assert {c["controller"] for c in doc["checks"]} == {AGENT, SPLIT_AGENT}
+    head = (out / "headline.md").read_text()
+    assert f"(EMA, GEN): {AGENT} (PPO, 1 seed)" in head
+    assert f"power split: {SPLIT_AGENT} (PPO, equivalence_factor, 1 seed)" in head
+    ranking = json.loads((out / "agent_ranking.json").read_text())
+    files = [e["file"] for e in sorted(ranking["agents"], key=lambda e: e["rank"])]
+    assert sorted(files) == ["ema_gen/C-3_16kW_s0.zip", "power_split/C-3_16kW_s0.zip"]
+    train = {e["file"]: e["percent_above_dp"]["train"] for e in ranking["agents"]}
+    assert train[files[0]] <= train[files[1]]  # by the training cycles
+    for e in ranking["agents"]:
+        want = rows[(AGENT if e["track"] == "ema_gen" else SPLIT_AGENT, "THESIS-URBAN")]
+        assert e["percent_above_dp"]["train"] == pytest.approx(want["percent_above_dp"])
+
+
+def test_an_agent_in_the_other_tracks_directory_is_refused(agents_dir, tmp_path, capsys):
+    d = tmp_path / "agents" / "power_split"
+    d.mkdir(parents=True)
+    shutil.copy(agents_dir / "C-3_16kW_s0.zip", d / "C-3_16kW_s0.zip")
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "C-3", "--agents",
+               str(tmp_path / "agents"), "--out", str(tmp_path / "out")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "lies in the power_split track's directory but was trained for the ema_gen" in err
+    assert err.count("\n") == 1
 
 
 def test_every_seed_with_mean_and_spread(cache, agents_dir, tmp_path):
@@ -185,7 +278,7 @@ def test_every_seed_with_mean_and_spread(cache, agents_dir, tmp_path):
     assert s["soc_corrected_fuel_l_per_100km"]["mean"] == pytest.approx(np.mean(per_seed))
     assert s["soc_corrected_fuel_l_per_100km"]["std"] == pytest.approx(np.std(per_seed, ddof=1))
     head = (tmp_path / "r" / "headline.md").read_text()
-    assert "agent (PPO, 2 seeds)" in head and " ± " in head
+    assert f"{AGENT} (PPO, 2 seeds)" in head and " ± " in head
 
 
 # ------------------------------------------------------------------------- no agents

@@ -88,14 +88,14 @@ def test_one_bisection_for_both_ecms():
         built.append(s)
         return SplitECMSPolicy(e, s)
 
-    s, m = tune_equivalence_factor(env, 1.5, 4.5, iterations=3, make_policy=make)
+    s, _ = tune_equivalence_factor(env, 1.5, 4.5, iterations=3, make_policy=make)
     assert built[0] == pytest.approx(3.0) and len(built) <= 3 and s in built
     with pytest.raises(ParameterError, match="make_policy"):
         tune_equivalence_factor(env, make_policy=make, ema_levels=3)
     with pytest.raises(ParameterError, match="low < high"):
         tune_equivalence_factor(env, 4.0, 2.0, make_policy=make)
     grid_env = gym.make(ENV_ID, config="C-3", em_kw=16, cycle="THESIS-URBAN")
-    s, m = tune_equivalence_factor(grid_env, iterations=2, ema_levels=3, gen_levels=2)
+    s, _ = tune_equivalence_factor(grid_env, iterations=2, ema_levels=3, gen_levels=2)
     assert isinstance(ECMSPolicy(grid_env, s), ECMSPolicy)
 
 
