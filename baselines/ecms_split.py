@@ -96,7 +96,7 @@ class SplitECMSPolicy:
     def name(self) -> str:
         return "ecms-split"
 
-    def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
+    def equivalence_factor(self, soc: np.ndarray, speed_mps: Any = 0.0) -> np.ndarray:
         return np.full(np.shape(soc), self.s)
 
     def action_of(self, s: np.ndarray) -> np.ndarray:
@@ -109,13 +109,18 @@ class SplitECMSPolicy:
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         obs, single = as_batch(observation, self._reader.dim)
-        soc = self._reader.physical(obs, "soc")
-        action = self.action_of(self.equivalence_factor(soc)).astype(np.float32)[:, None]
+        r = self._reader
+        s = self.equivalence_factor(r.physical(obs, "soc"), r.physical(obs, "speed_mps"))
+        action = self.action_of(s).astype(np.float32)[:, None]
         return (action[0] if single else action), state
 
 
 class AdaptiveSplitECMSPolicy(SplitECMSPolicy):
-    """A-ECMS over the power split: ``s = s0 + kp * (soc_target - soc)``.
+    """A-ECMS over the power split: ``s = s0 + kp * (soc_ref - soc)``, with the reference
+    ``soc_ref = soc_target - κ v²`` counting the charge the vehicle's motion will return when
+    it stops as held (κ: ``EnvSettings.kinetic_soc_per_mps2``, the ``soc-feedback`` reward's
+    own; ``kinetic_reference=False``: ``soc_ref = soc_target``). Without it the controller
+    ends every cycle that finishes with a stop from speed high (C-3 NEDC +0.13).
 
     :param s0, kp: default the powertrain's :func:`aecms_split_settings` (chosen on the
         training cycles, never on the evaluated one).
@@ -123,7 +128,7 @@ class AdaptiveSplitECMSPolicy(SplitECMSPolicy):
     """
 
     def __init__(self, env: Any, s0: float | None = None, kp: float | None = None,
-                 soc_target: float | None = None) -> None:
+                 soc_target: float | None = None, kinetic_reference: bool = True) -> None:
         settings = env_settings(env)
         d_s0, d_kp = aecms_split_settings(settings.config.name, settings.em_kw)
         super().__init__(env, d_s0 if s0 is None else s0)
@@ -133,13 +138,15 @@ class AdaptiveSplitECMSPolicy(SplitECMSPolicy):
         self.kp = float(kp)
         lo, hi = self.settings.soc_init
         self.soc_target = 0.5 * (lo + hi) if soc_target is None else float(soc_target)
+        self.kinetic = settings.kinetic_soc_per_mps2 if kinetic_reference else 0.0
 
     @property
     def name(self) -> str:
         return "aecms-split"
 
-    def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
-        return self.s + self.kp * (self.soc_target - np.asarray(soc, dtype=np.float64))
+    def equivalence_factor(self, soc: np.ndarray, speed_mps: Any = 0.0) -> np.ndarray:
+        ref = self.soc_target - self.kinetic * np.square(speed_mps)
+        return self.s + self.kp * (ref - np.asarray(soc, dtype=np.float64))
 
 
 def tune_split_equivalence_factor(env: gym.Env,

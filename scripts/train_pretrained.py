@@ -1,7 +1,7 @@
 """Train the shipped agents and install them in ``agents/pretrained/<track>/``.
 
     python scripts/train_pretrained.py --out runs/pretrained [--configs C-3,P-4] [--seeds 0,1,2]
-        [--timesteps N] [--algo ppo] [--jobs 2] [--install]
+        [--timesteps N] [--algo ppo] [--hyperparams FILE] [--jobs 2] [--install]
 
 Each agent is one ``hev-gym train`` run (the exact command and the commit are recorded in the
 agent file and in ``agents/pretrained/MANIFEST.md``); ``--install`` copies each finished
@@ -28,10 +28,13 @@ PRETRAINED = ROOT / "agents" / "pretrained"
 
 
 def command(algo: str, config: str, em_kw: float, seed: int, timesteps: int,
-            out: Path) -> list[str]:
-    return ["hev-gym", "train", "--algo", algo, "--config", config, "--em-kw", f"{em_kw:g}",
-            "--cycles", "train", "--eval-cycles", "test", "--timesteps", str(timesteps),
-            "--seed", str(seed), "--out", str(out), "--no-progress"]
+            out: Path, hyperparams: str | None = None) -> list[str]:
+    cmd = ["hev-gym", "train", "--algo", algo, "--config", config, "--em-kw", f"{em_kw:g}",
+           "--cycles", "train", "--eval-cycles", "test", "--timesteps", str(timesteps),
+           "--seed", str(seed), "--out", str(out), "--no-progress"]
+    if hyperparams:
+        cmd += ["--hyperparams", hyperparams]
+    return cmd
 
 
 def manifest(rows: list[dict]) -> str:
@@ -61,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timesteps", type=int, default=2_000_000)
     ap.add_argument("--algo", default="ppo")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--hyperparams", default=None,
+                    help="a training configuration over the algorithm's shipped one, e.g. "
+                         "agents/hyperparams/ppo-equivalence-factor.toml")
     ap.add_argument("--install", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -69,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     def one(run: tuple[str, int]) -> dict:
         config, seed = run
         d = out / f"{config}_{args.em_kw:g}kW_s{seed}"
-        cmd = command(args.algo, config, args.em_kw, seed, args.timesteps, d)
+        cmd = command(args.algo, config, args.em_kw, seed, args.timesteps, d, args.hyperparams)
         meta = None
         if (d / "run.json").exists():
             meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
@@ -81,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             meta = json.loads((d / "run.json").read_text(encoding="utf-8"))
         return {"dir": d, "config": config, "seed": seed, "algo": args.algo,
                 "em_kw": args.em_kw, "timesteps": meta["timesteps_done"],
-                "wall_time_s": meta.get("wall_time_s", 0.0), "commit": meta["commit"],
+                "wall_time_s": meta.get("train_wall_time_s", meta.get("wall_time_s", 0.0)),
+                "commit": meta["commit"],
                 "command": meta["command"]}
 
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:

@@ -29,10 +29,10 @@ from hev_gym.envs.observation import (
     observation_space,
 )
 from hev_gym.envs.reward import (
-    KINETIC_REGEN_SHARE,
     REWARD_FAMILIES,
     RewardContext,
     RewardFamily,
+    kinetic_soc_per_mps2,
     make_reward,
 )
 from hev_gym.plant import kernel
@@ -200,6 +200,14 @@ class EnvSettings:
         lo, hi = self.soc_window
         return (soc <= lo + _SOC_LIMIT_TOLERANCE) | (soc >= hi - _SOC_LIMIT_TOLERANCE)
 
+    @property
+    def kinetic_soc_per_mps2(self) -> float:
+        """The SOC a stop from 1 m/s returns to this powertrain's battery, per (m/s)²
+        (:func:`hev_gym.envs.reward.kinetic_soc_per_mps2`; the vehicle with its battery)."""
+        p = self.params
+        return kinetic_soc_per_mps2(p.vehicle.base_mass_kg + self.config.battery_mass_kg,
+                                    p.battery.capacity_j)
+
     def make_reward(self, engine: EngineModel) -> RewardFamily:
         p = self.params
         ctx = RewardContext(
@@ -210,9 +218,7 @@ class EnvSettings:
             full_load_fuel_gps=full_load_fuel_gps(engine),
             soc_band=self.soc_band,
             lhv_j_per_g=p.fuel.lhv_j_per_g,
-            kinetic_soc_per_mps2=KINETIC_REGEN_SHARE * (
-                p.vehicle.base_mass_kg + self.config.battery_mass_kg
-            ) / (2.0 * p.battery.capacity_j),
+            kinetic_soc_per_mps2=self.kinetic_soc_per_mps2,
         )
         return make_reward(self.reward, ctx, self.reward_weights)
 

@@ -73,6 +73,7 @@ __all__ = [
     "IntervalSums",
     "RewardContext",
     "RewardFamily",
+    "kinetic_soc_per_mps2",
     "make_reward",
     "render_reward_table",
 ]
@@ -103,7 +104,7 @@ class RewardContext:
     soc_band: float
     lhv_j_per_g: float  #: the fuel's lower heating value
     #: SOC a stop from 1 m/s returns to the battery, per (m/s)² (families with
-    #: ``kinetic_reference``): KINETIC_REGEN_SHARE x vehicle mass / (2 x battery capacity)
+    #: ``kinetic_reference``; :func:`kinetic_soc_per_mps2`)
     kinetic_soc_per_mps2: float = 0.0
 
 
@@ -111,6 +112,12 @@ class RewardContext:
 #: ``soc-feedback`` family's reference: C-3 at 16 kW regains +0.13 of SOC in NEDC's last stop
 #: from 120 km/h (a training cycle), 0.56 of its kinetic energy over the 4.68 MJ battery
 KINETIC_REGEN_SHARE = 0.56
+
+
+def kinetic_soc_per_mps2(mass_kg: float, capacity_j: float) -> float:
+    """κ of the kinetic reference: the SOC a stop from 1 m/s returns, per (m/s)²
+    (``KINETIC_REGEN_SHARE`` x the kinetic energy ½ m v² over the battery's capacity)."""
+    return KINETIC_REGEN_SHARE * mass_kg / (2.0 * capacity_j)
 
 
 def _weigh(term: np.ndarray, weight: float) -> None:
