@@ -1,6 +1,7 @@
 """The compiled plant step (hev_gym.plant.kernel) equals the batched numpy plant step.
 
-Random trajectories for every configuration, both battery models and both braking semantics:
+Random trajectories for every configuration, both battery models, both braking semantics and
+every reading of EMA (``ControlParams.ema_reference``):
 each step of the one-vehicle path (``ScalarStepper``) is compared with the batched
 ``Plant.apply`` on the same inputs; the batch kernel (``CycleStepper.step_lean``, the vector
 env's step) must equal ``Plant.apply(full=False)`` bit for bit.
@@ -18,7 +19,7 @@ import pytest
 from hev_gym.cycles import load_cycle
 from hev_gym.plant import PlantParams, kernel, list_configs
 from hev_gym.plant.battery import BatteryParams
-from hev_gym.plant.core import ControlParams
+from hev_gym.plant.core import EMA_REFERENCES, ControlParams
 from hev_gym.plant.engine import MapEngine, WillansEngine, default_engine
 from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.stepper import CycleStepper
@@ -28,6 +29,9 @@ PARAMS = {
     "ideal": PlantParams(),
     "rint": PlantParams(battery=BatteryParams(model="rint")),
     "idling": PlantParams(control=ControlParams(engine_idles_when_braking=True)),
+    # the readings of EMA other than the default (ControlParams.ema_reference)
+    **{f"ema-{ref}": PlantParams(control=ControlParams(ema_reference=ref))
+       for ref in EMA_REFERENCES if ref != "wheel"},
 }
 FIELDS = ("soc_next", "fuel_g", "phase", "mode", "engine_on", "wheel_power_w", "unmet_w",
           "missed", "battery_power_w", "gear")

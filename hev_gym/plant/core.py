@@ -79,6 +79,8 @@ _GB_IN = POS_CODE["gearbox_input"]
 _GB_OUT = POS_CODE["gearbox_output"]
 _REAR = POS_CODE["rear_axle"]
 _TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
+#: what EMA is a fraction of while accelerating (ControlParams.ema_reference, docs/model.md)
+EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on")
 
 
 @dataclass(frozen=True)
@@ -92,8 +94,16 @@ class ControlParams:
     engine_idles_when_braking: bool = False
     charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
     standstill_speed_mps: float = 1e-6  #: mean step speeds below this are standstill
+    #: what EMA is a fraction of while accelerating (docs/model.md, "What EMA is a fraction
+    #: of"): "wheel" the power demanded at the wheels (default)
+    ema_reference: str = "wheel"
 
     def __post_init__(self) -> None:
+        if self.ema_reference not in EMA_REFERENCES:
+            raise ParameterError(
+                f"control.ema_reference must be one of {', '.join(EMA_REFERENCES)}, "
+                f"got {self.ema_reference!r}"
+            )
         check_non_negative(
             "control",
             cruise_accel_threshold_mps2=self.cruise_accel_threshold_mps2,
@@ -614,7 +624,17 @@ class Plant:
         # --- accelerating: EMA share from the assisting machines ------------------------
         assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
         if np.any(assist_ok):
-            request_w = np.where(assist_ok, ema * wheel_w, 0.0)
+            ref = ctl.ema_reference
+            if ref == "crank":
+                gb = p.gearbox
+                eta = gb.gearbox_efficiency * gb.final_drive_efficiency
+                request_w = np.minimum(_safe_div(ema * wheel_w, eta * kin.slip), wheel_w)
+            elif ref == "envelope":
+                cap_all = ((kin.assist_cap_ws_w + kin.assist_cap_es_w) * assist_ok).sum(0)
+                request_w = np.minimum(ema * cap_all, wheel_w)
+            else:
+                request_w = ema * wheel_w
+            request_w = np.where(assist_ok, request_w, 0.0)
             assist_mech = np.zeros_like(m_power)
             for cap in (kin.assist_cap_ws_w, kin.assist_cap_es_w):
                 cap_w = cap * assist_ok
@@ -894,6 +914,8 @@ class Plant:
         # --- engine state and fuel --------------------------------------------------------
         es_active = (self._es & (np.abs(m_power) > _TINY_W)).any(axis=0)
         runs_for_traction = traction & ((engine_w > _TINY_W) | es_active) & ~motored
+        if ctl.ema_reference == "wheel-engine-on" and shortfall_gen_w is not None:
+            runs_for_traction = traction & ~motored  # the gated step's engine runs
         idles = (standstill & (~pt.engine_stop | (idle_gen_w > _TINY_W))) | (
             braking & ~es_engaged & (~pt.engine_stop | ctl.engine_idles_when_braking)
         )

@@ -41,6 +41,7 @@ from numba import njit, prange
 
 from hev_gym.plant.core import (
     _TINY_W,
+    EMA_REFERENCES,
     ACCELERATING,
     BRAKING,
     CRUISING,
@@ -84,8 +85,11 @@ S_ROWS = 10
  # the layout of ``par``: machine slots, rint table length, fuel map size
  C_NK, C_RINT_LEN, C_MAP_ROWS, C_MAP_COLS,
  # the fuel's lower heating value [J/g] (the equivalence-factor command's ECMS)
- C_LHV) = range(43)
-C_SIZE = 43
+ C_LHV,
+ # ControlParams.ema_reference, as its index in EMA_REFERENCES
+ C_EMA_REF) = range(44)
+C_SIZE = 44
+EMA_WHEEL, EMA_CRANK, EMA_ENVELOPE, EMA_ENGINE_ON = range(4)
 ENGINE_WILLANS, ENGINE_MAP = 0, 1
 
 # --- scratch rows
@@ -407,6 +411,8 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
                 if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0 and abs(m[k]) > _TINY_W:
                     es_active = True
             engine_on = engine_w > _TINY_W or es_active
+            if resolve and c[C_EMA_REF] == EMA_ENGINE_ON:
+                engine_on = True  # the gated step's engine runs while driving
         engine_speed = row[K_ES_SPEED] if (engine_on or motored) else 0.0
     elif standstill:
         engine_w = 0.0
@@ -519,7 +525,18 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
         if soc > soc_min and ema > 0.0:
             cap_ws = row[K_M + M_CAP_WS * nk:K_M + (M_CAP_WS + 1) * nk]
             cap_es = row[K_M + M_CAP_ES * nk:K_M + (M_CAP_ES + 1) * nk]
-            request = ema * row[K_WHEEL_W]
+            wheel_w = row[K_WHEEL_W]
+            ref = c[C_EMA_REF]
+            if ref == EMA_CRANK:
+                request = _min(_div(ema * wheel_w, c[C_ETA_GB] * c[C_ETA_FD] * row[K_SLIP]),
+                               wheel_w)
+            elif ref == EMA_ENVELOPE:
+                cap_all = 0.0
+                for k in range(nk):
+                    cap_all += cap_ws[k] + cap_es[k]
+                request = _min(ema * cap_all, wheel_w)
+            else:
+                request = ema * wheel_w
             assist = work[W_ASSIST]
             assist[:] = 0.0
             for caps in (cap_ws, cap_es):
@@ -1008,6 +1025,7 @@ def pack(stepper) -> KernelArrays:
     c[C_ENGINE_STOP] = bool(pt.engine_stop[0])
     c[C_CHARGE_AT_IDLE] = ctl.charge_at_idle
     c[C_IDLES_BRAKING] = ctl.engine_idles_when_braking
+    c[C_EMA_REF] = EMA_REFERENCES.index(ctl.ema_reference)
     c[C_ETA_GB], c[C_ETA_FD] = gb.gearbox_efficiency, gb.final_drive_efficiency
     c[C_ETA_RD] = gb.rear_reduction_efficiency
     idle = float(eng.idle_speed_radps)
