@@ -605,6 +605,93 @@ EXPLANATION = """## Why the numbers differ
 """
 
 
+# ---------------------------------------------------------------------------- fidelity
+#: The reading of EMA that comes closest to the thesis' Appendix-A numbers among those its text
+#: allows (``ControlParams.ema_reference``; the evidence: docs/model.md, "What EMA is a fraction
+#: of"). The plant's default stays "wheel", the reading of the thesis' words.
+THESIS_EMA_REFERENCE = "envelope"
+#: the configurations of the issue's first-step table (the rest are in the JSON)
+FIRST_STEP_CONFIGS = ("P-2", "C-3", "SP-1", "C-2", "P-1")
+FIRST_STEP_TOLERANCE_L = 0.2
+
+
+def thesis_semantics_params(params: PlantParams | None = None) -> PlantParams:
+    """:func:`study_params` with EMA read as :data:`THESIS_EMA_REFERENCE`."""
+    p = study_params(params)
+    return replace(p, control=replace(p.control, ema_reference=THESIS_EMA_REFERENCE))
+
+
+def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """How close the sweep's numbers are to the thesis' (the issue's measures): per cycle the
+    distribution of |ours / thesis - 1| over every fuel cell (median, 90th percentile), the
+    fuel saved by the first EMA step (0 -> 25 %, urban) per configuration and rating, and the
+    Spearman correlation of the ten hybrids' fuel at 16 kW, EMA 100 %."""
+    thesis = _thesis_index()
+    sweep = _sweep_records(records)
+    idx = {_key(r): r for r in sweep}
+    out: dict[str, Any] = {"cell_error": {}, "ranking_spearman": {}, "first_step": []}
+    for key in CYCLES:
+        err = [abs(r["fuel_l_per_100km"] / thesis[_key(r)]["fuel_l_per_100km"] - 1.0)
+               for r in sweep if r["cycle"] == key]
+        out["cell_error"][key] = {"cells": len(err), "median": float(np.median(err)),
+                                  "p90": float(np.percentile(err, 90))}
+        ours = [idx[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
+        theirs = [thesis[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
+        out["ranking_spearman"][key] = _spearman(ours, theirs)
+    for c in HYBRIDS:
+        for kw in THESIS_EM_KW:
+            k0, k1 = (c, "urban", "ema", kw, 0.0), (c, "urban", "ema", kw, 0.25)
+            ours = idx[k0]["fuel_l_per_100km"] - idx[k1]["fuel_l_per_100km"]
+            theirs = thesis[k0]["fuel_l_per_100km"] - thesis[k1]["fuel_l_per_100km"]
+            out["first_step"].append({"config": c, "em_kw": kw, "ours_l_per_100km": ours,
+                                      "thesis_l_per_100km": theirs})
+    diffs = [abs(r["ours_l_per_100km"] - r["thesis_l_per_100km"]) for r in out["first_step"]]
+    out["first_step_within_tolerance"] = sum(d <= FIRST_STEP_TOLERANCE_L for d in diffs)
+    out["first_step_max_error_l_per_100km"] = max(diffs)
+    return out
+
+
+def fidelity_markdown(by_semantics: Mapping[str, dict[str, Any]]) -> str:
+    """The issue's measures for each reading of EMA, side by side (``{label: fidelity}``)."""
+    labels = list(by_semantics)
+    lines = [
+        "## How close to the thesis' numbers: the default and the thesis semantics",
+        "",
+        "Readings of EMA (`control.ema_reference`, docs/model.md \"What EMA is a fraction "
+        "of\"): " + "; ".join(f"**{k}**" for k in labels) + ".",
+        "",
+        _md_table(
+            ["measure", *labels, "target"],
+            [[f"{key} fuel cells: median / p90 of abs(ours / thesis − 1)",
+              *[f"{100 * f['cell_error'][key]['median']:.1f} % / "
+                f"{100 * f['cell_error'][key]['p90']:.1f} %" for f in by_semantics.values()],
+              "median ≤ 10 %"] for key in CYCLES]
+            + [[f"Spearman of the ten hybrids, {key}, 16 kW, EMA 100 %",
+                *[f"{f['ranking_spearman'][key]:+.2f}" for f in by_semantics.values()],
+                "≥ 0.8"] for key in CYCLES]
+            + [["first-step saving within 0.2 L/100 km (cells of 30)",
+                *[f"{f['first_step_within_tolerance']} (worst "
+                  f"{f['first_step_max_error_l_per_100km']:.2f})"
+                  for f in by_semantics.values()], "30"]],
+        ),
+        "",
+        "Fuel saved by the first EMA step (0 → 25 %), urban, L/100 km: thesis | "
+        + " | ".join(labels) + ":",
+        "",
+    ]
+    rows = []
+    for c in FIRST_STEP_CONFIGS:
+        cells = []
+        for kw in THESIS_EM_KW:
+            per = [next(r for r in f["first_step"] if r["config"] == c and r["em_kw"] == kw)
+                   for f in by_semantics.values()]
+            cells.append(" \\| ".join([f"{per[0]['thesis_l_per_100km']:.2f}",
+                                         *[f"{r['ours_l_per_100km']:.2f}" for r in per]]))
+        rows.append([c, *cells])
+    lines += [_md_table(["config", *[f"{kw:g} kW" for kw in THESIS_EM_KW]], rows), ""]
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------- files
 _atomic_write = atomic_write
 
@@ -639,14 +726,21 @@ def reproduce(out_dir: str | Path, params: PlantParams | None = None) -> str:
     out.mkdir(parents=True, exist_ok=True)
     records, compute_s = run_sweep(sweep_runs(), params)
     checks = trend_checks(records)
+    # the same sweep with the thesis semantics of EMA, for the side-by-side fidelity table
+    sweep_only = [r for r in sweep_runs() if r.group == "sweep"]
+    thesis_records, _ = run_sweep(sweep_only, thesis_semantics_params(params))
+    fid = {f"default ({study_params(params).control.ema_reference})": fidelity(records),
+           f"thesis semantics ({THESIS_EMA_REFERENCE})": fidelity(thesis_records)}
     # summary.json is written last: present, it says the files beside it are from one finished run
     (out / "summary.json").unlink(missing_ok=True)
     _atomic_write(out / "appendix_a.csv", _csv_text(records))
     _atomic_write(out / "appendix_a.md", _appendix_markdown(records))
-    _atomic_write(out / "summary.md", summary_markdown(records, checks, compute_s))
+    _atomic_write(out / "summary.md", summary_markdown(records, checks, compute_s)
+                  + "\n" + fidelity_markdown(fid) + "\n")
     _atomic_write(
         out / "summary.json",
-        json.dumps({"runs": len(records), "compute_s": compute_s, "checks": checks}, indent=2)
+        json.dumps({"runs": len(records), "compute_s": compute_s, "checks": checks,
+                    "fidelity": fid}, indent=2)
         + "\n",
     )
     held = sum(c["holds"] for c in checks)
