@@ -618,6 +618,49 @@ def run_study(hours: float = HOURS, days: float = DAYS,
     return Study(runs, conventional, modes, time.perf_counter() - t0, float(hours), float(days))
 
 
+def table_7_4_improvements(hours: float = HOURS, days: float = DAYS,
+                           params: PlantParams | None = None) -> list[dict[str, Any]]:
+    """Table 7.4 only (the Power Manager runs of :func:`run_study`, thesis sampling periods):
+    fuel and improvement over the conventional van per (cycle, configuration), with ``params``
+    (used for the side-by-side of EMA readings)."""
+    thesis = _thesis_7_4()
+    rows = []
+    for key, (cycle_name, table, period_s) in CYCLES.items():
+        cyc = load_cycle(cycle_name)
+        duration = float(round(days * 86400.0 if key == "nedc" else hours * 3600.0))
+        conv = simulate("CONV", cyc, params=params)["fuel_l_per_100km"]
+        for config in CONFIGS:
+            r = run_power_manager(config, cyc, table, duration, period_s, params=params,
+                                  trace_dt_s=TRACE_DT_S[key],
+                                  runner=CycleRunner(config, EM_KW, cyc, params))
+            fuel = r.metrics()["fuel_l_per_100km"]
+            rows.append({"cycle": key, "config": config, "fuel_l_per_100km": fuel,
+                         "improvement_percent": 100.0 * (1.0 - fuel / conv),
+                         "thesis_improvement_percent": thesis[(config, key, "improvement")]})
+    return rows
+
+
+def semantics_markdown(by_semantics: dict[str, list[dict[str, Any]]]) -> str:
+    """Table 7.4's improvements for each reading of EMA, side by side."""
+    labels = list(by_semantics)
+    first = by_semantics[labels[0]]
+    body = []
+    for i, r in enumerate(first):
+        cells = [f"{rows[i]['improvement_percent']:.1f} % "
+                 f"({rows[i]['improvement_percent'] - r['thesis_improvement_percent']:+.1f})"
+                 for rows in by_semantics.values()]
+        body.append([r["cycle"], r["config"], f"{r['thesis_improvement_percent']:g} %", *cells])
+    return "\n".join([
+        "## Table 7.4's improvements for the default and the thesis semantics of EMA",
+        "",
+        "Improvement over our conventional van (points from the thesis'; target ±5). "
+        "Readings: `control.ema_reference`, docs/model.md \"What EMA is a fraction of\".",
+        "",
+        _md_table(["cycle", "config", "thesis", *labels], body),
+        "",
+    ])
+
+
 def _thesis_7_4() -> dict[tuple[str, str], float]:
     from hev_gym.experiments.merit import load_thesis_table
 
@@ -936,10 +979,28 @@ def write_figures(study: Study, out: Path) -> tuple[list[str], str]:
 
 
 def reproduce(out_dir: str | Path, hours: float = HOURS, days: float = DAYS,
-              params: PlantParams | None = None) -> str:
-    """Run the study and write its files into ``out_dir``; returns a short summary."""
+              params: PlantParams | None = None, compare_semantics: bool = True) -> str:
+    """Run the study and write its files into ``out_dir``; returns a short summary. With
+    ``compare_semantics`` Table 7.4 is also run with the thesis semantics of EMA
+    (``appendix_a.THESIS_EMA_REFERENCE``) and both are reported side by side."""
+    from hev_gym.experiments.appendix_a import THESIS_EMA_REFERENCE
+    from hev_gym.params import replace
+
     out = Path(out_dir)
     study = run_study(hours, days, params)
+    semantics = None
+    if compare_semantics:
+        base = params if params is not None else PlantParams()
+        thesis_params = replace(base, control=replace(
+            base.control, ema_reference=THESIS_EMA_REFERENCE))
+        semantics = {
+            f"default ({base.control.ema_reference})": [
+                {k: r[k] for k in ("cycle", "config", "fuel_l_per_100km",
+                                   "improvement_percent", "thesis_improvement_percent")}
+                for r in table_7_4_rows(study) if r["cycle"] != "nedc-1h"],
+            f"thesis semantics ({THESIS_EMA_REFERENCE})":
+                table_7_4_improvements(hours, days, thesis_params),
+        }
     out.mkdir(parents=True, exist_ok=True)
     t74 = table_7_4_rows(study)
     cells = cell_use_rows(study, "nedc") + cell_use_rows(study, "nedc-1h")
@@ -953,11 +1014,12 @@ def reproduce(out_dir: str | Path, hours: float = HOURS, days: float = DAYS,
     _atomic_write(out / "mode_schedule_segments.csv",
                   _csv_text([r for r in study.modes if r["segment"] >= 0]))
     checks = mode_schedule_checks(study.modes)
-    _atomic_write(out / "summary.md", summary_markdown(study, figures, note))
+    _atomic_write(out / "summary.md", summary_markdown(study, figures, note)
+                  + ("\n" + semantics_markdown(semantics) if semantics else ""))
     _atomic_write(out / "summary.json", json.dumps(_jsonable({
         "compute_s": study.compute_s, "hours": study.hours, "days": study.days,
         "table_7_4": t74, "cell_use": cells, "mode_schedule_checks": checks,
-        "figures": figures, "figures_note": note,
+        "figures": figures, "figures_note": note, "table_7_4_by_semantics": semantics,
     }), indent=2, allow_nan=False) + "\n")
     fuel = {(r["config"], r["cycle"]): r["fuel_l_per_100km"] for r in t74}
     return (
