@@ -79,8 +79,9 @@ class Run:
     table: str = ""
 
 
-def sweep_runs() -> list[Run]:
-    """The whole study, in the thesis' table order."""
+def sweep_runs(cycles: Mapping[str, str] = CYCLES) -> list[Run]:
+    """The whole study, in the thesis' table order (``cycles``: our cycle for each of the
+    thesis' labels; docs/model.md's evidence also runs the urban tables on ECE-15)."""
     runs: list[Run] = []
     table = 1
     for config in HYBRIDS:
@@ -90,7 +91,7 @@ def sweep_runs() -> list[Run]:
                     for level in levels:
                         ema, gen = (level, 0.0) if mode == "ema" else (0.0, level)
                         runs.append(
-                            Run("sweep", config, key, CYCLES[key], kw, ema, gen, mode, f"A.{table}")
+                            Run("sweep", config, key, cycles[key], kw, ema, gen, mode, f"A.{table}")
                         )
                 table += 1
     for cyc in CONVENTIONAL_CYCLES:
@@ -609,7 +610,7 @@ EXPLANATION = """## Why the numbers differ
 #: The reading of EMA that comes closest to the thesis' Appendix-A numbers among those its text
 #: allows (``ControlParams.ema_reference``; the evidence: docs/model.md, "What EMA is a fraction
 #: of"). The plant's default stays "wheel", the reading of the thesis' words.
-THESIS_EMA_REFERENCE = "envelope"
+THESIS_EMA_REFERENCE = "rated-both"
 #: the configurations of the issue's first-step table (the rest are in the JSON)
 FIRST_STEP_CONFIGS = ("P-2", "C-3", "SP-1", "C-2", "P-1")
 FIRST_STEP_TOLERANCE_L = 0.2
@@ -625,16 +626,30 @@ def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
     """How close the sweep's numbers are to the thesis' (the issue's measures): per cycle the
     distribution of |ours / thesis - 1| over every fuel cell (median, 90th percentile), the
     fuel saved by the first EMA step (0 -> 25 %, urban) per configuration and rating, and the
-    Spearman correlation of the ten hybrids' fuel at 16 kW, EMA 100 %."""
+    Spearman correlation of the ten hybrids' fuel at 16 kW, EMA 100 %; also the error over
+    the assisted cells alone (EMA > 0, the cells the reading of EMA can change) and how many
+    of the 30 series per cycle saturate at the thesis' EMA (:func:`saturation_points`)."""
     thesis = _thesis_index()
     sweep = _sweep_records(records)
     idx = {_key(r): r for r in sweep}
-    out: dict[str, Any] = {"cell_error": {}, "ranking_spearman": {}, "first_step": []}
-    for key in CYCLES:
+    out: dict[str, Any] = {"cell_error": {}, "assisted_cell_error": {}, "ranking_spearman": {},
+                           "saturation_agrees": {}, "first_step": []}
+    ours_sat = saturation_points(records)
+
+    def dist(rows: list[dict[str, Any]]) -> dict[str, Any]:
         err = [abs(r["fuel_l_per_100km"] / thesis[_key(r)]["fuel_l_per_100km"] - 1.0)
-               for r in sweep if r["cycle"] == key]
-        out["cell_error"][key] = {"cells": len(err), "median": float(np.median(err)),
-                                  "p90": float(np.percentile(err, 90))}
+               for r in rows]
+        return {"cells": len(err), "median": float(np.median(err)),
+                "p90": float(np.percentile(err, 90))}
+
+    for key in CYCLES:
+        out["cell_error"][key] = dist([r for r in sweep if r["cycle"] == key])
+        out["assisted_cell_error"][key] = dist(
+            [r for r in sweep if r["cycle"] == key and r["mode"] == "ema" and r["ema"] > 0])
+        out["saturation_agrees"][key] = sum(
+            _saturation([thesis[(c, key, "ema", kw, e)]["fuel_l_per_100km"]
+                         for e in EMA_LEVELS]) == ours_sat[(c, key, kw)]
+            for c in HYBRIDS for kw in THESIS_EM_KW)
         ours = [idx[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
         theirs = [thesis[(c, key, "ema", 16.0, 1.0)]["fuel_l_per_100km"] for c in HYBRIDS]
         out["ranking_spearman"][key] = _spearman(ours, theirs)
@@ -648,6 +663,19 @@ def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
     diffs = [abs(r["ours_l_per_100km"] - r["thesis_l_per_100km"]) for r in out["first_step"]]
     out["first_step_within_tolerance"] = sum(d <= FIRST_STEP_TOLERANCE_L for d in diffs)
     out["first_step_max_error_l_per_100km"] = max(diffs)
+    # how the first-step saving grows from the smallest to the largest rating, per
+    # configuration: the issue's "scales with the rating", apart from the base fuel
+    lo, hi = min(THESIS_EM_KW), max(THESIS_EM_KW)
+    step = {(r["config"], r["em_kw"]): r for r in out["first_step"]}
+    out["first_step_growth"] = [
+        {"config": c,
+         "ours_l_per_100km": step[(c, hi)]["ours_l_per_100km"] - step[(c, lo)]["ours_l_per_100km"],
+         "thesis_l_per_100km": step[(c, hi)]["thesis_l_per_100km"]
+         - step[(c, lo)]["thesis_l_per_100km"]}
+        for c in HYBRIDS]
+    out["first_step_growth_within_tolerance"] = sum(
+        abs(g["ours_l_per_100km"] - g["thesis_l_per_100km"]) <= FIRST_STEP_TOLERANCE_L
+        for g in out["first_step_growth"])
     return out
 
 
@@ -666,13 +694,23 @@ def fidelity_markdown(by_semantics: Mapping[str, dict[str, Any]]) -> str:
               *[f"{100 * f['cell_error'][key]['median']:.1f} % / "
                 f"{100 * f['cell_error'][key]['p90']:.1f} %" for f in by_semantics.values()],
               "median ≤ 10 %"] for key in CYCLES]
+            + [[f"{key} assisted cells (EMA > 0): median / p90",
+                *[f"{100 * f['assisted_cell_error'][key]['median']:.1f} % / "
+                  f"{100 * f['assisted_cell_error'][key]['p90']:.1f} %"
+                  for f in by_semantics.values()], "–"] for key in CYCLES]
+            + [[f"{key} series saturating at the thesis' EMA (of 30)",
+                *[str(f["saturation_agrees"][key]) for f in by_semantics.values()], "–"]
+               for key in CYCLES]
             + [[f"Spearman of the ten hybrids, {key}, 16 kW, EMA 100 %",
                 *[f"{f['ranking_spearman'][key]:+.2f}" for f in by_semantics.values()],
                 "≥ 0.8"] for key in CYCLES]
             + [["first-step saving within 0.2 L/100 km (cells of 30)",
                 *[f"{f['first_step_within_tolerance']} (worst "
                   f"{f['first_step_max_error_l_per_100km']:.2f})"
-                  for f in by_semantics.values()], "30"]],
+                  for f in by_semantics.values()], "30"],
+               ["first-step saving's growth 8 → 16 kW within 0.2 L/100 km (of 10)",
+                *[str(f["first_step_growth_within_tolerance"]) for f in by_semantics.values()],
+                "–"]],
         ),
         "",
         "Fuel saved by the first EMA step (0 → 25 %), urban, L/100 km: thesis | "
@@ -688,7 +726,12 @@ def fidelity_markdown(by_semantics: Mapping[str, dict[str, Any]]) -> str:
             cells.append(" \\| ".join([f"{per[0]['thesis_l_per_100km']:.2f}",
                                          *[f"{r['ours_l_per_100km']:.2f}" for r in per]]))
         rows.append([c, *cells])
-    lines += [_md_table(["config", *[f"{kw:g} kW" for kw in THESIS_EM_KW]], rows), ""]
+        growth = [next(g for g in f["first_step_growth"] if g["config"] == c)
+                  for f in by_semantics.values()]
+        rows[-1].append(" \\| ".join([f"{growth[0]['thesis_l_per_100km']:.2f}",
+                                        *[f"{g['ours_l_per_100km']:.2f}" for g in growth]]))
+    lines += [_md_table(["config", *[f"{kw:g} kW" for kw in THESIS_EM_KW],
+                         f"growth {min(THESIS_EM_KW):g} → {max(THESIS_EM_KW):g} kW"], rows), ""]
     return "\n".join(lines)
 
 

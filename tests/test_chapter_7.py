@@ -202,6 +202,13 @@ def test_reproduce_short_horizon_writes_every_file(tmp_path, capsys):
     assert all(math.isfinite(r["fuel_l_per_100km"]) for r in data["table_7_4"])
     text = (tmp_path / "summary.md").read_text()
     assert "Table 7.4" in text and "Tables 7.5–7.6" in text and "Compute time" in text
+    # Table 7.4's improvements for the default and the thesis semantics of EMA (issue 14)
+    sem = data["table_7_4_by_semantics"]
+    assert list(sem) == ["default (wheel)", "thesis semantics (rated-both)"]
+    assert [len(v) for v in sem.values()] == [6, 6]
+    assert sem["default (wheel)"][0]["improvement_percent"] == pytest.approx(
+        rows[("C-3", "urban")]["improvement_percent"])
+    assert "default and the thesis semantics of EMA" in text
 
 
 @pytest.mark.parametrize("argv", [["--hours", "0"], ["--days", "-1"], ["--days", "nan"]])

@@ -36,7 +36,7 @@ def test_unknown_reading_is_an_error():
 def test_each_reading_in_closed_form(config, ema, v0):
     """The machines' power at the wheels on one accelerating step, for each reading."""
     got = {}
-    for ref in ("wheel", "crank", "envelope"):
+    for ref in ("wheel", "crank", "envelope", "rated-both"):
         plant = _plant(config, ref)
         kin = plant.kinematics(np.array([v0]), np.array([v0 + 0.8]))
         assert kin.accelerating[0]
@@ -49,6 +49,8 @@ def test_each_reading_in_closed_form(config, ema, v0):
     assert got["wheel"] == pytest.approx(min(ema * wheel, caps), rel=1e-12)
     assert got["crank"] == pytest.approx(min(crank, wheel, caps), rel=1e-12)
     assert got["envelope"] == pytest.approx(min(ema * caps, wheel), rel=1e-12)
+    # 2 x the configuration's 16 kW rating (the generalised model's two machine slots)
+    assert got["rated-both"] == pytest.approx(min(ema * 2 * 16e3, wheel, caps), rel=1e-12)
     # the readings differ where the test says they should (the test can fail)
     assert got["envelope"] != pytest.approx(got["wheel"], rel=1e-6) or ema * caps >= wheel
 
@@ -88,3 +90,20 @@ def test_readings_coincide_at_no_and_full_assistance():
     half = {ref: simulate_batch(_plant("C-3", ref), cyc, 0.25, 0.0, 0.8).fuel_g[0]
             for ref in ("wheel", "envelope")}
     assert half["envelope"] < half["wheel"] * 0.99  # 16 kW machines: the envelope reading assists more
+
+
+@pytest.mark.parametrize("config", ["P-2", "P-4", "SP-1", "C-3"])
+def test_rated_both_saturates_single_machines_at_half(config):
+    """rated-both: a one-machine configuration is asked 2 x its rating x EMA, so from EMA 50 %
+    on its machine is at its envelope at every accelerating step -- fuel stops falling at
+    50 % for every rating, as in the thesis' Appendix A; C-3's two machines keep going."""
+    cyc = load_cycle("THESIS-URBAN")
+    for kw in (8.0, 16.0):
+        plant = Plant(batch_powertrains([config] * 3, [kw] * 3),
+                      PlantParams(control=ControlParams(ema_reference="rated-both")))
+        fuel = simulate_batch(plant, [cyc] * 3, [0.25, 0.5, 1.0], 0.0, 0.8).fuel_g
+        assert fuel[1] < fuel[0]
+        if config == "C-3":
+            assert fuel[2] < fuel[1] * 0.95
+        else:
+            assert fuel[2] == pytest.approx(fuel[1], rel=1e-12)

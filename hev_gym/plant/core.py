@@ -79,8 +79,12 @@ _GB_IN = POS_CODE["gearbox_input"]
 _GB_OUT = POS_CODE["gearbox_output"]
 _REAR = POS_CODE["rear_axle"]
 _TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
-#: what EMA is a fraction of while accelerating (ControlParams.ema_reference, docs/model.md)
-EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on")
+#: what EMA is a fraction of while accelerating (ControlParams.ema_reference, docs/model.md
+#: "What EMA is a fraction of")
+EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
+#: the generalised model's electric-machine slots, EM1 and EM2 (eq. 6.16 / 6.30: T_m1, T_m2),
+#: each of the configuration's rating (Table 6.5): what "rated-both" counts
+EM_SLOTS = 2
 
 
 @dataclass(frozen=True)
@@ -95,7 +99,11 @@ class ControlParams:
     charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
     standstill_speed_mps: float = 1e-6  #: mean step speeds below this are standstill
     #: what EMA is a fraction of while accelerating (docs/model.md, "What EMA is a fraction
-    #: of"): "wheel" the power demanded at the wheels (default)
+    #: of"): "wheel" the power demanded at the wheels (default); "crank" the engine-side
+    #: demand (through the driveline and a slipping clutch); "envelope" the assisting
+    #: machines' envelope power; "rated-both" the rated power of the generalised model's two
+    #: machine slots (2 x the configuration's rating); these three at most the wheel demand;
+    #: "wheel-engine-on" as "wheel" with the engine kept fuelled while the machines drive
     ema_reference: str = "wheel"
 
     def __post_init__(self) -> None:
@@ -632,6 +640,9 @@ class Plant:
             elif ref == "envelope":
                 cap_all = ((kin.assist_cap_ws_w + kin.assist_cap_es_w) * assist_ok).sum(0)
                 request_w = np.minimum(ema * cap_all, wheel_w)
+            elif ref == "rated-both":
+                rating_w = np.where(self._assist, pt.rated_power_w, 0.0).max(axis=0)
+                request_w = np.minimum(ema * EM_SLOTS * rating_w, wheel_w)
             else:
                 request_w = ema * wheel_w
             request_w = np.where(assist_ok, request_w, 0.0)

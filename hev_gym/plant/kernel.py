@@ -41,6 +41,7 @@ from numba import njit, prange
 
 from hev_gym.plant.core import (
     _TINY_W,
+    EM_SLOTS,
     EMA_REFERENCES,
     ACCELERATING,
     BRAKING,
@@ -89,7 +90,8 @@ S_ROWS = 10
  # ControlParams.ema_reference, as its index in EMA_REFERENCES
  C_EMA_REF) = range(44)
 C_SIZE = 44
-EMA_WHEEL, EMA_CRANK, EMA_ENVELOPE, EMA_ENGINE_ON = range(4)
+EMA_WHEEL, EMA_CRANK, EMA_ENVELOPE, EMA_ENGINE_ON, EMA_RATED_BOTH = range(5)
+assert EMA_REFERENCES == ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
 ENGINE_WILLANS, ENGINE_MAP = 0, 1
 
 # --- scratch rows
@@ -535,6 +537,12 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
                 for k in range(nk):
                     cap_all += cap_ws[k] + cap_es[k]
                 request = _min(ema * cap_all, wheel_w)
+            elif ref == EMA_RATED_BOTH:
+                rating = 0.0
+                for k in range(nk):
+                    if slot[S_PRESENT, k] != 0.0 and slot[S_ASSIST, k] != 0.0:
+                        rating = _max(rating, slot[S_RATED, k])
+                request = _min(ema * EM_SLOTS * rating, wheel_w)
             else:
                 request = ema * wheel_w
             assist = work[W_ASSIST]
