@@ -575,7 +575,10 @@ EXPLANATION = """## Why the numbers differ
   3.128 at 100 %); ours keeps falling to EMA 100 %, because our EMA is a fraction of the power
   demanded at every accelerating step (MODEL.md §6) and our machines reach most urban demands,
   so it saturates only where a machine's envelope binds. The gap is therefore largest at
-  EMA 25–75 % and closes again at 100 % (table above).
+  EMA 25–75 % and closes again at 100 % (table above). The tables were computed with EMA as
+  a fraction of both machine slots' rated power (`control.ema_reference = "rated-both"`, the
+  thesis semantics below; docs/model.md, "What EMA is a fraction of"), which reproduces their
+  saturation points.
 * **Charging at idle (GEN, urban).** Our engine-side machines (P-1, the SP generators, C-2's
   EM1) charge at standstill: GEN x rated power, within the machine's envelope at idle speed
   and the idling engine's torque. The urban cycle stands still for 92 of 200 s, so these
