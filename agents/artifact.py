@@ -57,13 +57,16 @@ def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Pat
     path = Path(path)
     if path.suffix != ".zip":
         path = path.with_suffix(".zip")
+    from hev_gym.atomic import atomic_replace, check_outputs
+
     path.parent.mkdir(parents=True, exist_ok=True)
+    check_outputs(path.parent, [path.name])  # a user's file of that name is never replaced
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.zip")
     try:
         model.save(tmp)
         with zipfile.ZipFile(tmp, "a") as archive:
             archive.writestr(META_MEMBER, json.dumps({"format": FORMAT, **metadata}, indent=1))
-        os.replace(tmp, path)
+        atomic_replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path

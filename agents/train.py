@@ -48,7 +48,7 @@ import numpy as np
 from hev_gym.agents.artifact import Agent, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env", "train"]
@@ -286,7 +286,7 @@ class _Run:
             tmp = self.ckpt_dir / f".replay_buffer.{os.getpid()}.tmp.pkl"
             try:
                 model.save_replay_buffer(tmp)
-                os.replace(tmp, self.ckpt_dir / buffer)
+                atomic_replace(tmp, self.ckpt_dir / buffer)
             finally:
                 tmp.unlink(missing_ok=True)
             entry["replay_buffer"] = buffer
@@ -294,7 +294,7 @@ class _Run:
         _atomic_write_text(self.ckpt_dir / "latest.json", json.dumps(entry, indent=1))
         for old in self.ckpt_dir.glob("replay_buffer*.pkl"):  # only latest.json's is needed
             if old.name != entry.get("replay_buffer"):
-                old.unlink(missing_ok=True)
+                remove_output(old)  # only a buffer hev-gym wrote
         self.write_run_json(n, completed=False)
 
     def record_curve(self, model: Any, step: int) -> None:
@@ -417,7 +417,10 @@ def train(
     elif (out / "run.json").exists():
         raise ParameterError(f"{out} already holds a training run; pass --resume to continue "
                              "it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out)
+    if not resume:  # a user's file of an output's name: refused before the training starts
+        check_outputs(out, ("run.json", "model.zip", "learning_curve.csv",
+                            "checkpoints/latest.json"))
 
     cls = algo_class(algo)
     env = make_train_env(cfg, identity["config"], em_kw, train_cycles)

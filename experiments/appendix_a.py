@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.cycles import load_cycle
 from hev_gym.experiments import merit
 from hev_gym.params import replace
@@ -635,12 +635,12 @@ def _csv_text(records: list[dict[str, Any]]) -> str:
 
 def reproduce(out_dir: str | Path, params: PlantParams | None = None) -> str:
     """Run the study and write its files into ``out_dir``; returns a one-paragraph summary."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
+    check_outputs(out, ("appendix_a.csv", "appendix_a.md", "summary.md", "summary.json"))
     records, compute_s = run_sweep(sweep_runs(), params)
     checks = trend_checks(records)
     # summary.json is written last: present, it says the files beside it are from one finished run
-    (out / "summary.json").unlink(missing_ok=True)
+    remove_output(out / "summary.json")
     _atomic_write(out / "appendix_a.csv", _csv_text(records))
     _atomic_write(out / "appendix_a.md", _appendix_markdown(records))
     _atomic_write(out / "summary.md", summary_markdown(records, checks, compute_s))

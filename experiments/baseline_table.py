@@ -10,7 +10,6 @@ Every cell is :func:`hev_gym.baselines.evaluate.evaluate` (one deterministic epi
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -57,10 +56,9 @@ def main() -> None:
     print(text)
     print(f"({time.perf_counter() - t0:.0f} s)")
     if args.out:
-        out = Path(args.out)
-        tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, out)
+        from hev_gym.atomic import atomic_write
+
+        atomic_write(Path(args.out), text)
 
 
 if __name__ == "__main__":

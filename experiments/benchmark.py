@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import ParameterError
 
 __all__ = [
@@ -437,8 +437,8 @@ def run_benchmark(
                 raise
             agents_note = f"the agents were not run: {exc}"
             agents = {c: [] for c in agents}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out)
+    check_outputs(out, REPORT_FILES)  # a user's file of these names: refused before the runs
 
     plan = []  # (config, set, cycle, controller, agent)
     for config in configs:
@@ -511,7 +511,7 @@ def run_benchmark(
     }
     # results.json is written last and says the run finished: an earlier run's must not vouch
     # for this run's report files if writing them fails (e.g. the disk fills up)
-    (out / "results.json").unlink(missing_ok=True)
+    remove_output(out / "results.json")
     written = benchmark_report.write_report(out, doc, agents, traces)
     total = time.perf_counter() - t_start
     doc["run_time_s"] = {"total": round(total, 3), "runs": round(eval_s, 3),
@@ -526,6 +526,8 @@ def run_benchmark(
 
 # ------------------------------------------------------------------------------- files
 _atomic_write = atomic_write
+#: the files of a report besides its figures (``figures/*.png``)
+REPORT_FILES = ("results.json", "results.csv", "report.md", "headline.md", "report.html")
 
 
 def csv_value(v: Any) -> str:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.atomic import remove_output
 from hev_gym.experiments.benchmark import (
     AGENT,
     SETS,
@@ -558,7 +559,7 @@ def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
     if fig_dir.is_dir():  # figures of an earlier run that this one did not draw
         for stale in fig_dir.glob("*.png"):
             if stale.name not in png:
-                stale.unlink()
+                remove_output(stale)  # only a figure hev-gym drew; a user's file stays
     doc["figure_note"] = figure_note
     blocks, head = build_blocks(doc, agents, figures, figure_note)
     files = {

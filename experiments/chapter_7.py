@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import PlantParams
@@ -837,6 +837,11 @@ def differences_markdown(study: Study) -> str:
 
 # ---------------------------------------------------------------------------- files
 _atomic_write = atomic_write
+#: every file ``reproduce`` writes (the figures only with matplotlib)
+OUTPUT_FILES = ("table_7_4.csv", "cell_use.csv", "decisions.csv", "soc_traces.csv",
+                "mode_schedules.csv", "mode_schedule_segments.csv", "summary.md",
+                "summary.json", "soc_urban.png", "soc_highway.png", "soc_nedc.png",
+                "soc_nedc-1h.png")
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:
@@ -930,7 +935,7 @@ def write_figures(study: Study, out: Path) -> tuple[list[str], str]:
         tmp = out / f".{name}.tmp-{os.getpid()}.png"
         fig.savefig(tmp, dpi=110)
         plt.close(fig)
-        os.replace(tmp, out / name)
+        atomic_replace(tmp, out / name)
         names.append(name)
     return names, ""
 
@@ -938,9 +943,9 @@ def write_figures(study: Study, out: Path) -> tuple[list[str], str]:
 def reproduce(out_dir: str | Path, hours: float = HOURS, days: float = DAYS,
               params: PlantParams | None = None) -> str:
     """Run the study and write its files into ``out_dir``; returns a short summary."""
-    out = Path(out_dir)
+    out = output_dir(out_dir)
+    check_outputs(out, OUTPUT_FILES)  # a user's file of these names: refused before the run
     study = run_study(hours, days, params)
-    out.mkdir(parents=True, exist_ok=True)
     t74 = table_7_4_rows(study)
     cells = cell_use_rows(study, "nedc") + cell_use_rows(study, "nedc-1h")
     figures, note = write_figures(study, out)

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_write, output_dir
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.plant.core import PlantParams
 from hev_gym.plant.engine import default_engine
@@ -342,7 +342,7 @@ def write(out: Path, cycles=CYCLES) -> tuple[list[Run], str]:
     """Run the comparison and write ``fastsim_check.csv`` and ``fastsim_check.md`` into ``out``."""
     runs = compare(cycles)
     md = markdown(runs)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out)
     _atomic_write(out / "fastsim_check.csv", csv_text(runs))
     _atomic_write(out / "fastsim_check.md", md)
     return runs, md

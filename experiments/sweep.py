@@ -40,14 +40,13 @@ import math
 import os
 import platform
 import re
-import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import OutputError, atomic_write, created_by, output_dir, remove_owned_tree
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
@@ -303,15 +302,40 @@ def _policy_digest(model_path: Path) -> str:
     return h.hexdigest()
 
 
+#: the owner a sweep records in the run directories it creates (hev_gym.atomic.output_dir)
+RUN_DIR_OWNER = "hev-gym sweep"
+
+
+def _run_dir(p: dict[str, Any], out: Path) -> Path:
+    return out / "runs" / _cell_id(p["algo"], p["config"], _kw(p["em_kw"]), f"s{p['seed']}")
+
+
+def _fresh_run_dir(p: dict[str, Any], out: Path) -> Path:
+    """The cell's run directory, empty. One left by an interrupted sweep is cleared of the
+    files hev-gym wrote there; one the sweep did not create (e.g. a run of ``hev-gym train``)
+    or one holding a user's files is refused, never removed."""
+    run_dir = _run_dir(p, out)
+    if os.path.lexists(run_dir):
+        if not run_dir.is_dir() or created_by(run_dir) != RUN_DIR_OWNER:
+            raise OutputError(f"{run_dir} exists and was not made by this sweep (a run of "
+                              "`hev-gym train`, or a user's); move it away or choose another "
+                              "--out")
+        left = remove_owned_tree(run_dir)
+        if left:
+            raise OutputError(f"{run_dir} holds files hev-gym did not write ("
+                              f"{', '.join(str(q.relative_to(run_dir)) for q in left[:3])}"
+                              f"{', ...' if len(left) > 3 else ''}); move them away or choose "
+                              "another --out")
+    return output_dir(run_dir, owner=RUN_DIR_OWNER)
+
+
 def _train_cell(p: dict[str, Any], out: Path) -> dict[str, Any]:
     from hev_gym.errors import require_extra
 
     require_extra("train", "stable_baselines3", "torch")
     from hev_gym.agents.train import train
 
-    run_dir = out / "runs" / _cell_id(p["algo"], p["config"], _kw(p["em_kw"]), f"s{p['seed']}")
-    if run_dir.exists():  # left by an interrupted sweep: the cell is not done, start afresh
-        shutil.rmtree(run_dir)
+    run_dir = _fresh_run_dir(p, out)
     res = train(p["algo"], config=p["config"], em_kw=p["em_kw"], cycles=p["cycles"],
                 timesteps=p["timesteps"], seed=p["seed"], out=run_dir,
                 eval_cycles=p["eval_cycles"], progress=False, tensorboard=False,
@@ -494,8 +518,7 @@ def run_sweep(
         raise ParameterError("--address applies to --backend ray only")
     say = log or (lambda _line: None)
     t_start = time.perf_counter()
-    out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(Path(out).resolve())
     manifest_path, cells_dir = out / "sweep.json", out / "cells"
     manifest = json.loads(_dumps(sweep.manifest()))
     if manifest_path.exists():
@@ -519,6 +542,9 @@ def run_sweep(
             results[cell.id] = result
             skipped.append(cell.id)
     todo = [c for c in sweep.cells if c.id not in results]
+    if sweep.name == "train":  # a run directory the sweep may not clear: refused before any run
+        for c in todo:
+            _fresh_run_dir(c.params, out)
     entry: dict[str, Any] = {
         "started_utc": _utc(), "backend": backend, "workers": workers, "address": address,
         "host": platform.node(), "pid": os.getpid(), "skipped": skipped, "cells_s": {},

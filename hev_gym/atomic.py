@@ -1,17 +1,49 @@
-"""Writing result files so that none is ever half written.
+"""Writing result files so that none is ever half written, and none of a user's is destroyed.
 
-Every file hev-gym writes as a result goes through :func:`atomic_write`: the data goes to a
-temporary file beside the target (``.<name>.tmp-<pid>``, the pattern a resumed sweep cleans
-up), which is then renamed over it. A reader sees the old file or the complete new one; a
-write that fails (a full disk, Ctrl-C) leaves no temporary file behind.
+Every file hev-gym writes as a result goes through :func:`atomic_write` (or, for a file a
+library writes itself, :func:`atomic_replace`): the data goes to a temporary file beside the
+target (``.<name>.tmp-<pid>``, the pattern a resumed sweep cleans up), which is then renamed
+over it. A reader sees the old file or the complete new one; a write that fails (a full disk,
+Ctrl-C) leaves no temporary file behind.
+
+**Ownership.** Each directory hev-gym writes into holds a manifest, ``.hev-gym-outputs``: one
+line per file hev-gym wrote there, with the file's inode, size and modification time (and
+``/created-by <owner>`` when hev-gym created the directory). A file that is present but not
+in its directory's manifest as written — another file of that name, or one the user has
+since edited — is the user's: hev-gym never overwrites it (:class:`OutputError`, one line at
+the CLI) and never removes it (:func:`remove_output` removes only its own). An entry is added
+only after its file has been renamed into place, so a failed write claims nothing.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["atomic_write", "temporary_name"]
+from hev_gym.errors import HevGymError
+
+__all__ = [
+    "MANIFEST",
+    "OutputError",
+    "atomic_replace",
+    "atomic_write",
+    "check_outputs",
+    "created_by",
+    "output_dir",
+    "owned",
+    "remove_output",
+    "remove_owned_tree",
+    "temporary_name",
+]
+
+#: the manifest of the files hev-gym wrote in a directory
+MANIFEST = ".hev-gym-outputs"
+_CREATED = "/created-by "
+
+
+class OutputError(HevGymError):
+    """An output would overwrite or remove a file hev-gym did not write, or --out is unusable."""
 
 
 def temporary_name(path: str | os.PathLike[str]) -> Path:
@@ -20,8 +52,109 @@ def temporary_name(path: str | os.PathLike[str]) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def _entries(directory: Path) -> list[str]:
+    try:
+        return (directory / MANIFEST).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return []
+
+
+def _record(directory: Path, line: str) -> None:
+    # O_APPEND: concurrent writers (a sweep's worker processes) never lose each other's line
+    fd = os.open(directory / MANIFEST, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    try:
+        os.write(fd, (line + "\n").encode("utf-8"))
+    finally:
+        os.close(fd)
+
+
+def _stamp(path: Path) -> str:
+    st = os.lstat(path)
+    return f"{path.name}\t{st.st_ino}\t{st.st_size}\t{st.st_mtime_ns}"
+
+
+def owned(path: str | os.PathLike[str]) -> bool:
+    """True if hev-gym wrote the file ``path`` as it is now (its directory's manifest lists
+    its name, inode and modification time)."""
+    path = Path(path)
+    try:
+        stamp = _stamp(path)
+    except OSError:
+        return False
+    return stamp in _entries(path.parent)
+
+
+def created_by(directory: str | os.PathLike[str]) -> str | None:
+    """Who created ``directory`` (the ``owner`` given to :func:`output_dir`), or None."""
+    for line in _entries(Path(directory)):
+        if line.startswith(_CREATED):
+            return line[len(_CREATED):]
+    return None
+
+
+def _refuse(path: Path) -> OutputError:
+    names = {e.split("\t")[0] for e in _entries(path.parent)}
+    why = ("it was changed or replaced after hev-gym wrote it" if path.name in names
+           else f"hev-gym did not write it (it is not in {path.parent / MANIFEST})")
+    return OutputError(f"refusing to overwrite {path}: {why}; move it away or choose another "
+                       "--out")
+
+
+def check_outputs(directory: str | os.PathLike[str], names: Iterable[str]) -> None:
+    """Raise :class:`OutputError` if any of ``names`` in ``directory`` is a user's file.
+
+    Called before a long run starts, so a refusal does not come at its end."""
+    for name in names:
+        _claim(Path(directory) / name)
+
+
+def output_dir(path: str | os.PathLike[str], owner: str = "hev-gym",
+               option: str = "--out") -> Path:
+    """Make (or accept) the output directory ``path``; return it.
+
+    A directory that does not exist or is empty is recorded as created by ``owner``. A path
+    that is a file (or under one) is refused with a one-line :class:`OutputError`."""
+    if not str(path).strip():  # Path("") would be the working directory
+        raise OutputError(f"{option} is empty; give a directory (it is created if missing)")
+    path = Path(path)
+    for p in (path, *path.parents):
+        if os.path.lexists(p) and not p.is_dir():
+            raise OutputError(f"{option} {path}: {p} is a file, not a directory; give a "
+                              "directory (it is created if missing)")
+    fresh = not path.exists() or not any(path.iterdir())
+    path.mkdir(parents=True, exist_ok=True)
+    if fresh:
+        _record(path, _CREATED + owner)
+    return path
+
+
+def _claim(path: Path) -> None:
+    if os.path.lexists(path) and not owned(path):
+        raise _refuse(path)
+
+
+def _done(path: Path) -> None:
+    _record(path.parent, _stamp(path))
+
+
+def atomic_replace(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+    """Rename the finished temporary file ``tmp`` over ``path`` (a file hev-gym owns or a new
+    one) and record it in the manifest; ``tmp`` is removed if that fails."""
+    tmp, path = Path(tmp), Path(path)
+    try:
+        _claim(path)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _done(path)
+
+
 def atomic_write(path: str | os.PathLike[str], data: str | bytes) -> None:
-    """Write ``data`` (text as UTF-8, or bytes) to ``path`` atomically."""
+    """Write ``data`` (text as UTF-8, or bytes) to ``path`` atomically.
+
+    Refuses (:class:`OutputError`) to overwrite a file hev-gym did not write."""
+    path = Path(path)
+    _claim(path)
     tmp = temporary_name(path)
     try:
         if isinstance(data, bytes):
@@ -31,3 +164,39 @@ def atomic_write(path: str | os.PathLike[str], data: str | bytes) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    _done(path)
+
+
+def remove_output(path: str | os.PathLike[str]) -> bool:
+    """Remove ``path`` if hev-gym wrote it (and drop it from the manifest); a user's file, or
+    none, is left alone. Returns True if a file was removed."""
+    path = Path(path)
+    if not owned(path):
+        return False
+    path.unlink()
+    keep = [e for e in _entries(path.parent) if e.split("\t")[0] != path.name]
+    tmp = temporary_name(path.parent / MANIFEST)
+    try:
+        tmp.write_text("".join(e + "\n" for e in keep), encoding="utf-8")
+        os.replace(tmp, path.parent / MANIFEST)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return True
+
+
+def remove_owned_tree(directory: str | os.PathLike[str]) -> list[Path]:
+    """Remove every file hev-gym wrote under ``directory`` and the directories left empty;
+    return what remains (the user's files, which are never removed)."""
+    directory = Path(directory)
+    left: list[Path] = []
+    for sub in sorted(p for p in directory.iterdir() if p.is_dir() and not p.is_symlink()):
+        left += remove_owned_tree(sub)
+    for p in sorted(directory.iterdir()):
+        if p.name == MANIFEST or p.is_dir() and not p.is_symlink():
+            continue
+        if not remove_output(p):
+            left.append(p)
+    if not left and not [p for p in directory.iterdir() if p.name != MANIFEST]:
+        (directory / MANIFEST).unlink(missing_ok=True)
+        directory.rmdir()
+    return left

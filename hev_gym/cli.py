@@ -382,6 +382,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by `train`
     try:
+        if getattr(args, "out", None) is not None:
+            from hev_gym.atomic import output_dir
+
+            if not args.out.strip():
+                output_dir(args.out)  # refuses, with the one line of every --out
         return int(args.func(args) or 0)
     except _user_errors() as exc:
         sys.stderr.write(f"hev-gym: error: {exc}\n")

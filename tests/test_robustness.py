@@ -28,6 +28,7 @@ import hev_gym
 from hev_gym import cycles
 from hev_gym.cli import main
 from hev_gym.cycles import CycleError, load_cycle, read_cycle_csv
+from hev_gym.atomic import MANIFEST, atomic_write
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
 from hev_gym.plant.core import load_params, params_from_mapping
 
@@ -47,6 +48,21 @@ def one_line_error(capsys, argv, *fragments, code=2):
     for fragment in fragments:
         assert fragment in lines[0], (fragment, lines[0])
     return lines[0]
+
+
+def listing(directory):
+    """The names in ``directory`` besides hev-gym's manifest of its outputs."""
+    return sorted(p.name for p in Path(directory).iterdir() if p.name != MANIFEST)
+
+
+def corrupt_in_place(path, keep=100):
+    """Damage ``path`` as a failing disk would: bytes after ``keep`` zeroed in place, its
+    size and modification time unchanged (so it is still the file hev-gym wrote)."""
+    st = os.stat(path)
+    with open(path, "r+b") as f:
+        f.seek(keep)
+        f.write(b"\0" * (st.st_size - keep))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def enospc(path=None):
@@ -393,7 +409,7 @@ def test_save_agent_disk_full_leaves_no_file(tmp_path, monkeypatch):
             with zipfile.ZipFile(path, "w") as z:
                 z.writestr("data", "{}")
 
-    target.write_bytes(b"the previous agent")
+    atomic_write(target, b"the previous agent")  # hev-gym's own earlier file
     real = os.replace
 
     def full(src, dst):
@@ -404,7 +420,7 @@ def test_save_agent_disk_full_leaves_no_file(tmp_path, monkeypatch):
         save_agent(Writer(), target, {"algo": "ppo"})
     monkeypatch.setattr(os, "replace", real)
     assert target.read_bytes() == b"the previous agent"  # the old file, whole
-    assert [p.name for p in target.parent.iterdir()] == ["model.zip"]
+    assert listing(target.parent) == ["model.zip"]
 
 
 # --------------------------------------------------------------------- training
@@ -487,7 +503,7 @@ def test_a_checkpoint_not_named_by_latest_json_is_never_taken(tmp_path, monkeypa
     second = json.loads(seen[1])["file"]
     assert latest["file"] != second and (ckpt / second).is_file()
     assert not list(ckpt.glob(".*tmp*")) and not list(out.glob(".*tmp*"))
-    (ckpt / second).write_bytes((ckpt / second).read_bytes()[:100])  # and torn, too
+    corrupt_in_place(ckpt / second)  # and torn, too
 
     loaded = []
     real_load = stable_baselines3.PPO.load.__func__
@@ -533,7 +549,7 @@ def test_disk_full_in_appendix_a_is_one_line_and_leaves_no_complete_marker(
         tmp_path, capsys, monkeypatch):
     out = tmp_path / "a"
     out.mkdir()
-    (out / "summary.json").write_text('{"runs": 999}')  # an earlier run's
+    atomic_write(out / "summary.json", '{"runs": 999}')  # an earlier run's
     _fill_disk_at(monkeypatch, "summary.md")
     one_line_error(capsys, ["reproduce", "appendix-a", "--out", out],
                    "No space left on device")
@@ -553,14 +569,14 @@ def test_disk_full_mid_write_keeps_the_previous_file_whole(tmp_path, monkeypatch
 
     for write in (appendix_a._atomic_write, benchmark._atomic_write):
         target = tmp_path / "results.json"
-        target.write_text("previous, complete")
+        atomic_write(target, "previous, complete")  # an earlier run's
 
         monkeypatch.setattr(Path, "write_text", half)
         with pytest.raises(OSError):
             write(target, '{"a": 1, "b": 2}')
         monkeypatch.setattr(Path, "write_text", real)
         assert target.read_text() == "previous, complete"
-        assert [p.name for p in tmp_path.iterdir()] == ["results.json"]
+        assert listing(tmp_path) == ["results.json"]
 
 
 def test_disk_full_in_the_benchmark_is_one_line_and_no_results_json(
@@ -574,7 +590,7 @@ def test_disk_full_in_the_benchmark_is_one_line_and_no_results_json(
     monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "bench"
     out.mkdir()
-    (out / "results.json").write_text('{"format": "hev-gym-benchmark/1"}')  # an earlier run's
+    atomic_write(out / "results.json", '{"format": "hev-gym-benchmark/1"}')  # an earlier run's
     _fill_disk_at(monkeypatch, "report.html")
     one_line_error(capsys, ["benchmark", "--quick", "--quiet", "--configs", "C-3",
                             "--controllers", "thesis", "--train-cycles", "ECE-15",

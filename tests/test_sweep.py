@@ -8,9 +8,11 @@ import sys
 
 import pytest
 
+from hev_gym.atomic import MANIFEST
 from hev_gym.cli import main
 from hev_gym.experiments import appendix_a
 from hev_gym.experiments import sweep as sw
+from tests.test_robustness import corrupt_in_place
 
 SMALL_APPENDIX = {"configs": "C-3,P-4"}  # 4 cells of 24 runs
 #: two baselines on two short cycles, no DP: 4 cells of a few seconds
@@ -24,7 +26,7 @@ TINY_PPO = ('algo = "ppo"\nnum_envs = 2\neval_every_steps = 10000\n'
 def files_of(out):
     """Every output file that must not depend on the backend: path -> bytes."""
     paths = [out / "results.csv", out / "results.json", out / "sweep.json",
-             *sorted((out / "cells").glob("*"))]
+             *sorted(p for p in (out / "cells").glob("*") if p.name != MANIFEST)]
     return {p.relative_to(out).as_posix(): p.read_bytes() for p in paths}
 
 
@@ -103,7 +105,7 @@ def test_damaged_cell_file_is_recomputed(tmp_path, counted):
     sw.run_sweep(sweep, out)
     good = files_of(out)
     first = out / "cells" / f"{sweep.cells[0].id}.json"
-    first.write_text(first.read_text()[:100])  # truncated: not a complete file
+    corrupt_in_place(first)  # damaged on disk: not a complete file
     (out / "results.csv").unlink()
     (out / "cells" / f".{first.name}.tmp-99999").write_text("{")  # a killed write
     calls = counted("appendix-a")
@@ -144,8 +146,10 @@ def test_train_sweep_one_run_per_seed(tmp_path):
     sweep = sw.build_sweep("train", seeds="0,1", timesteps=64, cycles="THESIS-URBAN",
                            eval_cycles="ECE-15", hyperparams=str(hp))
     out = tmp_path / "t"
-    (out / "runs" / "ppo_C-3_16kW_s1").mkdir(parents=True)  # a killed run's leftovers
-    (out / "runs" / "ppo_C-3_16kW_s1" / "run.json").write_text("{}")
+    from hev_gym.atomic import atomic_write, output_dir
+
+    killed = output_dir(out / "runs" / "ppo_C-3_16kW_s1", owner=sw.RUN_DIR_OWNER)
+    atomic_write(killed / "run.json", "{}")  # a killed sweep's leftovers
     sw.run_sweep(sweep, out)
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [(r["seed"], r["set"], r["cycle"]) for r in rows] == [
