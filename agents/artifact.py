@@ -75,6 +75,9 @@ def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Pat
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """The ``hev_gym_agent.json`` of an agent file."""
     path = Path(path)
+    if path.is_dir():
+        raise AgentFileError(f"{path} is a directory, not an agent file; give the path of a "
+                             ".zip file written by `hev-gym train` (its model.zip)")
     if not path.is_file():
         raise AgentFileError(f"agent file not found: {path}")
     try:

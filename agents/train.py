@@ -385,10 +385,10 @@ def train(
 
     from hev_gym.plant.powertrain import get_config
 
-    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
-        raise ParameterError(f"timesteps must be an integer >= 1, got {timesteps!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
+
+    check_int("timesteps", timesteps, 1, MAX_TIMESTEPS)
+    check_int("seed", seed, 0, MAX_SEED)
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"em_kw must be a number > 0, got {em_kw!r}")
     cfg = load_train_config(algo, hyperparams)

@@ -26,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from hev_gym.cycles import Cycle, load_cycle
+from hev_gym.cycles import Cycle, CycleError, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.powertrain import get_config
 from hev_gym.plant.simulate import DEFAULT_SOC_INIT
@@ -44,6 +44,9 @@ THESIS_TABLE_FOR_CYCLE = {
 #: DP of the protocol: the full power split (docs/dp.md gives its convergence and that it is
 #: below every baseline on every shipped cycle for C-3 and P-4)
 DP_GRID = {"soc_points": 401, "control": "power_split", "power_levels": 41}
+#: the longest episode the DP reference is solved for [s] (its cost-to-go table alone is
+#: 3.2 kB per second on DP_GRID: 320 MB here)
+DP_MAX_DURATION_S = 100_000.0
 
 
 def _constant(env: gym.Env, cycle: Cycle, ema: float | None = None, gen: float | None = None,
@@ -152,11 +155,10 @@ def _episode_cycle(cycle: str | os.PathLike[str] | Cycle, duration_s: float | No
     cyc = cycle if isinstance(cycle, Cycle) else load_cycle(cycle)
     if duration_s is None:
         return cyc
-    if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)
-            and duration_s > 0):
-        raise ParameterError(f"duration_s must be a number > 0, got {duration_s!r}")
-    reps = max(1, math.ceil(duration_s / cyc.duration_s))
-    return cyc.repeat(reps) if reps > 1 else cyc
+    try:
+        return cyc.for_duration(duration_s)  # exact, as the env's duration_s
+    except CycleError as exc:
+        raise ParameterError(str(exc)) from None
 
 
 def cache_dir() -> Path:
@@ -205,6 +207,14 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
             pass  # the cache is an optimisation: an unwritable one is not an error
     metrics["_result"] = result
     return metrics
+
+
+def _percent_above(fuel: float | None, dp_fuel: float | None) -> float | None:
+    """100 (fuel / dp_fuel - 1), or None where it has no value (no DP fuel, no distance)."""
+    if fuel is None or dp_fuel is None or not (math.isfinite(fuel) and math.isfinite(dp_fuel)
+                                               and dp_fuel > 0):
+        return None
+    return 100.0 * (fuel / dp_fuel - 1.0)
 
 
 def _jsonable(v: Any) -> bool:
@@ -293,6 +303,11 @@ def evaluate(
     if policy == "constant" and (ema is None or gen is None):
         raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
     cyc = _episode_cycle(cycle, duration_s)
+    if (with_dp or policy == "dp") and cyc.duration_s > DP_MAX_DURATION_S:
+        raise ParameterError(
+            f"the DP reference takes episodes of at most {DP_MAX_DURATION_S:g} s (its memory "
+            f"grows with the episode), this one is {cyc.duration_s:g} s; shorten it, or pass "
+            "--no-dp (with_dp=False)")
     make_policy, extra_env = (lambda *a, **k: agent, None) if agent else POLICIES[policy]
     opts = {"ema": ema, "gen": gen, "table": table}
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
@@ -334,9 +349,11 @@ def evaluate(
             # DP follows the trace wherever the powertrain can (its unmet-demand penalty);
             # a policy that misses more of it does less work, and its fuel is not comparable
             out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
-            out["percent_above_dp"] = 100.0 * (
-                m["fuel_l_per_100km"] / ref["fuel_l_per_100km"] - 1.0
-            )
+            out["percent_above_dp"] = _percent_above(m["fuel_l_per_100km"],
+                                                     ref["fuel_l_per_100km"])
+            if out["percent_above_dp"] is None:
+                out["dp_note"] = ("DP burns no fuel on this cycle (it does not move, or it "
+                                  "descends): a percentage above DP has no value")
     if steps is not None:
         out["_episode"] = EpisodeRecord.from_steps(env, m["soc_init"], steps)
     return out

@@ -58,6 +58,8 @@ CYCLES = {
 SOC_INIT = 1.0
 HOURS = 8.0  #: urban and highway runs
 DAYS = 90.0  #: the NEDC run: "three months" of continuous driving
+MAX_HOURS = 1000.0  #: the longest urban and highway runs accepted
+MAX_DAYS = 365.0  #: the longest NEDC run accepted (a year)
 #: SOC trace sampling of the outputs [s] (every step enters the lowest SOC of each period)
 TRACE_DT_S = {"urban": 10.0, "highway": 10.0, "nedc": 300.0}
 #: the window is shrunk by this many times the largest per-step electrical power (see above)
@@ -594,9 +596,9 @@ def run_study(hours: float = HOURS, days: float = DAYS,
               params: PlantParams | None = None) -> Study:
     """All runs of the reproduction (``hours`` of urban and highway, ``days`` of NEDC), plus
     the NEDC with hourly decisions (``nedc-1h``: the thesis tried other sampling times)."""
-    for name, v in (("hours", hours), ("days", days)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ParameterError(f"{name} must be a number > 0, got {v!r}")
+    for name, v, top in (("hours", hours, MAX_HOURS), ("days", days, MAX_DAYS)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= top):
+            raise ParameterError(f"--{name} must be a number in (0, {top:g}], got {v!r}")
     t0 = time.perf_counter()
     runs: dict[tuple[str, str], PowerManagerRun] = {}
     conventional: dict[str, float] = {}

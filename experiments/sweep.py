@@ -55,6 +55,7 @@ __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResu
 FORMAT = "hev-gym-sweep/1"
 BACKENDS = ("local", "ray")
 SWEEPS = ("appendix-a", "benchmark", "train")
+MAX_WORKERS = 1024  #: local processes or Ray CPUs of one sweep
 _SAFE = re.compile(r"[^A-Za-z0-9_.+-]")
 
 
@@ -262,12 +263,15 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
     from hev_gym.agents.protocol import resolve_cycles
     from hev_gym.plant.powertrain import get_config
 
-    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
-        raise ParameterError(f"--timesteps must be an integer >= 1, got {timesteps!r}")
-    seeds = [int(s) for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
+    from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
+
+    check_int("--timesteps", timesteps, 1, MAX_TIMESTEPS)
+    seeds = [check_int("--seeds", s, 0, MAX_SEED)
+             for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
              if str(s).strip() != ""]
-    if not seeds or any(s < 0 for s in seeds):
-        raise ParameterError("--seeds must be integers >= 0, comma-separated (e.g. 0,1,2)")
+    if not seeds:
+        raise ParameterError(f"--seeds must be integers in [0, {MAX_SEED}], comma-separated "
+                             "(e.g. 0,1,2)")
     configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
         else list(configs)
     configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
@@ -512,8 +516,9 @@ def run_sweep(
     """
     if backend not in BACKENDS:
         raise ParameterError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ParameterError(f"--workers must be an integer >= 1, got {workers!r}")
+    from hev_gym.params import check_int
+
+    check_int("--workers", workers, 1, MAX_WORKERS)
     if address is not None and backend != "ray":
         raise ParameterError("--address applies to --backend ray only")
     say = log or (lambda _line: None)

@@ -16,6 +16,49 @@ from pathlib import Path
 from typing import Any
 
 EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block): ``hev-gym X: error: ...; see --help``."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _join_negative_numbers(argv: list[str]) -> list[str]:
+    """``--em-kw -inf`` / ``--soc-init -1e-3``: argparse takes a value that starts with '-'
+    and is not a plain negative number for an option; joined as ``--em-kw=-inf`` it is a
+    value (then refused by the option's own range check)."""
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and tok.startswith("-"):
+            try:
+                float(tok)
+            except ValueError:
+                pass
+            else:
+                out[-1] = f"{out[-1]}={tok}"
+                continue
+        out.append(tok)
+    return out
+
+
+def _in_range(option: str, value: float | None, low: float, high: float, unit: str = "",
+              low_open: bool = False) -> None:
+    """Raise ParameterError unless ``value`` (None: not given) is a finite number in
+    [low, high] (or (low, high]): the one bound check of every size the CLI takes."""
+    import math
+
+    from hev_gym.errors import ParameterError
+
+    if value is None:
+        return
+    ok = isinstance(value, (int, float)) and math.isfinite(value) and value <= high and (
+        value > low if low_open else value >= low)
+    if not ok:
+        lo = "(" if low_open else "["
+        raise ParameterError(f"{option} must be in {lo}{low:g}, {high:g}]{unit}, got {value!r}")
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -26,8 +69,37 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (HevGymError, CycleError, EngineMapError)
 
 
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float as None: JSON has no NaN (``null`` = no value)."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
 def _print_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    sys.stdout.write(json.dumps(_json_safe(obj), indent=2, allow_nan=False) + "\n")
+
+
+def _fmt(value: float | None, spec: str = ".3f", none: str = "n/a") -> str:
+    """A figure for a text line; ``n/a`` when it has no value (None or NaN)."""
+    import math
+
+    if value is None or not math.isfinite(value):
+        return none
+    return format(value, spec)
+
+
+def _negative_note(value: float | None) -> str:
+    """The label of a SOC-corrected fuel below zero (a descent that charged the battery)."""
+    return (" (negative by convention: the cycle charged the battery by more than the fuel "
+            "burnt, and the SOC correction credits that charge as fuel saved)"
+            ) if value is not None and value < 0 else ""
 
 
 def _cmd_cycles(args: argparse.Namespace) -> int:
@@ -90,12 +162,23 @@ def _plant_options(args: argparse.Namespace):
     return params, engine
 
 
+def _cycle_arg(args: argparse.Namespace) -> str | Path:
+    """--cycle NAME, or --cycle-file PATH: always a file (a Path), never a shipped name."""
+    if args.cycle_file is not None:
+        from hev_gym.cycles import CycleError
+
+        if not args.cycle_file.strip():
+            raise CycleError("--cycle-file is empty; give the path of a CSV file")
+        return Path(args.cycle_file)
+    return args.cycle
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hev_gym.cycles import load_cycle
     from hev_gym.plant.simulate import simulate
 
     params, engine = _plant_options(args)
-    cycle = load_cycle(args.cycle_file if args.cycle_file else args.cycle)
+    cycle = load_cycle(_cycle_arg(args))
     result = simulate(
         args.config,
         cycle,
@@ -110,14 +193,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         _print_json(result)
         return 0
     def per_100km(value: float | None) -> str:
-        return "n/a (no distance)" if value is None else f"{value:.3f} L/100 km"
+        return _fmt(value, none="n/a (no distance)") + (" L/100 km" if value is not None else "")
 
+    corrected = result["soc_corrected_fuel_l_per_100km"]
     print(
         f"{result['config']} on {result['cycle']} ({result['em_kw']:g} kW, EMA {result['ema']:g}, "
         f"GEN {result['gen']:g}): {result['fuel_g']:.1f} g, "
         f"{per_100km(result['fuel_l_per_100km'])}, "
         f"dSOC {result['delta_soc']:+.4f} ({result['delta_soc_percent']:+.2f} %), "
-        f"SOC-corrected {per_100km(result['soc_corrected_fuel_l_per_100km'])}, "
+        f"SOC-corrected {per_100km(corrected)}{_negative_note(corrected)}, "
         f"trace missed {result['trace_missed_s']:g} s"
     )
     return 0
@@ -130,7 +214,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         args.policy,
         config=args.config,
         em_kw=args.em_kw,
-        cycle=args.cycle_file if args.cycle_file else args.cycle,
+        cycle=_cycle_arg(args),
         soc_init=args.soc_init,
         duration_s=args.duration_s,
         ema=args.ema,
@@ -142,12 +226,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         _print_json(result)
         return 0
     above = result.get("percent_above_dp")
+    corrected = result["soc_corrected_fuel_l_per_100km"]
     print(
         f"{result['policy']} on {result['config']} {result['em_kw']:g} kW, {result['cycle']}: "
-        f"{result['soc_corrected_fuel_l_per_100km']:.3f} L/100 km SOC-corrected "
-        f"({result['fuel_l_per_100km']:.3f} raw), dSOC {result['delta_soc']:+.4f}, "
+        f"{_fmt(corrected, none='n/a (no distance)')} L/100 km SOC-corrected"
+        f"{_negative_note(corrected)} "
+        f"({_fmt(result['fuel_l_per_100km'])} raw), dSOC {result['delta_soc']:+.4f}, "
         f"charge-sustaining {result['charge_sustaining']}"
         + (f", {above:+.1f} % above DP at the same final SOC" if above is not None else "")
+        + (f"; DP: {result['dp_note']}" if result.get("dp_note") else "")
     )
     return 0
 
@@ -163,6 +250,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import shlex
 
     from hev_gym.agents.train import train
+
 
     result = train(
         args.algo, config=args.config, em_kw=args.em_kw, cycles=args.cycles,
@@ -230,6 +318,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from hev_gym.experiments.sweep import build_sweep, run_sweep
 
+
     sweep = build_sweep(
         args.name, configs=args.configs, quick=args.quick or None, em_kw=args.em_kw,
         train_cycles=args.train_cycles, test_cycles=args.test_cycles,
@@ -246,7 +335,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hev-gym",
         description="Quasi-static HEV plant, driving cycles and the thesis' studies.",
     )
@@ -377,26 +466,66 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _error(message: object, code: int = EXIT_USER_ERROR) -> int:
+    """Print ``hev-gym: error: <message>`` as one line on stderr; return ``code``."""
+    text = " ".join(str(message).split()) or type(message).__name__
+    try:
+        sys.stderr.write(f"hev-gym: error: {text}\n")
+        sys.stderr.flush()
+    except (OSError, AttributeError):  # stderr closed too: the status still says it
+        pass
+    return code
+
+
+def _stdout_gone() -> None:
+    """After a broken pipe: point stdout at /dev/null, so Python's exit flush is quiet."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, AttributeError, ValueError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``hev-gym`` command. User errors: one line on stderr, status 2; Ctrl-C: one line,
+    status 130; a closed stdout: refused (status 2) before anything runs."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # anywhere: while importing, parsing or running
+        return _error("interrupted (Ctrl-C); every file written so far is complete, and no "
+                      "completion marker says this run finished — run the command again",
+                      EXIT_INTERRUPTED)
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    raw = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by `train`
+    args = parser.parse_args(_join_negative_numbers(raw))
+    args.argv = raw  # recorded by `train`
+    if sys.stdout is None or getattr(sys.stdout, "closed", False):
+        return _error("standard output is closed, so the result could not be printed; "
+                      "redirect it to a file or to /dev/null instead of closing it")
     try:
         if getattr(args, "out", None) is not None:
             from hev_gym.atomic import output_dir
 
             if not args.out.strip():
                 output_dir(args.out)  # refuses, with the one line of every --out
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a full disk or closed pipe behind stdout is an error, not silence
+        return rc
     except _user_errors() as exc:
-        sys.stderr.write(f"hev-gym: error: {exc}\n")
-        return int(getattr(exc, "exit_code", EXIT_USER_ERROR))
-    except BrokenPipeError:  # e.g. piped into `head`
+        return _error(exc, int(getattr(exc, "exit_code", EXIT_USER_ERROR)))
+    except BrokenPipeError:  # e.g. piped into `head`: the reader has what it wanted
+        _stdout_gone()
         return 0
     except OSError as exc:  # disk full, permission denied, ...: the file and the reason
         where = f" ({exc.filename})" if exc.filename else ""
-        sys.stderr.write(f"hev-gym: error: {exc.strerror or exc}{where}\n")
-        return EXIT_USER_ERROR
+        return _error(f"{exc.strerror or exc}{where}")
+    except ValueError as exc:  # a value refused by numpy, gymnasium or the env's own checks
+        return _error(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -42,10 +42,12 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from hev_gym.errors import HevGymError
+from hev_gym.inputs import open_input
 from hev_gym.units import KMH_PER_MPS, MPS_PER_KMH, MPS_PER_MPH
 
 __all__ = [
     "MAX_FILE_BYTES",
+    "MAX_SPEED_KMH",
     "MAX_SAMPLES",
     "STANDSTILL_SPEED_MPS",
     "Cycle",
@@ -63,6 +65,8 @@ JOIN_TOLERANCE_MPS = 1e-3
 """Largest speed step [m/s] accepted where two cycles are joined end to start."""
 
 MAX_SAMPLES = 10_000_000
+#: the highest speed a cycle may reach [km/h]: beyond what a road vehicle does is refused
+MAX_SPEED_KMH = 500.0
 """Most data rows read from a CSV, and most 1 Hz samples in a loaded cycle (about 116 days)."""
 
 MAX_LINE_BYTES = 65_536
@@ -171,6 +175,12 @@ class Cycle:
             raise CycleError(
                 f"cycle {self.name!r}: speed_mps must be finite and >= 0; sample {k} "
                 f"(t = {k} s) is {speed[k]}"
+            )
+        if np.any(speed > MAX_SPEED_KMH * MPS_PER_KMH):
+            k = int(np.argmax(speed > MAX_SPEED_KMH * MPS_PER_KMH))
+            raise CycleError(
+                f"cycle {self.name!r}: sample {k} (t = {k} s) is {speed[k] * KMH_PER_MPS:.6g} "
+                f"km/h; a road vehicle's speed must be <= {MAX_SPEED_KMH:g} km/h"
             )
         if not np.all(np.abs(grade) < math.pi / 2):  # also rejects NaN
             k = int(np.flatnonzero(~(np.abs(grade) < math.pi / 2))[0])
@@ -283,6 +293,25 @@ class Cycle:
             source=self.source,
             description=f"{n} back-to-back copies of {self.name}. {self.description}".strip(),
         )
+
+    def for_duration(self, duration_s: float) -> Cycle:
+        """The cycle repeated back to back as often as needed and cut at exactly
+        ``duration_s`` seconds (a whole number in [1, MAX_SAMPLES - 1]), as the env's
+        ``duration_s`` is; named e.g. ``"ECE-15 (300 s)"``."""
+        ok = (isinstance(duration_s, (int, float)) and not isinstance(duration_s, bool)
+              and math.isfinite(duration_s) and 1 <= duration_s < MAX_SAMPLES
+              and float(duration_s).is_integer())
+        if not ok:
+            raise CycleError(f"duration_s must be a whole number of seconds in [1, "
+                             f"{MAX_SAMPLES - 1}], got {duration_s!r}")
+        steps = int(duration_s)
+        if steps == self.duration_s:
+            return self
+        reps = math.ceil(steps / self.duration_s)
+        whole = self.repeat(reps) if reps > 1 else self
+        return Cycle(f"{self.name} ({steps} s)", whole.time_s[: steps + 1],
+                     whole.speed_mps[: steps + 1], whole.grade_rad[: steps + 1], self.source,
+                     f"The first {steps} s of {whole.name}. {self.description}".strip())
 
     # Identity ------------------------------------------------------------------------------
 
@@ -418,6 +447,11 @@ def load_cycle(name_or_path: str | os.PathLike[str]) -> Cycle:
         Unknown name (the message lists the valid names), missing file, or a bad CSV.
     """
     if isinstance(name_or_path, str):
+        if not name_or_path.strip():
+            raise CycleError(
+                f"the cycle name is empty; shipped cycles are: {', '.join(_SHIPPED)}, or give "
+                "the path of a CSV file"
+            )
         key = _normalise(name_or_path)
         if key in _BY_KEY:
             return _load_shipped(_BY_KEY[key])
@@ -473,6 +507,12 @@ class _Lines:
                         "UTF-8 (e.g. 'CSV UTF-8')"
                     )
                 raw = raw.removeprefix(b"\xef\xbb\xbf")  # byte-order mark from spreadsheets
+            if b"\r" in raw.rstrip(b"\r\n"):
+                raise CycleError(
+                    f"{self.label}: line {self.lineno} holds a carriage return (CR) inside "
+                    "the line: the file has classic-Mac CR-only line endings; save it with LF "
+                    "or CRLF line endings"
+                )
             try:
                 line = raw.decode("utf-8")
             except UnicodeDecodeError as exc:
@@ -615,22 +655,10 @@ def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cyc
     """
     p = Path(path)
     label = str(p)
-    try:
-        f = p.open("rb")
-    except FileNotFoundError:
-        raise CycleError(f"cycle file not found: {label}") from None
-    except IsADirectoryError:
-        raise CycleError(f"{label} is a directory, not a cycle CSV file") from None
-    except OSError as exc:
-        raise CycleError(f"cannot read cycle file {label}: {exc.strerror or exc}") from None
+    # a regular file (no FIFO or device, which would hang or never end) of MAX_FILE_BYTES at most
+    f = open_input(p, "cycle CSV", CycleError, MAX_FILE_BYTES,
+                   "; split the trace or resample it to 1 Hz")
     with f:
-        size = os.fstat(f.fileno()).st_size  # 0 for pipes and devices: MAX_LINE_BYTES guards
-        if size > MAX_FILE_BYTES:
-            raise CycleError(
-                f"{label}: the file is {size / 1e6:.1f} MB, larger than the "
-                f"{MAX_FILE_BYTES // 2**20} MiB a cycle CSV may be; split the trace or "
-                "resample it to 1 Hz"
-            )
         lines = _Lines(f, label)
         t_raw, v_raw, g_raw = array("d"), array("d"), array("d")
         columns: _Columns | None = None
@@ -666,6 +694,13 @@ def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cyc
                     f"{label}: line {line}, column {columns.names[columns.speed]!r}:"
                     f" negative speed {row[columns.speed].strip()}; speed must be "
                     ">= 0 (reversing is not modelled)"
+                )
+            if v * columns.speed_scale > MAX_SPEED_KMH * MPS_PER_KMH:
+                raise CycleError(
+                    f"{label}: line {line}, column {columns.names[columns.speed]!r}: speed "
+                    f"{row[columns.speed].strip()} is {v * columns.speed_scale * KMH_PER_MPS:.6g}"
+                    f" km/h; a road vehicle's speed must be <= {MAX_SPEED_KMH:g} km/h (is "
+                    "the unit in the column name right?)"
                 )
             if t_raw and not t > t_raw[-1]:
                 raise CycleError(
@@ -731,7 +766,33 @@ def _resample_1hz(
     if rel.size == n and np.array_equal(rel, grid):
         speed = speed_mps.copy()  # already 1 Hz: keep the values bit for bit
         grade = np.zeros(n) if grade_rad is None else grade_rad.copy()
+    elif float(np.median(np.diff(rel))) < 1.0 - _TIME_TOLERANCE_S:
+        # faster than 1 Hz (a 10 Hz logger, GPS noise): each second is the mean of the trace
+        # over that second, not one point of it, so noise is not taken as acceleration
+        speed = _second_means(rel, speed_mps, n)
+        grade = np.zeros(n) if grade_rad is None else _second_means(rel, grade_rad, n)
     else:
         speed = np.interp(grid, rel, speed_mps)
         grade = np.zeros(n) if grade_rad is None else np.interp(grid, rel, grade_rad)
     return speed, grade
+
+
+def _second_means(rel: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
+    """The mean of the linear interpolant of ``y`` over [k - 0.5, k + 0.5] (within the trace)
+    for k = 0 ... n - 1; the first and last samples stay point values (a trace that starts
+    and ends at rest still does)."""
+    span = float(rel[-1])
+    dt = np.diff(rel)
+    area = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)])
+    slope = np.diff(y) / dt
+
+    def integral(t: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(rel, t, side="right") - 1, 0, rel.size - 2)
+        h = t - rel[i]
+        return area[i] + y[i] * h + 0.5 * slope[i] * h * h
+
+    k = np.arange(n, dtype=np.float64)
+    a, b = np.clip(k - 0.5, 0.0, span), np.clip(k + 0.5, 0.0, span)
+    out = (integral(b) - integral(a)) / (b - a)
+    out[0], out[-1] = np.interp([0.0, k[-1]], rel, y)
+    return np.maximum(out, 0.0) if np.all(y >= 0) else out

@@ -113,22 +113,36 @@ def check_fraction(where: str, open_low: bool = False, **values: float) -> None:
             raise ParameterError(f"{where}.{name} must lie in {interval}, got {value!r}")
 
 
+#: seeds accepted everywhere: numpy takes [0, 2**32), and a resumed training run seeds its
+#: episodes with seed + steps done (at most MAX_TIMESTEPS)
+MAX_SEED = 2**31 - 1
+#: env steps of one training run (the shipped agents: 10**6)
+MAX_TIMESTEPS = 10**9
+
+
+def check_int(name: str, value: Any, low: int, high: int) -> int:
+    """``value`` as an int; ParameterError unless it is an integer in [low, high]."""
+    if isinstance(value, str):
+        try:
+            value = int(value.strip())
+        except ValueError:
+            pass
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ParameterError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+    return value
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
     """Parse a TOML file (safely: tomllib, no code); every problem is a one-line ``error``
-    naming the file (``what``: e.g. "parameter file")."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise error(f"{what} not found: {path}") from None
-    except OSError as exc:  # a directory, no permission, ...
-        raise error(f"cannot read {what} {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise error(f"{what} {path} is not UTF-8 text") from None
+    naming the file (``what``: e.g. "parameter file"). The file must be a regular file of at
+    most :data:`hev_gym.inputs.MAX_TEXT_FILE_BYTES` (:func:`hev_gym.inputs.read_text_input`)."""
+    from hev_gym.inputs import read_text_input
+
+    text = read_text_input(path, what, error)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -387,13 +387,14 @@ def test_10_hz_trace_resampled_to_1_hz_from_a_nonzero_start(tmp_path: Path) -> N
 
 
 def test_0_5_hz_trace_is_interpolated_linearly(tmp_path: Path) -> None:
-    # Samples of v = t^2 at t = 0, 2, ..., 20 s; linear interpolation puts the odd seconds at the
-    # chord midpoint: ((k-1)^2 + (k+1)^2) / 2 = k^2 + 1.
+    # Samples of v = t^2 / 4 at t = 0, 2, ..., 20 s (at most 100 m/s, a road vehicle's speed);
+    # linear interpolation puts the odd seconds at the chord midpoint:
+    # ((k-1)^2 + (k+1)^2) / 8 = (k^2 + 1) / 4.
     t = np.arange(0, 21, 2)
-    rows = "".join(f"{a},{a * a}\n" for a in t)
+    rows = "".join(f"{a},{a * a / 4}\n" for a in t)
     cycle = read_cycle_csv(write(tmp_path, "t,speed_mps\n" + rows))
     k = np.arange(21)
-    expected = np.where(k % 2 == 0, k**2, k**2 + 1).astype(float)
+    expected = np.where(k % 2 == 0, k**2, k**2 + 1).astype(float) / 4
     np.testing.assert_allclose(cycle.speed_mps, expected, rtol=0, atol=1e-12)
 
 

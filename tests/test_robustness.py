@@ -151,8 +151,8 @@ def test_the_size_limit_keeps_long_legitimate_cycles(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
 def test_endless_device_is_refused():
-    with pytest.raises(CycleError, match="line 1 is longer than 65536 bytes"):
-        read_cycle_csv("/dev/zero")
+    with pytest.raises(CycleError, match="/dev/zero is a device, not a cycle CSV"):
+        read_cycle_csv("/dev/zero")  # refused before a byte is read (issue 12)
 
 
 # ------------------------------------------------------------------------ unknown names

@@ -7,12 +7,17 @@ helpers of the first pass (``tests/test_robustness.py``) are reused.
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from hev_gym.atomic import MANIFEST, OutputError, atomic_write, output_dir, remove_output
 from hev_gym.cli import main
+from hev_gym.plant.core import load_params
 from tests.test_robustness import TRAIN_ARGS, _small_ppo, one_line_error
 
 USER_TEXT = "my notes, not hev-gym's\n"
@@ -184,3 +189,249 @@ def test_sweep_keeps_the_users_files_and_refuses_a_users_run_directory(tmp_path,
                    "NOTES.txt")
     intact(planted)
     assert not (killed / "run.json").exists()  # the sweep's own leftovers are cleared
+
+
+# ------------------------------------------ user errors at the CLI: one line, status 2
+def _descent(tmp_path, grade_percent=-8.0):
+    path = tmp_path / "descent.csv"
+    rows = "".join(f"{t},{min(50, 2 * t) if t < 190 else 0},{grade_percent}\n" for t in range(200))
+    path.write_text("time_s,speed_kmh,grade_percent\n" + rows)
+    return path
+
+
+def _standstill(tmp_path):
+    path = tmp_path / "still.csv"
+    path.write_text("time_s,speed_kmh\n" + "".join(f"{t},0\n" for t in range(60)))
+    return path
+
+
+EVAL = ["evaluate", "--policy", "rule", "--cycle", "ECE-15", "--no-dp"]
+CLI_ERRORS = {
+    "SOC below the window": ([*EVAL, "--soc-init", "0.59"], "SOC window [0.6, 1]"),
+    "SOC NaN": ([*EVAL, "--soc-init", "nan"], "finite"),
+    "SOC -inf": ([*EVAL, "--soc-init", "-inf"], "soc_init"),
+    "rating zero": ([*EVAL, "--em-kw", "0"], "em_kw"),
+    "rating -inf": (["simulate", "--em-kw", "-inf"], "(0, 1000] kW"),
+    "rating 1e300": (["simulate", "--em-kw", "1e300"], "(0, 1000] kW"),
+    "EMA 1.5": (["evaluate", "--policy", "constant", "--ema", "1.5", "--gen", "0", "--no-dp"],
+                "ema must be in [0, 1]"),
+    "not a number": (["simulate", "--ema", "x"], "invalid float value: 'x'"),
+    "duration 1e9": ([*EVAL, "--duration-s", "1e9"], "[1, 9999999]"),
+    "duration 0.5": ([*EVAL, "--duration-s", "0.5"], "whole number of seconds"),
+    "duration too long for DP": (["evaluate", "--policy", "rule", "--duration-s", "1e6"],
+                                 "--no-dp"),
+    "hours 1e7": (["reproduce", "chapter-7", "--out", "{tmp}/c7", "--hours", "1e7"],
+                  "--hours must be a number in (0, 1000]"),
+    "days 1e6": (["reproduce", "chapter-7", "--out", "{tmp}/c7", "--days", "1e6"],
+                 "--days must be a number in (0, 365]"),
+    "hours NaN": (["reproduce", "chapter-7", "--out", "{tmp}/c7", "--hours", "nan"], "--hours"),
+    "workers 0": (["sweep", "appendix-a", "--workers", "0", "--out", "{tmp}/s"], "[1, 1024]"),
+    "seeds -1": (["sweep", "train", "--seeds", "-1", "--out", "{tmp}/s"], "--seeds"),
+    "seeds not a number": (["sweep", "train", "--seeds", "0,x", "--out", "{tmp}/s"], "'x'"),
+    "seeds 2**32": (["sweep", "train", "--seeds", "4294967296", "--out", "{tmp}/s"],
+                    "[0, 2147483647]"),
+    "empty cycle name": (["simulate", "--cycle", ""], "cycle name is empty"),
+    "empty cycle file": (["simulate", "--cycle-file", ""], "--cycle-file is empty"),
+    "empty --out": (["reproduce", "appendix-a", "--out", ""], "--out is empty"),
+    "agent: a directory": ([*EVAL[:2], "agent:{tmp}", "--no-dp"], "is a directory"),
+}
+
+
+@pytest.mark.parametrize("case", list(CLI_ERRORS))
+def test_every_user_error_at_the_cli_is_one_line_and_status_2(tmp_path, capsys, case):
+    argv, fragment = CLI_ERRORS[case]
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if argv[0] == "simulate" and "not a number" == case:  # argparse's own error: one line
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and len(err.splitlines()) == 1 and fragment in err, err
+        return
+    one_line_error(capsys, argv, fragment)
+
+
+def test_train_seed_and_steps_out_of_range_are_one_line(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    base = ["train", "--algo", "ppo", "--out", tmp_path / "r", *TRAIN_ARGS]
+    one_line_error(capsys, [*base, "--seed", "4294967296"], "seed", "[0, 2147483647]")
+    one_line_error(capsys, [*base, "--seed", "-1"], "seed")
+    one_line_error(capsys, [*base, "--timesteps", "0"], "timesteps", "[1, 1000000000]")
+    assert not (tmp_path / "r").exists()
+
+
+def test_pretrained_policy_with_a_soc_outside_the_window_is_one_line(capsys):
+    pytest.importorskip("stable_baselines3")
+    one_line_error(capsys, ["evaluate", "--policy", "pretrained", "--soc-init", "0.5",
+                            "--cycle", "ECE-15", "--no-dp"], "SOC window")
+
+
+# --------------------------------------------- figures without a value; JSON always valid
+def _strict_json(text):
+    def no_constant(name):
+        raise AssertionError(f"invalid JSON constant {name}")
+    return json.loads(text, parse_constant=no_constant)
+
+
+def test_a_cycle_that_never_moves_gives_valid_json_with_null(tmp_path, capsys):
+    still = _standstill(tmp_path)
+    for argv in (["evaluate", "--policy", "rule", "--cycle-file", still, "--json"],
+                 ["simulate", "--cycle-file", still, "--json"]):
+        assert main([str(a) for a in argv]) == 0
+        doc = _strict_json(capsys.readouterr().out)
+        assert doc["fuel_l_per_100km"] is None and doc["soc_corrected_fuel_l_per_100km"] is None
+    assert main(["evaluate", "--policy", "rule", "--cycle-file", str(still)]) == 0
+    out = capsys.readouterr().out
+    assert "n/a (no distance)" in out and "nan" not in out.lower()
+
+
+def test_a_descent_has_no_percentage_above_dp_and_a_labelled_negative_figure(tmp_path, capsys):
+    descent = _descent(tmp_path)
+    assert main(["evaluate", "--policy", "rule", "--cycle-file", str(descent), "--json"]) == 0
+    doc = _strict_json(capsys.readouterr().out)
+    assert doc["percent_above_dp"] is None and "DP burns no fuel" in doc["dp_note"]
+    assert main(["simulate", "--cycle-file", str(descent), "--gen", "1"]) == 0
+    out = capsys.readouterr().out
+    corrected = float(re.search(r"SOC-corrected (-?[\d.]+) L/100 km", out).group(1))
+    assert corrected < 0 and "negative by convention" in out
+
+
+def test_json_safe_turns_every_non_finite_float_into_null():
+    from hev_gym.cli import _json_safe
+
+    doc = {"a": float("nan"), "b": [1.0, float("inf"), {"c": -float("inf")}], "d": "nan", "e": 2}
+    assert _json_safe(doc) == {"a": None, "b": [1.0, None, {"c": None}], "d": "nan", "e": 2}
+
+
+# ------------------------------------------------------------- Ctrl-C and a closed stdout
+CTRL_C_AT = {
+    "appendix-a": (["reproduce", "appendix-a", "--out", "{out}"],
+                   "hev_gym.experiments.appendix_a", "run_sweep", "summary.json"),
+    "chapter-7": (["reproduce", "chapter-7", "--out", "{out}", "--hours", "0.5", "--days",
+                   "0.05"], "hev_gym.experiments.chapter_7", "mode_schedule_study",
+                  "summary.json"),
+    "benchmark": (["benchmark", "--quick", "--quiet", "--configs", "C-3", "--controllers",
+                   "thesis", "--train-cycles", "ECE-15", "--test-cycles", "EUDC", "--out",
+                   "{out}"], "hev_gym.baselines.evaluate", "evaluate", "results.json"),
+    "simulate": (["simulate", "--cycle", "ECE-15"], "hev_gym.plant.simulate", "simulate_batch",
+                 None),
+    "while parsing": (["cycles"], "hev_gym.cli", "build_parser", None),
+}
+
+
+@pytest.mark.parametrize("case", list(CTRL_C_AT))
+def test_ctrl_c_anywhere_is_one_line_and_status_130(tmp_path, capsys, monkeypatch, case):
+    import importlib
+
+    argv, module, name, marker = CTRL_C_AT[case]
+    out = tmp_path / "o"
+
+    def ctrl_c(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(importlib.import_module(module), name, ctrl_c)
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+    one_line_error(capsys, [a.replace("{out}", str(out)) for a in argv], "interrupted (Ctrl-C)",
+                   code=130)
+    if marker:
+        assert not (out / marker).exists()
+        assert not list(out.rglob(".*tmp*"))
+
+
+def test_a_closed_stdout_is_an_error_not_silence(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "stdout", None)
+    rc = main(["cycles"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "standard output is closed" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_full_stdout_is_one_line_and_status_2():
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "hev_gym.cli", "cycles"], stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == ["hev-gym: error: No space left on device"]
+
+
+# ------------------------------------------------------------ bounded, regular input files
+def _readers(tmp_path):
+    """(argv with {f} for the file, the reader's name in messages) for every file option."""
+    good_map = tmp_path / "map.csv"
+    good_map.write_text("speed_rad_s\\torque_Nm,0,100,200\n80,0.2,0.8,1.5\n400,1.0,3.0,6.0\n")
+    good_torque = tmp_path / "torque.csv"
+    good_torque.write_text("speed_rad_s,max_torque_Nm\n80,150\n400,200\n")
+    return {
+        "--params": (["simulate", "--cycle", "ECE-15", "--params", "{f}"], "parameter file"),
+        "--config": (["simulate", "--cycle", "ECE-15", "--config", "{f}"], "powertrain file"),
+        "--engine-map": (["simulate", "--cycle", "ECE-15", "--engine-map", "{f}",
+                          "--engine-max-torque", str(good_torque)], "engine-map CSV"),
+        "--engine-max-torque": (["simulate", "--cycle", "ECE-15", "--engine-map",
+                                 str(good_map), "--engine-max-torque", "{f}"],
+                                "engine-map CSV"),
+        "--cycle-file": (["simulate", "--cycle-file", "{f}"], "cycle CSV"),
+        "--hyperparams": (["sweep", "train", "--hyperparams", "{f}", "--out",
+                           str(tmp_path / "sw")], "hyper-parameter file"),
+    }
+
+
+def _hostile_file(tmp_path, kind, suffix):
+    import os
+
+    path = tmp_path / f"hostile{suffix}"
+    if kind == "FIFO":
+        os.mkfifo(path)
+    elif kind == "directory":
+        path.mkdir()
+    elif kind == "symlink to /dev/zero":
+        path.symlink_to("/dev/zero")
+    elif kind == "oversized":
+        with path.open("wb") as f:
+            f.truncate(65 << 20)  # sparse: larger than every reader's limit, no disk used
+    return path
+
+
+@pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
+@pytest.mark.parametrize("kind", ["FIFO", "directory", "symlink to /dev/zero", "oversized"])
+@pytest.mark.parametrize("option", ["--params", "--config", "--engine-map",
+                                    "--engine-max-torque", "--cycle-file", "--hyperparams"])
+def test_every_file_reader_refuses_non_regular_and_oversized_files(tmp_path, capsys, option,
+                                                                   kind):
+    argv, what = _readers(tmp_path)[option]
+    suffix = ".csv" if "csv" in what.lower() else ".toml"
+    path = _hostile_file(tmp_path, kind, suffix)
+    expected = {"FIFO": "is a FIFO", "directory": "is a directory",
+                "symlink to /dev/zero": "is a device", "oversized": "larger than"}[kind]
+    t0 = time.perf_counter()
+    line = one_line_error(capsys, [a.replace("{f}", str(path)) for a in argv], expected)
+    assert time.perf_counter() - t0 < 30  # refused, not read (a FIFO would hang for ever)
+    assert what in line or kind == "oversized" or kind == "directory"
+
+
+@pytest.mark.parametrize("encoding", ["utf-8-sig", "CR line endings"])
+def test_parameter_files_with_a_bom_or_cr_line_endings_are_read(tmp_path, capsys, encoding):
+    text = "[vehicle]\ncurb_mass_kg = 1700\n"
+    path = tmp_path / "p.toml"
+    if encoding == "utf-8-sig":
+        path.write_text(text, encoding="utf-8-sig")
+    else:
+        path.write_bytes(text.replace("\n", "\r").encode())
+    params = load_params(path)
+    assert params.vehicle.curb_mass_kg == 1700
+
+
+def test_cr_only_cycle_file_says_so(tmp_path, capsys):
+    path = tmp_path / "mac.csv"
+    path.write_bytes(b"time_s,speed_kmh\r0,0\r1,5\r2,0\r")
+    one_line_error(capsys, ["simulate", "--cycle-file", path], "CR-only line endings")
+
+
+def test_an_explicit_cycle_file_is_always_a_file_never_a_shipped_name(tmp_path, capsys,
+                                                                       monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for name in ("NEDC", "udds", "ECE-15"):
+        (tmp_path / name).write_text("time_s,speed_kmh\n" + "".join(
+            f"{t},{min(30, t)}\n" for t in range(61)))
+        for arg in (name, f"./{name}"):
+            assert main(["simulate", "--cycle-file", arg, "--json"]) == 0
+            assert _strict_json(capsys.readouterr().out)["duration_s"] == 60.0
+    one_line_error(capsys, ["simulate", "--cycle-file", "WLTC-3B"], "not found")

@@ -243,6 +243,10 @@ def parse_params(value: Any) -> PlantParams:
     )
 
 
+#: the longest speed preview of the observation [s] (one value per second, per sub-env)
+MAX_PREVIEW_S = 3600
+
+
 def parse_settings(**kwargs: Any) -> EnvSettings:
     """Check the env's keyword arguments (unknown ones are errors)."""
     unknown = sorted(set(kwargs) - set(DEFAULTS))
@@ -296,8 +300,10 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
     if a["window_mode"] == "block" and window_s != round(window_s):
         raise ValueError(f"a block window must be whole seconds, got fuel_window_s={window_s!r}")
     preview = a["preview_s"]
-    if isinstance(preview, bool) or not isinstance(preview, (int, np.integer)) or preview < 0:
-        raise ValueError(f"preview_s must be a whole number of seconds >= 0, got {preview!r}")
+    if isinstance(preview, bool) or not isinstance(preview, (int, np.integer)) or not (
+            0 <= preview <= MAX_PREVIEW_S):
+        raise ValueError(f"preview_s must be a whole number of seconds in [0, {MAX_PREVIEW_S}]"
+                         f", got {preview!r}")
     engine = a["engine"]
     if engine is not None and not all(
         hasattr(engine, m) for m in ("fuel_rate_gps", "max_torque_nm", "idle_speed_radps")

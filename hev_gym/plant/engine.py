@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import itertools
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -538,15 +539,20 @@ def _max_power(speeds, torques) -> tuple[float, float]:
 # ---------------------------------------------------------------------------------------------
 
 
+#: the largest engine-map or full-load CSV read (a 1000 x 1000 map is ~10 MB)
+MAX_MAP_FILE_BYTES = 16 << 20
+
+
 def _rows(path: Path):
     """Yield (line number, cells) of the non-comment, non-blank lines of ``path``."""
-    try:
-        handle = path.open(newline="", encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise EngineMapError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise EngineMapError(f"{path}: cannot be read ({exc.strerror})") from None
-    with handle:
+    import io
+
+    from hev_gym.inputs import open_input
+
+    if not os.path.lexists(path):
+        raise EngineMapError(f"{path}: file not found")
+    raw = open_input(path, "engine-map CSV", EngineMapError, MAX_MAP_FILE_BYTES)
+    with io.TextIOWrapper(raw, encoding="utf-8-sig", newline="") as handle:
         reader = csv.reader(handle)
         try:
             for cells in reader:

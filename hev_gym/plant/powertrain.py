@@ -289,6 +289,11 @@ class BatchedPowertrain:
         return self.present.any(axis=0)
 
 
+#: the largest machine rating [kW] accepted (road vehicles' traction machines: tens to a few
+#: hundred kW; the thesis sweeps 8-32 kW)
+MAX_EM_KW = 1000.0
+
+
 def batch_powertrains(
     specs: Sequence[PowertrainSpec | str], em_kw: float | Sequence[float] = 16.0
 ) -> BatchedPowertrain:
@@ -298,9 +303,14 @@ def batch_powertrains(
     n = len(specs)
     if n == 0:
         raise ParameterError("batch_powertrains needs at least one powertrain")
-    kw = np.broadcast_to(np.asarray(em_kw, dtype=float), (n,)).copy()
-    if not np.all(np.isfinite(kw)) or np.any(kw <= 0):
-        raise ParameterError(f"em_kw must be finite and > 0 kW, got {em_kw!r}")
+    try:
+        kw = np.broadcast_to(np.asarray(em_kw, dtype=float), (n,)).copy()
+    except (ValueError, TypeError):
+        raise ParameterError(f"em_kw must be one number or {n} (one per powertrain) in "
+                             f"(0, {MAX_EM_KW:g}] kW, got {em_kw!r}") from None
+    if not np.all(np.isfinite(kw)) or np.any(kw <= 0) or np.any(kw > MAX_EM_KW):
+        raise ParameterError(f"em_kw must be finite and in (0, {MAX_EM_KW:g}] kW (a road "
+                             f"vehicle's electric machine), got {em_kw!r}")
     k = max(1, max(len(s.machines) for s in specs))  # rows only for machines that exist
     shape = (k, n)
     present = np.zeros(shape, bool)
