@@ -113,6 +113,61 @@ def check_fraction(where: str, open_low: bool = False, **values: float) -> None:
             raise ParameterError(f"{where}.{name} must lie in {interval}, got {value!r}")
 
 
+#: The plausible range [low, high] of each plant parameter ("section.field", SI units as in
+#: the name): a value outside it is refused (:func:`check_plausible`), not simulated. Wide
+#: enough for any road vehicle, narrow enough to catch a wrong unit (rpm for rad/s, km/h for
+#: m/s) or a typo; docs/robustness.md lists them. One row per field: a new field adds a row.
+PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
+    "vehicle.curb_mass_kg": (300.0, 50_000.0),
+    "vehicle.payload_kg": (0.0, 30_000.0),
+    "vehicle.occupants_kg": (0.0, 5_000.0),
+    "vehicle.drag_coefficient": (0.0, 2.0),
+    "vehicle.frontal_area_m2": (0.0, 15.0),
+    "vehicle.air_density_kg_per_m3": (0.0, 2.0),
+    "vehicle.rolling_coeff": (0.0, 0.1),
+    "vehicle.rolling_speed_coeff_s_per_m": (0.0, 0.01),
+    "vehicle.wheel_radius_m": (0.1, 1.5),
+    "vehicle.wheelbase_m": (0.5, 15.0),
+    "vehicle.cg_height_m": (0.0, 4.0),
+    "vehicle.wheel_inertia_kgm2": (0.0, 200.0),
+    "vehicle.gravity_mps2": (9.7, 9.9),
+    "gearbox.ratios": (0.2, 20.0),
+    "gearbox.final_drive": (1.0, 20.0),
+    "gearbox.upshift_rpm": (500.0, 10_000.0),
+    "battery.capacity_j": (1e4, 1e10),
+    "battery.nominal_voltage_v": (1.0, 1500.0),
+    "battery.rint_ocv_v": (0.1, 2000.0),
+    "battery.rint_resistance_ohm": (1e-5, 10.0),
+    "fuel.density_g_per_l": (500.0, 1100.0),
+    "fuel.lhv_j_per_g": (1e4, 1.5e5),
+    "fuel.co2_g_per_g": (0.0, 4.0),
+    "control.cruise_accel_threshold_mps2": (0.0, 2.0),
+    "control.standstill_speed_mps": (0.0, 0.1),
+    "plant.engine_inertia_kgm2": (0.0, 5.0),
+    "machine.speed_ratio": (0.05, 50.0),
+    "machine.rated_power_kw": (0.1, 1000.0),
+    "machine.base_speed_radps": (1.0, 3000.0),
+    "machine.max_speed_radps": (1.0, 3000.0),
+    "machine.rotor_inertia_kgm2": (0.0, 5.0),
+}
+
+
+def check_plausible(section: str, obj: Any, where: str | None = None) -> None:
+    """Raise ParameterError if a field of dataclass ``obj`` with a row ``section.field`` in
+    :data:`PLAUSIBLE_RANGES` (each element, for a tuple) lies outside its range."""
+    for f in dataclasses.fields(obj):
+        bounds = PLAUSIBLE_RANGES.get(f"{section}.{f.name}")
+        value = getattr(obj, f.name)
+        if bounds is None or value is None:
+            continue
+        low, high = bounds
+        for x in value if isinstance(value, (tuple, list)) else (value,):
+            if _is_number(x) and not low <= x <= high:  # NaN fails too
+                raise ParameterError(
+                    f"{where or section}.{f.name} = {x!r} is outside its plausible range "
+                    f"[{low:g}, {high:g}]; check the value and its unit (the name says it)")
+
+
 #: seeds accepted everywhere: numpy takes [0, 2**32), and a resumed training run seeds its
 #: episodes with seed + steps done (at most MAX_TIMESTEPS)
 MAX_SEED = 2**31 - 1

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_fraction, check_positive
+from hev_gym.params import check_fraction, check_plausible, check_positive
 
 BATTERY_MODELS = ("ideal", "rint")
 
@@ -63,6 +63,7 @@ class BatteryParams:
             raise ParameterError("battery.rint_soc must be strictly increasing")
         if min(self.rint_ocv_v) <= 0 or min(self.rint_resistance_ohm) <= 0:
             raise ParameterError("battery.rint_ocv_v and rint_resistance_ohm must be > 0")
+        check_plausible("battery", self)
 
     @property
     def capacity_ah(self) -> float:

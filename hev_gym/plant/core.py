@@ -50,7 +50,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_bool, check_non_negative, from_mapping, read_toml
+from hev_gym.params import (
+    check_bool,
+    check_non_negative,
+    check_plausible,
+    from_mapping,
+    read_toml,
+)
 from hev_gym.plant import battery as batt
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -104,6 +110,7 @@ class ControlParams:
             engine_idles_when_braking=self.engine_idles_when_braking,
             charge_at_idle=self.charge_at_idle,
         )
+        check_plausible("control", self)
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,7 @@ class PlantParams:
 
     def __post_init__(self) -> None:
         check_non_negative("plant", engine_inertia_kgm2=self.engine_inertia_kgm2)
+        check_plausible("plant", self)
 
 
 _PARAM_SECTIONS = {

@@ -642,11 +642,44 @@ def _read_fuel_map(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if len(speeds) < 2:
         raise EngineMapError(f"{path}: {len(speeds)} data row(s); expected >= 2 speeds")
     _check_increasing(path, lines, speeds, "speeds")
-    return (
-        np.asarray(speeds) * speed_factor,
-        np.asarray(torque),
-        np.asarray(fuel),
-    )
+    speed_radps, torque_nm, fuel_gps = (np.asarray(speeds) * speed_factor, np.asarray(torque),
+                                        np.asarray(fuel))
+    _check_map_plausible(path, lines, speed_radps, torque_nm, fuel_gps, corner)
+    return speed_radps, torque_nm, fuel_gps
+
+
+#: plausibility of a measured map: the largest engine speed [rad/s] (14 300 rpm), torque [Nm]
+#: and fuel rate [g/s] of a road vehicle's engine
+MAP_MAX_SPEED_RADPS = 1500.0
+MAP_MAX_TORQUE_NM = 5000.0
+MAP_MAX_FUEL_GPS = 200.0
+
+
+def _check_map_plausible(path: Path, lines: list[int], speed: np.ndarray, torque: np.ndarray,
+                         fuel: np.ndarray, corner: str) -> None:
+    """Refuse a map no engine has: an axis beyond a road engine's (a wrong unit), no fuel at
+    all, or fuel that falls as torque rises at a fixed speed."""
+    if speed[-1] > MAP_MAX_SPEED_RADPS:
+        hint = (" (is the speed axis in rpm? then head it 'speed_rpm\\torque_Nm')"
+                if corner.startswith("speed_rad_s") else "")
+        raise EngineMapError(f"{path}: speed {speed[-1]:g} rad/s is beyond a road engine's "
+                             f"{MAP_MAX_SPEED_RADPS:g} rad/s{hint}")
+    if np.max(np.abs(torque)) > MAP_MAX_TORQUE_NM:
+        raise EngineMapError(f"{path}: torque {np.max(np.abs(torque)):g} Nm on the header is "
+                             f"beyond a road engine's {MAP_MAX_TORQUE_NM:g} Nm (is it in Nm?)")
+    if fuel.max() > MAP_MAX_FUEL_GPS:
+        raise EngineMapError(f"{path}: fuel rate {fuel.max():g} g/s is beyond a road engine's "
+                             f"{MAP_MAX_FUEL_GPS:g} g/s (is it in g/s?)")
+    if not np.any(fuel > 0):
+        raise EngineMapError(f"{path}: every fuel rate is 0; an engine burns fuel to give "
+                             "torque (rates in g/s, > 0 under load)")
+    falls = np.diff(fuel, axis=1) < 0
+    if np.any(falls):
+        i, j = np.argwhere(falls)[0]
+        raise EngineMapError(
+            f"{path}:{lines[i]}: the fuel rate falls from {fuel[i, j]:g} to {fuel[i, j + 1]:g} "
+            f"g/s as torque rises from {torque[j]:g} to {torque[j + 1]:g} Nm at a fixed speed; "
+            "fuel must not decrease with torque (columns are torques, rows speeds)")
 
 
 _CURVE_COLUMNS = ("speed_rad_s", "speed_rpm", "max_torque_nm", "closed_throttle_torque_nm")

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hev_gym.params import check_positive
+from hev_gym.params import check_plausible, check_positive
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class FuelParams:
             lhv_j_per_g=self.lhv_j_per_g,
             co2_g_per_g=self.co2_g_per_g,
         )
+        check_plausible("fuel", self)
 
     def litres(self, fuel_g):
         """Fuel mass [g] to volume [L]."""

@@ -11,7 +11,7 @@ from itertools import pairwise
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_fraction, check_positive
+from hev_gym.params import check_fraction, check_plausible, check_positive
 from hev_gym.units import RADPS_PER_RPM
 
 
@@ -55,6 +55,7 @@ class GearboxParams:
             final_drive_efficiency=self.final_drive_efficiency,
             rear_reduction_efficiency=self.rear_reduction_efficiency,
         )
+        check_plausible("gearbox", self)
 
     @property
     def overall_ratios(self) -> np.ndarray:

@@ -41,6 +41,7 @@ from hev_gym.params import (
     check_bool,
     check_fraction,
     check_non_negative,
+    check_plausible,
     check_positive,
     field_names,
     from_mapping,
@@ -109,6 +110,7 @@ class MachineSpec:
             raise ParameterError(f"{where}: max_speed_radps must be >= base_speed_radps")
         check_fraction(where, open_low=True, efficiency=self.efficiency)
         check_non_negative(where, rotor_inertia_kgm2=self.rotor_inertia_kgm2)
+        check_plausible("machine", self, where)
 
     @property
     def engine_side(self) -> bool:

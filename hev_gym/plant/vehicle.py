@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hev_gym.params import check_fraction, check_non_negative, check_positive
+from hev_gym.params import check_fraction, check_non_negative, check_plausible, check_positive
 from hev_gym.units import STANDARD_GRAVITY_MPS2
 
 
@@ -58,6 +58,7 @@ class VehicleParams:
             cg_height_m=self.cg_height_m,
             wheel_inertia_kgm2=self.wheel_inertia_kgm2,
         )
+        check_plausible("vehicle", self)
         check_fraction("vehicle", front_static_load_share=self.front_static_load_share)
 
     @property
