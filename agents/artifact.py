@@ -62,13 +62,16 @@ def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Pat
     path = Path(path)
     if path.suffix != ".zip":
         path = path.with_suffix(".zip")
+    from hev_gym.atomic import atomic_replace, check_outputs
+
     path.parent.mkdir(parents=True, exist_ok=True)
+    check_outputs(path.parent, [path.name])  # a user's file of that name is never replaced
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.zip")
     try:
         model.save(tmp)
         with zipfile.ZipFile(tmp, "a") as archive:
             archive.writestr(META_MEMBER, json.dumps({"format": FORMAT, **metadata}, indent=1))
-        os.replace(tmp, path)
+        atomic_replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
@@ -77,6 +80,9 @@ def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Pat
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """The ``hev_gym_agent.json`` of an agent file."""
     path = Path(path)
+    if path.is_dir():
+        raise AgentFileError(f"{path} is a directory, not an agent file; give the path of a "
+                             ".zip file written by `hev-gym train` (its model.zip)")
     if not path.is_file():
         raise AgentFileError(f"agent file not found: {path}")
     try:

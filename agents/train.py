@@ -51,7 +51,7 @@ import numpy as np
 from hev_gym.agents.artifact import Agent, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env", "train"]
@@ -301,7 +301,7 @@ class _Run:
             tmp = self.ckpt_dir / f".replay_buffer.{os.getpid()}.tmp.pkl"
             try:
                 model.save_replay_buffer(tmp)
-                os.replace(tmp, self.ckpt_dir / buffer)
+                atomic_replace(tmp, self.ckpt_dir / buffer)
             finally:
                 tmp.unlink(missing_ok=True)
             entry["replay_buffer"] = buffer
@@ -309,7 +309,7 @@ class _Run:
         _atomic_write_text(self.ckpt_dir / "latest.json", json.dumps(entry, indent=1))
         for old in self.ckpt_dir.glob("replay_buffer*.pkl"):  # only latest.json's is needed
             if old.name != entry.get("replay_buffer"):
-                old.unlink(missing_ok=True)
+                remove_output(old)  # only a buffer hev-gym wrote
         self.write_run_json(n, completed=False)
 
     def record_curve(self, model: Any, step: int) -> None:
@@ -402,12 +402,11 @@ def train(
     "eval_every_steps": 500}`` for a short test run)."""
     import torch
 
+    from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
     from hev_gym.plant.powertrain import get_config
 
-    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
-        raise ParameterError(f"timesteps must be an integer >= 1, got {timesteps!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    check_int("timesteps", timesteps, 1, MAX_TIMESTEPS)
+    check_int("seed", seed, 0, MAX_SEED)
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"em_kw must be a number > 0, got {em_kw!r}")
     cfg = load_train_config(algo, hyperparams)
@@ -439,7 +438,10 @@ def train(
     elif (out / "run.json").exists():
         raise ParameterError(f"{out} already holds a training run; pass --resume to continue "
                              "it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out)
+    if not resume:  # a user's file of an output's name: refused before the training starts
+        check_outputs(out, ("run.json", "model.zip", "learning_curve.csv",
+                            "checkpoints/latest.json"))
 
     cls = algo_class(algo)
     env = make_train_env(cfg, identity["config"], em_kw, train_cycles)

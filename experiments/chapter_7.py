@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import PlantParams
@@ -58,6 +58,8 @@ CYCLES = {
 SOC_INIT = 1.0
 HOURS = 8.0  #: urban and highway runs
 DAYS = 90.0  #: the NEDC run: "three months" of continuous driving
+MAX_HOURS = 1000.0  #: the longest urban and highway runs accepted
+MAX_DAYS = 365.0  #: the longest NEDC run accepted (a year)
 #: SOC trace sampling of the outputs [s] (every step enters the lowest SOC of each period)
 TRACE_DT_S = {"urban": 10.0, "highway": 10.0, "nedc": 300.0}
 #: the window is shrunk by this many times the largest per-step electrical power (see above)
@@ -594,9 +596,9 @@ def run_study(hours: float = HOURS, days: float = DAYS,
               params: PlantParams | None = None) -> Study:
     """All runs of the reproduction (``hours`` of urban and highway, ``days`` of NEDC), plus
     the NEDC with hourly decisions (``nedc-1h``: the thesis tried other sampling times)."""
-    for name, v in (("hours", hours), ("days", days)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ParameterError(f"{name} must be a number > 0, got {v!r}")
+    for name, v, top in (("hours", hours, MAX_HOURS), ("days", days, MAX_DAYS)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= top):
+            raise ParameterError(f"--{name} must be a number in (0, {top:g}], got {v!r}")
     t0 = time.perf_counter()
     runs: dict[tuple[str, str], PowerManagerRun] = {}
     conventional: dict[str, float] = {}
@@ -880,6 +882,11 @@ def differences_markdown(study: Study) -> str:
 
 # ---------------------------------------------------------------------------- files
 _atomic_write = atomic_write
+#: every file ``reproduce`` writes (the figures only with matplotlib)
+OUTPUT_FILES = ("table_7_4.csv", "cell_use.csv", "decisions.csv", "soc_traces.csv",
+                "mode_schedules.csv", "mode_schedule_segments.csv", "summary.md",
+                "summary.json", "soc_urban.png", "soc_highway.png", "soc_nedc.png",
+                "soc_nedc-1h.png")
 
 
 def _csv_text(rows: list[dict[str, Any]]) -> str:
@@ -973,7 +980,7 @@ def write_figures(study: Study, out: Path) -> tuple[list[str], str]:
         tmp = out / f".{name}.tmp-{os.getpid()}.png"
         fig.savefig(tmp, dpi=110)
         plt.close(fig)
-        os.replace(tmp, out / name)
+        atomic_replace(tmp, out / name)
         names.append(name)
     return names, ""
 
@@ -986,7 +993,8 @@ def reproduce(out_dir: str | Path, hours: float = HOURS, days: float = DAYS,
     from hev_gym.experiments.appendix_a import THESIS_EMA_REFERENCE
     from hev_gym.params import replace
 
-    out = Path(out_dir)
+    out = output_dir(out_dir)
+    check_outputs(out, OUTPUT_FILES)  # a user's file of these names: refused before the run
     study = run_study(hours, days, params)
     semantics = None
     if compare_semantics:
@@ -1001,7 +1009,6 @@ def reproduce(out_dir: str | Path, hours: float = HOURS, days: float = DAYS,
             f"thesis semantics ({THESIS_EMA_REFERENCE})":
                 table_7_4_improvements(hours, days, thesis_params),
         }
-    out.mkdir(parents=True, exist_ok=True)
     t74 = table_7_4_rows(study)
     cells = cell_use_rows(study, "nedc") + cell_use_rows(study, "nedc-1h")
     figures, note = write_figures(study, out)

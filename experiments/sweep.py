@@ -40,14 +40,13 @@ import math
 import os
 import platform
 import re
-import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hev_gym.atomic import atomic_write
+from hev_gym.atomic import OutputError, atomic_write, created_by, output_dir, remove_owned_tree
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
@@ -56,6 +55,7 @@ __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResu
 FORMAT = "hev-gym-sweep/1"
 BACKENDS = ("local", "ray")
 SWEEPS = ("appendix-a", "benchmark", "train")
+MAX_WORKERS = 1024  #: local processes or Ray CPUs of one sweep
 _SAFE = re.compile(r"[^A-Za-z0-9_.+-]")
 
 
@@ -261,14 +261,16 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
                  ) -> tuple[dict[str, Any], tuple[Cell, ...]]:
     from hev_gym.agents.config import load_train_config
     from hev_gym.agents.protocol import resolve_cycles
+    from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
     from hev_gym.plant.powertrain import get_config
 
-    if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
-        raise ParameterError(f"--timesteps must be an integer >= 1, got {timesteps!r}")
-    seeds = [int(s) for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
+    check_int("--timesteps", timesteps, 1, MAX_TIMESTEPS)
+    seeds = [check_int("--seeds", s, 0, MAX_SEED)
+             for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
              if str(s).strip() != ""]
-    if not seeds or any(s < 0 for s in seeds):
-        raise ParameterError("--seeds must be integers >= 0, comma-separated (e.g. 0,1,2)")
+    if not seeds:
+        raise ParameterError(f"--seeds must be integers in [0, {MAX_SEED}], comma-separated "
+                             "(e.g. 0,1,2)")
     configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
         else list(configs)
     configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
@@ -303,15 +305,40 @@ def _policy_digest(model_path: Path) -> str:
     return h.hexdigest()
 
 
+#: the owner a sweep records in the run directories it creates (hev_gym.atomic.output_dir)
+RUN_DIR_OWNER = "hev-gym sweep"
+
+
+def _run_dir(p: dict[str, Any], out: Path) -> Path:
+    return out / "runs" / _cell_id(p["algo"], p["config"], _kw(p["em_kw"]), f"s{p['seed']}")
+
+
+def _fresh_run_dir(p: dict[str, Any], out: Path) -> Path:
+    """The cell's run directory, empty. One left by an interrupted sweep is cleared of the
+    files hev-gym wrote there; one the sweep did not create (e.g. a run of ``hev-gym train``)
+    or one holding a user's files is refused, never removed."""
+    run_dir = _run_dir(p, out)
+    if os.path.lexists(run_dir):
+        if not run_dir.is_dir() or created_by(run_dir) != RUN_DIR_OWNER:
+            raise OutputError(f"{run_dir} exists and was not made by this sweep (a run of "
+                              "`hev-gym train`, or a user's); move it away or choose another "
+                              "--out")
+        left = remove_owned_tree(run_dir)
+        if left:
+            raise OutputError(f"{run_dir} holds files hev-gym did not write ("
+                              f"{', '.join(str(q.relative_to(run_dir)) for q in left[:3])}"
+                              f"{', ...' if len(left) > 3 else ''}); move them away or choose "
+                              "another --out")
+    return output_dir(run_dir, owner=RUN_DIR_OWNER)
+
+
 def _train_cell(p: dict[str, Any], out: Path) -> dict[str, Any]:
     from hev_gym.errors import require_extra
 
     require_extra("train", "stable_baselines3", "torch")
     from hev_gym.agents.train import train
 
-    run_dir = out / "runs" / _cell_id(p["algo"], p["config"], _kw(p["em_kw"]), f"s{p['seed']}")
-    if run_dir.exists():  # left by an interrupted sweep: the cell is not done, start afresh
-        shutil.rmtree(run_dir)
+    run_dir = _fresh_run_dir(p, out)
     res = train(p["algo"], config=p["config"], em_kw=p["em_kw"], cycles=p["cycles"],
                 timesteps=p["timesteps"], seed=p["seed"], out=run_dir,
                 eval_cycles=p["eval_cycles"], progress=False, tensorboard=False,
@@ -488,14 +515,14 @@ def run_sweep(
     """
     if backend not in BACKENDS:
         raise ParameterError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ParameterError(f"--workers must be an integer >= 1, got {workers!r}")
+    from hev_gym.params import check_int
+
+    check_int("--workers", workers, 1, MAX_WORKERS)
     if address is not None and backend != "ray":
         raise ParameterError("--address applies to --backend ray only")
     say = log or (lambda _line: None)
     t_start = time.perf_counter()
-    out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(Path(out).resolve())
     manifest_path, cells_dir = out / "sweep.json", out / "cells"
     manifest = json.loads(_dumps(sweep.manifest()))
     if manifest_path.exists():
@@ -519,6 +546,9 @@ def run_sweep(
             results[cell.id] = result
             skipped.append(cell.id)
     todo = [c for c in sweep.cells if c.id not in results]
+    if sweep.name == "train":  # a run directory the sweep may not clear: refused before any run
+        for c in todo:
+            _fresh_run_dir(c.params, out)
     entry: dict[str, Any] = {
         "started_utc": _utc(), "backend": backend, "workers": workers, "address": address,
         "host": platform.node(), "pid": os.getpid(), "skipped": skipped, "cells_s": {},

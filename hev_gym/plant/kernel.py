@@ -42,11 +42,11 @@ from numba import njit, prange
 from hev_gym.plant import commands
 from hev_gym.plant.core import (
     _TINY_W,
-    EM_SLOTS,
-    EMA_REFERENCES,
     ACCELERATING,
     BRAKING,
     CRUISING,
+    EM_SLOTS,
+    EMA_REFERENCES,
     MODE_A,
     MODE_E,
     MODE_G,
