@@ -47,14 +47,14 @@ __all__ = [
 ACTION_TYPE = "equivalence_factor"
 
 #: (s0, kp) of ``aecms-split`` per (configuration, machine rating [kW]): chosen by
-#: ``python experiments/tune_aecms_split.py`` over s0 2.6-3.2 x kp 5-80 on the benchmark's
-#: training cycles (ECE-15, EUDC, NEDC, THESIS-URBAN, THESIS-HIGHWAY) from SOC 0.8: the most
-#: cycles charge-sustaining, then the largest |dSOC| within 0.01 of the least, then the least
-#: mean % above the power-split DP (its docstring; the table is in docs/baselines.md). No
-#: test cycle was run to choose them.
+#: ``python experiments/tune_aecms_split.py`` over s0 2.6-3.2 x kp 5-80 (with the kinetic SOC
+#: reference) on the benchmark's training cycles (ECE-15, EUDC, NEDC, THESIS-URBAN,
+#: THESIS-HIGHWAY) from SOC 0.8: of the pairs that hold |dSOC| <= 0.05 on every training
+#: cycle, the least mean % above the power-split DP (its docstring; the table is in
+#: docs/baselines.md). No test cycle was run to choose them.
 AECMS_SPLIT_SETTINGS: dict[tuple[str, float], tuple[float, float]] = {
-    ("C-3", 16.0): (2.8, 10.0),
-    ("P-4", 16.0): (3.0, 40.0),
+    ("C-3", 16.0): (2.7, 5.0),
+    ("P-4", 16.0): (3.1, 5.0),
 }
 #: (s0, kp) for every other powertrain: s0 the centre of the env's default
 #: ``equivalence_factor_range`` (1.5, 4.5), which holds the charge of the shipped

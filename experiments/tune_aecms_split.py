@@ -7,19 +7,20 @@ For every ``(s0, kp)`` of a small grid, one deterministic episode of
 :class:`~hev_gym.baselines.ecms_split.AdaptiveSplitECMSPolicy` from SOC 0.8 on each cycle of
 the *training* set (:data:`hev_gym.agents.protocol.TRAIN_CYCLES`; the test cycles are never
 run here), scored by the evaluation protocol's ``percent_above_dp`` (fuel against the
-power-split DP ending at the run's own final SOC). **Objective** (:func:`choose`): charge
-sustenance first, then fuel --
+power-split DP ending at the run's own final SOC). **Objective** (:func:`choose`): fuel, with the
+charge held --
 
-1. the candidates with the most training cycles charge-sustaining (|ΔSOC| <= 0.01);
-2. of those, the ones whose largest |ΔSOC| over the training cycles is within the
-   charge-sustaining tolerance (0.01) of the least among them (the CS count alone is a step
-   function: a weak feedback that holds two cycles inside the band while draining the others
-   by 0.07 would pass it);
-3. of those, the least mean ``percent_above_dp`` over the training set.
+1. the candidates whose largest |ΔSOC| over the training cycles is at most
+   :data:`HELD_DELTA_SOC` (0.05 of capacity: a controller that holds the charge, not one that
+   drains or fills the battery; ``percent_above_dp`` compares at equal final SOC, so it does
+   not reward draining by itself);
+2. of those, the least mean ``percent_above_dp`` over the training set (ties: the smaller
+   largest |ΔSOC|).
 
-EUDC, NEDC and THESIS-HIGHWAY end above the band for every candidate: their last braking
-(from 120 km/h, resp. the highway's) regenerates after the last chance to spend it, which no
-causal controller foresees. Prints the table of every candidate and the chosen pair per
+The issue's target for ``aecms-split`` is fuel (within 2 % of DP); the strict
+charge-sustaining count (|ΔSOC| <= 0.01 on every cycle) is printed beside it: with the
+kinetic SOC reference, C-3 holds all five training cycles inside 0.01 only with kp = 80, at
++4.0 % above DP. Prints the table of every candidate and the chosen pair per
 powertrain; the chosen values are copied by hand into ``AECMS_SPLIT_SETTINGS``
 (``baselines/ecms_split.py``).
 """
@@ -39,6 +40,8 @@ import numpy as np
 S0_GRID = (2.6, 2.7, 2.8, 2.9, 3.0, 3.1, 3.2)
 KP_GRID = (5.0, 10.0, 20.0, 40.0, 80.0)
 SOC_INIT = 0.8
+#: the largest |ΔSOC| over the training cycles of a controller that holds the charge
+HELD_DELTA_SOC = 0.05
 
 
 def score(config: str, em_kw: float, s0: float, kp: float,
@@ -73,15 +76,11 @@ def score(config: str, em_kw: float, s0: float, kp: float,
 
 
 def choose(candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The objective (module docstring): the most CS cycles; of those, the largest |ΔSOC|
-    within the charge-sustaining tolerance of the least; of those, the least mean % above
-    DP."""
-    from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE
-
-    most = max(c["cs"] for c in candidates)
-    cs = [c for c in candidates if c["cs"] == most]
-    least = min(c["max_abs_delta_soc"] for c in cs)
-    held = [c for c in cs if c["max_abs_delta_soc"] <= least + CHARGE_SUSTAINING_TOLERANCE]
+    """The objective (module docstring): of the candidates that hold the charge within
+    :data:`HELD_DELTA_SOC` on every training cycle (all of them, if none does), the least
+    mean % above DP."""
+    held = [c for c in candidates if c["max_abs_delta_soc"] <= HELD_DELTA_SOC] or list(
+        candidates)
     return min(held, key=lambda c: (c["mean_percent_above_dp"], c["max_abs_delta_soc"]))
 
 

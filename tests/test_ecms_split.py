@@ -131,15 +131,16 @@ def test_the_tuning_script_runs_the_training_cycles_only(monkeypatch, capsys):
     assert "chosen for C-3 at 16 kW: s0 = " in out and out.count("**chosen**") == 1
 
 
-def test_the_objective_is_charge_sustenance_then_fuel():
-    from hev_gym.experiments.tune_aecms_split import choose
+def test_the_objective_is_fuel_with_the_charge_held():
+    from hev_gym.experiments.tune_aecms_split import HELD_DELTA_SOC, choose
 
     def cand(cs, pct, dsoc):
         return {"cs": cs, "mean_percent_above_dp": pct, "max_abs_delta_soc": dsoc}
 
-    fewer = cand(2, -1.0, 0.010)  # least fuel, but fewer cycles held
-    drifting = cand(3, 0.1, 0.045)  # as many held, but far off on another
-    held = cand(3, 0.5, 0.030)
-    dearer = cand(3, 0.9, 0.025)
-    assert choose([fewer, drifting, held, dearer]) is held
-    assert choose([fewer]) is fewer
+    drains = cand(0, -1.0, HELD_DELTA_SOC + 0.01)  # least fuel, but the charge not held
+    held = cand(1, 0.3, 0.040)
+    stiff = cand(5, 4.0, 0.009)  # every cycle charge-sustaining, at 4 % more fuel
+    tie = cand(2, 0.3, 0.030)
+    assert choose([drains, held, stiff]) is held
+    assert choose([drains, held, stiff, tie]) is tie  # equal fuel: the smaller drift
+    assert choose([drains]) is drains  # none holds it: the least fuel of all
