@@ -48,6 +48,20 @@ def test_shipped_agents_lie_in_their_tracks_directory_with_a_true_manifest():
         f"C-3_16kW_s{s}.zip" for s in (0, 1, 2)]
 
 
+def test_the_shipped_ranking_names_shipped_agents():
+    path = PRETRAINED / RANKING
+    if not path.is_file():
+        pytest.skip("no ranking shipped: --policy pretrained takes the fallback rule")
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "hev-gym-agent-ranking/1" and not doc["quick"]
+    for e in doc["agents"]:
+        assert (PRETRAINED / e["file"]).is_file(), e["file"]
+        assert not Path(e["file"]).is_absolute()
+    for config in {e["config"] for e in doc["agents"]}:
+        ranks = sorted(e["rank"] for e in doc["agents"] if e["config"] == config)
+        assert ranks == list(range(1, len(ranks) + 1))
+
+
 def test_package_data_covers_every_shipped_file():
     if sys.version_info >= (3, 11):
         import tomllib
