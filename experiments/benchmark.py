@@ -106,7 +106,7 @@ TARGETS = {"dp": {"train": 5.0, "test": 8.0}, "thesis": 5.0}
 SETS = ("train", "test")
 
 RESULT_FIELDS = (
-    "controller", "track", "knows_cycle", "seed", "config", "em_kw", "set", "cycle",
+    "controller", "seed", "config", "em_kw", "set", "cycle", "track", "knows_cycle",
     "soc_init", "soc_final",
     "delta_soc", "charge_sustaining", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
     "fuel_g", "soc_corrected_fuel_g", "distance_km", "duration_s", "trace_missed_s",
