@@ -1293,7 +1293,8 @@ class _Solver:
         )
         grid = (f"{self.ema.size} power-split levels" if self.power else
                 f"{self.ema.size} EMA x {self.gen.size} GEN levels")
-        return DPInfeasibleError(
-            f"no action sequence of the grid ({grid}) reaches {want} on cycle "
-            f"{self.stepper.cycles[0].name!r}{where}.{hint}"
-        )
+        summary = (f"no action sequence of the grid ({grid}) reaches {want} on cycle "
+                   f"{self.stepper.cycles[0].name!r}{where}")
+        err = DPInfeasibleError(f"{summary}.{hint}")
+        err.summary = summary  # without the hint of solve_dp's options (the CLI has none)
+        return err

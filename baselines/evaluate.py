@@ -209,6 +209,11 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
     return metrics
 
 
+def _dp_summary(exc: Exception) -> str:
+    """A DP infeasibility without solve_dp's hints (options the evaluation does not have)."""
+    return getattr(exc, "summary", str(exc))
+
+
 def _percent_above(fuel: float | None, dp_fuel: float | None) -> float | None:
     """100 (fuel / dp_fuel - 1), or None where it has no value (no DP fuel, no distance)."""
     if fuel is None or dp_fuel is None or not (math.isfinite(fuel) and math.isfinite(dp_fuel)
@@ -316,7 +321,13 @@ def evaluate(
     if agent is not None:  # the observation options the agent was trained with
         env_kwargs.update(agent.env_kwargs)
     if policy == "dp":  # the charge-sustaining optimum itself (ends at SOC >= initial)
-        result = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)["_result"]
+        from hev_gym.baselines.dp import DPInfeasibleError
+
+        try:
+            result = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)["_result"]
+        except DPInfeasibleError as exc:
+            raise DPInfeasibleError(f"{_dp_summary(exc)}; the evaluation's DP grid is fixed "
+                                    "(DP_GRID): try another --soc-init or cycle") from None
         opts["dp_result"] = result
         env_kwargs.update(result.env_kwargs())
     env = gym.make(ENV_ID, **env_kwargs)
@@ -342,7 +353,7 @@ def evaluate(
                                use_cache=use_cache)
         except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
             out["percent_above_dp"] = None  # grid cannot: said, not hidden
-            out["dp_note"] = str(exc)
+            out["dp_note"] = f"no DP reference: {_dp_summary(exc)}"
         else:
             out["dp_fuel_l_per_100km"] = float(ref["fuel_l_per_100km"])
             out["dp_soc_final"] = float(ref["soc_final"])

@@ -137,7 +137,9 @@ def _jsonable(value: Any) -> Any:
 def _appendix_cells(configs: Sequence[str] | None) -> tuple[dict[str, Any], tuple[Cell, ...]]:
     from hev_gym.experiments import appendix_a as aa
 
-    wanted = aa.HYBRIDS if configs is None else tuple(configs)
+    by_upper = {h.upper(): h for h in aa.HYBRIDS}  # c-3 is C-3, as for --config elsewhere
+    wanted = aa.HYBRIDS if configs is None else tuple(by_upper.get(c.strip().upper(), c)
+                                                      for c in configs)
     bad = [c for c in wanted if c not in aa.HYBRIDS]
     if bad or not wanted:
         raise ParameterError(f"appendix-a: unknown hybrid(s) {', '.join(bad) or '(none)'}; "

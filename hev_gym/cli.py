@@ -209,6 +209,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hev_gym.baselines.evaluate import evaluate
+    from hev_gym.errors import ParameterError
+
+    if args.policy != "constant" and (args.ema is not None or args.gen is not None):
+        raise ParameterError(f"--ema and --gen apply to --policy constant only, not "
+                             f"{args.policy!r}")  # never silently ignored
+    if args.policy != "thesis" and args.table is not None:
+        raise ParameterError(f"--table applies to --policy thesis only, not {args.policy!r}")
 
     result = evaluate(
         args.policy,

@@ -13,12 +13,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hev_gym.atomic import MANIFEST, OutputError, atomic_write, output_dir, remove_output
 from hev_gym.cli import main
+from hev_gym.cycles import CycleError, read_cycle_csv
+from hev_gym.errors import ParameterError
 from hev_gym.plant.core import load_params
-from tests.test_robustness import TRAIN_ARGS, _small_ppo, one_line_error
+from tests.test_robustness import REPO, TRAIN_ARGS, _small_ppo, one_line_error
 
 USER_TEXT = "my notes, not hev-gym's\n"
 
@@ -435,3 +438,229 @@ def test_an_explicit_cycle_file_is_always_a_file_never_a_shipped_name(tmp_path, 
             assert main(["simulate", "--cycle-file", arg, "--json"]) == 0
             assert _strict_json(capsys.readouterr().out)["duration_s"] == 60.0
     one_line_error(capsys, ["simulate", "--cycle-file", "WLTC-3B"], "not found")
+
+
+# ------------------------------------------------------- non-physical input is refused
+@pytest.mark.parametrize(("text", "fragment"), [
+    ("[control]\nstandstill_speed_mps = 1000\n", "control.standstill_speed_mps = 1000"),
+    ("[control]\nstandstill_speed_mps = 5\n", "plausible range [0, 0.1]"),
+    ("[control]\ncruise_accel_threshold_mps2 = 50\n", "cruise_accel_threshold_mps2"),
+    ("[vehicle]\ncurb_mass_kg = 1e9\n", "curb_mass_kg"),
+    ("[vehicle]\nwheel_radius_m = 31.4\n", "wheel_radius_m"),  # cm for m
+    ("[vehicle]\ngravity_mps2 = 0.5\n", "gravity_mps2"),
+    ("[gearbox]\nupshift_rpm = 1e6\n", "upshift_rpm"),
+    ("[gearbox]\nratios = [300.0, 2.0]\n", "gearbox.ratios = 300.0"),
+    ("[battery]\ncapacity_j = 1.3\n", "capacity_j"),  # kWh for J
+    ("[fuel]\ndensity_g_per_l = 0.835\n", "density_g_per_l"),  # kg/L for g/L
+    ("[fuel]\nlhv_j_per_g = 42.9e9\n", "lhv_j_per_g"),
+])
+def test_parameters_outside_their_plausible_range_are_refused(tmp_path, capsys, text, fragment):
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    one_line_error(capsys, ["simulate", "--cycle", "ECE-15", "--params", path], fragment,
+                   "plausible range")
+    with pytest.raises(ParameterError, match="plausible range"):
+        load_params(path)
+
+
+def test_every_plausible_range_holds_the_defaults_and_refuses_beyond_it():
+    import dataclasses
+
+    from hev_gym.params import PLAUSIBLE_RANGES
+    from hev_gym.plant.core import PlantParams, params_from_mapping
+
+    p = PlantParams()
+    seen = set()
+    for key, (low, high) in PLAUSIBLE_RANGES.items():
+        section, name = key.split(".")
+        if section in ("machine", "plant"):
+            continue
+        default = getattr(getattr(p, section), name)
+        values = default if isinstance(default, tuple) else (default,)
+        assert all(low <= v <= high for v in values), key
+        too_big = high * 10 + 1
+        bad = [too_big] * len(values) if isinstance(default, tuple) else too_big
+        if section == "gearbox" and name == "ratios":
+            bad = [too_big, *default[1:]]
+        with pytest.raises(ParameterError, match=re.escape(key)):
+            params_from_mapping({section: {name: bad}})
+        seen.add(section)
+    assert seen == {f.name for f in dataclasses.fields(p)} - {"engine_inertia_kgm2"}
+
+
+def test_a_powertrain_with_an_absurd_machine_ratio_is_refused(tmp_path, capsys):
+    spec = (REPO / "hev_gym" / "configs" / "c-3.toml").read_text()
+    path = tmp_path / "mine.toml"
+    path.write_text(spec.replace('name = "C-3"', 'name = "MINE"').replace(
+        'position = "rear_axle"', 'position = "rear_axle"\nspeed_ratio = 1e300'))
+    one_line_error(capsys, ["simulate", "--config", path], "speed_ratio = 1e+300",
+                   "plausible range")
+
+
+def test_a_users_powertrain_named_as_a_built_in_is_refused_unless_it_is_that_one(tmp_path,
+                                                                                 capsys):
+    spec = (REPO / "hev_gym" / "configs" / "c-3.toml").read_text()
+    same, other = tmp_path / "same.toml", tmp_path / "other.toml"
+    same.write_text(spec)
+    other.write_text(spec.replace('position = "rear_axle"',
+                                  'position = "rear_axle"\nspeed_ratio = 2.0'))
+    assert main(["simulate", "--cycle", "ECE-15", "--config", str(same)]) == 0
+    capsys.readouterr()
+    one_line_error(capsys, ["simulate", "--cycle", "ECE-15", "--config", other],
+                   "name = 'C-3' is a built-in configuration's")
+
+
+GOOD_TORQUE = "speed_rad_s,max_torque_Nm\n80,150\n400,200\n"
+MAPS = {
+    "all zero": ("speed_rad_s\\torque_Nm,0,100,200\n80,0,0,0\n400,0,0,0\n", "every fuel rate is 0"),
+    "fuel falls with torque": ("speed_rad_s\\torque_Nm,0,100,200\n80,0.2,0.8,0.5\n"
+                               "400,1,3,6\n", "fuel rate falls from 0.8 to 0.5"),
+    "rpm under a rad/s header": ("speed_rad_s\\torque_Nm,0,100,200\n800,0.2,0.8,1.5\n"
+                                 "4000,1,3,6\n", "is the speed axis in rpm"),
+    "torque in Nmm": ("speed_rad_s\\torque_Nm,0,100000,200000\n80,0.2,0.8,1.5\n400,1,3,6\n",
+                      "Nm on the header"),
+    "fuel in mg/s": ("speed_rad_s\\torque_Nm,0,100,200\n80,200,800,1500\n400,1000,3000,6000\n",
+                     "is it in g/s"),
+}
+
+
+@pytest.mark.parametrize("case", list(MAPS))
+def test_implausible_engine_maps_are_refused(tmp_path, capsys, case):
+    text, fragment = MAPS[case]
+    fuel, torque = tmp_path / "map.csv", tmp_path / "torque.csv"
+    fuel.write_text(text)
+    torque.write_text(GOOD_TORQUE)
+    one_line_error(capsys, ["simulate", "--cycle", "ECE-15", "--engine-map", fuel,
+                            "--engine-max-torque", torque], fragment)
+
+
+def test_a_plausible_engine_map_is_accepted(tmp_path, capsys):
+    fuel, torque = tmp_path / "map.csv", tmp_path / "torque.csv"
+    fuel.write_text("speed_rad_s\\torque_Nm,0,100,200\n80,0.2,0.8,1.5\n400,1.0,3.0,6.0\n")
+    torque.write_text(GOOD_TORQUE)
+    assert main(["simulate", "--cycle", "ECE-15", "--engine-map", str(fuel),
+                 "--engine-max-torque", str(torque), "--json"]) == 0
+    assert _strict_json(capsys.readouterr().out)["fuel_g"] > 0
+
+
+@pytest.mark.parametrize("speed", ["1e300", "1000", "501"])
+def test_speeds_beyond_a_road_vehicle_are_refused(tmp_path, capsys, speed):
+    from hev_gym.cycles import MAX_SPEED_KMH, Cycle
+
+    path = tmp_path / "fast.csv"
+    path.write_text(f"time_s,speed_kmh\n0,0\n1,{speed}\n2,0\n")
+    one_line_error(capsys, ["simulate", "--cycle-file", path], "line 3", "<= 500 km/h")
+    with pytest.raises(CycleError, match="<= 500 km/h"):
+        Cycle("x", np.arange(3.0), [0.0, float(speed) / 3.6, 0.0], np.zeros(3), "test")
+    mph = tmp_path / "mph.csv"
+    mph.write_text("time_s,speed_mph\n0,0\n1,320\n2,0\n")  # 515 km/h
+    one_line_error(capsys, ["simulate", "--cycle-file", mph], "<= 500 km/h")
+    ok = Cycle("x", np.arange(3.0), [0.0, MAX_SPEED_KMH / 3.6, 0.0], np.zeros(3), "test")
+    assert ok.max_speed_kmh == pytest.approx(MAX_SPEED_KMH)
+
+
+def test_a_10_hz_noisy_trace_is_averaged_per_second(tmp_path):
+    from hev_gym.plant.simulate import simulate
+
+    rng = np.random.default_rng(12)
+    t = np.round(np.arange(0, 600.05, 0.1), 1)
+    clean = np.where((t > 5) & (t < 595), 40 + 20 * np.sin(t / 30), 0.0)
+    noisy = np.maximum(clean + np.where(clean > 0, rng.normal(0, 3, t.size), 0), 0)
+    path = tmp_path / "gps.csv"
+    path.write_text("time_s,speed_kmh\n" + "".join(f"{a:.1f},{v:.4f}\n"
+                                                    for a, v in zip(t, noisy, strict=True)))
+    cyc = read_cycle_csv(path)
+    assert cyc.n_samples == 601
+    # each second is the mean of the trace over that second: the noise averages out
+    k = np.arange(7, 594)  # inside the trip (its start and stop are steps of the test data)
+    averaged = np.abs(cyc.speed_kmh[k] - np.interp(k, t, clean))
+    point = np.abs(np.interp(k, t, noisy) - np.interp(k, t, clean))  # what sampling kept
+    assert averaged.std() < 0.5 * point.std() and averaged.max() < 4.5
+    # the fuel is that of the same data averaged per second by the user, and well below that
+    # of the data point-sampled at 1 Hz (every tenth row), whose noise is all acceleration
+    def one_hz(name, values):
+        p = tmp_path / name
+        p.write_text("time_s,speed_kmh\n" + "".join(f"{a},{v:.4f}\n" for a, v in
+                                                     enumerate(values)))
+        return simulate("CONV", read_cycle_csv(p))["fuel_g"]
+
+    bins = np.clip(np.round(t), 0, 600).astype(int)
+    f_binned = one_hz("binned.csv", np.bincount(bins, noisy) / np.bincount(bins))
+    f_point = one_hz("point.csv", noisy[::10])
+    f_loaded = simulate("CONV", cyc)["fuel_g"]
+    assert abs(f_loaded / f_binned - 1) < 0.02 < f_point / f_loaded - 1
+    # distance is kept (the integral of the trace)
+    assert cyc.distance_m == pytest.approx(np.sum(0.5 * (noisy[1:] + noisy[:-1]) * np.diff(t)) / 3.6, rel=2e-3)
+
+
+def test_duration_s_is_exact_as_the_envs(capsys):
+    for seconds in (300, 195, 100, 1):
+        assert main(["evaluate", "--policy", "rule", "--cycle", "ECE-15", "--duration-s",
+                     str(seconds), "--no-dp", "--json"]) == 0
+        assert _strict_json(capsys.readouterr().out)["duration_s"] == float(seconds)
+
+
+# ------------------------------------------------- silently ignored or inconsistent input
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["--policy", "thesis", "--ema", "0.5"], "--ema and --gen apply to --policy constant"),
+    (["--policy", "rule", "--gen", "0.5"], "--ema and --gen apply to --policy constant"),
+    (["--policy", "constant", "--ema", "0.5", "--gen", "0", "--table", "urban"],
+     "--table applies to --policy thesis"),
+    (["--policy", "ecms", "--table", "nedc"], "--table applies to --policy thesis"),
+])
+def test_options_that_would_be_ignored_are_refused(capsys, argv, fragment):
+    one_line_error(capsys, ["evaluate", "--cycle", "ECE-15", "--no-dp", *argv], fragment)
+
+
+def test_sweep_configs_are_case_insensitive_as_everywhere():
+    from hev_gym.experiments import sweep as sw
+
+    a = sw.build_sweep("appendix-a", configs="c-3,p-4")
+    b = sw.build_sweep("appendix-a", configs="C-3,P-4")
+    assert [c.id for c in a.cells] == [c.id for c in b.cells]
+
+
+BAD_ACTIONS = {
+    "complex": np.array([0.5 + 1j, 0.0]),
+    "string": np.array(["0.5", "0.5"]),
+    "string list": ["0.5", "0.1"],
+    "datetime64": np.array(["2020-01-01", "2020-01-02"], dtype="datetime64[D]"),
+    "dict": {"ema": 0.5, "gen": 0.0},
+    "bool": np.array([True, False]),
+    "ragged": [[0.5], [0.1, 0.2]],
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ACTIONS))
+def test_actions_that_are_not_real_numbers_are_value_errors(case):
+    import gymnasium as gym
+
+    env = gym.make("hev_gym/PowerManager-v0", cycle="ECE-15")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="real numbers"):
+        env.step(BAD_ACTIONS[case])
+    venv = gym.make_vec("hev_gym/PowerManager-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                        cycle="ECE-15")
+    venv.reset(seed=0)
+    bad = BAD_ACTIONS[case]
+    with pytest.raises(ValueError, match="real numbers|shape"):
+        venv.step([bad, bad] if not isinstance(bad, np.ndarray) else np.stack([bad, bad]))
+
+
+@pytest.mark.parametrize(("name", "value"), [("soc", [2.0]), ("soc", [np.nan]), ("ema", [np.nan]),
+                                             ("gen", [-0.1]), ("ema", [1.5])])
+def test_plant_step_refuses_values_outside_0_1(name, value):
+    from hev_gym.plant.core import Plant
+    from hev_gym.plant.powertrain import batch_powertrains
+
+    plant = Plant(batch_powertrains(["C-3"]))
+    kw = {"soc": [0.8], "ema": [0.0], "gen": [0.0], name: value}
+    with pytest.raises(ParameterError, match=f"{name} must lie in"):
+        plant.step(kw["soc"], [0.0], [1.0], kw["ema"], kw["gen"])
+
+
+def test_simulate_with_a_list_of_ratings_is_a_clear_error():
+    from hev_gym.plant.simulate import simulate
+
+    with pytest.raises(ParameterError, match="em_kw must be one number or 1"):
+        simulate("C-3", "ECE-15", em_kw=[8, 16])

@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium import logger
 from gymnasium.error import ResetNeeded
 
+from hev_gym.envs.actions import as_real_array
 from hev_gym.envs.book_keeper import DIST, FUEL_L_PER_100KM, ScalarBookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
@@ -197,7 +198,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         split = self._split
         if split:
-            action = self._split_as_pair(np.asarray(action, dtype=np.float64), action)
+            action = self._split_as_pair(as_real_array(action), action)
         # the action's float32 copy for the info, if it is the caller's float32 array
         # within the bounds (a copy: never the caller's array); else built from (ema, gen)
         applied = None
@@ -212,7 +213,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         ):
             ema, gen = action.tolist()
         else:
-            a = np.asarray(action, dtype=np.float64)
+            a = as_real_array(action)
             if a.shape != ACTION_SHAPE:
                 raise ValueError(
                     f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"

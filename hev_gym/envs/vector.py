@@ -38,6 +38,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hev_gym.envs.actions import as_real_array
 from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
@@ -78,7 +79,7 @@ class _Cycles(NamedTuple):
 def check_action(action: Any) -> np.ndarray:
     """``action`` as a float64 array of shape ``(..., 2)``; NaN, infinite values or a wrong
     last dimension raise ``ValueError``. Not clipped."""
-    a = np.asarray(action, dtype=np.float64)
+    a = as_real_array(action)
     if a.shape[-1:] != ACTION_SHAPE:
         raise ValueError(
             f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
@@ -290,7 +291,7 @@ class PowerManagerVectorEnv(VectorEnv):
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
         n = self.num_envs
-        a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=np.float64)
+        a = actions if isinstance(actions, np.ndarray) else as_real_array(actions, "actions")
         split = self._split
         if split:  # (fraction,) per sub-env, checked and clipped like EMA with GEN 0
             if a.shape != (n, *SPLIT_ACTION_SHAPE):
@@ -298,7 +299,7 @@ class PowerManagerVectorEnv(VectorEnv):
                     f"actions must have shape ({n}, 1) (one machine power fraction per "
                     f"sub-env, action_type='power_split'), got {a.shape}"
                 )
-            a = np.concatenate([np.asarray(a, dtype=np.float64), np.zeros((n, 1))], axis=1)
+            a = np.concatenate([as_real_array(a, "actions"), np.zeros((n, 1))], axis=1)
         if a.shape != (n, *ACTION_SHAPE):
             raise ValueError(
                 f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"

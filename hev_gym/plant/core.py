@@ -439,6 +439,11 @@ class Plant:
         :param grade_rad: road gradient angle [rad] (uphill positive).
         :param dt_s: step length [s].
         """
+        for name, value in (("soc", soc), ("ema", ema), ("gen", gen)):
+            arr = np.asarray(value, dtype=float)
+            if not (np.all(arr >= 0.0) and np.all(arr <= 1.0)):  # NaN fails it too
+                raise ParameterError(f"Plant.step: {name} must lie in [0, 1] (finite), got "
+                                     f"{value!r}")
         kin = self.kinematics(speed_start_mps, speed_end_mps, grade_rad, dt_s)
         return self.apply(kin, soc, ema, gen, dt_s)
 

@@ -208,7 +208,12 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
 def load_spec_file(path: str | Path) -> PowertrainSpec:
     """Read a powertrain specification from a TOML file."""
     data = read_toml(path, "powertrain file", ConfigError)
-    return spec_from_mapping(data, where=str(path))
+    spec = spec_from_mapping(data, where=str(path))
+    builtin = {n.upper(): s for n, s in _builtins().items()}.get(spec.name.upper())
+    if builtin is not None and builtin != spec:  # results would be reported as the built-in's
+        raise ConfigError(f"{path}: name = {spec.name!r} is a built-in configuration's, but "
+                          "this file describes another powertrain; give it a name of its own")
+    return spec
 
 
 def _builtin_specs() -> dict[str, PowertrainSpec]:
