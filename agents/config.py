@@ -40,6 +40,9 @@ DISCRETE_ALGOS = frozenset({"dqn"})
 _RUN_ENV_KEYS = frozenset({"config", "em_kw", "cycle", "soc_init", "soc_target", "render_mode"})
 
 
+#: the most sub-envs of one training run's vector env (each holds its rollout buffer rows)
+MAX_NUM_ENVS = 4096
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One algorithm's training settings (see the module docstring)."""
@@ -58,10 +61,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ParameterError(f"unknown algo {self.algo!r}; valid: {', '.join(ALGOS)}")
-        for name in ("num_envs", "eval_every_steps", "checkpoint_every_steps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ParameterError(f"{name} must be an integer >= 1, got {v!r}")
+        from hev_gym.params import MAX_TIMESTEPS, check_int
+
+        check_int("num_envs", self.num_envs, 1, MAX_NUM_ENVS)  # the vector env's sub-envs
+        for name in ("eval_every_steps", "checkpoint_every_steps"):
+            check_int(name, getattr(self, name), 1, MAX_TIMESTEPS)
         lo_hi = tuple(self.soc_init)
         if len(lo_hi) != 2 or not all(isinstance(v, (int, float)) for v in lo_hi) \
                 or not 0.0 <= lo_hi[0] <= lo_hi[1] <= 1.0:

@@ -438,8 +438,11 @@ def train(
             model.set_random_seed(seed + int(model.num_timesteps))
             env.seed(seed + int(model.num_timesteps))
         else:
-            model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
-                        **dict(cfg.model))
+            try:
+                model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
+                            **dict(cfg.model))
+            except (AssertionError, ValueError, TypeError) as exc:  # SB3's checks of [model]
+                raise ParameterError(f"[model] of the hyper-parameters: {exc}") from None
         done = int(model.num_timesteps)
         run.record_curve(model, done)  # the curve's first point: the untrained (or resumed) agent
         run.next_eval = (done // cfg.eval_every_steps + 1) * cfg.eval_every_steps

@@ -301,6 +301,9 @@ def evaluate(
     ``record=True`` adds ``"_episode"``, an :class:`EpisodeRecord` of the actions applied
     (not JSON-able; for replaying the episode through the plant)."""
     agent = None
+    if not isinstance(policy, str):
+        raise ParameterError(f"policy must be a name, got {policy!r}; valid: "
+                             f"{', '.join(POLICY_NAMES)}")
     if policy == "pretrained" or policy.startswith("agent:"):
         agent = _load_policy_agent(policy, config, em_kw)
     elif policy not in POLICIES:

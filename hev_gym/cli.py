@@ -44,23 +44,6 @@ def _join_negative_numbers(argv: list[str]) -> list[str]:
     return out
 
 
-def _in_range(option: str, value: float | None, low: float, high: float, unit: str = "",
-              low_open: bool = False) -> None:
-    """Raise ParameterError unless ``value`` (None: not given) is a finite number in
-    [low, high] (or (low, high]): the one bound check of every size the CLI takes."""
-    import math
-
-    from hev_gym.errors import ParameterError
-
-    if value is None:
-        return
-    ok = isinstance(value, (int, float)) and math.isfinite(value) and value <= high and (
-        value > low if low_open else value >= low)
-    if not ok:
-        lo = "(" if low_open else "["
-        raise ParameterError(f"{option} must be in {lo}{low:g}, {high:g}]{unit}, got {value!r}")
-
-
 def _user_errors() -> tuple[type[BaseException], ...]:
     from hev_gym.cycles import CycleError
     from hev_gym.errors import HevGymError

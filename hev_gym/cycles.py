@@ -65,6 +65,8 @@ JOIN_TOLERANCE_MPS = 1e-3
 """Largest speed step [m/s] accepted where two cycles are joined end to start."""
 
 MAX_SAMPLES = 10_000_000
+#: the widest median spacing of a trace's samples [s]: sparser is a time column not in seconds
+MAX_SAMPLE_SPACING_S = 60.0
 #: the highest speed a cycle may reach [km/h]: beyond what a road vehicle does is refused
 MAX_SPEED_KMH = 500.0
 """Most data rows read from a CSV, and most 1 Hz samples in a loaded cycle (about 116 days)."""
@@ -285,6 +287,9 @@ class Cycle:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise CycleError(f"repeat() needs a positive integer count, got {n!r}")
         n = int(n)
+        if n * self.duration_s >= MAX_SAMPLES:
+            raise CycleError(f"repeat({n}) of {self.name!r} would be {n * self.duration_s:g} s, "
+                             f"more than the {MAX_SAMPLES} samples a cycle may have")
         if n == 1:
             return self
         return concatenate(
@@ -757,6 +762,13 @@ def _resample_1hz(
             f"{label}: the trace spans only {span_s:g} s; need at least 1 s (2 samples at 1 Hz)"
         )
     n = math.floor(span_s + _TIME_TOLERANCE_S) + 1
+    spacing_s = float(np.median(np.diff(rel)))
+    if spacing_s > MAX_SAMPLE_SPACING_S:
+        raise CycleError(
+            f"{label}: the samples are {spacing_s:g} s apart (median); a driving trace is "
+            f"sampled every {MAX_SAMPLE_SPACING_S:g} s or more often — is the time column in "
+            "seconds (not milliseconds)?"
+        )
     if n > MAX_SAMPLES:
         raise CycleError(
             f"{label}: the trace spans {span_s:g} s, more than {MAX_SAMPLES} samples "

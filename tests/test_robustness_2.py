@@ -590,7 +590,8 @@ def test_a_10_hz_noisy_trace_is_averaged_per_second(tmp_path):
     f_loaded = simulate("CONV", cyc)["fuel_g"]
     assert abs(f_loaded / f_binned - 1) < 0.02 < f_point / f_loaded - 1
     # distance is kept (the integral of the trace)
-    assert cyc.distance_m == pytest.approx(np.sum(0.5 * (noisy[1:] + noisy[:-1]) * np.diff(t)) / 3.6, rel=2e-3)
+    distance_m = np.sum(0.5 * (noisy[1:] + noisy[:-1]) * np.diff(t)) / 3.6
+    assert cyc.distance_m == pytest.approx(distance_m, rel=2e-3)
 
 
 def test_duration_s_is_exact_as_the_envs(capsys):
@@ -639,8 +640,8 @@ def test_actions_that_are_not_real_numbers_are_value_errors(case):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="real numbers"):
         env.step(BAD_ACTIONS[case])
-    venv = gym.make_vec("hev_gym/PowerManager-v0", num_envs=2, vectorization_mode="vector_entry_point",
-                        cycle="ECE-15")
+    venv = gym.make_vec("hev_gym/PowerManager-v0", num_envs=2,
+                        vectorization_mode="vector_entry_point", cycle="ECE-15")
     venv.reset(seed=0)
     bad = BAD_ACTIONS[case]
     with pytest.raises(ValueError, match="real numbers|shape"):
@@ -664,3 +665,47 @@ def test_simulate_with_a_list_of_ratings_is_a_clear_error():
 
     with pytest.raises(ParameterError, match="em_kw must be one number or 1"):
         simulate("C-3", "ECE-15", em_kw=[8, 16])
+
+
+# ------------------------------------------- found by the second hostile probe (issue 12)
+def test_probe_finds_are_clear_errors(tmp_path, capsys):
+    from hev_gym.baselines.evaluate import evaluate
+    from hev_gym.cycles import load_cycle
+    from hev_gym.plant.simulate import simulate
+
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")  # was: RecursionError
+    one_line_error(capsys, ["simulate", "--params", deep], "nested too deeply")
+    ms = tmp_path / "ms.csv"  # time in milliseconds: was a 16 h crawl, minutes of compute
+    ms.write_text("time_s,speed_kmh\n" + "".join(f"{t * 1000},{min(30, t)}\n" for t in range(60)))
+    one_line_error(capsys, ["simulate", "--cycle-file", ms], "not milliseconds")
+    with pytest.raises(CycleError, match="more than the 10000000 samples"):
+        load_cycle("ECE-15").repeat(10**9)  # was: MemoryError
+    with pytest.raises(ParameterError, match="params must be a PlantParams"):
+        simulate("C-3", "ECE-15", params="x")  # was: AttributeError
+    with pytest.raises(ParameterError, match="policy must be a name"):
+        evaluate(None)  # was: AttributeError
+
+
+def test_a_vector_env_error_message_is_one_line():
+    import gymnasium as gym
+
+    venv = gym.make_vec("hev_gym/PowerManager-v0", num_envs=2,
+                        vectorization_mode="vector_entry_point", cycle="ECE-15")
+    venv.reset(seed=0)
+    for bad in (np.full((2, 2), np.nan), np.zeros((2, 2), complex)):
+        with pytest.raises(ValueError) as exc:
+            venv.step(bad)
+        assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(("text", "fragment"), [
+    ("num_envs = 1000000000\n", "num_envs must be an integer in [1, 4096]"),  # was: 26 GiB
+    ("[model]\nn_steps = -1\n", "[model] of the hyper-parameters"),  # was: SB3's AssertionError
+])
+def test_hyperparameters_sb3_would_choke_on_are_one_line(tmp_path, capsys, text, fragment):
+    pytest.importorskip("stable_baselines3")
+    hp = tmp_path / "hp.toml"
+    hp.write_text(text)
+    one_line_error(capsys, ["train", "--algo", "ppo", "--timesteps", "64", "--hyperparams", hp,
+                            "--out", tmp_path / "r", *TRAIN_ARGS], fragment)

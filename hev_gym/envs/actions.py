@@ -11,7 +11,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["as_real_array"]
+__all__ = ["as_real_array", "one_line"]
+
+
+def one_line(value: Any) -> str:
+    """``repr(value)`` on one line (a 2-D array's repr spans several), for error messages."""
+    return " ".join(repr(value).split())[:200]
 
 
 def as_real_array(action: Any, what: str = "action") -> np.ndarray:
@@ -23,5 +28,5 @@ def as_real_array(action: Any, what: str = "action") -> np.ndarray:
         raise ValueError(f"{what} must be an array of real numbers, got {action!r}") from None
     if raw.dtype.kind not in "iuf":
         raise ValueError(f"{what} must be real numbers (integer or float), got dtype "
-                         f"{raw.dtype} ({action!r})")
+                         f"{raw.dtype} ({one_line(action)})")
     return raw.astype(np.float64, copy=False)

@@ -38,7 +38,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from hev_gym.envs.actions import as_real_array
+from hev_gym.envs.actions import as_real_array, one_line
 from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
@@ -85,7 +85,7 @@ def check_action(action: Any) -> np.ndarray:
             f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
         )
     if not np.isfinite(a).all():
-        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {one_line(action)}")
     return a
 
 
