@@ -86,7 +86,7 @@ def test_shipped_hyperparameters_load_for_every_algo():
         ('algo = "ppo"\n[model]\nseed = 3\n', "reserved PPO argument.*seed"),
         ('algo = "ppo"\n[env]\nconfig = "P-4"\n', r"\[env\] must not set config"),
         ('algo = "sac"\n', "the file is for algo 'sac'"),
-        ('algo = "ppo"\nnum_envs = 0\n', "num_envs must be an integer >= 1"),
+        ('algo = "ppo"\nnum_envs = 0\n', "num_envs must be an integer in \\[1, "),
         ('algo = "ppo"\nsoc_init = [0.9, 0.5]\n', "soc_init must be"),
         ("algo = \n", "invalid TOML"),
         ('algo = "ppo"\n[env]\nsoc_target = 0.7\n', r"\[env\] must not set soc_target"),
