@@ -16,7 +16,10 @@ CSV format (shipped files and users' files alike)::
 * Comment lines start with ``#``; blank lines are ignored; the first other line is the header.
 * Time: exactly one of ``time_s``, ``time``, ``t`` (seconds). It must increase strictly; it need
   not start at 0 nor be 1 Hz: the trace is resampled by linear interpolation onto t0, t0 + 1 s, ...
-  (up to the last whole second inside the trace) and shifted to start at 0.
+  (up to the last whole second inside the trace) and shifted to start at 0; a trace sampled
+  faster than 1 Hz is averaged over each second instead, and one sparser than a sample per
+  ``MAX_SAMPLE_SPACING_S`` (60 s) is refused (a time column not in seconds).
+* Speed at most ``MAX_SPEED_KMH`` (500 km/h): beyond is no road vehicle.
 * Speed: exactly one of ``speed_kmh``, ``speed_mps``, ``speed_mph`` -- the unit is in the name.
 * Grade (optional): ``grade_percent`` (100 * rise / run) or ``grade_rad`` (angle).
 
@@ -762,17 +765,17 @@ def _resample_1hz(
             f"{label}: the trace spans only {span_s:g} s; need at least 1 s (2 samples at 1 Hz)"
         )
     n = math.floor(span_s + _TIME_TOLERANCE_S) + 1
+    if n > MAX_SAMPLES:
+        raise CycleError(
+            f"{label}: the trace spans {span_s:g} s, more than {MAX_SAMPLES} samples "
+            "at 1 Hz; is the time column in seconds?"
+        )
     spacing_s = float(np.median(np.diff(rel)))
     if spacing_s > MAX_SAMPLE_SPACING_S:
         raise CycleError(
             f"{label}: the samples are {spacing_s:g} s apart (median); a driving trace is "
             f"sampled every {MAX_SAMPLE_SPACING_S:g} s or more often — is the time column in "
             "seconds (not milliseconds)?"
-        )
-    if n > MAX_SAMPLES:
-        raise CycleError(
-            f"{label}: the trace spans {span_s:g} s, more than {MAX_SAMPLES} samples "
-            "at 1 Hz; is the time column in seconds?"
         )
     grid = np.arange(n, dtype=np.float64)
     if rel.size == n and np.array_equal(rel, grid):
