@@ -459,8 +459,11 @@ def train(
             model.set_random_seed(seed + int(model.num_timesteps))
             env.seed(seed + int(model.num_timesteps))
         else:
-            model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
-                        **dict(cfg.model))
+            try:
+                model = cls(env=env, seed=seed, tensorboard_log=tb, verbose=0, device="cpu",
+                            **dict(cfg.model))
+            except (AssertionError, ValueError, TypeError) as exc:  # SB3's checks of [model]
+                raise ParameterError(f"[model] of the hyper-parameters: {exc}") from None
         if latest is None and cfg.warm_start:
             from hev_gym.agents import warm_start
 

@@ -89,7 +89,8 @@ def test_readings_coincide_at_no_and_full_assistance():
         assert fuel["envelope"] == pytest.approx(fuel["wheel"], rel=1e-12)
     half = {ref: simulate_batch(_plant("C-3", ref), cyc, 0.25, 0.0, 0.8).fuel_g[0]
             for ref in ("wheel", "envelope")}
-    assert half["envelope"] < half["wheel"] * 0.99  # 16 kW machines: the envelope reading assists more
+    # 16 kW machines: the envelope reading assists more
+    assert half["envelope"] < half["wheel"] * 0.99
 
 
 @pytest.mark.parametrize("config", ["P-2", "P-4", "SP-1", "C-3"])

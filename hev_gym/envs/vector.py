@@ -38,6 +38,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hev_gym.envs.actions import as_real_array, one_line
 from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
     ACTION_SHAPE,
@@ -77,13 +78,13 @@ class _Cycles(NamedTuple):
 def check_action(action: Any) -> np.ndarray:
     """``action`` as a float64 array of shape ``(..., 2)``; NaN, infinite values or a wrong
     last dimension raise ``ValueError``. Not clipped."""
-    a = np.asarray(action, dtype=np.float64)
+    a = as_real_array(action)
     if a.shape[-1:] != ACTION_SHAPE:
         raise ValueError(
             f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
         )
     if not np.isfinite(a).all():
-        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {one_line(action)}")
     return a
 
 
@@ -290,7 +291,7 @@ class PowerManagerVectorEnv(VectorEnv):
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
         n = self.num_envs
-        a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=np.float64)
+        a = actions if isinstance(actions, np.ndarray) else as_real_array(actions, "actions")
         split = self._split
         kind = self.settings.action
         if split:  # (u,) per sub-env (ActionType.unit), checked and clipped like EMA, GEN 0
@@ -299,7 +300,7 @@ class PowerManagerVectorEnv(VectorEnv):
                     f"actions must have shape ({n}, 1) (one {kind.meaning[4:]} per "
                     f"sub-env, action_type={kind.name!r}), got {a.shape}"
                 )
-            a = np.concatenate([kind.unit(np.asarray(a, dtype=np.float64)), np.zeros((n, 1))],
+            a = np.concatenate([kind.unit(as_real_array(a, "actions")), np.zeros((n, 1))],
                                axis=1)
         if a.shape != (n, *ACTION_SHAPE):
             raise ValueError(
