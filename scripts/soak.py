@@ -82,7 +82,7 @@ class _Pair:
         self.cycle_names = [c.name for c in s.cycles]
         self.cycle_steps = np.array([c.n_samples - 1 for c in s.cycles], dtype=np.int64)
         self.n = envs
-        self.split = action_type == "power_split"
+        self.split = ACTION_TYPES[action_type].command_mode is not None  # one value per env
         self.seed = seed
         self.audited = np.arange(envs) % audit_every == 0 if audit_every > 0 else np.zeros(
             envs, dtype=bool)
@@ -198,13 +198,36 @@ class Soak:
         for a in range(0, end, REPLAY_BATCH):
             self._replay(p, data[:, a : a + REPLAY_BATCH])
 
+    @staticmethod
+    def _command_w(p: _Pair, ci, t, soc, action) -> np.ndarray:
+        """The machine power command [W] the env applied for a learnable power-split action
+        (``info["action"]``): the engine-share rule over the numpy plant's power limits, or
+        the equivalence factor's ECMS choice (the compiled step's; the replay then checks
+        the rest of the step on the numpy plant)."""
+        from hev_gym.plant import kernel
+        from hev_gym.plant.commands import engine_share_command_w_array
+
+        settings = p.venv.settings
+        value = settings.action.command(settings.action.unit(action), settings)
+        st = p.replay
+        rows = st._row_of_sample[st._offset[ci] + t]
+        if p.action_type == "engine_share":
+            low, high = st.power_limits(ci, t, soc)
+            return engine_share_command_w_array(low, high, value,
+                                                st.kinematics_rows(rows).braking)
+        a = st.kernel
+        return np.array([kernel.ecms_command_one(a.kin, a.par, int(r), float(x), float(v))
+                         for r, x, v in zip(rows, soc, value, strict=True)])
+
     def _replay(self, p: _Pair, d: np.ndarray) -> None:
         k = d.shape[1]
         if k < REPLAY_BATCH:  # pad to the replay plant's batch size with the first row
             d = np.concatenate([d, np.repeat(d[:, :1], REPLAY_BATCH - k, axis=1)], axis=1)
         ci, t = d[0].astype(np.int64), d[1].astype(np.int64)
         soc, ema, gen = d[2], d[3], d[4]
-        if p.split:
+        if p.action_type in ("engine_share", "equivalence_factor"):
+            r = p.replay.step_power(ci, t, soc, self._command_w(p, ci, t, soc, ema), full=True)
+        elif p.split:
             r = p.replay.step_split(ci, t, soc, ema, full=True)
         else:
             r = p.replay.step(ci, t, soc, ema, gen, full=True)

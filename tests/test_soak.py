@@ -64,7 +64,7 @@ def test_tiny_soak_covers_every_config_action_type_and_cycle(tmp_path):
     a = rec["audit"]
     assert a["audited_sub_env_fraction"] == 1.0
     assert a["audited_plant_steps"] == rec["plant_steps"] == rec["env_steps"]  # no episode ended
-    assert a["audited_episodes"] == 22 * 8
+    assert a["audited_episodes"] == len(rec["per_pair"]) * 8  # every pair, 8 sub-envs each
     assert rec["commit"]["sha"] is None or len(rec["commit"]["sha"]) == 40
     assert rec["machine"]["cpu_count"] >= 1 and rec["wall_s"] > 0
 
