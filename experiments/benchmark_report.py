@@ -459,27 +459,37 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
         curves.append((a, rows))
     if not curves:
         return None, notes
-    fig = _new_figure(10, 3.6)
-    axes = fig.subplots(1, 2, sharey=True)
-    for ax, set_name in zip(axes, SETS, strict=True):
-        for a, rows in curves:
-            steps = sorted({r["step"] for r in rows if r["set"] == set_name})
-            if not steps:
-                continue
-            mean = [np.mean([r["soc_corrected_fuel_l_per_100km"] for r in rows
-                             if r["set"] == set_name and r["step"] == s]) for s in steps]
-            ax.plot(steps, mean, marker="o", ms=3,
-                    label=f"s{a.seed} ({a.algo}, {TRACK_LABELS.get(a.track, a.track)})")
-        seen = {r["cycle"] for _, rows in curves for r in rows if r["set"] == set_name}
-        if doc is not None and seen and seen == set(doc["settings"]["sets"][set_name]):
-            for c in ("dp", "thesis"):
-                ref = _summary(doc, config, set_name, c)
-                m = ref["soc_corrected_fuel_l_per_100km"]["mean"] if ref else None
-                if m is not None:
-                    ax.axhline(m, color=_COLOURS[c], ls="--", lw=1, label=f"{c} (benchmark)")
-        ax.set_title(f"{config}: {set_name} cycles (the run's own)")
-        ax.set_xlabel("training step")
-        ax.grid(alpha=0.3)
+    # the top row against training steps, the bottom row against the training's wall-clock
+    # seconds (``wall_time_s``; curves written before it was recorded have none)
+    fig = _new_figure(10, 7.0)
+    grid = fig.subplots(2, 2, sharey=True)
+    for row, x_key in zip(grid, ("step", "wall_time_s"), strict=True):
+        for ax, set_name in zip(row, SETS, strict=True):
+            for k, (a, rows) in enumerate(curves):  # (one colour per agent in every panel)
+                steps = sorted({r["step"] for r in rows if r["set"] == set_name})
+                at = {s: [r for r in rows if r["set"] == set_name and r["step"] == s]
+                      for s in steps}
+                xs = [float(at[s][0][x_key]) for s in steps]
+                if not steps or not all(np.isfinite(xs)):
+                    continue
+                mean = [np.mean([r["soc_corrected_fuel_l_per_100km"] for r in at[s]])
+                        for s in steps]
+                ax.plot(xs, mean, marker="o", ms=3, color=f"C{k}",
+                        label=f"s{a.seed} ({a.algo}, {TRACK_LABELS.get(a.track, a.track)})")
+            seen = {r["cycle"] for _, rows in curves for r in rows if r["set"] == set_name}
+            if doc is not None and seen and seen == set(doc["settings"]["sets"][set_name]):
+                for c in ("dp", "thesis"):
+                    ref = _summary(doc, config, set_name, c)
+                    m = ref["soc_corrected_fuel_l_per_100km"]["mean"] if ref else None
+                    if m is not None:
+                        ax.axhline(m, color=_COLOURS[c], ls="--", lw=1,
+                                   label=f"{c} (benchmark)")
+            ax.set_title(f"{config}: {set_name} cycles (the run's own)")
+            ax.set_xlabel("training step" if x_key == "step"
+                          else "training wall-clock time [s]")
+            ax.grid(alpha=0.3)
+    axes = grid[0]
+    grid[1][0].set_ylabel("mean SOC-corrected fuel [L/100 km]")
     axes[0].set_ylabel("mean SOC-corrected fuel [L/100 km]")
     axes[0].legend(fontsize=8)
     return fig, notes
