@@ -57,8 +57,9 @@ AECMS_SPLIT_SETTINGS: dict[tuple[str, float], tuple[float, float]] = {
     ("P-4", 16.0): (3.1, 5.0),
 }
 #: (s0, kp) for every other powertrain: s0 the centre of the env's default
-#: ``equivalence_factor_range`` (1.5, 4.5), which holds the charge of the shipped
-#: configurations on the modal cycles; kp 20 per unit SOC (s moves by 0.2 per 0.01 of SOC)
+#: ``equivalence_factor_range`` (1.5, 4.5), near the constant factors that end the modal
+#: cycles charge-sustaining for the shipped configurations (C-3 2.7-2.95, P-4 2.2-3.2); kp 20
+#: per unit SOC (s moves by 0.2 per 0.01 of SOC)
 AECMS_SPLIT_DEFAULT: tuple[float, float] = (3.0, 20.0)
 
 

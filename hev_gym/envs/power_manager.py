@@ -508,8 +508,8 @@ float32)` with its centre a sensible controller (`hev_gym.plant.commands`):
   that the env resolves at every plant step: of 41 evenly spaced commands over the feasible
   range and the engine-alone one, the plant applies the one of least `fuel_g + s x
   battery_chemical_j / LHV`. The action maps linearly onto `equivalence_factor_range`
-  (default (1.5, 4.5): 0 is s = 3.0, which holds the charge of the shipped configurations on
-  the modal cycles).
+  (default (1.5, 4.5): 0 is s = 3.0, near the constant factors that end the modal cycles
+  charge-sustaining for the shipped configurations: C-3 2.7-2.95, P-4 2.2-3.2).
 
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or

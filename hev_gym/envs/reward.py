@@ -30,8 +30,8 @@ with the terms named after its parts.
 
 * ``fuel`` = -(fuel burnt) [g];
 * ``battery`` = -(net battery energy used) / LHV [g]: weighted by the equivalence factor
-  ``s0`` (default 3.0, which holds the charge of the shipped configurations over the modal
-  training cycles: C-3 2.8-2.95, P-4 3.0-3.2, THESIS-HIGHWAY lower);
+  ``s0`` (default 3.0, near the constant factors that end the modal training cycles
+  charge-sustaining: C-3 2.7-2.95, P-4 2.2-3.2, the lowest on THESIS-HIGHWAY);
 * ``soc_feedback`` = -(net battery energy used) / LHV x (SOC_ref - SOC) [g]: weighted by
   the feedback gain ``kp`` (default 20): below the reference, battery energy is dearer (and
   charging pays more), above it cheaper. The reference SOC_ref = SOC_target - κ v² counts
