@@ -151,10 +151,11 @@ def test_actions_clipped_and_checked(action_type):
         gym.make(ENV_ID, action_type=action_type, equivalence_factor_range=(3.0, 2.0))
 
 
-@pytest.mark.parametrize("action_type", NEW_TYPES)
+@pytest.mark.parametrize("action_type", ("power_split", *NEW_TYPES))
 def test_vector_env_equals_single_envs(action_type):
-    """The vector env steps exactly as N single envs (observations, rewards, flags, infos'
-    actions; next-step autoreset), clipping included."""
+    """The vector env steps exactly as N single envs with every power-split action type
+    (observations, rewards, flags, infos' actions; next-step autoreset), clipping
+    included."""
     n = 3
     kw = {"config": "C-3", "em_kw": 16, "cycle": ["THESIS-URBAN", "ECE-15"],
           "action_type": action_type, "reward": "soc-feedback"}
@@ -166,7 +167,7 @@ def test_vector_env_equals_single_envs(action_type):
     rng = np.random.default_rng(1)
     done = np.zeros(n, dtype=bool)
     for _ in range(450):  # past two episode ends
-        a = rng.uniform(-1.2, 1.2, (n, 1)).astype(np.float32)
+        a = rng.uniform(-1.2, 1.2, (n, 1)).astype(np.float32)  # (power_split's box: [0, 1])
         obs, rew, term, trunc, info = venv.step(a)
         for i, env in enumerate(singles):
             if done[i]:

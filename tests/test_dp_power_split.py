@@ -203,33 +203,6 @@ def test_env_power_split_action_checks():
         venv.step(np.full((2, 2), 0.5, np.float32))
 
 
-def test_vector_env_power_split_equals_single_envs():
-    """The vector env's power-split mode steps exactly as N single envs (observations,
-    rewards, flags; next-step autoreset), clipping included."""
-    n, kw = 3, {"config": "C-3", "em_kw": 16, "cycle": ["THESIS-URBAN", "ECE-15"],
-                "action_type": "power_split"}
-    venv = gym.make_vec("hev_gym/PowerManager-v0", num_envs=n,
-                        vectorization_mode="vector_entry_point", **kw)
-    singles = [gym.make("hev_gym/PowerManager-v0", **kw) for _ in range(n)]
-    obs, _ = venv.reset(seed=5)
-    np.testing.assert_array_equal(obs, np.stack([e.reset(seed=5 + i)[0]
-                                                 for i, e in enumerate(singles)]))
-    rng = np.random.default_rng(1)
-    done = np.zeros(n, dtype=bool)
-    for _ in range(450):  # past two episode ends
-        a = rng.uniform(-0.1, 1.1, (n, 1)).astype(np.float32)
-        obs, rew, term, trunc, info = venv.step(a)
-        for i, env in enumerate(singles):
-            if done[i]:
-                o, r, te, tr = env.reset()[0], 0.0, False, False
-            else:
-                o, r, te, tr, _ = env.step(a[i])
-            np.testing.assert_array_equal(o, obs[i])
-            assert r == rew[i] and te == term[i] and tr == trunc[i]
-        done = term | trunc
-    assert info["action"].shape == (n, 1)
-
-
 @pytest.mark.parametrize("config", ["C-3", "P-1", "P-4"])
 @pytest.mark.parametrize("battery", ["ideal", "rint"])
 def test_next_soc_rises_with_soc(config, battery):
