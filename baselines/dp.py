@@ -1,15 +1,15 @@
 """Dynamic programming over the power split or the env's (EMA, GEN) grid: the optimum for a
 known cycle.
 
-The reference every other controller is measured against (MODEL.md §10, issue 4): for one
-powertrain, one cycle and one initial SOC, the (EMA, GEN) sequence -- one action per 1 s plant
-step, from a grid of EMA levels × GEN levels -- that minimises the fuel burnt (``objective=
-"fuel"``, the default; thesis eq. 2.10) or the SOC-corrected fuel (``"soc_corrected"``: fuel
-plus the net battery energy at ``SOC_CORRECTION_EFFICIENCY``, the env's default reward),
-plus 1 g per kJ of traction the powertrain could not deliver (the env's ``violation``
-weight), subject to a final-SOC constraint: ``final="ge"``, final SOC >= ``soc_target``
-(default: the initial SOC), or ``"eq"``, within ``tolerance`` of it. docs/dp.md gives the
-method, its measured accuracy and speed.
+The reference every other controller is measured against (docs/dp.md; the evaluation protocol of
+docs/benchmark.md): for one powertrain, one cycle and one initial SOC, the (EMA, GEN) sequence
+-- one action per 1 s plant step, from a grid of EMA levels × GEN levels -- that minimises the
+fuel burnt (``objective="fuel"``, the default; thesis eq. 2.10) or the SOC-corrected fuel
+(``"soc_corrected"``: fuel plus the net battery energy at ``SOC_CORRECTION_EFFICIENCY``, the
+env's default reward), plus 1 g per kJ of traction the powertrain could not deliver (the env's
+``violation`` weight), subject to a final-SOC constraint: ``final="ge"``, final SOC >=
+``soc_target`` (default: the initial SOC), or ``"eq"``, within ``tolerance`` of it. docs/dp.md
+gives the method, its measured accuracy and speed.
 
 * **The env's plant.** Costs and next SOCs come from the env's batched plant
   (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and
@@ -19,9 +19,9 @@ method, its measured accuracy and speed.
   ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly.
 * **State and grid.** SOC on ``soc_points`` evenly spaced points over the battery window;
   the cost-to-go is interpolated linearly in SOC.
-* **Action-independent work is skipped, exactly.** The plant's gating (MODEL.md §6) makes a
-  step's outcome depend on EMA only while accelerating, on GEN only while cruising (and at
-  standstill when an engine-side machine can charge at idle), and on neither while braking or
+* **Action-independent work is skipped, exactly.** The plant's gating (docs/model.md, "Phases")
+  makes a step's outcome depend on EMA only while accelerating, on GEN only while cruising (and
+  at standstill when an engine-side machine can charge at idle), and on neither while braking or
   standing (:func:`action_dependence`): each step is evaluated for its distinct actions only
   (``tests/test_dp.py`` checks that the skipped ones change nothing, for every powertrain).
 * **Boundary-line method** (Sundström, Ambühl & Guzzella 2009). The final constraint makes the
@@ -185,8 +185,9 @@ def action_dependence(
     stepper: CycleStepper, cycle_index: int = 0, control: str = "ema_gen"
 ) -> np.ndarray:
     """What each step of a cycle's outcome depends on, from its kinematics (the plant's
-    gating, MODEL.md §6): :data:`EMA_ONLY` while accelerating, :data:`GEN_ONLY` while cruising
-    and, if an engine-side machine can charge at idle (and ``charge_at_idle``), at standstill;
+    gating, docs/model.md "Phases"): :data:`EMA_ONLY` while accelerating,
+    :data:`GEN_ONLY` while cruising and, if an engine-side machine can charge at idle (and
+    ``charge_at_idle``), at standstill;
     :data:`ACTION_FREE` otherwise (braking regenerates whatever the action). Shape (n_steps,).
 
     ``control="power_split"``: :data:`POWER_SPLIT` where the machine power command's range

@@ -9,9 +9,9 @@
   engine off below an "off" power envelope, the machines assisting beyond the engine's
   envelope (the plant's top-up), and charging from the engine when SOC is low.
 
-In (EMA, GEN) terms: "machines supply x of the demand" is EMA = x (it acts while
-accelerating, MODEL.md §6); "the engine adds P_ch to charge" is GEN = P_ch / rated power (it
-acts while cruising and at standstill). Both keep a per-env charging-mode flag as their
+In (EMA, GEN) terms: "machines supply x of the demand" is EMA = x (it acts while accelerating,
+docs/model.md "Phases"); "the engine adds P_ch to charge" is GEN = P_ch / rated power (it acts
+while cruising and at standstill). Both keep a per-env charging-mode flag as their
 ``state`` (hysteresis), reset on ``episode_start``. Thresholds are parameters; the defaults
 are our choices for the 55 kW van, documented in docs/baselines.md.
 """

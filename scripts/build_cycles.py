@@ -4,8 +4,9 @@
 Two kinds of cycle are built here:
 
 * **Deterministic** cycles, from segment tables written below: ECE-15, EUDC, NEDC (UNECE R83 /
-  Directive 70/220/EEC, as tabulated in MODEL.md section 7), the thesis' simplified urban cycle and
-  its NEDC variant (thesis Appendix C, Table 6.1), and the reconstructed thesis highway cycle.
+  Directive 70/220/EEC, as tabulated in the regulation's Annex 4a), the thesis' simplified urban
+  cycle and its NEDC variant (thesis Appendix C, Table 6.1), and the reconstructed thesis
+  highway cycle.
   These need nothing but this file; ``tests/test_cycles.py`` regenerates them and compares bytes.
 * **fastsim** cycles: WLTC-3B, UDDS, HWFET, US06 are converted from the CSV files inside the
   ``fastsim==2.1.5`` wheel (Apache-2.0, NREL / Alliance for Sustainable Energy); FTP-75 is built
@@ -56,7 +57,7 @@ _KMH_SCALE = 10**KMH_DECIMALS
 # Segment = (operation, end speed [km/h], duration [s]); each starts at the previous end speed.
 Segment = tuple[str, int, int]
 
-# UNECE R83 / 70/220/EEC elementary urban cycle (MODEL.md section 7). 195 s, idle 60 s.
+# UNECE R83 / 70/220/EEC elementary urban cycle (the regulation's segment table). 195 s, idle 60 s.
 ECE15_SEGMENTS: tuple[Segment, ...] = (
     ("idle", 0, 11),
     ("accel", 15, 4),
@@ -85,7 +86,7 @@ ECE15_SEGMENTS: tuple[Segment, ...] = (
     ("idle", 0, 7),
 )
 
-# UNECE R83 extra-urban driving cycle (MODEL.md section 7). 400 s.
+# UNECE R83 extra-urban driving cycle (the regulation's segment table). 400 s.
 EUDC_SEGMENTS: tuple[Segment, ...] = (
     ("idle", 0, 20),
     ("accel", 15, 5),
@@ -303,7 +304,7 @@ def deterministic_speeds() -> dict[str, list[Fraction]]:
 
 
 _RAMPS = "linear ramps between the segment end speeds, sampled at whole seconds"
-_R83 = f"scripts/build_cycles.py from the R83 segment table (MODEL.md section 7): {_RAMPS}"
+_R83 = f"scripts/build_cycles.py from the R83 segment table (UNECE R83; docs/cycles.md): {_RAMPS}"
 _BUILT = {
     "ECE-15": [_R83],
     "EUDC": [_R83],

@@ -53,7 +53,7 @@ PUBLISHED = {
     "ECE-15": (195, "1.0146", "50"),  # R83; 1.013 km is the legacy rounded figure
     "EUDC": (400, "6.955", "120"),
     "NEDC": (1180, "11.013", "120"),
-    "THESIS-URBAN": (200, "0.75", "50"),  # thesis / MODEL.md: "about 0.75 km"
+    "THESIS-URBAN": (200, "0.75", "50"),  # the thesis: "about 0.75 km"
     "THESIS-NEDC": (1200, None, "120"),
     "THESIS-HIGHWAY": (200, None, "100"),  # our reconstruction, no published figure
     "WLTC-3B": (1800, "23.266", "131.3"),

@@ -1,7 +1,7 @@
-"""Closed-form physics of one plant step (MODEL.md §1–§6), checked against hand computations.
+"""Closed-form physics of one plant step (docs/model.md), checked against hand computations.
 
 Every expected number below is computed here from the parameter defaults (VehicleParams,
-GearboxParams, BatteryParams, MachineSpec) and the equations of MODEL.md, never read back from
+GearboxParams, BatteryParams, MachineSpec) and the equations of docs/model.md, never read back from
 the code under test.
 """
 

@@ -468,7 +468,7 @@ Choose the power-management action (EMA, GEN) of a hybrid van driving a cycle.
 
 A quasi-static, backward-facing plant of the Ford Tourneo Connect van hybridised in one of
 the thesis' ten ways (or the conventional van; `config`) follows a driving cycle second by
-second (*Design of Smart Controllers for Hybrid Electric Vehicles*, METU; MODEL.md). The
+second (*Design of Smart Controllers for Hybrid Electric Vehicles*, METU; docs/model.md). The
 agent plays the thesis' *power manager* (§7.2): every `decision_interval_s` seconds it sets
 the electric-motor assistance EMA and the generation rate GEN, which the plant (the thesis'
 *HEV commander*) executes for every 1 s plant step until the next decision -- one hour in the
@@ -478,7 +478,7 @@ thereby fuel and SOC.
 
 ## Action Space
 
-`Box(0, 1, (2,), float32)`: `(EMA, GEN)` with the thesis' meaning (MODEL.md §6):
+`Box(0, 1, (2,), float32)`: `(EMA, GEN)` with the thesis' meaning (§7.3; docs/model.md):
 
 | index | name | meaning |
 |---|---|---|
