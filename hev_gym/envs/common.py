@@ -637,8 +637,6 @@ class NormalisedTables:
 
 #: the action: (EMA, GEN)
 ACTION_SHAPE = (2,)
-#: the action with ``action_type="power_split"``: the machine power fraction
-SPLIT_ACTION_SHAPE = (1,)
 
 
 def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Box]:

@@ -75,8 +75,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the action is a power command (one value, checked and clipped as EMA is)
         self._split = s.action.command_mode is not None
         self._step_reward = self.reward_family.step_reward
-        ctx = self.reward_family.context
-        self._kinetic = ctx.kinetic_soc_per_mps2 if self.reward_family.kinetic_reference else 0.0
+        self._kinetic = self.reward_family.kinetic_soc_per_mps2
         self._needs_reset = True
         self._render_history = None
         # the observation: per cycle, a table of the fields that depend on the time only

@@ -166,6 +166,12 @@ class RewardFamily:
         #: weights in the order of :attr:`terms`
         self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
 
+    @property
+    def kinetic_soc_per_mps2(self) -> float:
+        """κ the envs subtract (× speed²) from the target they pass: the context's for a
+        family with ``kinetic_reference``, else 0."""
+        return self.context.kinetic_soc_per_mps2 if self.kinetic_reference else 0.0
+
     def raw(
         self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
     ) -> tuple:

@@ -394,10 +394,10 @@ class PowerManagerVectorEnv(VectorEnv):
             steps = np.where(auto, 0, steps)
 
         target = self._soc_target
-        family = self.reward_family
-        if family.kinetic_reference:  # as the single env: the charge the motion returns
+        kinetic = self.reward_family.kinetic_soc_per_mps2
+        if kinetic:  # as the single env: the charge the motion returns counts as held
             v = self._tables.speed[self._off + t]
-            target = target - family.context.kinetic_soc_per_mps2 * v * v
+            target = target - kinetic * v * v
         weighted = self.reward_family.weighted_terms(
             IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, target, done)
         )
