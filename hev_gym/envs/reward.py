@@ -109,8 +109,10 @@ class RewardContext:
 
 
 #: the share of the vehicle's kinetic energy a stop returns to the battery, for the
-#: ``soc-feedback`` family's reference: C-3 at 16 kW regains +0.13 of SOC in NEDC's last stop
-#: from 120 km/h (a training cycle), 0.56 of its kinetic energy over the 4.68 MJ battery
+#: ``soc-feedback`` family's reference: C-3 at 16 kW ends NEDC (a training cycle) about +0.13
+#: of SOC high under a charge-holding ECMS, nearly all of it the last stop from 120 km/h --
+#: 0.56 of the 1990 kg van's kinetic energy over the 4.68 MJ battery (a development
+#: measurement, docs/agents.md)
 KINETIC_REGEN_SHARE = 0.56
 
 
