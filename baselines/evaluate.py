@@ -114,6 +114,12 @@ def _aecms_split(env: gym.Env, cycle: Cycle, **_: Any):
     return AdaptiveSplitECMSPolicy(env)  # the powertrain's (s0, kp): never the cycle's
 
 
+def _aecms_split_cs(env: gym.Env, cycle: Cycle, **_: Any):
+    from hev_gym.baselines.ecms_split import AdaptiveSplitECMSPolicy
+
+    return AdaptiveSplitECMSPolicy.charge_sustaining(env)  # the powertrain's settings
+
+
 def _env_kwargs_split(cycle: Cycle, **_: Any) -> dict[str, Any]:
     from hev_gym.baselines.ecms_split import ACTION_TYPE
 
@@ -155,6 +161,7 @@ POLICIES: dict[str, tuple[Callable[..., Any], Callable[..., dict[str, Any]] | No
     "aecms": (_aecms, None),
     "ecms-split": (_ecms_split, _env_kwargs_split),
     "aecms-split": (_aecms_split, _env_kwargs_split),
+    "aecms-split-cs": (_aecms_split_cs, _env_kwargs_split),
     "dp": (_dp, None),
 }
 #: the policies that know the evaluated cycle in advance (not causal): DP plans over it, ECMS

@@ -1,7 +1,9 @@
-"""Choose ``aecms-split``'s ``(s0, kp)`` per powertrain on the benchmark's training cycles.
+"""Choose ``aecms-split``'s ``(s0, kp)`` and ``aecms-split-cs``'s ``(s0, kp, kp_end)`` per
+powertrain on the benchmark's training cycles.
 
     python experiments/tune_aecms_split.py [--configs C-3,P-4] [--em-kw 16]
-        [--s0 2.6,2.7,...] [--kp 5,10,20,40,80]
+        [--s0 2.6,2.7,...] [--kp 5,10,20,40,80] [--kp-end 0]
+    python experiments/tune_aecms_split.py --kp 5,10 --kp-end 50,100,200     # aecms-split-cs
 
 For every ``(s0, kp)`` of a small grid, one deterministic episode of
 :class:`~hev_gym.baselines.ecms_split.AdaptiveSplitECMSPolicy` from SOC 0.8 on each cycle of
@@ -23,6 +25,11 @@ kinetic SOC reference, C-3 holds all five training cycles inside 0.01 only with 
 +4.0 % above DP. Prints the table of every candidate and the chosen pair per
 powertrain; the chosen values are copied by hand into ``AECMS_SPLIT_SETTINGS``
 (``baselines/ecms_split.py``).
+
+With an end gain (``--kp-end`` above 0: ``aecms-split-cs``, whose feedback stiffens over the
+episode's last 30 %) the objective is the strict one (:func:`choose_charge_sustaining`): of
+the candidates that end every training cycle charge-sustaining (|ΔSOC| <= 0.01), the least
+mean % above DP; the values go into ``AECMS_SPLIT_CS_SETTINGS``.
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ HELD_DELTA_SOC = 0.05
 
 
 def score(config: str, em_kw: float, s0: float, kp: float,
-          cycles: Sequence[str]) -> dict[str, Any]:
+          cycles: Sequence[str], kp_end: float = 0.0) -> dict[str, Any]:
     """The candidate's runs on ``cycles``: per cycle ΔSOC, CS and % above DP, and the means."""
     import gymnasium as gym
 
@@ -59,7 +66,7 @@ def score(config: str, em_kw: float, s0: float, kp: float,
         cyc = load_cycle(name)
         env = gym.make(ENV_ID, config=config, em_kw=em_kw, cycle=cyc, soc_init=SOC_INIT,
                        action_type=ACTION_TYPE)
-        m = run_episode(env, AdaptiveSplitECMSPolicy(env, s0=s0, kp=kp))
+        m = run_episode(env, AdaptiveSplitECMSPolicy(env, s0=s0, kp=kp, kp_end=kp_end))
         env.close()
         pct, _ = percent_above_dp(m, config, em_kw, cyc, SOC_INIT)
         per_cycle[name] = {"delta_soc": float(m["delta_soc"]),
@@ -67,7 +74,7 @@ def score(config: str, em_kw: float, s0: float, kp: float,
                            "percent_above_dp": float(pct)}
     vals = list(per_cycle.values())
     return {
-        "s0": s0, "kp": kp, "cycles": per_cycle,
+        "s0": s0, "kp": kp, "kp_end": kp_end, "cycles": per_cycle,
         "cs": sum(v["charge_sustaining"] for v in vals),
         "mean_percent_above_dp": float(np.mean([v["percent_above_dp"] for v in vals])),
         "mean_abs_delta_soc": float(np.mean([abs(v["delta_soc"]) for v in vals])),
@@ -84,6 +91,17 @@ def choose(candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return min(held, key=lambda c: (c["mean_percent_above_dp"], c["max_abs_delta_soc"]))
 
 
+def choose_charge_sustaining(candidates: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The strict objective (module docstring): of the candidates charge-sustaining on every
+    training cycle, the least mean % above DP; if none is, the most such cycles, then the
+    smallest largest |ΔSOC|."""
+    n = max(len(c["cycles"]) for c in candidates)
+    every = [c for c in candidates if c["cs"] == n]
+    if every:
+        return min(every, key=lambda c: (c["mean_percent_above_dp"], c["max_abs_delta_soc"]))
+    return min(candidates, key=lambda c: (-c["cs"], c["max_abs_delta_soc"]))
+
+
 def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split(",") if x.strip())
 
@@ -96,27 +114,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--em-kw", type=float, default=16.0)
     ap.add_argument("--s0", type=_floats, default=S0_GRID)
     ap.add_argument("--kp", type=_floats, default=KP_GRID)
+    ap.add_argument("--kp-end", type=_floats, default=(0.0,),
+                    help="end gains (aecms-split-cs); 0 alone: aecms-split")
     args = ap.parse_args(argv)
+    strict = any(k > 0 for k in args.kp_end)
     t0 = time.perf_counter()
     for config in [c.strip() for c in args.configs.split(",") if c.strip()]:
-        rows = [score(config, args.em_kw, s0, kp, TRAIN_CYCLES)
-                for s0 in args.s0 for kp in args.kp]
-        best = choose(rows)
+        rows = [score(config, args.em_kw, s0, kp, TRAIN_CYCLES, kp_end)
+                for s0 in args.s0 for kp in args.kp for kp_end in args.kp_end]
+        best = choose_charge_sustaining(rows) if strict else choose(rows)
         print(f"\n{config}, {args.em_kw:g} kW, from SOC {SOC_INIT:g}; training cycles "
               f"{', '.join(TRAIN_CYCLES)} (% above power-split DP at the run's own final SOC "
               "/ ΔSOC)")
-        print("| s0 | kp | " + " | ".join(TRAIN_CYCLES) + " | CS | mean % above DP | "
+        print("| s0 | kp | kp_end | " + " | ".join(TRAIN_CYCLES) + " | CS | mean % above DP | "
               "max abs ΔSOC | |")
-        print("|---" * (len(TRAIN_CYCLES) + 6) + "|")
+        print("|---" * (len(TRAIN_CYCLES) + 7) + "|")
         for r in rows:
             cells = [f"{r['cycles'][c]['percent_above_dp']:+.2f} / "
                      f"{r['cycles'][c]['delta_soc']:+.3f}" for c in TRAIN_CYCLES]
             mark = " **chosen**" if r is best else ""
-            print(f"| {r['s0']:g} | {r['kp']:g} | " + " | ".join(cells)
+            print(f"| {r['s0']:g} | {r['kp']:g} | {r['kp_end']:g} | " + " | ".join(cells)
                   + f" | {r['cs']}/{len(TRAIN_CYCLES)} | {r['mean_percent_above_dp']:+.3f}"
                   + f" | {r['max_abs_delta_soc']:.3f} |{mark} |")
         print(f"chosen for {config} at {args.em_kw:g} kW: s0 = {best['s0']:g}, "
-              f"kp = {best['kp']:g}")
+              f"kp = {best['kp']:g}, kp_end = {best['kp_end']:g}")
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 

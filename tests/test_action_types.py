@@ -151,14 +151,16 @@ def test_actions_clipped_and_checked(action_type):
         gym.make(ENV_ID, action_type=action_type, equivalence_factor_range=(3.0, 2.0))
 
 
-@pytest.mark.parametrize("action_type", ("power_split", *NEW_TYPES))
+@pytest.mark.parametrize("action_type", ("power_split", *NEW_TYPES, "equivalence_feedback"))
 def test_vector_env_equals_single_envs(action_type):
     """The vector env steps exactly as N single envs with every power-split action type
     (observations, rewards, flags, infos' actions; next-step autoreset), clipping
-    included."""
+    included; ``equivalence_feedback``: the equivalence factor around its feedback centre."""
     n = 3
     kw = {"config": "C-3", "em_kw": 16, "cycle": ["THESIS-URBAN", "ECE-15"],
           "action_type": action_type, "reward": "soc-feedback"}
+    if action_type == "equivalence_feedback":
+        kw.update(action_type="equivalence_factor", equivalence_factor_feedback=(3.0, 10.0, 100.0))
     venv = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", **kw)
     singles = [gym.make(ENV_ID, **kw) for _ in range(n)]
     obs, _ = venv.reset(seed=5)

@@ -580,7 +580,7 @@ def test_step_reward_is_the_generic_one_bit_for_bit(reward):
         if k % 3 == 0:
             v = [[0.0, -0.0][int(j)] for j in rng.integers(0, 2, 4)]
         soc, target = ([0.7, 0.7, 0.75, 0.9, 0.6][k % 5], [0.7, 0.72, 0.5][k % 3])
-        args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2))
+        args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2), [1.0, 0.2, 0.05, 0.0][k % 4])
         reward, terms = fam.step_reward(fast_sums, *args)
         ref_reward, ref_terms = RewardFamily.step_reward(fam, generic_sums, *args)
         assert list(terms) == list(fam.terms)
@@ -594,7 +594,7 @@ def test_step_reward_is_the_generic_one_bit_for_bit(reward):
             return tuple(2.0 * x for x in super().raw(*args))
 
     twice = Doubled(fam.context, dict(zip(fam.terms, fam.weights, strict=True)))
-    args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True)
+    args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True, 0.1)
     sums = [0.0] * len(fam.terms)
     assert list(twice.step_reward(sums, *args)[1].values()) == [
         2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
@@ -615,7 +615,8 @@ def test_array_weighted_terms_are_the_generic_ones_bit_for_bit(reward):
         v[:, ::3] = np.where(rng.uniform(size=(4, (n + 2) // 3)) < 0.5, 0.0, -0.0)
         soc = rng.choice([0.7, 0.75, 0.9, 0.6], n)
         target = rng.choice([0.7, 0.72, 0.5], n)
-        s = IntervalSums(*v, steps, soc, target, rng.uniform(size=n) < 0.3)
+        s = IntervalSums(*v, steps, soc, target, rng.uniform(size=n) < 0.3,
+                          rng.uniform(0.0, 1.0, n))
         fast = np.asarray(fam.weighted_terms(s))
         generic = np.asarray(RewardFamily.weighted_terms(fam, s))
         assert fast.dtype == generic.dtype and fast.tobytes() == generic.tobytes()

@@ -32,7 +32,8 @@ from hev_gym.envs.reward import (
     REWARD_FAMILIES,
     RewardContext,
     RewardFamily,
-    kinetic_soc_per_mps2,
+    StopRegenCurve,
+    feedback_equivalence_factor,
     make_reward,
 )
 from hev_gym.plant import kernel
@@ -57,6 +58,7 @@ __all__ = [
     "NormalisedTables",
     "episode_metrics",
     "full_load_fuel_gps",
+    "stop_regen_curve",
     "parse_cycles",
     "parse_params",
     "parse_settings",
@@ -92,6 +94,7 @@ DEFAULTS: dict[str, Any] = {
     "render_mode": None,
     "action_type": "ema_gen",
     "equivalence_factor_range": (1.5, 4.5),
+    "equivalence_factor_feedback": None,
 }
 
 
@@ -122,12 +125,17 @@ class ActionType:
         return u if self.low == 0.0 and self.high == 1.0 else self.low + u * (
             self.high - self.low)
 
-    def command(self, u, settings: EnvSettings):
+    def command(self, u, settings: EnvSettings, centre=None):
         """The value of ``u`` the plant step takes (the fraction, the engine-share action,
-        the equivalence factor)."""
+        the equivalence factor). ``centre``: the equivalence factor of ``u = 0.5`` (the
+        action 0) when ``settings.equivalence_factor_feedback`` sets one
+        (:meth:`EnvSettings.feedback_centre`); the action then moves ``s`` from it by up to
+        half the ``equivalence_factor_range``'s width, inside that range."""
         if self.name == "equivalence_factor":
             s_lo, s_hi = settings.equivalence_factor_range
-            return s_lo + u * (s_hi - s_lo)
+            if centre is None:
+                return s_lo + u * (s_hi - s_lo)
+            return np.clip(centre + (u - 0.5) * (s_hi - s_lo), s_lo, s_hi)
         return self.action(u)
 
 
@@ -147,6 +155,48 @@ ACTION_TYPES: dict[str, ActionType] = {
 }
 
 _SOC_LIMIT_TOLERANCE = 1e-9  # SOC this close to a window bound has reached it
+
+
+#: the reference stop of :func:`stop_regen_curve`: from 144 km/h (above every shipped
+#: cycle's top speed but the 180 km/h of none) at a constant 1 m/s² (a typical stop of the
+#: modal and measured cycles), from SOC 0.7 (room for the charge it returns)
+REFERENCE_STOP_SPEED_MPS = 40.0
+REFERENCE_STOP_DECEL_MPS2 = 1.0
+REFERENCE_STOP_SOC_INIT = 0.7
+_STOP_REGEN_CACHE: dict[tuple, StopRegenCurve] = {}
+
+
+def stop_regen_curve(config: PowertrainSpec, em_kw: float, params: PlantParams,
+                     engine: EngineModel | None = None) -> StopRegenCurve:
+    """The SOC a stop returns to this powertrain's battery by the speed it starts from, for
+    the ``soc-feedback`` reward's and ``aecms-split``'s reference (SOC_target − R(v)):
+    measured on the plant over the reference stop (:data:`REFERENCE_STOP_SPEED_MPS`,
+    :data:`REFERENCE_STOP_DECEL_MPS2`) with the thesis' braking (EMA = GEN = 0). At a
+    constant deceleration a stop from v is the reference stop's tail from v, so one run gives
+    the whole curve: R(v) is the SOC gained from the moment the speed is v to the standstill.
+    It counts what the machines, the axles and the battery take (C-3 16 kW: 0.029 from
+    50 km/h, 0.13 from 120 km/h; P-4 16 kW, one machine on the rear axle: 0.012 and 0.056).
+    Computed once per powertrain and parameter set (about 0.1 s)."""
+    key = (repr(config), float(em_kw), params) if engine is None else None
+    if key is not None and key in _STOP_REGEN_CACHE:
+        return _STOP_REGEN_CACHE[key]
+    from hev_gym.plant.simulate import simulate
+
+    v0, a = REFERENCE_STOP_SPEED_MPS, REFERENCE_STOP_DECEL_MPS2
+    speed = np.maximum(v0 - a * np.arange(int(math.ceil(v0 / a)) + 1), 0.0)
+    stop = Cycle("reference-stop", np.arange(speed.size, dtype=np.float64), speed,
+                 np.zeros(speed.size), "hev_gym.envs.common.stop_regen_curve")
+    soc = simulate(config, stop, em_kw=em_kw, ema=0.0, gen=0.0,
+                   soc_init=REFERENCE_STOP_SOC_INIT, params=params, engine=engine,
+                   record=True)["history"]["soc"]
+    before = np.concatenate(([REFERENCE_STOP_SOC_INIT], soc))  # SOC when the speed is speed[k]
+    gained = np.maximum(before[-1] - before, 0.0)
+    curve = StopRegenCurve(speed[::-1].copy(), gained[::-1].copy())
+    if key is not None:
+        if len(_STOP_REGEN_CACHE) >= 256:  # bounded: a sweep over parameter sets
+            _STOP_REGEN_CACHE.clear()
+        _STOP_REGEN_CACHE[key] = curve
+    return curve
 
 
 @dataclass(frozen=True)
@@ -177,6 +227,19 @@ class EnvSettings:
     action_type: str = "ema_gen"  #: ACTION_TYPES
     #: the equivalence factors of the equivalence-factor action's ends (-1 and 1)
     equivalence_factor_range: tuple[float, float] = (1.5, 4.5)
+    #: (s0, kp, kp_end): the equivalence-factor action's 0 follows the adaptive ECMS of these
+    #: gains (:meth:`feedback_centre`); None: the action maps onto the range alone
+    equivalence_factor_feedback: tuple[float, float, float] | None = None
+
+    def feedback_centre(self, soc, soc_target, speed_mps, remaining):
+        """The equivalence factor of the action 0 with ``equivalence_factor_feedback``: the
+        adaptive ECMS ``s0 + (kp + kp_end g) (SOC_ref - SOC)`` with SOC_ref = ``soc_target``
+        − :attr:`stop_regen` (``speed_mps``), g the end-window gain of ``remaining`` (the
+        episode's time still to run, a fraction of its duration) -- the ``soc-feedback``
+        reward's greedy optimum with those weights (floats or arrays)."""
+        s0, kp, kp_end = self.equivalence_factor_feedback
+        return feedback_equivalence_factor(s0, kp, kp_end, soc,
+                                           soc_target - self.stop_regen(speed_mps), remaining)
 
     @property
     def action(self) -> ActionType:
@@ -201,12 +264,10 @@ class EnvSettings:
         return (soc <= lo + _SOC_LIMIT_TOLERANCE) | (soc >= hi - _SOC_LIMIT_TOLERANCE)
 
     @property
-    def kinetic_soc_per_mps2(self) -> float:
-        """The SOC a stop from 1 m/s returns to this powertrain's battery, per (m/s)²
-        (:func:`hev_gym.envs.reward.kinetic_soc_per_mps2`; the vehicle with its battery)."""
-        p = self.params
-        return kinetic_soc_per_mps2(p.vehicle.base_mass_kg + self.config.battery_mass_kg,
-                                    p.battery.capacity_j)
+    def stop_regen(self) -> StopRegenCurve:
+        """The SOC a stop returns to this powertrain's battery by the speed it starts from
+        (:func:`stop_regen_curve`)."""
+        return stop_regen_curve(self.config, self.em_kw, self.params, self.engine)
 
     def make_reward(self, engine: EngineModel) -> RewardFamily:
         p = self.params
@@ -218,7 +279,8 @@ class EnvSettings:
             full_load_fuel_gps=full_load_fuel_gps(engine),
             soc_band=self.soc_band,
             lhv_j_per_g=p.fuel.lhv_j_per_g,
-            kinetic_soc_per_mps2=self.kinetic_soc_per_mps2,
+            stop_regen=(self.stop_regen if REWARD_FAMILIES[self.reward].kinetic_reference
+                        else None),
         )
         return make_reward(self.reward, ctx, self.reward_weights)
 
@@ -410,9 +472,27 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         raise ValueError(
             f"equivalence_factor_range must be (low, high) with 0 < low < high, got {ef!r}"
         )
+    fb = a["equivalence_factor_feedback"]
+    if fb is not None:
+        if a["action_type"] != "equivalence_factor":
+            raise ValueError(
+                "equivalence_factor_feedback applies to action_type='equivalence_factor' only; "
+                f"action_type is {a['action_type']!r}"
+            )
+        if not (isinstance(fb, (list, tuple)) and len(fb) == 3):
+            raise ValueError(
+                f"equivalence_factor_feedback must be (s0, kp, kp_end) or None, got {fb!r}")
+        fb = tuple(_finite(f"equivalence_factor_feedback {k}", v)
+                   for k, v in zip(("s0", "kp", "kp_end"), fb, strict=True))
+        if not (fb[0] > 0.0 and fb[1] >= 0.0 and fb[2] >= 0.0):
+            raise ValueError(
+                f"equivalence_factor_feedback must be (s0, kp, kp_end) with s0 > 0 and "
+                f"kp, kp_end >= 0, got {fb!r}"
+            )
     settings = EnvSettings(
         action_type=a["action_type"],
         equivalence_factor_range=ef,
+        equivalence_factor_feedback=fb,
         config=config,
         em_kw=em_kw,
         cycles=cycles,

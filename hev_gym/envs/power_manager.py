@@ -75,7 +75,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the action is a power command (one value, checked and clipped as EMA is)
         self._split = s.action.command_mode is not None
         self._step_reward = self.reward_family.step_reward
-        self._kinetic = self.reward_family.kinetic_soc_per_mps2
+        self._kinetic = self.reward_family.kinetic_reference
         self._needs_reset = True
         self._render_history = None
         # the observation: per cycle, a table of the fields that depend on the time only
@@ -230,11 +230,16 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             applied = None
             ema = min(max(ema, 0.0), 1.0)
             gen = min(max(gen, 0.0), 1.0)
-        if split:  # the command's value in [0, 1] as the plant step takes it
-            unit = ema
-            ema = self.settings.action.command(unit, self.settings)
         e = e0 = self._e
         n, off, E, ci = self._episode  # (one attribute for four)
+        if split:  # the command's value in [0, 1] as the plant step takes it
+            unit = ema
+            centre = None
+            if self.settings.equivalence_factor_feedback is not None:
+                centre = self.settings.feedback_centre(
+                    self._soc, self._soc_target, self._tables.speed.item(off + e % n),
+                    (E - e) / E)
+            ema = float(self.settings.action.command(unit, self.settings, centre))
         d = self._decision_steps
         stop = e + d  # the plant steps of this env step: e ... stop - 1
         if stop > E:
@@ -286,10 +291,11 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
         target = self._soc_target
         if self._kinetic:  # the reward's reference counts the charge the motion returns
-            v = self._tables.speed.item(off + e % n)
-            target = target - self._kinetic * v * v
+            target = target - self.reward_family.reference_offset(
+                self._tables.speed.item(off + e % n))
         reward, terms = self._step_reward(
-            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, target, done
+            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, target, done,
+            (E - e) / E,
         )
         self._return += reward
         self._fuel_g += fuel
@@ -508,7 +514,13 @@ float32)` with its centre a sensible controller (`hev_gym.plant.commands`):
   range and the engine-alone one, the plant applies the one of least `fuel_g + s x
   battery_chemical_j / LHV`. The action maps linearly onto `equivalence_factor_range`
   (default (1.5, 4.5): 0 is s = 3.0, near the constant factors that end the modal cycles
-  charge-sustaining for the shipped configurations: C-3 2.7-2.95, P-4 2.2-3.2).
+  charge-sustaining for the shipped configurations: C-3 2.7-2.95, P-4 2.2-3.2). With
+  `equivalence_factor_feedback=(s0, kp, kp_end)` the action corrects an adaptive ECMS
+  instead: 0 is `s = s0 + (kp + kp_end g) (SOC_ref - SOC)` at the step's start (SOC_ref =
+  `soc_target` − the SOC a stop from the current speed returns, g rising from 0 to 1 over
+  the episode's last 30 %: the `soc-feedback` reward's greedy optimum with those weights,
+  `aecms-split-cs`), and -1 / 1 move s by half the range's width from there, inside the
+  range. An untrained policy then starts as that charge-sustaining controller.
 
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or
@@ -623,6 +635,7 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `render_mode` | `{render_mode!r}` | None, "rgb_array" or "human" (`render()` draws with `hev_gym.envs.render`) |
 | `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN), `"power_split"` (the machine power fraction), `"engine_share"` or `"equivalence_factor"` (see Action Space) |
 | `equivalence_factor_range` | `{equivalence_factor_range!r}` | the equivalence factors of the `"equivalence_factor"` action's -1 and 1 |
+| `equivalence_factor_feedback` | `{equivalence_factor_feedback!r}` | (s0, kp, kp_end): the `"equivalence_factor"` action corrects this adaptive ECMS (see Action Space); None: it sets s alone |
 
 Invalid arguments raise `ValueError` naming what was wrong and what is valid.
 

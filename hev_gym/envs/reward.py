@@ -25,26 +25,34 @@ Default weights: fuel 1, battery 1, soc 1000 (g per unit of SOC beyond the band:
 13 times the fuel equivalent of the missing work).
 
 ``"soc-feedback"``: charge-sustaining fuel minimisation whose step-by-step optimum holds the
-charge: the adaptive ECMS cost, ``fuel + (s0 + kp (SOC_target - SOC)) x battery energy / LHV``,
-with the terms named after its parts.
+charge: the adaptive ECMS cost, ``fuel + (s0 + (kp + kp_end g) (SOC_ref - SOC)) x battery
+energy / LHV``, with the terms named after its parts. The default weights are C-3 16 kW's
+``aecms-split-cs`` settings (chosen on the training cycles; that controller is this reward's
+greedy optimum).
 
 * ``fuel`` = -(fuel burnt) [g];
 * ``battery`` = -(net battery energy used) / LHV [g]: weighted by the equivalence factor
   ``s0`` (default 3.0, near the constant factors that end the modal training cycles
   charge-sustaining: C-3 2.7-2.95, P-4 2.2-3.2, the lowest on THESIS-HIGHWAY);
 * ``soc_feedback`` = -(net battery energy used) / LHV x (SOC_ref - SOC) [g]: weighted by
-  the feedback gain ``kp`` (default 20): below the reference, battery energy is dearer (and
-  charging pays more), above it cheaper. The reference SOC_ref = SOC_target - κ v² counts
-  the charge the vehicle's motion will return when it stops as held (κ =
-  ``KINETIC_REGEN_SHARE`` x mass / (2 x capacity), v the speed at the step's end): a causal
+  the feedback gain ``kp`` (default 10): below the reference, battery energy is dearer (and
+  charging pays more), above it cheaper. The reference SOC_ref = SOC_target - R(v) counts
+  the charge the vehicle's motion will return when it stops as held (v the speed at the
+  step's end; R the powertrain's own :class:`StopRegenCurve`, measured on the plant: the SOC
+  a stop at 1 m/s² from v returns; ``EnvSettings.stop_regen``): a causal
   controller cannot know when the last stop comes, and without it ends every cycle that
   finishes with a stop from speed high (C-3 NEDC +0.13);
+* ``soc_end_feedback`` = ``soc_feedback``'s raw value x g [g], g = max(0, 1 - remaining /
+  ``END_WINDOW_FRAC``) with ``remaining`` the episode's time still to run as a fraction of its
+  duration (the observation's ``time_remaining_frac``): weighted by the end gain (default
+  100), it stiffens the feedback over the episode's last 30 %, so the greedy optimum ends the
+  episode charge-sustaining (``aecms-split-cs`` is that optimum);
 * ``soc``, ``violation`` as for ``"charge-sustaining"`` (``soc`` against SOC_ref: the same as
   SOC_target for an episode that ends at a standstill).
 
 The ``"charge-sustaining"`` family credits stored energy at 1/0.3078 = 3.25, more than charging
 costs at the margin: its own step-by-step optimum fills the battery. Summed over an episode,
-``fuel + battery + soc_feedback`` is not the SOC-corrected fuel (the metrics in ``info`` say
+``fuel + battery + soc_feedback + soc_end_feedback`` is not the SOC-corrected fuel (the metrics in ``info`` say
 that); it is a shaping whose greedy optimum is the adaptive ECMS.
 
 ``"thesis-merit"``: per plant step, in the spirit of the thesis' merit function (eq. 6.35,
@@ -73,7 +81,10 @@ __all__ = [
     "IntervalSums",
     "RewardContext",
     "RewardFamily",
-    "kinetic_soc_per_mps2",
+    "StopRegenCurve",
+    "END_WINDOW_FRAC",
+    "end_window_gain",
+    "feedback_equivalence_factor",
     "make_reward",
     "render_reward_table",
 ]
@@ -90,6 +101,21 @@ class IntervalSums(NamedTuple):
     soc: Any  #: SOC after the last plant step
     soc_target: Any  #: the episode's SOC target
     done: Any  #: bool: the episode ended in this env step
+    remaining: Any  #: the episode's time still to run after this step, a fraction of its duration
+
+
+@dataclass(frozen=True)
+class StopRegenCurve:
+    """The SOC a stop returns to the battery, by the speed it starts from: ``soc[k]`` from
+    ``speed_mps[k]`` (increasing, from 0), linear in between, held beyond the last."""
+
+    speed_mps: np.ndarray
+    soc: np.ndarray
+
+    def __call__(self, speed_mps):
+        """The SOC a stop from ``speed_mps`` returns (a float for a float, else an array)."""
+        out = np.interp(speed_mps, self.speed_mps, self.soc)
+        return float(out) if np.ndim(out) == 0 else out
 
 
 @dataclass(frozen=True)
@@ -103,23 +129,31 @@ class RewardContext:
     full_load_fuel_gps: float
     soc_band: float
     lhv_j_per_g: float  #: the fuel's lower heating value
-    #: SOC a stop from 1 m/s returns to the battery, per (m/s)² (families with
-    #: ``kinetic_reference``; :func:`kinetic_soc_per_mps2`)
-    kinetic_soc_per_mps2: float = 0.0
+    #: the SOC a stop returns to the battery by the speed it starts from (families with
+    #: ``kinetic_reference``; ``EnvSettings.stop_regen``); None: no reference offset
+    stop_regen: StopRegenCurve | None = None
 
 
-#: the share of the vehicle's kinetic energy a stop returns to the battery, for the
-#: ``soc-feedback`` family's reference: C-3 at 16 kW ends NEDC (a training cycle) about +0.13
-#: of SOC high under a charge-holding ECMS, nearly all of it the last stop from 120 km/h --
-#: 0.56 of the 1990 kg van's kinetic energy over the 4.68 MJ battery (a development
-#: measurement, docs/agents.md)
-KINETIC_REGEN_SHARE = 0.56
+#: the window at the episode's end over which the ``soc-feedback`` family's
+#: ``soc_end_feedback`` term grows from 0 to its full weight, as a fraction of the episode's
+#: duration (chosen with ``aecms-split-cs``'s settings on the training cycles,
+#: ``experiments/tune_aecms_split.py``)
+END_WINDOW_FRAC = 0.3
 
 
-def kinetic_soc_per_mps2(mass_kg: float, capacity_j: float) -> float:
-    """κ of the kinetic reference: the SOC a stop from 1 m/s returns, per (m/s)²
-    (``KINETIC_REGEN_SHARE`` x the kinetic energy ½ m v² over the battery's capacity)."""
-    return KINETIC_REGEN_SHARE * mass_kg / (2.0 * capacity_j)
+def feedback_equivalence_factor(s0, kp, kp_end, soc, soc_ref, remaining):
+    """``s0 + (kp + kp_end g) (soc_ref - soc)``, g = :func:`end_window_gain` (remaining): the
+    equivalence factor of the adaptive ECMS that is this family's greedy optimum with weights
+    ``battery = s0``, ``soc_feedback = kp``, ``soc_end_feedback = kp_end`` (floats or
+    arrays). ``aecms-split-cs`` and the equivalence-factor action's feedback centre use it."""
+    return s0 + (kp + kp_end * end_window_gain(remaining)) * (soc_ref - soc)
+
+
+def end_window_gain(remaining):
+    """0 until the last :data:`END_WINDOW_FRAC` of the episode, then rising linearly to 1 at
+    its end (``remaining``: the time still to run, a fraction of the duration)."""
+    g = 1.0 - remaining / END_WINDOW_FRAC
+    return g * (g > 0.0)
 
 
 def _weigh(term: np.ndarray, weight: float) -> None:
@@ -139,8 +173,8 @@ class RewardFamily:
 
     name: str = ""
     terms: tuple[str, ...] = ()
-    #: the envs pass ``soc_target - kinetic_soc_per_mps2 x speed²`` (speed at the step's end)
-    #: as the target: the charge the vehicle's motion will still return is counted as held
+    #: the envs pass ``soc_target - reference_offset(speed)`` (speed at the step's end) as the
+    #: target: the charge the vehicle's motion will still return is counted as held
     kinetic_reference: ClassVar[bool] = False
     default_weights: ClassVar[Mapping[str, float]] = {}
     units: ClassVar[Mapping[str, str]] = {}
@@ -168,14 +202,17 @@ class RewardFamily:
         #: weights in the order of :attr:`terms`
         self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
 
-    @property
-    def kinetic_soc_per_mps2(self) -> float:
-        """κ the envs subtract (× speed²) from the target they pass: the context's for a
+    def reference_offset(self, speed_mps):
+        """What the envs subtract from the SOC target they pass at a step ending at
+        ``speed_mps``: the SOC a stop from there returns (:class:`StopRegenCurve`) for a
         family with ``kinetic_reference``, else 0."""
-        return self.context.kinetic_soc_per_mps2 if self.kinetic_reference else 0.0
+        curve = self.context.stop_regen
+        if not self.kinetic_reference or curve is None:
+            return 0.0 * np.asarray(speed_mps) if np.ndim(speed_mps) else 0.0
+        return curve(speed_mps)
 
     def raw(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
     ) -> tuple:
         """The unweighted terms, in the order of :attr:`terms`, from the fields of
         :class:`IntervalSums` given one by one (the single env's fast path)."""
@@ -186,10 +223,10 @@ class RewardFamily:
         return self.raw(*s)
 
     def weighted(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
     ) -> list:
         """The weighted terms from the fields of :class:`IntervalSums` given one by one."""
-        raw = self.raw(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done)
+        raw = self.raw(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining)
         # w * x for each term (map: no comprehension frame; the envs zip the result with
         # the term names strictly, so a family whose raw() and terms disagree still fails)
         return list(map(mul, self.weights, raw))
@@ -198,7 +235,7 @@ class RewardFamily:
         return self.weighted(*s)
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
     ) -> tuple[float, dict]:
         """The single env's step: ``(reward, terms)``, the weighted terms by name in the order
         of :attr:`terms` (``info["reward_terms"]``) and their sum in that order from 0.0 (the
@@ -206,7 +243,7 @@ class RewardFamily:
         order of :attr:`terms`). The fields of :class:`IntervalSums` come one by one."""
         terms = dict(zip(
             self.terms,
-            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done),
+            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining),
             strict=True,
         ))
         reward = 0.0
@@ -244,7 +281,7 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining) -> tuple:
         c = self.context
         return (
             -fuel_g,
@@ -254,7 +291,7 @@ class ChargeSustainingReward(RewardFamily):
         )
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
     ) -> tuple[float, dict]:
         # raw(), the weights and the sums inline (the single env's hot path): the same
         # operations in the same order as the generic step_reward, so the same values
@@ -304,29 +341,36 @@ class ChargeSustainingReward(RewardFamily):
 class SocFeedbackReward(RewardFamily):
     name = "soc-feedback"
     kinetic_reference = True
-    terms = ("fuel", "battery", "soc_feedback", "soc", "violation")
+    terms = ("fuel", "battery", "soc_feedback", "soc_end_feedback", "soc", "violation")
     default_weights: ClassVar[Mapping[str, float]] = {
-        "fuel": 1.0, "battery": 3.0, "soc_feedback": 20.0, "soc": 1000.0, "violation": 1.0
+        "fuel": 1.0, "battery": 3.0, "soc_feedback": 10.0, "soc_end_feedback": 100.0,
+        "soc": 1000.0, "violation": 1.0,
     }
     units: ClassVar[Mapping[str, str]] = {
-        "fuel": "g", "battery": "g", "soc_feedback": "g", "soc": "-", "violation": "kJ"
+        "fuel": "g", "battery": "g", "soc_feedback": "g", "soc_end_feedback": "g", "soc": "-",
+        "violation": "kJ",
     }
     descriptions: ClassVar[Mapping[str, str]] = {
         "fuel": "−(fuel burnt in the step)",
         "battery": "−(net battery energy used) / LHV; its weight is the equivalence factor s0",
         "soc_feedback": "−(net battery energy used) / LHV × (SOC_ref − SOC_end), SOC_ref = "
-                        "SOC_target − κ v_end²; its weight is the SOC feedback gain kp",
+                        "SOC_target − R(v_end), R the SOC a stop from v_end returns; its weight is the SOC feedback gain kp",
+        "soc_end_feedback": "`soc_feedback` × g, g rising from 0 to 1 over the episode's last "
+                            f"{END_WINDOW_FRAC:g} of its duration; its weight is the end gain",
         "soc": "as for `charge-sustaining`",
         "violation": "as for `charge-sustaining`",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+            remaining) -> tuple:
         c = self.context
         energy_g = battery_j / c.lhv_j_per_g
+        feedback = -energy_g * (soc_target - soc)
         return (
             -fuel_g,
             -energy_g,
-            -energy_g * (soc_target - soc),
+            feedback,
+            feedback * end_window_gain(remaining),
             -_pos(abs(soc - soc_target) - c.soc_band) * done,
             -unmet_j * 1e-3,
         )
@@ -343,7 +387,7 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining) -> tuple:
         c = self.context
         return (
             steps - fuel_g / (c.full_load_fuel_gps * c.dt_s),
@@ -352,7 +396,7 @@ class ThesisMeritReward(RewardFamily):
         )
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
     ) -> tuple[float, dict]:
         # inline, as ChargeSustainingReward.step_reward
         w_fuel, w_soc, w_violation = self.weights

@@ -319,9 +319,15 @@ class PowerManagerVectorEnv(VectorEnv):
             clipped = (c != a).any(axis=1)
             action_info = c.astype(np.float32)
             ema, gen = c.T.copy()
+        e, t, rep, soc = self._e, self._t, self._rep, self._soc
         command = ema
         if split:  # the command's value as the plant step takes it; the info in agent units
-            command = kind.command(ema, self.settings)
+            centre = None
+            if self.settings.equivalence_factor_feedback is not None:
+                centre = self.settings.feedback_centre(
+                    soc, self._soc_target, self._tables.speed[self._off + t],
+                    (self._E - e) / self._E)
+            command = kind.command(ema, self.settings, centre)
             action_info = kind.action(ema)[:, None].astype(np.float32)
 
         s = self.settings
@@ -331,7 +337,6 @@ class PowerManagerVectorEnv(VectorEnv):
 
         # The first plant step runs for every sub-env, those that ended last step too: their
         # results are discarded and they are reset below (cheaper than masking every sum).
-        e, t, rep, soc = self._e, self._t, self._rep, self._soc
         rows = self._bk_rows
         bk = self._bk
         terminated = np.zeros(n, dtype=bool)
@@ -394,12 +399,13 @@ class PowerManagerVectorEnv(VectorEnv):
             steps = np.where(auto, 0, steps)
 
         target = self._soc_target
-        kinetic = self.reward_family.kinetic_soc_per_mps2
-        if kinetic:  # as the single env: the charge the motion returns counts as held
-            v = self._tables.speed[self._off + t]
-            target = target - kinetic * v * v
+        if self.reward_family.kinetic_reference:  # as the single env: the charge the
+            # motion still returns counts as held
+            target = target - self.reward_family.reference_offset(
+                self._tables.speed[self._off + t])
         weighted = self.reward_family.weighted_terms(
-            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, target, done)
+            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, target, done,
+                         (self._E - e) / self._E)
         )
         reward = np.add(weighted[0], 0.0)  # (0.0 + the first term, a fresh array)
         for v in weighted[1:]:
