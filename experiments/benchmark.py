@@ -77,7 +77,7 @@ __all__ = [
 
 #: the baselines, in the report's order before ranking
 CONTROLLERS: tuple[str, ...] = ("thesis", "thesis-auto", "rule", "bcs", "ecms", "aecms",
-                                 "ecms-split", "aecms-split", "dp")
+                                 "ecms-split", "aecms-split", "aecms-split-cs", "dp")
 #: the agents' controller names: ``agent-<track>`` (one per track found, e.g. ``agent-ema_gen``)
 AGENT = "agent"
 

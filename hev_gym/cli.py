@@ -415,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-cycles", help="replace the train set (a set name or cycles)")
     p.add_argument("--test-cycles", help="replace the test set (a set name or cycles)")
     p.add_argument("--controllers", help="baselines to run, comma-separated (all: thesis, "
-                   "thesis-auto, rule, bcs, ecms, aecms, ecms-split, aecms-split, dp)")
+                   "thesis-auto, rule, bcs, ecms, aecms, ecms-split, aecms-split, aecms-split-cs, "
+                   "dp)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=_cmd_benchmark)
 

@@ -114,7 +114,8 @@ def test_quick_benchmark_writes_every_file(quick_run):
     assert [a["seed"] for a in doc["agents"]["C-3"]] == [0]
     ran = {(r["controller"], r["seed"], r["cycle"]) for r in doc["rows"]}
     expected = {(c, None, cyc) for c in ("thesis", "thesis-auto", "rule", "bcs", "ecms",
-                                         "aecms", "ecms-split", "aecms-split", "dp")
+                                         "aecms", "ecms-split", "aecms-split",
+                                         "aecms-split-cs", "dp")
                 for cyc in ("THESIS-URBAN", "ECE-15")}
     assert set(CONTROLLERS) == {c for c, _, _ in expected}
     expected |= {(AGENT, 0, cyc) for cyc in ("THESIS-URBAN", "ECE-15")}
@@ -199,7 +200,7 @@ def test_every_row_says_its_track_and_both_dp_columns(quick_run):
     DP over its own action space (the (EMA, GEN) grid's for that track, re-solved at the
     run's own final SOC); the headline names the best causal controller of the table."""
     doc = json.loads((quick_run / "results.json").read_text())
-    split = {"ecms-split", "aecms-split", "dp"}
+    split = {"ecms-split", "aecms-split", "aecms-split-cs", "dp"}
     for r in doc["rows"]:
         c = r["controller"]
         assert r["track"] == ("power_split" if c in split else "ema_gen"), c

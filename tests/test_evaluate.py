@@ -37,7 +37,8 @@ def test_every_policy_evaluates_with_the_protocol_metrics(policy):
     elif r["track"] == "ema_gen":  # DP over the power split at equal final SOC is below
         assert r["percent_above_dp"] >= 0.0
     else:  # the env's ECMS resolves the split finer than DP's 41 levels (it adds the
-        # engine-alone command): up to ~1.7 % below on this short cycle (aecms-split), DP's discretisation
+        # engine-alone command): up to ~1.7 % below on this short cycle (aecms-split), DP's
+        # discretisation
         assert r["percent_above_dp"] >= -2.0
     assert r["track"] == ("power_split" if policy in ("dp", "ecms-split", "aecms-split",
                                                       "aecms-split-cs")

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import hev_gym  # noqa: F401  (registers the env)
+import hev_gym
 from hev_gym.baselines.ecms_split import (
     ACTION_TYPE,
     AdaptiveSplitECMSPolicy,
@@ -167,7 +167,8 @@ def test_feedback_action_zero_is_aecms_split_cs(cycle):
 
 def test_feedback_action_moves_s_around_the_centre():
     """-1 and 1 move s by half the range's width from the feedback centre, clipped to the
-    range; a larger action keeps more charge (a dearer battery)."""
+    range, with an authority fading to none over the end window; a larger action keeps more
+    charge (a dearer battery)."""
     fb = (3.0, 10.0, 100.0)
     ends = {}
     for a in (-1.0, 0.0, 1.0):
@@ -179,9 +180,20 @@ def test_feedback_action_moves_s_around_the_centre():
         ends[a] = env.unwrapped._soc
     assert ends[-1.0] <= ends[0.0] <= ends[1.0] and ends[-1.0] < ends[1.0]
     s = env.unwrapped.settings
-    assert s.action.command(0.5, s, 3.2) == pytest.approx(3.2)
-    assert s.action.command(1.0, s, 3.2) == 4.5  # 3.2 + 1.5 clipped to the range
-    assert s.action.command(0.0, s, 3.2) == pytest.approx(1.7)
+    v = 20.0
+    soc = 0.8 - s.stop_regen(v) - 0.005  # 0.005 below the reference
+    centre = 3.0 + 10.0 * 0.005  # far from the end: g = 0
+    assert s.feedback_command(0.5, soc, 0.8, v, 0.9) == pytest.approx(centre)
+    assert s.feedback_command(0.9, soc, 0.8, v, 0.9) == pytest.approx(centre + 1.2)
+    assert s.feedback_command(0.25, soc, 0.8, v, 0.9) == pytest.approx(centre - 0.75)
+    assert s.feedback_command(0.0, soc, 0.8, v, 0.9) == pytest.approx(centre - 1.5)
+    assert s.feedback_command(0.5, 0.95, 0.8, v, 0.9) == 1.5  # clipped to the range
+    half = 0.5 * END_WINDOW_FRAC  # g = 0.5: half the authority, a stiffer centre
+    centre = 3.0 + (10.0 + 50.0) * 0.005
+    assert s.feedback_command(0.75, soc, 0.8, v, half) == pytest.approx(centre + 0.375)
+    assert s.feedback_command(1.0, soc, 0.8, v, 0.0) == pytest.approx(
+        3.0 + 110.0 * 0.005)  # at the end: the feedback alone
+    assert s.feedback_command(1.0, 0.5, 0.8, v, 0.9) == 4.5  # clipped to the range
 
 
 @pytest.mark.parametrize("bad, match", [

@@ -33,6 +33,7 @@ from hev_gym.envs.reward import (
     RewardContext,
     RewardFamily,
     StopRegenCurve,
+    end_window_gain,
     feedback_equivalence_factor,
     make_reward,
 )
@@ -58,11 +59,11 @@ __all__ = [
     "NormalisedTables",
     "episode_metrics",
     "full_load_fuel_gps",
-    "stop_regen_curve",
     "parse_cycles",
     "parse_params",
     "parse_settings",
     "parse_soc_init",
+    "stop_regen_curve",
 ]
 
 #: the render modes every env accepts (``render()`` itself lives in hev_gym.envs.render)
@@ -125,17 +126,13 @@ class ActionType:
         return u if self.low == 0.0 and self.high == 1.0 else self.low + u * (
             self.high - self.low)
 
-    def command(self, u, settings: EnvSettings, centre=None):
+    def command(self, u, settings: EnvSettings):
         """The value of ``u`` the plant step takes (the fraction, the engine-share action,
-        the equivalence factor). ``centre``: the equivalence factor of ``u = 0.5`` (the
-        action 0) when ``settings.equivalence_factor_feedback`` sets one
-        (:meth:`EnvSettings.feedback_centre`); the action then moves ``s`` from it by up to
-        half the ``equivalence_factor_range``'s width, inside that range."""
+        the equivalence factor; with ``settings.equivalence_factor_feedback`` the envs call
+        :meth:`EnvSettings.feedback_command` instead)."""
         if self.name == "equivalence_factor":
             s_lo, s_hi = settings.equivalence_factor_range
-            if centre is None:
-                return s_lo + u * (s_hi - s_lo)
-            return np.clip(centre + (u - 0.5) * (s_hi - s_lo), s_lo, s_hi)
+            return s_lo + u * (s_hi - s_lo)
         return self.action(u)
 
 
@@ -183,7 +180,7 @@ def stop_regen_curve(config: PowertrainSpec, em_kw: float, params: PlantParams,
     from hev_gym.plant.simulate import simulate
 
     v0, a = REFERENCE_STOP_SPEED_MPS, REFERENCE_STOP_DECEL_MPS2
-    speed = np.maximum(v0 - a * np.arange(int(math.ceil(v0 / a)) + 1), 0.0)
+    speed = np.maximum(v0 - a * np.arange(math.ceil(v0 / a) + 1), 0.0)
     stop = Cycle("reference-stop", np.arange(speed.size, dtype=np.float64), speed,
                  np.zeros(speed.size), "hev_gym.envs.common.stop_regen_curve")
     soc = simulate(config, stop, em_kw=em_kw, ema=0.0, gen=0.0,
@@ -227,19 +224,26 @@ class EnvSettings:
     action_type: str = "ema_gen"  #: ACTION_TYPES
     #: the equivalence factors of the equivalence-factor action's ends (-1 and 1)
     equivalence_factor_range: tuple[float, float] = (1.5, 4.5)
-    #: (s0, kp, kp_end): the equivalence-factor action's 0 follows the adaptive ECMS of these
-    #: gains (:meth:`feedback_centre`); None: the action maps onto the range alone
+    #: (s0, kp, kp_end): the equivalence-factor action corrects the adaptive ECMS of these
+    #: gains (:meth:`feedback_command`); None: the action maps onto the range alone
     equivalence_factor_feedback: tuple[float, float, float] | None = None
 
-    def feedback_centre(self, soc, soc_target, speed_mps, remaining):
-        """The equivalence factor of the action 0 with ``equivalence_factor_feedback``: the
-        adaptive ECMS ``s0 + (kp + kp_end g) (SOC_ref - SOC)`` with SOC_ref = ``soc_target``
-        − :attr:`stop_regen` (``speed_mps``), g the end-window gain of ``remaining`` (the
-        episode's time still to run, a fraction of its duration) -- the ``soc-feedback``
-        reward's greedy optimum with those weights (floats or arrays)."""
+    def feedback_command(self, u, soc, soc_target, speed_mps, remaining):
+        """The equivalence factor of the action ``u`` (in [0, 1]) with
+        ``equivalence_factor_feedback`` = (s0, kp, kp_end): the adaptive ECMS ``s0 + (kp +
+        kp_end g) (SOC_ref - SOC)`` (SOC_ref = ``soc_target`` − :attr:`stop_regen`
+        (``speed_mps``); g the end-window gain of ``remaining``, the episode's time still to
+        run as a fraction of its duration) -- the ``soc-feedback`` reward's greedy optimum
+        with those weights -- moved by the action by up to half the
+        ``equivalence_factor_range``'s width times (1 − g), inside the range: over the
+        episode's last 30 % the action's authority fades, so that the feedback alone brings
+        the charge home (floats or arrays)."""
         s0, kp, kp_end = self.equivalence_factor_feedback
-        return feedback_equivalence_factor(s0, kp, kp_end, soc,
-                                           soc_target - self.stop_regen(speed_mps), remaining)
+        s_lo, s_hi = self.equivalence_factor_range
+        g = end_window_gain(remaining)
+        centre = feedback_equivalence_factor(s0, kp, kp_end, soc,
+                                             soc_target - self.stop_regen(speed_mps), remaining)
+        return np.clip(centre + (u - 0.5) * (s_hi - s_lo) * (1.0 - g), s_lo, s_hi)
 
     @property
     def action(self) -> ActionType:

@@ -234,12 +234,12 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         n, off, E, ci = self._episode  # (one attribute for four)
         if split:  # the command's value in [0, 1] as the plant step takes it
             unit = ema
-            centre = None
-            if self.settings.equivalence_factor_feedback is not None:
-                centre = self.settings.feedback_centre(
-                    self._soc, self._soc_target, self._tables.speed.item(off + e % n),
-                    (E - e) / E)
-            ema = float(self.settings.action.command(unit, self.settings, centre))
+            if self.settings.equivalence_factor_feedback is None:
+                ema = self.settings.action.command(unit, self.settings)
+            else:
+                ema = float(self.settings.feedback_command(
+                    unit, self._soc, self._soc_target, self._tables.speed.item(off + e % n),
+                    (E - e) / E))
         d = self._decision_steps
         stop = e + d  # the plant steps of this env step: e ... stop - 1
         if stop > E:
@@ -519,8 +519,10 @@ float32)` with its centre a sensible controller (`hev_gym.plant.commands`):
   instead: 0 is `s = s0 + (kp + kp_end g) (SOC_ref - SOC)` at the step's start (SOC_ref =
   `soc_target` − the SOC a stop from the current speed returns, g rising from 0 to 1 over
   the episode's last 30 %: the `soc-feedback` reward's greedy optimum with those weights,
-  `aecms-split-cs`), and -1 / 1 move s by half the range's width from there, inside the
-  range. An untrained policy then starts as that charge-sustaining controller.
+  `aecms-split-cs`), and -1 / 1 move s by half the range's width times (1 - g) from there,
+  inside the range: the action's authority fades over the last 30 %, where the feedback
+  alone brings the charge home. An untrained policy starts as that charge-sustaining
+  controller.
 
 Braking regenerates whatever the action (unless SOC is at its maximum). Actions outside
 [0, 1] are clipped (`info["action_clipped"]`, `info["action"]` is what was applied); NaN or

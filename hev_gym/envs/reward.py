@@ -52,8 +52,8 @@ greedy optimum).
 
 The ``"charge-sustaining"`` family credits stored energy at 1/0.3078 = 3.25, more than charging
 costs at the margin: its own step-by-step optimum fills the battery. Summed over an episode,
-``fuel + battery + soc_feedback + soc_end_feedback`` is not the SOC-corrected fuel (the metrics in ``info`` say
-that); it is a shaping whose greedy optimum is the adaptive ECMS.
+``fuel + battery + soc_feedback + soc_end_feedback`` is not the SOC-corrected fuel (the metrics
+in ``info`` say that); it is a shaping whose greedy optimum is the adaptive ECMS.
 
 ``"thesis-merit"``: per plant step, in the spirit of the thesis' merit function (eq. 6.35,
 J = w1 (FC_max - FC)/(FC_max - FC_min) + w2 (1 - (SOC_max - SOC)/(SOC_max - SOC_min))) with
@@ -77,12 +77,12 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 __all__ = [
+    "END_WINDOW_FRAC",
     "REWARD_FAMILIES",
     "IntervalSums",
     "RewardContext",
     "RewardFamily",
     "StopRegenCurve",
-    "END_WINDOW_FRAC",
     "end_window_gain",
     "feedback_equivalence_factor",
     "make_reward",
@@ -235,7 +235,8 @@ class RewardFamily:
         return self.weighted(*s)
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+        remaining,
     ) -> tuple[float, dict]:
         """The single env's step: ``(reward, terms)``, the weighted terms by name in the order
         of :attr:`terms` (``info["reward_terms"]``) and their sum in that order from 0.0 (the
@@ -243,7 +244,8 @@ class RewardFamily:
         order of :attr:`terms`). The fields of :class:`IntervalSums` come one by one."""
         terms = dict(zip(
             self.terms,
-            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining),
+            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+                          remaining),
             strict=True,
         ))
         reward = 0.0
@@ -281,7 +283,8 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+            remaining) -> tuple:
         c = self.context
         return (
             -fuel_g,
@@ -291,7 +294,8 @@ class ChargeSustainingReward(RewardFamily):
         )
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+        remaining,
     ) -> tuple[float, dict]:
         # raw(), the weights and the sums inline (the single env's hot path): the same
         # operations in the same order as the generic step_reward, so the same values
@@ -354,7 +358,8 @@ class SocFeedbackReward(RewardFamily):
         "fuel": "−(fuel burnt in the step)",
         "battery": "−(net battery energy used) / LHV; its weight is the equivalence factor s0",
         "soc_feedback": "−(net battery energy used) / LHV × (SOC_ref − SOC_end), SOC_ref = "
-                        "SOC_target − R(v_end), R the SOC a stop from v_end returns; its weight is the SOC feedback gain kp",
+                        "SOC_target − R(v_end), R the SOC a stop from v_end returns; its weight "
+                        "is the SOC feedback gain kp",
         "soc_end_feedback": "`soc_feedback` × g, g rising from 0 to 1 over the episode's last "
                             f"{END_WINDOW_FRAC:g} of its duration; its weight is the end gain",
         "soc": "as for `charge-sustaining`",
@@ -387,7 +392,8 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining) -> tuple:
+    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+            remaining) -> tuple:
         c = self.context
         return (
             steps - fuel_g / (c.full_load_fuel_gps * c.dt_s),
@@ -396,7 +402,8 @@ class ThesisMeritReward(RewardFamily):
         )
 
     def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
+        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
+        remaining,
     ) -> tuple[float, dict]:
         # inline, as ChargeSustainingReward.step_reward
         w_fuel, w_soc, w_violation = self.weights

@@ -322,12 +322,12 @@ class PowerManagerVectorEnv(VectorEnv):
         e, t, rep, soc = self._e, self._t, self._rep, self._soc
         command = ema
         if split:  # the command's value as the plant step takes it; the info in agent units
-            centre = None
-            if self.settings.equivalence_factor_feedback is not None:
-                centre = self.settings.feedback_centre(
-                    soc, self._soc_target, self._tables.speed[self._off + t],
+            if self.settings.equivalence_factor_feedback is None:
+                command = kind.command(ema, self.settings)
+            else:
+                command = self.settings.feedback_command(
+                    ema, soc, self._soc_target, self._tables.speed[self._off + t],
                     (self._E - e) / self._E)
-            command = kind.command(ema, self.settings, centre)
             action_info = kind.action(ema)[:, None].astype(np.float32)
 
         s = self.settings
