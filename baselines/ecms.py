@@ -23,7 +23,7 @@ import numpy as np
 
 from hev_gym.baselines.constant import as_batch
 from hev_gym.baselines.evaluate import run_episode
-from hev_gym.baselines.thesis import ObservationReader, env_settings
+from hev_gym.envs.reader import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import Plant
 from hev_gym.plant.powertrain import batch_powertrains

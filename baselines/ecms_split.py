@@ -28,7 +28,7 @@ import numpy as np
 
 from hev_gym.baselines.constant import as_batch
 from hev_gym.baselines.ecms import tune_equivalence_factor
-from hev_gym.baselines.thesis import ObservationReader, env_settings
+from hev_gym.envs.reader import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 from hev_gym.plant.powertrain import get_config
 from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE

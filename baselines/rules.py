@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from hev_gym.baselines.constant import as_batch, episode_starts
-from hev_gym.baselines.thesis import ObservationReader, env_settings
+from hev_gym.envs.reader import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
 
 

@@ -36,9 +36,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hev_gym.baselines.constant import as_batch, episode_starts, restore_shape
-from hev_gym.envs.common import EnvSettings
 from hev_gym.envs.observation import FieldSpec, observation_fields
-from hev_gym.experiments.merit import load_thesis_table
+from hev_gym.envs.reader import ObservationReader, env_settings
+from hev_gym.thesis_data import load_thesis_table
 
 __all__ = [
     "DRIVING_MODES",
@@ -201,7 +201,7 @@ def _cells_from_rows(rows: Sequence[Mapping[str, Any]]) -> tuple[TableCell, ...]
 
 @functools.lru_cache(maxsize=1)
 def load_power_manager_tables() -> dict[str, PowerManagerTable]:
-    """The thesis' three power-manager tables by cycle key (``experiments/thesis_data/
+    """The thesis' three power-manager tables by cycle key (``hev_gym/thesis_data/
     power_manager_tables.csv``, transcribed by ``scripts/extract_power_manager_tables.py``)."""
     rows = load_thesis_table("power_manager_tables")
     out = {}
@@ -230,59 +230,6 @@ def power_manager_table(name: str | PowerManagerTable) -> PowerManagerTable:
             f"unknown power-manager table {name!r}; valid: {', '.join(sorted(_ALIASES))}"
         )
     return load_power_manager_tables()[key]
-
-
-# ---------------------------------------------------------------------------- env access
-
-
-def env_settings(env: Any) -> EnvSettings:
-    """The :class:`EnvSettings` of a PowerManager env, its vector env, or a wrapper of either
-    (Gymnasium wrappers, ``hev_gym.envs.sb3.SB3VecEnv``, SB3's ``DummyVecEnv`` of one)."""
-    seen = []
-    obj = env
-    for _ in range(16):
-        settings = getattr(obj, "settings", None)
-        if isinstance(settings, EnvSettings):
-            return settings
-        seen.append(type(obj).__name__)
-        nxt = None
-        for attr in ("vector_env", "env", "unwrapped", "venv"):
-            cand = getattr(obj, attr, None)
-            if cand is not None and cand is not obj:
-                nxt = cand
-                break
-        if nxt is None and hasattr(obj, "envs") and len(obj.envs) >= 1:
-            nxt = obj.envs[0]
-        if nxt is None:
-            break
-        obj = nxt
-    raise ValueError(
-        "not a hev_gym/PowerManager-v0 env (or a wrapper of one): found no EnvSettings "
-        f"through {' -> '.join(seen)}"
-    )
-
-
-class ObservationReader:
-    """Physical values of named observation fields, from the env's field specs."""
-
-    def __init__(self, fields: Sequence[FieldSpec]) -> None:
-        self.fields = tuple(fields)
-        self._spec: dict[str, tuple[int, FieldSpec]] = {}
-        i = 0
-        for f in self.fields:
-            for n in f.names():
-                self._spec[n] = (i, f)
-                i += 1
-        self.dim = i
-
-    def has(self, name: str) -> bool:
-        return name in self._spec
-
-    def physical(self, obs: np.ndarray, name: str) -> np.ndarray:
-        """Column ``name`` of ``(N, D)`` normalised observations in physical units."""
-        i, f = self._spec[name]
-        y = obs[:, i]
-        return f.low + (y - f.obs_low) * ((f.high - f.low) / (f.obs_high - f.obs_low))
 
 
 # ---------------------------------------------------------------------------- mode recognition

@@ -34,6 +34,7 @@ from hev_gym.params import replace
 from hev_gym.plant.core import Plant, PlantParams
 from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
 from hev_gym.plant.simulate import SimulationResult, simulate_batch
+from hev_gym.thesis_data import load_thesis_table
 
 HYBRIDS = ("P-1", "P-2", "P-3", "P-4", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3")
 #: our cycle for each of the thesis' cycle labels
@@ -170,7 +171,7 @@ def _record(run: Run, res: SimulationResult, j: int) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- comparison
 def _thesis_index() -> dict[tuple, dict[str, Any]]:
-    rows = merit.load_thesis_table("appendix_a")
+    rows = load_thesis_table("appendix_a")
     out = {}
     for r in rows:
         level = r["ema"] if r["mode"] == "ema" else r["gen"]
@@ -407,7 +408,7 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
             "",
         ]
     # evaluation charts
-    printed = merit.load_thesis_table("evaluation_charts")
+    printed = load_thesis_table("evaluation_charts")
     for table, w_fuel, w_soc in (("6.8", (5, 5), (5, 5)), ("6.9", (7, 3), (3, 7))):
         try:
             chart = merit.evaluation_chart(_as_thesis_rows(sweep), w_fuel=w_fuel, w_soc=w_soc)

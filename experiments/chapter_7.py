@@ -250,8 +250,8 @@ class _ObservedValues:
     observation (the same normalisation and de-normalisation code)."""
 
     def __init__(self) -> None:
-        from hev_gym.baselines.thesis import ObservationReader
         from hev_gym.envs.observation import Normaliser, observation_fields
+        from hev_gym.envs.reader import ObservationReader
 
         fields = observation_fields(book_keeper=True)
         self._norm = Normaliser(fields)
@@ -664,7 +664,7 @@ def semantics_markdown(by_semantics: dict[str, list[dict[str, Any]]]) -> str:
 
 
 def _thesis_7_4() -> dict[tuple[str, str], float]:
-    from hev_gym.experiments.merit import load_thesis_table
+    from hev_gym.thesis_data import load_thesis_table
 
     ref = {r["key"]: r["value"] for r in load_thesis_table("reference_figures")}
     out = {}

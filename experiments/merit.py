@@ -41,15 +41,13 @@ merit function is scale-free in SOC, so fractions and percent give the same poin
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Iterable, Mapping, Sequence
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from hev_gym.thesis_data import load_thesis_table
 
 __all__ = [
     "CHART_COLUMNS",
@@ -58,7 +56,6 @@ __all__ = [
     "STATIC_COLUMNS",
     "THESIS_READING",
     "evaluation_chart",
-    "load_thesis_table",
     "merit",
     "select_chart_inputs",
     "thesis_static_scores",
@@ -90,7 +87,6 @@ READINGS: dict[str, dict[str, Any]] = {
 }
 
 _CYCLES = ("urban", "highway")
-_TEXT_COLUMNS = frozenset({"table", "config", "cycle", "mode", "key", "unit", "source"})
 
 
 def merit(
@@ -316,45 +312,3 @@ def evaluation_chart(
         row["points"] = float(sum(row[k] for k in (*STATIC_COLUMNS, *PERFORMANCE_COLUMNS)))
         chart.append(row)
     return chart
-
-
-def _read_text(filename: str) -> str:
-    try:
-        return (
-            resources.files("hev_gym.experiments.thesis_data")
-            .joinpath(filename)
-            .read_text(encoding="utf-8")
-        )
-    except (ImportError, FileNotFoundError):
-        # Not installed (e.g. the repository on PYTHONPATH): the CSV next to this module.
-        return (Path(__file__).resolve().parent / "thesis_data" / filename).read_text(
-            encoding="utf-8"
-        )
-
-
-def load_thesis_table(name: str) -> list[dict[str, Any]]:
-    """Read one of the transcribed thesis tables.
-
-    Args:
-        name: ``"appendix_a"``, ``"summary_6_6_6_7"``, ``"evaluation_charts"`` or
-            ``"reference_figures"`` (a trailing ``.csv`` is accepted).
-
-    Returns:
-        A list of dicts, one per CSV row. Text columns (``table``, ``config``, ``cycle``,
-        ``mode``, ``key``, ``unit``, ``source``) stay strings (``table`` is e.g. ``"A.1"`` or
-        ``"6.8"``); every other column is converted to float, empty cells to None.
-    """
-    filename = name if name.endswith(".csv") else f"{name}.csv"
-    reader = csv.DictReader(io.StringIO(_read_text(filename)))
-    out: list[dict[str, Any]] = []
-    for raw in reader:
-        row: dict[str, Any] = {}
-        for k, v in raw.items():
-            if k in _TEXT_COLUMNS:
-                row[k] = v
-            elif v == "":
-                row[k] = None
-            else:
-                row[k] = float(v)
-        out.append(row)
-    return out

@@ -6,7 +6,7 @@ Usage::
     python scripts/extract_power_manager_tables.py [PATH/TO/thesis.txt] [--out-dir DIR]
 
 The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root (it is not
-shipped). The output, ``experiments/thesis_data/power_manager_tables.csv``, is committed; running
+shipped). The output, ``hev_gym/thesis_data/power_manager_tables.csv``, is committed; running
 this script must reproduce it byte for byte (``tests/test_baselines_thesis.py`` checks it when the
 thesis text is available).
 
@@ -57,7 +57,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
-OUT_DIR = REPO / "experiments" / "thesis_data"
+OUT_DIR = REPO / "hev_gym" / "thesis_data"
 OUT_NAME = "power_manager_tables.csv"
 
 #: (table number, body caption, cycle key)

@@ -6,7 +6,7 @@ Usage::
     python scripts/extract_thesis_tables.py [PATH/TO/thesis.txt]
 
 The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root. It is not
-shipped with the package; the CSV files written to ``experiments/thesis_data/`` are. Running this
+shipped with the package; the CSV files written to ``hev_gym/thesis_data/`` are. Running this
 script must reproduce the committed CSV files byte for byte (``git diff`` stays empty).
 
 Outputs (all values are kept exactly as printed in the thesis, as text):
@@ -59,7 +59,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
-OUT_DIR = REPO / "experiments" / "thesis_data"
+OUT_DIR = REPO / "hev_gym" / "thesis_data"
 
 # Appendix ordering: four tables per configuration, in this order.
 APPENDIX_CONFIGS = ["P-1", "P-2", "P-3", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3", "P-4"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import pytest
 
 from hev_gym.experiments import appendix_a, merit
+from hev_gym.thesis_data import load_thesis_table
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +25,7 @@ def checks(records):
 
 
 def test_sweep_covers_every_thesis_row(records):
-    thesis = merit.load_thesis_table("appendix_a")
+    thesis = load_thesis_table("appendix_a")
     ours = {appendix_a._key(r) for r in records if r["group"] == "sweep"}
     theirs = {
         (r["config"], r["cycle"], r["mode"], float(r["em_kw"]),

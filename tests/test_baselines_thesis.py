@@ -40,7 +40,7 @@ from hev_gym.envs.sb3 import SB3VecEnv
 
 REPO = Path(__file__).resolve().parent.parent
 THESIS = REPO.parent / "shared" / "thesis.txt"
-CSV_PATH = REPO / "experiments" / "thesis_data" / "power_manager_tables.csv"
+CSV_PATH = REPO / "hev_gym" / "thesis_data" / "power_manager_tables.csv"
 ENV_ID = "hev_gym/PowerManager-v0"
 
 

@@ -9,7 +9,7 @@ import pytest
 import hev_gym  # noqa: F401
 from hev_gym.baselines.ecms import run_episode
 from hev_gym.baselines.rules import BaselineControlStrategy, RuleBasedPolicy
-from hev_gym.baselines.thesis import env_settings
+from hev_gym.envs.reader import env_settings
 from hev_gym.errors import ParameterError
 
 ENV_ID = "hev_gym/PowerManager-v0"

@@ -22,18 +22,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hev_gym.thesis_data import load_thesis_table
+
 try:
     from hev_gym.experiments import merit as merit_mod
 except ImportError:  # repository on PYTHONPATH, package not installed
     from experiments import merit as merit_mod  # type: ignore[no-redef]
 
 evaluation_chart = merit_mod.evaluation_chart
-load_thesis_table = merit_mod.load_thesis_table
 merit = merit_mod.merit
 
 REPO = Path(__file__).resolve().parent.parent
 THESIS = REPO.parent / "shared" / "thesis.txt"
-DATA = REPO / "experiments" / "thesis_data"
+DATA = REPO / "hev_gym" / "thesis_data"
 
 CONFIGS = ["P-1", "P-2", "P-3", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3", "P-4"]
 PERF = ("urban_fuel", "urban_soc", "highway_fuel", "highway_soc")
@@ -399,10 +400,3 @@ def test_extraction_script_reproduces_committed_csvs(tmp_path):
     for name in ("appendix_a", "summary_6_6_6_7", "evaluation_charts", "reference_figures"):
         assert (tmp_path / f"{name}.csv").read_bytes() == (DATA / f"{name}.csv").read_bytes()
 
-
-def test_load_thesis_table_fallback_when_not_installed(monkeypatch):
-    def not_installed(_package):
-        raise ModuleNotFoundError("No module named 'hev_gym.experiments'")
-
-    monkeypatch.setattr(merit_mod.resources, "files", not_installed)
-    assert len(load_thesis_table("appendix_a")) == 480

@@ -1,1 +1,0 @@
-"""The thesis' published numbers, transcribed for side-by-side comparison."""
