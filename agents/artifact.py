@@ -23,11 +23,14 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hev_gym.errors import ParameterError
+
+if TYPE_CHECKING:
+    from hev_gym.baselines.evaluate import LoadedPolicy
 
 __all__ = [
     "FORMAT",
@@ -40,6 +43,7 @@ __all__ = [
     "agent_track",
     "curve_path",
     "load_agent",
+    "load_policy",
     "pretrained_path",
     "pretrained_paths",
     "save_agent",
@@ -168,6 +172,25 @@ def load_agent(path: str | Path) -> Agent:
         raise AgentFileError(f"{path}: the model cannot be loaded ({type(exc).__name__}: "
                              f"{exc})") from None
     return Agent(model=model, metadata=meta, path=path)
+
+
+def load_policy(policy: str, config: str, em_kw: float) -> LoadedPolicy:
+    """The agent of ``evaluate``'s policy ``agent:PATH`` or ``pretrained`` (the shipped one
+    :func:`pretrained_path` picks for ``config`` at ``em_kw``), checked to be trained for that
+    powertrain (registered with ``hev_gym.baselines.evaluate`` by ``hev_gym.agents``)."""
+    from hev_gym.baselines.evaluate import LoadedPolicy
+    from hev_gym.errors import require_extra
+
+    require_extra("train", "stable_baselines3", "torch")
+    if policy == "pretrained":
+        path: str | Path = pretrained_path(config, em_kw)
+    else:
+        path = policy.removeprefix("agent:")
+        if not path:
+            raise ParameterError("--policy agent:PATH needs the path of an agent .zip file")
+    agent = load_agent(path)
+    agent.check_powertrain(config, em_kw)
+    return LoadedPolicy(agent, agent.env_kwargs, str(agent.path))
 
 
 def agent_track(metadata: Mapping[str, Any]) -> str:

@@ -25,7 +25,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -179,28 +179,56 @@ ACTION_TYPE_TRACK: dict[str, str] = {
 }
 
 
-#: what ``--policy`` accepts besides the baselines
-AGENT_POLICIES = ("agent:PATH.zip", "pretrained")
-POLICY_NAMES = (*POLICIES, *AGENT_POLICIES)
+class LoadedPolicy(NamedTuple):
+    """What a :func:`register_policy_loader` loader returns for a policy name."""
+
+    #: the controller (SB3's ``predict``)
+    policy: Any
+    #: the env keyword arguments its observation and action depend on (beyond config, em_kw,
+    #: cycle and soc_init), e.g. those an agent was trained with
+    env_kwargs: dict[str, Any]
+    #: the file it was loaded from (``agent_file`` of the result), or None
+    file: str | None = None
 
 
-def _load_policy_agent(policy: str, config: str, em_kw: float):
-    """The trained agent of ``agent:PATH`` or ``pretrained`` (the shipped one for
-    ``config`` at ``em_kw``), checked to be trained for that powertrain."""
-    from hev_gym.errors import require_extra
+#: ``name -> (loader, usage)`` of the policies loaded from outside the baselines; a name
+#: ending in ":" is a prefix (``agent:`` takes the path after it)
+_LOADERS: dict[str, tuple[Callable[[str, str, float], LoadedPolicy], str]] = {}
 
-    require_extra("train", "stable_baselines3", "torch")
-    from hev_gym.agents.artifact import load_agent, pretrained_path
 
-    if policy == "pretrained":
-        path = pretrained_path(config, em_kw)
-    else:
-        path = policy[len("agent:"):]
-        if not path:
-            raise ParameterError("--policy agent:PATH needs the path of an agent .zip file")
-    agent = load_agent(path)
-    agent.check_powertrain(config, em_kw)
-    return agent
+def register_policy_loader(name: str, loader: Callable[[str, str, float], LoadedPolicy],
+                           usage: str | None = None) -> None:
+    """Make ``evaluate`` accept the policy ``name`` (a name ending in ":" accepts every name
+    that starts with it), loaded by ``loader(policy, config, em_kw)``.
+
+    The baselines are below the trained agents, so they never import them: ``hev_gym.agents``
+    registers ``agent:PATH.zip`` and ``pretrained`` here when it is imported (``hev-gym
+    evaluate`` imports it).
+
+    :param usage: how the name is written in the list of valid policies (default ``name``).
+    """
+    if name in POLICIES:
+        raise ValueError(f"{name!r} is a baseline; a loader cannot replace it")
+    _LOADERS[name] = (loader, usage or name)
+
+
+def policy_names() -> tuple[str, ...]:
+    """Every policy ``evaluate`` accepts: the baselines, then the registered loaders' usages."""
+    return (*POLICIES, *(usage for _, usage in _LOADERS.values()))
+
+
+def _loader(policy: str) -> Callable[[str, str, float], LoadedPolicy] | None:
+    for name, (loader, _) in _LOADERS.items():
+        if policy == name or (name.endswith(":") and policy.startswith(name)):
+            return loader
+    return None
+
+
+def _unknown_policy(policy: Any) -> ParameterError:
+    what = "policy must be a name, got" if not isinstance(policy, str) else "unknown policy"
+    hint = "" if _LOADERS else ("; trained agents (agent:PATH.zip, pretrained) are accepted "
+                                "once hev_gym.agents is imported")
+    return ParameterError(f"{what} {policy!r}; valid: {', '.join(policy_names())}{hint}")
 
 
 def _episode_cycle(cycle: str | os.PathLike[str] | Cycle, duration_s: float | None) -> Cycle:
@@ -395,14 +423,14 @@ def evaluate(
 
     ``record=True`` adds ``"_episode"``, an :class:`EpisodeRecord` of the actions applied
     (not JSON-able; for replaying the episode through the plant)."""
-    agent = None
+    loaded = None
     if not isinstance(policy, str):
-        raise ParameterError(f"policy must be a name, got {policy!r}; valid: "
-                             f"{', '.join(POLICY_NAMES)}")
-    if policy == "pretrained" or policy.startswith("agent:"):
-        agent = _load_policy_agent(policy, config, em_kw)
-    elif policy not in POLICIES:
-        raise ParameterError(f"unknown policy {policy!r}; valid: {', '.join(POLICY_NAMES)}")
+        raise _unknown_policy(policy)
+    if policy not in POLICIES:
+        loader = _loader(policy)
+        if loader is None:
+            raise _unknown_policy(policy)
+        loaded = loader(policy, config, em_kw)
     if policy == "constant" and (ema is None or gen is None):
         raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
     cyc = _episode_cycle(cycle, duration_s)
@@ -411,13 +439,16 @@ def evaluate(
             f"the DP reference takes episodes of at most {DP_MAX_DURATION_S:g} s (its memory "
             f"grows with the episode), this one is {cyc.duration_s:g} s; shorten it, or pass "
             "--no-dp (with_dp=False)")
-    make_policy, extra_env = (lambda *a, **k: agent, None) if agent else POLICIES[policy]
+    if loaded is not None:
+        make_policy, extra_env = (lambda *a, **k: loaded.policy), None
+    else:
+        make_policy, extra_env = POLICIES[policy]
     opts = {"ema": ema, "gen": gen, "table": table}
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
     if extra_env is not None:
         env_kwargs.update(extra_env(cyc, **opts))
-    if agent is not None:  # the observation options the agent was trained with
-        env_kwargs.update(agent.env_kwargs)
+    if loaded is not None:  # e.g. the observation options an agent was trained with
+        env_kwargs.update(loaded.env_kwargs)
     if policy == "dp":  # the charge-sustaining optimum itself (ends at SOC >= initial)
         from hev_gym.baselines.dp import DPInfeasibleError
 
@@ -445,8 +476,8 @@ def evaluate(
         # steps the powertrain could not follow the trace (SOC cannot leave its window)
         "constraint_violations": round(m["trace_missed_s"] / float(cyc.time_s[1] - cyc.time_s[0])),
     }
-    if agent is not None:  # which file (``pretrained``: the one pretrained_path chose)
-        out["agent_file"] = str(agent.path)
+    if loaded is not None and loaded.file is not None:
+        out["agent_file"] = loaded.file  # which file (``pretrained``: the one chosen)
     if with_dp or policy == "dp":
         # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
         ref = _against_dp(out, m, config, em_kw, cyc, soc_init, use_cache, "power_split", "")

@@ -191,6 +191,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import hev_gym.agents  # noqa: F401 (registers the agent policies: agent:PATH.zip, pretrained)
     from hev_gym.baselines.evaluate import evaluate
     from hev_gym.errors import ParameterError
 
@@ -324,7 +325,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand. Only ``evaluate``'s help names the policies, which takes
+    importing the baselines: that happens for ``command`` ``"evaluate"`` or None (any), so
+    another command loads only what it runs."""
     parser = _Parser(
         prog="hev-gym",
         description="Quasi-static HEV plant, driving cycles and the thesis' studies.",
@@ -357,11 +361,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 
-    from hev_gym.baselines.evaluate import POLICIES
+    if command in (None, "evaluate"):
+        from hev_gym.baselines.evaluate import POLICIES
 
+        baselines = ", ".join(POLICIES)
+    else:
+        baselines = "a baseline"
     p = sub.add_parser("evaluate", help="one policy on one configuration and cycle, vs DP")
     p.add_argument("--policy", required=True, metavar="NAME",
-                   help=f"{', '.join(POLICIES)}, pretrained (the benchmark's best shipped "
+                   help=f"{baselines}, pretrained (the benchmark's best shipped "
                         "agent for the powertrain), or "
                         "agent:PATH.zip (an agent of `hev-gym train`)")
     p.add_argument("--config", default="C-3", help="configuration name or .toml file (C-3)")
@@ -493,7 +501,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(next((a for a in raw if not a.startswith("-")), None))
     args = parser.parse_args(_join_negative_numbers(raw))
     args.argv = raw  # recorded by `train`
     if sys.stdout is None or getattr(sys.stdout, "closed", False):
