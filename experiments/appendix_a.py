@@ -350,7 +350,8 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
         "# Appendix A reproduced",
         "",
         "Ours beside the thesis for every run. ΔSOC is a fraction of capacity (the thesis' "
-        "\"ΔSOC (%)\" columns are fractions, MODEL.md §6); multiply by 100 for percent. "
+        "\"ΔSOC (%)\" columns are fractions, docs/model.md, \"Metrics\"); multiply by 100 for "
+        "percent. "
         f"Every run starts at SOC {STUDY_SOC_INIT} with the SOC window opened to "
         f"{list(STUDY_SOC_WINDOW)} (the thesis' ΔSOC exceed the 0.6–1.0 window).",
         "",
@@ -574,12 +575,12 @@ EXPLANATION = """## Why the numbers differ
   about 20 % above the thesis' Appendix A (whose baseline matches its lower 8.72). In the
   thesis, fuel stops falling by EMA 50 % in most configurations (P-2, 16 kW: 3.135 at 50 %,
   3.128 at 100 %); ours keeps falling to EMA 100 %, because our EMA is a fraction of the power
-  demanded at every accelerating step (MODEL.md §6) and our machines reach most urban demands,
-  so it saturates only where a machine's envelope binds. The gap is therefore largest at
-  EMA 25–75 % and closes again at 100 % (table above). The tables were computed with EMA as
-  a fraction of both machine slots' rated power (`control.ema_reference = "rated-both"`, the
-  thesis semantics below; docs/model.md, "What EMA is a fraction of"), which reproduces their
-  saturation points.
+  demanded at every accelerating step (docs/model.md, "Phases and the (EMA, GEN) action") and
+  our machines reach most urban demands, so it saturates only where a machine's envelope binds.
+  The gap is therefore largest at EMA 25–75 % and closes again at 100 % (table above). The
+  tables were computed with EMA as a fraction of both machine slots' rated power
+  (`control.ema_reference = "rated-both"`, the thesis semantics below; docs/model.md, "What
+  EMA is a fraction of"), which reproduces their saturation points.
 * **Charging at idle (GEN, urban).** Our engine-side machines (P-1, the SP generators, C-2's
   EM1) charge at standstill: GEN x rated power, within the machine's envelope at idle speed
   and the idling engine's torque. The urban cycle stands still for 92 of 200 s, so these
@@ -598,12 +599,14 @@ EXPLANATION = """## Why the numbers differ
   were not window-limited. This study opens the window to [0, 1] and starts at 0.5; the
   plant's defaults (0.6–1.0) are unchanged elsewhere.
 * **Action semantics.** EMA acts only while accelerating and GEN only while cruising or at
-  standstill (MODEL.md §6, the thesis' gating); the phase threshold (0.1 m/s²) is ours.
-  Hybrids stop the engine while braking, as the thesis' simplified-model results imply.
+  standstill (the thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action"); the phase
+  threshold (0.1 m/s²) is ours. Hybrids stop the engine while braking, as the thesis'
+  simplified-model results imply.
   Engine-side machines drive or brake only through the closed clutch, turning the engine
   (P-1's "limited" regeneration); P-1 and C-2's EM1 must also cover the engine's drag.
-* **Charge at idle, decided by physics** (MODEL.md §4): P-1 can, P-2 cannot, the opposite of
-  Table 6.8; the recomputed charts keep the thesis' static columns.
+* **Charge at idle, decided by physics** (docs/model.md, "Machines and where they sit"): P-1
+  can, P-2 cannot, the opposite of Table 6.8; the recomputed charts keep the thesis' static
+  columns.
 * **Driveline.** We include gearbox, final-drive and rear-reduction efficiencies (0.97 each),
   rotating inertia (eq. 6.17) and a stateless shift schedule with load-based downshifts; the
   thesis' simplified model states neither its losses nor its shift logic.

@@ -454,8 +454,8 @@ def report(data: Reference, result: Fit, eng: WillansEngine, curve_info, drag_er
       f"nodes inside the full-load curve); model {mb[0]:.1f} g/kWh at {mb[1]:.0f} rpm / "
       f"{mb[2]:.0f} N·m (10 rpm x 1 N·m grid inside its full-load curve). Both maps have one "
       "efficient region, at full load near 1900 rpm. The thesis says its (unpublished) Ford map "
-      "has efficient regions near 2000 rpm **and** 3500 rpm (thesis §5.2.2, Fig. 5.15; "
-      "MODEL.md §3); no public map we have shows the second one, so controllers tuned on this "
+      "has efficient regions near 2000 rpm **and** 3500 rpm (thesis §5.2.2, Fig. 5.15); "
+      "no public map we have shows the second one, so controllers tuned on this "
       "model will not find it.\n")
 
     p("## Idle fuel\n")

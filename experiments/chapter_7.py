@@ -861,10 +861,11 @@ def differences_markdown(study: Study) -> str:
   regeneration refills part of it by the cycle's end), the saw tooth of the thesis' Fig. 7.9
   with a larger amplitude. The thesis' Tables 7.5–7.6 spend most decisions in the 80–90 % row,
   so its SOC moved less than 10 % per period. Its battery, machine efficiency and the exact
-  gating of GEN are not published (MODEL.md §5–6); ours follow MODEL.md.
+  gating of GEN are not published; ours are in docs/model.md ("Battery", "Machines and where
+  they sit", "Phases and the (EMA, GEN) action").
 * **Ours vs the thesis, whole-run mean** (urban, highway, NEDC): {diff}. The charging periods
   burn fuel to refill the whole window, which costs most in urban driving, where the thesis
-  shows its largest gain. The highway cycle is our reconstruction (MODEL.md §7), and our
+  shows its largest gain. The highway cycle is our reconstruction (docs/cycles.md), and our
   conventional van is much cheaper on it than the thesis' 9.02, which shrinks the improvement.
 * **Conventional van.** Our engine is our own Willans model (the thesis used Ford's
   unpublished map); our van's figures on the thesis cycles are in the table.

@@ -35,7 +35,8 @@ printed charts):
   entries of a cycle miss by 4.0-4.5 points in their worst cell (6.4-11.3 in Points); the other tie
   rules (``"first"``, ``"best_other"``) miss the urban-fuel column by 0.86-1.80 points.
 
-ΔSOC values are the thesis' "Δ SOC (%)" columns, which are fractions of capacity (MODEL.md §6); the
+ΔSOC values are the thesis' "Δ SOC (%)" columns, which are fractions of capacity (docs/model.md,
+"Metrics"); the
 merit function is scale-free in SOC, so fractions and percent give the same points.
 """
 

@@ -21,7 +21,7 @@ generation in percent of the rated power of the EMs").
 * Table 7.2 "Power Manager Algorithm for Highway cycle" -> ``cycle = highway``; fuel columns
   ``3 -> 5``, ``5 -> 6``, ``6 -> 8``, ``>= 8`` (no column below 3 l/100km).
 * Table 7.3 "Power Manager Algorithm for EUDC" -> ``cycle = nedc``: the thesis calls its NEDC
-  (4 x urban + EUDC) "EUDC" (MODEL.md §8); the same fuel columns as Table 7.2.
+  (4 x urban + EUDC) "EUDC" (docs/cycles.md, THESIS-NEDC); the same fuel columns as Table 7.2.
 * Rows, all three tables: SOC ``60% -> 70%``, ``70% -> 80%``, ``80% -> 90%``, ``90% -> 100%``.
 
 Columns written (one row per cell, 48 rows; rows of a table in the thesis' order, SOC band then

@@ -17,8 +17,8 @@ Outputs (all values are kept exactly as printed in the thesis, as text):
 * ``reference_figures.csv`` -- scalar figures of chapter 7 (conventional van, Table 7.4).
 
 The "Δ SOC (%)" columns of Appendix A and Tables 6.6/6.7 are fractions of battery capacity
-(MODEL.md §6: C-3, 16 kW, urban, GEN 100 % gives ≈ +22 % of Q0, printed 0.22467); they are kept as
-printed and named ``delta_soc_fraction``.
+(docs/model.md, "Metrics": C-3, 16 kW, urban, GEN 100 % gives ≈ +22 % of Q0, printed 0.22467);
+they are kept as printed and named ``delta_soc_fraction``.
 
 Typos and inconsistencies of the thesis found while transcribing (recorded, not silently fixed):
 

@@ -4,7 +4,7 @@ The thesis' smart controller has a *Book Keeper* that "keeps track of the fuel c
 the vehicle while recording the velocity" -- average speed, average acceleration and
 deceleration and their frequencies, the frequency of full stops, idle time, fuel
 consumption, gear changes -- for the power manager to recognise the driving regime. The thesis
-describes it but does not implement it (MODEL.md §8); this is our implementation.
+describes it but does not implement it (§7.3); this is our implementation.
 
 Every statistic is a ratio of two running sums (distance / time, fuel / distance, ...), kept
 for N vehicles at once in one ``(N, Q)`` array, so the update is a few numpy operations

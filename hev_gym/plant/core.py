@@ -1,4 +1,4 @@
-"""The quasi-static, backward-facing plant step (thesis §6.3; MODEL.md §1–6).
+"""The quasi-static, backward-facing plant step (thesis §6.3; docs/model.md).
 
 One call advances N independent vehicles by one step of ``dt_s``: the cycle gives each
 vehicle's speed at the start and end of the step, the road load gives the power demanded at
@@ -17,7 +17,8 @@ Power flow (all powers in W, positive in the direction of the arrows)::
 Each link passes ``x * eta`` downstream when ``x > 0`` and asks ``x / eta`` of its downstream
 side when power flows back (``x < 0``); the difference is that link's loss.
 
-Phases (thesis gating, MODEL.md §6), from the trace alone:
+Phases (the thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action"), from the
+trace alone:
 
 * **standstill** – mean speed zero. Hybrids stop the engine unless a machine on the engine
   side can charge at idle and GEN > 0; the conventional van idles.
@@ -95,7 +96,7 @@ EM_SLOTS = 2
 
 @dataclass(frozen=True)
 class ControlParams:
-    """How the (EMA, GEN) action is interpreted (the thesis' gating, MODEL.md §6)."""
+    """How the (EMA, GEN) action is interpreted (the thesis' gating, docs/model.md)."""
 
     cruise_accel_threshold_mps2: float = 0.1  #: accelerations up to this count as cruising
     #: hybrids stop the engine while braking, as at standstill (the thesis' simplified-model
@@ -349,7 +350,7 @@ class Plant:
     """The plant for a fixed batch of powertrains (N vehicles).
 
     :param powertrains: the batch, from :func:`hev_gym.plant.powertrain.batch_powertrains`.
-    :param params: everything else; defaults are the thesis' van (MODEL.md).
+    :param params: everything else; defaults are the thesis' van (docs/model.md).
     :param engine: the engine model shared by the batch (default: our calibrated 1.8 L diesel).
 
     The object holds parameters and derived constants only; :meth:`step` is a pure function

@@ -1,10 +1,11 @@
 """Engine models: fuel rate, full-load and motoring (drag) torque of the combustion engine.
 
-MODEL.md §3: the van's 1.8 L, 55 kW, 175 Nm diesel (Ford Duratorq) ran on Ford's own fuel map,
-which is not published. We ship our own model instead, :class:`WillansEngine`, calibrated by
-``experiments/calibrate_engine.py`` against the measured VW 1.9 TDI map of NREL's ADVISOR
-library (the fit, the data and its errors are in ``docs/engine_calibration.md``). A user may load
-any measured map instead with :meth:`MapEngine.from_csv`.
+The van's 1.8 L, 55 kW, 175 Nm diesel (Ford Duratorq) ran on Ford's own fuel map, which is not
+published (thesis §5.2.2; docs/model.md, "Engine"). We ship our own model instead,
+:class:`WillansEngine`, calibrated by ``experiments/calibrate_engine.py`` against the measured
+VW 1.9 TDI map of NREL's ADVISOR library (the fit, the data and its errors are in
+``docs/engine_calibration.md``). A user may load any measured map instead with
+:meth:`MapEngine.from_csv`.
 
 Conventions (both models):
 

@@ -1,4 +1,4 @@
-"""Fuel properties and conversions (MODEL.md §3): diesel by default."""
+"""Fuel properties and conversions (docs/model.md, "Metrics"): diesel by default."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""5-speed manual gearbox, final drive and the shift schedule (MODEL.md §3).
+"""5-speed manual gearbox, final drive and the shift schedule (docs/model.md, "Gearbox and
+shifting").
 
 Ford's ratios are not published; the defaults are the 1.9 TDI 5-speed's (documented stand-in).
 """

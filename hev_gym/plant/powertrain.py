@@ -1,4 +1,5 @@
-"""Declarative powertrain specifications (MODEL.md §4) and their batched, array form.
+"""Declarative powertrain specifications (thesis Fig. 2.23, §6.3; docs/model.md, "Machines and
+where they sit") and their batched, array form.
 
 A powertrain is data: which electric machines it has, where each sits in the driveline, and
 what each may do. The plant has one code path for all of them; positions and roles decide
@@ -21,8 +22,8 @@ Machines on the engine side of the clutch turn with the engine: they can charge 
 standstill with the engine idling (the clutch open); to drive or brake the wheels the clutch
 must be closed, so they turn the engine with them. Driving alone they motor the unfuelled
 engine (and must cover its drag); braking, the engine's drag takes its part first ("limited"
-regeneration); otherwise they assist a running engine. That is the physics the thesis'
-contradictory text is resolved by (MODEL.md §4).
+regeneration); otherwise they assist a running engine. Where the thesis' text contradicts
+itself on which positions can charge at idle, this physics decides.
 """
 
 from __future__ import annotations

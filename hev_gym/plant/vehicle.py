@@ -1,5 +1,5 @@
-"""Vehicle body: mass, road load (MODEL.md §2; thesis eq. 4.1–4.3, 6.15–6.18) and the ideal
-front/rear brake distribution (thesis eq. 4.4–4.14).
+"""Vehicle body: mass, road load (thesis eq. 4.1–4.3, 6.15–6.18; docs/model.md, "Step") and
+the ideal front/rear brake distribution (thesis eq. 4.4–4.14).
 
 Sign convention: a positive force or power at the wheels drives the vehicle forward; a
 negative one must be absorbed (regenerative or friction braking).
@@ -18,7 +18,7 @@ from hev_gym.units import STANDARD_GRAVITY_MPS2
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """The Ford Tourneo Connect van body (defaults from the thesis and MODEL.md §2).
+    """The Ford Tourneo Connect van body (each default names its source).
 
     The battery pack's mass belongs to the powertrain (hybrids only), not to this class.
     """
