@@ -8,10 +8,11 @@ the command line and are not part of the package; nothing here is needed at run 
 
 Usage::
 
-    python experiments/calibrate_engine.py [REFERENCE_DIR] [--doc PATH | --no-doc]
+    python experiments/calibrate_engine.py REFERENCE_DIR [--doc PATH | --no-doc]
 
-``REFERENCE_DIR`` defaults to ``/work/shared/data/reference``, else ``../shared/data/reference``
-relative to the repository. Needs scipy (``scipy.optimize.least_squares``).
+``REFERENCE_DIR`` holds ADVISOR's ``FC_CI67_emis_fuel_map_gps.csv`` and
+``FC_CI67_emis_max_trq.csv`` and the idle anchors ``idle_fuel_anchors.csv`` (they are not in
+the repository). Needs scipy (``scipy.optimize.least_squares``).
 """
 
 from __future__ import annotations
@@ -64,13 +65,6 @@ GOLDEN_NODES = (
     (900, 0), (1000, 4), (1200, 8), (1500, 2), (1500, 12), (2000, 6),
     (2000, 20), (2000, 30), (2500, 10), (3000, 16), (3500, 8), (4000, 20),
 )
-
-
-def default_reference_dir() -> Path:
-    for candidate in (Path("/work/shared/data/reference"), REPO.parent / "shared/data/reference"):
-        if candidate.is_dir():
-            return candidate
-    return Path("/work/shared/data/reference")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -591,12 +585,12 @@ def paste_block(eng: WillansEngine, bp_rpm, gold) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("reference_dir", nargs="?", type=Path, default=None)
+    parser.add_argument("reference_dir", type=Path,
+                        help="the directory of the measured map files (see above)")
     parser.add_argument("--doc", type=Path, default=REPO / "docs" / "engine_calibration.md")
     parser.add_argument("--no-doc", action="store_true", help="do not write the markdown report")
     args = parser.parse_args(argv)
-    ref_dir = args.reference_dir or default_reference_dir()
-    data = build_reference(ref_dir)
+    data = build_reference(args.reference_dir)
     bp_rpm, bp_nm, curve_info = full_load_curve(data.ref)
     drag, drag_err = drag_fit(data.ref)
     result = fit(data.ref)

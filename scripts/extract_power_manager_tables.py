@@ -5,8 +5,8 @@ Usage::
 
     python scripts/extract_power_manager_tables.py [PATH/TO/thesis.txt] [--out-dir DIR]
 
-The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root (it is not
-shipped). The output, ``hev_gym/thesis_data/power_manager_tables.csv``, is committed; running
+The thesis text is the first argument, else ``$HEV_GYM_THESIS`` (it is not in the
+repository). The output, ``hev_gym/thesis_data/power_manager_tables.csv``, is committed; running
 this script must reproduce it byte for byte (``tests/test_baselines_thesis.py`` checks it when the
 thesis text is available).
 
@@ -52,11 +52,11 @@ import argparse
 import csv
 import io
 import itertools
+import os
 import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
 OUT_DIR = REPO / "hev_gym" / "thesis_data"
 OUT_NAME = "power_manager_tables.csv"
 
@@ -202,10 +202,14 @@ def csv_text(rows: list[dict[str, str]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path, default=DEFAULT_THESIS,
-                        help="path to thesis.txt (default: ../shared/thesis.txt from the repo)")
+    parser.add_argument("thesis", nargs="?", type=Path,
+                        default=os.environ.get("HEV_GYM_THESIS") or None,
+                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
     parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
+    if args.thesis is None:
+        parser.error("give the path of the thesis text (it is not in the repository), or set "
+                     "HEV_GYM_THESIS to it")
 
     lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
     rows = parse_power_manager_tables(lines)

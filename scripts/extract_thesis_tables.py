@@ -5,9 +5,9 @@ Usage::
 
     python scripts/extract_thesis_tables.py [PATH/TO/thesis.txt]
 
-The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root. It is not
-shipped with the package; the CSV files written to ``hev_gym/thesis_data/`` are. Running this
-script must reproduce the committed CSV files byte for byte (``git diff`` stays empty).
+The thesis text is the first argument, else ``$HEV_GYM_THESIS``. It is not in the repository;
+the CSV files written to ``hev_gym/thesis_data/`` are. Running this script must reproduce the
+committed CSV files byte for byte (``git diff`` stays empty).
 
 Outputs (all values are kept exactly as printed in the thesis, as text):
 
@@ -53,12 +53,12 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import os
 import re
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
 OUT_DIR = REPO / "hev_gym" / "thesis_data"
 
 # Appendix ordering: four tables per configuration, in this order.
@@ -328,10 +328,14 @@ def _check_summaries(appendix: list[dict[str, str]], summary: list[dict[str, str
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path, default=DEFAULT_THESIS,
-                        help="path to thesis.txt (default: ../shared/thesis.txt from the repo)")
+    parser.add_argument("thesis", nargs="?", type=Path,
+                        default=os.environ.get("HEV_GYM_THESIS") or None,
+                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
     parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
+    if args.thesis is None:
+        parser.error("give the path of the thesis text (it is not in the repository), or set "
+                     "HEV_GYM_THESIS to it")
 
     lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
     appendix = parse_appendix_a(lines)

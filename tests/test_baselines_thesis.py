@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
+import os
 import re
 from pathlib import Path
 
@@ -39,7 +40,11 @@ from hev_gym.envs.observation import Normaliser, observation_fields
 from hev_gym.envs.sb3 import SB3VecEnv
 
 REPO = Path(__file__).resolve().parent.parent
-THESIS = REPO.parent / "shared" / "thesis.txt"
+#: the thesis text, which is not in the repository: the tests that read it run when
+#: $HEV_GYM_THESIS names it
+THESIS = Path(os.environ["HEV_GYM_THESIS"]) if os.environ.get("HEV_GYM_THESIS") else None
+needs_thesis = pytest.mark.skipif(THESIS is None or not THESIS.is_file(),
+                                  reason="set HEV_GYM_THESIS to the thesis text (not shipped)")
 CSV_PATH = REPO / "hev_gym" / "thesis_data" / "power_manager_tables.csv"
 ENV_ID = "hev_gym/PowerManager-v0"
 
@@ -84,7 +89,7 @@ PRINTED = {
 }
 
 
-@pytest.mark.skipif(not THESIS.exists(), reason="thesis text not available (it is not shipped)")
+@needs_thesis
 def test_extraction_script_reproduces_committed_csv(tmp_path):
     spec = importlib.util.spec_from_file_location(
         "extract_power_manager_tables", REPO / "scripts" / "extract_power_manager_tables.py"
@@ -464,7 +469,7 @@ def test_commander_parameters():
 # ---------------------------------------------------------------------------- Fig. 6.16
 
 
-@pytest.mark.skipif(not THESIS.exists(), reason="thesis text not available (it is not shipped)")
+@needs_thesis
 def test_fig_6_16_letters_are_the_thesis():
     text = THESIS.read_text(encoding="utf-8")
     end = text.index("\nFig. 6.16 Nine Different Operating Modes.\n")  # the body caption

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 from pathlib import Path
 
@@ -16,7 +17,9 @@ from hev_gym.cli import main
 from hev_gym.cycles import load_cycle
 from hev_gym.experiments import chapter_7 as c7
 
-THESIS = Path(__file__).resolve().parents[2] / "shared" / "thesis.txt"
+#: the thesis text, which is not in the repository: the tests that read it run when
+#: $HEV_GYM_THESIS names it
+THESIS = Path(os.environ["HEV_GYM_THESIS"]) if os.environ.get("HEV_GYM_THESIS") else None
 
 
 # ---------------------------------------------------------------------------- exactness
@@ -126,8 +129,8 @@ def test_power_manager_picks_the_cells_the_thesis_logic_prescribes(config):
 
 # ---------------------------------------------------------------------------- thesis numbers
 def _thesis_lines() -> list[str]:
-    if not THESIS.exists():
-        pytest.skip("the thesis text is not available")
+    if THESIS is None or not THESIS.is_file():
+        pytest.skip("set HEV_GYM_THESIS to the thesis text (not shipped)")
     return THESIS.read_text(encoding="utf-8").splitlines()
 
 

@@ -1,6 +1,6 @@
 """Engine models: the calibrated default (WillansEngine) and a user's measured map (MapEngine).
 
-Self-contained: maps are written to tmp_path; nothing under shared/ is read.
+Self-contained: maps are written to tmp_path; no data outside the repository is read.
 """
 
 from __future__ import annotations

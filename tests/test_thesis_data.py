@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import itertools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,11 @@ evaluation_chart = merit_mod.evaluation_chart
 merit = merit_mod.merit
 
 REPO = Path(__file__).resolve().parent.parent
-THESIS = REPO.parent / "shared" / "thesis.txt"
+#: the thesis text, which is not in the repository: the tests that read it run when
+#: $HEV_GYM_THESIS names it
+THESIS = Path(os.environ["HEV_GYM_THESIS"]) if os.environ.get("HEV_GYM_THESIS") else None
+needs_thesis = pytest.mark.skipif(THESIS is None or not THESIS.is_file(),
+                                  reason="set HEV_GYM_THESIS to the thesis text (not shipped)")
 DATA = REPO / "hev_gym" / "thesis_data"
 
 CONFIGS = ["P-1", "P-2", "P-3", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3", "P-4"]
@@ -388,7 +393,7 @@ def test_load_thesis_table_types():
     assert all(isinstance(r["key"], str) and isinstance(r["unit"], str) for r in ref)
 
 
-@pytest.mark.skipif(not THESIS.exists(), reason="thesis text not available (it is not shipped)")
+@needs_thesis
 def test_extraction_script_reproduces_committed_csvs(tmp_path):
     spec = importlib.util.spec_from_file_location(
         "extract_thesis_tables", REPO / "scripts" / "extract_thesis_tables.py"
