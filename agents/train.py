@@ -207,7 +207,7 @@ def read_curve(path: Path) -> list[dict[str, Any]]:
             **r, "step": int(r["step"]),
             **{k: float(r[k]) for k in ("soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
                                         "delta_soc", "trace_missed_s")},
-            # (curves written before wall_time_s was recorded have none)
+            # (a curve without a wall_time_s column has none)
             "wall_time_s": float(r.get("wall_time_s") or "nan"),
             "charge_sustaining": r["charge_sustaining"] == "True",
         })

@@ -1,12 +1,12 @@
 """Baseline power-management policies (``hev_gym.baselines``).
 
-Installed as ``hev_gym.baselines`` (see ``pyproject.toml``). The thesis' smart controller,
-the classic strategies and the dynamic-programming optimum land here (issue 4). Until then
-the plant is driven directly with constant (EMA, GEN) actions: ``hev_gym.simulate``.
+Installed as ``hev_gym.baselines`` (see ``pyproject.toml``), above the plant, cycles and envs
+and below the trained agents (``docs/baselines.md``):
 
 ``thesis``: the thesis' smart controller (Tables 7.1-7.3, driving-mode recognition) and Fig. 6.16's
-schedules; ``constant``: constant (EMA, GEN) policies (``docs/baselines.md``).
-``dp``: the dynamic-programming optimum over the (EMA, GEN) grid (``docs/dp.md``).
+schedules; ``constant``: constant (EMA, GEN) policies; ``rules``, ``ecms``, ``ecms_split``:
+the classic strategies; ``dp``: the dynamic-programming optimum over the (EMA, GEN) grid or
+the power split (``docs/dp.md``); ``evaluate``: the evaluation protocol.
 """
 
 from hev_gym.baselines.constant import ConstantPolicy as ConstantPolicy

@@ -42,7 +42,7 @@ gives the method, its measured accuracy and speed.
 * **Power split** (``control="power_split"``): instead of the (EMA, GEN) grid, the machines'
   total shaft power at every step as ``power_levels`` fractions of its feasible range
   (``Plant.power_limits``; the plant's ``apply_split``), in every phase -- the full
-  machine/engine split of issue 4; replayed by the env's ``action_type="power_split"``. Where
+  machine/engine split; replayed by the env's ``action_type="power_split"``. Where
   the battery's limits cannot bind, a step's outcome is the same at every SOC but for the
   battery's own step: the plant runs once per step and level there (exact, tested).
 

@@ -7,8 +7,9 @@ optimum over the full machine/engine power split (``solve_dp(control="power_spli
 same configuration, cycle and initial SOC *ending with at least the policy's own final SOC*
 (equal final-SOC conditions, so the raw fuels compare; DP is cached on disk, see
 :func:`dp_reference`). It is below every (EMA, GEN) baseline on every shipped cycle for C-3
-and P-4 (measured, docs/dp.md: by 0.2 % at the least, THESIS-HIGHWAY; the (EMA, GEN)-grid DP
-was above some baselines on almost every cycle, by up to 3.0 %); the power-split ECMS
+and P-4 (measured, docs/dp.md: by 0.2 % at the least, THESIS-HIGHWAY), which the
+(EMA, GEN)-grid DP is not (some baselines come out below it, by up to 3.0 %:
+docs/baselines.md); the power-split ECMS
 (``ecms-split``, ``aecms-split``), which resolves the split over 41 levels plus the
 engine-alone command, comes out up to about 1 % below it on the 200 s cycles: DP's
 discretisation. ``percent_above_own_dp`` compares with DP over the policy's own action space

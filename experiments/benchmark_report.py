@@ -460,7 +460,7 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
     if not curves:
         return None, notes
     # the top row against training steps, the bottom row against the training's wall-clock
-    # seconds (``wall_time_s``; curves written before it was recorded have none)
+    # seconds (``wall_time_s``; a curve without that column has none)
     fig = _new_figure(10, 7.0)
     grid = fig.subplots(2, 2, sharey=True)
     for row, x_key in zip(grid, ("step", "wall_time_s"), strict=True):

@@ -1,5 +1,5 @@
-"""Every reading of EMA measured against the thesis (issue 14; docs/model.md, "What EMA is a
-fraction of").
+"""Every reading of EMA measured against the thesis (docs/model.md, "What EMA is a fraction
+of").
 
     python -m hev_gym.experiments.ema_readings [--out FILE] [--no-chapter-7] [--urban-cycle C]
 

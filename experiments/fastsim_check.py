@@ -1,4 +1,4 @@
-"""Independent cross-check of the conventional van against NREL FASTSim 2.1.5 (issue 6).
+"""Independent cross-check of the conventional van against NREL FASTSim 2.1.5.
 
     python -m hev_gym.experiments.fastsim_check --out DIR [--cycles UDDS HWFET]
 

@@ -1,4 +1,4 @@
-"""The training pipeline (issue 5): every algorithm on the vector env, agent files, resume,
+"""The training pipeline: every algorithm on the vector env, agent files, resume,
 repeatability, and the errors a user can cause."""
 
 from __future__ import annotations

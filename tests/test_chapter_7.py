@@ -205,7 +205,7 @@ def test_reproduce_short_horizon_writes_every_file(tmp_path, capsys):
     assert all(math.isfinite(r["fuel_l_per_100km"]) for r in data["table_7_4"])
     text = (tmp_path / "summary.md").read_text()
     assert "Table 7.4" in text and "Tables 7.5–7.6" in text and "Compute time" in text
-    # Table 7.4's improvements for the default and the thesis semantics of EMA (issue 14)
+    # Table 7.4's improvements for the default and the thesis semantics of EMA
     sem = data["table_7_4_by_semantics"]
     assert list(sem) == ["default (wheel)", "thesis semantics (rated-both)"]
     assert [len(v) for v in sem.values()] == [6, 6]

@@ -3,11 +3,8 @@
 ``tests/trajectory_digests.json`` holds SHA-256 digests of every observation, reward,
 termination, truncation and info of the single env and the native vector env over random
 actions (some outside [0, 1]) for ten configurations, cycles and options
-(``scripts/trajectory_digest.py``); they were written by the code before the speed work of
-issue 3, except one: when the single env's plant step became the compiled kernel, its rint
-battery's interpolation took numpy's rounding (the vector env's), which moved the last bit of
-some steps of "single P-1 rint repetitions" -- rewritten then, the other 19 unchanged. A
-deliberate behaviour change is a new env version: rewrite the file with
+(``scripts/trajectory_digest.py``). A deliberate behaviour change is a new env version, and
+each digest it moves is explained in the CHANGELOG: rewrite the file with
 ``python scripts/trajectory_digest.py --write tests/trajectory_digests.json --steps 1000``.
 """
 

@@ -311,10 +311,10 @@ def test_machines_typo_is_rejected(tmp_path):
     path.write_text('name = "U"\n[[machines]]\nposition = "rear_axle"\n', encoding="utf-8")
     try:
         spec = get_config(str(path))
-    except HevGymError as exc:  # fixed by rejecting the key ...
+    except HevGymError as exc:  # the key is refused, named ...
         assert "machines" in str(exc)
         return
-    # ... or by honouring it; actual: PowertrainSpec(name='U', machines=(), battery_mass_kg=0.0)
+    # ... or honoured: never a powertrain silently without machines
     assert spec.is_hybrid and spec.machines[0].position == "rear_axle"
 
 

@@ -1,4 +1,4 @@
-"""Robustness (issue 6, item 3): hostile inputs end in a clear error or a documented recovery.
+"""Robustness: hostile inputs end in a clear error or a documented recovery.
 
 Every row of the table in ``docs/robustness.md`` names its test; cases already proved elsewhere
 (``test_cycles.py``, ``test_cli.py``, ``test_env.py``, ``test_agents.py``, ...) are named there
@@ -152,7 +152,7 @@ def test_the_size_limit_keeps_long_legitimate_cycles(tmp_path, monkeypatch):
 @pytest.mark.skipif(not Path("/dev/zero").exists(), reason="needs /dev/zero")
 def test_endless_device_is_refused():
     with pytest.raises(CycleError, match="/dev/zero is a device, not a cycle CSV"):
-        read_cycle_csv("/dev/zero")  # refused before a byte is read (issue 12)
+        read_cycle_csv("/dev/zero")  # refused before a byte is read
 
 
 # ------------------------------------------------------------------------ unknown names

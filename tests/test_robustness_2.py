@@ -1,7 +1,7 @@
-"""Robustness, second pass (issue 12): nothing lost, nothing absurd, everything bounded.
+"""Robustness, second part: nothing lost, nothing absurd, everything bounded.
 
-Each test exercises a class of ``docs/robustness.md`` (more than the issue's example). The
-helpers of the first pass (``tests/test_robustness.py``) are reused.
+Each test exercises a class of ``docs/robustness.md``. The helpers of
+``tests/test_robustness.py`` are reused.
 """
 
 from __future__ import annotations
@@ -667,24 +667,24 @@ def test_simulate_with_a_list_of_ratings_is_a_clear_error():
         simulate("C-3", "ECE-15", em_kw=[8, 16])
 
 
-# ------------------------------------------- found by the second hostile probe (issue 12)
+# ------------------------------------- inputs that would crash, hang or exhaust memory
 def test_probe_finds_are_clear_errors(tmp_path, capsys):
     from hev_gym.baselines.evaluate import evaluate
     from hev_gym.cycles import load_cycle
     from hev_gym.plant.simulate import simulate
 
     deep = tmp_path / "deep.toml"
-    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")  # was: RecursionError
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")  # not a RecursionError
     one_line_error(capsys, ["simulate", "--params", deep], "nested too deeply")
-    ms = tmp_path / "ms.csv"  # time in milliseconds: was a 16 h crawl, minutes of compute
+    ms = tmp_path / "ms.csv"  # time in milliseconds: read as seconds, a 16 h crawl
     ms.write_text("time_s,speed_kmh\n" + "".join(f"{t * 1000},{min(30, t)}\n" for t in range(60)))
     one_line_error(capsys, ["simulate", "--cycle-file", ms], "not milliseconds")
     with pytest.raises(CycleError, match="more than the 10000000 samples"):
-        load_cycle("ECE-15").repeat(10**9)  # was: MemoryError
+        load_cycle("ECE-15").repeat(10**9)  # not a MemoryError
     with pytest.raises(ParameterError, match="params must be a PlantParams"):
-        simulate("C-3", "ECE-15", params="x")  # was: AttributeError
+        simulate("C-3", "ECE-15", params="x")  # not an AttributeError
     with pytest.raises(ParameterError, match="policy must be a name"):
-        evaluate(None)  # was: AttributeError
+        evaluate(None)  # not an AttributeError
 
 
 def test_a_vector_env_error_message_is_one_line():
@@ -700,8 +700,8 @@ def test_a_vector_env_error_message_is_one_line():
 
 
 @pytest.mark.parametrize(("text", "fragment"), [
-    ("num_envs = 1000000000\n", "num_envs must be an integer in [1, 4096]"),  # was: 26 GiB
-    ("[model]\nn_steps = -1\n", "[model] of the hyper-parameters"),  # was: SB3's AssertionError
+    ("num_envs = 1000000000\n", "num_envs must be an integer in [1, 4096]"),  # not 26 GiB
+    ("[model]\nn_steps = -1\n", "[model] of the hyper-parameters"),  # not SB3's AssertionError
 ])
 def test_hyperparameters_sb3_would_choke_on_are_one_line(tmp_path, capsys, text, fragment):
     pytest.importorskip("stable_baselines3")

@@ -1,4 +1,4 @@
-"""Checking an action's type before its values: real numbers only (issue 12).
+"""Checking an action's type before its values: real numbers only.
 
 ``np.asarray(action, dtype=float64)`` takes strings (``"0.5"``), drops the imaginary part of
 complex numbers and raises ``TypeError`` for a dict; an action of any dtype but integer or

@@ -510,7 +510,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
             chem_j, regenerated_j, friction_w * dt, int(row[K_GEAR]), engine_w)
 
 
-@njit(inline="always", **_JIT)  # (into the batch loop: the call was a third of its time)
+@njit(inline="always", **_JIT)  # (inlined: the batch loop calls it per vehicle and step)
 def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
     """Plant.apply for one vehicle on table row ``r`` with action (EMA, GEN): the tuple of
     :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``)."""
