@@ -34,6 +34,7 @@ from hev_gym.params import replace
 from hev_gym.plant.core import Plant, PlantParams
 from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
 from hev_gym.plant.simulate import SimulationResult, simulate_batch
+from hev_gym.thesis_data import load_thesis_table
 
 HYBRIDS = ("P-1", "P-2", "P-3", "P-4", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3")
 #: our cycle for each of the thesis' cycle labels
@@ -170,7 +171,7 @@ def _record(run: Run, res: SimulationResult, j: int) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- comparison
 def _thesis_index() -> dict[tuple, dict[str, Any]]:
-    rows = merit.load_thesis_table("appendix_a")
+    rows = load_thesis_table("appendix_a")
     out = {}
     for r in rows:
         level = r["ema"] if r["mode"] == "ema" else r["gen"]
@@ -349,7 +350,8 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
         "# Appendix A reproduced",
         "",
         "Ours beside the thesis for every run. ΔSOC is a fraction of capacity (the thesis' "
-        "\"ΔSOC (%)\" columns are fractions, MODEL.md §6); multiply by 100 for percent. "
+        "\"ΔSOC (%)\" columns are fractions, docs/model.md, \"Metrics\"); multiply by 100 for "
+        "percent. "
         f"Every run starts at SOC {STUDY_SOC_INIT} with the SOC window opened to "
         f"{list(STUDY_SOC_WINDOW)} (the thesis' ΔSOC exceed the 0.6–1.0 window).",
         "",
@@ -407,7 +409,7 @@ def _appendix_markdown(records: list[dict[str, Any]]) -> str:
             "",
         ]
     # evaluation charts
-    printed = merit.load_thesis_table("evaluation_charts")
+    printed = load_thesis_table("evaluation_charts")
     for table, w_fuel, w_soc in (("6.8", (5, 5), (5, 5)), ("6.9", (7, 3), (3, 7))):
         try:
             chart = merit.evaluation_chart(_as_thesis_rows(sweep), w_fuel=w_fuel, w_soc=w_soc)
@@ -573,12 +575,12 @@ EXPLANATION = """## Why the numbers differ
   about 20 % above the thesis' Appendix A (whose baseline matches its lower 8.72). In the
   thesis, fuel stops falling by EMA 50 % in most configurations (P-2, 16 kW: 3.135 at 50 %,
   3.128 at 100 %); ours keeps falling to EMA 100 %, because our EMA is a fraction of the power
-  demanded at every accelerating step (MODEL.md §6) and our machines reach most urban demands,
-  so it saturates only where a machine's envelope binds. The gap is therefore largest at
-  EMA 25–75 % and closes again at 100 % (table above). The tables were computed with EMA as
-  a fraction of both machine slots' rated power (`control.ema_reference = "rated-both"`, the
-  thesis semantics below; docs/model.md, "What EMA is a fraction of"), which reproduces their
-  saturation points.
+  demanded at every accelerating step (docs/model.md, "Phases and the (EMA, GEN) action") and
+  our machines reach most urban demands, so it saturates only where a machine's envelope binds.
+  The gap is therefore largest at EMA 25–75 % and closes again at 100 % (table above). The
+  tables were computed with EMA as a fraction of both machine slots' rated power
+  (`control.ema_reference = "rated-both"`, the thesis semantics below; docs/model.md, "What
+  EMA is a fraction of"), which reproduces their saturation points.
 * **Charging at idle (GEN, urban).** Our engine-side machines (P-1, the SP generators, C-2's
   EM1) charge at standstill: GEN x rated power, within the machine's envelope at idle speed
   and the idling engine's torque. The urban cycle stands still for 92 of 200 s, so these
@@ -597,12 +599,14 @@ EXPLANATION = """## Why the numbers differ
   were not window-limited. This study opens the window to [0, 1] and starts at 0.5; the
   plant's defaults (0.6–1.0) are unchanged elsewhere.
 * **Action semantics.** EMA acts only while accelerating and GEN only while cruising or at
-  standstill (MODEL.md §6, the thesis' gating); the phase threshold (0.1 m/s²) is ours.
-  Hybrids stop the engine while braking, as the thesis' simplified-model results imply.
+  standstill (the thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action"); the phase
+  threshold (0.1 m/s²) is ours. Hybrids stop the engine while braking, as the thesis'
+  simplified-model results imply.
   Engine-side machines drive or brake only through the closed clutch, turning the engine
   (P-1's "limited" regeneration); P-1 and C-2's EM1 must also cover the engine's drag.
-* **Charge at idle, decided by physics** (MODEL.md §4): P-1 can, P-2 cannot, the opposite of
-  Table 6.8; the recomputed charts keep the thesis' static columns.
+* **Charge at idle, decided by physics** (docs/model.md, "Machines and where they sit"): P-1
+  can, P-2 cannot, the opposite of Table 6.8; the recomputed charts keep the thesis' static
+  columns.
 * **Driveline.** We include gearbox, final-drive and rear-reduction efficiencies (0.97 each),
   rotating inertia (eq. 6.17) and a stateless shift schedule with load-based downshifts; the
   thesis' simplified model states neither its losses nor its shift logic.

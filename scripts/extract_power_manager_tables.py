@@ -5,8 +5,8 @@ Usage::
 
     python scripts/extract_power_manager_tables.py [PATH/TO/thesis.txt] [--out-dir DIR]
 
-The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root (it is not
-shipped). The output, ``experiments/thesis_data/power_manager_tables.csv``, is committed; running
+The thesis text is the first argument, else ``$HEV_GYM_THESIS`` (it is not in the
+repository). The output, ``hev_gym/thesis_data/power_manager_tables.csv``, is committed; running
 this script must reproduce it byte for byte (``tests/test_baselines_thesis.py`` checks it when the
 thesis text is available).
 
@@ -21,7 +21,7 @@ generation in percent of the rated power of the EMs").
 * Table 7.2 "Power Manager Algorithm for Highway cycle" -> ``cycle = highway``; fuel columns
   ``3 -> 5``, ``5 -> 6``, ``6 -> 8``, ``>= 8`` (no column below 3 l/100km).
 * Table 7.3 "Power Manager Algorithm for EUDC" -> ``cycle = nedc``: the thesis calls its NEDC
-  (4 x urban + EUDC) "EUDC" (MODEL.md §8); the same fuel columns as Table 7.2.
+  (4 x urban + EUDC) "EUDC" (docs/cycles.md, THESIS-NEDC); the same fuel columns as Table 7.2.
 * Rows, all three tables: SOC ``60% -> 70%``, ``70% -> 80%``, ``80% -> 90%``, ``90% -> 100%``.
 
 Columns written (one row per cell, 48 rows; rows of a table in the thesis' order, SOC band then
@@ -52,12 +52,12 @@ import argparse
 import csv
 import io
 import itertools
+import os
 import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
-OUT_DIR = REPO / "experiments" / "thesis_data"
+OUT_DIR = REPO / "hev_gym" / "thesis_data"
 OUT_NAME = "power_manager_tables.csv"
 
 #: (table number, body caption, cycle key)
@@ -202,10 +202,14 @@ def csv_text(rows: list[dict[str, str]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path, default=DEFAULT_THESIS,
-                        help="path to thesis.txt (default: ../shared/thesis.txt from the repo)")
+    parser.add_argument("thesis", nargs="?", type=Path,
+                        default=os.environ.get("HEV_GYM_THESIS") or None,
+                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
     parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
+    if args.thesis is None:
+        parser.error("give the path of the thesis text (it is not in the repository), or set "
+                     "HEV_GYM_THESIS to it")
 
     lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
     rows = parse_power_manager_tables(lines)

@@ -5,9 +5,9 @@ Usage::
 
     python scripts/extract_thesis_tables.py [PATH/TO/thesis.txt]
 
-The thesis text defaults to ``../shared/thesis.txt`` relative to the repository root. It is not
-shipped with the package; the CSV files written to ``experiments/thesis_data/`` are. Running this
-script must reproduce the committed CSV files byte for byte (``git diff`` stays empty).
+The thesis text is the first argument, else ``$HEV_GYM_THESIS``. It is not in the repository;
+the CSV files written to ``hev_gym/thesis_data/`` are. Running this script must reproduce the
+committed CSV files byte for byte (``git diff`` stays empty).
 
 Outputs (all values are kept exactly as printed in the thesis, as text):
 
@@ -17,8 +17,8 @@ Outputs (all values are kept exactly as printed in the thesis, as text):
 * ``reference_figures.csv`` -- scalar figures of chapter 7 (conventional van, Table 7.4).
 
 The "Δ SOC (%)" columns of Appendix A and Tables 6.6/6.7 are fractions of battery capacity
-(MODEL.md §6: C-3, 16 kW, urban, GEN 100 % gives ≈ +22 % of Q0, printed 0.22467); they are kept as
-printed and named ``delta_soc_fraction``.
+(docs/model.md, "Metrics": C-3, 16 kW, urban, GEN 100 % gives ≈ +22 % of Q0, printed 0.22467);
+they are kept as printed and named ``delta_soc_fraction``.
 
 Typos and inconsistencies of the thesis found while transcribing (recorded, not silently fixed):
 
@@ -53,13 +53,13 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import os
 import re
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_THESIS = REPO.parent / "shared" / "thesis.txt"
-OUT_DIR = REPO / "experiments" / "thesis_data"
+OUT_DIR = REPO / "hev_gym" / "thesis_data"
 
 # Appendix ordering: four tables per configuration, in this order.
 APPENDIX_CONFIGS = ["P-1", "P-2", "P-3", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3", "P-4"]
@@ -328,10 +328,14 @@ def _check_summaries(appendix: list[dict[str, str]], summary: list[dict[str, str
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path, default=DEFAULT_THESIS,
-                        help="path to thesis.txt (default: ../shared/thesis.txt from the repo)")
+    parser.add_argument("thesis", nargs="?", type=Path,
+                        default=os.environ.get("HEV_GYM_THESIS") or None,
+                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
     parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
     args = parser.parse_args(argv)
+    if args.thesis is None:
+        parser.error("give the path of the thesis text (it is not in the repository), or set "
+                     "HEV_GYM_THESIS to it")
 
     lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
     appendix = parse_appendix_a(lines)
