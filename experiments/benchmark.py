@@ -187,6 +187,9 @@ def find_agents(configs: Sequence[str], em_kw: float,
     )
     from hev_gym.plant.powertrain import get_config
 
+    if agents_dir is not None and not str(agents_dir).strip():  # Path("") is the cwd
+        raise ParameterError("--agents is empty; give a directory of agent files "
+                             "(<config>_<kW>kW_s<seed>.zip)")
     directory = PRETRAINED if agents_dir is None else Path(agents_dir)
     if agents_dir is not None and not directory.is_dir():
         raise ParameterError(f"--agents {agents_dir}: not a directory")
@@ -436,8 +439,8 @@ def _resolve_sets(quick: bool, train_cycles, test_cycles) -> dict[str, tuple[str
 
     base = QUICK_CYCLES if quick else CYCLE_SETS
     sets = {
-        "train": resolve_cycles(train_cycles) if train_cycles else base["train"],
-        "test": resolve_cycles(test_cycles) if test_cycles else base["test"],
+        "train": resolve_cycles(train_cycles) if train_cycles is not None else base["train"],
+        "test": resolve_cycles(test_cycles) if test_cycles is not None else base["test"],
     }
     both = sorted(set(sets["train"]) & set(sets["test"]))
     if both:

@@ -134,13 +134,14 @@ def _plant_options(args: argparse.Namespace):
     from hev_gym.plant.core import PlantParams, load_params
     from hev_gym.plant.engine import MapEngine
 
-    params = load_params(args.params) if args.params else PlantParams()
+    # `is not None`: an empty path is the reader's one-line error, never "no file"
+    params = load_params(args.params) if args.params is not None else PlantParams()
     if args.battery:
         params = replace(params, battery=replace(params.battery, model=args.battery))
     engine = None
-    if bool(args.engine_map) != bool(args.engine_max_torque):
+    if (args.engine_map is None) != (args.engine_max_torque is None):
         raise ParameterError("--engine-map and --engine-max-torque must be given together")
-    if args.engine_map:
+    if args.engine_map is not None:
         engine = MapEngine.from_csv(args.engine_map, args.engine_max_torque)
     return params, engine
 

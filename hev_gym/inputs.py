@@ -13,7 +13,7 @@ import os
 import stat
 from typing import BinaryIO
 
-__all__ = ["MAX_TEXT_FILE_BYTES", "open_input", "read_text_input"]
+__all__ = ["MAX_TEXT_FILE_BYTES", "check_name", "open_input", "read_text_input"]
 
 #: the largest parameter, powertrain or hyper-parameter TOML file read (1 MiB: the shipped
 #: ones are under 2 kB)
@@ -40,14 +40,21 @@ def _size(n: int) -> str:
     return f"{n / 2**20:g} MiB" if n >= 2**20 else f"{n / 1024:g} KiB"
 
 
+def check_name(path: str | os.PathLike[str], what: str, error: type[Exception]) -> str:
+    """``path`` as a string; ``error`` if it is empty (before ``Path("")``, the working
+    directory, can stand in for it)."""
+    label = str(path)
+    if not label.strip():
+        raise error(f"the {what} name is empty; give the path of a file")
+    return label
+
+
 def open_input(path: str | os.PathLike[str], what: str, error: type[Exception],
                max_bytes: int, too_large_hint: str = "") -> BinaryIO:
     """Open ``path`` for reading in binary; raise ``error`` (one line) unless it is a regular
     file of at most ``max_bytes``. ``what`` names the file in messages ("parameter file");
     ``too_large_hint`` ends the message of a file over the limit ("; split the trace")."""
-    label = str(path)
-    if not label.strip():
-        raise error(f"the {what} name is empty; give the path of a file")
+    label = check_name(path, what, error)
     try:
         # O_NONBLOCK: opening a FIFO does not wait for a writer; fstat then refuses it
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
