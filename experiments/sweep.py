@@ -46,7 +46,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hev_gym.atomic import OutputError, atomic_write, created_by, output_dir, remove_owned_tree
+from hev_gym.atomic import (
+    OutputError,
+    atomic_write,
+    created_by,
+    output_dir,
+    remove_owned_tree,
+    temporary_name,
+)
 from hev_gym.errors import Interrupted, ParameterError
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
@@ -449,6 +456,25 @@ def _local(name: str, cells: Sequence[Cell], out: Path, workers: int) -> Iterato
                 fut.cancel()
 
 
+def _check_ray_address(address: str) -> None:
+    """Refuse an empty ``--address``, or a ``HOST:PORT`` where nothing listens, in one line
+    and at once (``ray.init`` would retry for minutes)."""
+    import socket
+
+    if not address.strip():
+        raise ParameterError("--address is empty; give the HOST:PORT of a running Ray "
+                             "cluster's head, or leave it out for a local instance")
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", "ray://...": Ray's own forms, left to it
+    try:
+        socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=10).close()
+    except OSError as exc:
+        raise ParameterError(f"--address {address}: no Ray cluster answers there "
+                             f"({exc.strerror or exc}); start one (ray start --head) or leave "
+                             "--address out for a local instance") from None
+
+
 def _ray(name: str, cells: Sequence[Cell], out: Path, workers: int,
          address: str | None) -> Iterator[Task]:
     from hev_gym.errors import require_extra
@@ -458,7 +484,7 @@ def _ray(name: str, cells: Sequence[Cell], out: Path, workers: int,
 
     started = False
     if not ray.is_initialized():
-        if address:
+        if address is not None:
             ray.init(address=address, log_to_driver=False)
         else:
             ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
@@ -522,6 +548,8 @@ def run_sweep(
     check_int("--workers", workers, 1, MAX_WORKERS)
     if address is not None and backend != "ray":
         raise ParameterError("--address applies to --backend ray only")
+    if address is not None:
+        _check_ray_address(address)
     say = log or (lambda _line: None)
     t_start = time.perf_counter()
     out = output_dir(Path(out).resolve())
@@ -537,8 +565,12 @@ def run_sweep(
                                  "parameters); choose another --out")
     _atomic_write(manifest_path, _dumps(manifest))
     cells_dir.mkdir(exist_ok=True)
-    for stale in cells_dir.glob(".*.tmp-*"):  # a killed process's unfinished write
-        stale.unlink(missing_ok=True)
+    own = {temporary_name(cells_dir / f"{c.id}.json").name.rsplit("-", 1)[0]
+           for c in sweep.cells}
+    for stale in cells_dir.glob(".*.tmp-*"):  # a killed process's unfinished write of a cell
+        stem, _, pid = stale.name.rpartition("-")
+        if stem in own and pid.isdigit():  # (any other file is a user's: kept)
+            stale.unlink(missing_ok=True)
 
     results: dict[str, Any] = {}
     skipped = []
