@@ -412,6 +412,10 @@ class MapEngine:
         :param fuel_scale: multiplies every fuel rate.
         """
         check_positive("MapEngine.from_csv", torque_scale=torque_scale, fuel_scale=fuel_scale)
+        from hev_gym.inputs import check_name
+
+        for p in (fuel_map_path, max_torque_path):  # (Path("") would be the working directory)
+            check_name(p, "engine-map CSV", EngineMapError)
         speed, torque, fuel = _read_fuel_map(Path(fuel_map_path))
         fl_speed, fl_torque, ct_torque = _read_max_torque(Path(max_torque_path))
         drag = None if ct_torque is None else -ct_torque * torque_scale
@@ -655,18 +659,25 @@ MAP_MAX_TORQUE_NM = 5000.0
 MAP_MAX_FUEL_GPS = 200.0
 
 
+def _check_axes(path: Path, speed: np.ndarray, torque: np.ndarray, where: str,
+                rpm_hint: str) -> None:
+    """Refuse a speed or torque beyond a road engine's (a wrong unit), in the fuel map or
+    its full-load curve."""
+    if speed[-1] > MAP_MAX_SPEED_RADPS:
+        raise EngineMapError(f"{path}: speed {speed[-1]:g} rad/s is beyond a road engine's "
+                             f"{MAP_MAX_SPEED_RADPS:g} rad/s{rpm_hint}")
+    if np.max(np.abs(torque)) > MAP_MAX_TORQUE_NM:
+        raise EngineMapError(f"{path}: torque {np.max(np.abs(torque)):g} Nm {where} is "
+                             f"beyond a road engine's {MAP_MAX_TORQUE_NM:g} Nm (is it in Nm?)")
+
+
 def _check_map_plausible(path: Path, lines: list[int], speed: np.ndarray, torque: np.ndarray,
                          fuel: np.ndarray, corner: str) -> None:
     """Refuse a map no engine has: an axis beyond a road engine's (a wrong unit), no fuel at
     all, or fuel that falls as torque rises at a fixed speed."""
-    if speed[-1] > MAP_MAX_SPEED_RADPS:
-        hint = (" (is the speed axis in rpm? then head it 'speed_rpm\\torque_Nm')"
+    _check_axes(path, speed, torque, "on the header",
+                " (is the speed axis in rpm? then head it 'speed_rpm\\torque_Nm')"
                 if corner.startswith("speed_rad_s") else "")
-        raise EngineMapError(f"{path}: speed {speed[-1]:g} rad/s is beyond a road engine's "
-                             f"{MAP_MAX_SPEED_RADPS:g} rad/s{hint}")
-    if np.max(np.abs(torque)) > MAP_MAX_TORQUE_NM:
-        raise EngineMapError(f"{path}: torque {np.max(np.abs(torque)):g} Nm on the header is "
-                             f"beyond a road engine's {MAP_MAX_TORQUE_NM:g} Nm (is it in Nm?)")
     if fuel.max() > MAP_MAX_FUEL_GPS:
         raise EngineMapError(f"{path}: fuel rate {fuel.max():g} g/s is beyond a road engine's "
                              f"{MAP_MAX_FUEL_GPS:g} g/s (is it in g/s?)")
@@ -742,6 +753,10 @@ def _read_max_torque(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | N
         name = "speed_rpm"
     _check_increasing(path, lines, list(speed), name)
     closed = data.get("closed_throttle_torque_nm")
+    _check_axes(path, speed, np.asarray([*data["max_torque_nm"], *(closed or [])]),
+                "in the full-load curve",
+                " (is the speed in rpm? then name the column speed_rpm)"
+                if name == "speed_rad_s" else "")
     return (
         speed,
         np.asarray(data["max_torque_nm"]),
