@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import inspect
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -137,6 +138,31 @@ def _check_model_kwargs(algo: str, model: Mapping[str, Any]) -> None:
             f"[model]: unknown or reserved {ALGOS[algo]} argument(s) {', '.join(unknown)}; "
             f"valid: {', '.join(valid)}"
         )
+    kwargs = model.get("policy_kwargs", {})
+    if isinstance(kwargs, Mapping) and "net_arch" in kwargs:
+        _check_net_arch(kwargs["net_arch"])
+
+
+#: the most weights between the hidden layers of one network (net_arch): 4e7 (160 MB of
+#: float32, before the optimizer's copies); the shipped agents' [64, 64] have 4096
+MAX_NET_WEIGHTS = 40_000_000
+
+
+def _check_net_arch(net_arch: Any) -> None:
+    """Refuse a ``net_arch`` that is not layer widths (integers >= 1) or whose network
+    could not be allocated (more than :data:`MAX_NET_WEIGHTS`), before torch tries."""
+    nets = net_arch.values() if isinstance(net_arch, Mapping) else [net_arch]
+    for widths in nets:
+        if not isinstance(widths, (list, tuple)) or not all(
+                isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths):
+            raise ParameterError(f"[model.policy_kwargs] net_arch must be a list of layer "
+                                 f"widths (integers >= 1) or a table of such lists, got "
+                                 f"{net_arch!r}")
+        weights = sum(a * b for a, b in itertools.pairwise(widths))
+        if weights > MAX_NET_WEIGHTS or max(widths, default=0) > MAX_NET_WEIGHTS:
+            raise ParameterError(f"[model.policy_kwargs] net_arch {list(widths)} has "
+                                 f"{weights:,} weights between its layers, more than the "
+                                 f"{MAX_NET_WEIGHTS:,} a network may have here")
 
 
 def _shipped(algo: str) -> dict[str, Any]:
