@@ -17,6 +17,7 @@ never leaves a truncated agent behind.
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 import zlib
@@ -79,15 +80,21 @@ def save_agent(model: Any, path: str | Path, metadata: Mapping[str, Any]) -> Pat
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """The ``hev_gym_agent.json`` of an agent file."""
-    path = Path(path)
+    from hev_gym.inputs import check_name, open_input
+
+    path = Path(check_name(path, "agent file", AgentFileError))
     if path.is_dir():
         raise AgentFileError(f"{path} is a directory, not an agent file; give the path of a "
                              ".zip file written by `hev-gym train` (its model.zip)")
-    if not path.is_file():
-        raise AgentFileError(f"agent file not found: {path}")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            raw = archive.read(META_MEMBER) if META_MEMBER in archive.namelist() else None
+    try:  # a regular file of at most MAX_AGENT_FILE_BYTES (a FIFO or a device is refused)
+        with open_input(path, "agent file", AgentFileError, MAX_AGENT_FILE_BYTES) as f, \
+                zipfile.ZipFile(f) as archive:
+            info = archive.getinfo(META_MEMBER) if META_MEMBER in archive.namelist() else None
+            if info is not None and info.file_size > MAX_META_BYTES:
+                raise AgentFileError(f"{path}: its {META_MEMBER} is {info.file_size:,} bytes, "
+                                     f"more than an agent's metadata ({MAX_META_BYTES:,}); the "
+                                     "file is damaged or not an hev-gym agent")
+            raw = None if info is None else archive.read(info)
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
         raise AgentFileError(f"{path} is not a readable agent file ({exc})") from None
     if raw is None:
@@ -104,7 +111,25 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     if meta.get("format") != FORMAT:
         raise AgentFileError(f"{path}: unknown agent format {meta.get('format')!r}; "
                              f"this hev-gym reads {FORMAT!r}")
+    for key, ok, kind in _META_FIELDS:
+        if key in meta and not ok(meta[key]):
+            raise AgentFileError(f"{path}: its {META_MEMBER} is damaged ({key} must be "
+                                 f"{kind}, got {meta[key]!r})")
     return meta
+
+
+#: the largest agent file read (the shipped agents are ~150 kB; a large network's, with its
+#: optimizer state, some hundred MB) and the largest metadata member (~2 kB written)
+MAX_AGENT_FILE_BYTES = 1 << 30
+MAX_META_BYTES = 1 << 20
+#: the metadata entries every reader relies on, with their kinds
+_META_FIELDS = (
+    ("algo", lambda v: isinstance(v, str), "a string"),
+    ("config", lambda v: isinstance(v, str), "a string"),
+    ("em_kw", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+     and math.isfinite(v) and v > 0, "a number > 0"),
+    ("env_kwargs", lambda v: isinstance(v, dict), "a table"),
+)
 
 
 @dataclass
