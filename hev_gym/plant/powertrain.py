@@ -151,6 +151,11 @@ class PowertrainSpec:
                 f"powertrain {self.name!r}: at most {MAX_MACHINES} machines are supported, "
                 f"got {len(machines)}"
             )
+        names = [m.name for m in machines]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:  # results and listings name the machines
+            raise ConfigError(f"powertrain {self.name!r}: machine names must differ, got "
+                              f"{', '.join(map(repr, twice))} more than once")
         if self.battery_mass_kg is None:
             object.__setattr__(self, "battery_mass_kg", 200.0 if machines else 0.0)
         check_non_negative(f"powertrain {self.name!r}", battery_mass_kg=self.battery_mass_kg)
