@@ -107,7 +107,7 @@ P_C = P_WORK + W_ROWS
 P_RINT = P_C + 1
 P_EMAP = P_RINT + 3
 
-_JIT = {"cache": True, "error_model": "numpy", "nogil": True, "_nrt": False}
+_JIT = commands.JIT_OPTIONS  # (cached on disk where numba can; commands._can_cache)
 
 # --- what the value of a power-command step means (``mode`` of :func:`step_command_one` and
 # of the batch step; MODE_EMA_GEN: the thesis' (EMA, GEN) gating, Plant.apply)
