@@ -149,6 +149,12 @@ POWER_SPLIT = 3  #: (power-split control) the step's machine power range can be 
 _FIXED, _BY_EMA, _BY_GEN = ACTION_FREE, EMA_ONLY, GEN_ONLY
 
 
+#: the finest grids solve_dp takes (the defaults: 401 SOC points, 25 or 41 actions); the
+#: work and memory grow with their product
+MAX_SOC_POINTS = 100_001
+MAX_ACTIONS = 10_001
+
+
 class DPInfeasibleError(HevGymError):
     """No action sequence of the grid meets the final-SOC constraint."""
 
@@ -162,8 +168,9 @@ def action_levels(name: str, levels: int | Sequence[float]) -> np.ndarray:
     if isinstance(levels, (bool, np.bool_)):
         raise ParameterError(f"{name}: expected a count or a list of levels, got {levels!r}")
     if isinstance(levels, (int, np.integer)):
-        if levels < 1:
-            raise ParameterError(f"{name}: need at least 1 level, got {levels}")
+        if not 1 <= levels <= MAX_ACTIONS:
+            raise ParameterError(f"{name}: need at least 1 level and at most {MAX_ACTIONS:,}, "
+                                 f"got {levels}")
         values = np.linspace(0.0, 1.0, int(levels)) if levels > 1 else np.zeros(1)
     else:
         try:
@@ -602,8 +609,9 @@ def solve_dp(
         )
     if isinstance(soc_points, bool) or not isinstance(soc_points, (int, np.integer)):
         raise ParameterError(f"soc_points must be a whole number >= 3, got {soc_points!r}")
-    if soc_points < 3:
-        raise ParameterError(f"soc_points must be >= 3, got {soc_points}")
+    if not 3 <= soc_points <= MAX_SOC_POINTS:
+        raise ParameterError(f"soc_points must be >= 3 and at most {MAX_SOC_POINTS:,}, got "
+                             f"{soc_points}")
     if control not in CONTROLS:
         raise ParameterError(f"control must be one of {', '.join(CONTROLS)}, got {control!r}")
     power = control == "power_split"
@@ -614,6 +622,9 @@ def solve_dp(
     else:
         ema = action_levels("ema_levels", ema_levels)
         gen = action_levels("gen_levels", gen_levels)
+    if ema.size * gen.size > MAX_ACTIONS:  # the work grows with steps x SOC points x this
+        raise ParameterError(f"the action grid has {ema.size * gen.size:,} levels, more than "
+                             f"{MAX_ACTIONS:,}; use fewer ema_levels, gen_levels or power_levels")
     size = _DEFAULT_BATCH if batch_size is None else batch_size
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise ParameterError(f"batch_size must be a whole number >= 1, got {batch_size!r}")

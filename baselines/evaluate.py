@@ -403,6 +403,10 @@ def evaluate(
         agent = _load_policy_agent(policy, config, em_kw)
     elif policy not in POLICIES:
         raise ParameterError(f"unknown policy {policy!r}; valid: {', '.join(POLICY_NAMES)}")
+    from hev_gym.baselines.dp import _number
+
+    # one initial SOC (the env would take a (low, high) range and draw from it)
+    soc_init = _number("soc_init", soc_init)
     if policy == "constant" and (ema is None or gen is None):
         raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
     cyc = _episode_cycle(cycle, duration_s)

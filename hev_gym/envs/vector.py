@@ -88,6 +88,10 @@ def check_action(action: Any) -> np.ndarray:
     return a
 
 
+#: the most sub-envs of one vector env (2**20: about a GB of state; the benchmarks run 4096)
+MAX_NUM_ENVS = 1 << 20
+
+
 class PowerManagerVectorEnv(VectorEnv):
     """N sub-envs of :class:`~hev_gym.envs.power_manager.PowerManagerEnv` in one batch.
 
@@ -102,10 +106,12 @@ class PowerManagerVectorEnv(VectorEnv):
     }
 
     def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or (
-            num_envs < 1
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not (
+            1 <= num_envs <= MAX_NUM_ENVS
         ):
-            raise ValueError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
+            raise ValueError(f"num_envs must be a whole number >= 1 and at most "
+                             f"{MAX_NUM_ENVS:,} (each sub-env holds state of its own), got "
+                             f"{num_envs!r}")
         self.num_envs = int(num_envs)
         self.settings: EnvSettings
         self.single_observation_space, self.single_action_space = init_common(self, kwargs)

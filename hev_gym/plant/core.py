@@ -345,6 +345,11 @@ def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return out
 
 
+#: what the plant reads of an engine model (hev_gym.plant.engine.EngineModel)
+_ENGINE_API = ("idle_speed_radps", "max_speed_radps", "idle_fuel_gps", "rated_power_w",
+               "max_torque_nm", "drag_torque_nm", "fuel_rate_gps")
+
+
 class Plant:
     """The plant for a fixed batch of powertrains (N vehicles).
 
@@ -362,6 +367,15 @@ class Plant:
         params: PlantParams | None = None,
         engine: EngineModel | None = None,
     ) -> None:
+        if not isinstance(powertrains, BatchedPowertrain):
+            raise ParameterError(f"Plant: powertrains must be a batch_powertrains(...) result, "
+                                 f"got {type(powertrains).__name__}")
+        if params is not None and not isinstance(params, PlantParams):
+            raise ParameterError(f"params must be a PlantParams (load_params(path) reads a "
+                                 f"TOML file), got {type(params).__name__}")
+        if engine is not None and not all(hasattr(engine, a) for a in _ENGINE_API):
+            raise ParameterError(f"engine must be an engine model (WillansEngine, "
+                                 f"MapEngine.from_csv(...)), got {type(engine).__name__}")
         self.powertrains = powertrains
         self.params = params if params is not None else PlantParams()
         self.engine = engine if engine is not None else default_engine()
@@ -479,9 +493,21 @@ class Plant:
         """
         n = self.size
         shape = (n,)
-        v0 = _vec(speed_start_mps, shape)
-        v1 = _vec(speed_end_mps, shape)
-        grade = _vec(grade_rad, shape)
+        try:
+            v0 = _vec(speed_start_mps, shape)
+            v1 = _vec(speed_end_mps, shape)
+            grade = _vec(grade_rad, shape)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"Plant: speeds [m/s] and grade [rad] must be numbers, or arrays of one per "
+                f"vehicle ({n}), got shapes {np.shape(speed_start_mps)}, "
+                f"{np.shape(speed_end_mps)}, {np.shape(grade_rad)}") from None
+        for name, v in (("speed_start_mps", v0), ("speed_end_mps", v1)):
+            if not np.all((v >= 0.0) & (v < np.inf)):  # NaN fails it too
+                raise ParameterError(f"Plant: {name} must be finite and >= 0, got {v!r}")
+        if not np.all(np.abs(grade) < 0.5 * np.pi):
+            raise ParameterError(f"Plant: grade_rad must be finite and within (-pi/2, pi/2), "
+                                 f"got {grade!r}")
         if not dt_s > 0:
             raise ParameterError(f"dt_s must be > 0, got {dt_s!r}")
         p = self.params

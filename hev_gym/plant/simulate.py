@@ -282,9 +282,6 @@ def simulate(
 ) -> dict[str, Any]:
     """One vehicle over one cycle with constant (EMA, GEN); returns :meth:`SimulationResult.record`
     (plus ``history`` when ``record``)."""
-    if params is not None and not isinstance(params, PlantParams):
-        raise ParameterError(f"params must be a PlantParams (load_params(path) reads a TOML file)"
-                             f", got {type(params).__name__}")
     cyc = cycle if isinstance(cycle, Cycle) else load_cycle(cycle)
     plant = Plant(batch_powertrains([config], em_kw), params, engine)
     res = simulate_batch(plant, [cyc], ema, gen, soc_init, record=record)
