@@ -1,0 +1,298 @@
+"""Robustness, third pass (issue 12, an independent hostile probe): each test covers a class
+of input the probe found unhandled (docs/robustness.md names the test of each row)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hev_gym
+from hev_gym.cli import main
+from hev_gym.errors import ConfigError, HevGymError, ParameterError
+
+HERE = Path(__file__).resolve().parent
+SHIPPED_AGENT = HERE.parent / "agents" / "pretrained" / "ema_gen" / "C-3_16kW_s0.zip"
+
+MAP_TEXT = (
+    "speed_rad_s\\torque_Nm,0,50,100,150\n"
+    "94.2478,0.16,0.50,0.90,1.30\n"
+    "209.44,0.47,1.00,1.70,2.40\n"
+    "314.159,0.91,1.70,2.60,3.40\n"
+    "418.879,1.49,2.50,3.60,4.70\n"
+)
+TRQ_TEXT = (
+    "speed_rad_s,max_torque_Nm,closed_throttle_torque_Nm\n"
+    "94.2478,100,-20\n"
+    "209.44,150,-50\n"
+    "314.159,140,-90\n"
+    "418.879,120,-130\n"
+)
+
+
+def _one_line_error(capsys, argv: list[str], *needles: str) -> str:
+    """Run the CLI; it must exit 2 with one stderr line holding every needle."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+# ------------------------------------------------------------------ empty option values
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["simulate", "--cycle", "THESIS-URBAN", "--params", ""], "parameter file name is empty"),
+        (["simulate", "--cycle", "THESIS-URBAN", "--engine-map", "", "--engine-max-torque", ""],
+         "engine-map CSV name is empty"),
+        (["benchmark", "--quick", "--train-cycles", ""], "no cycles given"),
+        (["benchmark", "--quick", "--test-cycles", ""], "no cycles given"),
+        (["benchmark", "--quick", "--agents", ""], "--agents is empty"),
+        (["sweep", "appendix-a", "--backend", "ray", "--address", ""], "--address is empty"),
+    ],
+    ids=["params", "engine-map", "train-cycles", "test-cycles", "agents", "address"],
+)
+def test_an_empty_option_value_is_an_error_not_the_default(capsys, tmp_path, argv, needle):
+    """`--params ""` used to run with the default parameters, `--train-cycles ""` the
+    default set, `--agents ""` the working directory: an empty value is never "not given"."""
+    if argv[0] in ("benchmark", "sweep"):
+        argv = [*argv, "--out", str(tmp_path / "out")]
+    t0 = time.perf_counter()
+    _one_line_error(capsys, argv, needle)
+    assert time.perf_counter() - t0 < 60  # refused before anything runs
+
+
+# ------------------------------------------------------------------ sweeps
+def test_a_sweep_removes_only_its_own_unfinished_cell_files(tmp_path):
+    """A resumed sweep cleans up a killed process's temporary cell files, and only those: a
+    user's file that merely looks temporary (`.x.tmp-1`) survives."""
+    from hev_gym.atomic import temporary_name
+    from hev_gym.experiments.sweep import build_sweep, run_sweep
+
+    sweep = build_sweep("appendix-a", configs="C-3")
+    cells = tmp_path / "cells"
+    cells.mkdir()
+    mine = cells / ".x.tmp-1"
+    mine.write_text("the user's\n")
+    also_mine = cells / f".{sweep.cells[0].id}.json.tmp-notapid"
+    also_mine.write_text("the user's too\n")
+    stale = temporary_name(cells / f"{sweep.cells[0].id}.json").with_name(
+        f".{sweep.cells[0].id}.json.tmp-999999")
+    stale.write_text("{half written")
+    run_sweep(sweep, tmp_path)
+    assert mine.read_text() == "the user's\n"
+    assert also_mine.read_text() == "the user's too\n"
+    assert not stale.exists()
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # nothing listens once closed
+
+
+def test_an_unreachable_ray_address_is_refused_at_once(tmp_path):
+    """`--address HOST:PORT` where no cluster listens: one line within seconds, not minutes of
+    `ray.init` retries."""
+    from hev_gym.experiments.sweep import build_sweep, run_sweep
+
+    address = f"127.0.0.1:{_closed_port()}"
+    t0 = time.perf_counter()
+    with pytest.raises(ParameterError, match=f"--address {address}: no Ray cluster answers"):
+        run_sweep(build_sweep("appendix-a", configs="C-3"), tmp_path, backend="ray",
+                  address=address)
+    assert time.perf_counter() - t0 < 15
+
+
+# ------------------------------------------------------------------ engine maps
+@pytest.mark.parametrize(
+    ("curve", "needle"),
+    [
+        (TRQ_TEXT.replace("150,-50", "1e9,-50"), "torque 1e+09 Nm in the full-load curve"),
+        (TRQ_TEXT.replace("-130", "-1e7"), "torque 1e+07 Nm in the full-load curve"),
+        (TRQ_TEXT.replace("418.879,", "4000,"), "is the speed in rpm?"),
+    ],
+    ids=["max torque", "drag torque", "speed in rpm"],
+)
+def test_a_full_load_curve_beyond_a_road_engine_is_refused(tmp_path, curve, needle):
+    """The fuel map's plausibility bounds hold for its full-load curve too (a 1e9 N·m
+    engine simulated without a word before)."""
+    from hev_gym.plant.engine import EngineMapError, MapEngine
+
+    (tmp_path / "map.csv").write_text(MAP_TEXT)
+    (tmp_path / "trq.csv").write_text(curve)
+    with pytest.raises(EngineMapError, match=needle.replace("+", r"\+").replace("?", r"\?")):
+        MapEngine.from_csv(tmp_path / "map.csv", tmp_path / "trq.csv")
+
+
+# ------------------------------------------------------------------ hyper-parameters
+@pytest.mark.parametrize(
+    ("net_arch", "needle"),
+    [
+        ([1_000_000, 1_000_000], "more than the 40,000,000"),
+        ({"pi": [64], "vf": [100_000, 100_000]}, "more than the 40,000,000"),
+        ([64, "x"], "must be a list of layer widths"),
+        ([0], "must be a list of layer widths"),
+    ],
+    ids=["huge", "huge value net", "not a width", "zero"],
+)
+def test_a_network_that_cannot_be_allocated_is_refused(tmp_path, net_arch, needle):
+    """`net_arch = [1e6, 1e6]` made torch try 4 TB and print its traceback."""
+    pytest.importorskip("stable_baselines3")
+    from hev_gym.agents.config import load_train_config
+
+    (tmp_path / "hp.toml").write_text(
+        "[model.policy_kwargs]\nnet_arch = " + json.dumps(net_arch).replace(":", " =")
+        .replace('{"pi" =', "{pi =").replace(', "vf" =', ", vf =") + "\n")
+    with pytest.raises(ParameterError, match=needle):
+        load_train_config("ppo", tmp_path / "hp.toml")
+
+
+# ------------------------------------------------------------------ agent files
+def _rezipped(path: Path, meta: bytes) -> Path:
+    with zipfile.ZipFile(SHIPPED_AGENT) as zin, zipfile.ZipFile(path, "w",
+                                                                 zipfile.ZIP_DEFLATED) as zo:
+        for item in zin.infolist():
+            if item.filename != "hev_gym_agent.json":
+                zo.writestr(item, zin.read(item.filename))
+        zo.writestr("hev_gym_agent.json", meta)
+    return path
+
+
+def test_an_agent_path_that_is_not_a_regular_file_says_what_it_is(tmp_path):
+    """`agent:/dev/zero` and a FIFO were reported as "agent file not found"."""
+    from hev_gym.agents.artifact import AgentFileError, read_metadata
+
+    with pytest.raises(AgentFileError, match="/dev/zero is a device, not an agent file"):
+        read_metadata("/dev/zero")
+    fifo = tmp_path / "agent.zip"
+    os.mkfifo(fifo)
+    with pytest.raises(AgentFileError, match="is a FIFO"):
+        read_metadata(fifo)
+
+
+def test_agent_metadata_is_read_bounded_and_checked(tmp_path):
+    """A metadata member of 300 MB (a zip bomb of a few hundred kB) is refused without being
+    read; metadata of the wrong kinds is "damaged", not a suggestion to pass `--config 5`."""
+    from hev_gym.agents.artifact import AgentFileError, read_metadata
+
+    meta = json.loads(zipfile.ZipFile(SHIPPED_AGENT).read("hev_gym_agent.json"))
+    bomb = _rezipped(tmp_path / "bomb.zip", b'{"a": "' + b" " * (2 << 20) + b'"}')
+    with pytest.raises(AgentFileError, match="more than an agent's metadata"):
+        read_metadata(bomb)
+    for key, value in [("config", 5), ("em_kw", "sixteen"), ("env_kwargs", [1])]:
+        bad = _rezipped(tmp_path / f"{key}.zip", json.dumps({**meta, key: value}).encode())
+        with pytest.raises(AgentFileError, match=f"damaged \\({key} must be"):
+            read_metadata(bad)
+    assert read_metadata(SHIPPED_AGENT)["config"] == "C-3"
+
+
+# ------------------------------------------------------------------ powertrains
+def test_two_machines_of_one_name_are_refused(tmp_path):
+    spec = tmp_path / "dup.toml"
+    spec.write_text('name = "X"\n[[machine]]\nname = "M"\nposition = "crank"\n'
+                    '[[machine]]\nname = "M"\nposition = "rear_axle"\n')
+    with pytest.raises(ConfigError, match="machine names must differ, got 'M'"):
+        hev_gym.get_config(spec)
+
+
+# ------------------------------------------------------------------ the Python API
+@pytest.mark.parametrize(
+    ("call", "needle"),
+    [
+        (lambda: hev_gym.Plant("C-3"), "powertrains must be a batch_powertrains"),
+        (lambda: hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16), params="x.toml"),
+         "params must be a PlantParams"),
+        (lambda: hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16), engine="x"),
+         "engine must be an engine model"),
+        (lambda: hev_gym.simulate("C-3", "THESIS-URBAN", engine="diesel"),
+         "engine must be an engine model"),
+    ],
+    ids=["powertrains", "params", "engine", "simulate engine"],
+)
+def test_plant_arguments_of_the_wrong_kind_are_refused(call, needle):
+    """They raised AttributeError deep in the plant (or, for the engine, later)."""
+    with pytest.raises(ParameterError, match=needle):
+        call()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"speed_start_mps": -10.0}, "speed_start_mps must be finite and >= 0"),
+        ({"speed_end_mps": np.nan}, "speed_end_mps must be finite and >= 0"),
+        ({"grade_rad": np.nan}, "grade_rad must be finite"),
+        ({"grade_rad": 3.0}, "within"),
+        ({"speed_start_mps": [10.0, 11.0]}, "one per vehicle"),
+    ],
+    ids=["negative speed", "NaN speed", "NaN grade", "steep grade", "shape"],
+)
+def test_plant_step_refuses_impossible_kinematics(kwargs, needle):
+    """A negative speed was simulated, a NaN grade gave a NaN SOC, a wrong shape numpy's
+    broadcast message."""
+    plant = hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16))
+    args = {"soc": 0.8, "speed_start_mps": 10.0, "speed_end_mps": 11.0, "ema": 0.5,
+            "gen": 0.5, **kwargs}
+    with pytest.raises(ParameterError, match=needle):
+        plant.step(**args)
+
+
+def test_a_vector_env_too_large_to_hold_is_refused():
+    """`num_envs=10**9` tried to allocate 26 GB (MemoryError)."""
+    import gymnasium as gym
+
+    with pytest.raises(ValueError, match="at most 1,048,576"):
+        gym.make_vec("hev_gym/PowerManager-v0", num_envs=10**9,
+                     vectorization_mode="vector_entry_point")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [({"ema_levels": 10**6}, "at most 10,001"), ({"ema_levels": 10**12}, "at most 10,001"),
+     ({"ema_levels": 1000, "gen_levels": 1000}, "the action grid has 1,000,000 levels"),
+     ({"soc_points": 10**9}, "at most 100,001")],
+    ids=["ema levels", "absurd levels", "grid", "soc points"],
+)
+def test_dp_grids_are_bounded(kwargs, needle):
+    """`ema_levels=10**6` ran for hours; 10**12 levels would not fit in memory."""
+    from hev_gym.baselines import solve_dp
+
+    with pytest.raises(ParameterError, match=needle):
+        solve_dp("C-3", 16, "THESIS-URBAN", **kwargs)
+
+
+def test_evaluate_takes_one_initial_soc():
+    """A `(low, high)` range was passed to the env, which drew the initial SOC from it."""
+    from hev_gym.baselines.evaluate import evaluate
+
+    with pytest.raises(ParameterError, match="soc_init must be a number"):
+        evaluate("rule", cycle="THESIS-URBAN", soc_init=(0.6, 0.9), with_dp=False)
+
+
+# ------------------------------------------------------------------ numba's cache
+def test_no_writable_numba_cache_compiles_instead_of_failing(monkeypatch):
+    """Run by a user who can write neither the package's `__pycache__` nor a home
+    directory, `import hev_gym` died with numba's "no locator available" traceback."""
+    import numba.core.caching
+
+    from hev_gym.plant import commands
+
+    def no_locator(py_func):
+        raise RuntimeError(f"cannot cache function {py_func.__name__!r}: no locator available")
+
+    monkeypatch.setattr(numba.core.caching, "FunctionCache", no_locator)
+    with pytest.warns(RuntimeWarning, match="set NUMBA_CACHE_DIR"):
+        assert commands._can_cache() is False
+    monkeypatch.undo()
+    assert commands._can_cache() is True
+    assert issubclass(ParameterError, HevGymError)
