@@ -439,6 +439,10 @@ def evaluate(
         if loader is None:
             raise _unknown_policy(policy)
         loaded = loader(policy, config, em_kw)
+    from hev_gym.baselines.dp import _number
+
+    # one initial SOC (the env would take a (low, high) range and draw from it)
+    soc_init = _number("soc_init", soc_init)
     if policy == "constant" and (ema is None or gen is None):
         raise ParameterError("policy 'constant' needs --ema and --gen (each in [0, 1])")
     cyc = _episode_cycle(cycle, duration_s)
