@@ -16,17 +16,12 @@ import pytest
 import hev_gym
 from hev_gym.cli import main
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
+from tests.test_engine import MAP_TEXT as ENGINE_MAP_TEXT
 
 HERE = Path(__file__).resolve().parent
 SHIPPED_AGENT = HERE.parent / "agents" / "pretrained" / "ema_gen" / "C-3_16kW_s0.zip"
 
-MAP_TEXT = (
-    "speed_rad_s\\torque_Nm,0,50,100,150\n"
-    "94.2478,0.16,0.50,0.90,1.30\n"
-    "209.44,0.47,1.00,1.70,2.40\n"
-    "314.159,0.91,1.70,2.60,3.40\n"
-    "418.879,1.49,2.50,3.60,4.70\n"
-)
+MAP_TEXT = ENGINE_MAP_TEXT.split("\n", 1)[1]  # the ADVISOR excerpt without its comment line
 TRQ_TEXT = (
     "speed_rad_s,max_torque_Nm,closed_throttle_torque_Nm\n"
     "94.2478,100,-20\n"
