@@ -424,9 +424,9 @@ def test_observation_table_agrees_with_the_space(book_keeper, preview_s):
 
 
 def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
-    """The envs' fast paths give the values of the Normaliser's full paths for every element
-    they cover, signed zeros, NaN and infinities included: column those of __call__ (the
-    vector env), affine those of one (the single env)."""
+    """The envs' per-element paths give the values of the Normaliser's full path for every
+    element they cover, NaN and infinities included: column those of __call__ byte for byte
+    (the vector env), element the same numbers on Python floats (the single env)."""
     env = make(book_keeper=True, preview_s=2).unwrapped
     norm = env._normalise
     rng = np.random.default_rng(5)
@@ -434,7 +434,9 @@ def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
     special = [0.0, -0.0, np.nan, np.inf, -np.inf, 1e-310, -1e-310, 1.0, -1.0]
     x = rng.normal(0.0, 30.0, (env.observation_space.shape[0], n))
     x[:, : len(special)] = special
-    dynamic = [0, 4, *range(7, 16)]  # the elements that are not prenormalised
+    ix = env._index
+    dynamic = [ix.soc, ix.fuel_window, *range(ix.book_keeper.start, ix.book_keeper.stop)]
+    assert dynamic == [0, 4, *range(7, 16)]  # the elements that are not prenormalised
     full = x.copy()
     for j, ab, lo, hi in norm._rows:  # __call__'s arithmetic, kept in float64
         y = full[j]
@@ -445,14 +447,8 @@ def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
         np.minimum(y, hi, out=y)
     for j in dynamic:
         assert norm.column(j, x[j]).tobytes() == full[j].tobytes()
-    for k in range(n):
-        ref = norm.one(x[:, k].tolist())
-        got = ref.copy()
-        for j in dynamic:
-            a, b, lo, hi = norm.affine(j)
-            y = float(x[j, k]) * a + b
-            got[j] = lo if y < lo else hi if y > hi else y
-        assert got.tobytes() == ref.tobytes()
+        got = np.array([norm.element(j, v) for v in x[j].tolist()])
+        np.testing.assert_array_equal(got, full[j])
 
 
 def test_docstring_and_docs_show_the_generated_tables():
@@ -563,63 +559,51 @@ def test_reward_is_the_sum_of_its_terms(reward):
 
 
 @pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
-def test_step_reward_is_the_generic_one_bit_for_bit(reward):
-    """The shipped families' step_reward (the single env's inlined fast path) equals the
-    generic RewardFamily.step_reward (w * raw, summed in order) for every float, signed
-    zeros included, sums too; a subclass that changes raw() gets the generic step_reward,
-    which calls it."""
-    from hev_gym.envs.reward import RewardFamily
+def test_each_reward_formula_is_written_once(reward):
+    """A family's raw() is the only place its terms are written: a family whose raw() doubles
+    every term doubles the single env's reward and info terms, their episode sums, and the
+    vector env's rewards and terms (doubling is exact in binary)."""
+    from hev_gym.envs.vector import PowerManagerVectorEnv
 
-    env = make(reward=reward, reward_weights={"violation": 0.0, "soc": -2.0})
-    fam = env.unwrapped.reward_family
+    kw = {"reward": reward, "cycle": "ECE-15", "decision_interval_s": 3}
+
+    def doubled(family):
+        class Doubled(type(family)):
+            def raw(self, s):
+                return tuple(2.0 * x for x in super().raw(s))
+
+        return Doubled(family.context, dict(zip(family.terms, family.weights, strict=True)))
+
+    act = _random_actions(11)
+    plain, twice = make(**kw), make(**kw)
+    twice.unwrapped.reward_family = doubled(twice.unwrapped.reward_family)
+    plain.reset(seed=1)
+    twice.reset(seed=1)
+    for k in range(100):
+        _, r1, te, tr, i1 = plain.step(act(k))
+        _, r2, _, _, i2 = twice.step(act(k))
+        assert r2 == 2.0 * r1
+        assert i2["reward_terms"] == {name: 2.0 * v for name, v in i1["reward_terms"].items()}
+        if te or tr:
+            m1, m2 = i1["episode_metrics"], i2["episode_metrics"]
+            assert m2["reward"] == 2.0 * m1["reward"]
+            assert m2["reward_terms"] == {k: 2.0 * v for k, v in m1["reward_terms"].items()}
+            break
+    else:
+        pytest.fail("the episode did not end")
+    envs, envs2 = PowerManagerVectorEnv(3, **kw), PowerManagerVectorEnv(3, **kw)
+    envs2.reward_family = doubled(envs2.reward_family)
+    envs.reset(seed=2)
+    envs2.reset(seed=2)
     rng = np.random.default_rng(0)
-    signs = lambda xs: [math.copysign(1.0, x) for x in xs]  # noqa: E731
-    fast_sums, generic_sums = [0.0] * len(fam.terms), [0.0] * len(fam.terms)
-    for k in range(300):
-        v = [float(x) for x in rng.normal(0.0, 10.0, 4)]
-        if k % 3 == 0:
-            v = [[0.0, -0.0][int(j)] for j in rng.integers(0, 2, 4)]
-        soc, target = ([0.7, 0.7, 0.75, 0.9, 0.6][k % 5], [0.7, 0.72, 0.5][k % 3])
-        args = (*v, int(rng.integers(1, 4)), soc, target, bool(k % 2), [1.0, 0.2, 0.05, 0.0][k % 4])
-        reward, terms = fam.step_reward(fast_sums, *args)
-        ref_reward, ref_terms = RewardFamily.step_reward(fam, generic_sums, *args)
-        assert list(terms) == list(fam.terms)
-        assert list(terms.values()) == list(ref_terms.values())
-        assert signs(terms.values()) == signs(ref_terms.values())
-        assert (reward, signs([reward])) == (ref_reward, signs([ref_reward]))
-        assert fast_sums == generic_sums and signs(fast_sums) == signs(generic_sums)
-
-    class Doubled(type(fam)):
-        def raw(self, *args):
-            return tuple(2.0 * x for x in super().raw(*args))
-
-    twice = Doubled(fam.context, dict(zip(fam.terms, fam.weights, strict=True)))
-    args = (1.5, 2.5, 3.5, 4.5, 2, 0.9, 0.6, True, 0.1)
-    sums = [0.0] * len(fam.terms)
-    assert list(twice.step_reward(sums, *args)[1].values()) == [
-        2.0 * x for x in fam.step_reward(sums, *args)[1].values()]
-
-
-@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
-def test_array_weighted_terms_are_the_generic_ones_bit_for_bit(reward):
-    """The shipped families' weighted_terms on arrays (the vector env's in-place fast path)
-    equals the generic w * raw byte for byte, signed zeros included, with one or several
-    plant steps per env step."""
-    from hev_gym.envs.reward import IntervalSums, RewardFamily
-
-    fam = make(reward=reward, reward_weights={"soc": -2.0}).unwrapped.reward_family
-    rng = np.random.default_rng(3)
-    n = 257
-    for steps in (1, rng.integers(0, 5, n)):
-        v = rng.normal(0.0, 10.0, (4, n))
-        v[:, ::3] = np.where(rng.uniform(size=(4, (n + 2) // 3)) < 0.5, 0.0, -0.0)
-        soc = rng.choice([0.7, 0.75, 0.9, 0.6], n)
-        target = rng.choice([0.7, 0.72, 0.5], n)
-        s = IntervalSums(*v, steps, soc, target, rng.uniform(size=n) < 0.3,
-                          rng.uniform(0.0, 1.0, n))
-        fast = np.asarray(fam.weighted_terms(s))
-        generic = np.asarray(RewardFamily.weighted_terms(fam, s))
-        assert fast.dtype == generic.dtype and fast.tobytes() == generic.tobytes()
+    for _ in range(5):
+        a = rng.uniform(-0.1, 1.1, (3, 2))
+        _, r1, _, _, i1 = envs.step(a)
+        _, r2, _, _, i2 = envs2.step(a)
+        np.testing.assert_array_equal(r2, 2.0 * r1)
+        for name in envs.reward_terms:
+            np.testing.assert_array_equal(i2["reward_terms"][name],
+                                          2.0 * i1["reward_terms"][name])
 
 
 def test_default_weights_and_overrides():

@@ -14,7 +14,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -24,18 +24,22 @@ from hev_gym.envs.book_keeper import WINDOW_MODES, trace_increments
 from hev_gym.envs.observation import (
     FieldSpec,
     Normaliser,
+    ObservationIndex,
     field_names,
     observation_fields,
+    observation_index,
     observation_space,
 )
 from hev_gym.envs.reward import (
     REWARD_FAMILIES,
+    IntervalSums,
     RewardContext,
     RewardFamily,
     StopRegenCurve,
     end_window_gain,
     feedback_equivalence_factor,
     make_reward,
+    total,
 )
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
@@ -56,6 +60,9 @@ __all__ = [
     "ActionType",
     "CycleTables",
     "EnvSettings",
+    "EpisodeCycles",
+    "EpisodeTotals",
+    "Interval",
     "NormalisedTables",
     "episode_metrics",
     "full_load_fuel_gps",
@@ -63,7 +70,9 @@ __all__ = [
     "parse_params",
     "parse_settings",
     "parse_soc_init",
+    "step_reward",
     "stop_regen_curve",
+    "write_time_fields",
 ]
 
 #: the render modes every env accepts (``render()`` itself lives in hev_gym.envs.render)
@@ -244,6 +253,15 @@ class EnvSettings:
         centre = feedback_equivalence_factor(s0, kp, kp_end, soc,
                                              soc_target - self.stop_regen(speed_mps), remaining)
         return np.clip(centre + (u - 0.5) * (s_hi - s_lo) * (1.0 - g), s_lo, s_hi)
+
+    def plant_command(self, u, soc, soc_target, speed_mps, remaining):
+        """The value the plant step takes for a power-command action ``u`` (in [0, 1],
+        ``ActionType.unit``) at a step that starts at ``soc`` and ``speed_mps`` with
+        ``remaining`` of the episode still to run: :meth:`ActionType.command`, or
+        :meth:`feedback_command` with ``equivalence_factor_feedback`` (floats or arrays)."""
+        if self.equivalence_factor_feedback is None:
+            return self.action.command(u, self)
+        return self.feedback_command(u, soc, soc_target, speed_mps, remaining)
 
     @property
     def action(self) -> ActionType:
@@ -733,7 +751,154 @@ def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Bo
     #: the name of every observation element, in order
     env.observation_field_names = field_names(s.fields)
     env._normalise = Normaliser(s.fields, NormalisedTables.FIELDS)
+    env._index = observation_index(s.fields)
     env._tables = CycleTables(s)
     t = s.action
     action_space = spaces.Box(t.low, t.high, t.shape, dtype=np.float32)
     return observation_space(s.fields), action_space
+
+
+# ---------------------------------------------------------------------------- the step
+# What both envs' step does alike, on floats (single env) or arrays of shape (N,) (vector
+# env): the interval's sums, its reward, the episode's totals and the time-only fields of
+# the observation.
+
+
+class Interval(NamedTuple):
+    """One env step's plant steps (its decision interval), summed."""
+
+    fuel_g: Any  #: fuel burnt [g]
+    battery_j: Any  #: net battery (chemical) energy given up [J], + discharge
+    unmet_j: Any  #: traction energy not delivered [J]
+    missed_steps: Any  #: plant steps that missed the trace
+    soc_sum: Any  #: sum of SOC after each plant step
+    steps: Any  #: plant steps taken
+    soc: Any  #: SOC after the last plant step
+    mode: Any  #: thesis mode code of the last plant step (MODE_LETTERS)
+    terminated: Any  #: SOC reached its window's bound (``terminate_on_soc_limit``)
+
+
+def step_reward(family: RewardFamily, interval: Interval, soc_target, done, remaining):
+    """The reward of one env step and its weighted terms (in the order of ``family.terms``):
+    ``family``'s formulas over the interval (``soc_target``: the SOC target the terms use,
+    ``done``: the episode ended in this step, ``remaining``: the episode's time still to run
+    as a fraction of its duration)."""
+    weighted = family.weighted_terms(IntervalSums(
+        interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
+        interval.steps, interval.soc, soc_target, done, remaining,
+    ))
+    return total(weighted), weighted
+
+
+class EpisodeTotals:
+    """An episode's running sums, for its metrics: floats (``num`` None: the single env) or
+    arrays of shape (num,) (the vector env's sub-envs)."""
+
+    def __init__(self, n_terms: int, num: int | None = None) -> None:
+        self._n_terms = n_terms
+        self._num = num
+        self.clear()
+
+    def clear(self, index: np.ndarray | None = None) -> None:
+        """Zero the sums (of the sub-envs ``index`` only, if given)."""
+        if index is not None:
+            for x in (self.fuel_g, self.battery_j, self.unmet_j, self.missed_steps,
+                      self.reward, *self.reward_terms):
+                x[index] = 0
+            return
+        if self._num is None:
+            self.fuel_g = self.battery_j = self.unmet_j = self.reward = 0.0
+            self.missed_steps = 0
+            self.reward_terms = [0.0] * self._n_terms
+        else:
+            n = self._num
+            self.fuel_g, self.battery_j, self.unmet_j, self.reward = (
+                np.zeros(n) for _ in range(4))
+            self.missed_steps = np.zeros(n, dtype=np.int64)
+            self.reward_terms = [np.zeros(n) for _ in range(self._n_terms)]
+
+    def add(self, interval: Interval, reward, weighted_terms) -> None:
+        """Add one env step."""
+        self.fuel_g += interval.fuel_g
+        self.battery_j += interval.battery_j
+        self.unmet_j += interval.unmet_j
+        self.missed_steps += interval.missed_steps
+        self.reward += reward
+        for i, v in enumerate(weighted_terms):
+            self.reward_terms[i] += v
+
+    def metrics(self, settings: EnvSettings, term_names: Sequence[str], *, soc_init, soc_final,
+                distance_m, duration_s) -> dict[str, Any]:
+        """The episode's metrics (:func:`episode_metrics`)."""
+        return episode_metrics(
+            params=settings.params,
+            tolerance=settings.charge_sustaining_tolerance,
+            fuel_g=self.fuel_g,
+            battery_j=self.battery_j,
+            unmet_j=self.unmet_j,
+            missed_steps=self.missed_steps,
+            soc_init=soc_init,
+            soc_final=soc_final,
+            distance_m=distance_m,
+            duration_s=duration_s,
+            dt_s=settings.dt_s,
+            episode_return=self.reward,
+            reward_terms=dict(zip(term_names, self.reward_terms, strict=True)),
+        )
+
+
+class EpisodeCycles(NamedTuple):
+    """Per sub-env (or per observation-table row) copies of its cycle's table entries."""
+
+    n: np.ndarray  #: plant steps of one pass of the cycle
+    off: np.ndarray  #: the cycle's first entry in the tables
+    E: np.ndarray  #: plant steps of the episode
+    ep_dist: np.ndarray  #: the episode's distance [m]
+    cycle_dist: np.ndarray  #: one pass's distance [m]
+    final_speed: np.ndarray  #: ``speed_mps`` at the episode's end, normalised
+    has_dist: np.ndarray  #: ep_dist > 0
+    all_have_dist: bool
+
+    @classmethod
+    def of(cls, tables: CycleTables, ntab: NormalisedTables, ci: np.ndarray) -> EpisodeCycles:
+        """The entries of the cycles ``ci`` (table indices, an int array)."""
+        ep_dist = tables.episode_dist[ci]
+        has_dist = ep_dist > 0.0
+        return cls(
+            n=tables.n[ci], off=tables.off[ci], E=tables.episode_steps[ci], ep_dist=ep_dist,
+            cycle_dist=tables.dist[ci], final_speed=ntab.final_speed[ci],
+            has_dist=has_dist, all_have_dist=bool(has_dist.all()),
+        )
+
+
+def write_time_fields(x: np.ndarray, index: ObservationIndex, ntab: NormalisedTables,
+                      tables: CycleTables, e, t, rep, c: EpisodeCycles) -> None:
+    """The observation fields that depend on the episode's time only, physical (those of
+    :data:`NormalisedTables.FIELDS` already normalised), into ``x`` (D, M): speed,
+    acceleration and wheel power of the upcoming step, time and distance remaining, the
+    preview; at the plant steps ``e`` (int arrays (M,); ``t = e % n``, ``rep = e // n``) of
+    the cycles ``c`` (one per column: the sub-envs, or the rows of an observation table)."""
+    E = c.E
+    k = c.off + t
+    np.take(ntab.speed, k, out=x[index.speed])
+    np.take(ntab.accel, k, out=x[index.accel])
+    np.take(ntab.wheel, k, out=x[index.wheel_power])
+    ended = e >= E
+    if ended.any():  # no upcoming step: the final speed, no acceleration, no demand
+        x[index.speed, ended] = c.final_speed[ended]
+        x[index.accel, ended] = ntab.end_accel
+        x[index.wheel_power, ended] = ntab.end_wheel
+    np.divide(E - e, E, out=x[index.time_remaining])
+    covered = rep * c.cycle_dist
+    covered += np.take(tables.cum_dist, k)
+    left = x[index.distance_remaining]
+    if c.all_have_dist:
+        np.subtract(c.ep_dist, covered, out=left)
+        np.divide(left, c.ep_dist, out=left)
+    else:
+        left[:] = 0.0
+        np.divide(c.ep_dist - covered, c.ep_dist, out=left, where=c.has_dist)
+    horizon = index.preview.stop - index.preview.start
+    if horizon:
+        ahead = e + np.arange(1, horizon + 1)[:, None]  # (H, M)
+        x[index.preview] = ntab.preview[(ahead - 1) % c.n + 1 + c.off] * (ahead <= E)

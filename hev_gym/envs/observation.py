@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -29,8 +30,10 @@ __all__ = [
     "DOC_PREVIEW_LABEL",
     "FieldSpec",
     "Normaliser",
+    "ObservationIndex",
     "field_names",
     "observation_fields",
+    "observation_index",
     "observation_space",
     "parse_observation_table",
     "preview_field",
@@ -166,6 +169,47 @@ def observation_fields(book_keeper: bool = False, preview_s: int = 0) -> tuple[F
     return tuple(fields)
 
 
+class ObservationIndex(NamedTuple):
+    """Where an observation holds each field the envs write (from its field specs,
+    :func:`observation_index`): element indices, and slices for the blocks."""
+
+    soc: int
+    speed: int
+    accel: int
+    wheel_power: int
+    fuel_window: int
+    time_remaining: int
+    distance_remaining: int
+    #: the Book Keeper's statistics, in the order of ``BOOK_KEEPER_FIELDS`` (empty without
+    #: ``book_keeper``)
+    book_keeper: slice
+    #: the speed preview, 1 ... H s ahead (empty without ``preview_s``)
+    preview: slice
+
+
+def observation_index(fields: Sequence[FieldSpec]) -> ObservationIndex:
+    """The :class:`ObservationIndex` of the observation made of ``fields``
+    (:func:`observation_fields`)."""
+    where: dict[str, slice] = {}
+    i = 0
+    for f in fields:
+        where[f.name] = slice(i, i + f.size)
+        i += f.size
+    book_keeper = [where[f.name] for f in BOOK_KEEPER_FIELDS if f.name in where]
+    return ObservationIndex(
+        soc=where["soc"].start,
+        speed=where["speed_mps"].start,
+        accel=where["accel_mps2"].start,
+        wheel_power=where["wheel_power_kw"].start,
+        fuel_window=where["fuel_window_l_per_100km"].start,
+        time_remaining=where["time_remaining_frac"].start,
+        distance_remaining=where["distance_remaining_frac"].start,
+        book_keeper=(slice(book_keeper[0].start, book_keeper[-1].stop) if book_keeper
+                     else slice(i, i)),
+        preview=where.get(preview_field(1).name, slice(i, i)),
+    )
+
+
 def _with_option(f: FieldSpec, option: str) -> FieldSpec:
     return dataclasses.replace(f, option=option)
 
@@ -225,9 +269,7 @@ class Normaliser:
             a, b = float(scale[j]), float(offset[j])
             self._rows.append((int(j), None if (a, b) == (1.0, 0.0) else (a, b),
                                float(olo[j]), float(ohi[j])))
-        # the same rows for :meth:`one`, split by kind (no per-element test of the kind)
-        self._clip_rows = [(j, lo, hi) for j, ab, lo, hi in self._rows if ab is None]
-        self._map_rows = [(j, *ab, lo, hi) for j, ab, lo, hi in self._rows if ab is not None]
+        self._element = {j: (ab, lo, hi) for j, ab, lo, hi in self._rows}
 
     def table(self, name: str, values: np.ndarray) -> np.ndarray:
         """``values`` of field ``name`` normalised and clipped (for prenormalised fields)."""
@@ -238,17 +280,16 @@ class Normaliser:
         """Index of the first element of field ``name``."""
         return self._start[name]
 
-    def affine(self, j: int) -> tuple[float, float, float, float]:
-        """``(scale, offset, low, high)`` of element ``j`` (not prenormalised): :meth:`one`
-        maps its value ``v`` onto ``min(max(v * scale + offset, low), high)``, written as
-        ``low if y < low else high if y > high else y``. A clip-only element (identity map)
-        has ``(1.0, -0.0)``: ``v * 1.0 + -0.0`` is ``v`` for every float, signed zeros and NaN
-        included, so the result is :meth:`one`'s."""
-        for i, ab, lo, hi in self._rows:
-            if i == j:
-                a, b = (1.0, -0.0) if ab is None else ab
-                return a, b, lo, hi
-        raise ValueError(f"element {j} is prenormalised (or out of range)")
+    def element(self, j: int, value: float) -> float:
+        """Element ``j`` (not prenormalised) of one observation: ``value`` (a float) mapped and
+        clipped as :meth:`__call__` does it, in Python floats (``min(max(...))`` written as
+        comparisons: the single env's per-step path). A clip-only element is only compared,
+        so signed zeros and NaN pass through as :meth:`__call__`'s ``maximum``/``minimum``
+        give them (up to the sign of a zero lying on a bound, see the class docstring)."""
+        scale_offset, lo, hi = self._element[j]
+        if scale_offset is not None:
+            value = value * scale_offset[0] + scale_offset[1]
+        return lo if value < lo else hi if value > hi else value
 
     def column(self, j: int, values: np.ndarray) -> np.ndarray:
         """Element ``j`` (not prenormalised) of N observations, ``values`` (N,) float64,
@@ -276,20 +317,6 @@ class Normaliser:
         out = np.empty(x.shape[::-1], dtype=np.float32)
         out[...] = x.T
         return out
-
-    def one(self, x: list[float]) -> np.ndarray:
-        # ``min(max(v, lo), hi)`` written as comparisons (several times faster; the same
-        # result for every float, NaN and signed zeros included)
-        for j, lo, hi in self._clip_rows:
-            v = x[j]
-            if v < lo:
-                x[j] = lo
-            elif v > hi:
-                x[j] = hi
-        for j, a, b, lo, hi in self._map_rows:
-            v = x[j] * a + b
-            x[j] = lo if v < lo else hi if v > hi else v
-        return np.array(x, dtype=np.float32)
 
 
 # ---------------------------------------------------------------------------- the table

@@ -1,16 +1,18 @@
 """``hev_gym/PowerManager-v0``: choose (EMA, GEN) for a hybrid van driving a cycle.
 
-The env is a thin shell over :class:`hev_gym.plant.stepper.CycleStepper`: it reads the cycle,
-calls the plant once per plant step and assembles observation, reward and info. Its docstring
-(the specification) is built at import, so that the observation and reward tables are the
-ones the code uses.
+The env is a thin shell over :class:`hev_gym.plant.stepper.CycleStepper`: :meth:`step
+<PowerManagerEnv.step>` checks the action, advances the plant through the decision interval
+(:meth:`~PowerManagerEnv._run_plant`), then computes the reward, the info and the observation
+in methods of those names. What it shares with the vector env (the interval's sums, the
+reward, the episode's totals, the observation's time-only fields) is in
+:mod:`hev_gym.envs.common`. Its docstring (the specification) is built at import, so that the
+observation and reward tables are the ones the code uses.
 """
 
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -24,10 +26,14 @@ from hev_gym.envs.common import (
     DEFAULTS,
     RENDER_MODES,
     EnvSettings,
+    EpisodeCycles,
+    EpisodeTotals,
+    Interval,
     NormalisedTables,
-    episode_metrics,
     init_common,
     parse_options,
+    step_reward,
+    write_time_fields,
 )
 from hev_gym.envs.observation import (
     DOC_PREVIEW_LABEL,
@@ -38,17 +44,33 @@ from hev_gym.envs.reward import REWARD_FAMILIES, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
 from hev_gym.plant.scalar import ScalarStepper
 
-__all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PowerManagerEnv"]
+__all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PlantStep", "PowerManagerEnv"]
 
-_N_CORE = 7  # core observation fields (observation.CORE_FIELDS)
-_N_BK = 9  # Book Keeper fields (observation.BOOK_KEEPER_FIELDS)
-_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
-_FLOAT32 = np.dtype(np.float32)
 #: the largest observation table (_obs_table_of_episode) built per cycle [bytes] (4 MB: about
-#: 29,000 rows of 7 fields, built in about 45 ms); longer episodes build every observation
-#: per step
+#: 150,000 rows of 7 fields); longer episodes build every observation per step
 _OBS_TABLE_MAX = 1 << 22
-_ARRAY_OBJECT_BYTES = 112  # the size of a row's view object (sys.getsizeof), on 64 bits
+
+
+class PlantStep(NamedTuple):
+    """One plant step of the vehicle, as the compiled step returns it (``kernel.step_one``
+    and its power-command twins, called through :class:`~hev_gym.plant.scalar.ScalarStepper`'s
+    ``step_fn``, ``split_fn``, ``share_fn``, ``ecms_fn``: the fields of its ``ScalarStep``
+    but the machine powers)."""
+
+    soc_next: float
+    fuel_g: float
+    phase: int  #: PHASE_NAMES code
+    mode: int  #: thesis mode code (MODE_LETTERS)
+    engine_on: bool
+    wheel_power_w: float
+    unmet_w: float  #: traction power not delivered [W]
+    missed: bool  #: the step missed the trace
+    battery_power_w: float  #: terminal, + discharge
+    battery_chemical_j: float  #: stored energy given up (+ discharge)
+    regenerated_j: float
+    friction_brake_j: float
+    gear: int  #: 0-based gear index (0 at standstill)
+    engine_power_w: float  #: crank power (negative when motored unfuelled)
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -62,65 +84,37 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
         self.reward_terms = self.reward_family.terms
-        self._weights = self.reward_family.weights
+        self._totals = EpisodeTotals(len(self.reward_terms))
         self._bk = ScalarBookKeeper(s.fuel_window_s, s.window_mode, s.dt_s,
                                     s.params.fuel.density_g_per_l, statistics=s.book_keeper)
-        self._preview_j = np.arange(1, s.preview_s + 1)
-        # settings read by every step, as attributes (fewer lookups on the hot path)
-        self._decision_steps = s.decision_steps
-        self._dt = s.dt_s
-        self._full_bk = s.book_keeper
-        self._preview = s.preview_s > 0
-        self._terminate_on_soc_limit = s.terminate_on_soc_limit
-        # the action is a power command (one value, checked and clipped as EMA is)
-        self._split = s.action.command_mode is not None
-        self._step_reward = self.reward_family.step_reward
-        self._kinetic = self.reward_family.kinetic_reference
         self._needs_reset = True
         self._render_history = None
-        # the observation: per cycle, a table of the fields that depend on the time only
-        # (_obs_table_of_episode); the others' normalisation, for _observe
-        self._obs_tables: dict[int, list[np.ndarray] | None] = {}
-        norm = self._normalise
-        self._soc_affine = norm.affine(norm.start("soc"))
-        self._fuel_affine = norm.affine(norm.start("fuel_window_l_per_100km"))
-        self._bk_affine = [norm.affine(_N_CORE + i) for i in range(_N_BK)] if s.book_keeper else []
+        # per cycle, the table of the observation's time-only fields (_obs_table_of_episode)
+        self._obs_tables: dict[int, np.ndarray | None] = {}
         self._init_episode(0, s.soc_init[0])
 
     # ------------------------------------------------------------------ plant
     def _build_plant(self) -> None:
-        """The stepper over every known cycle, its scalar fast path, the normalised tables."""
-        self._stepper = self.settings.make_stepper(self._tables.cycles, 1)
-        # one vehicle: the scalar fast path (proved equal to the batched step in
-        # tests/test_plant_scalar.py)
-        self._fast = ScalarStepper(self._stepper)
-        self._ntab = nt = NormalisedTables.build(
-            self._normalise, self._tables, self.settings.preview_s > 0
-        )
-        # the tables a step reads, as Python lists: indexing a list is several times
-        # cheaper than ndarray.item, and gives the same floats
-        tb = self._tables
-        self._lists = SimpleNamespace(
-            speed=nt.speed.tolist(),
-            accel=nt.accel.tolist(),
-            wheel=nt.wheel.tolist(),
-            cum_dist=tb.cum_dist.tolist(),
-            bk_rows=tb.bk_rows.tolist(),
-            bk_dist=tb.bk_rows[:, DIST].tolist(),
-        )
-        # the compiled plant step, called without a wrapper on the hot path: (kin, par, row,
-        # soc, EMA or the power-split fraction, GEN) -> the fields of ScalarStep
-        f = self._fast
-        step_fn = {"ema_gen": f.step_fn, "power_split": f.split_fn,
-                   "engine_share": f.share_fn, "equivalence_factor": f.ecms_fn}
-        self._plant = (
-            step_fn[self.settings.action_type], f.kin, f.par, f.row_of_sample, f.offset,
-        )
+        """The stepper over every known cycle, its one-vehicle front, the normalised tables."""
+        s = self.settings
+        self._stepper = s.make_stepper(self._tables.cycles, 1)
+        self._fast = f = ScalarStepper(self._stepper)
+        self._ntab = NormalisedTables.build(self._normalise, self._tables, s.preview_s > 0)
+        # the compiled plant step for this action type: (kin, par, row, soc, EMA or the power
+        # command, GEN) -> the fields of PlantStep
+        self._plant_step = {"ema_gen": f.step_fn, "power_split": f.split_fn,
+                            "engine_share": f.share_fn,
+                            "equivalence_factor": f.ecms_fn}[s.action_type]
+        # the Book Keeper's trace increments by table entry, as lists of Python floats (what
+        # ScalarBookKeeper adds up)
+        self._bk_rows = self._tables.bk_rows.tolist()
+        self._bk_dist = self._tables.bk_rows[:, DIST].tolist()
 
     def __getstate__(self) -> dict[str, Any]:
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
-        for derived in ("_stepper", "_fast", "_plant", "_lists", "_obs_tables", "_obs_table"):
+        for derived in ("_stepper", "_fast", "_plant_step", "_bk_rows", "_bk_dist",
+                        "_obs_tables", "_obs_table"):
             del state[derived]
         return state
 
@@ -171,24 +165,17 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     def _init_episode(self, ci: int, soc0: float) -> None:
         tb = self._tables
         self._ci = ci
-        self._n = int(tb.n[ci])
-        self._off = int(tb.off[ci])
-        self._E = int(tb.episode_steps[ci])
-        self._episode = (self._n, self._off, self._E, ci)  # what step() reads, in one
+        self._n = int(tb.n[ci])  # plant steps of one pass of the cycle
+        self._off = int(tb.off[ci])  # the cycle's first entry in the tables
+        self._E = int(tb.episode_steps[ci])  # plant steps of the episode
         self._ep_dist = float(tb.episode_dist[ci])
         self._cycle_dist = float(tb.dist[ci])
-        self._final_speed = float(self._ntab.final_speed[ci])
-        self._e = 0
+        self._e = 0  # plant steps into the episode
         self._soc = soc0
         self._soc0 = soc0
         target = self.settings.soc_target
         self._soc_target = soc0 if target is None else target
-        self._fuel_g = 0.0
-        self._battery_j = 0.0
-        self._unmet_j = 0.0
-        self._missed = 0
-        self._term_sums = [0.0] * len(self._weights)
-        self._return = 0.0
+        self._totals.clear()
         self._bk.reset()
         self._obs_table = self._obs_table_of_episode()
 
@@ -198,255 +185,195 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ResetNeeded(
                 "the episode has ended (or never started): call reset() before step()"
             )
-        split = self._split
-        if split:
-            action = self._command_as_pair(as_real_array(action), action)
-        # the action's float32 copy for the info, if it is the caller's float32 array
-        # within the bounds (a copy: never the caller's array); else built from (ema, gen)
-        applied = None
-        if type(action) is np.ndarray and action.dtype is _FLOAT32 and (
-            action.shape == ACTION_SHAPE
-        ):  # the usual case (the action space's samples): tolist() gives the floats
-            # np.asarray(..., float64) would
-            ema, gen = action.tolist()
-            applied = action
-        elif type(action) is np.ndarray and action.shape == ACTION_SHAPE and (
-            action.dtype.kind == "f"
-        ):
-            ema, gen = action.tolist()
-        else:
-            a = as_real_array(action)
-            if a.shape != ACTION_SHAPE:
-                raise ValueError(
-                    f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
-                )
-            ema, gen = a.tolist()
-        if 0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0:  # (NaN fails it too)
-            clipped = False
-        else:
-            if not (math.isfinite(ema) and math.isfinite(gen)):
-                raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
-            clipped = True
-            applied = None
-            ema = min(max(ema, 0.0), 1.0)
-            gen = min(max(gen, 0.0), 1.0)
+        command, gen, applied, clipped = self._checked_action(action)
+        interval = self._run_plant(command, gen)
+        terminated = interval.terminated
+        truncated = self._e >= self._E and not terminated
+        done = terminated or truncated
+        reward, terms = self._reward(interval, done)
+        self._totals.add(interval, reward, terms)
+        info = self._info(interval, applied, clipped, terms, done)
+        if done:
+            self._needs_reset = True
+        return self._observation(interval), reward, terminated, truncated, info
+
+    def _checked_action(self, action: Any) -> tuple[float, float, np.ndarray, bool]:
+        """The plant step's inputs for ``action`` -- (EMA, GEN), or the power command and 0
+        for the power-command action types --, the applied action as the info reports it
+        (float32, in the agent's units) and whether it was clipped. Values outside the action
+        space are clipped to it; NaN, infinite values and a wrong shape raise ValueError."""
+        kind = self.settings.action
+        pair = kind.command_mode is None  # (EMA, GEN)
+        a = as_real_array(action)
+        if a.shape != kind.shape:
+            what = "(EMA, GEN)" if pair else f"({kind.meaning}, action_type={kind.name!r})"
+            raise ValueError(f"action must have shape {kind.shape} {what}, got shape {a.shape}")
+        u = kind.unit(a).tolist()  # each element in [0, 1] inside the space
+        if not all(map(math.isfinite, u)):
+            bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
+            raise ValueError(f"action must be finite ({bounds}), got {action!r}")
+        clipped = not all(0.0 <= x <= 1.0 for x in u)
+        if clipped:
+            u = [min(max(x, 0.0), 1.0) for x in u]
+        if pair:
+            ema, gen = u
+            return ema, gen, np.array(u, dtype=np.float32), clipped
+        (u,) = u
+        remaining = (self._E - self._e) / self._E
+        speed = self._tables.speed.item(self._off + self._e % self._n)
+        command = float(self.settings.plant_command(u, self._soc, self._soc_target, speed,
+                                                    remaining))
+        return command, 0.0, np.array((kind.action(u),), dtype=np.float32), clipped
+
+    def _run_plant(self, command: float, gen: float) -> Interval:
+        """Advance the plant through this env step's plant steps (``decision_steps``; fewer
+        where the episode ends or, with ``terminate_on_soc_limit``, SOC reaches its window's
+        bound); the Book Keeper (and the render history) follow every plant step."""
+        s = self.settings
+        f = self._fast
+        n, off = self._n, self._off
+        first_row = f.offset[self._ci]  # the kernel's table row of sample t: first_row + t
+        at_limit = s.soc_at_limit if s.terminate_on_soc_limit else None
         e = e0 = self._e
-        n, off, E, ci = self._episode  # (one attribute for four)
-        if split:  # the command's value in [0, 1] as the plant step takes it
-            unit = ema
-            if self.settings.equivalence_factor_feedback is None:
-                ema = self.settings.action.command(unit, self.settings)
-            else:
-                ema = float(self.settings.feedback_command(
-                    unit, self._soc, self._soc_target, self._tables.speed.item(off + e % n),
-                    (E - e) / E))
-        d = self._decision_steps
-        stop = e + d  # the plant steps of this env step: e ... stop - 1
-        if stop > E:
-            stop = E
+        stop = min(e + s.decision_steps, self._E)
         soc = self._soc
-        bk = self._bk
-        lists = self._lists
-        full_bk = self._full_bk
-        bk_rows = lists.bk_rows
-        bk_dist = lists.bk_dist
-        plant_step, kin, par, row_of_sample, offset = self._plant
-        first_row = offset[ci]  # (the table row of sample t is row_of_sample[first_row + t])
-        dt = self._dt
-        history = self._render_history if self.render_mode is not None else None
-        at_limit = self.settings.soc_at_limit if self._terminate_on_soc_limit else None
         fuel = battery = unmet = soc_sum = 0.0
         missed = 0
         terminated = False
-        while e < stop:
+        while e < stop:  # (at least one plant step: e < E on entry)
             t = e % n
-            (
-                soc, f, phase, mode, _engine_on, _wheel_w, unmet_w, miss, _battery_w,
-                battery_j, _regenerated_j, friction_j, gear, engine_w,
-            ) = plant_step(kin, par, row_of_sample[first_row + t], soc, ema, gen)
-            fuel += f
-            battery += battery_j
-            unmet += unmet_w * dt
-            missed += miss
+            r = PlantStep._make(self._plant_step(f.kin, f.par, f.row_of_sample[first_row + t],
+                                                 soc, command, gen))
+            soc = r.soc_next
+            fuel += r.fuel_g
+            battery += r.battery_chemical_j
+            unmet += r.unmet_w * s.dt_s
+            missed += r.missed
             soc_sum += soc
-            if full_bk:
-                bk.update(bk_rows[off + t], f, gear, phase != STANDSTILL)
+            if self._bk.full:
+                self._bk.update(self._bk_rows[off + t], r.fuel_g, r.gear, r.phase != STANDSTILL)
             else:
-                fuel_window = bk.update_fuel(bk_dist[off + t], f)
+                self._bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
             e += 1
-            if history is not None:
-                history.record(
-                    e * dt, self._tables.speed.item(off + t + 1), soc,
-                    engine_w, sum(self._fast.machine_w.tolist()), friction_j / dt,
+            if self._render_history is not None:
+                self._render_history.record(
+                    e * s.dt_s, self._tables.speed.item(off + t + 1), soc, r.engine_power_w,
+                    sum(f.machine_w.tolist()), r.friction_brake_j / s.dt_s,
                 )
             if at_limit is not None and at_limit(soc):
                 terminated = True
                 break
-        # (mode: of the last plant step; there is at least one, e < E on entry)
-        steps = e - e0
         self._e = e
         self._soc = soc
-        truncated = e >= E and not terminated
-        done = terminated or truncated
+        return Interval(fuel, battery, unmet, missed, soc_sum, e - e0, soc, r.mode, terminated)
 
+    def _reward(self, interval: Interval, done: bool) -> tuple[float, list[float]]:
+        """The reward and its weighted terms (in the order of :attr:`reward_terms`)."""
+        family = self.reward_family
         target = self._soc_target
-        if self._kinetic:  # the reward's reference counts the charge the motion returns
-            target = target - self.reward_family.reference_offset(
-                self._tables.speed.item(off + e % n))
-        reward, terms = self._step_reward(
-            self._term_sums, fuel, battery, unmet, soc_sum, steps, soc, target, done,
-            (E - e) / E,
-        )
-        self._return += reward
-        self._fuel_g += fuel
-        self._battery_j += battery
-        self._unmet_j += unmet
-        self._missed += missed
+        if family.kinetic_reference:  # the charge the motion still returns counts as held
+            target = target - family.reference_offset(
+                self._tables.speed.item(self._off + self._e % self._n))
+        return step_reward(family, interval, target, done, (self._E - self._e) / self._E)
 
+    def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
+              terms: list[float], done: bool) -> dict[str, Any]:
+        dt = self.settings.dt_s
         info: dict[str, Any] = {
-            "action": applied.copy() if applied is not None
-            else np.array((self.settings.action.action(unit),) if split else (ema, gen),
-                          dtype=np.float32),
+            "action": applied,
             "action_clipped": clipped,
-            "soc": soc,
-            "fuel_g": fuel,
-            "battery_chemical_j": battery,
-            "unmet_demand_j": unmet,
-            "trace_missed_s": missed * dt,
-            "mode": mode,
-            "time_s": e * dt,
-            "reward_terms": terms,
+            "soc": interval.soc,
+            "fuel_g": interval.fuel_g,
+            "battery_chemical_j": interval.battery_j,
+            "unmet_demand_j": interval.unmet_j,
+            "trace_missed_s": interval.missed_steps * dt,
+            "mode": interval.mode,
+            "time_s": self._e * dt,
+            "reward_terms": dict(zip(self.reward_terms, terms, strict=True)),
         }
         if done:
-            self._needs_reset = True
             info["episode_metrics"] = self._metrics()
-        rows = self._obs_table
-        if rows is None or terminated:  # (a termination may stop off the table's grid)
-            return self._observe(), reward, terminated, truncated, info
-        # the observation: the fields that depend on e only from the episode's table (one row
-        # copy instead of building, normalising and converting the list as _observe does);
-        # the others normalised here as Normaliser.one does (Normaliser.affine)
-        obs = rows[-(-e // d)].copy()  # (the row of e = ceil(e / d): e = 0, d, 2d, ... or E)
-        a, b, lo, hi = self._soc_affine
-        v = soc * a + b
-        obs[0] = lo if v < lo else hi if v > hi else v
-        if full_bk:
-            self._write_statistics(obs)
-        else:
-            a, b, lo, hi = self._fuel_affine
-            v = fuel_window * a + b  # (the Book Keeper's last update returned it)
-            obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
-        return obs, reward, terminated, truncated, info
-
-    # --- power-command action types (power_split, engine_share, equivalence_factor) ------
-    def _command_as_pair(self, a: np.ndarray, action: Any) -> np.ndarray:
-        """A power-command action, checked, as (u, 0) with u its value in [0, 1]
-        (``ActionType.unit``): ``step`` then clips and reports it as it does EMA."""
-        t = self.settings.action
-        if a.shape != t.shape:
-            raise ValueError(
-                f"action must have shape {t.shape} ({t.meaning}, action_type={t.name!r}), "
-                f"got shape {a.shape}"
-            )
-        if not math.isfinite(float(a[0])):
-            raise ValueError(
-                f"action must be finite (in [{t.low:g}, {t.high:g}]), got {action!r}"
-            )
-        return np.array((t.unit(a[0]), 0.0))
+        return info
 
     def _metrics(self) -> dict[str, Any]:
-        s = self.settings
-        return episode_metrics(
-            params=s.params,
-            tolerance=s.charge_sustaining_tolerance,
-            fuel_g=self._fuel_g,
-            battery_j=self._battery_j,
-            unmet_j=self._unmet_j,
-            missed_steps=self._missed,
-            soc_init=self._soc0,
-            soc_final=self._soc,
-            distance_m=self._covered_m(),
-            duration_s=self._e * s.dt_s,
-            dt_s=s.dt_s,
-            episode_return=self._return,
-            reward_terms=dict(zip(self.reward_terms, self._term_sums, strict=True)),
+        return self._totals.metrics(
+            self.settings, self.reward_terms, soc_init=self._soc0, soc_final=self._soc,
+            distance_m=self._covered_m(), duration_s=self._e * self.settings.dt_s,
         )
 
     def _covered_m(self) -> float:
         e, n = self._e, self._n
-        return (e // n) * self._cycle_dist + self._lists.cum_dist[self._off + e % n]
+        return (e // n) * self._cycle_dist + float(self._tables.cum_dist[self._off + e % n])
 
     # ------------------------------------------------------------------ observation
+    def _observation(self, interval: Interval) -> np.ndarray:
+        """The observation after a step: the row of the episode's table of time-only fields
+        (:meth:`_obs_table_of_episode`) with SOC and the window statistics written in, or
+        built field by field (:meth:`_observe`) where there is no row -- a long episode
+        without a table, or a termination inside a decision interval."""
+        table = self._obs_table
+        if table is None or interval.terminated:
+            return self._observe()
+        obs = table[-(-self._e // self.settings.decision_steps)].copy()  # row ceil(e / d)
+        ix = self._index
+        element = self._normalise.element
+        fuel_window, stats = self._window_statistics()
+        obs[ix.soc] = element(ix.soc, self._soc)
+        obs[ix.fuel_window] = element(ix.fuel_window, fuel_window)
+        if stats is not None:
+            obs[ix.book_keeper] = [element(j, v) for j, v in
+                                   zip(range(ix.book_keeper.start, ix.book_keeper.stop), stats,
+                                       strict=True)]
+        return obs
+
     def _observe(self) -> np.ndarray:
-        """The observation, built and normalised field by field (at reset, and where step()
-        has no table row: see there)."""
-        if self._full_bk:
-            stats = self._bk.statistics()
-            x = self._physical(self._e, self._soc, stats[FUEL_L_PER_100KM], stats)
-        else:
-            x = self._physical(self._e, self._soc, self._bk.fuel_l_per_100km(), None)
-        return self._normalise.one(x)
+        """The observation, built and normalised field by field (at reset, and where
+        :meth:`_observation` has no table row)."""
+        e = np.array([self._e])
+        x = self._physical(e, np.array([self._ci]), *self._window_statistics())
+        x[self._index.soc] = self._soc
+        return self._normalise(x)[0]
 
-    def _write_statistics(self, obs: np.ndarray) -> None:
-        """The window's fuel consumption and the Book Keeper's statistics into ``obs``,
-        normalised as Normaliser.one does (``book_keeper=True``)."""
+    def _window_statistics(self) -> tuple[float, list[float] | None]:
+        """The window's fuel consumption and (with ``book_keeper``) the Book Keeper's
+        statistics, in the order of the observation's fields."""
+        if not self._bk.full:
+            return self._bk.fuel_l_per_100km(), None
         stats = self._bk.statistics()
-        a, b, lo, hi = self._fuel_affine
-        v = stats[FUEL_L_PER_100KM] * a + b
-        obs[_FUEL_WINDOW] = lo if v < lo else hi if v > hi else v
-        normalised = []
-        for x, (a, b, lo, hi) in zip(stats[:_N_BK], self._bk_affine, strict=True):
-            v = x * a + b
-            normalised.append(lo if v < lo else hi if v > hi else v)
-        obs[_N_CORE : _N_CORE + _N_BK] = normalised
+        ix = self._index.book_keeper
+        return stats[FUEL_L_PER_100KM], stats[: ix.stop - ix.start]
 
-    def _physical(self, e: int, soc: float, fuel_window: float, stats: Any) -> list[float]:
-        """The observation before normalisation at plant step ``e`` of the episode, with the
-        given SOC, window fuel consumption and Book Keeper statistics (with
-        ``book_keeper``)."""
-        lists = self._lists
-        n, off, E, _ = self._episode
-        k = off + e % n
-        ep = self._ep_dist
-        if ep > 0.0:  # (_covered_m, inline)
-            left = (ep - ((e // n) * self._cycle_dist + lists.cum_dist[k])) / ep
-        else:
-            left = 0.0
-        if e < E:
-            x = [soc, lists.speed[k], lists.accel[k], lists.wheel[k], fuel_window,
-                 (E - e) / E, left]
-        else:  # no upcoming step: the final speed, no acceleration, no demand
-            nt = self._ntab
-            x = [soc, self._final_speed, nt.end_accel, nt.end_wheel, fuel_window,
-                 (E - e) / E, left]
-        if self._full_bk:
-            x += stats[:_N_BK]
-        if self._preview:
-            j = self._preview_j
-            ahead = e + j
-            x += (self._ntab.preview[(ahead - 1) % n + 1 + off] * (ahead <= E)).tolist()
+    def _physical(self, e: np.ndarray, ci: np.ndarray, fuel_window: float,
+                  stats: list[float] | None) -> np.ndarray:
+        """The observations before normalisation (D, M) at the plant steps ``e`` of the
+        episodes of the cycles ``ci`` (arrays (M,)), with SOC 0 and the given window
+        statistics."""
+        tb = self._tables
+        c = EpisodeCycles.of(tb, self._ntab, ci)
+        x = np.zeros((self.observation_space.shape[0], e.size))
+        ix = self._index
+        x[ix.fuel_window] = fuel_window
+        if stats is not None:
+            x[ix.book_keeper] = np.array(stats)[:, None]
+        write_time_fields(x, ix, self._ntab, tb, e, e % c.n, e // c.n, c)
         return x
 
-    def _obs_table_of_episode(self) -> list[np.ndarray] | None:
+    def _obs_table_of_episode(self) -> np.ndarray | None:
         """The normalised observations at the plant steps e = 0, d, 2d, ... and E where the
         episode's env steps end (d: decision_steps), with SOC, window fuel consumption and
-        Book Keeper statistics 0 (``_observe`` writes those): one row per env step of the
-        episode, the same values as :meth:`_physical` and ``Normaliser.one`` give. Built once
-        per cycle; None (every observation built per step) if it would be large."""
+        Book Keeper statistics 0 (:meth:`_observation` writes those): one row per env step
+        of the episode, built by :meth:`_observe`'s code. Built once per cycle; None (every
+        observation built per step) if it would be large."""
         ci = self._ci
         if ci not in self._obs_tables:
-            d, E = self._decision_steps, self._E
+            d, E = self.settings.decision_steps, self._E
             rows = -(-E // d) + 1
             table = None
-            row_bytes = 4 * self.observation_space.shape[0] + _ARRAY_OBJECT_BYTES
-            if rows * row_bytes <= _OBS_TABLE_MAX:
-                zeros = [0.0] * _N_BK if self._full_bk else None
-                one = self._normalise.one
-                # a list of the 2-D array's rows (views): indexing a list and copying a view
-                # is cheaper than making the view at every step
-                table = list(np.array([
-                    one(self._physical(min(j * d, E), 0.0, 0.0, zeros)) for j in range(rows)
-                ]))
+            if rows * 4 * self.observation_space.shape[0] <= _OBS_TABLE_MAX:
+                e = np.minimum(np.arange(rows) * d, E)
+                stats = [0.0] * (self._index.book_keeper.stop - self._index.book_keeper.start)
+                table = self._normalise(self._physical(e, np.full(rows, ci), 0.0,
+                                                       stats if self._bk.full else None))
             self._obs_tables[ci] = table
         return self._obs_tables[ci]
 

@@ -69,9 +69,8 @@ Default weights: fuel 0.5, soc 0.5 (Table 6.8, w1 = w2; Table 6.9 is 0.7 / 0.3),
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from operator import mul
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -87,6 +86,7 @@ __all__ = [
     "feedback_equivalence_factor",
     "make_reward",
     "render_reward_table",
+    "total",
 ]
 
 
@@ -156,16 +156,11 @@ def end_window_gain(remaining):
     return g * (g > 0.0)
 
 
-def _weigh(term: np.ndarray, weight: float) -> None:
-    """``term *= weight`` in place; skipped for a weight of 1.0 (``x * 1.0`` is ``x`` for
-    every float, signed zeros and NaN included: one pass fewer)."""
-    if weight != 1.0:
-        term *= weight
-
-
-def _pos(x):
-    """max(x, 0) for floats and arrays alike."""
-    return x * (x > 0.0)
+def _soc_end_penalty(s: IntervalSums, c: RewardContext):
+    """The ``soc`` term: -max(0, |SOC - target| - soc_band) at the episode's last step, 0
+    before (floats or arrays)."""
+    beyond_band = abs(s.soc - s.soc_target) - c.soc_band
+    return -(beyond_band * (beyond_band > 0.0)) * s.done
 
 
 class RewardFamily:
@@ -211,58 +206,26 @@ class RewardFamily:
             return 0.0 * np.asarray(speed_mps) if np.ndim(speed_mps) else 0.0
         return curve(speed_mps)
 
-    def raw(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
-    ) -> tuple:
-        """The unweighted terms, in the order of :attr:`terms`, from the fields of
-        :class:`IntervalSums` given one by one (the single env's fast path)."""
+    def raw(self, s: IntervalSums) -> tuple:
+        """The family's formulas: each term's unweighted value over the env step ``s``, in the
+        order of :attr:`terms` (floats for the single env, arrays of shape (N,) for the vector
+        env: the formulas use only arithmetic, ``abs`` and comparisons). The only place a
+        term is written: the reward, ``info["reward_terms"]`` and both envs come from it."""
         raise NotImplementedError
 
-    def raw_terms(self, s: IntervalSums) -> tuple:
-        """The unweighted terms, in the order of :attr:`terms`."""
-        return self.raw(*s)
-
-    def weighted(
-        self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining
-    ) -> list:
-        """The weighted terms from the fields of :class:`IntervalSums` given one by one."""
-        raw = self.raw(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done, remaining)
-        # w * x for each term (map: no comprehension frame; the envs zip the result with
-        # the term names strictly, so a family whose raw() and terms disagree still fails)
-        return list(map(mul, self.weights, raw))
-
     def weighted_terms(self, s: IntervalSums) -> list:
-        return self.weighted(*s)
+        """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`
+        (``info["reward_terms"]``)."""
+        return [w * x for w, x in zip(self.weights, self.raw(s), strict=True)]
 
-    def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-        remaining,
-    ) -> tuple[float, dict]:
-        """The single env's step: ``(reward, terms)``, the weighted terms by name in the order
-        of :attr:`terms` (``info["reward_terms"]``) and their sum in that order from 0.0 (the
-        reward); each term is added to ``sums`` (the episode's running sums, a list in the
-        order of :attr:`terms`). The fields of :class:`IntervalSums` come one by one."""
-        terms = dict(zip(
-            self.terms,
-            self.weighted(fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-                          remaining),
-            strict=True,
-        ))
-        reward = 0.0
-        for i, v in enumerate(terms.values()):
-            reward = reward + v
-            sums[i] += v
-        return reward, terms
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        # the shipped families' step_reward() and weighted_terms() inline their raw() and the
-        # weights: a subclass that changes raw() or weighted() and not these gets the generic
-        # ones, which call them
-        if "raw" in cls.__dict__ or "weighted" in cls.__dict__:
-            for fast in ("step_reward", "weighted_terms"):
-                if fast not in cls.__dict__:
-                    setattr(cls, fast, getattr(RewardFamily, fast))
+def total(weighted_terms: Sequence) -> Any:
+    """The reward: the weighted terms summed in order from 0.0 (so that it is a float, or a
+    fresh array, whatever the terms are)."""
+    reward = 0.0
+    for v in weighted_terms:
+        reward = reward + v
+    return reward
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -283,63 +246,12 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-            remaining) -> tuple:
+    def raw(self, s: IntervalSums) -> tuple:
         c = self.context
-        return (
-            -fuel_g,
-            -battery_j * c.fuel_g_per_battery_j,
-            -_pos(abs(soc - soc_target) - c.soc_band) * done,
-            -unmet_j * 1e-3,
-        )
-
-    def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-        remaining,
-    ) -> tuple[float, dict]:
-        # raw(), the weights and the sums inline (the single env's hot path): the same
-        # operations in the same order as the generic step_reward, so the same values
-        # (signed zeros included)
-        w_fuel, w_battery, w_soc, w_violation = self.weights
-        c = self.context
-        x = abs(soc - soc_target) - c.soc_band
-        fuel = w_fuel * -fuel_g
-        battery = w_battery * (-battery_j * c.fuel_g_per_battery_j)
-        soc_term = w_soc * (-(x * (x > 0.0)) * done)  # (-_pos(x) * done)
-        violation = w_violation * (-unmet_j * 1e-3)
-        sums[0] += fuel
-        sums[1] += battery
-        sums[2] += soc_term
-        sums[3] += violation
-        return 0.0 + fuel + battery + soc_term + violation, {
-            "fuel": fuel, "battery": battery, "soc": soc_term, "violation": violation
-        }
-
-    def weighted_terms(self, s: IntervalSums):
-        if not isinstance(s.fuel_g, np.ndarray):
-            return self.weighted(*s)
-        # the vector env's batch: raw() and the weights inline, computed in place in one
-        # (terms, N) array (no temporaries); the same operations in the same order as w * raw
-        w_fuel, w_battery, w_soc, w_violation = self.weights
-        c = self.context
-        out = np.empty((4, s.fuel_g.size))
-        fuel, battery, soc, violation = out
-        np.negative(s.fuel_g, out=fuel)
-        _weigh(fuel, w_fuel)
-        np.negative(s.battery_j, out=battery)
-        battery *= c.fuel_g_per_battery_j
-        _weigh(battery, w_battery)
-        np.subtract(s.soc, s.soc_target, out=soc)
-        np.absolute(soc, out=soc)
-        soc -= c.soc_band
-        soc *= soc > 0.0  # (_pos)
-        np.negative(soc, out=soc)
-        soc *= s.done
-        _weigh(soc, w_soc)
-        np.negative(s.unmet_j, out=violation)
-        violation *= 1e-3
-        _weigh(violation, w_violation)
-        return out
+        fuel = -s.fuel_g
+        battery = -s.battery_j * c.fuel_g_per_battery_j
+        violation = -s.unmet_j * 1e-3
+        return fuel, battery, _soc_end_penalty(s, c), violation
 
 
 class SocFeedbackReward(RewardFamily):
@@ -366,19 +278,16 @@ class SocFeedbackReward(RewardFamily):
         "violation": "as for `charge-sustaining`",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-            remaining) -> tuple:
+    def raw(self, s: IntervalSums) -> tuple:
         c = self.context
-        energy_g = battery_j / c.lhv_j_per_g
-        feedback = -energy_g * (soc_target - soc)
-        return (
-            -fuel_g,
-            -energy_g,
-            feedback,
-            feedback * end_window_gain(remaining),
-            -_pos(abs(soc - soc_target) - c.soc_band) * done,
-            -unmet_j * 1e-3,
-        )
+        energy_g = s.battery_j / c.lhv_j_per_g  # the battery energy used, as fuel [g]
+        fuel = -s.fuel_g
+        battery = -energy_g
+        soc_feedback = -energy_g * (s.soc_target - s.soc)
+        soc_end_feedback = soc_feedback * end_window_gain(s.remaining)
+        violation = -s.unmet_j * 1e-3
+        return (fuel, battery, soc_feedback, soc_end_feedback, _soc_end_penalty(s, c),
+                violation)
 
 
 class ThesisMeritReward(RewardFamily):
@@ -392,51 +301,14 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-            remaining) -> tuple:
+    def raw(self, s: IntervalSums) -> tuple:
         c = self.context
-        return (
-            steps - fuel_g / (c.full_load_fuel_gps * c.dt_s),
-            (soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min),
-            -unmet_j * 1e-3,
-        )
-
-    def step_reward(
-        self, sums: list, fuel_g, battery_j, unmet_j, soc_sum, steps, soc, soc_target, done,
-        remaining,
-    ) -> tuple[float, dict]:
-        # inline, as ChargeSustainingReward.step_reward
-        w_fuel, w_soc, w_violation = self.weights
-        c = self.context
-        fuel = w_fuel * (steps - fuel_g / (c.full_load_fuel_gps * c.dt_s))
-        soc_term = w_soc * ((soc_sum - steps * c.soc_min) / (c.soc_max - c.soc_min))
-        violation = w_violation * (-unmet_j * 1e-3)
-        sums[0] += fuel
-        sums[1] += soc_term
-        sums[2] += violation
-        return 0.0 + fuel + soc_term + violation, {
-            "fuel": fuel, "soc": soc_term, "violation": violation
-        }
-
-    def weighted_terms(self, s: IntervalSums):
-        if not isinstance(s.fuel_g, np.ndarray):
-            return self.weighted(*s)
-        # inline and in place, as ChargeSustainingReward.weighted_terms
-        w_fuel, w_soc, w_violation = self.weights
-        c = self.context
-        out = np.empty((3, s.fuel_g.size))
-        fuel, soc, violation = out
-        np.divide(s.fuel_g, c.full_load_fuel_gps * c.dt_s, out=fuel)
-        np.subtract(s.steps, fuel, out=fuel)
-        _weigh(fuel, w_fuel)
-        np.multiply(s.steps, c.soc_min, out=soc)
-        np.subtract(s.soc_sum, soc, out=soc)
-        soc /= c.soc_max - c.soc_min
-        _weigh(soc, w_soc)
-        np.negative(s.unmet_j, out=violation)
-        violation *= 1e-3
-        _weigh(violation, w_violation)
-        return out
+        # per plant step 1 - fuel / (full-load fuel), summed over the s.steps plant steps
+        fuel = s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)
+        # per plant step the SOC's place in its window, summed
+        soc = (s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min)
+        violation = -s.unmet_j * 1e-3
+        return fuel, soc, violation
 
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {

@@ -30,7 +30,7 @@ ended inside it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium.error import ResetNeeded
@@ -41,51 +41,24 @@ from gymnasium.vector.utils import batch_space
 from hev_gym.envs.actions import as_real_array, one_line
 from hev_gym.envs.book_keeper import FUEL_L_PER_100KM, BookKeeper
 from hev_gym.envs.common import (
-    ACTION_SHAPE,
     RENDER_MODES,
     EnvSettings,
+    EpisodeCycles,
+    EpisodeTotals,
+    Interval,
     NormalisedTables,
-    episode_metrics,
     init_common,
     parse_options,
+    step_reward,
+    write_time_fields,
 )
-from hev_gym.envs.reward import IntervalSums
 from hev_gym.plant.core import STANDSTILL
 
 __all__ = ["PowerManagerVectorEnv"]
 
-_N_CORE = 7
-_N_BK = 9
-_FUEL_WINDOW = 4  # index of the core field fuel_window_l_per_100km
 #: the largest observation table (_build_obs_table) [bytes]: 8 MB, about 300,000 rows of 7
 #: fields; beyond, every observation is built per step
 _OBS_TABLE_MAX = 1 << 23
-
-
-class _Cycles(NamedTuple):
-    """Per sub-env (or per observation-table row) copies of its cycle's table entries."""
-
-    n: np.ndarray
-    off: np.ndarray
-    E: np.ndarray
-    ep_dist: np.ndarray
-    cycle_dist: np.ndarray
-    final_speed: np.ndarray
-    has_dist: np.ndarray
-    all_have_dist: bool
-
-
-def check_action(action: Any) -> np.ndarray:
-    """``action`` as a float64 array of shape ``(..., 2)``; NaN, infinite values or a wrong
-    last dimension raise ``ValueError``. Not clipped."""
-    a = as_real_array(action)
-    if a.shape[-1:] != ACTION_SHAPE:
-        raise ValueError(
-            f"action must have shape {ACTION_SHAPE} (EMA, GEN), got shape {a.shape}"
-        )
-    if not np.isfinite(a).all():
-        raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {one_line(action)}")
-    return a
 
 
 #: the most sub-envs of one vector env (2**20: about a GB of state; the benchmarks run 4096)
@@ -123,8 +96,6 @@ class PowerManagerVectorEnv(VectorEnv):
         n = self.num_envs
         self._bk = BookKeeper(n, s.fuel_window_s, s.window_mode, s.dt_s,
                               s.params.fuel.density_g_per_l, statistics=s.book_keeper)
-        self._trace_rows = np.empty((n, len(self._bk.columns)))  # each plant step's, for it
-        self._preview_j = np.arange(1, s.preview_s + 1)[:, None]
         self._build_plant()
         self.reward_family = s.make_reward(self._stepper.plant.engine)
         self.reward_terms = self.reward_family.terms
@@ -138,12 +109,8 @@ class PowerManagerVectorEnv(VectorEnv):
         self._soc = np.zeros(n)
         self._soc0 = np.zeros(n)
         self._soc_target = np.zeros(n)
-        self._fuel_g = np.zeros(n)
-        self._battery_j = np.zeros(n)
-        self._unmet_j = np.zeros(n)
-        self._missed = np.zeros(n, dtype=np.int64)
-        self._term_sums = np.zeros((len(self.reward_terms), n))
-        self._return = np.zeros(n)
+        self._totals = EpisodeTotals(len(self.reward_terms), n)
+        #: the sub-envs whose episode ended in the last step: the next step resets them
         self._autoreset = np.zeros(n, dtype=bool)
         self._needs_reset = True
         self._gather_cycle_data()
@@ -172,7 +139,7 @@ class PowerManagerVectorEnv(VectorEnv):
         """The normalised observation at every plant step e = 0 ... E of every known cycle's
         episode with SOC, window fuel consumption and Book Keeper statistics 0 (``_observe``
         writes those), rows ``_obs_first[c] + e``: the fields that depend on the time only,
-        built by the code that builds them per step (``_time_fields``, the Normaliser), so the
+        built by the code that builds them per step (``write_time_fields``, the Normaliser), so the
         same values. None if it would be large (every observation is then built per step)."""
         tb = self._tables
         rows = tb.episode_steps + 1
@@ -183,9 +150,9 @@ class PowerManagerVectorEnv(VectorEnv):
             return
         ci = np.repeat(np.arange(len(tb.cycles)), rows)
         e = np.arange(ci.size) - self._obs_first[ci]
-        c = self._cycles_of(ci)
+        c = EpisodeCycles.of(tb, self._ntab, ci)
         x = np.zeros((dim, ci.size))
-        self._time_fields(x, e, e % c.n, e // c.n, c)
+        write_time_fields(x, self._index, self._ntab, tb, e, e % c.n, e // c.n, c)
         # each row one opaque item (np.take gathers items of this size several times faster
         # than the rows of a 2-D float32 array)
         self._obs_table = self._normalise(x).view(np.dtype((np.void, 4 * dim))).ravel()
@@ -257,12 +224,7 @@ class PowerManagerVectorEnv(VectorEnv):
         self._soc[idx] = soc0
         self._soc0[idx] = soc0
         self._soc_target[idx] = soc0 if s.soc_target is None else s.soc_target
-        self._fuel_g[idx] = 0.0
-        self._battery_j[idx] = 0.0
-        self._unmet_j[idx] = 0.0
-        self._missed[idx] = 0
-        self._term_sums[:, idx] = 0.0
-        self._return[idx] = 0.0
+        self._totals.clear(idx)
         self._bk.reset(idx)
         self._gather_cycle_data()
         n = self.num_envs
@@ -276,19 +238,9 @@ class PowerManagerVectorEnv(VectorEnv):
 
     def _gather_cycle_data(self) -> None:
         """Per sub-env copies of its cycle's table entries (after a change of cycle)."""
-        self._cycles = c = self._cycles_of(self._ci)
+        self._cycles = c = EpisodeCycles.of(self._tables, self._ntab, self._ci)
         self._n, self._off, self._E, self._cycle_dist = c.n, c.off, c.E, c.cycle_dist
         self._obs_row0 = self._obs_first[self._ci]  # (the observation table's rows)
-
-    def _cycles_of(self, ci: np.ndarray) -> _Cycles:
-        tb = self._tables
-        ep_dist = tb.episode_dist[ci]
-        has_dist = ep_dist > 0.0
-        return _Cycles(
-            n=tb.n[ci], off=tb.off[ci], E=tb.episode_steps[ci], ep_dist=ep_dist,
-            cycle_dist=tb.dist[ci], final_speed=self._ntab.final_speed[ci],
-            has_dist=has_dist, all_have_dist=bool(has_dist.all()),
-        )
 
     # ------------------------------------------------------------------ step
     def step(
@@ -296,80 +248,87 @@ class PowerManagerVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
-        n = self.num_envs
-        a = actions if isinstance(actions, np.ndarray) else as_real_array(actions, "actions")
-        split = self._split
-        kind = self.settings.action
-        if split:  # (u,) per sub-env (ActionType.unit), checked and clipped like EMA, GEN 0
-            if a.shape != (n, *kind.shape):
-                raise ValueError(
-                    f"actions must have shape ({n}, 1) (one {kind.meaning[4:]} per "
-                    f"sub-env, action_type={kind.name!r}), got {a.shape}"
-                )
-            a = np.concatenate([kind.unit(as_real_array(a, "actions")), np.zeros((n, 1))],
-                               axis=1)
-        if a.shape != (n, *ACTION_SHAPE):
-            raise ValueError(
-                f"actions must have shape ({n}, 2) (one (EMA, GEN) per sub-env), got {a.shape}"
-            )
-        # the range test on the caller's array (float32 from the action space: half the
-        # bytes), the float64 copy after it (float32 -> float64 is exact)
-        if a.dtype.kind == "f" and 0.0 <= a.min() and a.max() <= 1.0:  # (NaN fails it too)
-            clipped = np.zeros(n, dtype=bool)
-            # the applied action, as the info reports it (a copy: never the caller's array)
-            action_info = a.astype(np.float32)
-            ema, gen = a.T.astype(np.float64, order="C")  # (one pass; contiguous rows)
-        else:
-            a = check_action(a)
-            c = np.clip(a, 0.0, 1.0)
-            clipped = (c != a).any(axis=1)
-            action_info = c.astype(np.float32)
-            ema, gen = c.T.copy()
-        e, t, rep, soc = self._e, self._t, self._rep, self._soc
-        command = ema
-        if split:  # the command's value as the plant step takes it; the info in agent units
-            if self.settings.equivalence_factor_feedback is None:
-                command = kind.command(ema, self.settings)
-            else:
-                command = self.settings.feedback_command(
-                    ema, soc, self._soc_target, self._tables.speed[self._off + t],
-                    (self._E - e) / self._E)
-            action_info = kind.action(ema)[:, None].astype(np.float32)
-
-        s = self.settings
+        command, gen, applied, clipped = self._checked_actions(actions)
+        # the sub-envs whose episode ended in the last step take no step: they reset now
+        # (next-step autoreset), their actions ignored
         auto = self._autoreset
         any_auto = bool(auto.any())
         stepped = ~auto
+        interval = self._run_plant(command, gen, stepped)
+        terminated = interval.terminated
+        truncated = (self._e >= self._E) & stepped & ~terminated
+        done = terminated | truncated
+        if any_auto:  # nothing of theirs counts
+            interval = _zeroed(interval, auto)
+        reward, terms = self._reward(interval, done)
+        if any_auto:
+            reward[auto] = 0.0
+        self._totals.add(interval, reward, terms)
+        reset_info = self._reset_envs(np.flatnonzero(auto)) if any_auto else None
+        infos = self._infos(interval, applied, clipped, terms, done, stepped, reset_info)
+        self._autoreset = done.copy()
+        return self._observe(), reward, terminated, truncated, infos
 
-        # The first plant step runs for every sub-env, those that ended last step too: their
-        # results are discarded and they are reset below (cheaper than masking every sum).
-        rows = self._bk_rows
+    def _checked_actions(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+        """The plant step's inputs for ``actions`` -- EMA and GEN, or the power command and
+        None for the power-command action types (contiguous float64 arrays (N,)) --, the
+        applied actions as the info reports them (float32, in the agent's units) and which
+        were clipped. Values outside the action space are clipped to it; NaN, infinite values
+        and a wrong shape raise ValueError."""
+        n = self.num_envs
+        s = self.settings
+        kind = s.action
+        pair = kind.command_mode is None  # (EMA, GEN)
+        a = as_real_array(actions, "actions")
+        if a.shape != (n, *kind.shape):
+            what = ("one (EMA, GEN) per sub-env" if pair else
+                    f"one {kind.meaning[4:]} per sub-env, action_type={kind.name!r}")
+            raise ValueError(
+                f"actions must have shape ({n}, {kind.shape[0]}) ({what}), got {a.shape}")
+        if not np.isfinite(a).all():
+            bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
+            raise ValueError(f"action must be finite ({bounds}), got {one_line(actions)}")
+        u = kind.unit(a)  # each element in [0, 1] inside the space
+        outside = (u < 0.0) | (u > 1.0)
+        within = np.clip(u, 0.0, 1.0) if outside.any() else u
+        clipped = outside.any(axis=1)
+        inputs = within.T.copy()  # (one row per input: contiguous, as the plant step takes)
+        if pair:
+            ema, gen = inputs
+            return ema, gen, within.astype(np.float32), clipped
+        (u,) = inputs
+        e, E = self._e, self._E
+        command = s.plant_command(u, self._soc, self._soc_target,
+                                  self._tables.speed[self._off + self._t], (E - e) / E)
+        return command, None, kind.action(u)[:, None].astype(np.float32), clipped
+
+    def _run_plant(self, command: np.ndarray, gen: np.ndarray | None,
+                   stepped: np.ndarray) -> Interval:
+        """Advance the sub-envs through this env step's plant steps (``decision_steps``;
+        fewer for a sub-env whose episode ends or, with ``terminate_on_soc_limit``, whose SOC
+        reaches its window's bound); the Book Keeper follows every plant step. The first plant
+        step runs for every sub-env, those that reset in this step too (``~stepped``: their
+        results are discarded, cheaper than masking every sum); the later ones mask the
+        sub-envs that are no longer live."""
+        s = self.settings
+        mode_of_command = s.action.command_mode
+        e, t, rep, soc = self._e, self._t, self._rep, self._soc
         bk = self._bk
-        terminated = np.zeros(n, dtype=bool)
+        terminated = np.zeros(self.num_envs, dtype=bool)
         for j in range(s.decision_steps):
-            if j == 0:
-                live = None  # no masking
-            else:
-                live = stepped & (e < self._E) & ~terminated
-                if not live.any():
-                    break
-            r = self._stepper.step_lean(self._ci, t, soc, command, None if split else gen,
-                                        kind.command_mode)
-            driving = r.phase != STANDSTILL if bk.full else None  # (gear changes only)
-            # (into a buffer: the Book Keeper adds them at once; mode="clip": the indices are
-            # in range, and "raise" with out= would copy through a temporary)
-            trace_rows = np.take(rows, self._off + t, axis=0, out=self._trace_rows, mode="clip")
-            if live is None:
+            live = None if j == 0 else stepped & (e < self._E) & ~terminated
+            if live is not None and not live.any():
+                break
+            r = self._stepper.step_lean(self._ci, t, soc, command, gen, mode_of_command)
+            trace_rows = self._bk_rows[self._off + t]
+            driving = r.phase != STANDSTILL if bk.full else None  # (for gear changes)
+            if live is None:  # the first plant step: the interval's sums start
                 soc[:] = r.soc_next
-                # (the step's arrays are fresh and used nowhere else: no copies)
-                fuel = r.fuel_g
-                battery = r.battery_chemical_j
-                unmet = r.unmet_demand_j
-                # a sum over the plant steps, or zeroed below for the sub-envs that reset: a
-                # copy; else the plant's array, and SOC itself (read only)
-                several = s.decision_steps > 1 or any_auto
-                missed = r.missed.astype(np.int64) if several else r.missed
-                soc_sum = soc.copy() if several else soc
+                fuel, battery, unmet = r.fuel_g, r.battery_chemical_j, r.unmet_demand_j
+                missed = r.missed.astype(np.int64)
+                soc_sum = soc.copy()
                 steps = 1
                 mode = r.mode
                 e += 1
@@ -393,160 +352,108 @@ class PowerManagerVectorEnv(VectorEnv):
                 rep += wrapped
             if s.terminate_on_soc_limit:
                 terminated |= s.soc_at_limit(soc) & (stepped if live is None else live)
-        truncated = e >= self._E
-        if any_auto:
-            truncated &= stepped
-        if s.terminate_on_soc_limit:
-            truncated &= ~terminated
-        done = terminated | truncated
-        if any_auto:  # the sub-envs that reset take no step: nothing of theirs counts
-            for x in (fuel, battery, unmet, soc_sum, missed, mode):
-                x[auto] = 0
-            steps = np.where(auto, 0, steps)
+        return Interval(fuel, battery, unmet, missed, soc_sum, steps, soc, mode, terminated)
 
+    def _reward(self, interval: Interval, done: np.ndarray) -> tuple[np.ndarray, list]:
+        """The rewards and their weighted terms (in the order of :attr:`reward_terms`)."""
+        family = self.reward_family
         target = self._soc_target
-        if self.reward_family.kinetic_reference:  # as the single env: the charge the
-            # motion still returns counts as held
-            target = target - self.reward_family.reference_offset(
-                self._tables.speed[self._off + t])
-        weighted = self.reward_family.weighted_terms(
-            IntervalSums(fuel, battery, unmet, soc_sum, steps, soc, target, done,
-                         (self._E - e) / self._E)
-        )
-        reward = np.add(weighted[0], 0.0)  # (0.0 + the first term, a fresh array)
-        for v in weighted[1:]:
-            reward += v
-        self._term_sums += weighted  # (every term at once: the shipped families give a 2-D array)
-        if any_auto:
-            reward[auto] = 0.0
-        self._return += reward
-        self._fuel_g += fuel
-        self._battery_j += battery
-        self._unmet_j += unmet
-        self._missed += missed
-        reset_info = self._reset_envs(np.flatnonzero(auto)) if any_auto else None
+        if family.kinetic_reference:  # the charge the motion still returns counts as held
+            target = target - family.reference_offset(self._tables.speed[self._off + self._t])
+        return step_reward(family, interval, target, done, (self._E - self._e) / self._E)
 
-        # infos, as a SyncVectorEnv of single envs assembles them
-        if any_auto:
-            action_info[auto] = 0.0
+    def _infos(self, interval: Interval, applied: np.ndarray, clipped: np.ndarray,
+               terms: list, done: np.ndarray, stepped: np.ndarray,
+               reset_info: dict[str, Any] | None) -> dict[str, Any]:
+        """The step's infos as a ``SyncVectorEnv`` of single envs assembles them: each key
+        with its ``_key`` mask of the sub-envs that report it (the stepped ones; the sub-envs
+        that reset report their reset info)."""
+        n = self.num_envs
         if reset_info is not None and not stepped.any():  # every sub-env just reset
-            self._autoreset = done.copy()
-            return self._observe(), reward, terminated, truncated, reset_info
-        # every "_key" mask is a row of one fresh array (one copy of stepped for all keys)
-        m = iter(np.repeat(stepped[None], 10 + len(self.reward_terms), axis=0))
-        time_s = e * s.dt_s
-        if any_auto:
-            time_s[auto] = 0.0
-        terms: dict[str, Any] = {}
-        for name, v in zip(self.reward_terms, weighted, strict=True):
-            terms[name] = np.where(stepped, v, 0.0) if any_auto else v
-            terms[f"_{name}"] = next(m)
-        infos: dict[str, Any] = {
-            "action": action_info, "_action": next(m),
-            "action_clipped": clipped & stepped if any_auto else clipped,
-            "_action_clipped": next(m),
-            "fuel_g": fuel, "_fuel_g": next(m),
-            "battery_chemical_j": battery, "_battery_chemical_j": next(m),
-            "unmet_demand_j": unmet, "_unmet_demand_j": next(m),
-            "trace_missed_s": missed * s.dt_s, "_trace_missed_s": next(m),
-            "mode": mode, "_mode": next(m),
-            "time_s": time_s, "_time_s": next(m),
-            "reward_terms": terms, "_reward_terms": next(m),
-        }
+            return reset_info
+        dt = self.settings.dt_s
+        auto = ~stepped
+
+        def masked(values: dict[str, Any]) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            for key, v in values.items():
+                out[key] = v
+                out[f"_{key}"] = stepped.copy()
+            return out
+
+        time_s = self._e * dt
+        time_s[auto] = 0.0
+        applied[auto] = 0.0
+        infos = masked({
+            "action": applied,
+            "action_clipped": clipped & stepped,
+            "fuel_g": interval.fuel_g,
+            "battery_chemical_j": interval.battery_j,
+            "unmet_demand_j": interval.unmet_j,
+            "trace_missed_s": interval.missed_steps * dt,
+            "mode": interval.mode,
+            "time_s": time_s,
+            "reward_terms": masked({
+                name: np.where(stepped, v, 0.0)
+                for name, v in zip(self.reward_terms, terms, strict=True)
+            }),
+        })
+        infos["soc"], infos["_soc"] = interval.soc.copy(), stepped.copy()
         if reset_info is not None:
             infos["cycle"], infos["_cycle"] = reset_info["cycle"], reset_info["_cycle"]
-            infos["soc"], infos["_soc"] = soc.copy(), np.ones(n, dtype=bool)
-        else:
-            infos["soc"], infos["_soc"] = soc.copy(), next(m)
+            infos["_soc"] = np.ones(n, dtype=bool)
         if done.any():
             infos["episode_metrics"] = self._metrics(done)
             infos["_episode_metrics"] = done.copy()
-        self._autoreset = done.copy()
-        return self._observe(), reward, terminated, truncated, infos
+        return infos
 
     def _metrics(self, done: np.ndarray) -> dict[str, Any]:
-        s = self.settings
-        e = self._e
         covered = self._rep * self._cycle_dist + self._tables.cum_dist[self._off + self._t]
-        m = episode_metrics(
-            params=s.params,
-            tolerance=s.charge_sustaining_tolerance,
-            fuel_g=self._fuel_g,
-            battery_j=self._battery_j,
-            unmet_j=self._unmet_j,
-            missed_steps=self._missed,
-            soc_init=self._soc0,
-            soc_final=self._soc,
-            distance_m=covered,
-            duration_s=e * s.dt_s,
-            dt_s=s.dt_s,
-            episode_return=self._return,
-            reward_terms=dict(zip(self.reward_terms, self._term_sums, strict=True)),
+        m = self._totals.metrics(
+            self.settings, self.reward_terms, soc_init=self._soc0, soc_final=self._soc,
+            distance_m=covered, duration_s=self._e * self.settings.dt_s,
         )
         return _masked(m, done, self.num_envs)
 
     # ------------------------------------------------------------------ observation
     def _observe(self) -> np.ndarray:
-        table = self._obs_table
+        ix = self._index
         norm = self._normalise
-        full_bk = self.settings.book_keeper
+        if self._bk.full:
+            stats = self._bk.statistics()
+            fuel_window = stats[:, FUEL_L_PER_100KM]
+        else:
+            fuel_window = self._bk.fuel_l_per_100km()
+        bk_fields = range(ix.book_keeper.start, ix.book_keeper.stop)  # (stats' first columns)
+        table = self._obs_table
         if table is None:  # every field built and normalised here
             x = self._x  # (D, N)
-            x[0] = self._soc
-            if full_bk:
-                stats = self._bk.statistics()
-                x[_FUEL_WINDOW] = stats[:, FUEL_L_PER_100KM]
-                x[_N_CORE : _N_CORE + _N_BK] = stats[:, :_N_BK].T
-            else:
-                x[_FUEL_WINDOW] = self._bk.fuel_l_per_100km()
-            self._time_fields(x, self._e, self._t, self._rep, self._cycles)
+            x[ix.soc] = self._soc
+            x[ix.fuel_window] = fuel_window
+            if bk_fields:
+                x[ix.book_keeper] = stats[:, : len(bk_fields)].T
+            write_time_fields(x, ix, self._ntab, self._tables, self._e, self._t, self._rep,
+                              self._cycles)
             return norm(x)
         # the fields that depend on the time only: the sub-envs' rows of the table (one
         # gather instead of building, normalising and transposing them); the others
         # normalised here as the Normaliser does (Normaliser.column)
         # (a fresh (N, D) float32 array: the gathered rows seen as floats)
         obs = np.take(table, self._obs_row0 + self._e).view(np.float32).reshape(self.num_envs, -1)
-        obs[:, 0] = norm.column(0, self._soc)
-        if full_bk:
-            stats = self._bk.statistics()
-            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, stats[:, FUEL_L_PER_100KM])
-            for i in range(_N_BK):
-                obs[:, _N_CORE + i] = norm.column(_N_CORE + i, stats[:, i])
-        else:
-            obs[:, _FUEL_WINDOW] = norm.column(_FUEL_WINDOW, self._bk.fuel_l_per_100km())
+        obs[:, ix.soc] = norm.column(ix.soc, self._soc)
+        obs[:, ix.fuel_window] = norm.column(ix.fuel_window, fuel_window)
+        for i, j in enumerate(bk_fields):
+            obs[:, j] = norm.column(j, stats[:, i])
         return obs
 
-    def _time_fields(self, x: np.ndarray, e, t, rep, c: _Cycles) -> None:
-        """The fields that depend on the episode's time only, physical, into ``x`` (D, M):
-        speed, acceleration and wheel power of the upcoming step, time and distance remaining,
-        the preview; of the plant steps ``e`` (``t = e % n``, ``rep = e // n``) of the
-        cycles ``c`` (one per column: the sub-envs, or the observation table's rows)."""
-        nt = self._ntab
-        E = c.E
-        k = c.off + t
-        np.take(nt.speed, k, out=x[1])
-        np.take(nt.accel, k, out=x[2])
-        np.take(nt.wheel, k, out=x[3])
-        ended = e >= E
-        if ended.any():  # no upcoming step: the final speed, no acceleration, no demand
-            x[1, ended] = c.final_speed[ended]
-            x[2, ended] = nt.end_accel
-            x[3, ended] = nt.end_wheel
-        np.divide(E - e, E, out=x[5])
-        covered = rep * c.cycle_dist
-        covered += np.take(self._tables.cum_dist, k)
-        if c.all_have_dist:
-            np.subtract(c.ep_dist, covered, out=x[6])
-            np.divide(x[6], c.ep_dist, out=x[6])
-        else:
-            x[6] = 0.0
-            np.divide(c.ep_dist - covered, c.ep_dist, out=x[6], where=c.has_dist)
-        if self.settings.preview_s:
-            i = _N_CORE + (_N_BK if self.settings.book_keeper else 0)
-            j = self._preview_j  # (H, 1)
-            ahead = e + j
-            idx = (ahead - 1) % c.n + 1 + c.off
-            x[i:] = nt.preview[idx] * (ahead <= E)
+
+def _zeroed(interval: Interval, index: np.ndarray) -> Interval:
+    """``interval`` with the sums of the sub-envs ``index`` (a bool mask) zeroed (in place:
+    its arrays are this step's own)."""
+    for x in (interval.fuel_g, interval.battery_j, interval.unmet_j, interval.missed_steps,
+              interval.soc_sum, interval.mode):
+        x[index] = 0
+    return interval._replace(steps=np.where(index, 0, interval.steps))
 
 
 def _masked(values: dict[str, Any], mask: np.ndarray, n: int) -> dict[str, Any]:
