@@ -580,8 +580,9 @@ def test_each_reward_formula_is_written_once(reward):
     plain.reset(seed=1)
     twice.reset(seed=1)
     for k in range(100):
-        _, r1, te, tr, i1 = plain.step(act(k))
-        _, r2, _, _, i2 = twice.step(act(k))
+        a = act(k)
+        _, r1, te, tr, i1 = plain.step(a)
+        _, r2, _, _, i2 = twice.step(a)
         assert r2 == 2.0 * r1
         assert i2["reward_terms"] == {name: 2.0 * v for name, v in i1["reward_terms"].items()}
         if te or tr:

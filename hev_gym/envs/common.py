@@ -39,7 +39,6 @@ from hev_gym.envs.reward import (
     end_window_gain,
     feedback_equivalence_factor,
     make_reward,
-    total,
 )
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
@@ -782,12 +781,16 @@ def step_reward(family: RewardFamily, interval: Interval, soc_target, done, rema
     """The reward of one env step and its weighted terms (in the order of ``family.terms``):
     ``family``'s formulas over the interval (``soc_target``: the SOC target the terms use,
     ``done``: the episode ended in this step, ``remaining``: the episode's time still to run
-    as a fraction of its duration)."""
+    as a fraction of its duration). The reward is the weighted terms summed in order from
+    0.0 (a float, or a fresh array)."""
     weighted = family.weighted_terms(IntervalSums(
         interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
         interval.steps, interval.soc, soc_target, done, remaining,
     ))
-    return total(weighted), weighted
+    reward = 0.0
+    for v in weighted:
+        reward = reward + v
+    return reward, weighted
 
 
 class EpisodeTotals:

@@ -3,9 +3,9 @@
 Every observation field is a :class:`FieldSpec` (name, unit, the physical range that maps onto
 the normalised range, description). :func:`observation_fields` lists the fields an env with
 given options observes, :func:`observation_space` turns them into the ``Box``,
-:class:`Normaliser` maps physical values onto it, and :func:`render_observation_table` writes
-the table that the env's docstring and ``docs/env.md`` show -- so the documentation cannot
-drift from the code.
+:class:`Normaliser` maps physical values onto it, :func:`observation_index` says where the envs
+write each field, and :func:`render_observation_table` writes the table that the env's
+docstring and ``docs/env.md`` show -- so the documentation cannot drift from the code.
 
 The observation is ``float32``; each field is the linear map of its physical range
 ``[low, high]`` onto ``[0, 1]`` or ``[-1, 1]``. A final clip to the bounds makes sure the

@@ -87,6 +87,11 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._totals = EpisodeTotals(len(self.reward_terms))
         self._bk = ScalarBookKeeper(s.fuel_window_s, s.window_mode, s.dt_s,
                                     s.params.fuel.density_g_per_l, statistics=s.book_keeper)
+        # settings every step reads
+        self._action_type = s.action
+        self._dt = s.dt_s
+        self._decision_steps = s.decision_steps
+        self._at_soc_limit = s.soc_at_limit if s.terminate_on_soc_limit else None
         self._needs_reset = True
         self._render_history = None
         # per cycle, the table of the observation's time-only fields (_obs_table_of_episode)
@@ -202,22 +207,31 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         for the power-command action types --, the applied action as the info reports it
         (float32, in the agent's units) and whether it was clipped. Values outside the action
         space are clipped to it; NaN, infinite values and a wrong shape raise ValueError."""
-        kind = self.settings.action
+        kind = self._action_type
         pair = kind.command_mode is None  # (EMA, GEN)
-        a = as_real_array(action)
+        # (a float array as it is: tolist() gives its values as Python floats, float64's)
+        if type(action) is np.ndarray and action.dtype.kind == "f":
+            a = action
+        else:
+            a = as_real_array(action)
         if a.shape != kind.shape:
             what = "(EMA, GEN)" if pair else f"({kind.meaning}, action_type={kind.name!r})"
             raise ValueError(f"action must have shape {kind.shape} {what}, got shape {a.shape}")
-        u = kind.unit(a).tolist()  # each element in [0, 1] inside the space
-        if not all(map(math.isfinite, u)):
-            bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
-            raise ValueError(f"action must be finite ({bounds}), got {action!r}")
-        clipped = not all(0.0 <= x <= 1.0 for x in u)
+        # the action's values in [0, 1] inside the space (ActionType.unit, on Python floats)
+        u = a.tolist() if pair else [kind.unit(x) for x in a.tolist()]
+        clipped = False
+        for x in u:
+            if not 0.0 <= x <= 1.0:  # (NaN fails it too)
+                clipped = True
         if clipped:
+            if not all(map(math.isfinite, u)):
+                bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
+                raise ValueError(f"action must be finite ({bounds}), got {action!r}")
             u = [min(max(x, 0.0), 1.0) for x in u]
         if pair:
             ema, gen = u
-            return ema, gen, np.array(u, dtype=np.float32), clipped
+            applied = np.array(u, dtype=np.float32) if clipped else a.astype(np.float32)
+            return ema, gen, applied, clipped
         (u,) = u
         remaining = (self._E - self._e) / self._E
         speed = self._tables.speed.item(self._off + self._e % self._n)
@@ -229,13 +243,12 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         """Advance the plant through this env step's plant steps (``decision_steps``; fewer
         where the episode ends or, with ``terminate_on_soc_limit``, SOC reaches its window's
         bound); the Book Keeper (and the render history) follow every plant step."""
-        s = self.settings
         f = self._fast
-        n, off = self._n, self._off
+        n, off, dt = self._n, self._off, self._dt
         first_row = f.offset[self._ci]  # the kernel's table row of sample t: first_row + t
-        at_limit = s.soc_at_limit if s.terminate_on_soc_limit else None
+        at_limit = self._at_soc_limit
         e = e0 = self._e
-        stop = min(e + s.decision_steps, self._E)
+        stop = min(e + self._decision_steps, self._E)
         soc = self._soc
         fuel = battery = unmet = soc_sum = 0.0
         missed = 0
@@ -247,7 +260,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             soc = r.soc_next
             fuel += r.fuel_g
             battery += r.battery_chemical_j
-            unmet += r.unmet_w * s.dt_s
+            unmet += r.unmet_w * dt
             missed += r.missed
             soc_sum += soc
             if self._bk.full:
@@ -257,8 +270,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             e += 1
             if self._render_history is not None:
                 self._render_history.record(
-                    e * s.dt_s, self._tables.speed.item(off + t + 1), soc, r.engine_power_w,
-                    sum(f.machine_w.tolist()), r.friction_brake_j / s.dt_s,
+                    e * dt, self._tables.speed.item(off + t + 1), soc, r.engine_power_w,
+                    sum(f.machine_w.tolist()), r.friction_brake_j / dt,
                 )
             if at_limit is not None and at_limit(soc):
                 terminated = True
@@ -278,7 +291,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
               terms: list[float], done: bool) -> dict[str, Any]:
-        dt = self.settings.dt_s
+        dt = self._dt
         info: dict[str, Any] = {
             "action": applied,
             "action_clipped": clipped,
@@ -314,7 +327,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         table = self._obs_table
         if table is None or interval.terminated:
             return self._observe()
-        obs = table[-(-self._e // self.settings.decision_steps)].copy()  # row ceil(e / d)
+        obs = table[-(-self._e // self._decision_steps)].copy()  # row ceil(e / d)
         ix = self._index
         element = self._normalise.element
         fuel_window, stats = self._window_statistics()

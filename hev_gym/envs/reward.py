@@ -69,8 +69,9 @@ Default weights: fuel 0.5, soc 0.5 (Table 6.8, w1 = w2; Table 6.9 is 0.7 / 0.3),
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
+from operator import mul
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -86,7 +87,6 @@ __all__ = [
     "feedback_equivalence_factor",
     "make_reward",
     "render_reward_table",
-    "total",
 ]
 
 
@@ -216,16 +216,10 @@ class RewardFamily:
     def weighted_terms(self, s: IntervalSums) -> list:
         """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`
         (``info["reward_terms"]``)."""
-        return [w * x for w, x in zip(self.weights, self.raw(s), strict=True)]
-
-
-def total(weighted_terms: Sequence) -> Any:
-    """The reward: the weighted terms summed in order from 0.0 (so that it is a float, or a
-    fresh array, whatever the terms are)."""
-    reward = 0.0
-    for v in weighted_terms:
-        reward = reward + v
-    return reward
+        # (map: no comprehension frame, a third of this call on the single env's step; the
+        # envs zip the result with the term names strictly, so a raw() that disagrees with
+        # the terms still fails)
+        return list(map(mul, self.weights, self.raw(s)))
 
 
 class ChargeSustainingReward(RewardFamily):
