@@ -287,13 +287,15 @@ class PowerManagerVectorEnv(VectorEnv):
                     f"one {kind.meaning[4:]} per sub-env, action_type={kind.name!r}")
             raise ValueError(
                 f"actions must have shape ({n}, {kind.shape[0]}) ({what}), got {a.shape}")
-        if not np.isfinite(a).all():
-            bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
-            raise ValueError(f"action must be finite ({bounds}), got {one_line(actions)}")
         u = kind.unit(a)  # each element in [0, 1] inside the space
-        outside = (u < 0.0) | (u > 1.0)
-        within = np.clip(u, 0.0, 1.0) if outside.any() else u
-        clipped = outside.any(axis=1)
+        if 0.0 <= u.min() and u.max() <= 1.0:  # (NaN fails it too)
+            within, clipped = u, np.zeros(n, dtype=bool)
+        else:
+            if not np.isfinite(u).all():
+                bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
+                raise ValueError(f"action must be finite ({bounds}), got {one_line(actions)}")
+            within = np.clip(u, 0.0, 1.0)
+            clipped = ((u < 0.0) | (u > 1.0)).any(axis=1)
         inputs = within.T.copy()  # (one row per input: contiguous, as the plant step takes)
         if pair:
             ema, gen = inputs
@@ -322,7 +324,7 @@ class PowerManagerVectorEnv(VectorEnv):
             if live is not None and not live.any():
                 break
             r = self._stepper.step_lean(self._ci, t, soc, command, gen, mode_of_command)
-            trace_rows = self._bk_rows[self._off + t]
+            trace_rows = np.take(self._bk_rows, self._off + t, axis=0)
             driving = r.phase != STANDSTILL if bk.full else None  # (for gear changes)
             if live is None:  # the first plant step: the interval's sums start
                 soc[:] = r.soc_next
@@ -382,11 +384,14 @@ class PowerManagerVectorEnv(VectorEnv):
             return out
 
         time_s = self._e * dt
-        time_s[auto] = 0.0
-        applied[auto] = 0.0
+        any_auto = reset_info is not None
+        if any_auto:
+            time_s[auto] = 0.0
+            applied[auto] = 0.0
+            clipped = clipped & stepped
         infos = masked({
             "action": applied,
-            "action_clipped": clipped & stepped,
+            "action_clipped": clipped,
             "fuel_g": interval.fuel_g,
             "battery_chemical_j": interval.battery_j,
             "unmet_demand_j": interval.unmet_j,
@@ -394,7 +399,7 @@ class PowerManagerVectorEnv(VectorEnv):
             "mode": interval.mode,
             "time_s": time_s,
             "reward_terms": masked({
-                name: np.where(stepped, v, 0.0)
+                name: np.where(stepped, v, 0.0) if any_auto else v
                 for name, v in zip(self.reward_terms, terms, strict=True)
             }),
         })
