@@ -32,7 +32,6 @@ from hev_gym.envs.observation import (
 )
 from hev_gym.envs.reward import (
     REWARD_FAMILIES,
-    IntervalSums,
     RewardContext,
     RewardFamily,
     StopRegenCurve,
@@ -69,7 +68,6 @@ __all__ = [
     "parse_params",
     "parse_settings",
     "parse_soc_init",
-    "step_reward",
     "stop_regen_curve",
     "write_time_fields",
 ]
@@ -759,8 +757,8 @@ def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Bo
 
 # ---------------------------------------------------------------------------- the step
 # What both envs' step does alike, on floats (single env) or arrays of shape (N,) (vector
-# env): the interval's sums, its reward, the episode's totals and the time-only fields of
-# the observation.
+# env): the interval's sums, the episode's totals and the time-only fields of the
+# observation (the reward of an interval is its family's RewardFamily.reward).
 
 
 class Interval(NamedTuple):
@@ -775,22 +773,6 @@ class Interval(NamedTuple):
     soc: Any  #: SOC after the last plant step
     mode: Any  #: thesis mode code of the last plant step (MODE_LETTERS)
     terminated: Any  #: SOC reached its window's bound (``terminate_on_soc_limit``)
-
-
-def step_reward(family: RewardFamily, interval: Interval, soc_target, done, remaining):
-    """The reward of one env step and its weighted terms (in the order of ``family.terms``):
-    ``family``'s formulas over the interval (``soc_target``: the SOC target the terms use,
-    ``done``: the episode ended in this step, ``remaining``: the episode's time still to run
-    as a fraction of its duration). The reward is the weighted terms summed in order from
-    0.0 (a float, or a fresh array)."""
-    weighted = family.weighted_terms(IntervalSums(
-        interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
-        interval.steps, interval.soc, soc_target, done, remaining,
-    ))
-    reward = 0.0
-    for v in weighted:
-        reward = reward + v
-    return reward, weighted
 
 
 class EpisodeTotals:

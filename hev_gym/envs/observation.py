@@ -280,16 +280,18 @@ class Normaliser:
         """Index of the first element of field ``name``."""
         return self._start[name]
 
-    def element(self, j: int, value: float) -> float:
-        """Element ``j`` (not prenormalised) of one observation: ``value`` (a float) mapped and
-        clipped as :meth:`__call__` does it, in Python floats (``min(max(...))`` written as
-        comparisons: the single env's per-step path). A clip-only element is only compared,
-        so signed zeros and NaN pass through as :meth:`__call__`'s ``maximum``/``minimum``
-        give them (up to the sign of a zero lying on a bound, see the class docstring)."""
-        scale_offset, lo, hi = self._element[j]
-        if scale_offset is not None:
-            value = value * scale_offset[0] + scale_offset[1]
-        return lo if value < lo else hi if value > hi else value
+    def write(self, out, indices, values) -> None:
+        """``out[j] = `` each of ``values`` (Python floats) normalised as element ``j`` of
+        ``indices`` (not prenormalised) of one observation, as :meth:`__call__` does it, in
+        Python floats (``min(max(...))`` written as comparisons: the single env's per-step
+        path). A clip-only element is only compared, so signed zeros and NaN pass through as
+        :meth:`__call__`'s ``maximum``/``minimum`` give them (up to the sign of a zero lying
+        on a bound, see the class docstring)."""
+        for j, value in zip(indices, values, strict=True):
+            scale_offset, lo, hi = self._element[j]
+            if scale_offset is not None:
+                value = value * scale_offset[0] + scale_offset[1]
+            out[j] = lo if value < lo else hi if value > hi else value
 
     def column(self, j: int, values: np.ndarray) -> np.ndarray:
         """Element ``j`` (not prenormalised) of N observations, ``values`` (N,) float64,

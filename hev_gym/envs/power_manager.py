@@ -32,7 +32,6 @@ from hev_gym.envs.common import (
     NormalisedTables,
     init_common,
     parse_options,
-    step_reward,
     write_time_fields,
 )
 from hev_gym.envs.observation import (
@@ -40,7 +39,7 @@ from hev_gym.envs.observation import (
     observation_fields,
     render_observation_table,
 )
-from hev_gym.envs.reward import REWARD_FAMILIES, render_reward_table
+from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
 from hev_gym.plant.scalar import ScalarStepper
 
@@ -71,6 +70,11 @@ class PlantStep(NamedTuple):
     friction_brake_j: float
     gear: int  #: 0-based gear index (0 at standstill)
     engine_power_w: float  #: crank power (negative when motored unfuelled)
+
+
+#: a record from the tuple of its fields, as the compiled step returns them (``PlantStep._make``
+#: without its length check: the step's one Python-level call fewer)
+_record = tuple.__new__
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -182,6 +186,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._soc_target = soc0 if target is None else target
         self._totals.clear()
         self._bk.reset()
+        #: the window's fuel consumption (ScalarBookKeeper.update_fuel returns it after each
+        #: plant step; without book_keeper statistics)
+        self._fuel_window = self._bk.fuel_l_per_100km()
         self._obs_table = self._obs_table_of_episode()
 
     # ------------------------------------------------------------------ step
@@ -217,22 +224,23 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if a.shape != kind.shape:
             what = "(EMA, GEN)" if pair else f"({kind.meaning}, action_type={kind.name!r})"
             raise ValueError(f"action must have shape {kind.shape} {what}, got shape {a.shape}")
-        # the action's values in [0, 1] inside the space (ActionType.unit, on Python floats)
-        u = a.tolist() if pair else [kind.unit(x) for x in a.tolist()]
-        clipped = False
-        for x in u:
-            if not 0.0 <= x <= 1.0:  # (NaN fails it too)
-                clipped = True
-        if clipped:
-            if not all(map(math.isfinite, u)):
-                bounds = "EMA, GEN in [0, 1]" if pair else f"in [{kind.low:g}, {kind.high:g}]"
-                raise ValueError(f"action must be finite ({bounds}), got {action!r}")
-            u = [min(max(x, 0.0), 1.0) for x in u]
         if pair:
-            ema, gen = u
-            applied = np.array(u, dtype=np.float32) if clipped else a.astype(np.float32)
-            return ema, gen, applied, clipped
-        (u,) = u
+            ema, gen = a.tolist()
+            if 0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0:  # (NaN fails it too)
+                return ema, gen, a.astype(np.float32), False
+            if not (math.isfinite(ema) and math.isfinite(gen)):
+                raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
+            ema, gen = min(max(ema, 0.0), 1.0), min(max(gen, 0.0), 1.0)
+            return ema, gen, np.array((ema, gen), dtype=np.float32), True
+        # a power command: its value in [0, 1] inside the space (ActionType.unit)
+        (u,) = a.tolist()
+        u = kind.unit(u)
+        clipped = not 0.0 <= u <= 1.0  # (NaN fails it too)
+        if clipped:
+            if not math.isfinite(u):
+                raise ValueError(
+                    f"action must be finite (in [{kind.low:g}, {kind.high:g}]), got {action!r}")
+            u = min(max(u, 0.0), 1.0)
         remaining = (self._E - self._e) / self._E
         speed = self._tables.speed.item(self._off + self._e % self._n)
         command = float(self.settings.plant_command(u, self._soc, self._soc_target, speed,
@@ -255,8 +263,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = False
         while e < stop:  # (at least one plant step: e < E on entry)
             t = e % n
-            r = PlantStep._make(self._plant_step(f.kin, f.par, f.row_of_sample[first_row + t],
-                                                 soc, command, gen))
+            r = _record(PlantStep, self._plant_step(f.kin, f.par, f.row_of_sample[first_row + t],
+                                                    soc, command, gen))
             soc = r.soc_next
             fuel += r.fuel_g
             battery += r.battery_chemical_j
@@ -266,7 +274,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             if self._bk.full:
                 self._bk.update(self._bk_rows[off + t], r.fuel_g, r.gear, r.phase != STANDSTILL)
             else:
-                self._bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
+                self._fuel_window = self._bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
             e += 1
             if self._render_history is not None:
                 self._render_history.record(
@@ -287,7 +295,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if family.kinetic_reference:  # the charge the motion still returns counts as held
             target = target - family.reference_offset(
                 self._tables.speed.item(self._off + self._e % self._n))
-        return step_reward(family, interval, target, done, (self._E - self._e) / self._E)
+        return family.reward(IntervalSums(
+            interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
+            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E))
 
     def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
               terms: list[float], done: bool) -> dict[str, Any]:
@@ -329,14 +339,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             return self._observe()
         obs = table[-(-self._e // self._decision_steps)].copy()  # row ceil(e / d)
         ix = self._index
-        element = self._normalise.element
         fuel_window, stats = self._window_statistics()
-        obs[ix.soc] = element(ix.soc, self._soc)
-        obs[ix.fuel_window] = element(ix.fuel_window, fuel_window)
+        self._normalise.write(obs, (ix.soc, ix.fuel_window), (self._soc, fuel_window))
         if stats is not None:
-            obs[ix.book_keeper] = [element(j, v) for j, v in
-                                   zip(range(ix.book_keeper.start, ix.book_keeper.stop), stats,
-                                       strict=True)]
+            self._normalise.write(obs, range(ix.book_keeper.start, ix.book_keeper.stop), stats)
         return obs
 
     def _observe(self) -> np.ndarray:
@@ -351,7 +357,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         """The window's fuel consumption and (with ``book_keeper``) the Book Keeper's
         statistics, in the order of the observation's fields."""
         if not self._bk.full:
-            return self._bk.fuel_l_per_100km(), None
+            return self._fuel_window, None
         stats = self._bk.statistics()
         ix = self._index.book_keeper
         return stats[FUEL_L_PER_100KM], stats[: ix.stop - ix.start]

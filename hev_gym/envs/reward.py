@@ -213,13 +213,21 @@ class RewardFamily:
         term is written: the reward, ``info["reward_terms"]`` and both envs come from it."""
         raise NotImplementedError
 
+    def reward(self, s: IntervalSums) -> tuple[Any, list]:
+        """The reward of the env step ``s`` and its weighted terms: each term of :meth:`raw`
+        times its weight, in the order of :attr:`terms` (``info["reward_terms"]``), and
+        their sum in that order from 0.0 (a float, or a fresh array)."""
+        # (map: no comprehension frame on the single env's step; the envs zip the terms with
+        # their names strictly, so a raw() that disagrees with the terms still fails)
+        weighted = list(map(mul, self.weights, self.raw(s)))
+        reward = 0.0
+        for v in weighted:
+            reward = reward + v
+        return reward, weighted
+
     def weighted_terms(self, s: IntervalSums) -> list:
-        """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`
-        (``info["reward_terms"]``)."""
-        # (map: no comprehension frame, a third of this call on the single env's step; the
-        # envs zip the result with the term names strictly, so a raw() that disagrees with
-        # the terms still fails)
-        return list(map(mul, self.weights, self.raw(s)))
+        """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`."""
+        return self.reward(s)[1]
 
 
 class ChargeSustainingReward(RewardFamily):

@@ -49,9 +49,9 @@ from hev_gym.envs.common import (
     NormalisedTables,
     init_common,
     parse_options,
-    step_reward,
     write_time_fields,
 )
+from hev_gym.envs.reward import IntervalSums
 from hev_gym.plant.core import STANDSTILL
 
 __all__ = ["PowerManagerVectorEnv"]
@@ -362,7 +362,9 @@ class PowerManagerVectorEnv(VectorEnv):
         target = self._soc_target
         if family.kinetic_reference:  # the charge the motion still returns counts as held
             target = target - family.reference_offset(self._tables.speed[self._off + self._t])
-        return step_reward(family, interval, target, done, (self._E - self._e) / self._E)
+        return family.reward(IntervalSums(
+            interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
+            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E))
 
     def _infos(self, interval: Interval, applied: np.ndarray, clipped: np.ndarray,
                terms: list, done: np.ndarray, stepped: np.ndarray,
