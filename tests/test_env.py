@@ -426,7 +426,7 @@ def test_observation_table_agrees_with_the_space(book_keeper, preview_s):
 def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
     """The envs' per-element paths give the values of the Normaliser's full path for every
     element they cover, NaN and infinities included: column those of __call__ byte for byte
-    (the vector env), write the same numbers on Python floats (the single env)."""
+    (the vector env), writer the same numbers on Python floats (the single env)."""
     env = make(book_keeper=True, preview_s=2).unwrapped
     norm = env._normalise
     rng = np.random.default_rng(5)
@@ -450,7 +450,7 @@ def test_normaliser_shortcuts_equal_its_full_paths_bit_for_bit():
         got = []
         for v in x[j].tolist():
             one = [0.0] * (j + 1)
-            norm.write(one, (j,), (v,))
+            norm.writer((j,))(one, (v,))
             got.append(one[j])
         np.testing.assert_array_equal(got, full[j])
 

@@ -13,6 +13,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from operator import add
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -809,8 +810,7 @@ class EpisodeTotals:
         self.unmet_j += interval.unmet_j
         self.missed_steps += interval.missed_steps
         self.reward += reward
-        for i, v in enumerate(weighted_terms):
-            self.reward_terms[i] += v
+        self.reward_terms = list(map(add, self.reward_terms, weighted_terms))
 
     def metrics(self, settings: EnvSettings, term_names: Sequence[str], *, soc_init, soc_final,
                 distance_m, duration_s) -> dict[str, Any]:

@@ -28,6 +28,7 @@ __all__ = [
     "BOOK_KEEPER_FIELDS",
     "CORE_FIELDS",
     "DOC_PREVIEW_LABEL",
+    "ElementWriter",
     "FieldSpec",
     "Normaliser",
     "ObservationIndex",
@@ -280,18 +281,9 @@ class Normaliser:
         """Index of the first element of field ``name``."""
         return self._start[name]
 
-    def write(self, out, indices, values) -> None:
-        """``out[j] = `` each of ``values`` (Python floats) normalised as element ``j`` of
-        ``indices`` (not prenormalised) of one observation, as :meth:`__call__` does it, in
-        Python floats (``min(max(...))`` written as comparisons: the single env's per-step
-        path). A clip-only element is only compared, so signed zeros and NaN pass through as
-        :meth:`__call__`'s ``maximum``/``minimum`` give them (up to the sign of a zero lying
-        on a bound, see the class docstring)."""
-        for j, value in zip(indices, values, strict=True):
-            scale_offset, lo, hi = self._element[j]
-            if scale_offset is not None:
-                value = value * scale_offset[0] + scale_offset[1]
-            out[j] = lo if value < lo else hi if value > hi else value
+    def writer(self, indices: Sequence[int]) -> ElementWriter:
+        """The :class:`ElementWriter` of the elements ``indices`` (not prenormalised)."""
+        return ElementWriter(tuple((j, *self._element[j]) for j in indices))
 
     def column(self, j: int, values: np.ndarray) -> np.ndarray:
         """Element ``j`` (not prenormalised) of N observations, ``values`` (N,) float64,
@@ -319,6 +311,30 @@ class Normaliser:
         out = np.empty(x.shape[::-1], dtype=np.float32)
         out[...] = x.T
         return out
+
+
+class ElementWriter:
+    """Writes Python floats into given elements of one observation, normalised as
+    :class:`Normaliser` does it, in Python floats (``min(max(...))`` written as comparisons:
+    the single env's per-step path; the elements' constants looked up once, by
+    :meth:`Normaliser.writer`). A clip-only element is only compared, so signed zeros and NaN
+    pass through as the Normaliser's ``maximum``/``minimum`` give them (up to the sign of a
+    zero lying on a bound, see :class:`Normaliser`)."""
+
+    __slots__ = ("_elements",)
+
+    def __init__(self, elements: tuple[tuple[int, tuple[float, float] | None, float, float],
+                                       ...]) -> None:
+        self._elements = elements  #: (index, (scale, offset) or None, low, high) of each
+
+    def __call__(self, out: np.ndarray, values: Sequence[float]) -> None:
+        """``out[j] = `` each of ``values`` normalised as the writer's element ``j`` (one value
+        per element, in order)."""
+        # (zip's strict keyword doubles the loop's cost on the single env's step)
+        for (j, scale_offset, lo, hi), value in zip(self._elements, values):  # noqa: B905
+            if scale_offset is not None:
+                value = value * scale_offset[0] + scale_offset[1]
+            out[j] = lo if value < lo else hi if value > hi else value
 
 
 # ---------------------------------------------------------------------------- the table

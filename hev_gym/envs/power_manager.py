@@ -72,8 +72,8 @@ class PlantStep(NamedTuple):
     engine_power_w: float  #: crank power (negative when motored unfuelled)
 
 
-#: a record from the tuple of its fields, as the compiled step returns them (``PlantStep._make``
-#: without its length check: the step's one Python-level call fewer)
+#: a record (a NamedTuple class) from the tuple of its fields (``PlantStep._make`` without its
+#: length check, for the records the step builds: one Python-level call fewer each)
 _record = tuple.__new__
 
 
@@ -96,6 +96,11 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._dt = s.dt_s
         self._decision_steps = s.decision_steps
         self._at_soc_limit = s.soc_at_limit if s.terminate_on_soc_limit else None
+        # the observation elements each step writes (the others come from _obs_table's rows)
+        ix = self._index
+        self._write_soc_and_fuel = self._normalise.writer((ix.soc, ix.fuel_window))
+        self._write_statistics = self._normalise.writer(
+            range(ix.book_keeper.start, ix.book_keeper.stop))
         self._needs_reset = True
         self._render_history = None
         # per cycle, the table of the observation's time-only fields (_obs_table_of_episode)
@@ -123,15 +128,21 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         # the stepper is rebuilt on unpickling (it is derived from the settings and cycles)
         state = self.__dict__.copy()
         for derived in ("_stepper", "_fast", "_plant_step", "_bk_rows", "_bk_dist",
-                        "_obs_tables", "_obs_table"):
+                        "_rows_of_sample", "_obs_tables", "_obs_table"):
             del state[derived]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._build_plant()
+        self._rows_of_sample = self._kernel_rows(self._ci)
         self._obs_tables = {}
         self._obs_table = self._obs_table_of_episode()
+
+    def _kernel_rows(self, ci: int) -> list[int]:
+        """The compiled step's table row of each sample of the cycle ``ci`` (one pass)."""
+        first = self._fast.offset[ci]
+        return self._fast.row_of_sample[first : first + int(self._tables.n[ci])]
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -177,6 +188,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._n = int(tb.n[ci])  # plant steps of one pass of the cycle
         self._off = int(tb.off[ci])  # the cycle's first entry in the tables
         self._E = int(tb.episode_steps[ci])  # plant steps of the episode
+        self._rows_of_sample = self._kernel_rows(ci)
         self._ep_dist = float(tb.episode_dist[ci])
         self._cycle_dist = float(tb.dist[ci])
         self._e = 0  # plant steps into the episode
@@ -252,8 +264,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         where the episode ends or, with ``terminate_on_soc_limit``, SOC reaches its window's
         bound); the Book Keeper (and the render history) follow every plant step."""
         f = self._fast
+        plant_step, kin, par = self._plant_step, f.kin, f.par
+        rows = self._rows_of_sample  # the kernel's table row of sample t: rows[t]
+        bk, history = self._bk, self._render_history
         n, off, dt = self._n, self._off, self._dt
-        first_row = f.offset[self._ci]  # the kernel's table row of sample t: first_row + t
         at_limit = self._at_soc_limit
         e = e0 = self._e
         stop = min(e + self._decision_steps, self._E)
@@ -263,21 +277,20 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = False
         while e < stop:  # (at least one plant step: e < E on entry)
             t = e % n
-            r = _record(PlantStep, self._plant_step(f.kin, f.par, f.row_of_sample[first_row + t],
-                                                    soc, command, gen))
+            r = _record(PlantStep, plant_step(kin, par, rows[t], soc, command, gen))
             soc = r.soc_next
             fuel += r.fuel_g
             battery += r.battery_chemical_j
             unmet += r.unmet_w * dt
             missed += r.missed
             soc_sum += soc
-            if self._bk.full:
-                self._bk.update(self._bk_rows[off + t], r.fuel_g, r.gear, r.phase != STANDSTILL)
+            if bk.full:
+                bk.update(self._bk_rows[off + t], r.fuel_g, r.gear, r.phase != STANDSTILL)
             else:
-                self._fuel_window = self._bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
+                self._fuel_window = bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
             e += 1
-            if self._render_history is not None:
-                self._render_history.record(
+            if history is not None:
+                history.record(
                     e * dt, self._tables.speed.item(off + t + 1), soc, r.engine_power_w,
                     sum(f.machine_w.tolist()), r.friction_brake_j / dt,
                 )
@@ -286,7 +299,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
                 break
         self._e = e
         self._soc = soc
-        return Interval(fuel, battery, unmet, missed, soc_sum, e - e0, soc, r.mode, terminated)
+        return _record(Interval, (fuel, battery, unmet, missed, soc_sum, e - e0, soc, r.mode,
+                                  terminated))
 
     def _reward(self, interval: Interval, done: bool) -> tuple[float, list[float]]:
         """The reward and its weighted terms (in the order of :attr:`reward_terms`)."""
@@ -295,9 +309,9 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if family.kinetic_reference:  # the charge the motion still returns counts as held
             target = target - family.reference_offset(
                 self._tables.speed.item(self._off + self._e % self._n))
-        return family.reward(IntervalSums(
+        return family.reward(_record(IntervalSums, (
             interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
-            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E))
+            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E)))
 
     def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
               terms: list[float], done: bool) -> dict[str, Any]:
@@ -312,7 +326,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             "trace_missed_s": interval.missed_steps * dt,
             "mode": interval.mode,
             "time_s": self._e * dt,
-            "reward_terms": dict(zip(self.reward_terms, terms, strict=True)),
+            # (not strict: the keyword costs a third of this dict; the vector env's zip is)
+            "reward_terms": dict(zip(self.reward_terms, terms)),  # noqa: B905
         }
         if done:
             info["episode_metrics"] = self._metrics()
@@ -338,11 +353,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if table is None or interval.terminated:
             return self._observe()
         obs = table[-(-self._e // self._decision_steps)].copy()  # row ceil(e / d)
-        ix = self._index
         fuel_window, stats = self._window_statistics()
-        self._normalise.write(obs, (ix.soc, ix.fuel_window), (self._soc, fuel_window))
+        self._write_soc_and_fuel(obs, (self._soc, fuel_window))
         if stats is not None:
-            self._normalise.write(obs, range(ix.book_keeper.start, ix.book_keeper.stop), stats)
+            self._write_statistics(obs, stats)
         return obs
 
     def _observe(self) -> np.ndarray:

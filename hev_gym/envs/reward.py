@@ -71,7 +71,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from operator import mul
+from functools import reduce
+from operator import add, mul
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -217,13 +218,10 @@ class RewardFamily:
         """The reward of the env step ``s`` and its weighted terms: each term of :meth:`raw`
         times its weight, in the order of :attr:`terms` (``info["reward_terms"]``), and
         their sum in that order from 0.0 (a float, or a fresh array)."""
-        # (map: no comprehension frame on the single env's step; the envs zip the terms with
-        # their names strictly, so a raw() that disagrees with the terms still fails)
+        # (map and reduce: no Python-level loop on the single env's step; the vector env zips
+        # the terms with their names strictly, so a raw() that disagrees with them still fails)
         weighted = list(map(mul, self.weights, self.raw(s)))
-        reward = 0.0
-        for v in weighted:
-            reward = reward + v
-        return reward, weighted
+        return reduce(add, weighted, 0.0), weighted
 
     def weighted_terms(self, s: IntervalSums) -> list:
         """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`."""
