@@ -75,6 +75,7 @@ class PlantStep(NamedTuple):
 #: a record (a NamedTuple class) from the tuple of its fields (``PlantStep._make`` without its
 #: length check, for the records the step builds: one Python-level call fewer each)
 _record = tuple.__new__
+_FLOAT32 = np.dtype(np.float32)
 
 
 class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -239,7 +240,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if pair:
             ema, gen = a.tolist()
             if 0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0:  # (NaN fails it too)
-                return ema, gen, a.astype(np.float32), False
+                # (a float32 action, the usual case, copied: a third cheaper than astype)
+                return ema, gen, a.copy() if a.dtype is _FLOAT32 else a.astype(np.float32), False
             if not (math.isfinite(ema) and math.isfinite(gen)):
                 raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")
             ema, gen = min(max(ema, 0.0), 1.0), min(max(gen, 0.0), 1.0)
