@@ -8,11 +8,18 @@ CartPole (same hyper-parameters). Figures are medians of repetitions; a script t
 figures, not a timed test.
 
     python benchmarks/bench_env.py [--quick]
+    python benchmarks/bench_env.py --single-cpu [--quick]
+
+``--single-cpu`` prints only the single-env comparison, timed in CPU time of the process's
+thread (``time.thread_time``), best of 40 (``--quick``: 20) runs of 1000 steps each, the two
+envs alternately: on a machine shared with other jobs the best CPU time is steadier than a
+median of wall-clock times.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import statistics
@@ -41,6 +48,38 @@ def _single_env_rate(env: gym.Env, actions, steps: int, repeat: int) -> float:
                 env.reset()
         rates.append(steps / (time.perf_counter() - t0))
     return statistics.median(rates)
+
+
+def _single_env_cpu_us(env: gym.Env, actions, runs: int) -> float:
+    """The best CPU time of the thread per ``env.step`` [us] over ``runs`` runs of 1000
+    steps (``actions``: 1000 of them)."""
+    env.reset(seed=0)
+    best = math.inf
+    for _ in range(runs):
+        t0 = time.thread_time()
+        for i in range(1000):
+            _, _, terminated, truncated, _ = env.step(actions[i])
+            if terminated or truncated:
+                env.reset()
+        best = min(best, time.thread_time() - t0)
+    return best * 1e3
+
+
+def _single_env_cpu(runs: int) -> None:
+    rng = np.random.default_rng(0)
+    ours = gym.make(ENV_ID, **ENV_KWARGS)
+    ours_actions = rng.uniform(0, 1, (1000, 2)).astype(np.float32)
+    cart = gym.make("CartPole-v1")
+    cart_actions = rng.integers(0, 2, 1000).tolist()
+    _single_env_cpu_us(ours, ours_actions, 2)  # warm-up
+    _single_env_cpu_us(cart, cart_actions, 2)
+    t_ours = t_cart = math.inf
+    for _ in range(runs // 10):  # alternately, ten runs at a time
+        t_cart = min(t_cart, _single_env_cpu_us(cart, cart_actions, 10))
+        t_ours = min(t_ours, _single_env_cpu_us(ours, ours_actions, 10))
+    print(f"single env step (gymnasium.make), thread CPU time, best of {runs} x 1000 steps: "
+          f"{ENV_ID} {t_ours:.2f} us, CartPole-v1 {t_cart:.2f} us; ratio "
+          f"{t_cart / t_ours:.2f}x (target >= 1.0x)")
 
 
 def _vector_rate(num_envs: int, steps: int, repeat: int, **kwargs) -> float:
@@ -76,7 +115,12 @@ def _ppo_rate(env_fn, timesteps: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--single-cpu", action="store_true",
+                        help="only the single env against CartPole-v1, in thread CPU time")
     args = parser.parse_args()
+    if args.single_cpu:
+        _single_env_cpu(20 if args.quick else 40)
+        return
     repeat = 3 if args.quick else 5
     steps = 20_000 if args.quick else 50_000
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
