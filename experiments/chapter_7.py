@@ -263,7 +263,7 @@ class _ObservedValues:
         x = [0.0] * self._reader.dim
         x[self._soc] = soc
         x[self._fuel] = fuel_l_per_100km
-        obs = self._norm.one(x)[None, :]
+        obs = self._norm(np.array(x)[:, None])  # (1, D)
         return (float(self._reader.physical(obs, "soc")[0]),
                 float(self._reader.physical(obs, "fuel_window_l_per_100km")[0]))
 
