@@ -1,6 +1,10 @@
-"""Fixtures of the whole suite: a DP cache of the session's own."""
+"""Fixtures of the whole suite: a DP cache of the session's own, and the one Appendix-A
+reproduction three modules read."""
 
 from __future__ import annotations
+
+import contextlib
+import io
 
 import pytest
 
@@ -14,3 +18,17 @@ def _session_dp_cache(tmp_path_factory):
     mp.setenv("HEV_GYM_CACHE", str(tmp_path_factory.mktemp("hev-gym-cache")))
     yield
     mp.undo()
+
+
+@pytest.fixture(scope="session")
+def appendix_a_reproduction(tmp_path_factory):
+    """``hev-gym reproduce appendix-a`` run once for the session: (its output directory, what
+    it printed). Tests read the files; none writes there."""
+    from hev_gym.cli import main
+
+    out = tmp_path_factory.mktemp("appendix-a") / "out"  # (the command creates it)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        rc = main(["reproduce", "appendix-a", "--out", str(out)])
+    assert rc == 0, printed.getvalue()
+    return out, printed.getvalue()

@@ -87,12 +87,12 @@ def test_recomputed_evaluation_chart_ranks_c3_first(records):
     assert len(chart) == 10
 
 
-def test_reproduce_writes_complete_files(tmp_path):
-    summary = appendix_a.reproduce(tmp_path)
+def test_reproduce_writes_complete_files(appendix_a_reproduction):
+    out, summary = appendix_a_reproduction  # appendix_a.reproduce, through the CLI
     assert "trend checks hold" in summary
     for name in ("appendix_a.csv", "appendix_a.md", "summary.md", "summary.json"):
-        assert (tmp_path / name).stat().st_size > 0
-    assert not list(tmp_path.glob(".*tmp*"))  # no temporary file left behind
-    md = (tmp_path / "appendix_a.md").read_text(encoding="utf-8")
+        assert (out / name).stat().st_size > 0
+    assert not list(out.glob(".*tmp*"))  # no temporary file left behind
+    md = (out / "appendix_a.md").read_text(encoding="utf-8")
     for table in [f"A.{i}" for i in range(1, 41)] + ["6.6", "6.7", "6.8", "6.9"]:
         assert f"## Table {table}:" in md

@@ -388,10 +388,8 @@ def test_standstill_only_cycle(capsys, tmp_path):
 # --------------------------------------------------------------------------- reproduce
 
 
-def test_reproduce_appendix_a(capsys, tmp_path):
-    out_dir = tmp_path / "x"
-    rc, out, err = run(capsys, "reproduce", "appendix-a", "--out", str(out_dir))
-    assert rc == 0, err
+def test_reproduce_appendix_a(appendix_a_reproduction):
+    out_dir, out = appendix_a_reproduction  # `hev-gym reproduce appendix-a --out DIR`
     assert "490 runs" in out
     for name in ("appendix_a.csv", "appendix_a.md", "summary.md", "summary.json"):
         assert (out_dir / name).is_file(), name

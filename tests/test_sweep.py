@@ -10,7 +10,6 @@ import pytest
 
 from hev_gym.atomic import MANIFEST
 from hev_gym.cli import main
-from hev_gym.experiments import appendix_a
 from hev_gym.experiments import sweep as sw
 from tests.test_robustness import corrupt_in_place
 
@@ -55,12 +54,12 @@ def counted(monkeypatch):
     return install
 
 
-def test_appendix_a_sweep_is_the_reproduced_study(tmp_path):
+def test_appendix_a_sweep_is_the_reproduced_study(tmp_path, appendix_a_reproduction):
     res = sw.run_sweep(sw.build_sweep("appendix-a"), tmp_path / "sweep")
     assert res.cells == 22 and len(res.computed) == 22 and not res.skipped
-    appendix_a.reproduce(tmp_path / "rep")
+    rep, _ = appendix_a_reproduction  # `hev-gym reproduce appendix-a`
     assert (tmp_path / "sweep" / "results.csv").read_bytes() == \
-        (tmp_path / "rep" / "appendix_a.csv").read_bytes()
+        (rep / "appendix_a.csv").read_bytes()
     doc = json.loads((tmp_path / "sweep" / "results.json").read_text())
     assert doc["name"] == "appendix-a" and len(doc["rows"]) == 490
     manifest = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
