@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 
 README = Path(__file__).resolve().parent.parent / "README.md"
+#: the README's PPO budget, and the test's: one rollout of the example's n_steps=512 and its
+#: update (the same calls, a quarter of the steps)
+README_BUDGET, TEST_BUDGET = "total_timesteps=2048", "total_timesteps=512"
 
 
 def _python_blocks() -> list[str]:
@@ -24,6 +27,9 @@ def test_readme_has_the_examples():
 def test_readme_python_block_runs(index, capsys):
     pytest.importorskip("stable_baselines3")
     code = _python_blocks()[index]
+    if "PPO(" in code:
+        assert README_BUDGET in code  # (a changed budget: update README_BUDGET)
+        code = code.replace(README_BUDGET, TEST_BUDGET)
     exec(compile(code, f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
 
 
