@@ -160,7 +160,7 @@ def test_same_seed_same_agent_other_seed_other_agent(tmp_path):
 def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeypatch):
     import hev_gym.agents.train as tr
 
-    hp = small_hyperparams(tmp_path, "sac", checkpoint_every=200, eval_every=200)
+    hp = small_hyperparams(tmp_path, "sac", checkpoint_every=100, eval_every=100)
     out = tmp_path / "run"
     real = tr.evaluate_model
     calls = {"n": 0}
@@ -173,9 +173,9 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
 
     monkeypatch.setattr(tr, "evaluate_model", interrupting)
     with pytest.raises(TrainingInterrupted, match="continue with --resume"):
-        train("sac", timesteps=1000, seed=0, out=out, hyperparams=hp, **SHORT)
+        train("sac", timesteps=300, seed=0, out=out, hyperparams=hp, **SHORT)
     latest = json.loads((out / "checkpoints" / "latest.json").read_text())
-    assert latest["steps"] >= 400 and (out / "checkpoints" / latest["file"]).is_file()
+    assert latest["steps"] >= 200 and (out / "checkpoints" / latest["file"]).is_file()
     assert (out / "checkpoints" / latest["replay_buffer"]).is_file()
     assert [p.name for p in (out / "checkpoints").glob("replay_buffer*")] == [
         latest["replay_buffer"]]
@@ -185,10 +185,10 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
 
     # resuming needs the same settings ...
     with pytest.raises(ParameterError, match="seed: run has 0, asked 5"):
-        train("sac", timesteps=1000, seed=5, out=out, hyperparams=hp, resume=True, **SHORT)
+        train("sac", timesteps=300, seed=5, out=out, hyperparams=hp, resume=True, **SHORT)
     # ... and continues from the checkpoint's step count to the total asked
-    res = train("sac", timesteps=1000, seed=0, out=out, hyperparams=hp, resume=True, **SHORT)
-    assert res.timesteps >= 1000
+    res = train("sac", timesteps=300, seed=0, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert res.timesteps >= 300
     model = load_agent(res.model_path).model
     assert model.num_timesteps == res.timesteps
     steps = sorted({r["step"] for r in read_curve(out / "learning_curve.csv")})
