@@ -93,14 +93,16 @@ def test_skipped_actions_change_nothing(config):
     levels = np.array([0.0, 0.3, 1.0])
     acts = np.array(list(itertools.product(levels, levels)))  # (EMA, GEN), 9 pairs
     steps = np.arange(cycle.n_samples - 1)
-    t, s, a = (g.ravel() for g in np.meshgrid(steps, np.arange(socs.size), np.arange(9),
-                                              indexing="ij"))
-    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=t.size)
-    r = stepper.step(np.zeros(t.size, int), t, socs[s], acts[a, 0], acts[a, 1])
+    s, a = (g.ravel() for g in np.meshgrid(np.arange(socs.size), np.arange(9), indexing="ij"))
+    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=s.size)
     shape = (steps.size, socs.size, 3, 3)  # step, SOC, EMA, GEN
-    out = {f: v.reshape(shape) for f, v in (("soc", r.soc_next), ("fuel", r.fuel_g),
-                                             ("battery", r.audit.battery_chemical_j),
-                                             ("unmet", r.unmet_w))}
+    out = {f: np.empty(shape) for f in ("soc", "fuel", "battery", "unmet")}
+    for t in steps:  # every (SOC, action) pair of the step in one plant call
+        r = stepper.step(np.zeros(s.size, int), np.full(s.size, t), socs[s], acts[a, 0],
+                         acts[a, 1])
+        for f, v in (("soc", r.soc_next), ("fuel", r.fuel_g),
+                     ("battery", r.audit.battery_chemical_j), ("unmet", r.unmet_w)):
+            out[f][t] = v.reshape(shape[1:])
     kind = action_dependence(stepper)
     assert set(np.unique(kind)) <= {ACTION_FREE, EMA_ONLY, GEN_ONLY}
     for name, v in out.items():
@@ -128,12 +130,14 @@ def test_next_soc_rises_with_soc(config, battery):
     levels = np.array([0.0, 0.5, 1.0])
     acts = np.array(list(itertools.product(levels, levels)))
     steps = np.arange(cycle.n_samples - 1)
-    t, a, s = (g.ravel() for g in np.meshgrid(steps, np.arange(9), np.arange(socs.size),
-                                              indexing="ij"))
+    a, s = (g.ravel() for g in np.meshgrid(np.arange(9), np.arange(socs.size), indexing="ij"))
     params = hev_gym.PlantParams(battery=hev_gym.plant.battery.BatteryParams(model=battery))
-    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=t.size, params=params)
-    r = stepper.step(np.zeros(t.size, int), t, socs[s], acts[a, 0], acts[a, 1])
-    nxt = r.soc_next.reshape(steps.size, 9, socs.size)
+    stepper = CycleStepper(config, 16.0, [cycle], num_vehicles=s.size, params=params)
+    nxt = np.empty((steps.size, 9, socs.size))
+    for t in steps:  # every (action, SOC) pair of the step in one plant call
+        r = stepper.step(np.zeros(s.size, int), np.full(s.size, t), socs[s], acts[a, 0],
+                         acts[a, 1])
+        nxt[t] = r.soc_next.reshape(9, socs.size)
     assert np.all(np.diff(nxt, axis=-1) >= -1e-15)
 
 
