@@ -235,7 +235,9 @@ def test_dp_beats_every_constant_policy(config):
         assert not r.missed.any()
 
 
-@pytest.mark.parametrize("config", ["C-3", "P-4"])
+# 25 DP solves a configuration: C-3 in the default run, P-4 (slow) with -m slow; DP for a
+# target SOC on P-4 stays in the default run (test_soc_target_sets_the_final_constraint)
+@pytest.mark.parametrize("config", ["C-3", pytest.param("P-4", marks=pytest.mark.slow)])
 def test_dp_at_a_policys_own_final_soc_beats_it(config):
     """The strict comparison: DP solved for a policy's own final SOC (``soc_target``, final
     SOC >= it, least fuel) uses no more fuel and no more SOC-corrected fuel than any constant
