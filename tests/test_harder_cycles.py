@@ -1,0 +1,44 @@
+"""experiments/harder_cycles.py: the time-compressed training cycles and the table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hev_gym.cycles import load_cycle
+from hev_gym.experiments import harder_cycles
+
+
+@pytest.mark.parametrize("factor", [1.1, 1.25, 2.0])
+def test_a_compressed_cycle_is_the_same_route_driven_faster(factor):
+    base = load_cycle("EUDC")
+    fast = harder_cycles.compressed(base, factor)
+    assert fast.duration_s == pytest.approx(base.duration_s / factor, abs=1.0)
+    assert fast.max_speed_kmh == pytest.approx(factor * base.max_speed_kmh, rel=0.01)
+    assert fast.distance_m == pytest.approx(base.distance_m, rel=0.01)
+    # accelerations scale with factor squared (where the original is steady)
+    assert np.max(np.abs(fast.accel_mps2)) == pytest.approx(
+        factor**2 * np.max(np.abs(base.accel_mps2)), rel=0.15)
+
+
+def test_factor_one_is_the_cycle_and_an_easier_one_is_refused():
+    base = load_cycle("ECE-15")
+    assert harder_cycles.compressed(base, 1.0) is base
+    with pytest.raises(ValueError, match="factor must be >= 1"):
+        harder_cycles.compressed(base, 0.9)
+
+
+def test_the_table_has_a_row_per_cycle_and_factor(capsys):
+    assert harder_cycles.main(["--cycles", "ECE-15", "--factors", "1,1.2"]) == 0
+    out = capsys.readouterr().out
+    assert "| aecms-split-cs | C-3 | ECE-15 | 1 |" in out
+    assert "| aecms-split-cs | C-3 | ECE-15 | 1.2 |" in out
+
+
+def test_a_bad_argument_is_one_line_and_exit_2(capsys):
+    assert harder_cycles.main(["--cycles", "ECE-15", "--factors", "0.5"]) == 2
+    assert capsys.readouterr().err.startswith("error: factor must be >= 1")
+    assert harder_cycles.main(["--cycles", "NO-SUCH", "--factors", "1"]) == 2
+    capsys.readouterr()
+    assert harder_cycles.main(["--factors", "fast"]) == 2
+    assert "--factors must be comma-separated numbers >= 1, got 'fast'" in capsys.readouterr().err
