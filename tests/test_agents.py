@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -304,3 +305,13 @@ def test_learner_reward_is_the_env_reward_plus_a_telescoping_potential():
     np.testing.assert_allclose(shaped, expected, rtol=1e-4, atol=1e-3)
     assert not np.allclose(shaped, env_return)  # the potential did something
     env.close()
+
+
+@pytest.mark.parametrize("path", sorted(
+    (Path(__file__).parent.parent / "experiments" / "agent_variants").glob("*.toml")),
+    ids=lambda p: p.name)
+def test_every_agent_variant_file_loads(path):
+    """docs/agents.md's rerunnable rows: each variant file is a valid training configuration
+    (unknown keys and bad values are errors when it loads)."""
+    cfg = load_train_config("ppo", path)
+    assert cfg.algo == "ppo" and cfg.num_envs >= 1
