@@ -40,34 +40,37 @@ import numpy as np
 from numba import njit, prange
 
 from hev_gym.plant import commands
-from hev_gym.plant.core import (
-    _TINY_W,
-    ACCELERATING,
-    BRAKING,
-    CRUISING,
-    EM_SLOTS,
-    EMA_REFERENCES,
-    MODE_A,
-    MODE_E,
-    MODE_G,
-    MODE_I,
-    MODE_M,
-    MODE_O,
-    MODE_R,
-    STANDSTILL,
-)
 from hev_gym.plant.engine import MapEngine, WillansEngine
+
+# --- codes the plant's results carry (docs/model.md, "Phases and the (EMA, GEN) action")
+STANDSTILL, BRAKING, ACCELERATING, CRUISING = 0, 1, 2, 3
+PHASE_NAMES = ("standstill", "braking", "accelerating", "cruising")
+#: thesis mode letters (Fig. 6.16): O engine off, I engine idle, M motor only, E engine only,
+#: A dual powered, R regenerative braking, G charging (while driving, or at idle)
+MODE_LETTERS = "OIMEARG"
+MODE_O, MODE_I, MODE_M, MODE_E, MODE_A, MODE_R, MODE_G = range(7)
+_TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
+#: what EMA is a fraction of while accelerating (ControlParams.ema_reference, docs/model.md
+#: "What EMA is a fraction of")
+EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
+#: the generalised model's electric-machine slots, EM1 and EM2 (eq. 6.16 / 6.30: T_m1, T_m2),
+#: each of the configuration's rating (Table 6.5): what "rated-both" counts
+EM_SLOTS = 2
 
 # --- kinematics table columns (flags as 0.0 / 1.0)
 (K_BRAKING, K_TRACTION, K_ACCELERATING, K_CRUISING, K_STANDSTILL, K_WHEEL_W, K_ES_SPEED,
- K_SLIP, K_DRAG_W, K_ENGINE_MAX_W, K_ES_ENGAGED, K_GEAR) = range(12)
-K_M = 12  #: first machine column; blocks of nk per M_* field
-M_PMAX, M_ETA_PATH, M_CAP_WS, M_CAP_ES, M_REGEN = range(5)
+ K_SLIP, K_DRAG_W, K_ENGINE_MAX_W, K_ES_ENGAGED, K_ROAD_INERTIA_W, K_ROAD_AERO_W,
+ K_ROAD_ROLLING_W, K_ROAD_GRADE_W, K_GEAR) = range(16)
+K_M = 16  #: first machine column; blocks of nk per M_* field
+M_PMAX, M_ETA_PATH, M_CAP_WS, M_CAP_ES, M_REGEN, M_SPEED = range(6)
 KIN_FIELDS = (  # Kinematics fields behind the columns, in order (K_GEAR: gear while moving)
     "braking", "traction", "accelerating", "cruising", "standstill", "wheel_w",
-    "es_speed_radps", "slip", "drag_w", "engine_max_w", "es_engaged",
+    "es_speed_radps", "slip", "drag_w", "engine_max_w", "es_engaged", "road_inertia_w",
+    "road_aero_w", "road_rolling_w", "road_grade_w",
 )
-M_FIELDS = ("m_pmax_w", "eta_path", "assist_cap_ws_w", "assist_cap_es_w", "regen_mech_w")
+#: (M_SPEED: the machine's shaft speed, zero for an absent slot)
+M_FIELDS = ("m_pmax_w", "eta_path", "assist_cap_ws_w", "assist_cap_es_w", "regen_mech_w",
+            "m_speed_radps")
 
 # --- machine slot rows
 (S_PRESENT, S_EFF, S_RATED, S_ES, S_GBIN, S_GBOUT, S_REAR, S_ASSIST, S_GENERATE,
@@ -91,20 +94,32 @@ S_ROWS = 10
  C_EMA_REF) = range(44)
 C_SIZE = 44
 EMA_WHEEL, EMA_CRANK, EMA_ENVELOPE, EMA_ENGINE_ON, EMA_RATED_BOTH = range(5)
-assert EMA_REFERENCES == ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
 ENGINE_WILLANS, ENGINE_MAP = 0, 1
 
-# --- scratch rows
+# --- scratch rows (W_TORQUE: the machine torques of a full step)
 (W_M, W_ASSIST, W_GEN, W_TMP, W_SPARE, W_NOGEN, W_OUT, W_EXTRA, W_CAP1, W_CAP2,
- W_ABSORB, W_ZERO) = range(12)
-W_ROWS = 12
+ W_ABSORB, W_ZERO, W_TORQUE) = range(13)
+W_ROWS = 13
+
+# --- the full step's record (row P_REC of ``par``, written when a step is asked ``full``):
+# engine speed and torque, the generation asked but not given, the part of a power command
+# cut to the step's limits, then the terms of EnergyAudit in its order
+F_ENGINE_SPEED, F_ENGINE_TORQUE, F_GEN_CURTAILED, F_COMMAND_LIMITED = range(4)
+F_AUDIT = 4
+(A_FUEL_CHEMICAL, A_ENGINE_OUTPUT, A_ENGINE_LOSS, A_MACHINE_MECH, A_MACHINE_ELEC,
+ A_MACHINE_LOSS, A_CONVERTER_LOSS, A_BATTERY_TERMINAL, A_BATTERY_CHEMICAL, A_BATTERY_LOSS,
+ A_REGENERATED, A_ENGINE_BRAKING, A_FRICTION_BRAKE, A_CLUTCH_SLIP_LOSS, A_DRIVELINE_LOSS,
+ A_ROAD_INERTIA, A_ROAD_AERO, A_ROAD_ROLLING, A_ROAD_GRADE, A_UNMET_DEMAND) = range(
+    F_AUDIT, F_AUDIT + 20)
+F_SIZE = F_AUDIT + 20
 
 # --- rows of ``par``, the one parameter array an entry point takes (a numba call costs
 # ~0.15 us per array argument: one array instead of six)
 P_SLOT = 0
 P_WORK = P_SLOT + S_ROWS
 P_C = P_WORK + W_ROWS
-P_RINT = P_C + 1
+P_REC = P_C + 1
+P_RINT = P_REC + 1
 P_EMAP = P_RINT + 3
 
 _JIT = commands.JIT_OPTIONS  # (cached on disk where numba can; commands._can_cache)
@@ -227,6 +242,34 @@ def _battery_limits(c, rint, soc):
         chg_term = ocv * i_chg + i_chg * i_chg * res
     eta_c = c[C_ETA_C]
     return dis_term * eta_c, chg_term / eta_c, ocv, res
+
+
+@njit(inline="always", **_JIT)
+def _battery_step(c, soc, term_w, ocv, res):
+    """(SOC after the step, chemical energy given up [J], internal loss [J]) for the
+    terminal power ``term_w`` (+ discharge) within the limits of :func:`_battery_limits`
+    (``ocv``, ``res``: the rint battery's at ``soc``; docs/model.md, "Battery")."""
+    dt = c[C_DT]
+    if c[C_IDEAL] != 0.0:
+        chem_j = term_w * dt
+        return soc - chem_j / c[C_CAPACITY_J], chem_j, 0.0
+    # P = OCV I - R I^2 for the current I (+ discharge), the smaller root
+    disc = _max(ocv * ocv - 4.0 * res * term_w, 0.0)
+    current = 2.0 * term_w / (ocv + np.sqrt(disc))
+    return (soc - current * dt / c[C_CAPACITY_AS], ocv * current * dt,
+            res * current * current * dt)
+
+
+@njit(inline="always", **_JIT)
+def _gen_curtailed(slot, m, rec, gen_request, gen_phase):
+    """``rec[F_GEN_CURTAILED]``: the generation asked (``gen_request`` [W], where
+    ``gen_phase``) less what the generating machines give (``m`` < 0)."""
+    given = 0.0
+    if gen_phase:
+        for k in range(m.shape[0]):
+            if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0 and m[k] < 0.0:
+                given -= m[k]
+    rec[F_GEN_CURTAILED] = _max(gen_request - given, 0.0)
 
 
 @njit(**_JIT)
@@ -358,9 +401,14 @@ def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
 
 @njit(inline="always", **_JIT)
 def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
-            resolve, has_gen):
+            resolve, has_gen, full, rec, gen_request, gen_phase, command_limited):
     """The step once the machine powers ``work[W_M]`` are set: engine (with the shortfall
-    resolution of Plant.apply if ``resolve``), fuel, power flow, battery, mode."""
+    resolution of the (EMA, GEN) gating if ``resolve``), fuel, power flow, battery, mode.
+
+    With ``full`` it also writes the step's record ``rec`` (``F_*``: engine speed and
+    torque, energy audit) and the machine torques (``work[W_TORQUE]``): ``gen_request`` is
+    the generation asked [W] of the generating machines where ``gen_phase``, and
+    ``command_limited`` the part of a power command cut to the step's limits [W]."""
     m = work[W_M]
     nk = m.shape[0]
     row = kin[r]
@@ -400,6 +448,8 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
             engine_w = 0.0
         if engine_max_w < engine_w:
             engine_w = engine_max_w
+        if full:
+            _gen_curtailed(slot, m, rec, gen_request, gen_phase)
         if engine_w <= _TINY_W and has_es:
             pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
             if _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
@@ -417,6 +467,8 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
                 engine_on = True  # the gated step's engine runs while driving
         engine_speed = row[K_ES_SPEED] if (engine_on or motored) else 0.0
     elif standstill:
+        if full:
+            _gen_curtailed(slot, m, rec, gen_request, gen_phase)
         engine_w = 0.0
         for k in range(nk):
             if m[k] < 0.0:
@@ -424,10 +476,14 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         engine_on = c[C_ENGINE_STOP] == 0.0 or engine_w > _TINY_W
         engine_speed = c[C_IDLE_RADPS] if engine_on else 0.0
     elif es_engaged:  # braking through the closed clutch, engine motored
+        if full:
+            rec[F_GEN_CURTAILED] = 0.0
         engine_w = -drag_w
         engine_on = False
         engine_speed = row[K_ES_SPEED]
     else:  # braking, declutched
+        if full:
+            rec[F_GEN_CURTAILED] = 0.0
         engine_w = 0.0
         engine_on = c[C_ENGINE_STOP] == 0.0 or c[C_IDLES_BRAKING] != 0.0
         engine_speed = c[C_IDLE_RADPS] if engine_on else 0.0
@@ -448,7 +504,8 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
     for k in range(nk):
         if slot[S_PRESENT, k] != 0.0 and slot[S_GBIN, k] != 0.0:
             gbin_node += m[k]
-    gbout_node = _through(gbin_node, c[C_ETA_GB])
+    gbin_out = _through(gbin_node, c[C_ETA_GB])
+    gbout_node = gbin_out
     for k in range(nk):
         if slot[S_PRESENT, k] != 0.0 and slot[S_GBOUT, k] != 0.0:
             gbout_node += m[k]
@@ -456,7 +513,9 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
     for k in range(nk):
         if slot[S_PRESENT, k] != 0.0 and slot[S_REAR, k] != 0.0:
             rear_m += m[k]
-    supplied_w = _through(gbout_node, c[C_ETA_FD]) + _through(rear_m, c[C_ETA_RD])
+    front_w = _through(gbout_node, c[C_ETA_FD])
+    rear_w = _through(rear_m, c[C_ETA_RD])
+    supplied_w = front_w + rear_w
     unmet_w = 0.0
     if traction:
         unmet_w = wheel_w - supplied_w
@@ -487,14 +546,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
                     generating = True
     eta_c = c[C_ETA_C]
     term_w = link_w / eta_c if link_w > 0.0 else link_w * eta_c
-    if c[C_IDEAL] != 0.0:
-        chem_j = term_w * dt
-        soc_next = soc - chem_j / c[C_CAPACITY_J]
-    else:
-        disc = _max(ocv * ocv - 4.0 * res * term_w, 0.0)
-        current = 2.0 * term_w / (ocv + np.sqrt(disc))  # np.sqrt, as the batched plant
-        chem_j = ocv * current * dt
-        soc_next = soc - current * dt / c[C_CAPACITY_AS]
+    soc_next, chem_j, loss_j = _battery_step(c, soc, term_w, ocv, res)
 
     if generating:
         mode = MODE_R if braking else MODE_G
@@ -503,17 +555,57 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
     else:
         mode = MODE_I if engine_on else MODE_O
     regenerated_j = 0.0
+    engine_brake_w = 0.0
     if braking:
+        # the motored engine's drag, seen from the wheels (the links are linear in one
+        # direction, so its share of the backward flow is exact)
         engine_brake_w = drag_w / (c[C_ETA_GB] * c[C_ETA_FD]) if es_engaged else 0.0
         regenerated_j = (-supplied_w - engine_brake_w) * dt
+    if full:
+        fuel_j = fuel_g * c[C_LHV]
+        rec[F_ENGINE_SPEED] = engine_speed
+        rec[F_ENGINE_TORQUE] = _div(engine_w, engine_speed)
+        rec[F_COMMAND_LIMITED] = command_limited
+        rec[A_FUEL_CHEMICAL] = fuel_j
+        rec[A_ENGINE_OUTPUT] = engine_w * dt
+        rec[A_ENGINE_LOSS] = fuel_j - engine_w * dt
+        mech = 0.0
+        loss = 0.0
+        torque = work[W_TORQUE]
+        speed = row[K_M + M_SPEED * nk:K_M + (M_SPEED + 1) * nk]
+        for k in range(nk):
+            mech += m[k]
+            torque[k] = _div(m[k], speed[k])
+            if slot[S_PRESENT, k] != 0.0:
+                eff = slot[S_EFF, k]
+                loss += (m[k] / eff if m[k] > 0.0 else m[k] * eff) - m[k]
+        rec[A_MACHINE_MECH] = mech * dt
+        rec[A_MACHINE_ELEC] = link_w * dt
+        rec[A_MACHINE_LOSS] = loss * dt
+        rec[A_CONVERTER_LOSS] = (term_w - link_w) * dt
+        rec[A_BATTERY_TERMINAL] = term_w * dt
+        rec[A_BATTERY_CHEMICAL] = chem_j
+        rec[A_BATTERY_LOSS] = loss_j
+        rec[A_REGENERATED] = regenerated_j
+        rec[A_ENGINE_BRAKING] = engine_brake_w * dt
+        rec[A_FRICTION_BRAKE] = friction_w * dt
+        rec[A_CLUTCH_SLIP_LOSS] = slip_loss_w * dt
+        rec[A_DRIVELINE_LOSS] = ((gbin_node - gbin_out) + (gbout_node - front_w)
+                                 + (rear_m - rear_w)) * dt
+        rec[A_ROAD_INERTIA] = row[K_ROAD_INERTIA_W] * dt
+        rec[A_ROAD_AERO] = row[K_ROAD_AERO_W] * dt
+        rec[A_ROAD_ROLLING] = row[K_ROAD_ROLLING_W] * dt
+        rec[A_ROAD_GRADE] = row[K_ROAD_GRADE_W] * dt
+        rec[A_UNMET_DEMAND] = unmet_w * dt
     return (soc_next, fuel_g, phase, mode, engine_on, wheel_w, unmet_w, missed, term_w,
             chem_j, regenerated_j, friction_w * dt, int(row[K_GEAR]), engine_w)
 
 
 @njit(inline="always", **_JIT)  # (inlined: the batch loop calls it per vehicle and step)
-def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
+def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, full, rec):
     """Plant.apply for one vehicle on table row ``r`` with action (EMA, GEN): the tuple of
-    :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``)."""
+    :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``);
+    ``full``: also the step's record in ``rec`` (:func:`_finish`)."""
     row = kin[r]
     nk = work.shape[1]
     pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
@@ -523,6 +615,8 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
     m[:] = 0.0
     has_gen = False
     es_engaged = False
+    gen_request = 0.0
+    gen_phase = False
     if row[K_ACCELERATING] != 0.0:
         if soc > soc_min and ema > 0.0:
             cap_ws = row[K_M + M_CAP_WS * nk:K_M + (M_CAP_WS + 1) * nk]
@@ -579,6 +673,11 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
         for k in range(nk):
             if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
                 any_gen = True
+        if full and gen > 0.0:
+            gen_phase = True
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+                    gen_request += gen * slot[S_RATED, k]
         if gen > 0.0 and any_gen:
             has_gen = True
             gen_mech = work[W_GEN]
@@ -597,6 +696,11 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
         for k in range(nk):
             if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
                 any_idle = True
+        if full and gen > 0.0 and c[C_CHARGE_AT_IDLE] != 0.0:
+            gen_phase = True
+            for k in range(nk):
+                if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
+                    gen_request += gen * slot[S_RATED, k]
         if gen > 0.0 and c[C_CHARGE_AT_IDLE] != 0.0 and any_idle:
             idle_gen = work[W_TMP]
             idle_gen[:] = 0.0
@@ -623,7 +727,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen):
             if slot[S_PRESENT, k] != 0.0:
                 m[k] -= regen[k]
     return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
-                   True, has_gen)
+                   True, has_gen, full, rec, gen_request, gen_phase, 0.0)
 
 
 @njit(**_JIT)
@@ -734,7 +838,7 @@ def _power_limits_one(kin, slot, c, rint, work, r, soc):
 
 
 @njit(**_JIT)
-def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode):
+def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec):
     """Plant.apply_power for one vehicle: the machines' total shaft power command given by
     ``value`` as ``mode`` says (``COMMAND_*``: watts, the fraction of Plant.apply_split, the
     engine-share action), limited to the step's power limits. Returns what
@@ -766,8 +870,10 @@ def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode):
         m[k] = cap1[k] * s1 + cap2[k] * s2 - absorb[k] * sa
     es_engaged = (row[K_BRAKING] != 0.0 and soc < c[C_SOC_MAX]
                   and row[K_ES_ENGAGED] != 0.0)
+    gen_phase = row[K_BRAKING] == 0.0  # traction or standstill
+    gen_request = _max(-command, 0.0) if gen_phase else 0.0
     return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis, ocv, res,
-                   False, False)
+                   False, False, full, rec, gen_request, gen_phase, command - applied)
 
 
 @njit(**_JIT)
@@ -787,7 +893,8 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
             command = high  # exactly the top (engine off where the machines can)
         else:
             command = low + (j / (n - 1)) * (high - low)
-        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, COMMAND_POWER_W)
+        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, COMMAND_POWER_W,
+                              False, work[W_ZERO])
         cost = res[1] + s * res[9] / c[C_LHV]
         if cost < best:
             best = cost
@@ -798,13 +905,13 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
 
 
 @njit(**_JIT)
-def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode):
+def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec):
     """One step with a power command (``mode`` a ``COMMAND_*``; :data:`COMMAND_EQUIVALENCE`
     resolves the equivalence factor ``value`` into the command by :func:`_ecms_command_w`)."""
     if mode == COMMAND_EQUIVALENCE:
         value = _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, value)
         mode = COMMAND_POWER_W
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec)
 
 
 @njit(inline="always", **_JIT)
@@ -825,7 +932,7 @@ def step_one(kin, par, r, soc, ema, gen):
     :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in the work row
     ``P_WORK + W_M`` of ``par``)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen)
+    return _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, False, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -834,7 +941,8 @@ def step_power_one(kin, par, r, soc, value, relative):
     Plant.apply_split, else watts); returns what :func:`step_one` returns."""
     slot, c, rint, emap, work = _views(par)
     mode = COMMAND_FRACTION if relative else COMMAND_POWER_W
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, False,
+                           work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -843,7 +951,8 @@ def step_split_one(kin, par, r, soc, fraction, _gen):
     power-split ``fraction`` in place of EMA (``_gen`` unused), so that a caller can hold
     either function."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, COMMAND_FRACTION)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, COMMAND_FRACTION,
+                           False, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -852,7 +961,7 @@ def step_share_one(kin, par, r, soc, action, _gen):
     :func:`~hev_gym.plant.commands.engine_share_command_w`)."""
     slot, c, rint, emap, work = _views(par)
     return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action,
-                           COMMAND_ENGINE_SHARE)
+                           COMMAND_ENGINE_SHARE, False, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -860,7 +969,8 @@ def step_ecms_one(kin, par, r, soc, s, _gen):
     """:func:`step_split_one` for the equivalence factor ``s``: the command of least
     equivalent fuel among the ECMS candidates (:func:`_ecms_command_w`)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, COMMAND_EQUIVALENCE)
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, COMMAND_EQUIVALENCE,
+                             False, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -887,9 +997,11 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
     for i in range(lo, hi):
         r = row_of_sample[offset[cycle_index[i]] + t[i]]
         if command != MODE_EMA_GEN:
-            res = _step_command_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], command)
+            res = _step_command_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], command,
+                                    False, work[W_ZERO])
         else:
-            res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i])
+            res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i], False,
+                            work[W_ZERO])
         soc_next[i] = res[0]
         fuel_g[i] = res[1]
         phase[i] = res[2]
@@ -987,50 +1099,58 @@ class KernelArrays(NamedTuple):
 
 
 def supports(engine) -> bool:
-    """True if the kernel computes ``engine``'s fuel rate (WillansEngine, MapEngine); other
-    engine models step through the batched plant."""
+    """True if the kernel computes ``engine``'s fuel rate (WillansEngine, MapEngine: the
+    engine models the plant accepts)."""
     return type(engine) in (WillansEngine, MapEngine)
 
 
-def pack(stepper) -> KernelArrays:
-    """The kernel's arrays for :class:`~hev_gym.plant.stepper.CycleStepper` ``stepper``
-    (vehicle 0's configuration: every vehicle of a stepper has the same one)."""
-    plant = stepper.plant
+def kin_table(kn, present: np.ndarray) -> np.ndarray:
+    """The kernel's table of the kinematics ``kn`` (a :class:`~hev_gym.plant.core.Kinematics`
+    of R steps): one row per step (``K_*`` columns, ``M_*`` blocks); ``present`` (K, R) or
+    (K, 1): the machine slots that exist."""
+    nk = kn.m_pmax_w.shape[0]
+    rows = kn.wheel_w.shape[-1]
+    cols = [np.asarray(getattr(kn, f), dtype=np.float64) for f in KIN_FIELDS]
+    cols.append(np.where(kn.moving, kn.gear, 0).astype(np.float64))
+    for f in M_FIELDS:
+        block = np.asarray(getattr(kn, f), dtype=np.float64)
+        if f == "m_speed_radps":
+            block = block * present
+        cols.extend(np.broadcast_to(block, (nk, rows)))
+    assert len(cols) == K_M + len(M_FIELDS) * nk
+    return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
+def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
+    """``par`` (see the module docstring) of vehicle ``j`` of ``plant`` (a
+    :class:`~hev_gym.plant.core.Plant`) for steps of ``dt_s``."""
     p = plant.params
     pt = plant.powertrains
     eng = plant.engine
     if not supports(eng):
         raise TypeError(f"the compiled plant step has no fuel model for {type(eng).__name__}")
-    kn = stepper.kinematics_rows(slice(None))
     nk = pt.present.shape[0]
-    cols = [np.asarray(getattr(kn, f), dtype=np.float64) for f in KIN_FIELDS]
-    cols.append(np.where(kn.moving, kn.gear, 0).astype(np.float64))
-    for f in M_FIELDS:
-        cols.extend(np.asarray(getattr(kn, f), dtype=np.float64))
-    assert len(cols) == K_M + len(M_FIELDS) * nk
-    kin = np.ascontiguousarray(np.stack(cols, axis=1))
-
     slot = np.zeros((S_ROWS, nk))
-    slot[S_PRESENT] = pt.present[:, 0]
-    slot[S_EFF] = pt.efficiency[:, 0]
-    slot[S_RATED] = pt.rated_power_w[:, 0]
-    slot[S_ES] = plant._es[:, 0]
-    slot[S_GBIN] = plant._gbin[:, 0]
-    slot[S_GBOUT] = plant._gbout[:, 0]
-    slot[S_REAR] = plant._rear[:, 0]
-    slot[S_ASSIST] = plant._assist[:, 0]
-    slot[S_GENERATE] = plant._generate[:, 0]
-    slot[S_IDLE_CHARGER] = plant._idle_charger[:, 0]
+    slot[S_PRESENT] = pt.present[:, j]
+    slot[S_EFF] = pt.efficiency[:, j]
+    slot[S_RATED] = pt.rated_power_w[:, j]
+    slot[S_ES] = plant._es[:, j]
+    slot[S_GBIN] = plant._gbin[:, j]
+    slot[S_GBOUT] = plant._gbout[:, j]
+    slot[S_REAR] = plant._rear[:, j]
+    slot[S_ASSIST] = plant._assist[:, j]
+    slot[S_GENERATE] = plant._generate[:, j]
+    slot[S_IDLE_CHARGER] = plant._idle_charger[:, j]
 
     bat, gb, ctl = p.battery, p.gearbox, p.control
     c = np.zeros(C_SIZE)
-    c[C_DT] = stepper.dt_s
+    c[C_DT] = dt_s
     c[C_SOC_MIN], c[C_SOC_MAX] = bat.soc_min, bat.soc_max
     c[C_CAPACITY_J] = bat.capacity_j
     c[C_CAPACITY_AS] = bat.capacity_ah * 3600.0
     c[C_ETA_C] = bat.converter_efficiency
     c[C_IDEAL] = bat.model == "ideal"
-    c[C_ENGINE_STOP] = bool(pt.engine_stop[0])
+    c[C_ENGINE_STOP] = bool(pt.engine_stop[j])
     c[C_CHARGE_AT_IDLE] = ctl.charge_at_idle
     c[C_IDLES_BRAKING] = ctl.engine_idles_when_braking
     c[C_EMA_REF] = EMA_REFERENCES.index(ctl.ema_reference)
@@ -1071,14 +1191,265 @@ def pack(stepper) -> KernelArrays:
     c[C_RINT_LEN] = rint.shape[1]
     c[C_MAP_ROWS], c[C_MAP_COLS] = emap.shape
     c[C_LHV] = p.fuel.lhv_j_per_g
-    par = np.zeros((P_EMAP + emap.shape[0], max(nk, C_SIZE, rint.shape[1], emap.shape[1])))
+    width = max(nk, C_SIZE, F_SIZE, rint.shape[1], emap.shape[1])
+    par = np.zeros((P_EMAP + emap.shape[0], width))
     par[P_SLOT:P_SLOT + S_ROWS, :nk] = slot
     par[P_C, :C_SIZE] = c
     par[P_RINT:P_RINT + 3, :rint.shape[1]] = rint
     par[P_EMAP:, :emap.shape[1]] = emap
-    return KernelArrays(kin, par, stepper._row_of_sample.copy(), {})
+    return par
+
+
+def pack(stepper) -> KernelArrays:
+    """The kernel's arrays for :class:`~hev_gym.plant.stepper.CycleStepper` ``stepper``
+    (vehicle 0's configuration: every vehicle of a stepper has the same one)."""
+    present = stepper.plant.powertrains.present[:, :1]
+    kin = kin_table(stepper.kinematics_rows(slice(None)), present)
+    return KernelArrays(kin, pack_par(stepper.plant, 0, stepper.dt_s),
+                        stepper._row_of_sample.copy(), {})
 
 
 def work_row(par: np.ndarray) -> np.ndarray:
     """The machine shaft powers of the last one-vehicle step [W] (a view into ``par``)."""
     return par[P_WORK + W_M, :int(par[P_C, C_NK])]
+
+
+# --- full steps and whole cycles -------------------------------------------------------------
+# (the Plant's steps, CycleStepper.step*, simulate_batch: every vehicle ``i`` with its own
+# ``par``, ``pars[group[i]]``, so that a batch may mix configurations)
+
+#: columns of a full step's output (:func:`step_rows`): the fields of
+#: :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers, then the record (F_*)
+(O_SOC_NEXT, O_FUEL_G, O_PHASE, O_MODE, O_ENGINE_ON, O_WHEEL_W, O_UNMET_W, O_MISSED,
+ O_BATTERY_W, O_BATTERY_CHEMICAL_J, O_REGENERATED_J, O_FRICTION_J, O_GEAR,
+ O_ENGINE_W) = range(14)
+O_REC = 14
+O_SIZE = O_REC + F_SIZE
+#: rows of ``machines`` (3, K, N) of a full step: shaft power, torque, speed
+MACHINE_POWER, MACHINE_TORQUE, MACHINE_SPEED = range(3)
+
+
+@njit(inline="always", **_JIT)
+def _full_step(kin, par, r, soc, a, b, mode):
+    """One full step of one vehicle (``mode``: :data:`MODE_EMA_GEN`, (EMA, GEN) = (a, b), or
+    a ``COMMAND_*`` with the command ``a``): the result tuple; the record in ``par[P_REC]``."""
+    slot, c, rint, emap, work = _views(par)
+    rec = par[P_REC, :F_SIZE]
+    if mode == MODE_EMA_GEN:
+        return _step_one(kin, slot, c, rint, emap, work, r, soc, a, b, True, rec)
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, a, mode, True, rec)
+
+
+@njit(**_JIT)
+def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
+    """Vehicles ``lo`` to ``hi - 1`` of :func:`step_rows_serial`."""
+    for i in range(lo, hi):
+        par = pars[group[i]]
+        r = rows[i]
+        res = _full_step(kin, par, r, soc[i], a[i], b[i], mode)
+        out[O_SOC_NEXT, i] = res[0]
+        out[O_FUEL_G, i] = res[1]
+        out[O_PHASE, i] = res[2]
+        out[O_MODE, i] = res[3]
+        out[O_ENGINE_ON, i] = res[4]
+        out[O_WHEEL_W, i] = res[5]
+        out[O_UNMET_W, i] = res[6]
+        out[O_MISSED, i] = res[7]
+        out[O_BATTERY_W, i] = res[8]
+        out[O_BATTERY_CHEMICAL_J, i] = res[9]
+        out[O_REGENERATED_J, i] = res[10]
+        out[O_FRICTION_J, i] = res[11]
+        out[O_GEAR, i] = res[12]
+        out[O_ENGINE_W, i] = res[13]
+        for j in range(F_SIZE):
+            out[O_REC + j, i] = par[P_REC, j]
+        nk = machines.shape[1]
+        for k in range(nk):
+            machines[MACHINE_POWER, k, i] = par[P_WORK + W_M, k]
+            machines[MACHINE_TORQUE, k, i] = par[P_WORK + W_TORQUE, k]
+            machines[MACHINE_SPEED, k, i] = kin[r, K_M + M_SPEED * nk + k]
+
+
+@njit(**_JIT)
+def step_rows_serial(kin, pars, group, rows, soc, a, b, mode, out, machines):
+    """Every vehicle ``i`` one full step on table row ``rows[i]`` with ``pars[group[i]]``
+    (``mode`` as for :func:`_full_step`): ``out`` (O_SIZE, N) and ``machines`` (3, K, N)."""
+    _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, 0, soc.shape[0])
+
+
+@njit(**{**_JIT, "parallel": True})
+def step_rows_parallel(kin, pars, group, rows, soc, a, b, mode, out, machines):
+    """:func:`step_rows_serial` in ``pars.shape[0]`` ranges on numba's threads, each with its
+    own copy of the parameters (their scratch rows); every result is the serial one."""
+    n = soc.shape[0]
+    chunks = pars.shape[0]
+    for j in prange(chunks):
+        _rows_range(kin, pars[j], group, rows, soc, a, b, mode, out, machines,
+                    j * n // chunks, (j + 1) * n // chunks)
+
+
+def _threads(n: int) -> int:
+    threads = numba.get_num_threads() if n >= PARALLEL_MIN_VEHICLES else 1
+    return threads if _parallel_ok else 1
+
+
+def step_rows(kin, pars, group, rows, soc, a, b, mode) -> tuple[np.ndarray, np.ndarray]:
+    """Full steps of N vehicles (:func:`step_rows_serial`; on numba's threads for at least
+    :data:`PARALLEL_MIN_VEHICLES`): ``(out, machines)``. ``pars`` (G, rows, cols): one
+    ``par`` per configuration; arrays as the kernel takes them (int64 / float64)."""
+    n = soc.shape[0]
+    nk = int(pars[0, P_C, C_NK])
+    out = np.empty((O_SIZE, n))
+    machines = np.empty((3, nk, n))
+    threads = _threads(n)
+    if threads > 1:
+        with _PARALLEL_LOCK:
+            step_rows_parallel(kin, np.stack([pars] * threads), group, rows, soc, a, b, mode,
+                               out, machines)
+    else:
+        step_rows_serial(kin, pars.copy(), group, rows, soc, a, b, mode, out, machines)
+    return out, machines
+
+
+@njit(**_JIT)
+def _limits_rows(kin, pars, group, rows, soc, low, high):
+    for i in range(soc.shape[0]):
+        slot, c, rint, _, work = _views(pars[group[i]])
+        low[i], high[i] = _power_limits_one(kin, slot, c, rint, work, rows[i], soc[i])
+
+
+def power_limits_rows(kin, pars, group, rows, soc) -> tuple[np.ndarray, np.ndarray]:
+    """``Plant.power_limits`` of N vehicles on table rows ``rows``: (low, high) [W]."""
+    low = np.empty(soc.shape[0])
+    high = np.empty(soc.shape[0])
+    _limits_rows(kin, pars.copy(), group, rows, soc, low, high)
+    return low, high
+
+
+@njit(**_JIT)
+def _battery_rows(par, soc, term_w, soc_next, chem_j):
+    c = par[P_C]
+    for i in range(soc.shape[0]):
+        _, _, ocv, res = _battery_limits(c, par[P_RINT:P_RINT + 3, :int(c[C_RINT_LEN])],
+                                         soc[i])
+        soc_next[i], chem_j[i], _ = _battery_step(c, soc[i], term_w[i], ocv, res)
+
+
+def battery_step(par, soc, term_w) -> tuple[np.ndarray, np.ndarray]:
+    """The battery's part of a step alone, as the step computes it: (SOC after the step,
+    chemical energy given up [J]) at ``soc`` for terminal powers ``term_w`` [W] (+
+    discharge; within the step's limits), arrays of one shape."""
+    soc = np.ascontiguousarray(soc, dtype=np.float64)
+    term_w = np.ascontiguousarray(np.broadcast_to(term_w, soc.shape), dtype=np.float64)
+    soc_next = np.empty(soc.size)
+    chem_j = np.empty(soc.size)
+    _battery_rows(par, soc.ravel(), term_w.ravel(), soc_next, chem_j)
+    return soc_next.reshape(soc.shape), chem_j.reshape(soc.shape)
+
+
+#: columns of a whole-cycle run's totals (:func:`run_cycles`): fuel [g], SOC at the end and
+#: the lowest and highest seen, steps that missed the trace, seconds in each mode (thesis
+#: letters) and phase, then the energy audit's terms summed [J]
+T_FUEL_G, T_SOC_FINAL, T_SOC_LO, T_SOC_HI, T_MISSED = range(5)
+T_MODE = 5
+T_PHASE = T_MODE + 7
+T_AUDIT = T_PHASE + 4
+T_SIZE = T_AUDIT + 20
+#: rows of a recorded run's history (H_ROWS, T, N)
+(H_SOC, H_FUEL_G, H_PHASE, H_MODE, H_GEAR, H_ENGINE_ON, H_ENGINE_SPEED, H_ENGINE_TORQUE,
+ H_BATTERY_W, H_WHEEL_W, H_UNMET_W, H_FRICTION_W, H_REGENERATED_W) = range(13)
+H_ROWS = 13
+
+
+@njit(**_JIT)
+def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
+                  record, lo, hi):
+    """Vehicles ``lo`` to ``hi - 1`` of :func:`run_cycles_serial`."""
+    for i in range(lo, hi):
+        par = pars[group[i]]
+        dt = par[P_C, C_DT]
+        nk = int(par[P_C, C_NK])
+        tot = totals[i]
+        for j in range(T_SIZE):
+            tot[j] = 0.0
+        soc = soc0[i]
+        soc_lo = soc
+        soc_hi = soc
+        for t in range(steps[i]):
+            res = _full_step(kin, par, row0[i] + t, soc, a[i], b[i], mode)
+            soc = res[0]
+            soc_lo = _min(soc_lo, soc)
+            soc_hi = _max(soc_hi, soc)
+            tot[T_FUEL_G] += res[1]
+            if res[7]:
+                tot[T_MISSED] += 1.0
+            tot[T_MODE + res[3]] += dt
+            tot[T_PHASE + res[2]] += dt
+            for j in range(20):
+                tot[T_AUDIT + j] += par[P_REC, F_AUDIT + j]
+            if record:
+                hist[H_SOC, t, i] = soc
+                hist[H_FUEL_G, t, i] = res[1]
+                hist[H_PHASE, t, i] = res[2]
+                hist[H_MODE, t, i] = res[3]
+                hist[H_GEAR, t, i] = res[12]
+                hist[H_ENGINE_ON, t, i] = res[4]
+                hist[H_ENGINE_SPEED, t, i] = par[P_REC, F_ENGINE_SPEED]
+                hist[H_ENGINE_TORQUE, t, i] = par[P_REC, F_ENGINE_TORQUE]
+                hist[H_BATTERY_W, t, i] = res[8]
+                hist[H_WHEEL_W, t, i] = res[5]
+                hist[H_UNMET_W, t, i] = res[6]
+                hist[H_FRICTION_W, t, i] = res[11] / dt
+                hist[H_REGENERATED_W, t, i] = res[10] / dt
+                for k in range(nk):
+                    hist_m[t, k, i] = par[P_WORK + W_M, k]
+        if record:
+            for t in range(steps[i], hist.shape[1]):  # after the cycle's end: SOC held
+                hist[H_SOC, t, i] = soc
+        tot[T_SOC_FINAL] = soc
+        tot[T_SOC_LO] = soc_lo
+        tot[T_SOC_HI] = soc_hi
+
+
+@njit(**_JIT)
+def run_cycles_serial(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
+                      record):
+    """Every vehicle ``i`` over its cycle, ``steps[i]`` full steps on table rows ``row0[i]``
+    on, from SOC ``soc0[i]`` with the constant action (``a[i]``, ``b[i]``) of ``mode`` (as
+    for :func:`_full_step`) and ``pars[group[i]]``: ``totals`` (N, T_SIZE) and, with
+    ``record``, the history ``hist`` (H_ROWS, T, N) and machine powers ``hist_m`` (T, K, N)."""
+    _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
+                  record, 0, soc0.shape[0])
+
+
+@njit(**{**_JIT, "parallel": True})
+def run_cycles_parallel(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
+                        hist_m, record):
+    """:func:`run_cycles_serial` in ``pars.shape[0]`` ranges on numba's threads (each with
+    its own copy of the parameters); every result is the serial one."""
+    n = soc0.shape[0]
+    chunks = pars.shape[0]
+    for j in prange(chunks):
+        _cycles_range(kin, pars[j], group, row0, steps, soc0, a, b, mode, totals, hist,
+                      hist_m, record, j * n // chunks, (j + 1) * n // chunks)
+
+
+def run_cycles(kin, pars, group, row0, steps, soc0, a, b, mode, record: bool):
+    """Whole cycles of N vehicles with constant actions (:func:`run_cycles_serial`; on
+    numba's threads for at least :data:`PARALLEL_MIN_VEHICLES`): ``(totals, hist, hist_m)``
+    (the histories None unless ``record``)."""
+    n = soc0.shape[0]
+    nk = int(pars[0, P_C, C_NK])
+    totals = np.empty((n, T_SIZE))
+    t_max = int(steps.max()) if record else 0
+    hist = np.zeros((H_ROWS, t_max, n if record else 0))
+    hist_m = np.zeros((t_max, nk, n if record else 0))
+    threads = _threads(n)
+    if threads > 1:
+        with _PARALLEL_LOCK:
+            run_cycles_parallel(kin, np.stack([pars] * threads), group, row0, steps, soc0, a,
+                                b, mode, totals, hist, hist_m, record)
+    else:
+        run_cycles_serial(kin, pars.copy(), group, row0, steps, soc0, a, b, mode, totals,
+                          hist, hist_m, record)
+    return totals, (hist if record else None), (hist_m if record else None)
