@@ -69,7 +69,7 @@ from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.envs.common import episode_metrics, parse_params
 from hev_gym.envs.observation import field_names, observation_fields
 from hev_gym.errors import HevGymError, ParameterError
-from hev_gym.plant import battery as batt
+from hev_gym.plant import kernel
 from hev_gym.plant.commands import engine_share_of_command
 from hev_gym.plant.core import (
     ACCELERATING,
@@ -699,7 +699,7 @@ class _Solver:
         self.grid[0], self.grid[-1] = self.soc_min, self.soc_max
         self.T = T = int(self.stepper.n_steps[0])
         self.evaluations = 0
-        self.evaluations_free = 0  # (SOC, action, step) triples answered by step_battery
+        self.evaluations_free = 0  # (SOC, action, step) triples answered by kernel.battery_step
         self._ci = np.zeros(batch_size, dtype=np.int64)
         self.spec, self.em_kw, self.engine = spec, em_kw, engine
         self._plants: dict[int, Plant] = {}
@@ -1071,25 +1071,25 @@ class _Solver:
         step (``Plant._split``, the engine motored by its machines), so machine powers,
         fuel and terminal power are the same at every such SOC of the step, and only the
         battery's own step depends on SOC."""
-        bat = self.params.battery
         pt = self.stepper.plant.powertrains
         present, eff = pt.present[:, :1], pt.efficiency[:, :1]
         pmax = self._kin.m_pmax_w[:, t]
         need_dis = np.where(present, pmax / eff, 0.0).sum(0)
         need_chg = np.where(present, pmax * eff, 0.0).sum(0)
-        dis, chg = batt.terminal_power_limits_w(bat, socs, self.stepper.dt_s)
+        _, _, link_dis, link_chg = kernel.battery_step(self.stepper.kernel.par,
+                                                       np.require(socs, np.float64, ["C", "W"]))
         margin = 1.0 + 1e-6  # against rounding in the sums compared
         return (
             (socs > self.soc_min) & (socs < self.soc_max)
-            & (dis * bat.converter_efficiency >= need_dis * margin + 1e-6)
-            & (chg / bat.converter_efficiency >= need_chg * margin + 1e-6)
+            & (link_dis >= need_dis * margin + 1e-6)
+            & (link_chg >= need_chg * margin + 1e-6)
         )
 
     def prepare_battery_free(self, steps: Sequence[int]) -> None:
         """Power split, exactly: for each of ``steps`` with at least two battery-free SOCs
         (:meth:`battery_free`), the plant at the first of them for every level -- all steps
         in batched calls before the backward pass, so that the pass only runs the battery's
-        own step (``step_battery``, the plant's last stage) for the others: bit for bit the
+        own step (``kernel.battery_step``, the plant's last stage) for the others: bit for bit the
         plant's answer (tested against ``_BATTERY_FREE_SHORTCUT = False``)."""
         self._free = {}
         chosen, refs = [], []
@@ -1141,17 +1141,18 @@ class _Solver:
         """:meth:`evaluate_step` from the step's reference evaluation
         (:meth:`prepare_battery_free`) and the plant at the SOCs that are not battery-free."""
         free, fuel, term_w, unmet, run = self._free.pop(t)
-        bat = self.params.battery
-        step = batt.step_battery(bat, socs[free][None, :], term_w[:, None], self.stepper.dt_s)
+        at = np.broadcast_to(socs[free][None, :], (fuel.size, int(free.sum())))
+        soc_next, chemical_j, _, _ = kernel.battery_step(self.stepper.kernel.par, at,
+                                                         term_w[:, None])
         cost = fuel[:, None]
         if self.k_battery:
-            cost = cost + step.chemical_j * self.k_battery
+            cost = cost + chemical_j * self.k_battery
         if self.k_unmet:
             cost = cost + unmet[:, None] * self.k_unmet
         nc = fuel.size
         nxt = np.empty((nc, socs.size))
         out_cost = np.empty((nc, socs.size))
-        nxt[:, free], out_cost[:, free] = step.soc_next, cost
+        nxt[:, free], out_cost[:, free] = soc_next, cost
         if run is not None:
             nxt[:, ~free], out_cost[:, ~free] = run
         self.evaluations_free += nc * int(free.sum())

@@ -14,7 +14,7 @@ Checked at every step, on every sub-env:
 * every observation inside ``observation_space``;
 * ``info["soc"]`` inside the battery's SOC window [soc_min, soc_max] (exactly: no tolerance).
 
-The energy audit: the vector env runs the compiled plant step (no audit), so every
+The energy audit: the vector env runs the compiled plant step's lean loop (no audit), so every
 plant step of the *audited* sub-envs (sub-env index ``i % check_audit_every == 0``, all
 their episodes from first to last step) is replayed with ``full=True`` through a separate
 :class:`~hev_gym.plant.stepper.CycleStepper` of the same powertrain, from the SOC, cycle,
@@ -22,7 +22,8 @@ step and applied action the env reported (``info["soc"]``, ``info["cycle"]``,
 ``info["action"]``). For every replayed step, ``|audit.residual_j()| <= 1e-9 *
 audit.scale()`` (the plant tests' tolerance), and per episode ``|sum residual| <= 1e-9 *
 sum scale``; the replay must also reproduce the env's next SOC, fuel and battery energy
-(the compiled step and ``full=True`` agree; bit-exact in practice, checked to 1e-12).
+(the lean loop and the full steps of the one compiled step agree; bit-exact in practice,
+checked to 1e-12).
 
 Writes a JSON record (atomically) and prints a summary; exits 1 if any check failed.
 
@@ -201,9 +202,9 @@ class Soak:
     @staticmethod
     def _command_w(p: _Pair, ci, t, soc, action) -> np.ndarray:
         """The machine power command [W] the env applied for a learnable power-split action
-        (``info["action"]``): the engine-share rule over the numpy plant's power limits, or
-        the equivalence factor's ECMS choice (the compiled step's; the replay then checks
-        the rest of the step on the numpy plant)."""
+        (``info["action"]``): the engine-share rule over the replay stepper's power limits,
+        or the equivalence factor's ECMS choice (the one-vehicle entry point's; the replay
+        then checks the rest of the step on the full steps)."""
         from hev_gym.plant import kernel
         from hev_gym.plant.commands import engine_share_command_w_array
 

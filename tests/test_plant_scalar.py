@@ -1,10 +1,10 @@
-"""The compiled plant step (hev_gym.plant.kernel) equals the batched numpy plant step.
+"""The entry points of the one compiled plant step (hev_gym.plant.kernel) agree.
 
 Random trajectories for every configuration, both battery models, both braking semantics and
-every reading of EMA (``ControlParams.ema_reference``):
-each step of the one-vehicle path (``ScalarStepper``) is compared with the batched
-``Plant.apply`` on the same inputs; the batch kernel (``CycleStepper.step_lean``, the vector
-env's step) must equal ``Plant.apply(full=False)`` bit for bit.
+every reading of EMA (``ControlParams.ema_reference``): each step of the one-vehicle path
+(``ScalarStepper``, the single env's) is compared with the full batch step
+(``CycleStepper.step``, ``Plant.apply``'s loop) on the same inputs; the lean batch step
+(``CycleStepper.step_lean``, the vector env's) must equal ``step(full=False)`` bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from hev_gym.cycles import load_cycle
-from hev_gym.plant import PlantParams, kernel, list_configs
+from hev_gym.errors import ParameterError
+from hev_gym.plant import Plant, PlantParams, batch_powertrains, kernel, list_configs
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.core import EMA_REFERENCES, ControlParams
 from hev_gym.plant.engine import MapEngine, WillansEngine, default_engine
@@ -97,8 +98,8 @@ def test_lean_apply_equals_full_apply_on_what_it_computes():
 @pytest.mark.parametrize("params", list(PARAMS))
 @pytest.mark.parametrize("config", list_configs())
 def test_scalar_power_split_equals_batched(config, params):
-    """``ScalarStepper.step_power`` / ``step_split`` / ``power_limits`` equal the batched
-    ``Plant.apply_power`` / ``power_limits``: commands inside, at the ends of and beyond the
+    """``ScalarStepper.step_power`` / ``step_split`` / ``power_limits`` equal the full batch
+    steps (``Plant.apply_power`` / ``power_limits``): commands inside, at the ends of and beyond the
     feasible range, SOCs at the window's bounds and inside it."""
     stepper = CycleStepper(config, 16.0, CYCLES, num_vehicles=1, params=PARAMS[params])
     fast = ScalarStepper(stepper)
@@ -142,12 +143,12 @@ def test_scalar_power_split_equals_batched(config, params):
 
 @pytest.mark.parametrize("params", list(PARAMS))
 @pytest.mark.parametrize("config", list_configs())
-def test_batch_kernel_is_bit_identical_to_the_batched_plant(config, params):
-    """``step_lean`` (compiled) and ``step(full=False)`` (numpy) agree to the last bit and
-    dtype, both action types, SOCs at the window's bounds and inside it."""
+def test_lean_batch_step_is_bit_identical_to_the_full_one(config, params):
+    """``step_lean`` (the vector env's loop) and ``step(full=False)`` (the full steps' loop)
+    agree to the last bit and dtype, both action types, SOCs at the window's bounds and
+    inside it."""
     n = 600
     stepper = CycleStepper(config, 16.0, CYCLES, num_vehicles=n, params=PARAMS[params])
-    assert stepper.kernel is not None
     rng = np.random.default_rng(abs(hash((config, params, "batch"))) % 2**32)
     bat = stepper.params.battery
     ci = rng.integers(len(CYCLES), size=n)
@@ -193,16 +194,22 @@ class _OtherEngine(WillansEngine):
     """An engine model the kernel does not know (a subclass may compute fuel its own way)."""
 
 
-@pytest.mark.parametrize("engine", ["map", "other"])
+def test_an_engine_the_kernel_cannot_compile_is_refused():
+    with pytest.raises(ParameterError, match="compiled plant step has no fuel model for "
+                                             "_OtherEngine"):
+        CycleStepper("P-2", 16.0, CYCLES, num_vehicles=2, engine=_OtherEngine())
+    with pytest.raises(ParameterError, match="no fuel model for _OtherEngine"):
+        Plant(batch_powertrains(["C-3"], 16.0), engine=_OtherEngine())
+
+
+@pytest.mark.parametrize("engine", ["map"])
 def test_engines_beyond_the_default(engine):
-    """A map engine runs compiled, an unknown engine model through the batched plant; either
-    way the one-vehicle and the batch steps equal ``Plant.apply``."""
-    eng = _map_engine() if engine == "map" else _OtherEngine()
+    """A map engine runs compiled: the one-vehicle and the batch steps equal the full
+    steps."""
+    eng = _map_engine()
     for config in ("P-2", "C-3"):
         one = CycleStepper(config, 16.0, CYCLES, num_vehicles=1, engine=eng)
         fast = ScalarStepper(one)
-        assert fast.compiled == (engine == "map")
-        assert (one.kernel is None) == (engine == "other")
         rng = np.random.default_rng(7)
         soc = 0.8
         for t in range(200, 320):
@@ -229,12 +236,6 @@ def test_engines_beyond_the_default(engine):
         np.testing.assert_array_equal(got.soc_next, ref.soc_next)
         np.testing.assert_array_equal(got.fuel_g, ref.fuel_g)
         np.testing.assert_array_equal(got.mode, ref.mode)
-
-
-def test_unknown_engine_needs_a_one_vehicle_stepper():
-    stepper = CycleStepper("P-2", 16.0, CYCLES, num_vehicles=2, engine=_OtherEngine())
-    with pytest.raises(ValueError, match="one-vehicle stepper"):
-        ScalarStepper(stepper)
 
 
 def _batch_inputs(stepper, n, seed):

@@ -6,7 +6,9 @@
 * :mod:`~hev_gym.plant.machine` – electric-machine envelope and efficiency
 * :mod:`~hev_gym.plant.battery` – ideal and internal-resistance battery
 * :mod:`~hev_gym.plant.powertrain` – declarative powertrain specs and their batched form
-* :mod:`~hev_gym.plant.core` – the plant step and its energy audit
+* :mod:`~hev_gym.plant.core` – the plant: parameters, kinematics, the step and its energy audit
+* :mod:`~hev_gym.plant.kernel` – the step compiled (numba), the one implementation every
+  caller runs
 * :mod:`~hev_gym.plant.simulate` – running cycles with constant (EMA, GEN)
 """
 

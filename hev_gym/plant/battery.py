@@ -9,13 +9,16 @@ Two models share one interface:
 * ``"rint"``: open-circuit voltage and internal resistance vs SOC (our own parameters for a
   42 V, 1.3 kWh pack, shaped after measured NiMH module data); SOC counts charge, and the
   stored (chemical) energy change is OCV * I * dt, the I^2 R loss is reported separately.
+
+The battery's part of a plant step (its power limits over a step, the SOC update) is
+computed with the rest of the step in :mod:`hev_gym.plant.kernel` (``kernel.battery_step``
+exposes it alone).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import NamedTuple
 
 import numpy as np
 
@@ -71,15 +74,6 @@ class BatteryParams:
         return self.capacity_j / self.nominal_voltage_v / 3600.0
 
 
-class BatteryStep(NamedTuple):
-    """One step of the battery for a requested terminal power."""
-
-    soc_next: np.ndarray
-    terminal_j: np.ndarray  #: energy at the terminals (+ discharge)
-    chemical_j: np.ndarray  #: stored energy given up (+ discharge), = -dSOC*Q0 for ideal
-    loss_j: np.ndarray  #: internal (I^2 R) loss, >= 0; zero for the ideal model
-
-
 def ocv_and_resistance(params: BatteryParams, soc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Open-circuit voltage [V] and resistance [ohm] (rint model) or the ideal constants."""
     if params.model == "ideal":
@@ -87,47 +81,3 @@ def ocv_and_resistance(params: BatteryParams, soc: np.ndarray) -> tuple[np.ndarr
     ocv = np.interp(soc, params.rint_soc, params.rint_ocv_v)
     res = np.interp(soc, params.rint_soc, params.rint_resistance_ohm)
     return ocv, res
-
-
-def terminal_power_limits_w(
-    params: BatteryParams, soc: np.ndarray, dt_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(max discharge >= 0, max charge >= 0) terminal power [W] for one step of ``dt_s``.
-
-    These keep SOC inside [soc_min, soc_max] by construction (to first order for rint; the
-    step itself clips the last few joules, see :func:`step_battery`) and, for rint, inside the
-    matched-load power limit OCV^2 / 4R.
-    """
-    if params.model == "ideal":
-        discharge = np.maximum(soc - params.soc_min, 0.0) * params.capacity_j / dt_s
-        charge = np.maximum(params.soc_max - soc, 0.0) * params.capacity_j / dt_s
-        return discharge, charge
-    ocv, res = ocv_and_resistance(params, soc)
-    q_as = params.capacity_ah * 3600.0
-    i_dis = np.maximum(soc - params.soc_min, 0.0) * q_as / dt_s
-    i_chg = np.maximum(params.soc_max - soc, 0.0) * q_as / dt_s
-    # terminal power for a current I: P = OCV*I - I^2 R (discharge), P = -(OCV*I + I^2 R) (charge)
-    i_peak = ocv / (2.0 * res)
-    i_dis = np.minimum(i_dis, i_peak)
-    discharge = np.maximum(ocv * i_dis - i_dis * i_dis * res, 0.0)
-    charge = ocv * i_chg + i_chg * i_chg * res
-    return discharge, charge
-
-
-def step_battery(
-    params: BatteryParams, soc: np.ndarray, terminal_power_w: np.ndarray, dt_s: float
-) -> BatteryStep:
-    """Advance SOC for a terminal power (must lie within :func:`terminal_power_limits_w`)."""
-    terminal_j = terminal_power_w * dt_s
-    if params.model == "ideal":
-        soc_next = soc - terminal_j / params.capacity_j
-        return BatteryStep(soc_next, terminal_j, terminal_j, np.zeros_like(soc))
-    ocv, res = ocv_and_resistance(params, soc)
-    # Solve P = OCV*I - R*I^2 for the current I (positive = discharge), smaller root.
-    disc = np.maximum(ocv * ocv - 4.0 * res * terminal_power_w, 0.0)
-    current_a = 2.0 * terminal_power_w / (ocv + np.sqrt(disc))
-    chemical_j = ocv * current_a * dt_s
-    loss_j = res * current_a * current_a * dt_s
-    soc_next = soc - current_a * dt_s / (params.capacity_ah * 3600.0)
-    # chemical - loss equals the terminal energy up to rounding; the energy audit checks it
-    return BatteryStep(soc_next, terminal_j, chemical_j, loss_j)

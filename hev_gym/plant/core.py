@@ -6,6 +6,12 @@ the wheels, the (EMA, GEN) action splits it between engine, machines and brakes,
 model gives fuel, and the battery integrates SOC. Every argument is an array of shape (N,)
 (scalars broadcast); the same code steps one vehicle or a million.
 
+What the trace implies (:meth:`Plant.kinematics`) is computed here with numpy; the rest of
+the step (:meth:`Plant.apply`, :meth:`Plant.apply_power`, :meth:`Plant.apply_split`,
+:meth:`Plant.power_limits`) is the compiled step of :mod:`hev_gym.plant.kernel`, the one
+implementation the environments, ``simulate``, the sweeps, DP and the baselines run. This
+docstring describes what it computes.
+
 Power flow (all powers in W, positive in the direction of the arrows)::
 
     engine + crank/engine-geared machines          (crank node)
@@ -42,7 +48,7 @@ the battery can give or take within the window in this step.
 
 from __future__ import annotations
 
-import sys
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,40 +64,63 @@ from hev_gym.params import (
     from_mapping,
     read_toml,
 )
-from hev_gym.plant import battery as batt
+from hev_gym.plant import kernel
 from hev_gym.plant.battery import BatteryParams
 from hev_gym.plant.engine import EngineModel, default_engine
 from hev_gym.plant.fuel import FuelParams
 from hev_gym.plant.gearbox import GearboxParams
-from hev_gym.plant.machine import electrical_power_w, max_power_w
+from hev_gym.plant.kernel import (
+    ACCELERATING,
+    BRAKING,
+    CRUISING,
+    EM_SLOTS,
+    EMA_REFERENCES,
+    MODE_A,
+    MODE_E,
+    MODE_G,
+    MODE_I,
+    MODE_LETTERS,
+    MODE_M,
+    MODE_O,
+    MODE_R,
+    PHASE_NAMES,
+    STANDSTILL,
+)
+from hev_gym.plant.machine import max_power_w
 from hev_gym.plant.powertrain import POS_CODE, BatchedPowertrain
 from hev_gym.plant.vehicle import VehicleParams, ideal_front_brake_share, road_load
 
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
+#: (the phase and mode codes and the readings of EMA are the compiled step's, re-exported)
+__all__ = [
+    "ACCELERATING",
+    "BRAKING",
+    "CRUISING",
+    "EMA_REFERENCES",
+    "EM_SLOTS",
+    "MODE_A",
+    "MODE_E",
+    "MODE_G",
+    "MODE_I",
+    "MODE_LETTERS",
+    "MODE_M",
+    "MODE_O",
+    "MODE_R",
+    "PHASE_NAMES",
+    "STANDSTILL",
+    "ControlParams",
+    "EnergyAudit",
+    "Kinematics",
+    "Plant",
+    "PlantParams",
+    "StepResult",
+    "load_params",
+    "params_from_mapping",
+    "step_result",
+]
 
-# phase codes
-STANDSTILL, BRAKING, ACCELERATING, CRUISING = 0, 1, 2, 3
-PHASE_NAMES = ("standstill", "braking", "accelerating", "cruising")
-#: thesis mode letters (Fig. 6.16): O engine off, I engine idle, M motor only, E engine only,
-#: A dual powered, R regenerative braking, G charging (while driving, or at idle)
-MODE_LETTERS = "OIMEARG"
-MODE_O, MODE_I, MODE_M, MODE_E, MODE_A, MODE_R, MODE_G = range(7)
-
-_CRANK = POS_CODE["crank"]
-_ENGINE_GEARED = POS_CODE["engine_geared"]
 _GB_IN = POS_CODE["gearbox_input"]
 _GB_OUT = POS_CODE["gearbox_output"]
 _REAR = POS_CODE["rear_axle"]
-_TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
-#: what EMA is a fraction of while accelerating (ControlParams.ema_reference, docs/model.md
-#: "What EMA is a fraction of")
-EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
-#: the generalised model's electric-machine slots, EM1 and EM2 (eq. 6.16 / 6.30: T_m1, T_m2),
-#: each of the configuration's rating (Table 6.5): what "rated-both" counts
-EM_SLOTS = 2
 
 
 @dataclass(frozen=True)
@@ -307,16 +336,6 @@ class StepResult(NamedTuple):
     command_limited_w: np.ndarray | None = None
 
 
-def _through(power_w: np.ndarray, efficiency: float) -> np.ndarray:
-    """Downstream-side power of a lossy link carrying ``power_w`` from its upstream side."""
-    return np.where(power_w > 0.0, power_w * efficiency, power_w / efficiency)
-
-
-def _back(power_w: np.ndarray, efficiency: float) -> np.ndarray:
-    """Upstream-side power that gives ``power_w`` on the downstream side (inverse of _through)."""
-    return np.where(power_w > 0.0, power_w / efficiency, power_w * efficiency)
-
-
 def _vec(x, shape: tuple[int]) -> np.ndarray:
     """``x`` as a float array of ``shape`` (no copy when it already is one)."""
     if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64:
@@ -324,25 +343,18 @@ def _vec(x, shape: tuple[int]) -> np.ndarray:
     return np.broadcast_to(np.asarray(x, dtype=float), shape)
 
 
-def _inverse2(y, c1, s1, c2, s2) -> np.ndarray:
-    """Inverse at ``y >= 0`` of the increasing two-piece linear map with slope ``s1`` on
-    [0, c1] and ``s2`` on [c1, c1 + c2], capped at c1 + c2 (arrays (N,))."""
-    y1 = s1 * c1
-    first = _safe_div(y, s1)
-    second = c1 + _safe_div(y - y1, s2)
-    return np.minimum(np.where(y <= y1, first, second), c1 + c2)
-
-
-def split_command_w(low_w, high_w, fraction):
-    """The machine power command ``fraction`` (0-1) of the way from ``low_w`` to ``high_w``
-    (:meth:`Plant.power_limits`), one formula for every caller so that they agree to the
-    last bit: the env's ``action_type="power_split"`` and DP."""
-    return low_w + fraction * (high_w - low_w)
+def kernel_array(x, shape: tuple[int, ...]) -> np.ndarray:
+    """``x`` as the kernel's functions take it: float64 of ``shape``, contiguous and writable
+    (numba compiles a function once per array type; a read-only view is another type)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return np.require(a, np.float64, ["C", "W"])
 
 
 def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     out = np.zeros(np.broadcast(num, den).shape)
-    np.divide(num, den, out=out, where=np.abs(den) > _TINY_W)
+    np.divide(num, den, out=out, where=np.abs(den) > kernel._TINY_W)
     return out
 
 
@@ -377,6 +389,12 @@ class Plant:
         if engine is not None and not all(hasattr(engine, a) for a in _ENGINE_API):
             raise ParameterError(f"engine must be an engine model (WillansEngine, "
                                  f"MapEngine.from_csv(...)), got {type(engine).__name__}")
+        if engine is not None and not kernel.supports(engine):
+            raise ParameterError(
+                f"engine: the compiled plant step has no fuel model for "
+                f"{type(engine).__name__} (WillansEngine and MapEngine have one; another "
+                "model's fuel rates can be tabulated into a MapEngine)"
+            )
         self.powertrains = powertrains
         self.params = params if params is not None else PlantParams()
         self.engine = engine if engine is not None else default_engine()
@@ -415,6 +433,19 @@ class Plant:
         self._f_gbout = self._gbout.astype(float)
         self._f_rear = self._rear.astype(float)
         self._m_eq_by_gear = self._equivalent_mass_table()
+        # vehicles of one configuration share the compiled step's parameters (``par``)
+        per_vehicle = np.concatenate([
+            np.asarray(getattr(pt, f.name), dtype=float).reshape(-1, self.size)
+            for f in dataclasses.fields(pt) if f.name != "names"
+        ])
+        if (per_vehicle == per_vehicle[:, :1]).all():  # one configuration (the usual case)
+            first, group = np.zeros(1, np.int64), np.zeros(self.size, np.int64)
+        else:
+            _, first, group = np.unique(per_vehicle.T, axis=0, return_index=True,
+                                        return_inverse=True)
+        self._group_first = first
+        self._group = np.require(group.reshape(-1), np.int64, ["C", "W"])
+        self._pars_by_dt: dict[float, np.ndarray] = {}
 
     # ------------------------------------------------------------------ kinematics
     def _speeds(self, speed_mps: np.ndarray):
@@ -588,7 +619,7 @@ class Plant:
             at_crank_w = front_left_w * eta_gb * eta_fd
             es_cap = np.where(self._es_regen & braking, m_pmax, 0.0)
             es_engaged = (
-                braking & (gb_in >= idle) & (es_cap.sum(0) > _TINY_W) & (at_crank_w > drag_w)
+                braking & (gb_in >= idle) & (es_cap.sum(0) > kernel._TINY_W) & (at_crank_w > drag_w)
             )
             es_take = np.where(es_engaged, np.minimum(at_crank_w - drag_w, es_cap.sum(0)), 0.0)
             regen_mech = regen_mech + es_cap * _safe_div(es_take, es_cap.sum(0))
@@ -634,101 +665,14 @@ class Plant:
         dt_s: float = 1.0,
         full: bool = True,
     ) -> StepResult:
-        """The action- and SOC-dependent part of a step, given its :meth:`kinematics`.
+        """The action- and SOC-dependent part of a step, given its :meth:`kinematics`
+        (compiled: :mod:`hev_gym.plant.kernel`, the step every caller runs).
 
-        With ``full=False`` (the environments' fast mode) the machine torques and the audit's
-        loss and road-load terms are not computed: those fields are ``None``; the fuel,
-        battery, regeneration, friction-brake and unmet-demand terms are.
+        With ``full=False`` (the environments' fast mode) the machine torques, the
+        generation curtailed and the audit's loss and road-load terms are ``None``; the fuel,
+        battery, regeneration, friction-brake and unmet-demand terms are given.
         """
-        n = self.size
-        shape = (n,)
-        soc = _vec(soc, shape)
-        ema = _vec(ema, shape)
-        gen = _vec(gen, shape)
-        p = self.params
-        pt = self.powertrains
-        eng = self.engine
-        bat = p.battery
-        ctl = p.control
-        standstill = kin.standstill
-        braking = kin.braking
-        accelerating = kin.accelerating
-        cruising = kin.cruising
-        wheel_w = kin.wheel_w
-        m_pmax = kin.m_pmax_w
-        idle = eng.idle_speed_radps
-
-        # --- battery limits, as DC-link power ------------------------------------------
-        dis_term_max, chg_term_max = batt.terminal_power_limits_w(bat, soc, dt_s)
-        link_dis_max = dis_term_max * bat.converter_efficiency
-        link_chg_max = chg_term_max / bat.converter_efficiency
-
-        m_power = np.zeros((pt.present.shape[0], n))  # machine shaft power, + motoring
-
-        # Each phase's block runs only if some vehicle is in that phase (the arrays would be
-        # all zero otherwise; skipping saves most of the cost of small batches).
-        zeros_kn = np.zeros_like(m_power)
-
-        # --- accelerating: EMA share from the assisting machines ------------------------
-        assist_ok = accelerating & (soc > bat.soc_min) & (ema > 0.0)
-        if np.any(assist_ok):
-            ref = ctl.ema_reference
-            if ref == "crank":
-                gb = p.gearbox
-                eta = gb.gearbox_efficiency * gb.final_drive_efficiency
-                request_w = np.minimum(_safe_div(ema * wheel_w, eta * kin.slip), wheel_w)
-            elif ref == "envelope":
-                cap_all = ((kin.assist_cap_ws_w + kin.assist_cap_es_w) * assist_ok).sum(0)
-                request_w = np.minimum(ema * cap_all, wheel_w)
-            elif ref == "rated-both":
-                rating_w = np.where(self._assist, pt.rated_power_w, 0.0).max(axis=0)
-                request_w = np.minimum(ema * EM_SLOTS * rating_w, wheel_w)
-            else:
-                request_w = ema * wheel_w
-            request_w = np.where(assist_ok, request_w, 0.0)
-            assist_mech = np.zeros_like(m_power)
-            for cap in (kin.assist_cap_ws_w, kin.assist_cap_es_w):
-                cap_w = cap * assist_ok
-                share = np.minimum(1.0, _safe_div(request_w, cap_w.sum(axis=0)))
-                assist_mech += np.where(cap_w > 0.0, m_pmax * share, 0.0)
-                request_w = np.maximum(request_w - (cap_w * share).sum(axis=0), 0.0)
-            m_power += self._fit_discharge(assist_mech, link_dis_max)
-
-        # --- cruising: GEN from every generating machine --------------------------------
-        gen_ok = cruising & (gen > 0.0)
-        if np.any(gen_ok):
-            gen_request = np.where(self._generate & gen_ok, gen * pt.rated_power_w, 0.0)
-            gen_mech = self._fit_charge(np.minimum(gen_request, m_pmax), link_chg_max)
-        else:
-            gen_request = gen_mech = zeros_kn
-
-        # --- standstill: charging at idle ----------------------------------------------
-        idle_ok = standstill & (gen > 0.0) & ctl.charge_at_idle
-        if np.any(idle_ok):
-            idle_request = np.where(self._idle_charger & idle_ok, gen * pt.rated_power_w, 0.0)
-            idle_gen = np.minimum(idle_request, m_pmax)
-            idle_engine_max_w = float(eng.max_torque_nm(idle)) * idle  # the idling engine's limit
-            idle_gen = idle_gen * np.minimum(1.0, _safe_div(idle_engine_max_w, idle_gen.sum(0)))
-            idle_gen = self._fit_charge(idle_gen, link_chg_max)
-        else:
-            idle_request = idle_gen = zeros_kn
-        m_power -= gen_mech + idle_gen
-
-        # --- braking: regeneration unless the battery is full ----------------------------
-        regen_ok = braking & (soc < bat.soc_max)
-        es_engaged = kin.es_engaged & regen_ok
-        if np.any(regen_ok):
-            m_power -= self._fit_charge(kin.regen_mech_w * regen_ok, link_chg_max)
-
-        if full:
-            gen_request_w = (gen_request + idle_request).sum(0)
-            gen_mask = self._generate & (gen_ok | idle_ok)
-        else:
-            gen_request_w = gen_mask = None
-        return self._finish(
-            kin, soc, m_power, dt_s, full, link_dis_max, es_engaged, idle_gen.sum(0),
-            gen_mech, gen_request_w, gen_mask, np.zeros(n) if full else None,
-        )
+        return self._step(kin, soc, ema, gen, dt_s, full, kernel.MODE_EMA_GEN)
 
     # ------------------------------------------------------------------ power split
     def power_limits(
@@ -752,7 +696,9 @@ class Plant:
           (envelope, the idling engine's full load, battery; with ``charge_at_idle``) up to
           0; (0, 0) where there are none.
         """
-        return self._split(kin, _vec(soc, (self.size,)), dt_s)[:2]
+        table, rows = self._table(kin)
+        soc = kernel_array(soc, (self.size,))
+        return kernel.power_limits_rows(table, self._pars(dt_s), self._group, rows, soc)
 
     def apply_power(
         self,
@@ -779,7 +725,7 @@ class Plant:
         (engine-side machines driving alone also motor its drag, as in :meth:`apply`).
         The energy audit closes as for :meth:`apply`; SOC stays inside its window.
         """
-        return self._apply_power(kin, soc, machine_power_w, dt_s, full, relative=False)
+        return self._step(kin, soc, machine_power_w, 0.0, dt_s, full, kernel.COMMAND_POWER_W)
 
     def apply_split(
         self,
@@ -790,357 +736,59 @@ class Plant:
         full: bool = True,
     ) -> StepResult:
         """:meth:`apply_power` with the command ``fraction`` (0-1, (N,)) of the way from the
-        low to the high end of :meth:`power_limits` (:func:`split_command_w`), the range
-        computed once."""
-        return self._apply_power(kin, soc, fraction, dt_s, full, relative=True)
+        low to the high end of :meth:`power_limits` (``low + fraction * (high - low)``), the
+        range computed once."""
+        return self._step(kin, soc, fraction, 0.0, dt_s, full, kernel.COMMAND_FRACTION)
 
-    def _apply_power(self, kin, soc, value, dt_s, full, relative) -> StepResult:
+    # ------------------------------------------------------------------ the compiled step
+    def _pars(self, dt_s: float) -> np.ndarray:
+        """The kernel's ``par`` of each configuration group for steps of ``dt_s``."""
+        if not dt_s > 0:
+            raise ParameterError(f"dt_s must be > 0, got {dt_s!r}")
+        pars = self._pars_by_dt.get(dt_s)
+        if pars is None:
+            pars = np.stack([kernel.pack_par(self, int(j), dt_s) for j in self._group_first])
+            self._pars_by_dt[dt_s] = pars
+        return pars
+
+    def _table(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's table of ``kin`` and each vehicle's row in it (one row for all when
+        the kinematics are one step broadcast to a batch of one configuration)."""
+        n = self.size
+        if not isinstance(kin, Kinematics) or any(np.shape(f)[-1:] != (n,) for f in kin):
+            raise ParameterError(f"Plant: kin must be this plant's kinematics(...) of {n} "
+                                 "vehicles")
+        present = self.powertrains.present
+        if n > 1 and self._group_first.size == 1 and all(
+            np.ndim(f) and np.asarray(f).strides[-1] == 0 for f in kin
+        ):
+            one = Kinematics(*[np.asarray(f)[..., :1] for f in kin])
+            return kernel.kin_table(one, present[:, :1]), np.zeros(n, np.int64)
+        return kernel.kin_table(kin, present), np.arange(n, dtype=np.int64)
+
+    def _step(self, kin, soc, a, b, dt_s, full, mode) -> StepResult:
         shape = (self.size,)
-        soc = _vec(soc, shape)
-        low, high, sp = self._split(kin, soc, dt_s)
-        value = _vec(value, shape)
-        command = split_command_w(low, high, value) if relative else value
-        applied = np.minimum(np.maximum(command, low), high)
-        motor = np.maximum(applied, 0.0)
-        absorb = np.maximum(-applied, 0.0)
-        m_power = (
-            sp["cap1"] * np.minimum(1.0, _safe_div(motor, sp["c1"]))
-            + sp["cap2"] * np.clip(_safe_div(motor - sp["c1"], sp["c2"]), 0.0, 1.0)
-            - sp["absorb"] * np.minimum(1.0, _safe_div(absorb, sp["absorb"].sum(0)))
-        )
-        regen_ok = kin.braking & (soc < self.params.battery.soc_max)
-        es_engaged = kin.es_engaged & regen_ok
-        idle_gen_w = np.where(kin.standstill, -m_power.sum(0), 0.0)
-        if full:
-            driving_gen = kin.traction | kin.standstill
-            gen_request_w = np.where(driving_gen, np.maximum(-command, 0.0), 0.0)
-            gen_mask = self._generate & driving_gen
-        else:
-            gen_request_w = gen_mask = None
-        return self._finish(
-            kin, soc, m_power, dt_s, full, sp["link_dis"], es_engaged, idle_gen_w,
-            None, gen_request_w, gen_mask, command - applied,
-        )
+        table, rows = self._table(kin)
+        soc, a, b = (kernel_array(x, shape) for x in (soc, a, b))
+        out, machines = kernel.step_rows(table, self._pars(dt_s), self._group, rows, soc, a, b,
+                                         mode)
+        return step_result(out, machines, full, power_command=mode != kernel.MODE_EMA_GEN)
 
-    def _split(self, kin: Kinematics, soc: np.ndarray, dt_s: float):
-        """(low_w, high_w, parts) of :meth:`power_limits`; ``parts`` are the allocation's
-        pieces :meth:`apply_power` reuses: ``cap1``/``cap2`` (K, N) the wheel-side /
-        engine-side assisting machines' envelope while in traction, ``c1``/``c2`` their
-        sums, ``absorb`` (K, N) the generating machines' most (magnitudes) in this phase,
-        ``link_dis`` the battery's DC-link discharge limit."""
-        p = self.params
-        bat = p.battery
-        gb = p.gearbox
-        eff = self.powertrains.efficiency
-        traction, braking, standstill = kin.traction, kin.braking, kin.standstill
-        pmax, eta_path = kin.m_pmax_w, kin.eta_path
-        dis_term, chg_term = batt.terminal_power_limits_w(bat, soc, dt_s)
-        link_dis = dis_term * bat.converter_efficiency
-        link_chg = chg_term / bat.converter_efficiency
-
-        # motoring (traction): wheel-side machines first, then engine-side ones; per W of
-        # command, each piece draws e1 / e2 W from the DC link and gives w1 / w2 W at the
-        # wheels (all flows run forward while the engine supplies >= 0)
-        cap1 = np.where(self._assist & ~self._es & traction, pmax, 0.0)
-        cap2 = np.where(self._assist & self._es & traction, pmax, 0.0)
-        c1, c2 = cap1.sum(0), cap2.sum(0)
-        e1, e2 = _safe_div((cap1 / eff).sum(0), c1), _safe_div((cap2 / eff).sum(0), c2)
-        w1, w2 = _safe_div((cap1 * eta_path).sum(0), c1), _safe_div((cap2 * eta_path).sum(0), c2)
-        wheel_w = np.where(traction, kin.wheel_w, 0.0)
-        p_battery = _inverse2(link_dis, c1, e1, c2, e2)
-        p_demand = _inverse2(wheel_w, c1, w1, c2, w2)
-        high_traction = np.minimum(np.minimum(c1 + c2, p_battery), p_demand)
-        # the engine's full load: machines must give at least the wheel power it cannot
-        eta_front = gb.gearbox_efficiency * gb.final_drive_efficiency * kin.slip
-        need_w = wheel_w - eta_front * kin.engine_max_w
-        p_need = np.minimum(_inverse2(np.maximum(need_w, 0.0), c1, w1, c2, w2), high_traction)
-
-        # generating while driving: the engine's power is linear in the generation (all
-        # flows run forward), so its full load bounds it through one slope
-        gen_cap = np.where(self._generate & traction, pmax, 0.0)
-        cg = gen_cap.sum(0)
-        e0 = self._engine_power(wheel_w, np.zeros_like(pmax), kin.slip, traction)
-        e_all = self._engine_power(wheel_w, -gen_cap, kin.slip, traction)
-        slope = _safe_div(e_all - e0, cg)  # engine W per W generated, >= 1
-        g_engine = np.maximum(_safe_div(kin.engine_max_w - e0, slope), 0.0)
-        g_battery = _safe_div(link_chg, _safe_div((gen_cap * eff).sum(0), cg))
-        gen_traction = np.minimum(np.minimum(cg, g_engine), g_battery)
-        low_traction = np.where(need_w > 0.0, p_need, -gen_traction)
-
-        # braking: the kinematics' regeneration (each axle's share), fitted to the battery
-        regen = kin.regen_mech_w * (braking & (soc < bat.soc_max))
-        regen_fit = self._fit_charge(regen, link_chg)
-        # standstill: the engine-side generating machines, turned by the idling engine
-        idle_cap = np.where(self._idle_charger & standstill, pmax, 0.0)
-        if not p.control.charge_at_idle:
-            idle_cap = np.zeros_like(idle_cap)
-        idle_w = self.engine.idle_speed_radps
-        idle_engine_max_w = float(self.engine.max_torque_nm(idle_w)) * idle_w
-        ci = idle_cap.sum(0)
-        idle_most = np.minimum(np.minimum(ci, idle_engine_max_w), _safe_div(
-            link_chg, _safe_div((idle_cap * eff).sum(0), ci)))
-
-        low = np.where(traction, low_traction,
-                       np.where(braking, -regen_fit.sum(0), -idle_most))
-        high = np.where(traction, high_traction, 0.0)
-        absorb = np.where(traction, gen_cap, np.where(braking, regen, idle_cap))
-        parts = {"cap1": cap1, "cap2": cap2, "c1": c1, "c2": c2, "absorb": absorb,
-                 "link_dis": link_dis}
-        return low, high, parts
-
-    def _finish(
-        self, kin, soc, m_power, dt_s, full, link_dis_max, es_engaged, idle_gen_w,
-        shortfall_gen_w, gen_request_w, gen_mask, command_limited_w,
-    ) -> StepResult:
-        """The rest of a step once the machines' shaft powers ``m_power`` (K, N) are
-        decided (by the gating in :meth:`apply`, by the command in :meth:`apply_power`): the
-        engine supplies what they leave, then fuel, power flow, battery, modes and audit.
-
-        ``shortfall_gen_w`` (K, N): the generation :meth:`apply` may give up where the
-        engine falls short (and then top up with the assisting machines); None for
-        :meth:`apply_power`, whose command range already keeps the engine within its
-        envelope (beyond it the deficit is unmet demand). ``gen_request_w`` (N,) and
-        ``gen_mask`` (K, N): generation asked and the machines that give it (``full`` only).
-        """
-        p = self.params
+    def trace_kinematics(self, j: int, speed_mps: np.ndarray, grade_rad: np.ndarray,
+                         dt_s: float) -> Kinematics:
+        """The kinematics of every step of a trace (samples ``speed_mps``, ``grade_rad``) for
+        vehicle ``j``'s powertrain: arrays of one per step (the steps as vehicles)."""
+        steps = len(speed_mps) - 1
+        idx = np.full(steps, j)
         pt = self.powertrains
-        eng = self.engine
-        bat = p.battery
-        gb = p.gearbox
-        ctl = p.control
-        eta_gb, eta_fd, eta_rd = (
-            gb.gearbox_efficiency,
-            gb.final_drive_efficiency,
-            gb.rear_reduction_efficiency,
-        )
-        moving, standstill, braking = kin.moving, kin.standstill, kin.braking
-        traction = kin.traction
-        phase = braking * BRAKING + kin.accelerating * ACCELERATING + kin.cruising * CRUISING
-        gear, es_speed, slip, wheel_w = kin.gear, kin.es_speed_radps, kin.slip, kin.wheel_w
-        m_speed, m_pmax, eta_path = kin.m_speed_radps, kin.m_pmax_w, kin.eta_path
-        drag_w, engine_max_w = kin.drag_w, kin.engine_max_w
-        idle = eng.idle_speed_radps
-        m_eff = pt.efficiency
-        # --- engine: whatever the machines leave, within its envelope ---------------------
-        engine_w = self._engine_power(wheel_w, m_power, slip, traction)
-        short = traction & (engine_w > engine_max_w)
-        if shortfall_gen_w is not None and np.any(short):
-            m_power = self._resolve_shortfall(
-                short, wheel_w, m_power, shortfall_gen_w, engine_max_w, slip,
-                m_pmax, eta_path, link_dis_max, soc > bat.soc_min,
-            )
-            engine_w = self._engine_power(wheel_w, m_power, slip, traction)
-        # rounding can leave -1e-12 W; beyond its envelope the engine gives its maximum and
-        # the deficit shows as unmet demand below
-        engine_w = np.clip(engine_w, 0.0, engine_max_w)
-        gen_curtailed = None
-        if full:
-            gen_given = (-np.minimum(m_power, 0.0) * gen_mask).sum(0)
-            gen_curtailed = np.maximum(gen_request_w - gen_given, 0.0)
-
-        # engine-side machines driving alone: they motor the unfuelled engine if they and the
-        # battery can also cover its drag; otherwise the engine runs fuelled at no load
-        es_drive = traction & (engine_w <= _TINY_W) & (
-            (self._es & (m_power > _TINY_W)).any(axis=0)
-        )
-        if np.any(es_drive):
-            spare = np.where(self._es & self._assist & es_drive, m_pmax - m_power, 0.0)
-            spare = np.maximum(spare, 0.0)
-            used_link = (electrical_power_w(m_power, m_eff) * pt.present).sum(0)
-            spare_link = np.maximum(link_dis_max - used_link, 0.0)
-            need_link = (spare * _safe_div(drag_w, spare.sum(0)) / m_eff).sum(0)
-            # (not through a slipping clutch: below idle speed the engine runs fuelled)
-            motored = (
-                es_drive
-                & (slip >= 1.0)
-                & (spare.sum(0) >= drag_w)
-                & (spare_link >= need_link)
-            )
-            m_power = m_power + np.where(motored, spare * _safe_div(drag_w, spare.sum(0)), 0.0)
-        else:
-            motored = es_drive
-        motored = motored | es_engaged  # engine turned unfuelled by its machines
-        engine_w = np.where(motored, -drag_w, engine_w)
-
-        # --- engine state and fuel --------------------------------------------------------
-        es_active = (self._es & (np.abs(m_power) > _TINY_W)).any(axis=0)
-        runs_for_traction = traction & ((engine_w > _TINY_W) | es_active) & ~motored
-        if ctl.ema_reference == "wheel-engine-on" and shortfall_gen_w is not None:
-            runs_for_traction = traction & ~motored  # the gated step's engine runs
-        idles = (standstill & (~pt.engine_stop | (idle_gen_w > _TINY_W))) | (
-            braking & ~es_engaged & (~pt.engine_stop | ctl.engine_idles_when_braking)
-        )
-        engine_on = runs_for_traction | idles
-        # standstill idle charging: the engine turns the engine-side machines, clutch open
-        engine_w = np.where(standstill, idle_gen_w, engine_w)
-        engine_w = np.where(braking & ~es_engaged, 0.0, engine_w)
-        spinning = engine_on | motored
-        engine_speed = np.where(spinning, np.where(traction | es_engaged, es_speed, idle), 0.0)
-        engine_torque = _safe_div(engine_w, engine_speed)
-        fuel_rate = np.where(engine_on, eng.fuel_rate_gps(engine_speed, engine_torque), 0.0)
-        fuel_g = fuel_rate * dt_s
-
-        # --- forward power flow: what reaches the wheels, and each link's loss -------------
-        es_m = (m_power * self._es).sum(0)
-        coupled = traction | es_engaged  # clutch closed
-        crank_w = np.where(coupled, engine_w + es_m, 0.0)
-        slip_loss_w = np.maximum(crank_w, 0.0) * (1.0 - slip)
-        gbin_node = crank_w - slip_loss_w + (m_power * self._gbin).sum(0)
-        gbout_node = _through(gbin_node, eta_gb) + (m_power * self._gbout).sum(0)
-        front_w = _through(gbout_node, eta_fd)
-        rear_m = (m_power * self._rear).sum(0)
-        rear_w = _through(rear_m, eta_rd)
-        supplied_w = front_w + rear_w
-        driveline_loss_w = (gbin_node - _through(gbin_node, eta_gb)) + (
-            gbout_node - front_w
-        ) + (rear_m - rear_w)
-        unmet_w = np.where(traction, np.maximum(wheel_w - supplied_w, 0.0), 0.0)
-        friction_w = np.where(braking, np.maximum(supplied_w - wheel_w, 0.0), 0.0)
-        missed = unmet_w > 1e-6 * np.maximum(np.abs(wheel_w), 1.0)
-        # the motored engine's drag, seen from the wheels (the links are linear in one
-        # direction, so its share of the backward flow is exact)
-        engine_brake_w = np.where(es_engaged, drag_w / (eta_gb * eta_fd), 0.0)
-
-        # --- electrical side and battery -----------------------------------------------
-        m_elec = electrical_power_w(m_power, m_eff) * pt.present
-        link_w = m_elec.sum(0)
-        term_w = np.where(
-            link_w > 0.0, link_w / bat.converter_efficiency, link_w * bat.converter_efficiency
-        )
-        bstep = batt.step_battery(bat, soc, term_w, dt_s)
-
-        # --- modes (thesis letters) --------------------------------------------------------
-        motoring = (m_power > _TINY_W).any(axis=0)
-        generating = (m_power < -_TINY_W).any(axis=0)
-        engine_traction = traction & engine_on  # fuelled: dual-powered, not motor only
-        # nested selects, cheaper than np.select on 9 conditions
-        off_or_idle = np.where(engine_on, MODE_I, MODE_O)
-        driving = np.where(
-            motoring, np.where(engine_traction, MODE_A, MODE_M), MODE_E
-        )
-        mode = np.where(
-            generating,
-            np.where(braking, MODE_R, MODE_G),
-            np.where(traction, driving, off_or_idle),
-        )
-
-        dt = dt_s
-        terms = {
-            "fuel_chemical_j": fuel_g * p.fuel.lhv_j_per_g,
-            "battery_terminal_j": bstep.terminal_j,
-            "battery_chemical_j": bstep.chemical_j,
-            "battery_loss_j": bstep.loss_j,
-            "regenerated_j": np.where(braking, -supplied_w - engine_brake_w, 0.0) * dt,
-            "engine_braking_j": engine_brake_w * dt,
-            "friction_brake_j": friction_w * dt,
-            "unmet_demand_j": unmet_w * dt,
-        }
-        torque = None
-        if full:
-            torque = _safe_div(m_power, m_speed)
-            terms.update(
-                engine_output_j=engine_w * dt,
-                engine_loss_j=terms["fuel_chemical_j"] - engine_w * dt,
-                machine_mech_j=m_power.sum(0) * dt,
-                machine_elec_j=link_w * dt,
-                machine_loss_j=(m_elec - m_power * pt.present).sum(0) * dt,
-                converter_loss_j=(term_w - link_w) * dt,
-                clutch_slip_loss_j=slip_loss_w * dt,
-                driveline_loss_j=driveline_loss_w * dt,
-                road_inertia_j=kin.road_inertia_w * dt,
-                road_aero_j=kin.road_aero_w * dt,
-                road_rolling_j=kin.road_rolling_w * dt,
-                road_grade_j=kin.road_grade_w * dt,
-            )
-        return StepResult(
-            soc_next=bstep.soc_next,
-            fuel_g=fuel_g,
-            phase=phase,
-            mode=mode,
-            gear=np.where(moving, gear, 0),
-            engine_on=engine_on,
-            engine_speed_radps=engine_speed,
-            engine_torque_nm=engine_torque,
-            machine_speed_radps=m_speed * pt.present,
-            machine_torque_nm=torque,
-            machine_power_w=m_power,
-            battery_power_w=term_w,
-            wheel_power_w=wheel_w,
-            unmet_w=unmet_w,
-            missed=missed,
-            gen_curtailed_w=gen_curtailed,
-            audit=EnergyAudit(**{f: terms.get(f) for f in EnergyAudit._fields}),
-            command_limited_w=command_limited_w,
-        )
-
-    # ------------------------------------------------------------------ helpers
-    def _fit_discharge(self, mech_w: np.ndarray, link_max_w: np.ndarray, cols=None) -> np.ndarray:
-        """Scale motoring powers (K, N) >= 0 so their DC-link draw fits ``link_max_w``
-        (``cols``: the vehicles the arrays hold, all when None)."""
-        eff = self.powertrains.efficiency if cols is None else self.powertrains.efficiency[:, cols]
-        elec = (mech_w / eff).sum(0)
-        return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
-
-    def _fit_charge(self, mech_w: np.ndarray, link_max_w: np.ndarray) -> np.ndarray:
-        """Scale generating powers (K, N), given as magnitudes >= 0, to what the battery takes."""
-        elec = (mech_w * self.powertrains.efficiency).sum(0)
-        return mech_w * np.minimum(1.0, _safe_div(link_max_w, elec) + (elec <= _TINY_W))
-
-    def _engine_power(self, wheel_w, m_power, slip, traction, cols=None) -> np.ndarray:
-        """Engine crank power that, with machine powers ``m_power``, meets ``wheel_w``
-        (backward through the links; traction steps only, zero elsewhere). ``cols``: the
-        vehicles the arrays hold (all when None)."""
-        gb = self.params.gearbox
-        if cols is None:
-            rear, gbout, gbin, es = self._f_rear, self._f_gbout, self._f_gbin, self._f_es
-        else:
-            rear, gbout = self._f_rear[:, cols], self._f_gbout[:, cols]
-            gbin, es = self._f_gbin[:, cols], self._f_es[:, cols]
-        rear_w = _through((m_power * rear).sum(0), gb.rear_reduction_efficiency)
-        gbout_w = _back(wheel_w - rear_w, gb.final_drive_efficiency)
-        gbin_w = _back(gbout_w - (m_power * gbout).sum(0), gb.gearbox_efficiency)
-        crank_w = _safe_div(gbin_w - (m_power * gbin).sum(0), slip)
-        return np.where(traction, crank_w - (m_power * es).sum(0), 0.0)
-
-    def _resolve_shortfall(
-        self, short, wheel_w, m_power, gen_mech, engine_max_w, slip,
-        m_pmax, eta_path, link_dis_max, can_discharge,
-    ) -> np.ndarray:
-        """Where the engine cannot deliver (``short``): first give up generation (as much as
-        needed), then top up with the assisting machines within their envelope and the
-        battery. Returns the new machine powers; any deficit left is unmet demand.
-
-        Only the short vehicles are computed (they are few in a large batch)."""
-        cols = np.flatnonzero(short)
-        m_sub = m_power[:, cols]
-        gen_sub = gen_mech[:, cols]
-        wheel_sub, slip_sub, emax_sub = wheel_w[cols], slip[cols], engine_max_w[cols]
-        traction = np.ones(cols.size, dtype=bool)
-        no_gen = m_sub + gen_sub
-        e_full = self._engine_power(wheel_sub, m_sub, slip_sub, traction, cols)
-        e_nogen = self._engine_power(wheel_sub, no_gen, slip_sub, traction, cols)
-        # upstream flows stay positive, so the engine power is linear in the generation kept
-        keep = np.clip(_safe_div(emax_sub - e_nogen, e_full - e_nogen), 0.0, 1.0)
-        out = no_gen - gen_sub * keep
-        # still short with no generation: the assisting machines top up
-        still = e_nogen > emax_sub
-        gb = self.params.gearbox
-        deficit_wheel_w = (e_nogen - emax_sub) * slip_sub * (
-            gb.gearbox_efficiency * gb.final_drive_efficiency
-        )
-        assist = self._assist[:, cols] & (still & can_discharge[cols])
-        spare = np.maximum(np.where(assist, m_pmax[:, cols] - np.maximum(out, 0.0), 0.0), 0.0)
-        share = np.minimum(1.0, _safe_div(deficit_wheel_w, (spare * eta_path[:, cols]).sum(0)))
-        pt = self.powertrains
-        used_elec = (
-            electrical_power_w(out, pt.efficiency[:, cols]) * pt.present[:, cols]
-        ).sum(0)
-        extra = self._fit_discharge(
-            spare * share, np.maximum(link_dis_max[cols] - used_elec, 0.0), cols
-        )
-        result = m_power.copy()
-        result[:, cols] = out + extra
-        return result
+        sub = BatchedPowertrain(**{
+            f.name: (tuple(pt.names[i] for i in idx) if f.name == "names"
+                     else getattr(pt, f.name)[..., idx])
+            for f in dataclasses.fields(pt)
+        })
+        plant = Plant(sub, self.params, self.engine)
+        return plant.kinematics(speed_mps[:-1], speed_mps[1:],
+                                0.5 * (grade_rad[:-1] + grade_rad[1:]), dt_s)
 
     def _downshift(self, gear: np.ndarray, wheel_radps: np.ndarray, wheel_w: np.ndarray):
         """Highest gear at or below the scheduled one in which the engine alone can deliver
@@ -1163,3 +811,45 @@ class Plant:
         most = np.where(allowed, avail, -1.0).argmax(axis=0)
         chosen = np.where(best_ok >= 0, best_ok, most)
         return np.where(need_w > 0.0, chosen, gear)
+
+
+#: the audit's terms a step gives with ``full=False`` too
+_LEAN_AUDIT = ("fuel_chemical_j", "battery_terminal_j", "battery_chemical_j", "battery_loss_j",
+               "regenerated_j", "engine_braking_j", "friction_brake_j", "unmet_demand_j")
+
+
+def step_result(out: np.ndarray, machines: np.ndarray, full: bool,
+                power_command: bool) -> StepResult:
+    """The :class:`StepResult` of the kernel's full steps (``kernel.step_rows``: ``out``
+    (O_SIZE, N), ``machines`` (3, K, N)); ``full=False`` leaves out what :meth:`Plant.apply`
+    documents; ``power_command``: a step of :meth:`Plant.apply_power` (its
+    ``command_limited_w``)."""
+    rec = kernel.O_REC
+    audit = EnergyAudit(*[
+        out[rec + kernel.F_AUDIT + i] if full or f in _LEAN_AUDIT else None
+        for i, f in enumerate(EnergyAudit._fields)
+    ])
+    if power_command:
+        limited = out[rec + kernel.F_COMMAND_LIMITED]
+    else:
+        limited = np.zeros(out.shape[1]) if full else None
+    return StepResult(
+        soc_next=out[kernel.O_SOC_NEXT],
+        fuel_g=out[kernel.O_FUEL_G],
+        phase=out[kernel.O_PHASE].astype(np.int64),
+        mode=out[kernel.O_MODE].astype(np.int64),
+        gear=out[kernel.O_GEAR].astype(np.int64),
+        engine_on=out[kernel.O_ENGINE_ON] != 0.0,
+        engine_speed_radps=out[rec + kernel.F_ENGINE_SPEED],
+        engine_torque_nm=out[rec + kernel.F_ENGINE_TORQUE],
+        machine_speed_radps=machines[kernel.MACHINE_SPEED],
+        machine_torque_nm=machines[kernel.MACHINE_TORQUE] if full else None,
+        machine_power_w=machines[kernel.MACHINE_POWER],
+        battery_power_w=out[kernel.O_BATTERY_W],
+        wheel_power_w=out[kernel.O_WHEEL_W],
+        unmet_w=out[kernel.O_UNMET_W],
+        missed=out[kernel.O_MISSED] != 0.0,
+        gen_curtailed_w=out[rec + kernel.F_GEN_CURTAILED] if full else None,
+        audit=audit,
+        command_limited_w=limited,
+    )

@@ -1,32 +1,44 @@
-"""The plant step compiled (numba): one vehicle per call, or a batch in one loop.
+"""The plant step, compiled (numba): the one implementation every caller runs.
 
-The environments step vehicles on precomputed cycles (:class:`~hev_gym.plant.stepper.CycleStepper`):
-everything the trace implies is in a table, and what is left per step -- the action's effect on
-machines, engine, fuel and battery -- is a few dozen floating-point operations with branches.
-numpy's per-call overhead makes that cost ~0.3 ms for one vehicle and ~1 ms for 4096; compiled,
-it costs well under a microsecond per vehicle. The functions here mirror
-:meth:`hev_gym.plant.core.Plant.apply` / :meth:`~hev_gym.plant.core.Plant.apply_power` operation
-by operation, and ``tests/test_plant_scalar.py`` proves them equal on random trajectories for
-every configuration. Any change to the batched plant must be made here too (the test fails
-otherwise).
+The quasi-static step of docs/model.md (phases, the (EMA, GEN) gating, the power-split
+command, engine, fuel, power flow through the driveline, battery, modes, energy audit) for
+one vehicle on one row of a table of precomputed kinematics: everything the trace implies
+(phase flags, wheel power, shaft speeds, envelopes, regeneration shares; numpy,
+:meth:`hev_gym.plant.core.Plant.kinematics`) is a row, and what is left per step -- the
+action's effect on machines, engine, fuel and battery -- is a few dozen floating-point
+operations with branches, well under a microsecond per vehicle. The same step functions
+(:func:`_step_one` for (EMA, GEN), :func:`_step_power_one` for a machine power command, both
+ending in :func:`_finish`) serve
+
+* the environments' lean steps: the one-vehicle entry points (:func:`step_one`,
+  :func:`step_power_one`, :func:`step_split_one`, :func:`step_share_one`,
+  :func:`step_ecms_one`, :func:`ecms_command_one`, :func:`power_limits_one`) and the batch
+  loop (:func:`run_batch`, ``CycleStepper.step_lean``);
+* full steps (``full``: :func:`_finish` also writes the step's record, ``F_*``: engine speed
+  and torque, generation curtailed, command limited, every term of the energy audit, and the
+  machine torques): :func:`step_rows` (``Plant.apply`` / ``apply_power`` / ``apply_split``,
+  ``CycleStepper.step*``), :func:`run_cycles` (``simulate_batch``: whole cycles with
+  constant actions, totals and histories) and :func:`power_limits_rows`; these give every
+  vehicle its own ``par`` (``pars[group[i]]``), so a batch may mix configurations.
 
 Everything is passed as two plain float64 arrays, whatever the configuration or cycles (numba
 compiles each function once -- cached on disk -- and a call costs ~0.15 us per array
 argument): ``kin`` and ``par``, whose row blocks (``P_*``) hold the rest (:func:`_views`):
 
-* ``kin`` (rows, K_M + 5 nk): one row per step of the stepper's table (columns ``K_*``; the
-  machine fields per slot from column ``K_M``, ``M_*`` blocks of nk);
+* ``kin`` (rows, K_M + 6 nk): one row per step of the table (columns ``K_*``; the machine
+  fields per slot from column ``K_M``, ``M_*`` blocks of nk; :func:`kin_table`);
 * ``slot`` (S_ROWS, nk): the configuration's machine slots (efficiency, rating, role flags);
 * ``c``: scalar constants (``C_*``: battery, gearbox, control switches, engine);
+* ``rec`` (row ``P_REC``): the record of the last full step (``F_*``);
 * ``rint`` (3, L): SOC, open-circuit voltage and resistance of the rint battery;
 * ``emap`` (1 + speeds, 1 + torques): a map engine's fuel map, axes in row and column 0;
 * ``work`` (W_ROWS, nk): scratch; row ``W_M`` holds the step's machine shaft powers afterwards.
 
-Python's ``min``/``max`` of two floats are written as the comparisons they make (``_min``,
-``_max``), sums run in numpy's order over the slots and the rint table is interpolated as
-``np.interp`` does: the batch kernel gives the batched plant's floats to the last bit.
-Compiled without numba's reference counting (``_nrt=False``: nothing here allocates), which
-would otherwise cost more than the arithmetic. ``NUMBA_DISABLE_JIT=1`` runs it all as Python.
+The Willans engine and map engines are compiled (:func:`_fuel_gps`); the plant refuses other
+engine models. Python's ``min``/``max`` of two floats are written as the comparisons they
+make (``_min``, ``_max``) and the rint table is interpolated as ``np.interp`` does. Compiled
+without numba's reference counting (``_nrt=False``: nothing here allocates), which would
+otherwise cost more than the arithmetic. ``NUMBA_DISABLE_JIT=1`` runs it all as Python.
 """
 
 from __future__ import annotations
@@ -290,7 +302,9 @@ def _fit_charge(slot, mech, link_max):
 
 @njit(**_JIT)
 def _engine_power(c, slot, wheel_w, m, slip):
-    """Crank power of the engine in a traction step (Plant._engine_power)."""
+    """Crank power of the engine that, with machine powers ``m``, meets ``wheel_w`` in a
+    traction step (backward through the links: each passes ``x * eta`` downstream for
+    ``x > 0`` and asks ``x / eta`` when power flows back)."""
     nk = m.shape[0]
     rear = 0.0
     for k in range(nk):
@@ -318,8 +332,10 @@ def _engine_power(c, slot, wheel_w, m, slip):
 @njit(**_JIT)
 def _resolve_shortfall(c, slot, work, wheel_w, engine_max_w, slip, pmax, eta_path,
                        link_dis_max, can_discharge):
-    """In place on ``work[W_M]``: Plant._resolve_shortfall for one vehicle (``work[W_GEN]``:
-    the generation commanded, zeros if none)."""
+    """In place on ``work[W_M]``, where the engine cannot deliver: first give up generation
+    (as much as needed; ``work[W_GEN]``: the generation commanded, zeros if none), then top
+    up with the assisting machines within their envelope and the battery; any deficit left
+    is unmet demand."""
     m = work[W_M]
     gen_mech = work[W_GEN]
     no_gen = work[W_NOGEN]
@@ -739,7 +755,8 @@ def _inverse2(y, c1, s1, c2, s2):
 
 @njit(**_JIT)
 def _split(kin, r, slot, c, work, soc, link_dis, link_chg):
-    """(low, high, c1, c2) of Plant._split for one vehicle; the capabilities in
+    """(low, high, c1, c2): the feasible range of the machine power command
+    (``Plant.power_limits``) and the assisting machines' envelopes; the capabilities in
     ``work[W_CAP1]``, ``work[W_CAP2]`` and what absorbs negative commands in
     ``work[W_ABSORB]``."""
     row = kin[r]
@@ -848,7 +865,7 @@ def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, r
     link_dis, link_chg, ocv, res = _battery_limits(c, rint, soc)
     low, high, c1, c2 = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
     if mode == COMMAND_FRACTION:
-        command = low + value * (high - low)  # split_command_w
+        command = low + value * (high - low)  # (Plant.apply_split's fraction)
     elif mode == COMMAND_ENGINE_SHARE:
         command = _engine_share_command_w(low, high, value, row[K_BRAKING] != 0.0)
     else:
@@ -1327,24 +1344,24 @@ def power_limits_rows(kin, pars, group, rows, soc) -> tuple[np.ndarray, np.ndarr
 
 
 @njit(**_JIT)
-def _battery_rows(par, soc, term_w, soc_next, chem_j):
+def _battery_rows(par, soc, term_w, soc_next, chem_j, link_dis, link_chg):
     c = par[P_C]
+    rint = par[P_RINT:P_RINT + 3, :int(c[C_RINT_LEN])]
     for i in range(soc.shape[0]):
-        _, _, ocv, res = _battery_limits(c, par[P_RINT:P_RINT + 3, :int(c[C_RINT_LEN])],
-                                         soc[i])
+        link_dis[i], link_chg[i], ocv, res = _battery_limits(c, rint, soc[i])
         soc_next[i], chem_j[i], _ = _battery_step(c, soc[i], term_w[i], ocv, res)
 
 
-def battery_step(par, soc, term_w) -> tuple[np.ndarray, np.ndarray]:
-    """The battery's part of a step alone, as the step computes it: (SOC after the step,
-    chemical energy given up [J]) at ``soc`` for terminal powers ``term_w`` [W] (+
-    discharge; within the step's limits), arrays of one shape."""
+def battery_step(par, soc, term_w=0.0) -> tuple[np.ndarray, ...]:
+    """The battery's part of a step alone, as the step computes it, at ``soc`` for the
+    terminal powers ``term_w`` [W] (+ discharge; within the step's limits): (SOC after the
+    step, chemical energy given up [J], the DC-link discharge and charge limits [W] at
+    ``soc``), arrays of ``soc``'s shape."""
     soc = np.ascontiguousarray(soc, dtype=np.float64)
     term_w = np.ascontiguousarray(np.broadcast_to(term_w, soc.shape), dtype=np.float64)
-    soc_next = np.empty(soc.size)
-    chem_j = np.empty(soc.size)
-    _battery_rows(par, soc.ravel(), term_w.ravel(), soc_next, chem_j)
-    return soc_next.reshape(soc.shape), chem_j.reshape(soc.shape)
+    outs = [np.empty(soc.size) for _ in range(4)]
+    _battery_rows(par, soc.ravel(), term_w.ravel(), *outs)
+    return tuple(o.reshape(soc.shape) for o in outs)
 
 
 #: columns of a whole-cycle run's totals (:func:`run_cycles`): fuel [g], SOC at the end and

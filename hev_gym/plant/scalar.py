@@ -1,18 +1,14 @@
 """One vehicle at a time (the single env): the compiled plant step behind Python numbers.
 
-numpy's per-call overhead makes one batched step of one vehicle cost ~0.3 ms; the compiled
-kernel (:mod:`hev_gym.plant.kernel`) computes the same step on the precomputed kinematics of a
-:class:`~hev_gym.plant.stepper.CycleStepper` in well under a microsecond.
-``tests/test_plant_scalar.py`` proves the two equal on random trajectories for every
-configuration. Engine models the kernel has no fuel model for step through the batched plant
-(correct, but at numpy's speed).
+The compiled kernel (:mod:`hev_gym.plant.kernel`) computes a step on the precomputed
+kinematics of a :class:`~hev_gym.plant.stepper.CycleStepper` in well under a microsecond;
+this wrapper calls its one-vehicle entry points, which run the same step functions as the
+batch and full steps (``tests/test_plant_scalar.py`` compares the entry points).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
-
-import numpy as np
 
 from hev_gym.plant import kernel
 from hev_gym.plant.stepper import CycleStepper
@@ -42,8 +38,7 @@ _new_step = tuple.__new__
 
 
 class ScalarStepper:
-    """One vehicle on the cycles of ``stepper`` (a :class:`CycleStepper`; one vehicle, or any
-    batch size when its engine is one the kernel models).
+    """One vehicle on the cycles of ``stepper`` (a :class:`CycleStepper` of any batch size).
 
     ``step(cycle_index, t, soc, ema, gen)`` takes and returns Python numbers. A caller on a hot
     path can skip the wrapper: ``step_fn(kin, par, row(cycle_index, t), soc, ema, gen)`` (and
@@ -58,29 +53,18 @@ class ScalarStepper:
         self.dt_s = stepper.dt_s
         self.offset = stepper._offset.tolist()
         self.row_of_sample = stepper._row_of_sample.tolist()
-        self.compiled = stepper.kernel is not None
-        if self.compiled:
-            a = stepper.kernel  # (its scratch rows are shared: steps are not concurrent)
-            self.kin, self.par = a.kin, a.par
-            #: the machine shaft powers of the last step [W] (a view the kernel writes)
-            self.machine_w = kernel.work_row(a.par)
-            example = (a.kin, a.par, 0, 0.5 * (a.par[kernel.P_C, kernel.C_SOC_MIN]
-                                               + a.par[kernel.P_C, kernel.C_SOC_MAX]), 0.0, 0.0)
-            self.step_fn = kernel.entry_point(kernel.step_one, *example)
-            self.split_fn = kernel.entry_point(kernel.step_split_one, *example)
-            self.share_fn = kernel.entry_point(kernel.step_share_one, *example)
-            self.ecms_fn = kernel.entry_point(kernel.step_ecms_one, *example)
-        else:
-            if stepper.num_vehicles != 1:
-                raise ValueError(
-                    "ScalarStepper needs a one-vehicle stepper for an engine model the "
-                    f"compiled kernel does not know ({type(stepper.plant.engine).__name__})"
-                )
-            self.kin = self.par = None
-            self.machine_w = np.zeros(stepper.plant.powertrains.present.shape[0])
-            self.step_fn = self._batched_step
-            self.split_fn = self._batched_split
-            self.share_fn = self.ecms_fn = self._needs_kernel
+        #: always True (the plant step is compiled for every engine model it accepts)
+        self.compiled = True
+        a = stepper.kernel  # (its scratch rows are shared: steps are not concurrent)
+        self.kin, self.par = a.kin, a.par
+        #: the machine shaft powers of the last step [W] (a view the kernel writes)
+        self.machine_w = kernel.work_row(a.par)
+        example = (a.kin, a.par, 0, 0.5 * (a.par[kernel.P_C, kernel.C_SOC_MIN]
+                                           + a.par[kernel.P_C, kernel.C_SOC_MAX]), 0.0, 0.0)
+        self.step_fn = kernel.entry_point(kernel.step_one, *example)
+        self.split_fn = kernel.entry_point(kernel.step_split_one, *example)
+        self.share_fn = kernel.entry_point(kernel.step_share_one, *example)
+        self.ecms_fn = kernel.entry_point(kernel.step_ecms_one, *example)
 
     def row(self, cycle_index: int, t: int) -> int:
         """The table row of the step from sample ``t`` of cycle ``cycle_index``."""
@@ -93,17 +77,11 @@ class ScalarStepper:
 
     def power_limits(self, cycle_index: int, t: int, soc: float) -> tuple[float, float]:
         """``Plant.power_limits`` of the step: the (low, high) machine power command [W]."""
-        r = self.row(cycle_index, t)
-        if not self.compiled:
-            st = self.stepper
-            low, high = st.plant.power_limits(st.kinematics_rows(np.array([r])),
-                                              np.array([soc]), self.dt_s)
-            return float(low[0]), float(high[0])
-        return kernel.power_limits_one(self.kin, self.par, r, soc)
+        return kernel.power_limits_one(self.kin, self.par, self.row(cycle_index, t), soc)
 
     def step_split(self, cycle_index: int, t: int, soc: float, fraction: float) -> ScalarStep:
         """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
-        the high end of :meth:`power_limits` (``split_command_w``)."""
+        the high end of :meth:`power_limits` (``low + fraction * (high - low)``)."""
         res = self.split_fn(self.kin, self.par, self.row(cycle_index, t), soc, fraction, 0.0)
         return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
@@ -112,47 +90,11 @@ class ScalarStepper:
     ) -> ScalarStep:
         """``Plant.apply_power`` for one vehicle: the machines' total shaft power commanded
         [W] (+ motoring), limited to :meth:`power_limits`."""
-        r = self.row(cycle_index, t)
-        if self.compiled:
-            res = kernel.step_power_one(self.kin, self.par, r, soc, machine_power_w, False)
-        else:
-            res = self._batched("apply_power", r, soc, machine_power_w)
+        res = kernel.step_power_one(self.kin, self.par, self.row(cycle_index, t), soc,
+                                    machine_power_w, False)
         return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
 
     def ecms_command_w(self, cycle_index: int, t: int, soc: float, s: float) -> float:
         """The machine power command [W] the equivalence factor ``s`` chooses at this step
-        (the equivalence-factor action's ECMS; compiled plant step only)."""
-        if not self.compiled:
-            self._needs_kernel()
+        (the equivalence-factor action's ECMS)."""
         return kernel.ecms_command_one(self.kin, self.par, self.row(cycle_index, t), soc, s)
-
-    # --- engines the kernel does not model: the batched plant, one vehicle ------------------
-    def _needs_kernel(self, *_args) -> tuple:
-        raise ValueError(
-            "the engine-share and equivalence-factor actions need the compiled plant step, "
-            f"which has no fuel model for {type(self.stepper.plant.engine).__name__} "
-            "(WillansEngine and MapEngine have one)"
-        )
-
-    def _batched_step(self, _kin, _par, r: int, soc: float, ema: float, gen: float) -> tuple:
-        return self._batched("apply", r, soc, ema, gen)
-
-    def _batched_split(self, _kin, _par, r: int, soc: float, fraction: float, _gen) -> tuple:
-        return self._batched("apply_split", r, soc, fraction)
-
-    def _batched(self, method: str, r: int, soc: float, *action: float) -> tuple:
-        st = self.stepper
-        res = getattr(st.plant, method)(
-            st.kinematics_rows(np.array([r])), np.array([soc]),
-            *(np.array([a]) for a in action), self.dt_s,
-        )
-        a = res.audit
-        self.machine_w[:] = res.machine_power_w[:, 0]
-        return (
-            float(res.soc_next[0]), float(res.fuel_g[0]), int(res.phase[0]),
-            int(res.mode[0]), bool(res.engine_on[0]), float(res.wheel_power_w[0]),
-            float(res.unmet_w[0]), bool(res.missed[0]), float(res.battery_power_w[0]),
-            float(a.battery_chemical_j[0]), float(a.regenerated_j[0]),
-            float(a.friction_brake_j[0]), int(res.gear[0]),
-            float(res.engine_speed_radps[0] * res.engine_torque_nm[0]),
-        )

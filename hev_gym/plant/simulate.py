@@ -1,8 +1,8 @@
 """Running the plant over driving cycles, for one vehicle or a batch, with constant actions.
 
 Every vehicle in a batch may have its own powertrain, cycle, (EMA, GEN) and initial SOC;
-cycles of different lengths are padded and masked, so a batch of 500 runs costs one loop
-over the longest cycle.
+each drives its whole cycle in one loop of the compiled plant step (hev_gym.plant.kernel),
+the kinematics of each (configuration, cycle) pair computed once.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
+from hev_gym.plant import kernel
 from hev_gym.plant.core import MODE_LETTERS, PHASE_NAMES, EnergyAudit, Plant, PlantParams
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
@@ -178,7 +179,12 @@ def simulate_batch(
     :param cycles: one cycle for all, or one per vehicle (lengths may differ).
     :param ema, gen: constant actions in [0, 1], scalars or one per vehicle.
     :param soc_init: initial SOC, inside the battery's window.
-    :param record: keep per-step histories (memory: T x N x ~15 floats).
+    :param record: keep per-step histories (memory: T x N x ~15 floats; after a cycle's
+        end its vehicle's SOC is held and the other fields are zero).
+
+    Each configuration's kinematics are computed once per cycle (numpy), and every vehicle
+    then drives its whole cycle in one loop of the compiled plant step
+    (:func:`hev_gym.plant.kernel.run_cycles`, on numba's threads for large batches).
     """
     n = plant.size
     if isinstance(cycles, Cycle):
@@ -205,46 +211,51 @@ def simulate_batch(
         speed[: steps[j] + 1, j] = c.speed_mps
         grade[: steps[j] + 1, j] = c.grade_rad
 
-    soc = soc0.copy()
-    fuel = np.zeros(n)
-    distance = np.zeros(n)
-    totals = [np.zeros(n) for _ in EnergyAudit._fields]
-    missed_steps = np.zeros(n, dtype=np.int64)
-    mode_s = np.zeros((n, len(MODE_LETTERS)))
-    phase_s = np.zeros((n, len(PHASE_NAMES)))
-    soc_lo = soc0.copy()
-    soc_hi = soc0.copy()
-    cols = np.arange(n)
+    # the kinematics of each (configuration, cycle) pair once, as rows of one table
+    first_row: dict[tuple[int, int], int] = {}
+    tables = []
+    row0 = np.zeros(n, dtype=np.int64)
+    rows = 0
+    for j, c in enumerate(cycles):
+        key = (int(plant._group[j]), id(c))
+        if key not in first_row:
+            first_row[key] = rows
+            if steps[j] > 0:
+                kn = plant.trace_kinematics(j, c.speed_mps, c.grade_rad, dt)
+                tables.append(kernel.kin_table(kn, plant.powertrains.present[:, j:j + 1]))
+                rows += int(steps[j])
+        row0[j] = first_row[key]
+    k = plant.powertrains.present.shape[0]
+    kin = (np.concatenate(tables) if tables
+           else np.zeros((1, kernel.K_M + len(kernel.M_FIELDS) * k)))
+    totals, hist_k, hist_m = kernel.run_cycles(
+        kin, plant._pars(dt), plant._group, row0, steps.astype(np.int64), soc0, ema, gen,
+        kernel.MODE_EMA_GEN, record,
+    )
+    mean_speed = 0.5 * (speed[:-1] + speed[1:])  # (T, N), zero after each cycle's end
+    distance = mean_speed.sum(axis=0) * dt
+    missed_steps = totals[:, kernel.T_MISSED].astype(np.int64)
     hist = None
     if record:
-        hist = {f: np.zeros((t_max, n)) for f in HISTORY_FIELDS}
-        hist["machine_power_w"] = np.zeros((t_max, plant.powertrains.present.shape[0], n))
-
-    for t in range(t_max):
-        active = t < steps
-        v0 = speed[t]
-        v1 = speed[t + 1]
-        r = plant.step(soc, v0, v1, ema, gen, 0.5 * (grade[t] + grade[t + 1]), dt)
-        act = active.astype(float)
-        soc = np.where(active, r.soc_next, soc)
-        soc_lo = np.minimum(soc_lo, soc)
-        soc_hi = np.maximum(soc_hi, soc)
-        fuel += r.fuel_g * act
-        distance += 0.5 * (v0 + v1) * dt * act
-        for acc, term in zip(totals, r.audit, strict=True):
-            acc += term * act
-        missed_steps += r.missed & active
-        mode_s[cols[active], r.mode[active]] += dt
-        phase_s[cols[active], r.phase[active]] += dt
-        if hist is not None:
-            hist["speed_mps"][t] = 0.5 * (v0 + v1)
-            hist["soc"][t] = soc
-            for f in ("fuel_g", "phase", "mode", "gear", "engine_on", "engine_speed_radps",
-                      "engine_torque_nm", "battery_power_w", "wheel_power_w", "unmet_w"):
-                hist[f][t] = getattr(r, f)
-            hist["friction_brake_w"][t] = r.audit.friction_brake_j / dt
-            hist["regenerated_w"][t] = r.audit.regenerated_j / dt
-            hist["machine_power_w"][t] = r.machine_power_w
+        hist = {"speed_mps": mean_speed}
+        for f, h in (("soc", kernel.H_SOC), ("fuel_g", kernel.H_FUEL_G),
+                     ("phase", kernel.H_PHASE), ("mode", kernel.H_MODE),
+                     ("gear", kernel.H_GEAR), ("engine_on", kernel.H_ENGINE_ON),
+                     ("engine_speed_radps", kernel.H_ENGINE_SPEED),
+                     ("engine_torque_nm", kernel.H_ENGINE_TORQUE),
+                     ("battery_power_w", kernel.H_BATTERY_W),
+                     ("wheel_power_w", kernel.H_WHEEL_W), ("unmet_w", kernel.H_UNMET_W),
+                     ("friction_brake_w", kernel.H_FRICTION_W),
+                     ("regenerated_w", kernel.H_REGENERATED_W)):
+            hist[f] = hist_k[h]
+        hist["machine_power_w"] = hist_m
+    soc = totals[:, kernel.T_SOC_FINAL]
+    soc_lo = totals[:, kernel.T_SOC_LO]
+    soc_hi = totals[:, kernel.T_SOC_HI]
+    fuel = totals[:, kernel.T_FUEL_G]
+    mode_s = totals[:, kernel.T_MODE:kernel.T_MODE + len(MODE_LETTERS)]
+    phase_s = totals[:, kernel.T_PHASE:kernel.T_PHASE + len(PHASE_NAMES)]
+    audit = EnergyAudit(*totals[:, kernel.T_AUDIT:kernel.T_AUDIT + len(EnergyAudit._fields)].T)
 
     return SimulationResult(
         configs=plant.powertrains.names,
@@ -263,7 +274,7 @@ def simulate_batch(
         trace_missed_s=missed_steps * dt,
         mode_seconds=mode_s,
         phase_seconds=phase_s,
-        audit=EnergyAudit(*totals),
+        audit=audit,
         params=plant.params,
         history=hist,
     )

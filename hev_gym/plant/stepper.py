@@ -16,7 +16,14 @@ import numpy as np
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant import kernel
-from hev_gym.plant.core import Kinematics, Plant, PlantParams, StepResult
+from hev_gym.plant.core import (
+    Kinematics,
+    Plant,
+    PlantParams,
+    StepResult,
+    kernel_array,
+    step_result,
+)
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import PowertrainSpec, batch_powertrains
 
@@ -93,8 +100,11 @@ class CycleStepper:
         for i, f in enumerate(kin):
             self._blocks.setdefault((f.dtype.str, f.ndim), []).append(i)
         self._tables = {key: np.stack([kin[i] for i in idx]) for key, idx in self._blocks.items()}
-        #: the compiled step's arrays (None: an engine model it does not know)
-        self.kernel = kernel.pack(self) if kernel.supports(self.plant.engine) else None
+        #: the compiled step's arrays
+        self.kernel = kernel.pack(self)
+        # (the full steps' own copy of the parameters: their scratch rows)
+        self._pars = self.kernel.par[None].copy()
+        self._group = np.zeros(num_vehicles, dtype=np.int64)
 
     def step(
         self,
@@ -111,11 +121,18 @@ class CycleStepper:
         :param t: (N,) int, the sample the step starts from (0 <= t < n_steps[cycle]).
         :param soc: (N,) SOC at the start of the step (inside the battery window).
         :param ema, gen: (N,) actions in [0, 1] (the caller validates them).
-        :param full: False skips the outputs the environments do not use
+        :param full: False leaves out the outputs the environments do not use
             (see :meth:`Plant.apply`).
         """
-        row = self._row_of_sample[self._offset[cycle_index] + t]
-        return self.plant.apply(self.kinematics_rows(row), soc, ema, gen, self.dt_s, full)
+        return self._full(cycle_index, t, soc, ema, gen, full, kernel.MODE_EMA_GEN)
+
+    def _full(self, cycle_index, t, soc, a, b, full, mode) -> StepResult:
+        """Full steps of the compiled plant on the stepper's table (``mode``: the kernel's
+        MODE_EMA_GEN or a COMMAND_*)."""
+        rows, soc, a, b = self._batch(cycle_index, t, soc, a, b)
+        out, machines = kernel.step_rows(self.kernel.kin, self._pars, self._groups(rows.size),
+                                         rows, soc, a, b, mode)
+        return step_result(out, machines, full, power_command=mode != kernel.MODE_EMA_GEN)
 
     def step_lean(
         self,
@@ -129,19 +146,8 @@ class CycleStepper:
         """:meth:`step` (``gen`` given) or a power-command step (``gen`` None: ``action`` is
         the command of mode ``command``, a ``kernel.COMMAND_*``: by default the power-split
         fraction of :meth:`step_split`) with only the results the vector env reads, in fresh
-        arrays; compiled (:mod:`hev_gym.plant.kernel`), or through the batched plant for an
-        engine model the kernel does not know (the fraction only). Arguments as for
-        :meth:`step` (int64 / float64)."""
-        if self.kernel is None:
-            if gen is None and command != kernel.COMMAND_FRACTION:
-                raise ValueError(
-                    "this action type needs the compiled plant step, which has no fuel model "
-                    f"for {type(self.plant.engine).__name__} (WillansEngine and MapEngine have one)"
-                )
-            r = (self.step_split(cycle_index, t, soc, action, full=False) if gen is None
-                 else self.step(cycle_index, t, soc, action, gen, full=False))
-            return LeanStep(r.soc_next, r.fuel_g, r.phase, r.mode, r.gear, r.missed,
-                            r.audit.battery_chemical_j, r.audit.unmet_demand_j)
+        arrays (:mod:`hev_gym.plant.kernel`). Arguments as for :meth:`step` (int64 /
+        float64)."""
         n = soc.shape[0]
         out = LeanStep(
             np.empty(n), np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64),
@@ -157,8 +163,22 @@ class CycleStepper:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``Plant.power_limits`` of each vehicle's step: the (low, high) machine power
         command [W] (arguments as for :meth:`step`)."""
-        row = self._row_of_sample[self._offset[cycle_index] + t]
-        return self.plant.power_limits(self.kinematics_rows(row), soc, self.dt_s)
+        rows, soc = self._batch(cycle_index, t, soc)
+        return kernel.power_limits_rows(self.kernel.kin, self._pars, self._groups(rows.size),
+                                        rows, soc)
+
+    def _batch(self, cycle_index, t, *values) -> tuple[np.ndarray, ...]:
+        """The table rows of the steps and ``values`` as the kernel takes them (one per
+        step, contiguous int64 / float64)."""
+        rows = np.atleast_1d(self._row_of_sample[self._offset[cycle_index] + t])
+        rows = np.require(rows, np.int64, ["C", "W"])
+        return (rows, *(kernel_array(v, rows.shape) for v in values))
+
+    def _groups(self, n: int) -> np.ndarray:
+        """Every vehicle's configuration group (one: the stepper's)."""
+        if self._group.size != n:
+            self._group = np.zeros(n, dtype=np.int64)
+        return self._group
 
     def step_power(
         self,
@@ -170,10 +190,8 @@ class CycleStepper:
     ) -> StepResult:
         """Advance every vehicle by one step with the machines' total shaft power commanded
         (``Plant.apply_power``; + motoring [W]), limited to :meth:`power_limits`."""
-        row = self._row_of_sample[self._offset[cycle_index] + t]
-        return self.plant.apply_power(
-            self.kinematics_rows(row), soc, machine_power_w, self.dt_s, full
-        )
+        return self._full(cycle_index, t, soc, machine_power_w, 0.0, full,
+                          kernel.COMMAND_POWER_W)
 
     def step_split(
         self,
@@ -186,8 +204,7 @@ class CycleStepper:
         """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
         the high end of :meth:`power_limits` (``Plant.apply_split``; the env's
         ``action_type="power_split"``)."""
-        row = self._row_of_sample[self._offset[cycle_index] + t]
-        return self.plant.apply_split(self.kinematics_rows(row), soc, fraction, self.dt_s, full)
+        return self._full(cycle_index, t, soc, fraction, 0.0, full, kernel.COMMAND_FRACTION)
 
     def kinematics_rows(self, rows: np.ndarray | slice) -> Kinematics:
         """The precomputed kinematics of table rows ``rows`` (an index array or a slice)."""
