@@ -199,17 +199,23 @@ def simulate_batch(
     gen = _as_batch(gen, n, "gen", 0.0, 1.0)
     soc0 = _as_batch(soc_init, n, "soc_init", bat.soc_min, bat.soc_max)
 
-    steps = np.array([len(c.speed_mps) - 1 for c in cycles])
+    # each distinct cycle once (a batch usually drives a few cycles)
+    distinct: dict[int, int] = {}
+    for c in cycles:
+        distinct.setdefault(id(c), len(distinct))
+    which = np.array([distinct[id(c)] for c in cycles])
+    unique = list({id(c): c for c in cycles}.values())
+    unique_steps = np.array([len(c.speed_mps) - 1 for c in unique])
+    steps = unique_steps[which]
     t_max = int(steps.max())
-    speed = np.zeros((t_max + 1, n))
-    grade = np.zeros((t_max + 1, n))
-    dts = {float(np.diff(c.time_s[:2])[0]) if len(c.time_s) > 1 else 1.0 for c in cycles}
+    dts = {float(c.time_s[1] - c.time_s[0]) if len(c.time_s) > 1 else 1.0 for c in unique}
     if len(dts) != 1:
         raise ParameterError(f"all cycles in a batch need the same time step, got {sorted(dts)}")
     dt = dts.pop()
-    for j, c in enumerate(cycles):
-        speed[: steps[j] + 1, j] = c.speed_mps
-        grade[: steps[j] + 1, j] = c.grade_rad
+    # mean speed of every step of each distinct cycle, zero after its end: (T, cycles)
+    unique_mean = np.zeros((t_max, len(unique)))
+    for u, c in enumerate(unique):
+        unique_mean[: unique_steps[u], u] = 0.5 * (c.speed_mps[:-1] + c.speed_mps[1:])
 
     # the kinematics of each (configuration, cycle) pair once, as rows of one table
     first_row: dict[tuple[int, int], int] = {}
@@ -232,12 +238,11 @@ def simulate_batch(
         kin, plant._pars(dt), plant._group, row0, steps.astype(np.int64), soc0, ema, gen,
         kernel.MODE_EMA_GEN, record,
     )
-    mean_speed = 0.5 * (speed[:-1] + speed[1:])  # (T, N), zero after each cycle's end
-    distance = mean_speed.sum(axis=0) * dt
+    distance = (unique_mean.sum(axis=0) * dt)[which]
     missed_steps = totals[:, kernel.T_MISSED].astype(np.int64)
     hist = None
     if record:
-        hist = {"speed_mps": mean_speed}
+        hist = {"speed_mps": unique_mean[:, which]}
         for f, h in (("soc", kernel.H_SOC), ("fuel_g", kernel.H_FUEL_G),
                      ("phase", kernel.H_PHASE), ("mode", kernel.H_MODE),
                      ("gear", kernel.H_GEAR), ("engine_on", kernel.H_ENGINE_ON),
