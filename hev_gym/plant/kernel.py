@@ -32,7 +32,9 @@ would otherwise cost more than the arithmetic. ``NUMBA_DISABLE_JIT=1`` runs it a
 from __future__ import annotations
 
 import os
+import statistics
 import threading
+import time
 from typing import NamedTuple
 
 import numba
@@ -927,8 +929,8 @@ def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, e
                      unmet_demand_j, j * n // chunks, (j + 1) * n // chunks)
 
 
-#: batches at least this large step on numba's threads (numba.get_num_threads(); smaller ones
-#: gain nothing from the threads' start-up)
+#: batches at least this large may step on numba's threads (numba.get_num_threads(); smaller
+#: ones gain nothing from the threads' start-up)
 PARALLEL_MIN_VEHICLES = 1024
 # One parallel step at a time in this process: numba's "workqueue" threading layer (its
 # fallback where neither TBB nor OpenMP is installed) aborts on concurrent launches.
@@ -945,18 +947,63 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
+class _ThreadChoice:
+    """Whether numba's threads pay for one stepper's batches, decided by timing the steps as
+    they run. The batch is split evenly between the threads, so a step waits for its slowest
+    thread: with another process keeping a core busy, the threads make the step slower than
+    one thread alone, and so do the threads' waits for the next step, which (OpenMP's) spin
+    on the cores the caller's own work between steps needs. So each step is timed from its
+    start to the next step's start, and runs the way whose recent steps took less time per
+    vehicle (the median of the last :attr:`SAMPLES`: robust to a pause of the caller or a
+    step the OS preempted); one step in :attr:`PROBE_EVERY` runs the other way, so that the
+    choice follows the machine's load (``benchmarks/bench_threads.py`` measures the whole).
+    Every vehicle's result is the same either way."""
+
+    SAMPLES = 5
+    PROBE_EVERY = 64
+
+    def __init__(self, pars: np.ndarray) -> None:
+        self.pars = pars  #: one copy of ``par`` (scratch) per thread
+        self.seconds = ([], [])  #: recent seconds per vehicle: serial, threads
+        self.calls = 0
+        self.threaded_calls = 0  #: (for benchmarks/bench_threads.py)
+        self._last = None  #: (on threads, perf_counter at the start, vehicles) of the last step
+
+    def use_threads(self, vehicles: int) -> bool:
+        """Whether the step about to start (of ``vehicles``) runs on threads."""
+        now = time.perf_counter()
+        if self._last is not None:
+            threads, start, n = self._last
+            recent = self.seconds[threads]
+            recent.append((now - start) / n)
+            if len(recent) > self.SAMPLES:
+                del recent[0]
+        serial, threads = self.seconds
+        self.calls += 1
+        if len(serial) < 3 or len(threads) < 3:  # both ways measured before choosing
+            use = len(threads) <= len(serial)
+        else:
+            faster = statistics.median(threads) < statistics.median(serial)
+            use = faster != (self.calls % self.PROBE_EVERY == 0)
+        self.threaded_calls += use
+        self._last = (use, now, vehicles)
+        return use
+
+
 def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, command, out) -> None:
-    """:func:`step_batch` into ``out`` (the result arrays), on numba's threads for a batch of
-    at least :data:`PARALLEL_MIN_VEHICLES` when more than one is set
-    (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial)."""
-    threads = numba.get_num_threads() if soc.shape[0] >= PARALLEL_MIN_VEHICLES else 1
-    if threads > 1 and _parallel_ok:
-        pars = arrays.scratch.get(threads)
-        if pars is None:
-            pars = arrays.scratch[threads] = np.stack([arrays.par] * threads)
+    """:func:`step_batch` into ``out`` (the result arrays). A batch of at least
+    :data:`PARALLEL_MIN_VEHICLES` runs on numba's threads when more than one is set
+    (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial) and they
+    make it faster (:class:`_ThreadChoice`)."""
+    n = soc.shape[0]
+    threads = numba.get_num_threads() if n >= PARALLEL_MIN_VEHICLES and _parallel_ok else 1
+    choice = arrays.scratch.get(threads) if threads > 1 else None
+    if threads > 1 and choice is None:
+        choice = arrays.scratch[threads] = _ThreadChoice(np.stack([arrays.par] * threads))
+    if choice is not None and choice.use_threads(n):
         with _PARALLEL_LOCK:
-            step_batch_parallel(arrays.kin, pars, arrays.row_of_sample, offset, cycle_index,
-                                t, soc, ema, gen, command, *out)
+            step_batch_parallel(arrays.kin, choice.pars, arrays.row_of_sample, offset,
+                                cycle_index, t, soc, ema, gen, command, *out)
         return
     step_batch(arrays.kin, arrays.par, arrays.row_of_sample, offset, cycle_index, t, soc,
                ema, gen, command, *out)
@@ -982,7 +1029,8 @@ class KernelArrays(NamedTuple):
     kin: np.ndarray
     par: np.ndarray
     row_of_sample: np.ndarray
-    #: per-thread copies of ``par`` for :func:`run_batch`, by thread count (filled lazily)
+    #: :func:`run_batch`'s per-thread copies of ``par`` and its timing of serial and threaded
+    #: steps (:class:`_ThreadChoice`), by thread count (filled lazily)
     scratch: dict
 
 
