@@ -280,14 +280,14 @@ def test_no_writable_numba_cache_compiles_instead_of_failing(monkeypatch):
     directory, `import hev_gym` died with numba's "no locator available" traceback."""
     import numba.core.caching
 
-    from hev_gym.plant import commands
+    from hev_gym.plant import jit
 
     def no_locator(py_func):
         raise RuntimeError(f"cannot cache function {py_func.__name__!r}: no locator available")
 
     monkeypatch.setattr(numba.core.caching, "FunctionCache", no_locator)
     with pytest.warns(RuntimeWarning, match="set NUMBA_CACHE_DIR"):
-        assert commands._can_cache() is False
+        assert jit._can_cache() is False
     monkeypatch.undo()
-    assert commands._can_cache() is True
+    assert jit._can_cache() is True
     assert issubclass(ParameterError, HevGymError)

@@ -29,30 +29,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from hev_gym.plant.jit import JIT_OPTIONS
 
-def _can_cache() -> bool:
-    """Whether numba can cache compiled code for this directory's modules: beside the source
-    (``__pycache__``), in ``NUMBA_CACHE_DIR`` or in the user's cache directory. Where none is
-    writable (a read-only install run by a user without a writable home) numba's
-    ``cache=True`` fails at import; the plant is then compiled in every process instead."""
-    from numba.core.caching import FunctionCache
+_JIT = JIT_OPTIONS  #: (kernel.py takes them from here too)
 
-    try:
-        FunctionCache(_can_cache)
-    except RuntimeError:  # "no locator available"
-        import warnings
-
-        warnings.warn("hev-gym: numba cannot cache the compiled plant step here (no writable "
-                      "__pycache__ beside hev_gym/plant, NUMBA_CACHE_DIR or user cache "
-                      "directory), so each process compiles it anew (about a minute); set "
-                      "NUMBA_CACHE_DIR to a writable directory", RuntimeWarning, stacklevel=2)
-        return False
-    return True
-
-
-#: numba options of every compiled function of the plant (kernel.py uses them too)
-JIT_OPTIONS = {"cache": _can_cache(), "error_model": "numpy", "nogil": True, "_nrt": False}
-_JIT = JIT_OPTIONS
 
 #: the engine-share action from which the machines meet the demand alone (engine off)
 ENGINE_OFF_ACTION = 0.5

@@ -118,6 +118,12 @@ COMMAND_FRACTION = 1  #: the fraction of the feasible range (Plant.apply_split)
 COMMAND_ENGINE_SHARE = 2  #: the engine-share action (commands.engine_share_command_w)
 COMMAND_EQUIVALENCE = 3  #: the ECMS equivalence factor s (:func:`_step_ecms_one`)
 COMMAND_POWER_W = 4  #: the command itself [W] (Plant.apply_power)
+# The modes as the compiled functions pass them to one another: numba types a numpy integer
+# as int64 but a Python int as its literal value, which would compile each callee once more
+# for every mode passed (a first use compiled the power-command step four times).
+_FRACTION, _ENGINE_SHARE, _EQUIVALENCE, _POWER_W = (
+    np.int64(m) for m in (COMMAND_FRACTION, COMMAND_ENGINE_SHARE, COMMAND_EQUIVALENCE,
+                          COMMAND_POWER_W))
 
 _engine_share_command_w = commands.engine_share_command_w
 _neutral_command_w = commands.neutral_command_w
@@ -789,7 +795,7 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
             command = high  # exactly the top (engine off where the machines can)
         else:
             command = low + (j / (n - 1)) * (high - low)
-        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, COMMAND_POWER_W)
+        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, _POWER_W)
         cost = res[1] + s * res[9] / c[C_LHV]
         if cost < best:
             best = cost
@@ -845,7 +851,7 @@ def step_split_one(kin, par, r, soc, fraction, _gen):
     power-split ``fraction`` in place of EMA (``_gen`` unused), so that a caller can hold
     either function."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, COMMAND_FRACTION)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, _FRACTION)
 
 
 @njit(**_JIT)
@@ -853,8 +859,7 @@ def step_share_one(kin, par, r, soc, action, _gen):
     """:func:`step_split_one` for the engine-share ``action`` (in [-1, 1];
     :func:`~hev_gym.plant.commands.engine_share_command_w`)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action,
-                           COMMAND_ENGINE_SHARE)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action, _ENGINE_SHARE)
 
 
 @njit(**_JIT)
@@ -862,7 +867,7 @@ def step_ecms_one(kin, par, r, soc, s, _gen):
     """:func:`step_split_one` for the equivalence factor ``s``: the command of least
     equivalent fuel among the ECMS candidates (:func:`_ecms_command_w`)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, COMMAND_EQUIVALENCE)
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, _EQUIVALENCE)
 
 
 @njit(**_JIT)
@@ -902,26 +907,23 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
         gear[i] = res[12]
 
 
-@njit(**_JIT)
-def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
+@njit(**{**_JIT, "parallel": True})
+def step_batch(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
                soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-               unmet_demand_j):
+               unmet_demand_j, threaded):
     """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
     (EMA, GEN) = (``ema[i]``, ``gen[i]``) with ``command`` = :data:`MODE_EMA_GEN`, else the
     power command ``ema[i]`` of mode ``command`` (``COMMAND_*``). Writes the step's results
-    into the arrays after ``command``."""
-    _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
-                 soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-                 unmet_demand_j, 0, soc.shape[0])
-
-
-@njit(**{**_JIT, "parallel": True})
-def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen,
-                        command, soc_next, fuel_g, phase, mode, gear, missed,
-                        battery_chemical_j, unmet_demand_j):
-    """:func:`step_batch` in ``pars.shape[0]`` ranges on numba's threads, each with its own
-    ``par`` (scratch); every vehicle's result is the serial one, bit for bit."""
+    into the arrays after ``command``. With ``threaded``, the batch is split into
+    ``pars.shape[0]`` equal ranges on numba's threads, each with its own ``par`` (scratch);
+    else it runs in this thread with ``pars[0]`` (no thread is started: one compiled batch
+    step serves both ways). Every vehicle's result is the serial one, bit for bit."""
     n = soc.shape[0]
+    if not threaded:
+        _batch_range(kin, pars[0], row_of_sample, offset, cycle_index, t, soc, ema, gen,
+                     command, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                     unmet_demand_j, 0, n)
+        return
     chunks = pars.shape[0]
     for j in prange(chunks):
         _batch_range(kin, pars[j], row_of_sample, offset, cycle_index, t, soc, ema, gen,
@@ -1002,11 +1004,11 @@ def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, comma
         choice = arrays.scratch[threads] = _ThreadChoice(np.stack([arrays.par] * threads))
     if choice is not None and choice.use_threads(n):
         with _PARALLEL_LOCK:
-            step_batch_parallel(arrays.kin, choice.pars, arrays.row_of_sample, offset,
-                                cycle_index, t, soc, ema, gen, command, *out)
+            step_batch(arrays.kin, choice.pars, arrays.row_of_sample, offset, cycle_index, t,
+                       soc, ema, gen, command, *out, True)
         return
-    step_batch(arrays.kin, arrays.par, arrays.row_of_sample, offset, cycle_index, t, soc,
-               ema, gen, command, *out)
+    step_batch(arrays.kin, arrays.par[np.newaxis], arrays.row_of_sample, offset, cycle_index,
+               t, soc, ema, gen, command, *out, False)
 
 
 def entry_point(dispatcher, *example):
