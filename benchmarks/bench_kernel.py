@@ -7,7 +7,8 @@ Prints:
   (sub-envs in step: every vehicle takes the same branches) and on random rows (out of step),
   on one thread and on numba's threads: ms per batch and ns per vehicle, min and median of
   repetitions;
-* the native vector env at 4096 envs, one thread and numba's threads alternating, six
+* the native vector env at 4096 envs, one thread and numba's threads (where the batch step
+  finds they pay: ``benchmarks/bench_threads.py`` compares the ways under load) alternating, six
   repetitions of 200 steps each (the spread shows how far this host drifts within a minute),
   in step (NEDC) and out of step (the five training cycles, random initial SOCs);
 * the first compilation of the kernel (a fresh ``NUMBA_CACHE_DIR`` in a subprocess) and a

@@ -10,6 +10,7 @@ configuration. Engine models the kernel has no fuel model for step through the b
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -64,12 +65,7 @@ class ScalarStepper:
             self.kin, self.par = a.kin, a.par
             #: the machine shaft powers of the last step [W] (a view the kernel writes)
             self.machine_w = kernel.work_row(a.par)
-            example = (a.kin, a.par, 0, 0.5 * (a.par[kernel.P_C, kernel.C_SOC_MIN]
-                                               + a.par[kernel.P_C, kernel.C_SOC_MAX]), 0.0, 0.0)
-            self.step_fn = kernel.entry_point(kernel.step_one, *example)
-            self.split_fn = kernel.entry_point(kernel.step_split_one, *example)
-            self.share_fn = kernel.entry_point(kernel.step_share_one, *example)
-            self.ecms_fn = kernel.entry_point(kernel.step_ecms_one, *example)
+            # (step_fn, split_fn, share_fn and ecms_fn compile on first use: below)
         else:
             if stepper.num_vehicles != 1:
                 raise ValueError(
@@ -81,6 +77,29 @@ class ScalarStepper:
             self.step_fn = self._batched_step
             self.split_fn = self._batched_split
             self.share_fn = self.ecms_fn = self._needs_kernel
+
+    # The compiled entry points, each compiled (or loaded from numba's cache) when first read:
+    # a caller that steps one way does not wait for the others to compile.
+    def _entry_point(self, dispatcher):
+        c = self.par[kernel.P_C]
+        soc = 0.5 * (c[kernel.C_SOC_MIN] + c[kernel.C_SOC_MAX])
+        return kernel.entry_point(dispatcher, self.kin, self.par, 0, soc, 0.0, 0.0)
+
+    @functools.cached_property
+    def step_fn(self):
+        return self._entry_point(kernel.step_one)
+
+    @functools.cached_property
+    def split_fn(self):
+        return self._entry_point(kernel.step_split_one)
+
+    @functools.cached_property
+    def share_fn(self):
+        return self._entry_point(kernel.step_share_one)
+
+    @functools.cached_property
+    def ecms_fn(self):
+        return self._entry_point(kernel.step_ecms_one)
 
     def row(self, cycle_index: int, t: int) -> int:
         """The table row of the step from sample ``t`` of cycle ``cycle_index``."""
