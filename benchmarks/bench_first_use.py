@@ -13,9 +13,12 @@ Prints per run the process's wall time (interpreter start to exit), the time fro
 import to after the step, its CPU time (user + system, all threads: less sensitive than wall
 time to other load on the machine) and whether hev-gym's compile notice was on stderr (with
 the notice itself); then the load average before and after. ``--python PATH`` skips the
-install and times an existing interpreter's hev_gym (e.g. a development venv).
+install and times an existing interpreter's hev_gym (e.g. a development venv; ``--tree DIR``
+imports hev_gym from that source tree instead); ``--env vector`` times the 4096-env vector
+env's first step instead of the single env's.
 
-    python benchmarks/bench_first_use.py [--cold N] [--warm N] [--python PATH]
+    python benchmarks/bench_first_use.py [--cold N] [--warm N] [--env single|vector]
+                                         [--python PATH [--tree DIR]]
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ _FIRST_STEP = """
 import time
 t0 = time.perf_counter()
 import gymnasium as gym, hev_gym
-e = gym.make("hev_gym/PowerManager-v0")
+{make}
 e.reset(seed=0)
 e.step(e.action_space.sample())
 t1 = time.perf_counter()
@@ -45,6 +48,11 @@ import resource
 u = resource.getrusage(resource.RUSAGE_SELF)
 print(t1 - t0, u.ru_utime + u.ru_stime)
 """
+_MAKE = {
+    "single": 'e = gym.make("hev_gym/PowerManager-v0")',
+    "vector": 'e = gym.make_vec("hev_gym/PowerManager-v0", num_envs=4096, '
+              'vectorization_mode="vector_entry_point")',
+}
 
 
 def _timed(cmd: list[str], **kw) -> tuple[float, subprocess.CompletedProcess]:
@@ -62,11 +70,14 @@ def install(tmp: Path) -> tuple[str, float, float]:
     return python, t_venv, t_pip
 
 
-def first_step(python: str, cache_dir: Path) -> dict:
+def first_step(python: str, cache_dir: Path, env_kind: str, tree: str | None) -> dict:
     """One process taking the first step with numba's cache in ``cache_dir``."""
     env = {k: v for k, v in os.environ.items() if k != "HEV_GYM_QUIET_COMPILE"}
-    wall, proc = _timed([python, "-c", _FIRST_STEP], cwd=cache_dir.parent,
-                        env={**env, "NUMBA_CACHE_DIR": str(cache_dir)})
+    env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    if tree:
+        env["PYTHONPATH"] = tree
+    wall, proc = _timed([python, "-c", _FIRST_STEP.format(make=_MAKE[env_kind])],
+                        cwd=cache_dir.parent, env=env)
     inside, cpu = (float(x) for x in proc.stdout.split())
     notice = [line for line in proc.stderr.splitlines() if line.startswith(NOTICE)]
     return {"wall_s": wall, "inside_s": inside, "cpu_s": cpu,
@@ -89,7 +100,13 @@ def main() -> None:
     parser.add_argument("--cold", type=int, default=1, help="runs from an empty cache (1)")
     parser.add_argument("--warm", type=int, default=3, help="runs from the warm cache (3)")
     parser.add_argument("--python", help="time this interpreter's hev_gym, no install")
+    parser.add_argument("--tree", help="with --python: import hev_gym from this source tree "
+                        "(PYTHONPATH), e.g. to compare two versions in one venv")
+    parser.add_argument("--env", choices=sorted(_MAKE), default="single",
+                        help="the single env (default) or the 4096-env vector env")
     args = parser.parse_args()
+    if args.tree and not args.python:
+        parser.error("--tree needs --python")
     if args.cold < 1 or args.warm < 0:
         parser.error("--cold must be >= 1 and --warm >= 0")
     load0 = os.getloadavg()
@@ -104,9 +121,9 @@ def main() -> None:
         for i in range(args.cold):
             cache = tmp / f"cache{i}"
             cache.mkdir()
-            cold.append(first_step(python, cache))
+            cold.append(first_step(python, cache, args.env, args.tree))
         for _ in range(args.warm):
-            warm.append(first_step(python, tmp / "cache0"))
+            warm.append(first_step(python, tmp / "cache0", args.env, args.tree))
     report("empty cache", cold)
     report("warm cache", warm)
     load1 = os.getloadavg()

@@ -8,8 +8,8 @@ times, ``--steps`` env steps each of:
 * ``serial``: ``numba.set_num_threads(1)`` -- the serial plant step;
 * ``threads``: the default -- numba's threads where they make the step faster
   (``hev_gym.plant.kernel.run_batch``, which times both ways as it runs);
-* ``always threads``: every step split evenly between the threads, whatever the load (how the
-  batch step ran before it timed itself; ``--no-always`` leaves it out).
+* ``always threads``: every step split evenly between the threads, whatever the load (what
+  the default's timing avoids; ``--no-always`` leaves it out).
 
 Prints, per case, each way's median env-steps/s with the spread (min-max), its ratio to the
 serial median, the median of the per-repetition ratios (each repetition's figures are taken

@@ -119,8 +119,8 @@ COMMAND_ENGINE_SHARE = 2  #: the engine-share action (commands.engine_share_comm
 COMMAND_EQUIVALENCE = 3  #: the ECMS equivalence factor s (:func:`_step_ecms_one`)
 COMMAND_POWER_W = 4  #: the command itself [W] (Plant.apply_power)
 # The modes as the compiled functions pass them to one another: numba types a numpy integer
-# as int64 but a Python int as its literal value, which would compile each callee once more
-# for every mode passed (a first use compiled the power-command step four times).
+# as int64 but a Python int as its literal value, and compiles a callee once per literal (the
+# power-command step would compile once per mode, each time for several seconds).
 _FRACTION, _ENGINE_SHARE, _EQUIVALENCE, _POWER_W = (
     np.int64(m) for m in (COMMAND_FRACTION, COMMAND_ENGINE_SHARE, COMMAND_EQUIVALENCE,
                           COMMAND_POWER_W))
