@@ -955,14 +955,17 @@ class _ThreadChoice:
     thread: with another process keeping a core busy, the threads make the step slower than
     one thread alone, and so do the threads' waits for the next step, which (OpenMP's) spin
     on the cores the caller's own work between steps needs. So each step is timed from its
-    start to the next step's start, and runs the way whose recent steps took less time per
-    vehicle (the median of the last :attr:`SAMPLES`: robust to a pause of the caller or a
-    step the OS preempted); one step in :attr:`PROBE_EVERY` runs the other way, so that the
-    choice follows the machine's load (``benchmarks/bench_threads.py`` measures the whole).
+    start to the next step's start, and runs on threads only while their recent steps took
+    less than :attr:`MARGIN` times the serial ones' time per vehicle (medians of the last
+    :attr:`SAMPLES`: robust to a pause of the caller or a step the OS preempted; the margin
+    keeps noise from picking the threads, which cost far more when wrong than they gain);
+    one step in :attr:`PROBE_EVERY` runs the other way, so that the choice follows the
+    machine's load (``benchmarks/bench_threads.py`` measures the whole).
     Every vehicle's result is the same either way."""
 
     SAMPLES = 5
     PROBE_EVERY = 64
+    MARGIN = 0.9
 
     def __init__(self, pars: np.ndarray) -> None:
         self.pars = pars  #: one copy of ``par`` (scratch) per thread
@@ -985,7 +988,7 @@ class _ThreadChoice:
         if len(serial) < 3 or len(threads) < 3:  # both ways measured before choosing
             use = len(threads) <= len(serial)
         else:
-            faster = statistics.median(threads) < statistics.median(serial)
+            faster = statistics.median(threads) < self.MARGIN * statistics.median(serial)
             use = faster != (self.calls % self.PROBE_EVERY == 0)
         self.threaded_calls += use
         self._last = (use, now, vehicles)
