@@ -44,7 +44,9 @@ otherwise cost more than the arithmetic. ``NUMBA_DISABLE_JIT=1`` runs it all as 
 from __future__ import annotations
 
 import os
+import statistics
 import threading
+import time
 from typing import NamedTuple
 
 import numba
@@ -143,6 +145,12 @@ COMMAND_FRACTION = 1  #: the fraction of the feasible range (Plant.apply_split)
 COMMAND_ENGINE_SHARE = 2  #: the engine-share action (commands.engine_share_command_w)
 COMMAND_EQUIVALENCE = 3  #: the ECMS equivalence factor s (:func:`_step_ecms_one`)
 COMMAND_POWER_W = 4  #: the command itself [W] (Plant.apply_power)
+# The modes as the compiled functions pass them to one another: numba types a numpy integer
+# as int64 but a Python int as its literal value, and compiles a callee once per literal (the
+# power-command step would compile once per mode, each time for several seconds).
+_FRACTION, _ENGINE_SHARE, _EQUIVALENCE, _POWER_W = (
+    np.int64(m) for m in (COMMAND_FRACTION, COMMAND_ENGINE_SHARE, COMMAND_EQUIVALENCE,
+                          COMMAND_POWER_W))
 
 _engine_share_command_w = commands.engine_share_command_w
 _neutral_command_w = commands.neutral_command_w
@@ -910,7 +918,7 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
             command = high  # exactly the top (engine off where the machines can)
         else:
             command = low + (j / (n - 1)) * (high - low)
-        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, COMMAND_POWER_W,
+        res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, _POWER_W,
                               False, work[W_ZERO])
         cost = res[1] + s * res[9] / c[C_LHV]
         if cost < best:
@@ -968,7 +976,7 @@ def step_split_one(kin, par, r, soc, fraction, _gen):
     power-split ``fraction`` in place of EMA (``_gen`` unused), so that a caller can hold
     either function."""
     slot, c, rint, emap, work = _views(par)
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, COMMAND_FRACTION,
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, _FRACTION,
                            False, work[W_ZERO])
 
 
@@ -978,7 +986,7 @@ def step_share_one(kin, par, r, soc, action, _gen):
     :func:`~hev_gym.plant.commands.engine_share_command_w`)."""
     slot, c, rint, emap, work = _views(par)
     return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action,
-                           COMMAND_ENGINE_SHARE, False, work[W_ZERO])
+                           _ENGINE_SHARE, False, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -986,7 +994,7 @@ def step_ecms_one(kin, par, r, soc, s, _gen):
     """:func:`step_split_one` for the equivalence factor ``s``: the command of least
     equivalent fuel among the ECMS candidates (:func:`_ecms_command_w`)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, COMMAND_EQUIVALENCE,
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, _EQUIVALENCE,
                              False, work[W_ZERO])
 
 
@@ -1029,26 +1037,23 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
         gear[i] = res[12]
 
 
-@njit(**_JIT)
-def step_batch(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
+@njit(**{**_JIT, "parallel": True})
+def step_batch(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
                soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-               unmet_demand_j):
+               unmet_demand_j, threaded):
     """Every vehicle ``i`` one step from sample ``t[i]`` of cycle ``cycle_index[i]``:
     (EMA, GEN) = (``ema[i]``, ``gen[i]``) with ``command`` = :data:`MODE_EMA_GEN`, else the
     power command ``ema[i]`` of mode ``command`` (``COMMAND_*``). Writes the step's results
-    into the arrays after ``command``."""
-    _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen, command,
-                 soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-                 unmet_demand_j, 0, soc.shape[0])
-
-
-@njit(**{**_JIT, "parallel": True})
-def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen,
-                        command, soc_next, fuel_g, phase, mode, gear, missed,
-                        battery_chemical_j, unmet_demand_j):
-    """:func:`step_batch` in ``pars.shape[0]`` ranges on numba's threads, each with its own
-    ``par`` (scratch); every vehicle's result is the serial one, bit for bit."""
+    into the arrays after ``command``. With ``threaded``, the batch is split into
+    ``pars.shape[0]`` equal ranges on numba's threads, each with its own ``par`` (scratch);
+    else it runs in this thread with ``pars[0]`` (no thread is started: one compiled batch
+    step serves both ways). Every vehicle's result is the serial one, bit for bit."""
     n = soc.shape[0]
+    if not threaded:
+        _batch_range(kin, pars[0], row_of_sample, offset, cycle_index, t, soc, ema, gen,
+                     command, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
+                     unmet_demand_j, 0, n)
+        return
     chunks = pars.shape[0]
     for j in prange(chunks):
         _batch_range(kin, pars[j], row_of_sample, offset, cycle_index, t, soc, ema, gen,
@@ -1056,8 +1061,8 @@ def step_batch_parallel(kin, pars, row_of_sample, offset, cycle_index, t, soc, e
                      unmet_demand_j, j * n // chunks, (j + 1) * n // chunks)
 
 
-#: batches at least this large step on numba's threads (numba.get_num_threads(); smaller ones
-#: gain nothing from the threads' start-up)
+#: batches at least this large may step on numba's threads (numba.get_num_threads(); smaller
+#: ones gain nothing from the threads' start-up)
 PARALLEL_MIN_VEHICLES = 1024
 # One parallel step at a time in this process: numba's "workqueue" threading layer (its
 # fallback where neither TBB nor OpenMP is installed) aborts on concurrent launches.
@@ -1074,21 +1079,69 @@ def _after_fork_in_child() -> None:
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
+class _ThreadChoice:
+    """Whether numba's threads pay for one stepper's batches, decided by timing the steps as
+    they run. The batch is split evenly between the threads, so a step waits for its slowest
+    thread: with another process keeping a core busy, the threads make the step slower than
+    one thread alone, and so do the threads' waits for the next step, which (OpenMP's) spin
+    on the cores the caller's own work between steps needs. So each step is timed from its
+    start to the next step's start, and runs on threads only while their recent steps took
+    less than :attr:`MARGIN` times the serial ones' time per vehicle (medians of the last
+    :attr:`SAMPLES`: robust to a pause of the caller or a step the OS preempted; the margin
+    keeps noise from picking the threads, which cost far more when wrong than they gain);
+    one step in :attr:`PROBE_EVERY` runs the other way, so that the choice follows the
+    machine's load (``benchmarks/bench_threads.py`` measures the whole).
+    Every vehicle's result is the same either way."""
+
+    SAMPLES = 5
+    PROBE_EVERY = 64
+    MARGIN = 0.9
+
+    def __init__(self, pars: np.ndarray) -> None:
+        self.pars = pars  #: one copy of ``par`` (scratch) per thread
+        self.seconds = ([], [])  #: recent seconds per vehicle: serial, threads
+        self.calls = 0
+        self.threaded_calls = 0  #: (for benchmarks/bench_threads.py)
+        self._last = None  #: (on threads, perf_counter at the start, vehicles) of the last step
+
+    def use_threads(self, vehicles: int) -> bool:
+        """Whether the step about to start (of ``vehicles``) runs on threads."""
+        now = time.perf_counter()
+        if self._last is not None:
+            threads, start, n = self._last
+            recent = self.seconds[threads]
+            recent.append((now - start) / n)
+            if len(recent) > self.SAMPLES:
+                del recent[0]
+        serial, threads = self.seconds
+        self.calls += 1
+        if len(serial) < 3 or len(threads) < 3:  # both ways measured before choosing
+            use = len(threads) <= len(serial)
+        else:
+            faster = statistics.median(threads) < self.MARGIN * statistics.median(serial)
+            use = faster != (self.calls % self.PROBE_EVERY == 0)
+        self.threaded_calls += use
+        self._last = (use, now, vehicles)
+        return use
+
+
 def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, command, out) -> None:
-    """:func:`step_batch` into ``out`` (the result arrays), on numba's threads for a batch of
-    at least :data:`PARALLEL_MIN_VEHICLES` when more than one is set
-    (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial)."""
-    threads = numba.get_num_threads() if soc.shape[0] >= PARALLEL_MIN_VEHICLES else 1
-    if threads > 1 and _parallel_ok:
-        pars = arrays.scratch.get(threads)
-        if pars is None:
-            pars = arrays.scratch[threads] = np.stack([arrays.par] * threads)
+    """:func:`step_batch` into ``out`` (the result arrays). A batch of at least
+    :data:`PARALLEL_MIN_VEHICLES` runs on numba's threads when more than one is set
+    (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; 1 keeps every step serial) and they
+    make it faster (:class:`_ThreadChoice`)."""
+    n = soc.shape[0]
+    threads = numba.get_num_threads() if n >= PARALLEL_MIN_VEHICLES and _parallel_ok else 1
+    choice = arrays.scratch.get(threads) if threads > 1 else None
+    if threads > 1 and choice is None:
+        choice = arrays.scratch[threads] = _ThreadChoice(np.stack([arrays.par] * threads))
+    if choice is not None and choice.use_threads(n):
         with _PARALLEL_LOCK:
-            step_batch_parallel(arrays.kin, pars, arrays.row_of_sample, offset, cycle_index,
-                                t, soc, ema, gen, command, *out)
+            step_batch(arrays.kin, choice.pars, arrays.row_of_sample, offset, cycle_index, t,
+                       soc, ema, gen, command, *out, True)
         return
-    step_batch(arrays.kin, arrays.par, arrays.row_of_sample, offset, cycle_index, t, soc,
-               ema, gen, command, *out)
+    step_batch(arrays.kin, arrays.par[np.newaxis], arrays.row_of_sample, offset, cycle_index,
+               t, soc, ema, gen, command, *out, False)
 
 
 def entry_point(dispatcher, *example):
@@ -1111,7 +1164,8 @@ class KernelArrays(NamedTuple):
     kin: np.ndarray
     par: np.ndarray
     row_of_sample: np.ndarray
-    #: per-thread copies of ``par`` for :func:`run_batch`, by thread count (filled lazily)
+    #: :func:`run_batch`'s per-thread copies of ``par`` and its timing of serial and threaded
+    #: steps (:class:`_ThreadChoice`), by thread count (filled lazily)
     scratch: dict
 
 
