@@ -1,5 +1,5 @@
-"""Fixtures of the whole suite: a DP cache of the session's own, and the one Appendix-A
-reproduction three modules read."""
+"""Fixtures of the whole suite: a DP cache of the session's own, the compile notice silenced,
+and the one Appendix-A reproduction three modules read."""
 
 from __future__ import annotations
 
@@ -16,6 +16,19 @@ def _session_dp_cache(tmp_path_factory):
     is cached there. Tests that count or damage cache entries set a cache of their own."""
     mp = pytest.MonkeyPatch()
     mp.setenv("HEV_GYM_CACHE", str(tmp_path_factory.mktemp("hev-gym-cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _quiet_compile():
+    """The plant's compile notice silenced for the session and its subprocesses: on a cold
+    numba cache it would land in the stderr of whichever test compiles first, and fail the
+    tests that check stderr. tests/test_compile_notice.py checks it in processes of its own."""
+    from hev_gym.plant import jit
+
+    mp = pytest.MonkeyPatch()
+    mp.setenv(jit.QUIET_VARIABLE, "1")
     yield
     mp.undo()
 
