@@ -610,7 +610,9 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         rec[A_BATTERY_TERMINAL] = term_w * dt
         rec[A_BATTERY_CHEMICAL] = chem_j
         rec[A_BATTERY_LOSS] = loss_j
-        rec[A_REGENERATED] = regenerated_j
+        # braking work the machines took (>= 0 by definition: a sum that cancels to a
+        # rounding error below zero is none)
+        rec[A_REGENERATED] = regenerated_j if regenerated_j > 0.0 else 0.0
         rec[A_ENGINE_BRAKING] = engine_brake_w * dt
         rec[A_FRICTION_BRAKE] = friction_w * dt
         rec[A_CLUTCH_SLIP_LOSS] = slip_loss_w * dt
