@@ -110,11 +110,13 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         # the compiled plant step, called without a wrapper on the hot path: (kin, par, row,
         # soc, EMA or the power-split fraction, GEN) -> the fields of ScalarStep
+        # (only this action type's entry point is read: each compiles when first read)
         f = self._fast
-        step_fn = {"ema_gen": f.step_fn, "power_split": f.split_fn,
-                   "engine_share": f.share_fn, "equivalence_factor": f.ecms_fn}
+        step_fn = {"ema_gen": "step_fn", "power_split": "split_fn",
+                   "engine_share": "share_fn", "equivalence_factor": "ecms_fn"}
         self._plant = (
-            step_fn[self.settings.action_type], f.kin, f.par, f.row_of_sample, f.offset,
+            getattr(f, step_fn[self.settings.action_type]), f.kin, f.par, f.row_of_sample,
+            f.offset,
         )
 
     def __getstate__(self) -> dict[str, Any]:
