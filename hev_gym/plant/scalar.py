@@ -54,8 +54,6 @@ class ScalarStepper:
         self.dt_s = stepper.dt_s
         self.offset = stepper._offset.tolist()
         self.row_of_sample = stepper._row_of_sample.tolist()
-        #: always True (the plant step is compiled for every engine model it accepts)
-        self.compiled = True
         a = stepper.kernel  # (its scratch rows are shared: steps are not concurrent)
         self.kin, self.par = a.kin, a.par
         #: the machine shaft powers of the last step [W] (a view the kernel writes)
