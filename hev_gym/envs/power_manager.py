@@ -116,10 +116,11 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._fast = f = ScalarStepper(self._stepper)
         self._ntab = NormalisedTables.build(self._normalise, self._tables, s.preview_s > 0)
         # the compiled plant step for this action type: (kin, par, row, soc, EMA or the power
-        # command, GEN) -> the fields of PlantStep
-        self._plant_step = {"ema_gen": f.step_fn, "power_split": f.split_fn,
-                            "engine_share": f.share_fn,
-                            "equivalence_factor": f.ecms_fn}[s.action_type]
+        # command, GEN) -> the fields of PlantStep (only this entry point is read: each
+        # compiles when first read)
+        self._plant_step = getattr(f, {"ema_gen": "step_fn", "power_split": "split_fn",
+                                       "engine_share": "share_fn",
+                                       "equivalence_factor": "ecms_fn"}[s.action_type])
         # the Book Keeper's trace increments by table entry, as lists of Python floats (what
         # ScalarBookKeeper adds up)
         self._bk_rows = self._tables.bk_rows.tolist()
