@@ -33,6 +33,7 @@ from hev_gym.envs.observation import (
 )
 from hev_gym.envs.reward import (
     REWARD_FAMILIES,
+    Interval,
     RewardContext,
     RewardFamily,
     StopRegenCurve,
@@ -760,20 +761,6 @@ def init_common(env: Any, kwargs: dict[str, Any]) -> tuple[spaces.Box, spaces.Bo
 # What both envs' step does alike, on floats (single env) or arrays of shape (N,) (vector
 # env): the interval's sums, the episode's totals and the time-only fields of the
 # observation (the reward of an interval is its family's RewardFamily.reward).
-
-
-class Interval(NamedTuple):
-    """One env step's plant steps (its decision interval), summed."""
-
-    fuel_g: Any  #: fuel burnt [g]
-    battery_j: Any  #: net battery (chemical) energy given up [J], + discharge
-    unmet_j: Any  #: traction energy not delivered [J]
-    missed_steps: Any  #: plant steps that missed the trace
-    soc_sum: Any  #: sum of SOC after each plant step
-    steps: Any  #: plant steps taken
-    soc: Any  #: SOC after the last plant step
-    mode: Any  #: thesis mode code of the last plant step (MODE_LETTERS)
-    terminated: Any  #: SOC reached its window's bound (``terminate_on_soc_limit``)
 
 
 class EpisodeTotals:

@@ -28,7 +28,6 @@ from hev_gym.envs.common import (
     EnvSettings,
     EpisodeCycles,
     EpisodeTotals,
-    Interval,
     NormalisedTables,
     init_common,
     parse_options,
@@ -39,7 +38,7 @@ from hev_gym.envs.observation import (
     observation_fields,
     render_observation_table,
 )
-from hev_gym.envs.reward import REWARD_FAMILIES, IntervalSums, render_reward_table
+from hev_gym.envs.reward import REWARD_FAMILIES, Interval, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
 from hev_gym.plant.scalar import ScalarStepper
 
@@ -213,15 +212,14 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         command, gen, applied, clipped = self._checked_action(action)
         interval = self._run_plant(command, gen)
-        terminated = interval.terminated
-        truncated = self._e >= self._E and not terminated
-        done = terminated or truncated
-        reward, terms = self._reward(interval, done)
+        reward, terms = self.reward_family.reward(interval)
         self._totals.add(interval, reward, terms)
-        info = self._info(interval, applied, clipped, terms, done)
-        if done:
+        info = self._info(interval, applied, clipped, terms)
+        if interval.done:
             self._needs_reset = True
-        return self._observation(interval), reward, terminated, truncated, info
+        terminated = interval.terminated
+        return (self._observation(interval), reward, terminated,
+                interval.done and not terminated, info)
 
     def _checked_action(self, action: Any) -> tuple[float, float, np.ndarray, bool]:
         """The plant step's inputs for ``action`` -- (EMA, GEN), or the power command and 0
@@ -265,15 +263,19 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
     def _run_plant(self, command: float, gen: float) -> Interval:
         """Advance the plant through this env step's plant steps (``decision_steps``; fewer
         where the episode ends or, with ``terminate_on_soc_limit``, SOC reaches its window's
-        bound); the Book Keeper (and the render history) follow every plant step."""
+        bound); the Book Keeper (and the render history) follow every plant step. Returns the
+        interval's sums and where the episode stands after it (:class:`Interval`)."""
         f = self._fast
         plant_step, kin, par = self._plant_step, f.kin, f.par
         rows = self._rows_of_sample  # the kernel's table row of sample t: rows[t]
         bk, history = self._bk, self._render_history
+        full_bk, bk_dist = bk.full, self._bk_dist
         n, off, dt = self._n, self._off, self._dt
         at_limit = self._at_soc_limit
         e = e0 = self._e
-        stop = min(e + self._decision_steps, self._E)
+        stop = e + self._decision_steps
+        if stop > self._E:
+            stop = self._E
         soc = self._soc
         fuel = battery = unmet = soc_sum = 0.0
         missed = 0
@@ -287,10 +289,10 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             unmet += r.unmet_w * dt
             missed += r.missed
             soc_sum += soc
-            if bk.full:
+            if full_bk:
                 bk.update(self._bk_rows[off + t], r.fuel_g, r.gear, r.phase != STANDSTILL)
             else:
-                self._fuel_window = bk.update_fuel(self._bk_dist[off + t], r.fuel_g)
+                fuel_window = bk.update_fuel(bk_dist[off + t], r.fuel_g)
             e += 1
             if history is not None:
                 history.record(
@@ -302,22 +304,18 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
                 break
         self._e = e
         self._soc = soc
-        return _record(Interval, (fuel, battery, unmet, missed, soc_sum, e - e0, soc, r.mode,
-                                  terminated))
-
-    def _reward(self, interval: Interval, done: bool) -> tuple[float, list[float]]:
-        """The reward and its weighted terms (in the order of :attr:`reward_terms`)."""
-        family = self.reward_family
+        if not full_bk:
+            self._fuel_window = fuel_window
+        E = self._E
         target = self._soc_target
+        family = self.reward_family
         if family.kinetic_reference:  # the charge the motion still returns counts as held
-            target = target - family.reference_offset(
-                self._tables.speed.item(self._off + self._e % self._n))
-        return family.reward(_record(IntervalSums, (
-            interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
-            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E)))
+            target = target - family.reference_offset(self._tables.speed.item(off + e % n))
+        return _record(Interval, (fuel, battery, unmet, missed, soc_sum, e - e0, soc, r.mode,
+                                  terminated, terminated or e >= E, (E - e) / E, target))
 
     def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
-              terms: list[float], done: bool) -> dict[str, Any]:
+              terms: list[float]) -> dict[str, Any]:
         dt = self._dt
         info: dict[str, Any] = {
             "action": applied,
@@ -332,7 +330,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             # (not strict: the keyword costs a third of this dict; the vector env's zip is)
             "reward_terms": dict(zip(self.reward_terms, terms)),  # noqa: B905
         }
-        if done:
+        if interval.done:
             info["episode_metrics"] = self._metrics()
         return info
 
@@ -356,10 +354,12 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if table is None or interval.terminated:
             return self._observe()
         obs = table[-(-self._e // self._decision_steps)].copy()  # row ceil(e / d)
-        fuel_window, stats = self._window_statistics()
-        self._write_soc_and_fuel(obs, (self._soc, fuel_window))
-        if stats is not None:
+        if self._bk.full:
+            fuel_window, stats = self._window_statistics()
             self._write_statistics(obs, stats)
+        else:  # (the window's fuel consumption as the last plant step's update returned it)
+            fuel_window = self._fuel_window
+        self._write_soc_and_fuel(obs, (self._soc, fuel_window))
         return obs
 
     def _observe(self) -> np.ndarray:

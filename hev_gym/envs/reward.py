@@ -1,7 +1,7 @@
 """Rewards: named terms with weights of the same names (HighwayEnv style).
 
 A reward *family* (chosen by the env's ``reward`` argument) names its terms and their default
-weights and computes each term's raw value from one env step's :class:`IntervalSums` (the sums
+weights and computes each term's raw value from one env step's :class:`Interval` (the sums
 over the plant steps of the decision interval). The reward is ``sum(weight[k] * raw[k])``;
 ``info["reward_terms"]`` holds every weighted term, which sum (in order) to the reward.
 
@@ -80,7 +80,7 @@ import numpy as np
 __all__ = [
     "END_WINDOW_FRAC",
     "REWARD_FAMILIES",
-    "IntervalSums",
+    "Interval",
     "RewardContext",
     "RewardFamily",
     "StopRegenCurve",
@@ -91,18 +91,25 @@ __all__ = [
 ]
 
 
-class IntervalSums(NamedTuple):
-    """One env step's aggregates over its plant steps (floats, or arrays of shape (N,))."""
+class Interval(NamedTuple):
+    """One env step: its plant steps (the decision interval) summed, and where the episode
+    stands after it (floats, or arrays of shape (N,) for the vector env's sub-envs). The
+    envs build it; the reward families read it."""
 
     fuel_g: Any  #: fuel burnt [g]
     battery_j: Any  #: net battery (chemical) energy given up [J], + discharge
     unmet_j: Any  #: traction energy not delivered [J]
+    missed_steps: Any  #: plant steps that missed the trace
     soc_sum: Any  #: sum of SOC after each plant step
-    steps: Any  #: number of plant steps
+    steps: Any  #: plant steps taken
     soc: Any  #: SOC after the last plant step
-    soc_target: Any  #: the episode's SOC target
-    done: Any  #: bool: the episode ended in this env step
+    mode: Any  #: thesis mode code of the last plant step (MODE_LETTERS)
+    terminated: Any  #: SOC reached its window's bound (``terminate_on_soc_limit``)
+    done: Any  #: bool: the episode ended in this env step (terminated or truncated)
     remaining: Any  #: the episode's time still to run after this step, a fraction of its duration
+    #: the SOC the reward holds to: the episode's target, less (for a family with
+    #: ``kinetic_reference``) the SOC a stop from the step's end speed returns
+    soc_target: Any
 
 
 @dataclass(frozen=True)
@@ -157,7 +164,7 @@ def end_window_gain(remaining):
     return g * (g > 0.0)
 
 
-def _soc_end_penalty(s: IntervalSums, c: RewardContext):
+def _soc_end_penalty(s: Interval, c: RewardContext):
     """The ``soc`` term: -max(0, |SOC - target| - soc_band) at the episode's last step, 0
     before (floats or arrays)."""
     beyond_band = abs(s.soc - s.soc_target) - c.soc_band
@@ -207,14 +214,14 @@ class RewardFamily:
             return 0.0 * np.asarray(speed_mps) if np.ndim(speed_mps) else 0.0
         return curve(speed_mps)
 
-    def raw(self, s: IntervalSums) -> tuple:
+    def raw(self, s: Interval) -> tuple:
         """The family's formulas: each term's unweighted value over the env step ``s``, in the
         order of :attr:`terms` (floats for the single env, arrays of shape (N,) for the vector
         env: the formulas use only arithmetic, ``abs`` and comparisons). The only place a
         term is written: the reward, ``info["reward_terms"]`` and both envs come from it."""
         raise NotImplementedError
 
-    def reward(self, s: IntervalSums) -> tuple[Any, list]:
+    def reward(self, s: Interval) -> tuple[Any, list]:
         """The reward of the env step ``s`` and its weighted terms: each term of :meth:`raw`
         times its weight, in the order of :attr:`terms` (``info["reward_terms"]``), and
         their sum in that order from 0.0 (a float, or a fresh array)."""
@@ -223,7 +230,7 @@ class RewardFamily:
         weighted = list(map(mul, self.weights, self.raw(s)))
         return reduce(add, weighted, 0.0), weighted
 
-    def weighted_terms(self, s: IntervalSums) -> list:
+    def weighted_terms(self, s: Interval) -> list:
         """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`."""
         return self.reward(s)[1]
 
@@ -246,7 +253,7 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, s: IntervalSums) -> tuple:
+    def raw(self, s: Interval) -> tuple:
         c = self.context
         fuel = -s.fuel_g
         battery = -s.battery_j * c.fuel_g_per_battery_j
@@ -278,7 +285,7 @@ class SocFeedbackReward(RewardFamily):
         "violation": "as for `charge-sustaining`",
     }
 
-    def raw(self, s: IntervalSums) -> tuple:
+    def raw(self, s: Interval) -> tuple:
         c = self.context
         energy_g = s.battery_j / c.lhv_j_per_g  # the battery energy used, as fuel [g]
         fuel = -s.fuel_g
@@ -301,7 +308,7 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, s: IntervalSums) -> tuple:
+    def raw(self, s: Interval) -> tuple:
         c = self.context
         # per plant step 1 - fuel / (full-load fuel), summed over the s.steps plant steps
         fuel = s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)

@@ -45,13 +45,12 @@ from hev_gym.envs.common import (
     EnvSettings,
     EpisodeCycles,
     EpisodeTotals,
-    Interval,
     NormalisedTables,
     init_common,
     parse_options,
     write_time_fields,
 )
-from hev_gym.envs.reward import IntervalSums
+from hev_gym.envs.reward import Interval
 from hev_gym.plant.core import STANDSTILL
 
 __all__ = ["PowerManagerVectorEnv"]
@@ -255,12 +254,11 @@ class PowerManagerVectorEnv(VectorEnv):
         any_auto = bool(auto.any())
         stepped = ~auto
         interval = self._run_plant(command, gen, stepped)
-        terminated = interval.terminated
-        truncated = (self._e >= self._E) & stepped & ~terminated
-        done = terminated | truncated
         if any_auto:  # nothing of theirs counts
             interval = _zeroed(interval, auto)
-        reward, terms = self._reward(interval, done)
+        reward, terms = self.reward_family.reward(interval)
+        terminated, done = interval.terminated, interval.done
+        truncated = done & ~terminated
         if any_auto:
             reward[auto] = 0.0
         self._totals.add(interval, reward, terms)
@@ -354,17 +352,14 @@ class PowerManagerVectorEnv(VectorEnv):
                 rep += wrapped
             if s.terminate_on_soc_limit:
                 terminated |= s.soc_at_limit(soc) & (stepped if live is None else live)
-        return Interval(fuel, battery, unmet, missed, soc_sum, steps, soc, mode, terminated)
-
-    def _reward(self, interval: Interval, done: np.ndarray) -> tuple[np.ndarray, list]:
-        """The rewards and their weighted terms (in the order of :attr:`reward_terms`)."""
-        family = self.reward_family
+        E = self._E
+        done = terminated | ((e >= E) & stepped)
         target = self._soc_target
+        family = self.reward_family
         if family.kinetic_reference:  # the charge the motion still returns counts as held
-            target = target - family.reference_offset(self._tables.speed[self._off + self._t])
-        return family.reward(IntervalSums(
-            interval.fuel_g, interval.battery_j, interval.unmet_j, interval.soc_sum,
-            interval.steps, interval.soc, target, done, (self._E - self._e) / self._E))
+            target = target - family.reference_offset(self._tables.speed[self._off + t])
+        return Interval(fuel, battery, unmet, missed, soc_sum, steps, soc, mode, terminated,
+                        done, (E - e) / E, target)
 
     def _infos(self, interval: Interval, applied: np.ndarray, clipped: np.ndarray,
                terms: list, done: np.ndarray, stepped: np.ndarray,
