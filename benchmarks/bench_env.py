@@ -11,9 +11,10 @@ figures, not a timed test.
     python benchmarks/bench_env.py --single-cpu [--quick]
 
 ``--single-cpu`` prints only the single-env comparison, timed in CPU time of the process's
-thread (``time.thread_time``), best of 40 (``--quick``: 20) runs of 1000 steps each, the two
-envs alternately: on a machine shared with other jobs the best CPU time is steadier than a
-median of wall-clock times.
+thread (``time.thread_time``) over 40 (``--quick``: 20) runs of 1000 steps each, the two envs
+alternately one run at a time: the best time of each, and the median ratio of adjacent runs
+(which share the machine's load; on a machine shared with other jobs both are steadier than
+a median of wall-clock times).
 """
 
 from __future__ import annotations
@@ -73,13 +74,16 @@ def _single_env_cpu(runs: int) -> None:
     cart_actions = rng.integers(0, 2, 1000).tolist()
     _single_env_cpu_us(ours, ours_actions, 2)  # warm-up
     _single_env_cpu_us(cart, cart_actions, 2)
-    t_ours = t_cart = math.inf
-    for _ in range(runs // 10):  # alternately, ten runs at a time
-        t_cart = min(t_cart, _single_env_cpu_us(cart, cart_actions, 10))
-        t_ours = min(t_ours, _single_env_cpu_us(ours, ours_actions, 10))
+    cart_us, ours_us = [], []
+    for _ in range(runs):  # alternately, one run each: a pair shares the machine's load
+        cart_us.append(_single_env_cpu_us(cart, cart_actions, 1))
+        ours_us.append(_single_env_cpu_us(ours, ours_actions, 1))
+    pair = sorted(c / o for c, o in zip(cart_us, ours_us, strict=True))
+    q1, median, q3 = (pair[int(f * (len(pair) - 1))] for f in (0.25, 0.5, 0.75))
     print(f"single env step (gymnasium.make), thread CPU time, best of {runs} x 1000 steps: "
-          f"{ENV_ID} {t_ours:.2f} us, CartPole-v1 {t_cart:.2f} us; ratio "
-          f"{t_cart / t_ours:.2f}x (target >= 1.0x)")
+          f"{ENV_ID} {min(ours_us):.2f} us, CartPole-v1 {min(cart_us):.2f} us; ratio of the "
+          f"best {min(cart_us) / min(ours_us):.2f}x, of adjacent runs median {median:.2f}x "
+          f"(quartiles {q1:.2f}-{q3:.2f}) (target >= 1.0x)")
 
 
 def _vector_rate(num_envs: int, steps: int, repeat: int, **kwargs) -> float:

@@ -564,17 +564,17 @@ def test_reward_is_the_sum_of_its_terms(reward):
 
 @pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
 def test_each_reward_formula_is_written_once(reward):
-    """A family's raw() is the only place its terms are written: a family whose raw() doubles
-    every term doubles the single env's reward and info terms, their episode sums, and the
-    vector env's rewards and terms (doubling is exact in binary)."""
+    """A family's weighted_terms() is the only place its terms are written: a family whose
+    weighted_terms() doubles every term doubles the single env's reward and info terms, their
+    episode sums, and the vector env's rewards and terms (doubling is exact in binary)."""
     from hev_gym.envs.vector import PowerManagerVectorEnv
 
     kw = {"reward": reward, "cycle": "ECE-15", "decision_interval_s": 3}
 
     def doubled(family):
         class Doubled(type(family)):
-            def raw(self, s):
-                return tuple(2.0 * x for x in super().raw(s))
+            def weighted_terms(self, s):
+                return [2.0 * x for x in super().weighted_terms(s)]
 
         return Doubled(family.context, dict(zip(family.terms, family.weights, strict=True)))
 

@@ -1,8 +1,9 @@
 """Rewards: named terms with weights of the same names (HighwayEnv style).
 
 A reward *family* (chosen by the env's ``reward`` argument) names its terms and their default
-weights and computes each term's raw value from one env step's :class:`Interval` (the sums
-over the plant steps of the decision interval). The reward is ``sum(weight[k] * raw[k])``;
+weights and computes each term -- its raw value times its weight -- from one env step's
+:class:`Interval` (the sums over the plant steps of the decision interval,
+:meth:`RewardFamily.weighted_terms`). The reward is ``sum(weight[k] * raw[k])``;
 ``info["reward_terms"]`` holds every weighted term, which sum (in order) to the reward.
 
 The same code computes scalars (single env) and arrays (vector env): the terms use only
@@ -72,7 +73,8 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import reduce
-from operator import add, mul
+from operator import add
+from types import SimpleNamespace
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -172,7 +174,7 @@ def _soc_end_penalty(s: Interval, c: RewardContext):
 
 
 class RewardFamily:
-    """Base class: a name, term names, default weights and :meth:`raw`."""
+    """Base class: a name, term names, default weights and :meth:`weighted_terms`."""
 
     name: str = ""
     terms: tuple[str, ...] = ()
@@ -204,6 +206,8 @@ class RewardFamily:
                 w[k] = float(v)
         #: weights in the order of :attr:`terms`
         self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
+        #: the same weights by term name (``w.fuel``), as the formulas read them
+        self.w = SimpleNamespace(**w)
 
     def reference_offset(self, speed_mps):
         """What the envs subtract from the SOC target they pass at a step ending at
@@ -214,25 +218,20 @@ class RewardFamily:
             return 0.0 * np.asarray(speed_mps) if np.ndim(speed_mps) else 0.0
         return curve(speed_mps)
 
-    def raw(self, s: Interval) -> tuple:
-        """The family's formulas: each term's unweighted value over the env step ``s``, in the
-        order of :attr:`terms` (floats for the single env, arrays of shape (N,) for the vector
-        env: the formulas use only arithmetic, ``abs`` and comparisons). The only place a
-        term is written: the reward, ``info["reward_terms"]`` and both envs come from it."""
+    def weighted_terms(self, s: Interval) -> list:
+        """The family's formulas: each term over the env step ``s`` times its weight
+        (``self.w``), in the order of :attr:`terms` (floats for the single env, arrays of
+        shape (N,) for the vector env: the formulas use only arithmetic, ``abs`` and
+        comparisons). The only place a term is written: the reward, ``info["reward_terms"]``
+        and both envs come from it."""
         raise NotImplementedError
 
     def reward(self, s: Interval) -> tuple[Any, list]:
-        """The reward of the env step ``s`` and its weighted terms: each term of :meth:`raw`
-        times its weight, in the order of :attr:`terms` (``info["reward_terms"]``), and
-        their sum in that order from 0.0 (a float, or a fresh array)."""
-        # (map and reduce: no Python-level loop on the single env's step; the vector env zips
-        # the terms with their names strictly, so a raw() that disagrees with them still fails)
-        weighted = list(map(mul, self.weights, self.raw(s)))
+        """The reward of the env step ``s`` and its weighted terms (:meth:`weighted_terms`,
+        ``info["reward_terms"]``): their sum in the order of :attr:`terms` from 0.0 (a
+        float, or a fresh array)."""
+        weighted = self.weighted_terms(s)
         return reduce(add, weighted, 0.0), weighted
-
-    def weighted_terms(self, s: Interval) -> list:
-        """Each term of :meth:`raw` times its weight, in the order of :attr:`terms`."""
-        return self.reward(s)[1]
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -253,12 +252,14 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, s: Interval) -> tuple:
-        c = self.context
-        fuel = -s.fuel_g
-        battery = -s.battery_j * c.fuel_g_per_battery_j
-        violation = -s.unmet_j * 1e-3
-        return fuel, battery, _soc_end_penalty(s, c), violation
+    def weighted_terms(self, s: Interval) -> list:
+        c, w = self.context, self.w
+        return [
+            w.fuel * -s.fuel_g,
+            w.battery * (-s.battery_j * c.fuel_g_per_battery_j),
+            w.soc * _soc_end_penalty(s, c),
+            w.violation * (-s.unmet_j * 1e-3),
+        ]
 
 
 class SocFeedbackReward(RewardFamily):
@@ -285,16 +286,18 @@ class SocFeedbackReward(RewardFamily):
         "violation": "as for `charge-sustaining`",
     }
 
-    def raw(self, s: Interval) -> tuple:
-        c = self.context
+    def weighted_terms(self, s: Interval) -> list:
+        c, w = self.context, self.w
         energy_g = s.battery_j / c.lhv_j_per_g  # the battery energy used, as fuel [g]
-        fuel = -s.fuel_g
-        battery = -energy_g
-        soc_feedback = -energy_g * (s.soc_target - s.soc)
-        soc_end_feedback = soc_feedback * end_window_gain(s.remaining)
-        violation = -s.unmet_j * 1e-3
-        return (fuel, battery, soc_feedback, soc_end_feedback, _soc_end_penalty(s, c),
-                violation)
+        soc_feedback = -energy_g * (s.soc_target - s.soc)  # (unweighted)
+        return [
+            w.fuel * -s.fuel_g,
+            w.battery * -energy_g,
+            w.soc_feedback * soc_feedback,
+            w.soc_end_feedback * (soc_feedback * end_window_gain(s.remaining)),
+            w.soc * _soc_end_penalty(s, c),
+            w.violation * (-s.unmet_j * 1e-3),
+        ]
 
 
 class ThesisMeritReward(RewardFamily):
@@ -308,14 +311,15 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def raw(self, s: Interval) -> tuple:
-        c = self.context
-        # per plant step 1 - fuel / (full-load fuel), summed over the s.steps plant steps
-        fuel = s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)
-        # per plant step the SOC's place in its window, summed
-        soc = (s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min)
-        violation = -s.unmet_j * 1e-3
-        return fuel, soc, violation
+    def weighted_terms(self, s: Interval) -> list:
+        c, w = self.context, self.w
+        return [
+            # per plant step 1 - fuel / (full-load fuel), summed over the s.steps plant steps
+            w.fuel * (s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)),
+            # per plant step the SOC's place in its window, summed
+            w.soc * ((s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min)),
+            w.violation * (-s.unmet_j * 1e-3),
+        ]
 
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {
