@@ -563,6 +563,25 @@ def test_reward_is_the_sum_of_its_terms(reward):
 
 
 @pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
+def test_each_reward_formula_names_its_terms_in_order(reward):
+    """weighted_terms() gives every term of the family, by name and in the order of
+    ``terms`` (what info["reward_terms"] and the episode sums are keyed by), for the single
+    env's floats and the vector env's arrays alike."""
+    from hev_gym.envs.reward import Interval
+
+    family = make(reward=reward).unwrapped.reward_family
+    floats = Interval(1.0, 2e3, 5.0, 0, 1.6, 2, 0.79, 0, False, True, 0.0, 0.8)
+    arrays = Interval(*(np.full(3, v, dtype=type(v) if isinstance(v, bool) else float)
+                        for v in floats))
+    for s in (floats, arrays):
+        weighted = family.weighted_terms(s)
+        assert tuple(weighted) == family.terms
+        total, terms = family.reward(s)
+        assert tuple(terms) == family.terms
+        np.testing.assert_allclose(total, sum(terms.values()), rtol=1e-12)
+
+
+@pytest.mark.parametrize("reward", list(REWARD_FAMILIES))
 def test_each_reward_formula_is_written_once(reward):
     """A family's weighted_terms() is the only place its terms are written: a family whose
     weighted_terms() doubles every term doubles the single env's reward and info terms, their
@@ -574,7 +593,7 @@ def test_each_reward_formula_is_written_once(reward):
     def doubled(family):
         class Doubled(type(family)):
             def weighted_terms(self, s):
-                return [2.0 * x for x in super().weighted_terms(s)]
+                return {k: 2.0 * x for k, x in super().weighted_terms(s).items()}
 
         return Doubled(family.context, dict(zip(family.terms, family.weights, strict=True)))
 

@@ -790,14 +790,14 @@ class EpisodeTotals:
             self.missed_steps = np.zeros(n, dtype=np.int64)
             self.reward_terms = [np.zeros(n) for _ in range(self._n_terms)]
 
-    def add(self, interval: Interval, reward, weighted_terms) -> None:
-        """Add one env step."""
+    def add(self, interval: Interval, reward, weighted_terms: Mapping[str, Any]) -> None:
+        """Add one env step (``weighted_terms`` by name, in the order of the family's terms)."""
         self.fuel_g += interval.fuel_g
         self.battery_j += interval.battery_j
         self.unmet_j += interval.unmet_j
         self.missed_steps += interval.missed_steps
         self.reward += reward
-        self.reward_terms = list(map(add, self.reward_terms, weighted_terms))
+        self.reward_terms = list(map(add, self.reward_terms, weighted_terms.values()))
 
     def metrics(self, settings: EnvSettings, term_names: Sequence[str], *, soc_init, soc_final,
                 distance_m, duration_s) -> dict[str, Any]:

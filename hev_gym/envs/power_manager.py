@@ -315,7 +315,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
                                   terminated, terminated or e >= E, (E - e) / E, target))
 
     def _info(self, interval: Interval, applied: np.ndarray, clipped: bool,
-              terms: list[float]) -> dict[str, Any]:
+              terms: dict[str, float]) -> dict[str, Any]:
         dt = self._dt
         info: dict[str, Any] = {
             "action": applied,
@@ -327,8 +327,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
             "trace_missed_s": interval.missed_steps * dt,
             "mode": interval.mode,
             "time_s": self._e * dt,
-            # (not strict: the keyword costs a third of this dict; the vector env's zip is)
-            "reward_terms": dict(zip(self.reward_terms, terms)),  # noqa: B905
+            "reward_terms": terms,
         }
         if interval.done:
             info["episode_metrics"] = self._metrics()

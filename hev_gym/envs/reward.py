@@ -218,20 +218,20 @@ class RewardFamily:
             return 0.0 * np.asarray(speed_mps) if np.ndim(speed_mps) else 0.0
         return curve(speed_mps)
 
-    def weighted_terms(self, s: Interval) -> list:
+    def weighted_terms(self, s: Interval) -> dict[str, Any]:
         """The family's formulas: each term over the env step ``s`` times its weight
-        (``self.w``), in the order of :attr:`terms` (floats for the single env, arrays of
-        shape (N,) for the vector env: the formulas use only arithmetic, ``abs`` and
-        comparisons). The only place a term is written: the reward, ``info["reward_terms"]``
-        and both envs come from it."""
+        (``self.w``), by name in the order of :attr:`terms` (floats for the single env,
+        arrays of shape (N,) for the vector env: the formulas use only arithmetic, ``abs``
+        and comparisons). The only place a term is written: the reward,
+        ``info["reward_terms"]`` and both envs come from it."""
         raise NotImplementedError
 
-    def reward(self, s: Interval) -> tuple[Any, list]:
+    def reward(self, s: Interval) -> tuple[Any, dict[str, Any]]:
         """The reward of the env step ``s`` and its weighted terms (:meth:`weighted_terms`,
         ``info["reward_terms"]``): their sum in the order of :attr:`terms` from 0.0 (a
         float, or a fresh array)."""
         weighted = self.weighted_terms(s)
-        return reduce(add, weighted, 0.0), weighted
+        return reduce(add, weighted.values(), 0.0), weighted
 
 
 class ChargeSustainingReward(RewardFamily):
@@ -252,14 +252,14 @@ class ChargeSustainingReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def weighted_terms(self, s: Interval) -> list:
+    def weighted_terms(self, s: Interval) -> dict[str, Any]:
         c, w = self.context, self.w
-        return [
-            w.fuel * -s.fuel_g,
-            w.battery * (-s.battery_j * c.fuel_g_per_battery_j),
-            w.soc * _soc_end_penalty(s, c),
-            w.violation * (-s.unmet_j * 1e-3),
-        ]
+        return {
+            "fuel": w.fuel * -s.fuel_g,
+            "battery": w.battery * (-s.battery_j * c.fuel_g_per_battery_j),
+            "soc": w.soc * _soc_end_penalty(s, c),
+            "violation": w.violation * (-s.unmet_j * 1e-3),
+        }
 
 
 class SocFeedbackReward(RewardFamily):
@@ -286,18 +286,18 @@ class SocFeedbackReward(RewardFamily):
         "violation": "as for `charge-sustaining`",
     }
 
-    def weighted_terms(self, s: Interval) -> list:
+    def weighted_terms(self, s: Interval) -> dict[str, Any]:
         c, w = self.context, self.w
         energy_g = s.battery_j / c.lhv_j_per_g  # the battery energy used, as fuel [g]
         soc_feedback = -energy_g * (s.soc_target - s.soc)  # (unweighted)
-        return [
-            w.fuel * -s.fuel_g,
-            w.battery * -energy_g,
-            w.soc_feedback * soc_feedback,
-            w.soc_end_feedback * (soc_feedback * end_window_gain(s.remaining)),
-            w.soc * _soc_end_penalty(s, c),
-            w.violation * (-s.unmet_j * 1e-3),
-        ]
+        return {
+            "fuel": w.fuel * -s.fuel_g,
+            "battery": w.battery * -energy_g,
+            "soc_feedback": w.soc_feedback * soc_feedback,
+            "soc_end_feedback": w.soc_end_feedback * (soc_feedback * end_window_gain(s.remaining)),
+            "soc": w.soc * _soc_end_penalty(s, c),
+            "violation": w.violation * (-s.unmet_j * 1e-3),
+        }
 
 
 class ThesisMeritReward(RewardFamily):
@@ -311,15 +311,15 @@ class ThesisMeritReward(RewardFamily):
         "violation": "−(traction energy the powertrain could not deliver)",
     }
 
-    def weighted_terms(self, s: Interval) -> list:
+    def weighted_terms(self, s: Interval) -> dict[str, Any]:
         c, w = self.context, self.w
-        return [
+        return {
             # per plant step 1 - fuel / (full-load fuel), summed over the s.steps plant steps
-            w.fuel * (s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)),
+            "fuel": w.fuel * (s.steps - s.fuel_g / (c.full_load_fuel_gps * c.dt_s)),
             # per plant step the SOC's place in its window, summed
-            w.soc * ((s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min)),
-            w.violation * (-s.unmet_j * 1e-3),
-        ]
+            "soc": w.soc * ((s.soc_sum - s.steps * c.soc_min) / (c.soc_max - c.soc_min)),
+            "violation": w.violation * (-s.unmet_j * 1e-3),
+        }
 
 
 REWARD_FAMILIES: dict[str, type[RewardFamily]] = {

@@ -362,7 +362,7 @@ class PowerManagerVectorEnv(VectorEnv):
                         done, (E - e) / E, target)
 
     def _infos(self, interval: Interval, applied: np.ndarray, clipped: np.ndarray,
-               terms: list, done: np.ndarray, stepped: np.ndarray,
+               terms: dict[str, np.ndarray], done: np.ndarray, stepped: np.ndarray,
                reset_info: dict[str, Any] | None) -> dict[str, Any]:
         """The step's infos as a ``SyncVectorEnv`` of single envs assembles them: each key
         with its ``_key`` mask of the sub-envs that report it (the stepped ones; the sub-envs
@@ -397,7 +397,7 @@ class PowerManagerVectorEnv(VectorEnv):
             "time_s": time_s,
             "reward_terms": masked({
                 name: np.where(stepped, v, 0.0) if any_auto else v
-                for name, v in zip(self.reward_terms, terms, strict=True)
+                for name, v in terms.items()
             }),
         })
         infos["soc"], infos["_soc"] = interval.soc.copy(), stepped.copy()
