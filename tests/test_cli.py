@@ -6,6 +6,7 @@ import csv
 import json
 import shutil
 import subprocess
+import sysconfig
 
 import pytest
 
@@ -428,16 +429,21 @@ def test_reproduce_appendix_a(appendix_a_reproduction):
 # --------------------------------------------------------------------------- console script
 
 
-@pytest.mark.skipif(shutil.which("hev-gym") is None, reason="hev-gym console script not installed")
+# the script installed with the interpreter running the tests (not whichever is first on PATH:
+# a venv run without activating it would find another installation's)
+_SCRIPT = shutil.which("hev-gym", path=sysconfig.get_path("scripts"))
+
+
+@pytest.mark.skipif(_SCRIPT is None, reason="hev-gym console script not installed")
 def test_installed_console_script():
     proc = subprocess.run(
-        [shutil.which("hev-gym"), "cycles", "--json"], capture_output=True, text=True, timeout=60
+        [_SCRIPT, "cycles", "--json"], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
     rows = json.loads(proc.stdout)
     assert [r["name"] for r in rows] == list_cycles()
     bad = subprocess.run(
-        [shutil.which("hev-gym"), "simulate", "--config", "NOPE"],
+        [_SCRIPT, "simulate", "--config", "NOPE"],
         capture_output=True,
         text=True,
         timeout=60,
