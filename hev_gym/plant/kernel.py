@@ -14,12 +14,14 @@ ending in :func:`_finish`) serve
   :func:`step_power_one`, :func:`step_split_one`, :func:`step_share_one`,
   :func:`step_ecms_one`, :func:`ecms_command_one`, :func:`power_limits_one`) and the batch
   loop (:func:`run_batch`, ``CycleStepper.step_lean``);
-* full steps (``full``: :func:`_finish` also writes the step's record, ``F_*``: engine speed
-  and torque, generation curtailed, command limited, every term of the energy audit, and the
-  machine torques): :func:`step_rows` (``Plant.apply`` / ``apply_power`` / ``apply_split``,
-  ``CycleStepper.step*``), :func:`run_cycles` (``simulate_batch``: whole cycles with
-  constant actions, totals and histories) and :func:`power_limits_rows`; these give every
-  vehicle its own ``par`` (``pars[group[i]]``), so a batch may mix configurations.
+* full steps (``level`` FULL: :func:`_finish` also writes the step's record, ``F_*``: engine
+  speed and torque, generation curtailed, command limited, every term of the energy audit,
+  and the machine torques): :func:`step_rows` (``Plant.apply`` / ``apply_power`` /
+  ``apply_split``, ``CycleStepper.step*``), :func:`run_cycles` with histories and
+  :func:`power_limits_rows`; and steps that write only the energy audit (AUDIT):
+  :func:`run_cycles`' totals (``simulate_batch``: whole cycles with constant actions). These
+  give every vehicle its own ``par`` (``pars[group[i]]``), so a batch may mix
+  configurations.
 
 Everything is passed as two plain float64 arrays, whatever the configuration or cycles (numba
 compiles each function once -- cached on disk -- and a call costs ~0.15 us per array
@@ -47,6 +49,7 @@ import os
 import statistics
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numba
@@ -115,7 +118,7 @@ ENGINE_WILLANS, ENGINE_MAP = 0, 1
  W_ABSORB, W_ZERO, W_TORQUE) = range(13)
 W_ROWS = 13
 
-# --- the full step's record (row P_REC of ``par``, written when a step is asked ``full``):
+# --- the full step's record (row P_REC of ``par``, written as a step's ``level`` asks):
 # engine speed and torque, the generation asked but not given, the part of a power command
 # cut to the step's limits, then the terms of EnergyAudit in its order
 F_ENGINE_SPEED, F_ENGINE_TORQUE, F_GEN_CURTAILED, F_COMMAND_LIMITED = range(4)
@@ -126,6 +129,9 @@ F_AUDIT = 4
  A_ROAD_INERTIA, A_ROAD_AERO, A_ROAD_ROLLING, A_ROAD_GRADE, A_UNMET_DEMAND) = range(
     F_AUDIT, F_AUDIT + 20)
 F_SIZE = F_AUDIT + 20
+#: how much of the record a step writes (its ``level``): LEAN none (the environments' steps),
+#: AUDIT the energy audit's terms (whole-cycle totals), FULL all of it and the machine torques
+LEAN, AUDIT, FULL = 0, 1, 2
 
 # --- rows of ``par``, the one parameter array an entry point takes (a numba call costs
 # ~0.15 us per array argument: one array instead of six)
@@ -151,6 +157,7 @@ COMMAND_POWER_W = 4  #: the command itself [W] (Plant.apply_power)
 _FRACTION, _ENGINE_SHARE, _EQUIVALENCE, _POWER_W = (
     np.int64(m) for m in (COMMAND_FRACTION, COMMAND_ENGINE_SHARE, COMMAND_EQUIVALENCE,
                           COMMAND_POWER_W))
+_LEAN, _AUDIT, _FULL = (np.int64(v) for v in (LEAN, AUDIT, FULL))  # (the same, for the levels)
 
 _engine_share_command_w = commands.engine_share_command_w
 _neutral_command_w = commands.neutral_command_w
@@ -425,13 +432,14 @@ def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
 
 @njit(inline="always", **_JIT)
 def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
-            resolve, has_gen, full, rec, gen_request, gen_phase, command_limited):
+            resolve, has_gen, level, rec, gen_request, gen_phase, command_limited):
     """The step once the machine powers ``work[W_M]`` are set: engine (with the shortfall
     resolution of the (EMA, GEN) gating if ``resolve``), fuel, power flow, battery, mode.
 
-    With ``full`` it also writes the step's record ``rec`` (``F_*``: engine speed and
-    torque, energy audit) and the machine torques (``work[W_TORQUE]``): ``gen_request`` is
-    the generation asked [W] of the generating machines where ``gen_phase``, and
+    At ``level`` AUDIT it also writes the energy audit's terms of the step's record ``rec``
+    (``A_*``); at FULL all of the record (``F_*``: also engine speed and torque, generation
+    curtailed, command limited) and the machine torques (``work[W_TORQUE]``): ``gen_request``
+    is the generation asked [W] of the generating machines where ``gen_phase``, and
     ``command_limited`` the part of a power command cut to the step's limits [W]."""
     m = work[W_M]
     nk = m.shape[0]
@@ -472,7 +480,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
             engine_w = 0.0
         if engine_max_w < engine_w:
             engine_w = engine_max_w
-        if full:
+        if level == FULL:
             _gen_curtailed(slot, m, rec, gen_request, gen_phase)
         if engine_w <= _TINY_W and has_es:
             pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
@@ -491,7 +499,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
                 engine_on = True  # the gated step's engine runs while driving
         engine_speed = row[K_ES_SPEED] if (engine_on or motored) else 0.0
     elif standstill:
-        if full:
+        if level == FULL:
             _gen_curtailed(slot, m, rec, gen_request, gen_phase)
         engine_w = 0.0
         for k in range(nk):
@@ -500,13 +508,13 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         engine_on = c[C_ENGINE_STOP] == 0.0 or engine_w > _TINY_W
         engine_speed = c[C_IDLE_RADPS] if engine_on else 0.0
     elif es_engaged:  # braking through the closed clutch, engine motored
-        if full:
+        if level == FULL:
             rec[F_GEN_CURTAILED] = 0.0
         engine_w = -drag_w
         engine_on = False
         engine_speed = row[K_ES_SPEED]
     else:  # braking, declutched
-        if full:
+        if level == FULL:
             rec[F_GEN_CURTAILED] = 0.0
         engine_w = 0.0
         engine_on = c[C_ENGINE_STOP] == 0.0 or c[C_IDLES_BRAKING] != 0.0
@@ -585,21 +593,23 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         # direction, so its share of the backward flow is exact)
         engine_brake_w = drag_w / (c[C_ETA_GB] * c[C_ETA_FD]) if es_engaged else 0.0
         regenerated_j = (-supplied_w - engine_brake_w) * dt
-    if full:
-        fuel_j = fuel_g * c[C_LHV]
+    if level == FULL:
         rec[F_ENGINE_SPEED] = engine_speed
         rec[F_ENGINE_TORQUE] = _div(engine_w, engine_speed)
         rec[F_COMMAND_LIMITED] = command_limited
+        torque = work[W_TORQUE]
+        speed = row[K_M + M_SPEED * nk:K_M + (M_SPEED + 1) * nk]
+        for k in range(nk):
+            torque[k] = _div(m[k], speed[k])
+    if level != LEAN:
+        fuel_j = fuel_g * c[C_LHV]
         rec[A_FUEL_CHEMICAL] = fuel_j
         rec[A_ENGINE_OUTPUT] = engine_w * dt
         rec[A_ENGINE_LOSS] = fuel_j - engine_w * dt
         mech = 0.0
         loss = 0.0
-        torque = work[W_TORQUE]
-        speed = row[K_M + M_SPEED * nk:K_M + (M_SPEED + 1) * nk]
         for k in range(nk):
             mech += m[k]
-            torque[k] = _div(m[k], speed[k])
             if slot[S_PRESENT, k] != 0.0:
                 eff = slot[S_EFF, k]
                 loss += (m[k] / eff if m[k] > 0.0 else m[k] * eff) - m[k]
@@ -628,10 +638,10 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
 
 
 @njit(inline="always", **_JIT)  # (inlined: the batch loop calls it per vehicle and step)
-def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, full, rec):
+def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, level, rec):
     """Plant.apply for one vehicle on table row ``r`` with action (EMA, GEN): the tuple of
     :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``);
-    ``full``: also the step's record in ``rec`` (:func:`_finish`)."""
+    the step's record in ``rec`` as ``level`` asks (:func:`_finish`)."""
     row = kin[r]
     nk = work.shape[1]
     pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
@@ -699,7 +709,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, full, rec):
         for k in range(nk):
             if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
                 any_gen = True
-        if full and gen > 0.0:
+        if level == FULL and gen > 0.0:
             gen_phase = True
             for k in range(nk):
                 if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
@@ -722,7 +732,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, full, rec):
         for k in range(nk):
             if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
                 any_idle = True
-        if full and gen > 0.0 and c[C_CHARGE_AT_IDLE] != 0.0:
+        if level == FULL and gen > 0.0 and c[C_CHARGE_AT_IDLE] != 0.0:
             gen_phase = True
             for k in range(nk):
                 if slot[S_PRESENT, k] != 0.0 and slot[S_IDLE_CHARGER, k] != 0.0:
@@ -753,7 +763,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, full, rec):
             if slot[S_PRESENT, k] != 0.0:
                 m[k] -= regen[k]
     return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
-                   True, has_gen, full, rec, gen_request, gen_phase, 0.0)
+                   True, has_gen, level, rec, gen_request, gen_phase, 0.0)
 
 
 @njit(**_JIT)
@@ -865,7 +875,7 @@ def _power_limits_one(kin, slot, c, rint, work, r, soc):
 
 
 @njit(**_JIT)
-def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec):
+def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, level, rec):
     """Plant.apply_power for one vehicle: the machines' total shaft power command given by
     ``value`` as ``mode`` says (``COMMAND_*``: watts, the fraction of Plant.apply_split, the
     engine-share action), limited to the step's power limits. Returns what
@@ -900,7 +910,7 @@ def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, r
     gen_phase = row[K_BRAKING] == 0.0  # traction or standstill
     gen_request = _max(-command, 0.0) if gen_phase else 0.0
     return _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis, ocv, res,
-                   False, False, full, rec, gen_request, gen_phase, command - applied)
+                   False, False, level, rec, gen_request, gen_phase, command - applied)
 
 
 @njit(**_JIT)
@@ -921,7 +931,7 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
         else:
             command = low + (j / (n - 1)) * (high - low)
         res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, _POWER_W,
-                              False, work[W_ZERO])
+                              _LEAN, work[W_ZERO])
         cost = res[1] + s * res[9] / c[C_LHV]
         if cost < best:
             best = cost
@@ -932,13 +942,13 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
 
 
 @njit(**_JIT)
-def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec):
+def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode, level, rec):
     """One step with a power command (``mode`` a ``COMMAND_*``; :data:`COMMAND_EQUIVALENCE`
     resolves the equivalence factor ``value`` into the command by :func:`_ecms_command_w`)."""
     if mode == COMMAND_EQUIVALENCE:
         value = _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, value)
         mode = COMMAND_POWER_W
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, full, rec)
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, level, rec)
 
 
 @njit(inline="always", **_JIT)
@@ -959,7 +969,7 @@ def step_one(kin, par, r, soc, ema, gen):
     :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in the work row
     ``P_WORK + W_M`` of ``par``)."""
     slot, c, rint, emap, work = _views(par)
-    return _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, False, work[W_ZERO])
+    return _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, _LEAN, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -968,7 +978,7 @@ def step_power_one(kin, par, r, soc, value, relative):
     Plant.apply_split, else watts); returns what :func:`step_one` returns."""
     slot, c, rint, emap, work = _views(par)
     mode = COMMAND_FRACTION if relative else COMMAND_POWER_W
-    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, False,
+    return _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, _LEAN,
                            work[W_ZERO])
 
 
@@ -979,7 +989,7 @@ def step_split_one(kin, par, r, soc, fraction, _gen):
     either function."""
     slot, c, rint, emap, work = _views(par)
     return _step_power_one(kin, slot, c, rint, emap, work, r, soc, fraction, _FRACTION,
-                           False, work[W_ZERO])
+                           _LEAN, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -988,7 +998,7 @@ def step_share_one(kin, par, r, soc, action, _gen):
     :func:`~hev_gym.plant.commands.engine_share_command_w`)."""
     slot, c, rint, emap, work = _views(par)
     return _step_power_one(kin, slot, c, rint, emap, work, r, soc, action,
-                           _ENGINE_SHARE, False, work[W_ZERO])
+                           _ENGINE_SHARE, _LEAN, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -997,7 +1007,7 @@ def step_ecms_one(kin, par, r, soc, s, _gen):
     equivalent fuel among the ECMS candidates (:func:`_ecms_command_w`)."""
     slot, c, rint, emap, work = _views(par)
     return _step_command_one(kin, slot, c, rint, emap, work, r, soc, s, _EQUIVALENCE,
-                             False, work[W_ZERO])
+                             _LEAN, work[W_ZERO])
 
 
 @njit(**_JIT)
@@ -1025,9 +1035,9 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
         r = row_of_sample[offset[cycle_index[i]] + t[i]]
         if command != MODE_EMA_GEN:
             res = _step_command_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], command,
-                                    False, work[W_ZERO])
+                                    _LEAN, work[W_ZERO])
         else:
-            res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i], False,
+            res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i], _LEAN,
                             work[W_ZERO])
         soc_next[i] = res[0]
         fuel_g[i] = res[1]
@@ -1303,14 +1313,22 @@ MACHINE_POWER, MACHINE_TORQUE, MACHINE_SPEED = range(3)
 
 
 @njit(inline="always", **_JIT)
-def _full_step(kin, par, r, soc, a, b, mode):
-    """One full step of one vehicle (``mode``: :data:`MODE_EMA_GEN`, (EMA, GEN) = (a, b), or
-    a ``COMMAND_*`` with the command ``a``): the result tuple; the record in ``par[P_REC]``."""
-    slot, c, rint, emap, work = _views(par)
-    rec = par[P_REC, :F_SIZE]
+def _step_of(kin, slot, c, rint, emap, work, rec, r, soc, a, b, mode, level):
+    """One step of one vehicle (``mode``: :data:`MODE_EMA_GEN`, (EMA, GEN) = (a, b), or a
+    ``COMMAND_*`` with the command ``a``): the result tuple; the record in ``rec`` as
+    ``level`` asks."""
     if mode == MODE_EMA_GEN:
-        return _step_one(kin, slot, c, rint, emap, work, r, soc, a, b, True, rec)
-    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, a, mode, True, rec)
+        return _step_one(kin, slot, c, rint, emap, work, r, soc, a, b, level, rec)
+    return _step_command_one(kin, slot, c, rint, emap, work, r, soc, a, mode, level, rec)
+
+
+@njit(inline="always", **_JIT)
+def _full_step(kin, par, r, soc, a, b, mode):
+    """One full step of one vehicle (``mode`` as for :func:`_step_of`): the result tuple;
+    the record in ``par[P_REC]``."""
+    slot, c, rint, emap, work = _views(par)
+    return _step_of(kin, slot, c, rint, emap, work, par[P_REC, :F_SIZE], r, soc, a, b, mode,
+                    _FULL)
 
 
 @njit(**_JIT)
@@ -1437,11 +1455,19 @@ H_ROWS = 13
 @njit(**_JIT)
 def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
                   record, lo, hi):
-    """Vehicles ``lo`` to ``hi - 1`` of :func:`run_cycles_serial`."""
+    """Vehicles ``lo`` to ``hi - 1`` over their cycles: vehicle ``i`` drives ``steps[i]``
+    steps on table rows ``row0[i]`` on, from SOC ``soc0[i]`` with the constant action
+    (``a[i]``, ``b[i]``) of ``mode`` (as for :func:`_full_step`) and ``pars[group[i]]``:
+    ``totals`` (N, T_SIZE) and, with ``record``, the history ``hist`` (H_ROWS, T, N) and
+    machine powers ``hist_m`` (T, K, N). The totals need only the energy audit of each step
+    (level AUDIT); the histories also its engine speed and torque (FULL)."""
+    level = _FULL if record else _AUDIT
     for i in range(lo, hi):
         par = pars[group[i]]
-        dt = par[P_C, C_DT]
-        nk = int(par[P_C, C_NK])
+        slot, c, rint, emap, work = _views(par)
+        rec = par[P_REC, :F_SIZE]
+        dt = c[C_DT]
+        nk = work.shape[1]
         tot = totals[i]
         for j in range(T_SIZE):
             tot[j] = 0.0
@@ -1449,7 +1475,8 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
         soc_lo = soc
         soc_hi = soc
         for t in range(steps[i]):
-            res = _full_step(kin, par, row0[i] + t, soc, a[i], b[i], mode)
+            res = _step_of(kin, slot, c, rint, emap, work, rec, row0[i] + t, soc, a[i], b[i],
+                           mode, level)
             soc = res[0]
             soc_lo = _min(soc_lo, soc)
             soc_hi = _max(soc_hi, soc)
@@ -1459,7 +1486,7 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
             tot[T_MODE + res[3]] += dt
             tot[T_PHASE + res[2]] += dt
             for j in range(20):
-                tot[T_AUDIT + j] += par[P_REC, F_AUDIT + j]
+                tot[T_AUDIT + j] += rec[F_AUDIT + j]
             if record:
                 hist[H_SOC, t, i] = soc
                 hist[H_FUEL_G, t, i] = res[1]
@@ -1467,15 +1494,15 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
                 hist[H_MODE, t, i] = res[3]
                 hist[H_GEAR, t, i] = res[12]
                 hist[H_ENGINE_ON, t, i] = res[4]
-                hist[H_ENGINE_SPEED, t, i] = par[P_REC, F_ENGINE_SPEED]
-                hist[H_ENGINE_TORQUE, t, i] = par[P_REC, F_ENGINE_TORQUE]
+                hist[H_ENGINE_SPEED, t, i] = rec[F_ENGINE_SPEED]
+                hist[H_ENGINE_TORQUE, t, i] = rec[F_ENGINE_TORQUE]
                 hist[H_BATTERY_W, t, i] = res[8]
                 hist[H_WHEEL_W, t, i] = res[5]
                 hist[H_UNMET_W, t, i] = res[6]
                 hist[H_FRICTION_W, t, i] = res[11] / dt
                 hist[H_REGENERATED_W, t, i] = res[10] / dt
                 for k in range(nk):
-                    hist_m[t, k, i] = par[P_WORK + W_M, k]
+                    hist_m[t, k, i] = work[W_M, k]
         if record:
             for t in range(steps[i], hist.shape[1]):  # after the cycle's end: SOC held
                 hist[H_SOC, t, i] = soc
@@ -1484,45 +1511,46 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
         tot[T_SOC_HI] = soc_hi
 
 
-@njit(**_JIT)
-def run_cycles_serial(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
-                      record):
-    """Every vehicle ``i`` over its cycle, ``steps[i]`` full steps on table rows ``row0[i]``
-    on, from SOC ``soc0[i]`` with the constant action (``a[i]``, ``b[i]``) of ``mode`` (as
-    for :func:`_full_step`) and ``pars[group[i]]``: ``totals`` (N, T_SIZE) and, with
-    ``record``, the history ``hist`` (H_ROWS, T, N) and machine powers ``hist_m`` (T, K, N)."""
-    _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
-                  record, 0, soc0.shape[0])
-
-
-@njit(**{**_JIT, "parallel": True})
-def run_cycles_parallel(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
-                        hist_m, record):
-    """:func:`run_cycles_serial` in ``pars.shape[0]`` ranges on numba's threads (each with
-    its own copy of the parameters); every result is the serial one."""
-    n = soc0.shape[0]
-    chunks = pars.shape[0]
-    for j in prange(chunks):
-        _cycles_range(kin, pars[j], group, row0, steps, soc0, a, b, mode, totals, hist,
-                      hist_m, record, j * n // chunks, (j + 1) * n // chunks)
+#: vehicles in each piece of a whole-cycle batch that the threads take in turn (run_cycles)
+CYCLES_CHUNK = 32
 
 
 def run_cycles(kin, pars, group, row0, steps, soc0, a, b, mode, record: bool):
-    """Whole cycles of N vehicles with constant actions (:func:`run_cycles_serial`; on
-    numba's threads for at least :data:`PARALLEL_MIN_VEHICLES`): ``(totals, hist, hist_m)``
-    (the histories None unless ``record``)."""
+    """Whole cycles of N vehicles with constant actions (:func:`_cycles_range`):
+    ``(totals, hist, hist_m)`` (the histories None unless ``record``).
+
+    On ``numba.get_num_threads()`` threads when the batch has more than one piece of
+    :data:`CYCLES_CHUNK` vehicles: each thread takes the next piece when it is done with
+    its last (the compiled loop releases the GIL), so a thread on a core another process keeps
+    busy drives fewer vehicles instead of holding up the batch (numba's ``prange`` deals its
+    loop out in equal parts up front, on the OpenMP layer whatever its chunk size). Every
+    vehicle's result is the serial one, bit for bit."""
     n = soc0.shape[0]
     nk = int(pars[0, P_C, C_NK])
     totals = np.empty((n, T_SIZE))
     t_max = int(steps.max()) if record else 0
     hist = np.zeros((H_ROWS, t_max, n if record else 0))
     hist_m = np.zeros((t_max, nk, n if record else 0))
-    threads = _threads(n)
+    starts = iter(range(0, n, CYCLES_CHUNK))
+    lock = threading.Lock()
+
+    def drive() -> None:
+        own = pars.copy()  # this thread's scratch rows
+        while True:
+            with lock:
+                lo = next(starts, None)
+            if lo is None:
+                return
+            _cycles_range(kin, own, group, row0, steps, soc0, a, b, mode, totals, hist, hist_m,
+                          record, lo, min(lo + CYCLES_CHUNK, n))
+
+    threads = min(numba.get_num_threads(), -(-n // CYCLES_CHUNK))
     if threads > 1:
-        with _PARALLEL_LOCK:
-            run_cycles_parallel(kin, np.stack([pars] * threads), group, row0, steps, soc0, a,
-                                b, mode, totals, hist, hist_m, record)
+        with ThreadPoolExecutor(threads - 1) as pool:
+            others = [pool.submit(drive) for _ in range(threads - 1)]
+            drive()
+            for f in others:
+                f.result()
     else:
-        run_cycles_serial(kin, pars.copy(), group, row0, steps, soc0, a, b, mode, totals,
-                          hist, hist_m, record)
+        drive()
     return totals, (hist if record else None), (hist_m if record else None)

@@ -184,7 +184,8 @@ def simulate_batch(
 
     Each configuration's kinematics are computed once per cycle (numpy), and every vehicle
     then drives its whole cycle in one loop of the compiled plant step
-    (:func:`hev_gym.plant.kernel.run_cycles`, on numba's threads for large batches).
+    (:func:`hev_gym.plant.kernel.run_cycles`: on numba's thread count, pieces of the batch
+    taken in turn; steps that write only the energy audit unless ``record``).
     """
     n = plant.size
     if isinstance(cycles, Cycle):
