@@ -4,8 +4,10 @@ Prints, in one process: ``simulate`` of one vehicle (C-3, 16 kW) over UDDS with 
 action (EMA, GEN) = (1, 0) against the single env's episode with the same constant action
 (both on the compiled plant step; the target: ``simulate`` at most 1.5x the env), batched
 whole-cycle simulation of 4096 vehicles over UDDS (every configuration, random constant
-actions; the target: at least 20 M vehicle-steps per second) and at smaller batch sizes, and
-the Appendix-A sweep batched (compute time). Each figure is the median of repetitions.
+actions; the target: at least 20 M vehicle-steps per second) and at smaller batch sizes, the
+4096 on one thread (the cost of a vehicle-step on one core, and the most the threads could
+give), and the Appendix-A sweep batched (compute time). Each figure is the median of
+repetitions.
 
     python benchmarks/bench_plant.py [--quick]
 """
@@ -91,6 +93,19 @@ def main() -> None:
                     f"{'met' if rate >= BATCH_TARGET else 'NOT met'})")
         print(f"simulate_batch of {n:>5} vehicles ({len(configs)} configurations) over UDDS: "
               f"{1e3 * wall:.1f} ms, {rate / 1e6:.2f} M vehicle-steps per second{note}")
+    # the same 4096 on one thread: what one core costs a vehicle-step, and so the most that
+    # numba's thread count could give with every core free for it
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        one = _median_time(lambda p=p, ema=ema, gen=gen: simulate_batch(p, udds, ema, gen),
+                           repeat)
+    finally:
+        numba.set_num_threads(threads)
+    per_step = one / (n * steps)
+    print(f"simulate_batch of {n:>5} vehicles on one thread (numba.set_num_threads(1)): "
+          f"{1e3 * one:.1f} ms, {1e9 * per_step:.0f} ns per vehicle-step: at most "
+          f"{threads / per_step / 1e6:.1f} M vehicle-steps per second on {threads} threads")
 
     if args.quick:
         return

@@ -782,7 +782,7 @@ class Plant:
         idx = np.full(steps, j)
         pt = self.powertrains
         sub = BatchedPowertrain(**{
-            f.name: (tuple(pt.names[i] for i in idx) if f.name == "names"
+            f.name: ((pt.names[j],) * steps if f.name == "names"
                      else getattr(pt, f.name)[..., idx])
             for f in dataclasses.fields(pt)
         })
