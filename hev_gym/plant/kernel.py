@@ -1457,7 +1457,7 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
                   record, lo, hi):
     """Vehicles ``lo`` to ``hi - 1`` over their cycles: vehicle ``i`` drives ``steps[i]``
     steps on table rows ``row0[i]`` on, from SOC ``soc0[i]`` with the constant action
-    (``a[i]``, ``b[i]``) of ``mode`` (as for :func:`_full_step`) and ``pars[group[i]]``:
+    (``a[i]``, ``b[i]``) of ``mode`` (as for :func:`_step_of`) and ``pars[group[i]]``:
     ``totals`` (N, T_SIZE) and, with ``record``, the history ``hist`` (H_ROWS, T, N) and
     machine powers ``hist_m`` (T, K, N). The totals need only the energy audit of each step
     (level AUDIT); the histories also its engine speed and torque (FULL)."""
