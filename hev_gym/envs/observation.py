@@ -3,9 +3,9 @@
 Every observation field is a :class:`FieldSpec` (name, unit, the physical range that maps onto
 the normalised range, description). :func:`observation_fields` lists the fields an env with
 given options observes, :func:`observation_space` turns them into the ``Box``,
-:class:`Normaliser` maps physical values onto it, and :func:`render_observation_table` writes
-the table that the env's docstring and ``docs/env.md`` show -- so the documentation cannot
-drift from the code.
+:class:`Normaliser` maps physical values onto it, :func:`observation_index` says where the envs
+write each field, and :func:`render_observation_table` writes the table that the env's
+docstring and ``docs/env.md`` show -- so the documentation cannot drift from the code.
 
 The observation is ``float32``; each field is the linear map of its physical range
 ``[low, high]`` onto ``[0, 1]`` or ``[-1, 1]``. A final clip to the bounds makes sure the
@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -27,10 +28,13 @@ __all__ = [
     "BOOK_KEEPER_FIELDS",
     "CORE_FIELDS",
     "DOC_PREVIEW_LABEL",
+    "ElementWriter",
     "FieldSpec",
     "Normaliser",
+    "ObservationIndex",
     "field_names",
     "observation_fields",
+    "observation_index",
     "observation_space",
     "parse_observation_table",
     "preview_field",
@@ -166,6 +170,47 @@ def observation_fields(book_keeper: bool = False, preview_s: int = 0) -> tuple[F
     return tuple(fields)
 
 
+class ObservationIndex(NamedTuple):
+    """Where an observation holds each field the envs write (from its field specs,
+    :func:`observation_index`): element indices, and slices for the blocks."""
+
+    soc: int
+    speed: int
+    accel: int
+    wheel_power: int
+    fuel_window: int
+    time_remaining: int
+    distance_remaining: int
+    #: the Book Keeper's statistics, in the order of ``BOOK_KEEPER_FIELDS`` (empty without
+    #: ``book_keeper``)
+    book_keeper: slice
+    #: the speed preview, 1 ... H s ahead (empty without ``preview_s``)
+    preview: slice
+
+
+def observation_index(fields: Sequence[FieldSpec]) -> ObservationIndex:
+    """The :class:`ObservationIndex` of the observation made of ``fields``
+    (:func:`observation_fields`)."""
+    where: dict[str, slice] = {}
+    i = 0
+    for f in fields:
+        where[f.name] = slice(i, i + f.size)
+        i += f.size
+    book_keeper = [where[f.name] for f in BOOK_KEEPER_FIELDS if f.name in where]
+    return ObservationIndex(
+        soc=where["soc"].start,
+        speed=where["speed_mps"].start,
+        accel=where["accel_mps2"].start,
+        wheel_power=where["wheel_power_kw"].start,
+        fuel_window=where["fuel_window_l_per_100km"].start,
+        time_remaining=where["time_remaining_frac"].start,
+        distance_remaining=where["distance_remaining_frac"].start,
+        book_keeper=(slice(book_keeper[0].start, book_keeper[-1].stop) if book_keeper
+                     else slice(i, i)),
+        preview=where.get(preview_field(1).name, slice(i, i)),
+    )
+
+
 def _with_option(f: FieldSpec, option: str) -> FieldSpec:
     return dataclasses.replace(f, option=option)
 
@@ -225,9 +270,7 @@ class Normaliser:
             a, b = float(scale[j]), float(offset[j])
             self._rows.append((int(j), None if (a, b) == (1.0, 0.0) else (a, b),
                                float(olo[j]), float(ohi[j])))
-        # the same rows for :meth:`one`, split by kind (no per-element test of the kind)
-        self._clip_rows = [(j, lo, hi) for j, ab, lo, hi in self._rows if ab is None]
-        self._map_rows = [(j, *ab, lo, hi) for j, ab, lo, hi in self._rows if ab is not None]
+        self._element = {j: (ab, lo, hi) for j, ab, lo, hi in self._rows}
 
     def table(self, name: str, values: np.ndarray) -> np.ndarray:
         """``values`` of field ``name`` normalised and clipped (for prenormalised fields)."""
@@ -238,17 +281,9 @@ class Normaliser:
         """Index of the first element of field ``name``."""
         return self._start[name]
 
-    def affine(self, j: int) -> tuple[float, float, float, float]:
-        """``(scale, offset, low, high)`` of element ``j`` (not prenormalised): :meth:`one`
-        maps its value ``v`` onto ``min(max(v * scale + offset, low), high)``, written as
-        ``low if y < low else high if y > high else y``. A clip-only element (identity map)
-        has ``(1.0, -0.0)``: ``v * 1.0 + -0.0`` is ``v`` for every float, signed zeros and NaN
-        included, so the result is :meth:`one`'s."""
-        for i, ab, lo, hi in self._rows:
-            if i == j:
-                a, b = (1.0, -0.0) if ab is None else ab
-                return a, b, lo, hi
-        raise ValueError(f"element {j} is prenormalised (or out of range)")
+    def writer(self, indices: Sequence[int]) -> ElementWriter:
+        """The :class:`ElementWriter` of the elements ``indices`` (not prenormalised)."""
+        return ElementWriter(tuple((j, *self._element[j]) for j in indices))
 
     def column(self, j: int, values: np.ndarray) -> np.ndarray:
         """Element ``j`` (not prenormalised) of N observations, ``values`` (N,) float64,
@@ -277,19 +312,31 @@ class Normaliser:
         out[...] = x.T
         return out
 
-    def one(self, x: list[float]) -> np.ndarray:
-        # ``min(max(v, lo), hi)`` written as comparisons (several times faster; the same
-        # result for every float, NaN and signed zeros included)
-        for j, lo, hi in self._clip_rows:
-            v = x[j]
-            if v < lo:
-                x[j] = lo
-            elif v > hi:
-                x[j] = hi
-        for j, a, b, lo, hi in self._map_rows:
-            v = x[j] * a + b
-            x[j] = lo if v < lo else hi if v > hi else v
-        return np.array(x, dtype=np.float32)
+
+class ElementWriter:
+    """Writes Python floats into given elements of one observation, normalised as
+    :class:`Normaliser` does it, in Python floats (``min(max(...))`` written as comparisons:
+    the single env's per-step path; the elements' constants looked up once, by
+    :meth:`Normaliser.writer`). A clip-only element is only compared, so signed zeros and NaN
+    pass through as the Normaliser's ``maximum``/``minimum`` give them (up to the sign of a
+    zero lying on a bound, see :class:`Normaliser`)."""
+
+    __slots__ = ("_elements",)
+
+    def __init__(self, elements: tuple[tuple[int, tuple[float, float] | None, float, float],
+                                       ...]) -> None:
+        self._elements = elements  #: (index, (scale, offset) or None, low, high) of each
+
+    def __call__(self, out: np.ndarray, values: Sequence[float]) -> None:
+        """``out[j] = `` each of ``values`` normalised as the writer's element ``j`` (one value
+        per element, in order)."""
+        i = 0  # (indexing values: a third cheaper than zip on the single env's step)
+        for j, scale_offset, lo, hi in self._elements:
+            value = values[i]
+            i += 1
+            if scale_offset is not None:
+                value = value * scale_offset[0] + scale_offset[1]
+            out[j] = lo if value < lo else hi if value > hi else value
 
 
 # ---------------------------------------------------------------------------- the table
