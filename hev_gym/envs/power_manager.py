@@ -12,7 +12,7 @@ observation and reward tables are the ones the code uses.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -40,35 +40,13 @@ from hev_gym.envs.observation import (
 )
 from hev_gym.envs.reward import REWARD_FAMILIES, Interval, render_reward_table
 from hev_gym.plant.core import MODE_LETTERS, STANDSTILL
-from hev_gym.plant.scalar import ScalarStepper
+from hev_gym.plant.scalar import PlantStep, ScalarStepper
 
 __all__ = ["ACTION_SHAPE", "DOC_TEMPLATE", "PlantStep", "PowerManagerEnv"]
 
 #: the largest observation table (_obs_table_of_episode) built per cycle [bytes] (4 MB: about
 #: 150,000 rows of 7 fields); longer episodes build every observation per step
 _OBS_TABLE_MAX = 1 << 22
-
-
-class PlantStep(NamedTuple):
-    """One plant step of the vehicle, as the compiled step returns it (``kernel.step_one``
-    and its power-command twins, called through :class:`~hev_gym.plant.scalar.ScalarStepper`'s
-    ``step_fn``, ``split_fn``, ``share_fn``, ``ecms_fn``: the fields of its ``ScalarStep``
-    but the machine powers)."""
-
-    soc_next: float
-    fuel_g: float
-    phase: int  #: PHASE_NAMES code
-    mode: int  #: thesis mode code (MODE_LETTERS)
-    engine_on: bool
-    wheel_power_w: float
-    unmet_w: float  #: traction power not delivered [W]
-    missed: bool  #: the step missed the trace
-    battery_power_w: float  #: terminal, + discharge
-    battery_chemical_j: float  #: stored energy given up (+ discharge)
-    regenerated_j: float
-    friction_brake_j: float
-    gear: int  #: 0-based gear index (0 at standstill)
-    engine_power_w: float  #: crank power (negative when motored unfuelled)
 
 
 #: a record (a NamedTuple class) from the tuple of its fields (``PlantStep._make`` without its

@@ -15,24 +15,31 @@ from hev_gym.plant import kernel
 from hev_gym.plant.stepper import CycleStepper
 
 
-class ScalarStep(NamedTuple):
-    """One step of one vehicle (Python numbers; the subset of StepResult the env needs)."""
+class PlantStep(NamedTuple):
+    """One step of one vehicle as the compiled one-vehicle step returns it
+    (``kernel.step_one`` and its power-command twins: :attr:`ScalarStepper.step_fn` and the
+    others); Python numbers."""
 
     soc_next: float
     fuel_g: float
-    phase: int
-    mode: int
+    phase: int  #: PHASE_NAMES code
+    mode: int  #: thesis mode code (MODE_LETTERS)
     engine_on: bool
     wheel_power_w: float
-    unmet_w: float
-    missed: bool
+    unmet_w: float  #: traction power not delivered [W]
+    missed: bool  #: the step missed the trace
     battery_power_w: float  #: terminal, + discharge
     battery_chemical_j: float  #: stored energy given up (+ discharge)
     regenerated_j: float
     friction_brake_j: float
     gear: int  #: 0-based gear index (0 at standstill)
     engine_power_w: float  #: crank power (negative when motored unfuelled)
-    machine_power_w: tuple[float, ...]  #: shaft power per machine slot, + motoring
+
+
+#: :class:`PlantStep` and the shaft power of each machine slot [W], + motoring (the subset of
+#: StepResult the env needs; :meth:`ScalarStepper.step` and the others)
+ScalarStep = NamedTuple("ScalarStep", [*PlantStep.__annotations__.items(),
+                                       ("machine_power_w", tuple[float, ...])])
 
 
 _new_step = tuple.__new__
