@@ -331,6 +331,8 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if table is None or interval.terminated:
             return self._observe()
         obs = table[-(-self._e // self._decision_steps)].copy()  # row ceil(e / d)
+        # (_window_statistics' test inline, its call only with the statistics: the call
+        # costs the per-step path measurably, benchmarks/bench_env.py --single-cpu)
         if self._bk.full:
             fuel_window, stats = self._window_statistics()
             self._write_statistics(obs, stats)
