@@ -204,10 +204,13 @@ class RewardFamily:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise ValueError(f"reward_weights[{k!r}] must be a finite number, got {v!r}")
                 w[k] = float(v)
-        #: weights in the order of :attr:`terms`
-        self.weights: tuple[float, ...] = tuple(w[k] for k in self.terms)
-        #: the same weights by term name (``w.fuel``), as the formulas read them
+        #: the weights by term name (``w.fuel``), as the formulas read them
         self.w = SimpleNamespace(**w)
+
+    @property
+    def weights(self) -> tuple[float, ...]:
+        """The weights in the order of :attr:`terms`."""
+        return tuple(getattr(self.w, k) for k in self.terms)
 
     def reference_offset(self, speed_mps):
         """What the envs subtract from the SOC target they pass at a step ending at
