@@ -90,6 +90,11 @@ class ScalarStepper:
     def ecms_fn(self):
         return self._entry_point(kernel.step_ecms_one)
 
+    def _with_machines(self, res: tuple) -> ScalarStep:
+        """The compiled step's result ``res`` (the fields of :class:`PlantStep`) with the
+        machine powers it left in :attr:`machine_w`."""
+        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
+
     def row(self, cycle_index: int, t: int) -> int:
         """The table row of the step from sample ``t`` of cycle ``cycle_index``."""
         return self.row_of_sample[self.offset[cycle_index] + t]
@@ -97,7 +102,7 @@ class ScalarStepper:
     def step(self, cycle_index: int, t: int, soc: float, ema: float, gen: float) -> ScalarStep:
         """Advance the vehicle from sample ``t`` of cycle ``cycle_index`` by one step."""
         res = self.step_fn(self.kin, self.par, self.row(cycle_index, t), soc, ema, gen)
-        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
+        return self._with_machines(res)
 
     def power_limits(self, cycle_index: int, t: int, soc: float) -> tuple[float, float]:
         """``Plant.power_limits`` of the step: the (low, high) machine power command [W]."""
@@ -107,7 +112,7 @@ class ScalarStepper:
         """:meth:`step_power` with the command ``fraction`` (0-1) of the way from the low to
         the high end of :meth:`power_limits` (``low + fraction * (high - low)``)."""
         res = self.split_fn(self.kin, self.par, self.row(cycle_index, t), soc, fraction, 0.0)
-        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
+        return self._with_machines(res)
 
     def step_power(
         self, cycle_index: int, t: int, soc: float, machine_power_w: float
@@ -116,7 +121,7 @@ class ScalarStepper:
         [W] (+ motoring), limited to :meth:`power_limits`."""
         res = kernel.step_power_one(self.kin, self.par, self.row(cycle_index, t), soc,
                                     machine_power_w, False)
-        return _new_step(ScalarStep, (*res, tuple(self.machine_w.tolist())))
+        return self._with_machines(res)
 
     def ecms_command_w(self, cycle_index: int, t: int, soc: float, s: float) -> float:
         """The machine power command [W] the equivalence factor ``s`` chooses at this step
