@@ -9,6 +9,7 @@ figures, not a timed test.
 
     python benchmarks/bench_env.py [--quick]
     python benchmarks/bench_env.py --single-cpu [--quick]
+    python benchmarks/bench_env.py --vector-4096 [--quick]
 
 ``--single-cpu`` prints only the single-env comparison, timed in CPU time of the process's
 thread (``time.thread_time``) over 40 (``--quick``: 20) runs of 1000 steps each, the two envs
@@ -121,9 +122,16 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--single-cpu", action="store_true",
                         help="only the single env against CartPole-v1, in thread CPU time")
+    parser.add_argument("--vector-4096", action="store_true",
+                        help="only the 4096-env vector env (in step, numba's threads)")
     args = parser.parse_args()
     if args.single_cpu:
         _single_env_cpu(20 if args.quick else 40)
+        return
+    if args.vector_4096:
+        vsteps = max(20, 200_000 // 4096) if args.quick else max(50, 1_000_000 // 4096)
+        rate = _vector_rate(4096, vsteps, 3 if args.quick else 5)
+        print(f"native vector env, 4096 envs: {rate:,.0f} env-steps/s (target >= 5,000,000)")
         return
     repeat = 3 if args.quick else 5
     steps = 20_000 if args.quick else 50_000
