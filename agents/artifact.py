@@ -16,13 +16,14 @@ never leaves a truncated agent behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import zipfile
 import zlib
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -136,6 +137,59 @@ _META_FIELDS = (
 )
 
 
+@contextlib.contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run torch on one thread inside the block, restoring its thread count after. A policy
+    network this small gains nothing from more, and with another process keeping a core
+    busy, two threads made each action some 40x slower here (benchmarks/bench_agent.py)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    if threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def gaussian_mean_action(policy: Any) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The deterministic action of ``policy`` (a stable-baselines3 policy) as a function of an
+    observation (one or a batch), where the policy is an actor-critic one with a diagonal
+    Gaussian and no squashing (PPO's, A2C's); None for any other (use its ``predict``).
+
+    It computes what ``policy.predict(obs, deterministic=True)`` computes -- the actor's
+    features, latent and mean action, clipped to the action space -- with the same torch
+    operations, so the actions are bit-for-bit the same; it leaves out what ``predict`` does
+    around them on every call (switching each module to eval mode, building a distribution
+    object to take its mean), most of a small network's time (benchmarks/bench_agent.py).
+    """
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel
+
+    if not (isinstance(policy, ActorCriticPolicy) and isinstance(policy.action_space, spaces.Box)
+            and type(policy.action_dist) is DiagGaussianDistribution
+            and not policy.squash_output):
+        return None
+    space = policy.action_space
+
+    def mean_action(observation: np.ndarray) -> np.ndarray:
+        if policy.training:  # predict's eval mode (dropout, batch norm), set once
+            policy.set_training_mode(False)
+        obs, vectorized = policy.obs_to_tensor(observation)
+        with torch.no_grad():
+            features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        action = np.clip(mean.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
+        return action if vectorized else action.squeeze(axis=0)
+
+    return mean_action
+
+
 @dataclass
 class Agent:
     """A trained policy and what it was trained for; SB3's ``predict`` protocol."""
@@ -143,6 +197,12 @@ class Agent:
     model: Any
     metadata: dict[str, Any]
     path: Path
+    _mean_action: Callable[[np.ndarray], np.ndarray] | None = field(
+        default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        policy = getattr(self.model, "policy", None)
+        self._mean_action = None if policy is None else gaussian_mean_action(policy)
 
     @property
     def config(self) -> str:
@@ -162,7 +222,12 @@ class Agent:
         """The env action for ``observation`` (one or a batch) — (EMA, GEN), or the power
         fraction of an agent trained with ``action_type="power_split"`` — and the recurrent
         state (None)."""
-        action, state = self.model.predict(observation, state, episode_start, deterministic)
+        with one_torch_thread():
+            if deterministic and state is None and self._mean_action is not None:
+                action = self._mean_action(observation)
+            else:
+                action, state = self.model.predict(observation, state, episode_start,
+                                                   deterministic)
         if self.metadata.get("action") == "thesis-discrete":
             from hev_gym.envs.wrappers import THESIS_ACTIONS
 

@@ -33,6 +33,7 @@ uninterrupted run's twin (the env restarts its episodes at the resume).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
 import io
@@ -48,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.agents.artifact import Agent, save_agent
+from hev_gym.agents.artifact import Agent, one_torch_thread, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles
 from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
@@ -400,8 +401,6 @@ def train(
 
     ``overrides`` replaces top-level settings of the configuration (e.g. ``{"num_envs": 4,
     "eval_every_steps": 500}`` for a short test run)."""
-    import torch
-
     from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
     from hev_gym.plant.powertrain import get_config
 
@@ -446,10 +445,11 @@ def train(
     cls = algo_class(algo)
     env = make_train_env(cfg, identity["config"], em_kw, train_cycles)
     tb = str(out / "tensorboard") if tensorboard else None
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # repeatable (and, for these small networks, faster)
     t0 = time.perf_counter()
-    try:
+    # one torch thread: repeatable (and, for these small networks, faster)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(one_torch_thread())
+        stack.callback(env.close)
         if latest is not None:
             model = cls.load(run.ckpt_dir / latest["file"], env=env, device="cpu",
                              tensorboard_log=tb)
@@ -495,9 +495,6 @@ def train(
         wall = time.perf_counter() - t0
         run.write_run_json(steps, completed=True, wall_time_s=round(wall, 3),
                            train_wall_time_s=round(run.wall_time_s(), 3))
-    finally:
-        torch.set_num_threads(threads)
-        env.close()
     final = [r for r in run.curve if r["step"] == steps]
     return TrainResult(out=out, model_path=model_path, timesteps=steps, wall_time_s=wall,
                        final_curve=final)

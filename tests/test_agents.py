@@ -144,6 +144,13 @@ def test_every_algorithm_trains_on_the_vector_env_and_evaluates(tmp_path, algo):
     assert action.shape == (3, 2) and action.dtype == np.float32
     if algo == "dqn":  # the thesis' 25 % grid
         assert np.all(np.isin(action, [0.0, 0.25, 0.5, 0.75, 1.0]))
+    else:  # bit for bit SB3's deterministic action (PPO's computed without its predict)
+        assert (agent._mean_action is not None) == (algo == "ppo")
+        obs = np.random.default_rng(1).uniform(-1.0, 1.0, (256, 7)).astype(np.float32)
+        for batch in (obs, obs[0]):
+            expected = np.asarray(agent.model.predict(batch, deterministic=True)[0],
+                                  dtype=np.float32)
+            np.testing.assert_array_equal(agent.predict(batch)[0], expected)
 
 
 def test_same_seed_same_agent_other_seed_other_agent(tmp_path):
@@ -315,3 +322,19 @@ def test_every_agent_variant_file_loads(path):
     (unknown keys and bad values are errors when it loads)."""
     cfg = load_train_config("ppo", path)
     assert cfg.algo == "ppo" and cfg.num_envs >= 1
+
+
+def test_one_torch_thread_restores_the_thread_count_even_on_an_error():
+    import torch
+
+    from hev_gym.agents.artifact import one_torch_thread
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with pytest.raises(RuntimeError), one_torch_thread():
+            assert torch.get_num_threads() == 1
+            raise RuntimeError
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
