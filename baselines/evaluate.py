@@ -19,6 +19,7 @@ discretisation. ``percent_above_own_dp`` compares with DP over the policy's own 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -255,10 +256,27 @@ def cache_dir() -> Path:
     return Path(root) / "dp"
 
 
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """A digest of the code and data DP's results depend on: every file of the core package
+    (plant, parameters, configurations, engine data) and of the baselines (DP). It keys the
+    cache, so an upgrade, or an edited checkout, never reads an earlier code's optimum."""
+    import hev_gym
+    import hev_gym.baselines
+
+    h = hashlib.sha256()
+    for root in (Path(hev_gym.__file__).parent, Path(hev_gym.baselines.__file__).parent):
+        for path in sorted(root.rglob("*")):
+            if path.suffix in {".py", ".toml", ".csv"} and "__pycache__" not in path.parts:
+                h.update(path.relative_to(root).as_posix().encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float,
             grid: dict[str, Any]) -> str:
     spec = get_config(config)
-    h = hashlib.sha256()
+    h = hashlib.sha256(code_digest().encode())
     h.update(repr((spec, float(em_kw), float(soc_init), round(float(soc_target), 9),
                    sorted(grid.items()))).encode())
     h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())

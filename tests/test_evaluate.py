@@ -61,6 +61,19 @@ def test_dp_reference_is_cached_and_reused():
     assert not list(cache_dir().glob(".*tmp"))  # no half-written entry left
 
 
+def test_dp_cache_entries_are_keyed_by_the_code(monkeypatch):
+    """Another code (an upgrade, an edited checkout) never reads this code's optimum."""
+    from hev_gym.baselines import evaluate as ev
+
+    cycle = ev._episode_cycle("THESIS-URBAN", None)
+    key = ev._dp_key("P-4", 16.0, cycle, 0.8, 0.8, ev.DP_GRID)
+    assert ev._dp_key("P-4", 16.0, cycle, 0.8, 0.8, ev.DP_GRID) == key
+    digest = ev.code_digest()
+    assert len(digest) == 64 and ev.code_digest() == digest
+    monkeypatch.setattr(ev, "code_digest", lambda: "0" * 64)
+    assert ev._dp_key("P-4", 16.0, cycle, 0.8, 0.8, ev.DP_GRID) != key
+
+
 def test_user_errors():
     with pytest.raises(ParameterError, match="valid: constant"):
         evaluate("nope")
