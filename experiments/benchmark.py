@@ -45,6 +45,7 @@ minutes on a 2-core machine); the defaults run both sets in full.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime as _dt
 import io
 import json
@@ -60,6 +61,7 @@ import numpy as np
 
 from hev_gym.atomic import atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import ParameterError
+from hev_gym.experiments import processes
 
 __all__ = [
     "CONTROLLERS",
@@ -482,6 +484,39 @@ def _row(controller: str, seed: int | None, agent: AgentFile | None, config: str
     return row
 
 
+@dataclass(frozen=True)
+class _Run:
+    """One run of the benchmark's plan: a controller (an agent, or a baseline's name) on one
+    configuration and cycle; ``record``: replay it through the plant (its traces are drawn)."""
+
+    config: str
+    em_kw: float
+    set_name: str
+    cycle: str
+    controller: str
+    agent: AgentFile | None
+    record: bool = False
+
+
+def _evaluate_run(run: _Run) -> tuple[dict[str, Any], float, Any, dict[str, float] | None]:
+    """The evaluation of ``run`` (in this process or a worker): its metrics, its seconds,
+    and with ``record`` its replay through the plant and the replay's error against the
+    env's own reports (else None, None)."""
+    import hev_gym.agents  # noqa: F401  (registers agent:PATH with evaluate; a worker's first)
+    from hev_gym.baselines.evaluate import evaluate
+    from hev_gym.experiments.trace import replay, replay_error
+
+    policy = f"agent:{run.agent.path}" if run.agent else run.controller
+    t0 = time.perf_counter()
+    m = evaluate(policy, run.config, run.em_kw, run.cycle, SOC_INIT, record=run.record)
+    secs = time.perf_counter() - t0
+    if not run.record:
+        return m, secs, None, None
+    episode = m.pop("_episode")
+    trace = replay(episode)
+    return m, secs, trace, replay_error(trace, episode)
+
+
 def run_benchmark(
     out: str | os.PathLike[str] = "results/benchmark",
     *,
@@ -494,6 +529,7 @@ def run_benchmark(
     controllers: str | Sequence[str] | None = None,
     command: str | None = None,
     log: Callable[[str], None] | None = None,
+    workers: int | None = None,
 ) -> BenchmarkResult:
     """Run the benchmark and write its report into ``out`` (see the module docstring).
 
@@ -504,16 +540,21 @@ def run_benchmark(
         in its track subdirectories) to benchmark instead of the shipped ones.
     :param train_cycles, test_cycles: replace a set (a set name or comma-separated cycles).
     :param controllers: a subset of :data:`CONTROLLERS` (default all).
-    :param log: called with one line per run (progress).
+    :param log: called with one line per run (progress), in the order the runs finish.
+    :param workers: processes the runs are spread over (default: one per core this process
+        may use; 1 runs them one after another in this process). The results are the same
+        for any number: each run is deterministic and independent of the others.
     """
     from hev_gym.agents.train import source_commit
-    from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS, evaluate
+    from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS
     from hev_gym.experiments import benchmark_report
-    from hev_gym.experiments.trace import replay, replay_error
+    from hev_gym.params import check_int
     from hev_gym.plant.powertrain import get_config
 
     t_start = time.perf_counter()
     say = log or (lambda _line: None)
+    workers = processes.default_workers() if workers is None else workers
+    check_int("--workers", workers, 1, processes.MAX_WORKERS)
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
     configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) else \
@@ -542,41 +583,47 @@ def run_benchmark(
     out = output_dir(out)
     check_outputs(out, REPORT_FILES)  # a user's file of these names: refused before the runs
 
-    plan = []  # (config, set, cycle, controller, agent)
+    trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
+    plan = []
     for config in configs:
         for set_name in SETS:
             for cycle in sets[set_name]:
                 for a in agents[config]:
-                    plan.append((config, set_name, cycle, a.controller, a))
+                    plan.append(_Run(config, float(em_kw), set_name, cycle, a.controller, a))
                 for c in baselines:
-                    plan.append((config, set_name, cycle, c, None))
-    trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
-    rows: list[dict[str, Any]] = []
-    traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
-    replay_checks = []
-    for i, (config, set_name, cycle, controller, agent) in enumerate(plan, 1):
-        policy = f"agent:{agent.path}" if agent else controller
-        first_seed = agent is not None and agent is next(
-            a for a in agents[config] if a.track == agent.track)
-        record = cycle == trace_cycles[set_name] and (controller in TRACE_CONTROLLERS
-                                                      or first_seed)
-        t0 = time.perf_counter()
-        m = evaluate(policy, config, em_kw, cycle, SOC_INIT, record=record)
-        secs = time.perf_counter() - t0
-        rows.append(_row(controller, agent.seed if agent else None, agent, config, em_kw,
-                         set_name, m, secs))
-        label = f"{controller} s{agent.seed}" if agent else controller
+                    plan.append(_Run(config, float(em_kw), set_name, cycle, c, None))
+    for k, run in enumerate(plan):  # replayed and drawn: each track's lowest seed, TRACE_*
+        first_seed = run.agent is not None and run.agent is next(
+            a for a in agents[run.config] if a.track == run.agent.track)
+        if run.cycle == trace_cycles[run.set_name] and (run.controller in TRACE_CONTROLLERS
+                                                        or first_seed):
+            plan[k] = dataclasses.replace(run, record=True)
+    done: list[tuple[dict[str, Any], float, Any, dict[str, float] | None] | None] = \
+        [None] * len(plan)
+    for n, (i, result) in enumerate(processes.run_unordered(
+            _evaluate_run, [(r,) for r in plan], workers, processes.serial_numba), 1):
+        done[i] = result
+        run, (m, secs, _, _) = plan[i], result
+        label = f"{run.controller} s{run.agent.seed}" if run.agent else run.controller
         above = m.get("percent_above_dp")
-        say(f"[{i}/{len(plan)}] {config} {cycle:<15} {label:<12} "
+        say(f"[{n}/{len(plan)}] {run.config} {run.cycle:<15} {label:<12} "
             f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected"
             + (f", {above:+6.2f} % above DP" if above is not None else "")
             + f"  ({secs:.1f} s)")
-        if record:
-            trace = replay(m["_episode"])
-            err = replay_error(trace, m["_episode"])
-            replay_checks.append({"config": config, "cycle": cycle, "controller": controller,
+    rows: list[dict[str, Any]] = []
+    traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
+    replay_checks = []
+    for run, result in zip(plan, done, strict=True):
+        assert result is not None
+        m, secs, trace, err = result
+        agent = run.agent
+        rows.append(_row(run.controller, agent.seed if agent else None, agent, run.config,
+                         em_kw, run.set_name, m, secs))
+        if trace is not None:
+            replay_checks.append({"config": run.config, "cycle": run.cycle,
+                                  "controller": run.controller,
                                   "seed": agent.seed if agent else None, **err})
-            traces[(config, set_name, controller)] = trace
+            traces[(run.config, run.set_name, run.controller)] = trace
     _fill_relative(rows)
     summaries = set_summaries(rows)
     checks = target_checks(summaries, configs)

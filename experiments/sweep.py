@@ -55,6 +55,7 @@ from hev_gym.atomic import (
     temporary_name,
 )
 from hev_gym.errors import Interrupted, ParameterError
+from hev_gym.experiments.processes import MAX_WORKERS, run_unordered
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
            "build_sweep", "run_cell", "run_sweep"]
@@ -62,7 +63,6 @@ __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResu
 FORMAT = "hev-gym-sweep/1"
 BACKENDS = ("local", "ray")
 SWEEPS = ("appendix-a", "benchmark", "train")
-MAX_WORKERS = 1024  #: local processes or Ray CPUs of one sweep
 _SAFE = re.compile(r"[^A-Za-z0-9_.+-]")
 
 
@@ -434,26 +434,9 @@ Task = tuple[Cell, Any, float]  # a finished cell: (cell, result, seconds)
 
 
 def _local(name: str, cells: Sequence[Cell], out: Path, workers: int) -> Iterator[Task]:
-    if workers <= 1:
-        for cell in cells:
-            result, secs = run_cell(name, cell.params, str(out))
-            yield cell, result, secs
-        return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        pending = {pool.submit(run_cell, name, c.params, str(out)): c for c in cells}
-        try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    cell = pending.pop(fut)
-                    result, secs = fut.result()
-                    yield cell, result, secs
-        finally:
-            for fut in pending:
-                fut.cancel()
+    for i, (result, secs) in run_unordered(run_cell, [(name, c.params, str(out))
+                                                      for c in cells], workers):
+        yield cells[i], result, secs
 
 
 def _check_ray_address(address: str) -> None:

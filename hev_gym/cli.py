@@ -273,7 +273,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         args.out, quick=args.quick, configs=args.configs, em_kw=args.em_kw,
         agents_dir=args.agents, train_cycles=args.train_cycles, test_cycles=args.test_cycles,
         controllers=args.controllers, command=shlex.join(["hev-gym", *args.argv]),
-        log=None if args.quiet else _log_line,
+        log=None if args.quiet else _log_line, workers=args.workers,
     )
     counts: dict[str, int] = {}
     for c in result.checks:
@@ -427,6 +427,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    "thesis-auto, rule, bcs, ecms, aecms, ecms-split, aecms-split, aecms-split-cs, "
                    "dp)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes the runs are spread over (one per core; 1: in this "
+                        "process, one after another)")
     p.set_defaults(func=_cmd_benchmark)
 
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")

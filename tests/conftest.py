@@ -1,5 +1,5 @@
 """Fixtures of the whole suite: a DP cache of the session's own, the compile notice silenced,
-and the one Appendix-A reproduction three modules read."""
+benchmarks in the test's process, and the one Appendix-A reproduction three modules read."""
 
 from __future__ import annotations
 
@@ -29,6 +29,18 @@ def _quiet_compile():
 
     mp = pytest.MonkeyPatch()
     mp.setenv(jit.QUIET_VARIABLE, "1")
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _benchmark_in_process():
+    """Benchmarks run in the test's own process unless a test asks for workers: the suite
+    already keeps the cores busy with its own (xdist) workers."""
+    from hev_gym.experiments import processes
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(processes, "default_workers", lambda: 1)
     yield
     mp.undo()
 

@@ -131,6 +131,27 @@ def test_quick_benchmark_writes_every_file(quick_run):
     assert "## Target checks" in md and ("PASS" in md or "MISS" in md)
 
 
+def test_worker_processes_give_the_same_results(quick_run, cache, agents_dir, tmp_path,
+                                                capsys):
+    out = tmp_path / "pool"
+    rc = main(["benchmark", "--quick", "--configs", "C-3", "--agents", str(agents_dir),
+               "--out", str(out), "--workers", "2", *CYCLES])
+    assert rc == 0
+    progress = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("[")]
+    one, two = (json.loads((d / "results.json").read_text()) for d in (quick_run, out))
+    assert len(progress) == len(one["rows"])  # one line as each run ends
+
+    def untimed(rows):
+        return [{k: v for k, v in r.items() if k != "eval_time_s"} for r in rows]
+
+    assert untimed(two["rows"]) == untimed(one["rows"])  # in the plan's order
+    for key in ("summaries", "checks", "replay_checks", "figures"):
+        assert two[key] == one[key], key
+    for name in one["figures"]:  # the traces came back from the workers whole
+        assert (out / "figures" / name).read_bytes() == (quick_run / "figures" / name
+                                                          ).read_bytes()
+
+
 def test_results_csv_matches_results_json(quick_run):
     doc = json.loads((quick_run / "results.json").read_text())
     rows = read_csv(quick_run / "results.csv")
@@ -317,6 +338,7 @@ def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
         (["--train-cycles", "NEDC", "--test-cycles", "NEDC"], "in both the train and the test"),
         (["--test-cycles", "MARS"], "unknown cycle or cycle set 'MARS'"),
         (["--em-kw", "-3"], "--em-kw must be a number > 0"),
+        (["--workers", "0"], "--workers must be"),
     ],
 )
 def test_user_errors_are_one_line(tmp_path, capsys, args, message):

@@ -1,0 +1,62 @@
+"""Independent runs spread over worker processes (the local sweeps and the benchmark).
+
+Workers are *spawned*, not forked: numba's OpenMP threads and torch do not survive a fork.
+Each result comes back as soon as its run ends, tagged with the run's index, so the caller
+keeps its own order; an error in a run is raised in the caller, and what is still queued is
+cancelled when the caller stops reading (an error, an interrupt, ``close()``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+__all__ = ["MAX_WORKERS", "default_workers", "run_unordered", "serial_numba"]
+
+#: the most local worker processes (each holds an interpreter and the plant) or Ray CPUs a
+#: command asks for
+MAX_WORKERS = 1024
+
+
+def default_workers() -> int:
+    """The cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def serial_numba() -> None:
+    """A worker's initializer: the plant steps on one thread, as the processes are the
+    parallelism (each on numba's threads would put twice the threads on the cores)."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def run_unordered(fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], workers: int,
+                  initializer: Callable[[], None] | None = None) -> Iterator[tuple[int, Any]]:
+    """``(i, fn(*args[i]))`` for every run, as each finishes: in ``workers`` spawned
+    processes (each started with ``initializer``), or one after another in this process when
+    ``workers <= 1`` (without the initializer). ``fn`` and the arguments must pickle."""
+    if workers <= 1:
+        for i, a in enumerate(args):
+            yield i, fn(*a)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(args)) or 1,
+                             mp_context=mp.get_context("spawn"),
+                             initializer=initializer) as pool:
+        pending = {pool.submit(fn, *a): i for i, a in enumerate(args)}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = pending.pop(fut)
+                    yield i, fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
