@@ -107,6 +107,7 @@ __all__ = [
     "OBJECTIVES",
     "POWER_SPLIT",
     "DPInfeasibleError",
+    "DPPlan",
     "DPPolicy",
     "DPResult",
     "action_dependence",
@@ -430,9 +431,26 @@ def _time_field() -> tuple[int, float, float, float, float]:
     return index, spec.low, spec.high, spec.obs_low, spec.obs_high
 
 
+@dataclass(frozen=True)
+class DPPlan:
+    """What :class:`DPPolicy` replays, without the rest of a :class:`DPResult`: the plan's
+    actions and the ``gymnasium.make`` keyword arguments of the env it is for (how the
+    evaluation's DP cache keeps a plan)."""
+
+    actions: np.ndarray  #: (T, 2) (EMA, GEN), or (T, 1) the power-split fraction
+    env: Mapping[str, Any]
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.actions.shape[0])
+
+    def env_kwargs(self) -> dict[str, Any]:
+        return dict(self.env)
+
+
 class DPPolicy:
-    """Replays a :class:`DPResult` through ``hev_gym/PowerManager-v0`` (stable-baselines3's
-    ``predict`` protocol, so ``evaluate_policy`` works).
+    """Replays a :class:`DPResult` (or a :class:`DPPlan`) through ``hev_gym/PowerManager-v0``
+    (stable-baselines3's ``predict`` protocol, so ``evaluate_policy`` works).
 
     The step is read from the observation's ``time_remaining_frac`` = (E - e) / E: the policy
     is stateless and works in vector envs (each sub-env at its own step) and across resets.
@@ -440,12 +458,15 @@ class DPPolicy:
     initial SOC and parameters, one cycle per episode, ``decision_interval_s=1``).
     """
 
-    def __init__(self, result: DPResult, action_type: str | None = None) -> None:
+    def __init__(self, result: DPResult | DPPlan, action_type: str | None = None) -> None:
         """``action_type="engine_share"`` replays a power-split plan as engine-share actions
         (:meth:`DPResult.engine_share_actions`); None: the plan's own actions."""
         self.result = result
         if action_type not in (None, "engine_share"):
             raise ValueError(f"action_type must be None or 'engine_share', got {action_type!r}")
+        if action_type is not None and not isinstance(result, DPResult):
+            raise ValueError("action_type='engine_share' needs the whole DPResult (its SOC "
+                             "and machine powers), not a DPPlan")
         self.action_type = action_type
         self._actions = (result.engine_share_actions() if action_type == "engine_share"
                          else result.actions.astype(np.float32))

@@ -84,10 +84,10 @@ def _thesis_auto(env: gym.Env, cycle: Cycle, **_: Any):
     return ThesisAutoController.for_env(env)
 
 
-def _dp(env: gym.Env, cycle: Cycle, dp_result: Any = None, **_: Any):
+def _dp(env: gym.Env, cycle: Cycle, dp_plan: Any = None, **_: Any):
     from hev_gym.baselines.dp import DPPolicy
 
-    return DPPolicy(dp_result)
+    return DPPolicy(dp_plan)
 
 
 def _ecms(env: gym.Env, cycle: Cycle, **_: Any):
@@ -286,39 +286,59 @@ def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target
 
 def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
                  soc_target: float | None = None, use_cache: bool = True,
-                 track: str = "power_split") -> dict[str, Any]:
+                 track: str = "power_split", plan: bool = False) -> dict[str, Any]:
     """DP's metrics on this problem: the least fuel that ends at SOC >= ``soc_target``
     (default the initial SOC), from the cache when present (written atomically). ``track``:
     the action space DP plans over (:data:`OWN_DP_GRIDS`; default the power split, the
-    protocol's optimum).
+    protocol's optimum). ``plan=True`` adds ``"_plan"``, the plan's actions and env
+    (:class:`~hev_gym.baselines.dp.DPPlan`, cached beside the metrics) for replaying it;
+    ``"_result"``, the whole :class:`~hev_gym.baselines.dp.DPResult`, is there when it was
+    solved rather than read.
 
     Called with a policy's own final SOC this is the strict equal-final-SOC comparison: the
     two then end with the same charge, so their raw fuel compares directly.
     """
-    from hev_gym.baselines.dp import solve_dp
+    from hev_gym.baselines.dp import DPPlan, solve_dp
 
     if track not in OWN_DP_GRIDS:
         raise ParameterError(f"unknown track {track!r}; valid: {', '.join(OWN_DP_GRIDS)}")
     grid = OWN_DP_GRIDS[track]
     target = float(soc_init if soc_target is None else soc_target)
     path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target, grid)}.json"
-    if use_cache and path.is_file():
+    plan_path = path.with_suffix(".plan.npy")
+    env = {"config": config, "em_kw": float(em_kw), "cycle": cycle, "soc_init": soc_init,
+           "soc_target": target, "decision_interval_s": 1,
+           **({"action_type": "power_split"} if grid["control"] == "power_split" else {})}
+    if use_cache and path.is_file() and (not plan or plan_path.is_file()):
         try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            metrics = json.loads(path.read_text(encoding="utf-8"))
+            if plan:
+                actions = np.load(plan_path, allow_pickle=False)
+                if actions.shape[0] != round(metrics["duration_s"]):
+                    raise ValueError("a plan of another length")
+                metrics["_plan"] = DPPlan(actions, env)
+            return metrics
+        except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry is recomputed
     result = solve_dp(config, em_kw, cycle, soc_init, soc_target=target, final="ge",
                       objective="fuel", **grid)
     metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
+    actions = result.actions.astype(np.float32)  # what DPPolicy replays
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = plan_path.with_name(f".{plan_path.name}.{os.getpid()}.tmp")
+            with tmp.open("wb") as f:
+                np.save(f, actions, allow_pickle=False)
+            os.replace(tmp, plan_path)  # the plan first: metrics present vouch for it
             tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
             tmp.write_text(json.dumps(metrics, indent=1), encoding="utf-8")
             os.replace(tmp, path)
         except OSError:
             pass  # the cache is an optimisation: an unwritable one is not an error
     metrics["_result"] = result
+    if plan:
+        metrics["_plan"] = DPPlan(actions, env)
     return metrics
 
 
@@ -483,12 +503,13 @@ def evaluate(
         from hev_gym.baselines.dp import DPInfeasibleError
 
         try:
-            result = dp_reference(config, em_kw, cyc, soc_init, use_cache=False)["_result"]
+            dp_plan = dp_reference(config, em_kw, cyc, soc_init, use_cache=use_cache,
+                                   plan=True)["_plan"]
         except DPInfeasibleError as exc:
             raise DPInfeasibleError(f"{_dp_summary(exc)}; the evaluation's DP grid is fixed "
                                     "(DP_GRID): try another --soc-init or cycle") from None
-        opts["dp_result"] = result
-        env_kwargs.update(result.env_kwargs())
+        opts["dp_plan"] = dp_plan
+        env_kwargs.update(dp_plan.env_kwargs())
     env = gym.make(ENV_ID, **env_kwargs)
     controller = make_policy(env, cyc, **opts)
     steps: list[dict[str, Any]] | None = [] if record else None

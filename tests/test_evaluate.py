@@ -61,6 +61,27 @@ def test_dp_reference_is_cached_and_reused():
     assert not list(cache_dir().glob(".*tmp"))  # no half-written entry left
 
 
+def test_the_dp_policy_replays_its_cached_plan(monkeypatch):
+    import hev_gym.baselines.dp as dp
+
+    solved = evaluate("dp", "P-4", 16.0, "THESIS-URBAN")
+    plans = list(cache_dir().glob("*.plan.npy"))  # its plan's, and its reference's at its
+    assert len(plans) == len(list(cache_dir().glob("*.json"))) == 2  # own final SOC
+
+    def no_solve(*_a, **_k):
+        raise AssertionError("solved again")
+
+    monkeypatch.setattr(dp, "solve_dp", no_solve)
+    assert evaluate("dp", "P-4", 16.0, "THESIS-URBAN") == solved
+    for path in plans:  # a damaged plan is solved afresh, not replayed
+        path.write_bytes(b"damaged")
+    with pytest.raises(AssertionError, match="solved again"):
+        evaluate("dp", "P-4", 16.0, "THESIS-URBAN")
+    monkeypatch.undo()
+    assert evaluate("dp", "P-4", 16.0, "THESIS-URBAN") == solved
+    assert not list(cache_dir().glob(".*tmp"))
+
+
 def test_dp_cache_entries_are_keyed_by_the_code(monkeypatch):
     """Another code (an upgrade, an edited checkout) never reads this code's optimum."""
     from hev_gym.baselines import evaluate as ev
