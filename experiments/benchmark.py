@@ -668,7 +668,7 @@ def run_benchmark(
     # results.json is written last and says the run finished: an earlier run's must not vouch
     # for this run's report files if writing them fails (e.g. the disk fills up)
     remove_output(out / "results.json")
-    written = benchmark_report.write_report(out, doc, agents, traces)
+    written = benchmark_report.write_report(out, doc, agents, traces, workers)
     ranking_path = out / RANKING_FILE
     if any(agents.values()):
         from hev_gym.agents.artifact import PRETRAINED

@@ -589,50 +589,76 @@ def operating_points_figure(config: str, traces: dict, cycles: dict[str, str]):
     return fig
 
 
-def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
-                 ) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
-    """The figures as PNG bytes by file name, (name, caption) in report order, and notes."""
+def _figure_png(kind: str, *args: Any) -> tuple[bytes | None, list[str]]:
+    """One figure of ``kind`` (:data:`_FIGURES`) as PNG bytes (None: nothing to draw) and
+    its notes; in this process or a worker's."""
+    if kind == "learning_curves":
+        fig, notes = learning_curve_figure(*args)
+    else:
+        fig, notes = _FIGURES[kind](*args), []
+    return (None if fig is None else _png(fig)), notes
+
+
+_FIGURES = {"soc": soc_figure, "power_split": power_split_figure,
+            "operating_points": operating_points_figure}
+
+
+def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict,
+                 workers: int = 1) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
+    """The figures as PNG bytes by file name, (name, caption) in report order, and notes;
+    drawn on ``workers`` processes (:mod:`hev_gym.experiments.processes`)."""
+    from hev_gym.experiments.processes import run_unordered
+
     st = doc["settings"]
     cycles = st["trace_cycles"]
-    png: dict[str, bytes] = {}
-    order: list[tuple[str, str]] = []
-    notes: list[str] = []
-
-    def add(name: str, fig: Any, caption: str) -> None:
-        png[name] = _png(fig)
-        order.append((name, caption))
-
+    jobs: list[tuple[str, str, tuple[Any, ...]]] = []  # (name, caption, (kind, *args))
     for config in st["configs"]:
         found = agents.get(config, [])
         if found:
-            fig, n = learning_curve_figure(config, found, doc)
-            notes += n
-            if fig is not None:
-                add(f"learning_curves_{config}.png", fig,
-                    f"{config}: learning curves — mean SOC-corrected fuel over the run's "
-                    "training and test cycles (from SOC 0.8) vs training step, per seed")
+            jobs.append((f"learning_curves_{config}.png",
+                         f"{config}: learning curves — mean SOC-corrected fuel over the run's "
+                         "training and test cycles (from SOC 0.8) vs training step, per seed",
+                         ("learning_curves", config, found, doc)))
         drawn = _trace_controllers(config, traces)
         who = (" vs ".join(drawn) + (" (agents: the lowest seed of each track)" if found
                                      else " (no agent)"))
-        if any(k[0] == config for k in traces):
-            add(f"soc_{config}.png", soc_figure(config, traces, cycles),
-                f"{config}: SOC on {cycles['train']} (train) and {cycles['test']} (test), "
-                f"{who}")
-            add(f"power_split_{config}.png", power_split_figure(config, traces, cycles),
-                f"{config}: power split — engine (crank), machines (shaft, + motoring) and "
-                f"friction brakes, with the wheels' demand, {who}")
-            add(f"operating_points_{config}.png",
-                operating_points_figure(config, traces, cycles),
-                f"{config}: engine operating points (fuelled seconds with torque > 0) over "
-                f"the default engine's BSFC map, {who}")
+        own = {k: v for k, v in traces.items() if k[0] == config}
+        if own:
+            jobs += [
+                (f"soc_{config}.png",
+                 f"{config}: SOC on {cycles['train']} (train) and {cycles['test']} (test), "
+                 f"{who}", ("soc", config, own, cycles)),
+                (f"power_split_{config}.png",
+                 f"{config}: power split — engine (crank), machines (shaft, + motoring) and "
+                 f"friction brakes, with the wheels' demand, {who}",
+                 ("power_split", config, own, cycles)),
+                (f"operating_points_{config}.png",
+                 f"{config}: engine operating points (fuelled seconds with torque > 0) over "
+                 f"the default engine's BSFC map, {who}",
+                 ("operating_points", config, own, cycles)),
+            ]
+    drawn_png: list[tuple[bytes | None, list[str]] | None] = [None] * len(jobs)
+    for i, result in run_unordered(_figure_png, [job for _, _, job in jobs], workers):
+        drawn_png[i] = result
+    png: dict[str, bytes] = {}
+    order: list[tuple[str, str]] = []
+    notes: list[str] = []
+    for (name, caption, _), result in zip(jobs, drawn_png, strict=True):
+        assert result is not None
+        data, job_notes = result
+        notes += job_notes
+        if data is not None:
+            png[name] = data
+            order.append((name, caption))
     return png, order, notes
 
 
 # ---------------------------------------------------------------------------- writing
 def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
-                 traces: dict) -> list[Path]:
+                 traces: dict, workers: int = 1) -> list[Path]:
     """Write figures, ``results.csv``, ``report.md``, ``headline.md`` and ``report.html``
-    into ``out`` (each atomically); returns their paths. ``results.json`` is the caller's."""
+    into ``out`` (each atomically; the figures drawn on ``workers`` processes); returns their
+    paths. ``results.json`` is the caller's."""
     written: list[Path] = []
     figure_note = None
     try:
@@ -642,7 +668,7 @@ def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
         figure_note = ("Figures unavailable: matplotlib is not installed "
                        "(pip install 'hev-gym[plot]'); every table above is complete.")
     else:
-        png, figures, notes = make_figures(doc, agents, traces)
+        png, figures, notes = make_figures(doc, agents, traces, workers)
         if notes:
             figure_note = "; ".join(notes) + "."
     fig_dir = out / "figures"
