@@ -671,6 +671,13 @@ class Plant:
         With ``full=False`` (the environments' fast mode) the machine torques, the
         generation curtailed and the audit's loss and road-load terms are ``None``; the fuel,
         battery, regeneration, friction-brake and unmet-demand terms are given.
+
+        For a batch of one configuration (N vehicles), ``kin`` may be the kinematics of R
+        vehicles of it, R dividing N (another :class:`Plant`'s): vehicle ``i`` steps on
+        ``kin``'s vehicle ``i // (N // R)``, so ``N // R`` actions (and SOCs) are tried on
+        each of R steps without computing, copying or tabulating their kinematics again
+        (ECMS' candidates). The same holds for :meth:`power_limits`, :meth:`apply_power` and
+        :meth:`apply_split`.
         """
         return self._step(kin, soc, ema, gen, dt_s, full, kernel.MODE_EMA_GEN)
 
@@ -752,19 +759,26 @@ class Plant:
         return pars
 
     def _table(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
-        """The kernel's table of ``kin`` and each vehicle's row in it (one row for all when
-        the kinematics are one step broadcast to a batch of one configuration)."""
+        """The kernel's table of ``kin`` and each vehicle's row in it: a row per vehicle, or
+        for a batch of one configuration a row per vehicle of ``kin`` when it is one step
+        broadcast to the batch or the kinematics of fewer vehicles (:meth:`apply`)."""
         n = self.size
-        if not isinstance(kin, Kinematics) or any(np.shape(f)[-1:] != (n,) for f in kin):
-            raise ParameterError(f"Plant: kin must be this plant's kinematics(...) of {n} "
-                                 "vehicles")
-        present = self.powertrains.present
-        if n > 1 and self._group_first.size == 1 and all(
-            np.ndim(f) and np.asarray(f).strides[-1] == 0 for f in kin
+        widths = ({np.shape(f)[-1] if np.ndim(f) else 0 for f in kin}
+                  if isinstance(kin, Kinematics) else set())
+        one_config = self._group_first.size == 1
+        if widths == {n} and n > 1 and one_config and all(
+            np.asarray(f).strides[-1] == 0 for f in kin
         ):
-            one = Kinematics(*[np.asarray(f)[..., :1] for f in kin])
-            return kernel.kin_table(one, present[:, :1]), np.zeros(n, np.int64)
-        return kernel.kin_table(kin, present), np.arange(n, dtype=np.int64)
+            kin, widths = Kinematics(*[np.asarray(f)[..., :1] for f in kin]), {1}
+        elif widths == {n}:
+            return kernel.kin_table(kin, self.powertrains.present), np.arange(n, dtype=np.int64)
+        rows = widths.pop() if len(widths) == 1 else 0
+        if not (one_config and rows and n % rows == 0):
+            raise ParameterError(
+                f"Plant: kin must be this plant's kinematics(...) of {n} vehicles (for a batch "
+                f"of one configuration, also of a number of vehicles dividing {n})")
+        table = kernel.kin_table(kin, self.powertrains.present[:, :rows])
+        return table, np.arange(n, dtype=np.int64) // (n // rows)
 
     def _step(self, kin, soc, a, b, dt_s, full, mode) -> StepResult:
         shape = (self.size,)
