@@ -60,21 +60,26 @@ class ECMSPolicy:
                                indexing="ij")
         self.actions = np.stack([ema.ravel(), gen.ravel()], axis=1)
         self._lhv = settings.params.fuel.lhv_j_per_g
-        self._plants: dict[int, Plant] = {}
+        self._candidates_by_n: dict[int, tuple[Plant, Plant, np.ndarray, np.ndarray]] = {}
 
     @property
     def name(self) -> str:
         return "ecms"
 
-    def _plant(self, n_obs: int) -> Plant:
-        """A plant with one vehicle per (observation, candidate action)."""
-        plant = self._plants.get(n_obs)
-        if plant is None:
+    def _candidates(self, n_obs: int) -> tuple[Plant, Plant, np.ndarray, np.ndarray]:
+        """Plants of one vehicle per observation (the step's kinematics) and of one per
+        (observation, candidate action) (the candidates' steps), and the candidates' EMA
+        and GEN: vehicle k is (observation k // a, action k % a) of a actions."""
+        found = self._candidates_by_n.get(n_obs)
+        if found is None:
             s = self.settings
-            size = n_obs * len(self.actions)
-            plant = Plant(batch_powertrains([s.config] * size, s.em_kw), s.params, s.engine)
-            self._plants[n_obs] = plant
-        return plant
+            obs_plant, plant = (
+                Plant(batch_powertrains([s.config] * size, s.em_kw), s.params, s.engine)
+                for size in (n_obs, n_obs * len(self.actions))
+            )
+            ema, gen = (np.tile(self.actions[:, j], n_obs) for j in (0, 1))
+            found = self._candidates_by_n[n_obs] = (obs_plant, plant, ema, gen)
+        return found
 
     def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
         return np.full(soc.shape, self.s)
@@ -89,12 +94,11 @@ class ECMSPolicy:
         dt = self.settings.dt_s
         v1 = np.maximum(v0 + accel * dt, 0.0)
         n, a = len(obs), len(self.actions)
-        plant = self._plant(n)
-        rep = np.repeat  # vehicle k = (observation k // a, action k % a)
-        kin = plant.kinematics(rep(v0, a), rep(v1, a), 0.0, dt)
-        res = plant.apply(kin, rep(soc, a), np.tile(self.actions[:, 0], n),
-                          np.tile(self.actions[:, 1], n), dt, full=False)
-        s = rep(self.equivalence_factor(soc), a)
+        obs_plant, plant, ema, gen = self._candidates(n)
+        # an observation's candidates share its kinematics (one vehicle, its speeds)
+        kin = obs_plant.kinematics(v0, v1, 0.0, dt)
+        res = plant.apply(kin, np.repeat(soc, a), ema, gen, dt, full=False)
+        s = np.repeat(self.equivalence_factor(soc), a)
         cost = res.fuel_g + s * res.audit.battery_chemical_j / self._lhv
         best = cost.reshape(n, a).argmin(axis=1)
         action = self.actions[best].astype(np.float32)

@@ -14,6 +14,8 @@ from hev_gym.baselines.ecms import (
     tune_equivalence_factor,
 )
 from hev_gym.errors import ParameterError
+from hev_gym.plant.core import Plant
+from hev_gym.plant.powertrain import batch_powertrains
 
 ENV_ID = "hev_gym/PowerManager-v0"
 
@@ -51,6 +53,43 @@ def test_ecms_choice_is_the_grid_minimum():
     acts, _ = pol.predict(batch)
     np.testing.assert_array_equal(acts[0], action)
     np.testing.assert_array_equal(acts[1], action)
+
+
+
+def _every_candidate_on_its_own(pol, obs):
+    """ECMS' choice with each candidate's kinematics computed for it (one plant vehicle per
+    (observation, action), no sharing): what ECMSPolicy.predict must choose."""
+    r, dt, a = pol._reader, pol.settings.dt_s, len(pol.actions)
+    soc, v0 = r.physical(obs, "soc"), r.physical(obs, "speed_mps")
+    v1 = np.maximum(v0 + r.physical(obs, "accel_mps2") * dt, 0.0)
+    s = pol.settings
+    plant = Plant(batch_powertrains([s.config] * (len(obs) * a), s.em_kw), s.params, s.engine)
+    kin = plant.kinematics(np.repeat(v0, a), np.repeat(v1, a), 0.0, dt)
+    res = plant.apply(kin, np.repeat(soc, a), np.tile(pol.actions[:, 0], len(obs)),
+                      np.tile(pol.actions[:, 1], len(obs)), dt, full=False)
+    cost = (res.fuel_g + np.repeat(pol.equivalence_factor(soc), a)
+            * res.audit.battery_chemical_j / pol._lhv)
+    return pol.actions[cost.reshape(len(obs), a).argmin(axis=1)].astype(np.float32)
+
+
+@pytest.mark.parametrize("config", ["C-3", "P-4"])
+def test_shared_kinematics_choose_what_each_candidate_would(config):
+    """The candidates share their observation's kinematics (Plant.apply on one vehicle's):
+    over a whole episode, and for a batch of different observations, the actions are
+    exactly those of computing every candidate's kinematics on its own."""
+    env = _env(config)
+    for pol in (ECMSPolicy(env, 2.7), AdaptiveECMSPolicy(env)):
+        obs, _ = env.reset(seed=0)
+        seen, done = [], False
+        while not done:
+            action, _ = pol.predict(obs)
+            np.testing.assert_array_equal(action, _every_candidate_on_its_own(pol, obs[None])[0])
+            seen.append(obs)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+        batch = np.stack(seen[::20])
+        np.testing.assert_array_equal(pol.predict(batch)[0],
+                                      _every_candidate_on_its_own(pol, batch))
 
 
 def test_adaptive_ecms_feedback_sign():
