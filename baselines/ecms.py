@@ -32,7 +32,7 @@ from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_E
 #: the equivalence factor of the SOC correction (fuel per battery energy at 0.3078)
 S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY
 #: A-ECMS' base factor: what :func:`tune_equivalence_factor` finds for C-3 at 16 kW from
-#: SOC 0.8 (THESIS-URBAN 2.73, NEDC 2.65), measured once, not per cycle
+#: SOC 0.8 (THESIS-URBAN 2.74, NEDC 2.65), measured once, not per cycle
 S0_ADAPTIVE = 2.7
 
 
@@ -133,13 +133,28 @@ class AdaptiveECMSPolicy(ECMSPolicy):
         return self.s + self.kp * (self.soc_target - soc)
 
 
+#: :func:`tune_equivalence_factor`'s slack: its bracket after k episodes is at most as wide
+#: as bisection's after k - this many (ITP's n0; chosen by the episodes it needs on the
+#: benchmark's training cycles, docs/baselines.md)
+TUNING_SLACK_EPISODES = 2
+
+
 def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
                             tolerance: float = CHARGE_SUSTAINING_TOLERANCE,
                             iterations: int = 14,
                             make_policy: Callable[[gym.Env, float], Any] | None = None,
                             **kwargs: Any) -> tuple[float, dict]:
-    """The constant ``s`` that ends the env's episode charge-sustaining (|dSOC| <= tolerance),
-    by bisection (a larger ``s`` makes battery energy dearer, so dSOC rises with ``s``).
+    """The constant ``s`` that ends the env's episode charge-sustaining: the search stops at
+    the first episode with |dSOC| <= tolerance / 2, after at most ``iterations`` episodes.
+
+    A larger ``s`` makes battery energy dearer, so dSOC rises with ``s`` (in steps: the
+    candidate actions are discrete). The search keeps a bracket ``[lo, hi]`` of ``s`` with
+    dSOC < 0 at ``lo`` and > 0 at ``hi`` and tries, by ITP (interpolate, truncate, project;
+    Oliveira & Takahashi, ACM TOMS 47(1), 2020), near where the straight line through the
+    two ends' dSOC crosses zero, nudged towards the bracket's middle and kept close enough
+    to it that the bracket after k episodes is never wider than bisection's after
+    k - :data:`TUNING_SLACK_EPISODES`, whatever the steps of dSOC(s). Until both ends have
+    been run it bisects.
 
     ``make_policy(env, s)`` builds the controller of a given ``s`` (default
     :class:`ECMSPolicy` over the (EMA, GEN) grid, with ``kwargs``; the power-split ECMS of
@@ -155,19 +170,36 @@ def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
                              "make_policy (pass them to make_policy instead)")
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
         raise ParameterError(f"need finite low < high, got low={low!r}, high={high!r}")
+    if not (isinstance(tolerance, (int, float)) and tolerance > 0):
+        raise ParameterError(f"tolerance must be a number > 0, got {tolerance!r}")
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise ParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
+    span = float(high) - float(low)
+    s_lo, s_hi = float(low), float(high)
+    d_lo = d_hi = None  # dSOC at the bracket's ends (None: not run)
     best: tuple[float, float, dict] | None = None
-    lo, hi = float(low), float(high)
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        m = run_episode(env, make_policy(env, mid))
+    for k in range(iterations):
+        width = s_hi - s_lo
+        mid = s_lo + 0.5 * width
+        s = mid
+        if d_lo is not None and d_hi is not None:
+            falsi = s_lo - d_lo * width / (d_hi - d_lo)  # where the line crosses zero
+            toward_mid = math.copysign(1.0, mid - falsi)
+            nudge = 0.2 / span * width**2  # ITP's truncation (its suggested k1, k2)
+            s = falsi + toward_mid * nudge if nudge <= abs(mid - falsi) else mid
+            # projection: as far from the middle as the width bound allows
+            radius = span * 2.0 ** (TUNING_SLACK_EPISODES - 1 - k) - 0.5 * width
+            if abs(s - mid) > radius:
+                s = mid - toward_mid * radius
+        m = run_episode(env, make_policy(env, s))
         d = m["delta_soc"]
         if best is None or abs(d) < abs(best[1]):
-            best = (mid, d, m)
+            best = (s, d, m)
         if abs(d) <= 0.5 * tolerance:
             break
         if d < 0:
-            lo = mid
+            s_lo, d_lo = s, d
         else:
-            hi = mid
+            s_hi, d_hi = s, d
     assert best is not None
     return best[0], best[2]

@@ -8,7 +8,7 @@ it by rule, with stable-baselines3's ``predict`` (the action in [-1, 1] that the
 linearly onto its ``equivalence_factor_range``):
 
 * :class:`SplitECMSPolicy` (``ecms-split``): a constant ``s``. ``hev-gym evaluate`` tunes it on
-  the evaluated cycle by bisection until the episode ends charge-sustaining
+  the evaluated cycle by a bracketing search until the episode ends charge-sustaining
   (:func:`tune_split_equivalence_factor`) -- **not causal**: it knows the cycle in advance.
 * :class:`AdaptiveSplitECMSPolicy` (``aecms-split``): ``s = s0 + kp * (soc_ref - soc)``,
   causal: one ``(s0, kp)`` per powertrain (:data:`AECMS_SPLIT_SETTINGS`), chosen on the
@@ -215,7 +215,7 @@ def tune_split_equivalence_factor(env: gym.Env,
                                   iterations: int = 14) -> tuple[float, dict]:
     """The constant ``s`` of :class:`SplitECMSPolicy` that ends ``env``'s episode
     charge-sustaining, by :func:`~hev_gym.baselines.ecms.tune_equivalence_factor`'s
-    bisection over the env's ``equivalence_factor_range``. Reads the whole cycle: what it
+    bracketing search over the env's ``equivalence_factor_range``. Reads the whole cycle: what it
     returns is not a causal controller's."""
     lo, hi = env_settings(env).equivalence_factor_range
     return tune_equivalence_factor(env, lo, hi, tolerance, iterations,

@@ -127,3 +127,129 @@ def test_adaptive_ecms_cannot_anticipate_the_last_deceleration():
     env = _env("C-3", "NEDC")
     m = run_episode(env, AdaptiveECMSPolicy(env))
     assert m["delta_soc"] > 0.05 and not m["charge_sustaining"]
+
+
+class _OneStepEpisode:
+    """An env whose episode is one step, its dSOC ``dsoc(s)`` of the action ``s`` (what
+    :class:`_Constant` answers): the tuner's search without a plant."""
+
+    def __init__(self, dsoc):
+        self.dsoc = dsoc
+        self.tried: list[float] = []
+
+    def reset(self, seed=None):
+        return np.zeros(1), {}
+
+    def step(self, s):
+        self.tried.append(s)
+        d = float(self.dsoc(s))
+        return np.zeros(1), 0.0, True, False, {
+            "episode_metrics": {"delta_soc": d, "charge_sustaining": abs(d) <= 0.01}}
+
+
+class _Constant:
+    def __init__(self, env, s):
+        self.s = s
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return self.s, state
+
+
+def _bisection(dsoc, low=0.5, high=8.0, iterations=14, tolerance=0.01):
+    """The tuner's former search (bisection): the episodes it needs and its closest dSOC."""
+    best = None
+    for n in range(1, iterations + 1):
+        mid = 0.5 * (low + high)
+        d = dsoc(mid)
+        best = d if best is None or abs(d) < abs(best) else best
+        if abs(d) <= 0.5 * tolerance:
+            return n, d
+        low, high = (mid, high) if d < 0 else (low, mid)
+    return iterations, best
+
+
+def _staircase(seed, steps, mean_step):
+    """A monotone step function of s on [0.5, 8] crossing zero, like dSOC(s) over a
+    discrete set of candidate actions: ``steps`` steps at random s, of random heights."""
+    rng = np.random.default_rng(seed)
+    edges = np.sort(rng.uniform(0.5, 8.0, steps))
+    levels = np.cumsum(rng.exponential(mean_step, steps + 1))
+    levels -= levels[rng.integers(2, steps - 1)] + rng.uniform(-0.004, 0.004)
+    return lambda s: levels[np.searchsorted(edges, s)]
+
+
+def _tune(dsoc, **kw):
+    env = _OneStepEpisode(dsoc)
+    s, m = tune_equivalence_factor(env, make_policy=_Constant, **kw)
+    return env, s, m
+
+
+@pytest.mark.parametrize(("steps", "mean_step"), [(12, 0.02), (200, 0.002)])
+def test_tuner_succeeds_where_bisection_did(steps, mean_step):
+    """On 200 staircases (few large steps; many small ones, as ECMS' dSOC(s) has), within
+    the episode cap: charge-sustaining (|dSOC| <= tol / 2) wherever bisection was; on the
+    fine ones in fewer episodes in all (the interpolation pays; measured 791 against 928)."""
+    ours = theirs = 0
+    for seed in range(200):
+        dsoc = _staircase(seed, steps, mean_step)
+        n_bisect, d_bisect = _bisection(dsoc)
+        env, s, m = _tune(dsoc)
+        assert len(env.tried) <= 14
+        assert m["delta_soc"] == dsoc(s)
+        if abs(d_bisect) <= 0.005:
+            assert abs(m["delta_soc"]) <= 0.005, seed
+        ours, theirs = ours + len(env.tried), theirs + n_bisect
+    if steps > 100:
+        assert ours < 0.9 * theirs, (ours, theirs)
+
+
+def test_tuner_on_a_smooth_dsoc_needs_few_episodes():
+    dsoc = lambda s: 0.04 * (s - 2.718)  # noqa: E731
+    env, _, m = _tune(dsoc)
+    assert abs(m["delta_soc"]) <= 0.005 and len(env.tried) == 3, env.tried
+    assert _bisection(dsoc)[0] == 5
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 3, 7, 14, 30])
+def test_tuner_never_runs_more_episodes_than_iterations(iterations):
+    env, s, _ = _tune(lambda s: -0.02 if s < 2.8 else 0.03, iterations=iterations)
+    assert len(env.tried) == iterations  # no s within the tolerance: it runs them all
+    assert s in env.tried
+
+
+def test_tuner_returns_the_closest_when_none_is_within_tolerance():
+    """dSOC jumps across the band (-0.02 -> +0.03 at s = 2.8): the closest end found, not
+    charge-sustaining, and the bracket closes on the jump at least as fast as bisection
+    two episodes earlier would (ITP's bound with TUNING_SLACK_EPISODES = 2)."""
+    def dsoc(s):
+        return -0.02 if s < 2.8 else 0.03
+
+    env, s, m = _tune(dsoc)
+    assert m["delta_soc"] == -0.02 and not m["charge_sustaining"]
+    assert s < 2.8 and min(abs(dsoc(x)) for x in env.tried) == 0.02
+    for k in range(1, len(env.tried) + 1):
+        lo = max([0.5] + [x for x in env.tried[:k] if x < 2.8])
+        hi = min([8.0] + [x for x in env.tried[:k] if x >= 2.8])
+        assert hi - lo <= 7.5 / 2.0 ** (k - 2) + 1e-12, (k, lo, hi)
+
+
+def test_tuner_bracket_bound_holds_when_interpolation_is_misled():
+    """A tiny dSOC above the root and a large one below draw the interpolated s to the high
+    end every time; the projection still shrinks the bracket (bound of the test above)."""
+    def dsoc(s):
+        return -1.0 if s < 1.0 else 1e-6
+
+    env, _, _ = _tune(dsoc, tolerance=1e-9)
+    assert len(env.tried) == 14
+    for k in range(1, 15):
+        lo = max([0.5] + [x for x in env.tried[:k] if x < 1.0])
+        hi = min([8.0] + [x for x in env.tried[:k] if x >= 1.0])
+        assert hi - lo <= 7.5 / 2.0 ** (k - 2) + 1e-12, (k, lo, hi)
+
+
+def test_tuner_arguments():
+    env = _OneStepEpisode(lambda s: s - 3.0)
+    for kw, match in (({"iterations": 0}, "iterations"), ({"iterations": 2.5}, "iterations"),
+                      ({"tolerance": 0.0}, "tolerance"), ({"low": 3.0, "high": 3.0}, "low <")):
+        with pytest.raises(ParameterError, match=match):
+            tune_equivalence_factor(env, make_policy=_Constant, **kw)

@@ -79,7 +79,7 @@ def test_ecms_split_tuned_on_the_cycle_is_charge_sustaining():
     assert again["delta_soc"] == pytest.approx(m["delta_soc"], abs=1e-12)
 
 
-def test_one_bisection_for_both_ecms():
+def test_one_tuner_for_both_ecms():
     """tune_equivalence_factor drives whichever controller make_policy builds."""
     env = _env()
     built = []
