@@ -25,7 +25,7 @@ from hev_gym.baselines.constant import as_batch
 from hev_gym.baselines.evaluate import run_episode
 from hev_gym.envs.reader import ObservationReader, env_settings
 from hev_gym.errors import ParameterError
-from hev_gym.plant.core import Plant
+from hev_gym.plant.core import Kinematics, Plant
 from hev_gym.plant.powertrain import batch_powertrains
 from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_EFFICIENCY
 
@@ -34,6 +34,9 @@ S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY
 #: A-ECMS' base factor: what :func:`tune_equivalence_factor` finds for C-3 at 16 kW from
 #: SOC 0.8 (THESIS-URBAN 2.74, NEDC 2.65), measured once, not per cycle
 S0_ADAPTIVE = 2.7
+#: how many steps' kinematics an :class:`ECMSPolicy` keeps, by speeds (a cycle repeats most
+#: of its speed pairs: standstill, steady cruising, a modal cycle's repeated phases)
+KINEMATICS_MEMO_SIZE = 4096
 
 
 class ECMSPolicy:
@@ -61,6 +64,7 @@ class ECMSPolicy:
         self.actions = np.stack([ema.ravel(), gen.ravel()], axis=1)
         self._lhv = settings.params.fuel.lhv_j_per_g
         self._candidates_by_n: dict[int, tuple[Plant, Plant, np.ndarray, np.ndarray]] = {}
+        self._kinematics_by_speeds: dict[tuple[bytes, bytes], Kinematics] = {}
 
     @property
     def name(self) -> str:
@@ -81,6 +85,18 @@ class ECMSPolicy:
             found = self._candidates_by_n[n_obs] = (obs_plant, plant, ema, gen)
         return found
 
+    def _kinematics(self, plant: Plant, v0: np.ndarray, v1: np.ndarray) -> Kinematics:
+        """``plant``'s kinematics of the observations' steps (speeds ``v0`` to ``v1``, zero
+        grade), computed once per distinct speeds (the plant step's costliest part here)."""
+        key = (v0.tobytes(), v1.tobytes())
+        kin = self._kinematics_by_speeds.get(key)
+        if kin is None:
+            if len(self._kinematics_by_speeds) >= KINEMATICS_MEMO_SIZE:
+                self._kinematics_by_speeds.clear()
+            kin = plant.kinematics(v0, v1, 0.0, self.settings.dt_s)
+            self._kinematics_by_speeds[key] = kin
+        return kin
+
     def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
         return np.full(soc.shape, self.s)
 
@@ -96,7 +112,7 @@ class ECMSPolicy:
         n, a = len(obs), len(self.actions)
         obs_plant, plant, ema, gen = self._candidates(n)
         # an observation's candidates share its kinematics (one vehicle, its speeds)
-        kin = obs_plant.kinematics(v0, v1, 0.0, dt)
+        kin = self._kinematics(obs_plant, v0, v1)
         res = plant.apply(kin, np.repeat(soc, a), ema, gen, dt, full=False)
         s = np.repeat(self.equivalence_factor(soc), a)
         cost = res.fuel_g + s * res.audit.battery_chemical_j / self._lhv

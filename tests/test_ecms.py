@@ -92,6 +92,24 @@ def test_shared_kinematics_choose_what_each_candidate_would(config):
                                       _every_candidate_on_its_own(pol, batch))
 
 
+
+def test_kinematics_are_kept_per_speeds_and_bounded(monkeypatch):
+    """A step's kinematics are computed once per distinct speeds (the same object again for
+    the same speeds) and no more than KINEMATICS_MEMO_SIZE are kept."""
+    import hev_gym.baselines.ecms as ecms
+
+    monkeypatch.setattr(ecms, "KINEMATICS_MEMO_SIZE", 3)
+    env = _env()
+    pol = ECMSPolicy(env, 2.7)
+    plant = pol._candidates(1)[0]
+    first = pol._kinematics(plant, np.array([5.0]), np.array([6.0]))
+    assert pol._kinematics(plant, np.array([5.0]), np.array([6.0])) is first
+    for v in (1.0, 2.0, 3.0, 4.0):
+        pol._kinematics(plant, np.array([v]), np.array([v]))
+        assert len(pol._kinematics_by_speeds) <= 3
+    assert pol._kinematics(plant, np.array([5.0]), np.array([6.0])) is not first
+
+
 def test_adaptive_ecms_feedback_sign():
     env = _env()
     pol = AdaptiveECMSPolicy(env, s0=2.7, kp=20.0, soc_target=0.8)
