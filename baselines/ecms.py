@@ -35,8 +35,9 @@ S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY
 #: SOC 0.8 (THESIS-URBAN 2.74, NEDC 2.65), measured once, not per cycle
 S0_ADAPTIVE = 2.7
 #: how many steps' kinematics an :class:`ECMSPolicy` keeps, by speeds (a cycle repeats most
-#: of its speed pairs: standstill, steady cruising, a modal cycle's repeated phases)
-KINEMATICS_MEMO_SIZE = 4096
+#: of its speed pairs: standstill, steady cruising, a modal cycle's repeated phases; the
+#: training cycles have fewer than 200 distinct ones)
+KINEMATICS_MEMO_SIZE = 1024
 
 
 class ECMSPolicy:

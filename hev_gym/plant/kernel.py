@@ -1199,7 +1199,7 @@ def kin_table(kn, present: np.ndarray) -> np.ndarray:
         block = np.asarray(getattr(kn, f), dtype=np.float64)
         if f == "m_speed_radps":
             block = block * present
-        # (broadcast_to costs more than the rest of a one-row table: only where needed)
+        # broadcast_to only where the shape differs: it is slow next to a one-row table
         cols.extend(block if block.shape == (nk, rows) else np.broadcast_to(block, (nk, rows)))
     assert len(cols) == K_M + len(M_FIELDS) * nk
     return np.ascontiguousarray(np.stack(cols, axis=1))
