@@ -100,6 +100,8 @@ SOC_INIT = 0.8
 QUICK_CYCLES: dict[str, tuple[str, ...]] = {"train": ("THESIS-URBAN",), "test": ("US06",)}
 #: the cycle of each set whose traces are drawn, when the set has it (else its first cycle)
 TRACE_CYCLES = {"train": "NEDC", "test": "WLTC-3B"}
+#: the baselines whose runs take longest (tuned on the cycle: several episodes each)
+SLOWEST = frozenset({"ecms", "ecms-split"})
 #: baselines whose traces are drawn, after each track's agent of the lowest seed
 TRACE_CONTROLLERS = ("dp", "thesis", "aecms-split")
 #: the issue's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
@@ -598,10 +600,14 @@ def run_benchmark(
         if run.cycle == trace_cycles[run.set_name] and (run.controller in TRACE_CONTROLLERS
                                                         or first_seed):
             plan[k] = dataclasses.replace(run, record=True)
+    # the slowest runs start first, so that no worker is left with one at the end while the
+    # others idle; the rows keep the plan's order
+    started = sorted(range(len(plan)), key=lambda k: plan[k].controller not in SLOWEST)
     done: list[tuple[dict[str, Any], float, Any, dict[str, float] | None] | None] = \
         [None] * len(plan)
-    for n, (i, result) in enumerate(processes.run_unordered(
-            _evaluate_run, [(r,) for r in plan], workers, processes.serial_numba), 1):
+    for n, (j, result) in enumerate(processes.run_unordered(
+            _evaluate_run, [(plan[k],) for k in started], workers, processes.serial_numba), 1):
+        i = started[j]
         done[i] = result
         run, (m, secs, _, _) = plan[i], result
         label = f"{run.controller} s{run.agent.seed}" if run.agent else run.controller
