@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import io
 import json
 import math
 import os
@@ -90,10 +91,11 @@ def _dp(env: gym.Env, cycle: Cycle, dp_plan: Any = None, **_: Any):
     return DPPolicy(dp_plan)
 
 
-def _ecms(env: gym.Env, cycle: Cycle, **_: Any):
+def _ecms(env: gym.Env, cycle: Cycle, tuning_key: str | None = None, **_: Any):
     from hev_gym.baselines.ecms import ECMSPolicy, tune_equivalence_factor
 
-    s, _ = tune_equivalence_factor(env)  # charge-sustaining on this very cycle
+    # charge-sustaining on this very cycle
+    s = _tuned_factor(tuning_key, lambda: tune_equivalence_factor(env)[0])
     return ECMSPolicy(env, s)
 
 
@@ -103,10 +105,11 @@ def _aecms(env: gym.Env, cycle: Cycle, **_: Any):
     return AdaptiveECMSPolicy(env)
 
 
-def _ecms_split(env: gym.Env, cycle: Cycle, **_: Any):
+def _ecms_split(env: gym.Env, cycle: Cycle, tuning_key: str | None = None, **_: Any):
     from hev_gym.baselines.ecms_split import SplitECMSPolicy, tune_split_equivalence_factor
 
-    s, _ = tune_split_equivalence_factor(env)  # charge-sustaining on this very cycle
+    # charge-sustaining on this very cycle
+    s = _tuned_factor(tuning_key, lambda: tune_split_equivalence_factor(env)[0])
     return SplitECMSPolicy(env, s)
 
 
@@ -273,15 +276,51 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
-def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float,
-            grid: dict[str, Any]) -> str:
+def _cache_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, *more: Any) -> str:
+    """The cache's name for a problem (powertrain, cycle, initial SOC, ``more``) solved by
+    this code (:func:`code_digest`)."""
     spec = get_config(config)
     h = hashlib.sha256(code_digest().encode())
-    h.update(repr((spec, float(em_kw), float(soc_init), round(float(soc_target), 9),
-                   sorted(grid.items()))).encode())
+    h.update(repr((spec, float(em_kw), float(soc_init), *more)).encode())
     h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())
     h.update(np.ascontiguousarray(cycle.grade_rad).tobytes())
     return h.hexdigest()[:24]
+
+
+def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target: float,
+            grid: dict[str, Any]) -> str:
+    return _cache_key(config, em_kw, cycle, soc_init, round(float(soc_target), 9),
+                      sorted(grid.items()))
+
+
+def _write_cache(path: Path, data: bytes) -> None:
+    """``data`` into the cache file ``path``, atomically; an unwritable cache is no error
+    (it is an optimisation)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+def _tuned_factor(tuning_key: str | None, tune: Callable[[], float]) -> float:
+    """The equivalence factor ``tune()`` finds (a tuning on the cycle: several episodes),
+    from the cache when ``tuning_key`` names an entry, kept there otherwise (None: no cache).
+    The tuning is deterministic, so a repeated evaluation reads what it would compute."""
+    if tuning_key is None:
+        return tune()
+    path = cache_dir().parent / "tuning" / f"{tuning_key}.json"
+    try:
+        s = json.loads(path.read_text(encoding="utf-8"))["equivalence_factor"]
+        if isinstance(s, float) and math.isfinite(s):
+            return s
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # none yet, or a damaged entry: tuned afresh
+    s = float(tune())
+    _write_cache(path, json.dumps({"equivalence_factor": s}).encode())
+    return s
 
 
 def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
@@ -324,18 +363,11 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
                       objective="fuel", **grid)
     metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
     actions = result.actions.astype(np.float32)  # what DPPolicy replays
-    if use_cache:
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = plan_path.with_name(f".{plan_path.name}.{os.getpid()}.tmp")
-            with tmp.open("wb") as f:
-                np.save(f, actions, allow_pickle=False)
-            os.replace(tmp, plan_path)  # the plan first: metrics present vouch for it
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(metrics, indent=1), encoding="utf-8")
-            os.replace(tmp, path)
-        except OSError:
-            pass  # the cache is an optimisation: an unwritable one is not an error
+    if use_cache:  # the plan first: metrics present vouch for it
+        buf = io.BytesIO()
+        np.save(buf, actions, allow_pickle=False)
+        _write_cache(plan_path, buf.getvalue())
+        _write_cache(path, json.dumps(metrics, indent=1).encode())
     metrics["_result"] = result
     if plan:
         metrics["_plan"] = DPPlan(actions, env)
@@ -493,7 +525,9 @@ def evaluate(
         make_policy, extra_env = (lambda *a, **k: loaded.policy), None
     else:
         make_policy, extra_env = POLICIES[policy]
-    opts = {"ema": ema, "gen": gen, "table": table}
+    opts = {"ema": ema, "gen": gen, "table": table,
+            "tuning_key": _cache_key(config, em_kw, cyc, soc_init, policy) if use_cache
+            else None}
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
     if extra_env is not None:
         env_kwargs.update(extra_env(cyc, **opts))

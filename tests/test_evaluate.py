@@ -82,6 +82,29 @@ def test_the_dp_policy_replays_its_cached_plan(monkeypatch):
     assert not list(cache_dir().glob(".*tmp"))
 
 
+def test_ecms_tuning_is_cached(monkeypatch):
+    import hev_gym.baselines.ecms as ecms
+
+    tuned = evaluate("ecms", "P-4", 16.0, "THESIS-URBAN", with_dp=False)
+    (entry,) = (cache_dir().parent / "tuning").glob("*.json")
+
+    def no_tuning(*_a, **_k):
+        raise AssertionError("tuned again")
+
+    monkeypatch.setattr(ecms, "tune_equivalence_factor", no_tuning)
+    assert evaluate("ecms", "P-4", 16.0, "THESIS-URBAN", with_dp=False) == tuned
+    with pytest.raises(AssertionError, match="tuned again"):  # another cycle: its own
+        evaluate("ecms", "P-4", 16.0, "ECE-15", with_dp=False)
+    with pytest.raises(AssertionError, match="tuned again"):  # no cache: tuned
+        evaluate("ecms", "P-4", 16.0, "THESIS-URBAN", with_dp=False, use_cache=False)
+    entry.write_text("{damaged", encoding="utf-8")
+    with pytest.raises(AssertionError, match="tuned again"):  # a damaged entry: tuned
+        evaluate("ecms", "P-4", 16.0, "THESIS-URBAN", with_dp=False)
+    monkeypatch.undo()
+    assert evaluate("ecms", "P-4", 16.0, "THESIS-URBAN", with_dp=False) == tuned
+    assert not list(entry.parent.glob(".*tmp"))
+
+
 def test_dp_cache_entries_are_keyed_by_the_code(monkeypatch):
     """Another code (an upgrade, an edited checkout) never reads this code's optimum."""
     from hev_gym.baselines import evaluate as ev
