@@ -141,7 +141,8 @@ _META_FIELDS = (
 def one_torch_thread() -> Iterator[None]:
     """Run torch on one thread inside the block, restoring its thread count after. A policy
     network this small gains nothing from more, and with another process keeping a core
-    busy, two threads made each action some 40x slower here (benchmarks/bench_agent.py)."""
+    busy, two threads made an agent's actions up to some 50x slower here (median of adjacent
+    runs, benchmarks/bench_agent.py)."""
     import torch
 
     threads = torch.get_num_threads()

@@ -447,9 +447,7 @@ def train(
     tb = str(out / "tensorboard") if tensorboard else None
     t0 = time.perf_counter()
     # one torch thread: repeatable (and, for these small networks, faster)
-    with contextlib.ExitStack() as stack:
-        stack.enter_context(one_torch_thread())
-        stack.callback(env.close)
+    with one_torch_thread(), contextlib.closing(env):
         if latest is not None:
             model = cls.load(run.ckpt_dir / latest["file"], env=env, device="cpu",
                              tensorboard_log=tb)

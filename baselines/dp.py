@@ -112,6 +112,7 @@ __all__ = [
     "DPResult",
     "action_dependence",
     "action_levels",
+    "plan_env_kwargs",
     "solve_dp",
 ]
 
@@ -366,18 +367,9 @@ class DPResult:
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of ``gymnasium.make(ENV_ID, ...)`` for the env this plan is for
-        (its ``soc_target``, the reward's reference, is the plan's)."""
-        return {
-            "config": self.config,
-            "em_kw": self.em_kw,
-            "cycle": self.cycle,
-            "soc_init": self.soc_init,
-            "soc_target": self.soc_target,
-            "decision_interval_s": 1,
-            "params": self.params,
-            "engine": self.engine,
-            **({"action_type": "power_split"} if self.control == "power_split" else {}),
-        }
+        (:func:`plan_env_kwargs`)."""
+        return plan_env_kwargs(self.config, self.em_kw, self.cycle, self.soc_init,
+                               self.soc_target, self.control, self.params, self.engine)
 
     def engine_share_actions(self) -> np.ndarray:
         """(T, 1) the plan as the env's ``action_type="engine_share"`` actions (float32): each
@@ -429,6 +421,26 @@ def _time_field() -> tuple[int, float, float, float, float]:
     index = field_names(fields).index("time_remaining_frac")
     spec = next(f for f in fields if f.name == "time_remaining_frac")
     return index, spec.low, spec.high, spec.obs_low, spec.obs_high
+
+
+def plan_env_kwargs(config: Any, em_kw: float, cycle: Cycle, soc_init: float,
+                    soc_target: float, control: str, params: PlantParams | None = None,
+                    engine: EngineModel | None = None) -> dict[str, Any]:
+    """Keyword arguments of ``gymnasium.make(ENV_ID, ...)`` for the env a DP plan of this
+    problem is for: one drive of its cycle, one action per second, the plan's action type
+    (``control``), and its ``soc_target``, the reward's reference (None: the defaults'
+    parameters and engine)."""
+    return {
+        "config": config,
+        "em_kw": em_kw,
+        "cycle": cycle,
+        "soc_init": soc_init,
+        "soc_target": soc_target,
+        "decision_interval_s": 1,
+        "params": params,
+        "engine": engine,
+        **({"action_type": "power_split"} if control == "power_split" else {}),
+    }
 
 
 @dataclass(frozen=True)

@@ -253,10 +253,14 @@ def _episode_cycle(cycle: str | os.PathLike[str] | Cycle, duration_s: float | No
         raise ParameterError(str(exc)) from None
 
 
+def _cache_root() -> Path:
+    """The evaluation's cache: ``$HEV_GYM_CACHE`` or ``~/.cache/hev-gym``."""
+    return Path(os.environ.get("HEV_GYM_CACHE") or Path.home() / ".cache" / "hev-gym")
+
+
 def cache_dir() -> Path:
-    """Where DP results are cached: ``$HEV_GYM_CACHE`` or ``~/.cache/hev-gym``."""
-    root = os.environ.get("HEV_GYM_CACHE") or Path.home() / ".cache" / "hev-gym"
-    return Path(root) / "dp"
+    """Where DP results are cached: ``dp/`` in ``$HEV_GYM_CACHE`` or ``~/.cache/hev-gym``."""
+    return _cache_root() / "dp"
 
 
 @functools.lru_cache(maxsize=1)
@@ -311,7 +315,7 @@ def _tuned_factor(tuning_key: str | None, tune: Callable[[], float]) -> float:
     The tuning is deterministic, so a repeated evaluation reads what it would compute."""
     if tuning_key is None:
         return tune()
-    path = cache_dir().parent / "tuning" / f"{tuning_key}.json"
+    path = _cache_root() / "tuning" / f"{tuning_key}.json"
     try:
         s = json.loads(path.read_text(encoding="utf-8"))["equivalence_factor"]
         if isinstance(s, float) and math.isfinite(s):
@@ -337,7 +341,7 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
     Called with a policy's own final SOC this is the strict equal-final-SOC comparison: the
     two then end with the same charge, so their raw fuel compares directly.
     """
-    from hev_gym.baselines.dp import DPPlan, solve_dp
+    from hev_gym.baselines.dp import DPPlan, plan_env_kwargs, solve_dp
 
     if track not in OWN_DP_GRIDS:
         raise ParameterError(f"unknown track {track!r}; valid: {', '.join(OWN_DP_GRIDS)}")
@@ -345,9 +349,7 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
     target = float(soc_init if soc_target is None else soc_target)
     path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target, grid)}.json"
     plan_path = path.with_suffix(".plan.npy")
-    env = {"config": config, "em_kw": float(em_kw), "cycle": cycle, "soc_init": soc_init,
-           "soc_target": target, "decision_interval_s": 1,
-           **({"action_type": "power_split"} if grid["control"] == "power_split" else {})}
+    env = plan_env_kwargs(config, em_kw, cycle, soc_init, target, grid["control"])
     if use_cache and path.is_file() and (not plan or plan_path.is_file()):
         try:
             metrics = json.loads(path.read_text(encoding="utf-8"))

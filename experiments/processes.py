@@ -40,14 +40,14 @@ def run_unordered(fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], worke
     """``(i, fn(*args[i]))`` for every run, as each finishes: in ``workers`` spawned
     processes (each started with ``initializer``), or one after another in this process when
     ``workers <= 1`` (without the initializer). ``fn`` and the arguments must pickle."""
-    if workers <= 1:
+    if workers <= 1 or not args:
         for i, a in enumerate(args):
             yield i, fn(*a)
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(args)) or 1,
+    with ProcessPoolExecutor(max_workers=min(workers, len(args)),
                              mp_context=mp.get_context("spawn"),
                              initializer=initializer) as pool:
         pending = {pool.submit(fn, *a): i for i, a in enumerate(args)}
