@@ -25,7 +25,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -498,9 +498,12 @@ def evaluate(
     with_dp: bool = True,
     use_cache: bool = True,
     record: bool = False,
+    env_options: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Drive one deterministic episode with ``policy`` and return its metrics (JSON-able).
 
+    ``env_options``: further env keyword arguments, applied last (e.g. ``stop_decel_mps2``;
+    not ``config``, ``em_kw``, ``cycle`` or ``soc_init``, which are arguments here).
     ``record=True`` adds ``"_episode"``, an :class:`EpisodeRecord` of the actions applied
     (not JSON-able; for replaying the episode through the plant)."""
     loaded = None
@@ -527,14 +530,21 @@ def evaluate(
         make_policy, extra_env = (lambda *a, **k: loaded.policy), None
     else:
         make_policy, extra_env = POLICIES[policy]
+    env_options = dict(env_options or {})
+    own = sorted({"config", "em_kw", "cycle", "soc_init"} & set(env_options))
+    if own:
+        raise ParameterError(f"env_options may not set {', '.join(own)}: pass them as "
+                             "evaluate's own arguments")
     opts = {"ema": ema, "gen": gen, "table": table,
-            "tuning_key": _cache_key(config, em_kw, cyc, soc_init, policy) if use_cache
+            "tuning_key": _cache_key(config, em_kw, cyc, soc_init, policy,
+                                     *sorted(env_options.items())) if use_cache
             else None}
     env_kwargs = {"config": config, "em_kw": em_kw, "cycle": cyc, "soc_init": soc_init}
     if extra_env is not None:
         env_kwargs.update(extra_env(cyc, **opts))
     if loaded is not None:  # e.g. the observation options an agent was trained with
         env_kwargs.update(loaded.env_kwargs)
+    env_kwargs.update(env_options)
     if policy == "dp":  # the charge-sustaining optimum itself (ends at SOC >= initial)
         from hev_gym.baselines.dp import DPInfeasibleError
 

@@ -37,9 +37,9 @@ def test_every_policy_evaluates_with_the_protocol_metrics(policy):
     elif r["track"] == "ema_gen":  # DP over the power split at equal final SOC is below
         assert r["percent_above_dp"] >= 0.0
     else:  # the env's ECMS resolves the split finer than DP's 41 levels (it adds the
-        # engine-alone command): up to ~1.7 % below on this short cycle (aecms-split), DP's
+        # engine-alone command): about 2 % below on this short cycle (aecms-split), DP's
         # discretisation
-        assert r["percent_above_dp"] >= -2.0
+        assert r["percent_above_dp"] >= -2.5
     assert r["track"] == ("power_split" if policy in ("dp", "ecms-split", "aecms-split",
                                                       "aecms-split-cs")
                           else "ema_gen")
@@ -148,3 +148,12 @@ def test_duration_repeats_the_cycle():
     r = evaluate("thesis-auto", "C-3", 16.0, "THESIS-URBAN", duration_s=400, with_dp=False)
     assert r["duration_s"] == 400.0
     assert "percent_above_dp" not in r
+
+
+def test_env_options_reach_the_env_and_may_not_set_the_problem():
+    base = evaluate("aecms-split-cs", "C-3", 16.0, "EUDC", with_dp=False)
+    hard = evaluate("aecms-split-cs", "C-3", 16.0, "EUDC", with_dp=False,
+                    env_options={"stop_decel_mps2": 2.0})
+    assert hard["delta_soc"] > base["delta_soc"] + 0.005  # counts less charge returned
+    with pytest.raises(ParameterError, match="env_options may not set config, cycle"):
+        evaluate("aecms-split-cs", env_options={"cycle": "UDDS", "config": "P-4"})

@@ -31,8 +31,29 @@ def test_factor_one_is_the_cycle_and_an_easier_one_is_refused():
 def test_the_table_has_a_row_per_cycle_and_factor(capsys):
     assert harder_cycles.main(["--cycles", "ECE-15", "--factors", "1,1.2"]) == 0
     out = capsys.readouterr().out
-    assert "| aecms-split-cs | C-3 | ECE-15 | 1 |" in out
-    assert "| aecms-split-cs | C-3 | ECE-15 | 1.2 |" in out
+    assert "| default | aecms-split-cs | C-3 | ECE-15 | 1 |" in out
+    assert "| default | aecms-split-cs | C-3 | ECE-15 | 1.2 |" in out
+    assert "| default | aecms-split-cs | C-3 | 2 / 2 |" in out  # the summary
+
+
+def test_reference_decelerations_and_the_feedback_centre(capsys):
+    """--stop-decels drives each policy with the env's stop_decel_mps2 at each value and
+    --feedback adds the equivalence-factor action's centre: with the gains of
+    aecms-split-cs it ends where that controller does (the same rule, read from the
+    observation's float32 values by the controller)."""
+    table = harder_cycles.rows(["aecms-split-cs"], ["C-3"], ["EUDC"], [1.0], 16.0,
+                               [0.8, 2.0], (3.0, 10.0, 100.0))
+    assert [(r["stop_decel_mps2"], r["policy"]) for r in table] == [
+        (0.8, "aecms-split-cs"), (0.8, "centre"), (2.0, "aecms-split-cs"), (2.0, "centre")]
+    for d in (0.8, 2.0):
+        a, c = (r["delta_soc"] for r in table if r["stop_decel_mps2"] == d)
+        assert c == pytest.approx(a, abs=2e-3)
+    # a harder reference stop counts less charge returned: EUDC ends higher
+    assert table[2]["delta_soc"] > table[0]["delta_soc"] + 0.005
+    assert harder_cycles.main(["--cycles", "ECE-15", "--factors", "1",
+                               "--stop-decels", "1.5", "--feedback", "3,10,200"]) == 0
+    out = capsys.readouterr().out
+    assert "| 1.5 | centre | C-3 | ECE-15 | 1 |" in out and "| 1.5 | centre | C-3 | 1 / 1 |" in out
 
 
 def test_a_bad_argument_is_one_line_and_exit_2(capsys):
@@ -42,3 +63,8 @@ def test_a_bad_argument_is_one_line_and_exit_2(capsys):
     capsys.readouterr()
     assert harder_cycles.main(["--factors", "fast"]) == 2
     assert "--factors must be comma-separated numbers >= 1, got 'fast'" in capsys.readouterr().err
+    assert harder_cycles.main(["--feedback", "3,10"]) == 2
+    assert "--feedback must be s0,kp,kp_end" in capsys.readouterr().err
+    assert harder_cycles.main(["--cycles", "ECE-15", "--factors", "1",
+                               "--stop-decels", "0"]) == 2
+    assert "stop_decel_mps2 must be in" in capsys.readouterr().err

@@ -60,6 +60,21 @@ def test_stop_regen_is_the_powertrains_measured_stop():
     np.testing.assert_allclose(c3(np.array([0.0, v0])), [0.0, c3(v0)])
 
 
+def test_stop_decel_sets_the_reference_stop():
+    """``stop_decel_mps2`` is the reference stop's deceleration: from highway speed a harder
+    stop returns less (the machines' power caps the regeneration), and the curve is the one
+    ``stop_regen_curve`` measures at that deceleration; bad values are refused by name."""
+    soft = make(stop_decel_mps2=0.8).unwrapped.settings
+    hard = make(stop_decel_mps2=2.0).unwrapped.settings
+    assert make().unwrapped.settings.stop_decel_mps2 == common.REFERENCE_STOP_DECEL_MPS2
+    assert hard.stop_regen(33.3) < 0.8 * soft.stop_regen(33.3)
+    direct = common.stop_regen_curve(hard.config, hard.em_kw, hard.params, None, 2.0)
+    np.testing.assert_array_equal(hard.stop_regen.soc, direct.soc)
+    for bad in (0.0, -1.0, float("nan"), "1.2", 50.0):
+        with pytest.raises(ValueError, match="stop_decel_mps2"):
+            make(stop_decel_mps2=bad)
+
+
 def test_stop_regen_follows_the_parameters_and_its_cache_is_bounded(tmp_path, monkeypatch):
     monkeypatch.setattr(common, "_STOP_REGEN_CACHE", dict(common._STOP_REGEN_CACHE))
     base = make().unwrapped.settings
@@ -73,7 +88,7 @@ def test_stop_regen_follows_the_parameters_and_its_cache_is_bounded(tmp_path, mo
         cache[("filler", float(k), None)] = base.stop_regen
     common.stop_regen_curve(base.config, 12.5, params)
     assert len(cache) <= 256
-    assert (repr(base.config), 12.5, params) in cache
+    assert (repr(base.config), 12.5, params, common.REFERENCE_STOP_DECEL_MPS2) in cache
 
 
 def test_only_the_kinetic_family_has_a_reference_offset():

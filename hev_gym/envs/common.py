@@ -104,6 +104,7 @@ DEFAULTS: dict[str, Any] = {
     "action_type": "ema_gen",
     "equivalence_factor_range": (1.5, 4.5),
     "equivalence_factor_feedback": None,
+    "stop_decel_mps2": None,
 }
 
 
@@ -163,31 +164,39 @@ _SOC_LIMIT_TOLERANCE = 1e-9  # SOC this close to a window bound has reached it
 
 
 #: the reference stop of :func:`stop_regen_curve`: from 144 km/h (above every shipped
-#: cycle's top speed but the 180 km/h of none) at a constant 1 m/s² (a typical stop of the
-#: modal and measured cycles), from SOC 0.7 (room for the charge it returns)
+#: cycle's top speed but the 180 km/h of none), from SOC 0.7 (room for the charge it
+#: returns), at a constant deceleration (the env's ``stop_decel_mps2``; default
+#: :data:`REFERENCE_STOP_DECEL_MPS2`)
 REFERENCE_STOP_SPEED_MPS = 40.0
-REFERENCE_STOP_DECEL_MPS2 = 1.0
 REFERENCE_STOP_SOC_INIT = 0.7
+#: the default deceleration of the reference stop: a causal controller does not know how hard
+#: the trip's last stop will be, and a harder one returns less (the machines' and the
+#: battery's power limits cap it). Chosen with ``python -m hev_gym.experiments.harder_cycles
+#: --stop-decels ...`` on the training cycles and their time-compressed versions (docs/agents.md
+#: "How far the charge sustenance carries")
+REFERENCE_STOP_DECEL_MPS2 = 1.2
 _STOP_REGEN_CACHE: dict[tuple, StopRegenCurve] = {}
 
 
 def stop_regen_curve(config: PowertrainSpec, em_kw: float, params: PlantParams,
-                     engine: EngineModel | None = None) -> StopRegenCurve:
+                     engine: EngineModel | None = None,
+                     decel_mps2: float = REFERENCE_STOP_DECEL_MPS2) -> StopRegenCurve:
     """The SOC a stop returns to this powertrain's battery by the speed it starts from, for
     the ``soc-feedback`` reward's and ``aecms-split``'s reference (SOC_target − R(v)):
-    measured on the plant over the reference stop (:data:`REFERENCE_STOP_SPEED_MPS`,
-    :data:`REFERENCE_STOP_DECEL_MPS2`) with the thesis' braking (EMA = GEN = 0). At a
+    measured on the plant over the reference stop (from :data:`REFERENCE_STOP_SPEED_MPS` at
+    ``decel_mps2``) with the thesis' braking (EMA = GEN = 0). At a
     constant deceleration a stop from v is the reference stop's tail from v, so one run gives
     the whole curve: R(v) is the SOC gained from the moment the speed is v to the standstill.
-    It counts what the machines, the axles and the battery take (C-3 16 kW: 0.029 from
-    50 km/h, 0.13 from 120 km/h; P-4 16 kW, one machine on the rear axle: 0.012 and 0.056).
+    It counts what the machines, the axles and the battery take (at 1.2 m/s², C-3 16 kW: 0.032
+    from 50 km/h, 0.123 from 120 km/h; P-4 16 kW, one machine on the rear axle: 0.012 and
+    0.057).
     Computed once per powertrain and parameter set (about 0.1 s)."""
-    key = (repr(config), float(em_kw), params) if engine is None else None
+    key = (repr(config), float(em_kw), params, float(decel_mps2)) if engine is None else None
     if key is not None and key in _STOP_REGEN_CACHE:
         return _STOP_REGEN_CACHE[key]
     from hev_gym.plant.simulate import simulate
 
-    v0, a = REFERENCE_STOP_SPEED_MPS, REFERENCE_STOP_DECEL_MPS2
+    v0, a = REFERENCE_STOP_SPEED_MPS, float(decel_mps2)
     speed = np.maximum(v0 - a * np.arange(math.ceil(v0 / a) + 1), 0.0)
     stop = Cycle("reference-stop", np.arange(speed.size, dtype=np.float64), speed,
                  np.zeros(speed.size), "hev_gym.envs.common.stop_regen_curve")
@@ -235,6 +244,8 @@ class EnvSettings:
     #: (s0, kp, kp_end): the equivalence-factor action corrects the adaptive ECMS of these
     #: gains (:meth:`feedback_command`); None: the action maps onto the range alone
     equivalence_factor_feedback: tuple[float, float, float] | None = None
+    #: the deceleration of the reference stop R(v) is measured over (:attr:`stop_regen`)
+    stop_decel_mps2: float = REFERENCE_STOP_DECEL_MPS2
 
     def feedback_command(self, u, soc, soc_target, speed_mps, remaining):
         """The equivalence factor of the action ``u`` (in [0, 1]) with
@@ -287,8 +298,9 @@ class EnvSettings:
     @property
     def stop_regen(self) -> StopRegenCurve:
         """The SOC a stop returns to this powertrain's battery by the speed it starts from
-        (:func:`stop_regen_curve`)."""
-        return stop_regen_curve(self.config, self.em_kw, self.params, self.engine)
+        at :attr:`stop_decel_mps2` (:func:`stop_regen_curve`)."""
+        return stop_regen_curve(self.config, self.em_kw, self.params, self.engine,
+                                self.stop_decel_mps2)
 
     def make_reward(self, engine: EngineModel) -> RewardFamily:
         p = self.params
@@ -510,7 +522,15 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
                 f"equivalence_factor_feedback must be (s0, kp, kp_end) with s0 > 0 and "
                 f"kp, kp_end >= 0, got {fb!r}"
             )
+    decel = a["stop_decel_mps2"]
+    if decel is None:
+        decel = REFERENCE_STOP_DECEL_MPS2
+    decel = _finite("stop_decel_mps2", decel)
+    if not 0.1 <= decel <= 10.0:
+        raise ValueError(f"stop_decel_mps2 must be in [0.1, 10] m/s² (or None: "
+                         f"{REFERENCE_STOP_DECEL_MPS2:g}), got {decel!r}")
     settings = EnvSettings(
+        stop_decel_mps2=decel,
         action_type=a["action_type"],
         equivalence_factor_range=ef,
         equivalence_factor_feedback=fb,

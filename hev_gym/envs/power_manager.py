@@ -580,6 +580,7 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `action_type` | `{action_type!r}` | `"ema_gen"` (EMA, GEN), `"power_split"` (the machine power fraction), `"engine_share"` or `"equivalence_factor"` (see Action Space) |
 | `equivalence_factor_range` | `{equivalence_factor_range!r}` | the equivalence factors of the `"equivalence_factor"` action's -1 and 1 |
 | `equivalence_factor_feedback` | `{equivalence_factor_feedback!r}` | (s0, kp, kp_end): the `"equivalence_factor"` action corrects this adaptive ECMS (see Action Space); None: it sets s alone |
+| `stop_decel_mps2` | `{stop_decel_mps2!r}` | the deceleration [m/s²] of the reference stop over which R(v), the SOC a stop from v returns, is measured (the `soc-feedback` reward's and the feedback's SOC_ref); None: `hev_gym.envs.common.REFERENCE_STOP_DECEL_MPS2` |
 
 Invalid arguments raise `ValueError` naming what was wrong and what is valid.
 

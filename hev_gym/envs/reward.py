@@ -40,7 +40,7 @@ greedy optimum).
   charging pays more), above it cheaper. The reference SOC_ref = SOC_target - R(v) counts
   the charge the vehicle's motion will return when it stops as held (v the speed at the
   step's end; R the powertrain's own :class:`StopRegenCurve`, measured on the plant: the SOC
-  a stop at 1 m/s² from v returns; ``EnvSettings.stop_regen``): a causal
+  a stop from v at the env's ``stop_decel_mps2`` returns; ``EnvSettings.stop_regen``): a causal
   controller cannot know when the last stop comes, and without it ends every cycle that
   finishes with a stop from speed high (C-3 NEDC +0.13);
 * ``soc_end_feedback`` = ``soc_feedback``'s raw value x g [g], g = max(0, 1 - remaining /
