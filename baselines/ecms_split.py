@@ -81,7 +81,7 @@ AECMS_SPLIT_DEFAULT: tuple[float, float] = (3.0, 20.0)
 #: above the power-split DP (docs/baselines.md). No test cycle was run to choose them.
 AECMS_SPLIT_CS_SETTINGS: dict[tuple[str, float], tuple[float, float, float]] = {
     ("C-3", 16.0): (3.0, 10.0, 100.0),
-    ("P-4", 16.0): (3.0, 5.0, 200.0),
+    ("P-4", 16.0): (3.2, 10.0, 200.0),
 }
 #: (s0, kp, kp_end) for every other powertrain: ``AECMS_SPLIT_DEFAULT`` and the
 #: ``soc-feedback`` reward's default end gain
