@@ -43,6 +43,8 @@ _RUN_ENV_KEYS = frozenset({"config", "em_kw", "cycle", "soc_init", "soc_target",
 
 #: the most sub-envs of one training run's vector env (each holds its rollout buffer rows)
 MAX_NUM_ENVS = 4096
+#: the most ``cycle_speedups`` factors (each adds a copy of the training cycles)
+MAX_CYCLE_SPEEDUPS = 8
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -60,6 +62,9 @@ class TrainConfig:
     warm_start: str = ""
     warm_start_socs: int = 5  #: initial SOCs per training cycle of the warm start
     warm_start_epochs: int = 30  #: least-squares passes over the warm start's steps
+    #: also train on the training cycles time-compressed by each factor, those the powertrain
+    #: follows (``hev_gym.agents.protocol.training_cycles``); () for the cycles alone
+    cycle_speedups: tuple[float, ...] = ()
     env: Mapping[str, Any] = field(default_factory=dict)
     model: Mapping[str, Any] = field(default_factory=dict)
 
@@ -78,6 +83,14 @@ class TrainConfig:
                 or not 0.0 <= lo_hi[0] <= lo_hi[1] <= 1.0:
             raise ParameterError(f"soc_init must be [low, high] in [0, 1], got {self.soc_init!r}")
         object.__setattr__(self, "soc_init", (float(lo_hi[0]), float(lo_hi[1])))
+        speedups = self.cycle_speedups
+        if not (isinstance(speedups, (list, tuple)) and len(speedups) <= MAX_CYCLE_SPEEDUPS
+                and all(isinstance(k, (int, float)) and not isinstance(k, bool)
+                        and math.isfinite(k) and 1.0 < k <= 2.0 for k in speedups)):
+            raise ParameterError(
+                f"cycle_speedups must be a list of at most {MAX_CYCLE_SPEEDUPS} factors in "
+                f"(1, 2], got {speedups!r}")
+        object.__setattr__(self, "cycle_speedups", tuple(float(k) for k in speedups))
         if not (isinstance(self.reward_scale, (int, float)) and math.isfinite(self.reward_scale)
                 and self.reward_scale > 0):
             raise ParameterError(f"reward_scale must be a number > 0, got {self.reward_scale!r}")
@@ -113,6 +126,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["soc_init"] = list(self.soc_init)
+        d["cycle_speedups"] = list(self.cycle_speedups)
         return d
 
 

@@ -22,15 +22,24 @@ Why this split:
 
 Nothing reads the test cycles to choose a model or a hyper-parameter: training evaluates on
 them periodically for the learning curves only, and the model kept is always the last one.
+
+**Harder training cycles.** A training configuration's ``cycle_speedups`` adds the training
+cycles driven faster (:func:`compressed`: speeds x k, accelerations x k²), those the
+powertrain can follow (:func:`followed`): the agent meets harder stops than the modal cycles
+hold, from the training cycles alone.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
+from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 
-__all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "resolve_cycles"]
+__all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "compressed", "followed",
+           "resolve_cycles"]
 
 TRAIN_CYCLES: tuple[str, ...] = ("ECE-15", "EUDC", "NEDC", "THESIS-URBAN", "THESIS-HIGHWAY")
 TEST_CYCLES: tuple[str, ...] = ("WLTC-3B", "UDDS", "HWFET", "US06", "FTP-75")
@@ -62,3 +71,42 @@ def resolve_cycles(spec: str | Sequence[str]) -> tuple[str, ...]:
             )
         out.append(known[name.upper()])
     return tuple(out)
+
+
+def compressed(cycle: Cycle, factor: float) -> Cycle:
+    """``cycle`` driven ``factor`` times faster: the speed at time t is factor x the original
+    speed at time factor x t (the same distance in 1/factor of the time), sampled at 1 Hz."""
+    if not factor >= 1.0:
+        raise ValueError(f"factor must be >= 1 (a harder cycle), got {factor!r}")
+    if factor == 1.0:
+        return cycle
+    n = int(np.floor(cycle.time_s[-1] / factor)) + 1
+    speed = factor * np.interp(np.arange(n) * factor, cycle.time_s, cycle.speed_mps)
+    grade = np.interp(np.arange(n) * factor, cycle.time_s, cycle.grade_rad)
+    return Cycle.from_speed_mps(f"{cycle.name}x{factor:g}", speed, grade,
+                                source=f"{cycle.name} time-compressed by {factor:g}")
+
+
+def followed(config: str, em_kw: float, cycle: Cycle, soc_init: float = 0.8) -> bool:
+    """Whether the powertrain follows the whole of ``cycle``: an episode of ``aecms-split-cs``
+    (which uses engine and machines together) from ``soc_init`` misses none of its trace."""
+    from hev_gym.baselines.evaluate import evaluate
+
+    m = evaluate("aecms-split-cs", config, em_kw, cycle, soc_init, with_dp=False,
+                 use_cache=False)
+    return m["trace_missed_s"] == 0
+
+
+def training_cycles(config: str, em_kw: float, names: Sequence[str],
+                    speedups: Sequence[float] = ()) -> list[str | Cycle]:
+    """The cycles a run trains on: ``names``, then each of them :func:`compressed` by each
+    factor of ``speedups`` where the powertrain :func:`followed` it."""
+    from hev_gym.cycles import load_cycle
+
+    out: list[str | Cycle] = list(names)
+    for k in speedups:
+        for name in names:
+            cyc = compressed(load_cycle(name), k)
+            if followed(config, em_kw, cyc):
+                out.append(cyc)
+    return out

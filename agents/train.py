@@ -51,7 +51,7 @@ import numpy as np
 
 from hev_gym.agents.artifact import Agent, one_torch_thread, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
-from hev_gym.agents.protocol import resolve_cycles
+from hev_gym.agents.protocol import resolve_cycles, training_cycles
 from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
 
@@ -100,8 +100,9 @@ def source_commit() -> str | None:
     return sha + ("+dirty" if dirty else "")
 
 
-def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence[str]):
-    """The SB3 ``VecEnv`` a run trains on: the native vector env over ``cycles``, the
+def make_train_env(cfg: TrainConfig, config: str, em_kw: float, cycles: Sequence[Any]):
+    """The SB3 ``VecEnv`` a run trains on: the native vector env over ``cycles`` (names or
+    :class:`~hev_gym.cycles.Cycle` objects), the
     discrete thesis actions for DQN, the learner's reward (:func:`learner_reward`)."""
     import gymnasium as gym
 
@@ -443,7 +444,9 @@ def train(
                             "checkpoints/latest.json"))
 
     cls = algo_class(algo)
-    env = make_train_env(cfg, identity["config"], em_kw, train_cycles)
+    env = make_train_env(cfg, identity["config"], em_kw,
+                         training_cycles(identity["config"], em_kw, train_cycles,
+                                         cfg.cycle_speedups))
     tb = str(out / "tensorboard") if tensorboard else None
     t0 = time.perf_counter()
     # one torch thread: repeatable (and, for these small networks, faster)

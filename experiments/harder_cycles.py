@@ -27,24 +27,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hev_gym.agents.protocol import compressed
 from hev_gym.cycles import Cycle
 
 SOC_INIT = 0.8
 DEFAULT_FACTORS = (1.0, 1.1, 1.2)
-
-
-def compressed(cycle: Cycle, factor: float) -> Cycle:
-    """``cycle`` driven ``factor`` times faster: the speed at time t is factor x the original
-    speed at time factor x t (the same distance in 1/factor of the time), sampled at 1 Hz."""
-    if not factor >= 1.0:
-        raise ValueError(f"factor must be >= 1 (a harder cycle), got {factor!r}")
-    if factor == 1.0:
-        return cycle
-    n = int(np.floor(cycle.time_s[-1] / factor)) + 1
-    speed = factor * np.interp(np.arange(n) * factor, cycle.time_s, cycle.speed_mps)
-    grade = np.interp(np.arange(n) * factor, cycle.time_s, cycle.grade_rad)
-    return Cycle.from_speed_mps(f"{cycle.name}x{factor:g}", speed, grade,
-                                source=f"{cycle.name} time-compressed by {factor:g}")
 
 
 class _CentreAction:

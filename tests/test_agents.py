@@ -91,6 +91,9 @@ def test_shipped_hyperparameters_load_for_every_algo():
         ('algo = "ppo"\nsoc_init = [0.9, 0.5]\n', "soc_init must be"),
         ("algo = \n", "invalid TOML"),
         ('algo = "ppo"\n[env]\nsoc_target = 0.7\n', r"\[env\] must not set soc_target"),
+        ('algo = "ppo"\ncycle_speedups = [1.0]\n', r"cycle_speedups must be .* in \(1, 2\]"),
+        ('algo = "ppo"\ncycle_speedups = 1.1\n', "cycle_speedups must be a list"),
+        ('algo = "ppo"\ncycle_speedups = [1.1, 2.5]\n', "cycle_speedups must be"),
     ],
 )
 def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
@@ -338,3 +341,26 @@ def test_one_torch_thread_restores_the_thread_count_even_on_an_error():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_cycle_speedups_add_the_compressed_training_cycles_the_powertrain_follows():
+    """``cycle_speedups`` trains on the named cycles and each of them driven k times faster,
+    leaving out those the powertrain cannot follow (C-3 misses part of EUDC at 1.2x)."""
+    from hev_gym.agents.config import TrainConfig
+    from hev_gym.agents.protocol import compressed, followed, training_cycles
+    from hev_gym.agents.train import make_train_env
+    from hev_gym.cycles import load_cycle
+
+    assert followed("C-3", 16.0, compressed(load_cycle("ECE-15"), 1.2))
+    assert not followed("C-3", 16.0, compressed(load_cycle("EUDC"), 1.2))
+    cycles = training_cycles("C-3", 16.0, ["ECE-15", "EUDC"], (1.2,))
+    assert cycles[:2] == ["ECE-15", "EUDC"] and [c.name for c in cycles[2:]] == ["ECE-15x1.2"]
+    assert training_cycles("C-3", 16.0, ["ECE-15"]) == ["ECE-15"]
+    cfg = TrainConfig(algo="ppo", num_envs=2, cycle_speedups=(1.2,))
+    assert cfg.to_dict()["cycle_speedups"] == [1.2]
+    venv = make_train_env(cfg, "C-3", 16.0, cycles)
+    try:
+        names = [c.name for c in venv.venv.vector_env.unwrapped.settings.cycles]
+    finally:
+        venv.close()
+    assert names == ["ECE-15", "EUDC", "ECE-15x1.2"]
