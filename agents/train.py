@@ -364,6 +364,17 @@ class _Run:
         _atomic_write_text(self.out / "run.json", json.dumps(doc, indent=1))
 
 
+def _same_setting(key: str, before: Any, now: Any) -> bool:
+    """Whether a run's recorded identity entry is the one asked. A training configuration
+    recorded before a setting existed holds that setting's default: it is compared completed."""
+    if key != "train_config" or before == now or not isinstance(before, dict):
+        return before == now
+    try:
+        return TrainConfig(**before).to_dict() == now
+    except (TypeError, ParameterError):  # a setting this version does not know, or a bad one
+        return False
+
+
 def _check_resume(out: Path, identity: dict[str, Any]) -> dict[str, Any]:
     p = out / "run.json"
     try:
@@ -372,7 +383,7 @@ def _check_resume(out: Path, identity: dict[str, Any]) -> dict[str, Any]:
         raise ParameterError(f"nothing to resume in {out} (no run.json)") from None
     except (OSError, ValueError):
         raise ParameterError(f"{p} is damaged; cannot resume") from None
-    diff = [k for k in _RUN_IDENTITY if prev.get(k) != identity[k]]
+    diff = [k for k in _RUN_IDENTITY if not _same_setting(k, prev.get(k), identity[k])]
     if diff:
         detail = "; ".join(f"{k}: run has {prev.get(k)!r}, asked {identity[k]!r}" for k in diff)
         raise ParameterError(f"--resume must repeat the run's settings ({detail})")

@@ -213,6 +213,31 @@ def test_run_directory_errors(tmp_path):
     train("ppo", timesteps=64, out=tmp_path / "r", hyperparams=hp, **SHORT)
     with pytest.raises(ParameterError, match="already holds a training run; pass --resume"):
         train("ppo", timesteps=64, out=tmp_path / "r", hyperparams=hp, **SHORT)
+
+
+def test_resume_reads_a_run_recorded_before_a_setting_existed(tmp_path):
+    """A run.json whose training configuration lacks a later setting holds its default: it
+    resumes; a setting that differs, or one this version does not know, is refused."""
+    import hev_gym.agents.train as tr
+
+    hp = small_hyperparams(tmp_path, "ppo")
+    out = tmp_path / "r"
+    train("ppo", timesteps=64, out=out, hyperparams=hp, **SHORT)
+    run_json = out / "run.json"
+    run = json.loads(run_json.read_text())
+    identity = {k: run[k] for k in tr._RUN_IDENTITY}
+    older = json.loads(run_json.read_text())
+    del older["train_config"]["cycle_speedups"]
+    run_json.write_text(json.dumps(older))
+    tr._check_resume(out, identity)
+    asked = {**identity, "train_config": {**identity["train_config"], "cycle_speedups": [1.1]}}
+    with pytest.raises(ParameterError, match="train_config: run has"):
+        tr._check_resume(out, asked)
+    newer = json.loads(run_json.read_text())
+    newer["train_config"]["a_later_setting"] = 1
+    run_json.write_text(json.dumps(newer))
+    with pytest.raises(ParameterError, match="train_config: run has"):
+        tr._check_resume(out, identity)
     for bad in ({"timesteps": 0}, {"seed": -1}, {"em_kw": float("nan")}):
         with pytest.raises(ParameterError):
             train("ppo", **{"timesteps": 64, "out": tmp_path / "x", **bad}, hyperparams=hp,
