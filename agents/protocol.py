@@ -39,7 +39,7 @@ from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 
 __all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "compressed", "followed",
-           "resolve_cycles"]
+           "resolve_cycles", "training_cycles"]
 
 TRAIN_CYCLES: tuple[str, ...] = ("ECE-15", "EUDC", "NEDC", "THESIS-URBAN", "THESIS-HIGHWAY")
 TEST_CYCLES: tuple[str, ...] = ("WLTC-3B", "UDDS", "HWFET", "US06", "FTP-75")
