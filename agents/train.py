@@ -367,12 +367,12 @@ class _Run:
 def _same_setting(key: str, before: Any, now: Any) -> bool:
     """Whether a run's recorded identity entry is the one asked. A training configuration
     recorded before a setting existed holds that setting's default: it is compared completed."""
-    if key != "train_config" or before == now or not isinstance(before, dict):
-        return before == now
-    try:
-        return TrainConfig(**before).to_dict() == now
-    except (TypeError, ParameterError):  # a setting this version does not know, or a bad one
-        return False
+    if key == "train_config" and isinstance(before, dict) and before != now:
+        try:
+            return TrainConfig(**before).to_dict() == now
+        except (TypeError, ParameterError):  # a setting this version does not know, or bad
+            return False
+    return before == now
 
 
 def _check_resume(out: Path, identity: dict[str, Any]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hev_gym.agents.protocol import compressed
+from hev_gym.agents.protocol import compressed, resolve_cycles
 from hev_gym.cycles import Cycle
 
 SOC_INIT = 0.8
@@ -120,8 +120,6 @@ def _numbers(option: str, text: str, what: str = "numbers") -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hev_gym.agents.protocol import resolve_cycles
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policies", default="aecms-split-cs",
                     help="comma-separated `hev-gym evaluate --policy` names")
