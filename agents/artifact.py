@@ -156,6 +156,46 @@ def one_torch_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
+def _plain_actor(policy: Any) -> Callable[[Any], Any] | None:
+    """The actor's mean as one chain of torch functions (observation tensor -> mean action
+    tensor), for the plain network stable-baselines3 builds by default -- a flatten
+    features extractor, a ``Sequential`` of ``Linear`` and ``Tanh``/``ReLU`` layers and a
+    ``Linear`` action net over a flat ``Box`` -- else None. Each function is the one the
+    module's own ``forward`` calls, so the result is bit for bit the same; calling them
+    directly leaves out ``nn.Module.__call__`` (hooks, seven times a step), about half of
+    the remaining time of a 64 x 64 network (benchmarks/bench_agent.py)."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from torch import nn
+    from torch.nn import functional
+
+    if not (isinstance(policy.observation_space, spaces.Box)
+            and len(policy.observation_space.shape) == 1
+            and type(policy.pi_features_extractor) is FlattenExtractor
+            and type(policy.mlp_extractor.policy_net) is nn.Sequential
+            and type(policy.action_net) is nn.Linear):
+        return None
+    chain: list[Callable[[Any], Any]] = []
+    for layer in (*policy.mlp_extractor.policy_net, policy.action_net):
+        if type(layer) is nn.Linear:
+            chain.append(lambda x, w=layer.weight, b=layer.bias: functional.linear(x, w, b))
+        elif type(layer) is nn.Tanh:
+            chain.append(torch.tanh)
+        elif type(layer) is nn.ReLU and not layer.inplace:
+            chain.append(torch.relu)
+        else:
+            return None
+
+    def actor(obs: Any) -> Any:
+        x = obs.float()  # preprocess_obs of a non-image Box
+        for f in chain:
+            x = f(x)
+        return x
+
+    return actor
+
+
 def gaussian_mean_action(policy: Any) -> Callable[[np.ndarray], np.ndarray] | None:
     """The deterministic action of ``policy`` (a stable-baselines3 policy) as a function of an
     observation (one or a batch), where the policy is an actor-critic one with a diagonal
@@ -166,6 +206,7 @@ def gaussian_mean_action(policy: Any) -> Callable[[np.ndarray], np.ndarray] | No
     operations, so the actions are bit-for-bit the same; it leaves out what ``predict`` does
     around them on every call (switching each module to eval mode, building a distribution
     object to take its mean), most of a small network's time (benchmarks/bench_agent.py).
+    The default network runs as :func:`_plain_actor`'s chain.
     """
     import torch
     from gymnasium import spaces
@@ -177,14 +218,26 @@ def gaussian_mean_action(policy: Any) -> Callable[[np.ndarray], np.ndarray] | No
             and not policy.squash_output):
         return None
     space = policy.action_space
+    plain = _plain_actor(policy) if policy.device.type == "cpu" else None
+    shape = policy.observation_space.shape
+
+    def general(obs: Any) -> Any:
+        features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
+        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+    actor = plain or general
 
     def mean_action(observation: np.ndarray) -> np.ndarray:
         if policy.training:  # predict's eval mode (dropout, batch norm), set once
             policy.set_training_mode(False)
-        obs, vectorized = policy.obs_to_tensor(observation)
+        observation = np.asarray(observation)
+        if plain is not None and 1 <= observation.ndim <= 2 and observation.shape[-1:] == shape:
+            vectorized = observation.ndim == 2  # obs_to_tensor of a flat Box on the CPU
+            obs = torch.as_tensor(observation.reshape((-1, *shape)))
+        else:  # any other shape: predict's own checks and errors
+            obs, vectorized = policy.obs_to_tensor(observation)
         with torch.no_grad():
-            features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
-            mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            mean = actor(obs)
         action = np.clip(mean.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
         return action if vectorized else action.squeeze(axis=0)
 

@@ -10,6 +10,7 @@ import sys
 import zipfile
 from pathlib import Path, PurePosixPath
 
+import numpy as np
 import pytest
 
 from hev_gym.agents import artifact
@@ -18,6 +19,7 @@ from hev_gym.agents.artifact import (
     PRETRAINED,
     RANKING,
     agent_track,
+    load_agent,
     pretrained_path,
     pretrained_paths,
     read_metadata,
@@ -143,3 +145,16 @@ def test_evaluate_pretrained_drives_the_chosen_agent(layout, tmp_path, monkeypat
     r = evaluate("pretrained", "C-3", 16, "THESIS-URBAN", with_dp=False)
     assert r["agent_file"] == str(layout / "ema_gen" / "C-3_16kW_s1.zip")
     assert r["track"] == "ema_gen" and r["knows_cycle"] is False
+
+
+@pytest.mark.parametrize("track", ["ema_gen", "power_split"])
+def test_shipped_agent_acts_as_sb3_predict_bit_for_bit(track):
+    agent = load_agent(PRETRAINED / track / "C-3_16kW_s0.zip")
+    obs = np.random.default_rng(3).uniform(-1.0, 1.0, (64, 7)).astype(np.float32)
+    for batch in (obs, obs[0], obs[:1], obs.astype(np.float64), obs[5].tolist()):
+        expected = np.asarray(agent.model.predict(np.asarray(batch), deterministic=True)[0],
+                              dtype=np.float32)
+        np.testing.assert_array_equal(agent.predict(batch)[0], expected)
+    # a shape the network cannot take gets stable-baselines3's own error
+    with pytest.raises(ValueError, match="Unexpected observation shape"):
+        agent.predict(np.zeros(14, dtype=np.float32))

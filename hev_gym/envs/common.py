@@ -13,6 +13,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from operator import add
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -295,10 +296,12 @@ class EnvSettings:
         lo, hi = self.soc_window
         return (soc <= lo + _SOC_LIMIT_TOLERANCE) | (soc >= hi - _SOC_LIMIT_TOLERANCE)
 
-    @property
+    @cached_property
     def stop_regen(self) -> StopRegenCurve:
         """The SOC a stop returns to this powertrain's battery by the speed it starts from
-        at :attr:`stop_decel_mps2` (:func:`stop_regen_curve`)."""
+        at :attr:`stop_decel_mps2` (:func:`stop_regen_curve`); held by the settings, since
+        the equivalence-factor feedback reads it every step and the curve cache's key
+        (the spec's repr) costs more than the step's plant."""
         return stop_regen_curve(self.config, self.em_kw, self.params, self.engine,
                                 self.stop_decel_mps2)
 
