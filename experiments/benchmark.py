@@ -556,7 +556,7 @@ def run_benchmark(
     t_start = time.perf_counter()
     say = log or (lambda _line: None)
     workers = processes.default_workers() if workers is None else workers
-    check_int("--workers", workers, 1, processes.MAX_WORKERS)
+    check_int("--workers", workers, 1, processes.max_local_workers())
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
     configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) else \

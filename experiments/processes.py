@@ -12,11 +12,15 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["MAX_WORKERS", "default_workers", "run_unordered", "serial_numba"]
+__all__ = ["MAX_WORKERS", "WORKERS_PER_CORE", "default_workers", "max_local_workers",
+           "run_unordered", "serial_numba"]
 
-#: the most local worker processes (each holds an interpreter and the plant) or Ray CPUs a
-#: command asks for
+#: the most CPUs a command asks of a Ray cluster (``--address``)
 MAX_WORKERS = 1024
+#: the most worker processes per core a command starts on this machine: the runs are
+#: CPU-bound, so more only cost memory (each holds an interpreter and the plant, and for the
+#: agents torch: about 0.5 GB)
+WORKERS_PER_CORE = 4
 
 
 def default_workers() -> int:
@@ -25,6 +29,12 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def max_local_workers() -> int:
+    """The most worker processes a command starts on this machine (``--workers``):
+    :data:`WORKERS_PER_CORE` per usable core."""
+    return WORKERS_PER_CORE * default_workers()
 
 
 def serial_numba() -> None:

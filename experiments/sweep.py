@@ -55,7 +55,7 @@ from hev_gym.atomic import (
     temporary_name,
 )
 from hev_gym.errors import Interrupted, ParameterError
-from hev_gym.experiments.processes import MAX_WORKERS, run_unordered
+from hev_gym.experiments.processes import MAX_WORKERS, max_local_workers, run_unordered
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
            "build_sweep", "run_cell", "run_sweep"]
@@ -528,7 +528,9 @@ def run_sweep(
         raise ParameterError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
     from hev_gym.params import check_int
 
-    check_int("--workers", workers, 1, MAX_WORKERS)
+    # a Ray cluster may have many machines' CPUs; anything else starts processes here
+    check_int("--workers", workers, 1, MAX_WORKERS if address is not None else
+              max_local_workers())
     if address is not None and backend != "ray":
         raise ParameterError("--address applies to --backend ray only")
     if address is not None:

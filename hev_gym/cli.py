@@ -429,7 +429,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--workers", type=int, default=None,
                    help="processes the runs are spread over (one per core; 1: in this "
-                        "process, one after another)")
+                        "process, one after another; at most 4 per core)")
     p.set_defaults(func=_cmd_benchmark)
 
     p = sub.add_parser("reproduce", help="reproduce a study of the thesis")
@@ -449,7 +449,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="local processes, or Ray (the [distributed] extra) (local)")
     p.add_argument("--address", help="ray: the cluster to join (default: a local instance)")
     p.add_argument("--workers", type=int, default=1,
-                   help="local: processes; ray: CPUs of the local instance (1)")
+                   help="local: processes; ray: CPUs of the local instance (1; at most 4 "
+                        "per core here)")
     p.add_argument("--configs", help="appendix-a: hybrids (all); benchmark: configurations "
                                      "(C-3,P-4); train: configurations (C-3)")
     p.add_argument("--em-kw", type=float, help="benchmark, train: machine rating [kW] (16)")

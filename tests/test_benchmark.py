@@ -339,6 +339,8 @@ def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
         (["--test-cycles", "MARS"], "unknown cycle or cycle set 'MARS'"),
         (["--em-kw", "-3"], "--em-kw must be a number > 0"),
         (["--workers", "0"], "--workers must be"),
+        # a few processes per core at most: each holds an interpreter, the plant and torch
+        (["--workers", "1024"], "--workers must be an integer in [1, "),
     ],
 )
 def test_user_errors_are_one_line(tmp_path, capsys, args, message):

@@ -1064,7 +1064,7 @@ def step_batch(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen, 
     if not threaded:
         _batch_range(kin, pars[0], row_of_sample, offset, cycle_index, t, soc, ema, gen,
                      command, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-                     unmet_demand_j, 0, n)
+                     unmet_demand_j, np.int64(0), n)  # (int64: see step_rows_serial)
         return
     chunks = pars.shape[0]
     for j in prange(chunks):
@@ -1324,11 +1324,19 @@ def _step_of(kin, slot, c, rint, emap, work, rec, r, soc, a, b, mode, level):
 
 
 @njit(inline="always", **_JIT)
+def _record(par):
+    """The record row of ``par``, typed as the lean steps' dummy one (a row of the ``work``
+    block, any layout), so that one compiled step serves both: a contiguous row would be
+    another specialisation of every step function, each compiled anew."""
+    return par[P_REC:P_REC + 1, :F_SIZE][0]
+
+
+@njit(inline="always", **_JIT)
 def _full_step(kin, par, r, soc, a, b, mode):
     """One full step of one vehicle (``mode`` as for :func:`_step_of`): the result tuple;
     the record in ``par[P_REC]``."""
     slot, c, rint, emap, work = _views(par)
-    return _step_of(kin, slot, c, rint, emap, work, par[P_REC, :F_SIZE], r, soc, a, b, mode,
+    return _step_of(kin, slot, c, rint, emap, work, _record(par), r, soc, a, b, mode,
                     _FULL)
 
 
@@ -1366,7 +1374,9 @@ def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
 def step_rows_serial(kin, pars, group, rows, soc, a, b, mode, out, machines):
     """Every vehicle ``i`` one full step on table row ``rows[i]`` with ``pars[group[i]]``
     (``mode`` as for :func:`_full_step`): ``out`` (O_SIZE, N) and ``machines`` (3, K, N)."""
-    _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, 0, soc.shape[0])
+    # (an int64 start: a literal 0 would compile _rows_range a second time)
+    _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, np.int64(0),
+                soc.shape[0])
 
 
 @njit(**{**_JIT, "parallel": True})
@@ -1466,7 +1476,7 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
     for i in range(lo, hi):
         par = pars[group[i]]
         slot, c, rint, emap, work = _views(par)
-        rec = par[P_REC, :F_SIZE]
+        rec = _record(par)
         dt = c[C_DT]
         nk = work.shape[1]
         tot = totals[i]
