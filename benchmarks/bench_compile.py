@@ -79,8 +79,9 @@ def run(tree: str | None, cache: str) -> dict:
     env["HEV_GYM_CACHE"] = os.path.join(cache, "hev-gym")  # DP's results: solved every time
     if tree:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [tree, env.get("PYTHONPATH")]))
+    # (cwd: the cache, so that ``python -c``'s first path entry is not a source tree)
     out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True,
-                         text=True, check=True)
+                         text=True, check=True, cwd=cache)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

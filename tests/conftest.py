@@ -1,5 +1,6 @@
 """Fixtures of the whole suite: a DP cache of the session's own, the compile notice silenced,
-benchmarks in the test's process, and the one Appendix-A reproduction three modules read."""
+benchmarks in the test's process, and the one Appendix-A reproduction three modules read;
+the plant step compiled once before the xdist workers start."""
 
 from __future__ import annotations
 
@@ -7,6 +8,23 @@ import contextlib
 import io
 
 import pytest
+
+
+def pytest_configure(config):
+    """With xdist workers, compile the plant step into numba's cache first, its entry points
+    split over processes side by side (:func:`hev_gym.plant.warmup.precompile`): else every
+    worker compiles all of them at once, each about 4.5 minutes of CPU time here. A few
+    seconds when the cache already holds them. Not in the workers themselves (they have
+    ``workerinput``), nor without workers."""
+    numprocesses = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not numprocesses:
+        return
+    import os
+
+    from hev_gym.plant import jit, warmup
+
+    os.environ.setdefault(jit.QUIET_VARIABLE, "1")  # (the notice would land in the report)
+    warmup.precompile()
 
 
 @pytest.fixture(scope="session", autouse=True)

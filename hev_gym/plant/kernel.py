@@ -1064,7 +1064,7 @@ def step_batch(kin, pars, row_of_sample, offset, cycle_index, t, soc, ema, gen, 
     if not threaded:
         _batch_range(kin, pars[0], row_of_sample, offset, cycle_index, t, soc, ema, gen,
                      command, soc_next, fuel_g, phase, mode, gear, missed, battery_chemical_j,
-                     unmet_demand_j, np.int64(0), n)  # (int64: see step_rows_serial)
+                     unmet_demand_j, np.int64(0), n)  # (int64: see step_rows_full)
         return
     chunks = pars.shape[0]
     for j in prange(chunks):
@@ -1342,7 +1342,7 @@ def _full_step(kin, par, r, soc, a, b, mode):
 
 @njit(**_JIT)
 def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
-    """Vehicles ``lo`` to ``hi - 1`` of :func:`step_rows_serial`."""
+    """Vehicles ``lo`` to ``hi - 1`` of :func:`step_rows_full`."""
     for i in range(lo, hi):
         par = pars[group[i]]
         r = rows[i]
@@ -1370,20 +1370,17 @@ def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
             machines[MACHINE_SPEED, k, i] = kin[r, K_M + M_SPEED * nk + k]
 
 
-@njit(**_JIT)
-def step_rows_serial(kin, pars, group, rows, soc, a, b, mode, out, machines):
-    """Every vehicle ``i`` one full step on table row ``rows[i]`` with ``pars[group[i]]``
-    (``mode`` as for :func:`_full_step`): ``out`` (O_SIZE, N) and ``machines`` (3, K, N)."""
-    # (an int64 start: a literal 0 would compile _rows_range a second time)
-    _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, np.int64(0),
-                soc.shape[0])
-
-
 @njit(**{**_JIT, "parallel": True})
-def step_rows_parallel(kin, pars, group, rows, soc, a, b, mode, out, machines):
-    """:func:`step_rows_serial` in ``pars.shape[0]`` ranges on numba's threads, each with its
-    own copy of the parameters (their scratch rows); every result is the serial one."""
+def step_rows_full(kin, pars, group, rows, soc, a, b, mode, out, machines, threaded):
+    """Every vehicle ``i`` one full step on table row ``rows[i]`` with ``pars[0][group[i]]``
+    (``mode`` as for :func:`_full_step`): ``out`` (O_SIZE, N) and ``machines`` (3, K, N).
+    With ``threaded``, in ``pars.shape[0]`` ranges on numba's threads, each with its own copy
+    of the parameters (their scratch rows); else in this thread (one compiled function
+    serves both ways, as :func:`step_batch`). Every result is the serial one."""
     n = soc.shape[0]
+    if not threaded:  # (an int64 start: a literal 0 would compile _rows_range a second time)
+        _rows_range(kin, pars[0], group, rows, soc, a, b, mode, out, machines, np.int64(0), n)
+        return
     chunks = pars.shape[0]
     for j in prange(chunks):
         _rows_range(kin, pars[j], group, rows, soc, a, b, mode, out, machines,
@@ -1396,7 +1393,7 @@ def _threads(n: int) -> int:
 
 
 def step_rows(kin, pars, group, rows, soc, a, b, mode) -> tuple[np.ndarray, np.ndarray]:
-    """Full steps of N vehicles (:func:`step_rows_serial`; on numba's threads for at least
+    """Full steps of N vehicles (:func:`step_rows_full`; on numba's threads for at least
     :data:`PARALLEL_MIN_VEHICLES`): ``(out, machines)``. ``pars`` (G, rows, cols): one
     ``par`` per configuration; arrays as the kernel takes them (int64 / float64)."""
     n = soc.shape[0]
@@ -1406,10 +1403,11 @@ def step_rows(kin, pars, group, rows, soc, a, b, mode) -> tuple[np.ndarray, np.n
     threads = _threads(n)
     if threads > 1:
         with _PARALLEL_LOCK:
-            step_rows_parallel(kin, np.stack([pars] * threads), group, rows, soc, a, b, mode,
-                               out, machines)
+            step_rows_full(kin, np.stack([pars] * threads), group, rows, soc, a, b, mode, out,
+                           machines, True)
     else:
-        step_rows_serial(kin, pars.copy(), group, rows, soc, a, b, mode, out, machines)
+        step_rows_full(kin, pars[np.newaxis].copy(), group, rows, soc, a, b, mode, out,
+                       machines, False)
     return out, machines
 
 
