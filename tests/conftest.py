@@ -23,7 +23,9 @@ def pytest_configure(config):
 
     from hev_gym.plant import jit, warmup
 
-    os.environ.setdefault(jit.QUIET_VARIABLE, "1")  # (the notice would land in the report)
+    # (each warm-up process would print the notice into pytest's output; the session
+    # fixture below silences it for the tests anyway)
+    os.environ.setdefault(jit.QUIET_VARIABLE, "1")
     warmup.precompile()
 
 

@@ -51,12 +51,16 @@ def _one_vehicle() -> None:
     commands.engine_share_of_command_array(-1000.0, 1000.0, 0.0, False)
 
 
+def _batch():
+    """A stepper of two vehicles and a step's (cycle index, sample, SOC) for each."""
+    return (_stepper(), np.zeros(2, np.int64), np.full(2, 10, np.int64), np.full(2, 0.7))
+
+
 def _vector() -> None:
     """The vector env's batch step, both ways (serial and on threads: one function)."""
     from hev_gym.plant import kernel
 
-    stepper = _stepper()
-    idx, t, soc = np.zeros(2, np.int64), np.full(2, 10, np.int64), np.full(2, 0.7)
+    stepper, idx, t, soc = _batch()
     stepper.step_lean(idx, t, soc, np.full(2, 0.5), np.zeros(2))
     stepper.step_lean(idx, t, soc, np.full(2, 0.5), command=kernel.COMMAND_FRACTION)
 
@@ -64,12 +68,11 @@ def _vector() -> None:
 def _rows() -> None:
     """The full steps of a batch (``Plant.apply`` and its twins, DP; serial and on threads:
     one function), their power limits and the battery's part alone (DP's shortcut)."""
-    stepper = _stepper()
-    idx, t, soc = np.zeros(2, np.int64), np.full(2, 10, np.int64), np.full(2, 0.7)
-    stepper.step(idx, t, soc, np.full(2, 0.5), np.zeros(2))
-    stepper.power_limits(idx, t, soc)
     from hev_gym.plant import kernel
 
+    stepper, idx, t, soc = _batch()
+    stepper.step(idx, t, soc, np.full(2, 0.5), np.zeros(2))
+    stepper.power_limits(idx, t, soc)
     kernel.battery_step(stepper.kernel.par, soc, np.zeros(2))
 
 
