@@ -14,6 +14,7 @@ Both follow stable-baselines3's ``predict`` protocol.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from typing import Any
@@ -23,9 +24,9 @@ import numpy as np
 
 from hev_gym.baselines.constant import as_batch
 from hev_gym.baselines.evaluate import run_episode
-from hev_gym.envs.reader import ObservationReader, env_settings
+from hev_gym.envs.reader import ObservationReader, env_settings, trace_observations
 from hev_gym.errors import ParameterError
-from hev_gym.plant.core import Kinematics, Plant
+from hev_gym.plant.core import Plant, StepTable
 from hev_gym.plant.powertrain import batch_powertrains
 from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_EFFICIENCY
 
@@ -34,10 +35,12 @@ S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY
 #: A-ECMS' base factor: what :func:`tune_equivalence_factor` finds for C-3 at 16 kW from
 #: SOC 0.8 (THESIS-URBAN 2.74, NEDC 2.65), measured once, not per cycle
 S0_ADAPTIVE = 2.7
-#: how many steps' kinematics an :class:`ECMSPolicy` keeps, by speeds (a cycle repeats most
-#: of its speed pairs: standstill, steady cruising, a modal cycle's repeated phases; the
-#: training cycles have fewer than 200 distinct ones)
+#: how many steps' kinematics an :class:`ECMSPolicy` keeps beyond its env's cycles', by speeds
+#: (observations of other traces: a cycle given at reset, a batch of a vector env's)
 KINEMATICS_MEMO_SIZE = 1024
+#: the most samples of the env's cycles an :class:`ECMSPolicy` tabulates ahead (about 18 h of
+#: driving at 1 s, some 30 MB); longer traces are tabulated as they are observed
+TRACE_STEPS_MAX = 1 << 16
 
 
 class ECMSPolicy:
@@ -65,7 +68,11 @@ class ECMSPolicy:
         self.actions = np.stack([ema.ravel(), gen.ravel()], axis=1)
         self._lhv = settings.params.fuel.lhv_j_per_g
         self._candidates_by_n: dict[int, tuple[Plant, Plant, np.ndarray, np.ndarray]] = {}
-        self._kinematics_by_speeds: dict[tuple[bytes, bytes], Kinematics] = {}
+        # every step's kinematics, tabulated, by the speeds the observation gives: those of
+        # the env's cycles computed at once here (the plant step's costliest part, done one
+        # step at a time otherwise), others as they come
+        self._trace_steps = self._tabulate_trace()
+        self._kinematics_by_speeds: dict[tuple[bytes, bytes], StepTable] = {}
 
     @property
     def name(self) -> str:
@@ -86,30 +93,58 @@ class ECMSPolicy:
             found = self._candidates_by_n[n_obs] = (obs_plant, plant, ema, gen)
         return found
 
-    def _kinematics(self, plant: Plant, v0: np.ndarray, v1: np.ndarray) -> Kinematics:
-        """``plant``'s kinematics of the observations' steps (speeds ``v0`` to ``v1``, zero
-        grade), computed once per distinct speeds (the plant step's costliest part here)."""
+    def _speeds(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The speeds [m/s] at the start and the end of the step each observation
+        describes (its speed and the upcoming acceleration)."""
+        v0 = self._reader.physical(obs, "speed_mps")
+        v1 = np.maximum(v0 + self._reader.physical(obs, "accel_mps2") * self.settings.dt_s, 0.0)
+        return v0, v1
+
+    def _tabulate_trace(self) -> dict[tuple[bytes, bytes], StepTable]:
+        """The tabulated kinematics of every step of the env's cycles, by the speeds of one
+        observation (:func:`~hev_gym.envs.reader.trace_observations`)."""
+        s = self.settings
+        if sum(c.speed_mps.size for c in s.cycles) > TRACE_STEPS_MAX:
+            return {}
+        obs, _ = as_batch(trace_observations(s), self._reader.dim)
+        v0, v1 = self._speeds(obs)
+        plant = Plant(batch_powertrains([s.config] * len(obs), s.em_kw), s.params, s.engine)
+        table = plant.tabulate(plant.kinematics(v0, v1, 0.0, s.dt_s))
+        return {(v0[k:k + 1].tobytes(), v1[k:k + 1].tobytes()): table[k]
+                for k in range(len(obs))}
+
+    def _kinematics(self, plant: Plant, v0: np.ndarray, v1: np.ndarray) -> StepTable:
+        """``plant``'s tabulated kinematics of the observations' steps (speeds ``v0`` to
+        ``v1``, zero grade), computed once per distinct speeds."""
         key = (v0.tobytes(), v1.tobytes())
-        kin = self._kinematics_by_speeds.get(key)
+        kin = self._trace_steps.get(key)
+        if kin is None:
+            kin = self._kinematics_by_speeds.get(key)
         if kin is None:
             if len(self._kinematics_by_speeds) >= KINEMATICS_MEMO_SIZE:
                 self._kinematics_by_speeds.clear()
-            kin = plant.kinematics(v0, v1, 0.0, self.settings.dt_s)
+            kin = plant.tabulate(plant.kinematics(v0, v1, 0.0, self.settings.dt_s))
             self._kinematics_by_speeds[key] = kin
         return kin
 
     def equivalence_factor(self, soc: np.ndarray) -> np.ndarray:
         return np.full(soc.shape, self.s)
 
+    def with_factor(self, s: float) -> ECMSPolicy:
+        """This policy with the equivalence factor ``s`` (A-ECMS: its base factor ``s0``),
+        sharing its tabulated steps (they do not depend on ``s``)."""
+        if not (isinstance(s, (int, float)) and math.isfinite(s)):
+            raise ParameterError(f"s must be a finite number, got {s!r}")
+        other = copy.copy(self)
+        other.s = float(s)
+        return other
+
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         obs, single = as_batch(observation, self._reader.dim)
-        r = self._reader
-        soc = r.physical(obs, "soc")
-        v0 = r.physical(obs, "speed_mps")
-        accel = r.physical(obs, "accel_mps2")
+        soc = self._reader.physical(obs, "soc")
+        v0, v1 = self._speeds(obs)
         dt = self.settings.dt_s
-        v1 = np.maximum(v0 + accel * dt, 0.0)
         n, a = len(obs), len(self.actions)
         obs_plant, plant, ema, gen = self._candidates(n)
         # an observation's candidates share its kinematics (one vehicle, its speeds)
@@ -180,8 +215,13 @@ def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
     metrics say ``charge_sustaining`` False).
     """
     if make_policy is None:
+        first: list[ECMSPolicy] = []
+
         def make_policy(e: gym.Env, s: float) -> ECMSPolicy:
-            return ECMSPolicy(e, s, **kwargs)
+            if not first:
+                first.append(ECMSPolicy(e, s, **kwargs))
+                return first[0]
+            return first[0].with_factor(s)  # its steps tabulated once for every s tried
     elif kwargs:
         raise ParameterError(f"tune_equivalence_factor: {', '.join(kwargs)} given with "
                              "make_policy (pass them to make_policy instead)")

@@ -110,6 +110,42 @@ def test_kinematics_are_kept_per_speeds_and_bounded(monkeypatch):
     assert pol._kinematics(plant, np.array([5.0]), np.array([6.0])) is not first
 
 
+@pytest.mark.parametrize("config", ["C-3", "P-4"])
+def test_steps_of_the_env_cycles_are_tabulated_ahead_as_they_would_be_one_by_one(config,
+                                                                                 monkeypatch):
+    """The kinematics ECMS tabulates ahead for the env's cycles (all at once) are, for every
+    step's speeds, bit for bit those it would compute from that one observation; an episode
+    on those cycles finds every step there; without them it chooses the same actions."""
+    import hev_gym.baselines.ecms as ecms
+
+    env = gym.make(ENV_ID, config=config, em_kw=16, cycle=["THESIS-URBAN", "ECE-15"],
+                   soc_init=0.8)
+    pol = AdaptiveECMSPolicy(env)
+    plant = pol._candidates(1)[0]
+    assert len(pol._trace_steps) > 100
+    for (b0, b1), table in list(pol._trace_steps.items())[::7]:
+        v0, v1 = np.frombuffer(b0), np.frombuffer(b1)
+        alone = plant.tabulate(plant.kinematics(v0, v1, 0.0, 1.0))
+        np.testing.assert_array_equal(table.rows, alone.rows)
+    metrics = [run_episode(env, pol)]
+    assert not pol._kinematics_by_speeds  # nothing computed during the episode
+    other = pol.with_factor(3.1)  # (what the tuner runs: the tables shared)
+    assert other._trace_steps is pol._trace_steps and (other.s, pol.s) == (3.1, 2.7)
+    env.reset(seed=0)
+    obs = np.stack([env.step(np.array([0.5, 0.5], np.float32))[0] for _ in range(150)])
+    fresh = AdaptiveECMSPolicy(env, 3.1)
+    assert len({tuple(fresh.predict(o)[0]) for o in obs}) > 1  # (steps that differ)
+    for o in obs:
+        np.testing.assert_array_equal(other.predict(o)[0], fresh.predict(o)[0])
+    monkeypatch.setattr(ecms, "TRACE_STEPS_MAX", 0)  # every step computed as it comes
+    bare = AdaptiveECMSPolicy(env)
+    assert not bare._trace_steps
+    metrics.append(run_episode(env, bare))
+    assert bare._kinematics_by_speeds
+    for k in ("fuel_g", "soc_final", "battery_chemical_j"):
+        assert metrics[0][k] == metrics[1][k], k
+
+
 def test_adaptive_ecms_feedback_sign():
     env = _env()
     pol = AdaptiveECMSPolicy(env, s0=2.7, kp=20.0, soc_target=0.8)

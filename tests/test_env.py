@@ -774,3 +774,35 @@ def test_book_keeper_block_window_reports_the_last_completed_block():
         bkm.BookKeeper(1, 10.5, "block")
     with pytest.raises(ValueError, match="window_mode"):
         bkm.BookKeeper(1, 10, "sliding")
+
+
+@pytest.mark.parametrize("kw", [
+    {"book_keeper": True, "preview_s": 3, "cycle": [URBAN, "ECE-15"]},
+    {"cycle": "ECE-15", "repetitions": 2},
+    {"cycle": "ECE-15", "duration_s": 150},
+])
+def test_trace_observations_are_the_observations_time_only_fields(kw):
+    """trace_observations: row ``off[c] + t`` holds, to the bit, the speed, acceleration,
+    wheel power and preview of every observation the env gives at sample t of cycle c (the
+    fields an ECMS reads ahead), whatever the episode's length; SOC and fuel are 0."""
+    from hev_gym.envs.reader import env_settings, trace_observations
+
+    env = make(**kw)
+    table = trace_observations(env_settings(env))
+    u = env.unwrapped
+    ix = u._index
+    trace = [ix.speed, ix.accel, ix.wheel_power, *range(ix.preview.start, ix.preview.stop)]
+    off = np.concatenate(([0], np.cumsum(u._tables.n + 1)[:-1]))
+    assert table.dtype == np.float32 and table.shape == (off[-1] + u._tables.n[-1] + 1,
+                                                         u.observation_space.shape[0])
+    assert not table[:, ix.soc].any()
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        c = u._tables.names.index(info["cycle"])
+        for k in range(10_000):
+            t = k % u._tables.n[c]
+            if k < u._E:  # (at the episode's end the upcoming step is none)
+                np.testing.assert_array_equal(obs[trace], table[off[c] + t, trace])
+            obs, _, term, trunc, _ = env.step(np.array([0.5, 0.3], np.float32))
+            if term or trunc:
+                break

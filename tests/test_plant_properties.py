@@ -278,8 +278,9 @@ def test_scalars_broadcast_like_arrays():
 @pytest.mark.parametrize("config", ["C-3", "P-4"])
 def test_kinematics_of_fewer_vehicles_are_shared(config):
     """Plant.apply on the kinematics of R vehicles for a batch of R x m of one configuration
-    (vehicle i on kin's vehicle i // m) equals it on the whole batch's own kinematics, bit
-    for bit (ECMS tries m actions on each step this way); any other width is an error."""
+    (vehicle i on kin's vehicle i // m), or on their StepTable, equals it on the whole batch's
+    own kinematics, bit for bit (ECMS tries m actions on each step this way); any other width
+    is an error."""
     rng = np.random.default_rng(3)
     r, m = 4, 6
     v0 = np.array([0.0, 5.0, 14.0, 30.0])
@@ -295,22 +296,31 @@ def test_kinematics_of_fewer_vehicles_are_shared(config):
         share = r * m // np.shape(kin.wheel_w)[-1]
         pick = np.arange(r * m) // share + (rows.start or 0)
         ref_kin = batch.kinematics(v0[pick], v1[pick], 0.01, 1.0) if share != m else own
-        for step in ("apply", "apply_split"):
-            args = (soc, ema, gen) if step == "apply" else (soc, ema)
-            shared = getattr(batch, step)(kin, *args, 1.0)
-            ref = getattr(batch, step)(ref_kin, *args, 1.0)
-            for f in StepResult._fields:
-                a, b = getattr(shared, f), getattr(ref, f)
-                if isinstance(a, EnergyAudit):
-                    for g in EnergyAudit._fields:
-                        np.testing.assert_array_equal(getattr(a, g), getattr(b, g), err_msg=g)
-                else:
-                    np.testing.assert_array_equal(a, b, err_msg=f)
-        np.testing.assert_array_equal(batch.power_limits(kin, soc, 1.0),
-                                      batch.power_limits(ref_kin, soc, 1.0))
-    five = Plant(batch_powertrains([config] * 5, 16.0)).kinematics(1.0, 2.0)
-    with pytest.raises(ParameterError, match="dividing 24"):
-        batch.apply(five, soc, ema, gen)
+        # the kinematics themselves, tabulated once (Plant.tabulate), and a table's row
+        for steps in (kin, few.tabulate(kin),
+                      *([few.tabulate(few.kinematics(v0, v1, 0.01, 1.0))[1]]
+                        if rows.start == 1 else [])):
+            for step in ("apply", "apply_split"):
+                args = (soc, ema, gen) if step == "apply" else (soc, ema)
+                shared = getattr(batch, step)(steps, *args, 1.0)
+                ref = getattr(batch, step)(ref_kin, *args, 1.0)
+                for f in StepResult._fields:
+                    a, b = getattr(shared, f), getattr(ref, f)
+                    if isinstance(a, EnergyAudit):
+                        for g in EnergyAudit._fields:
+                            np.testing.assert_array_equal(getattr(a, g), getattr(b, g),
+                                                          err_msg=g)
+                    else:
+                        np.testing.assert_array_equal(a, b, err_msg=f)
+            np.testing.assert_array_equal(batch.power_limits(steps, soc, 1.0),
+                                          batch.power_limits(ref_kin, soc, 1.0))
+    five_plant = Plant(batch_powertrains([config] * 5, 16.0))
+    five = five_plant.kinematics(1.0, 2.0)
+    for wrong in (five, five_plant.tabulate(five)):
+        with pytest.raises(ParameterError, match="dividing 24"):
+            batch.apply(wrong, soc, ema, gen)
+    with pytest.raises(IndexError, match="step 5 of a StepTable of 5"):
+        five_plant.tabulate(five)[5]
     one = Plant(batch_powertrains([config], 16.0)).kinematics(5.0, 6.0)
     with pytest.raises(ParameterError, match="one configuration"):  # not shared across two
         Plant(batch_powertrains(["C-3", "P-4"] * 2, 16.0)).apply(one, 0.8, 0.5, 0.5)

@@ -5,6 +5,8 @@ Controllers that decide from the observation (the baselines, the chapter-7 study
 env's :class:`~hev_gym.envs.common.EnvSettings` with :func:`env_settings` and read the fields
 they need by name with an :class:`ObservationReader` built from the settings' field specs
 (:mod:`hev_gym.envs.observation`): the field layout is the env's, never a copy of it.
+:func:`trace_observations` gives, before an episode, what its observations will show of the
+trace.
 """
 
 from __future__ import annotations
@@ -14,10 +16,19 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.envs.common import EnvSettings
-from hev_gym.envs.observation import FieldSpec
+from hev_gym.envs.common import (
+    CycleTables,
+    EnvSettings,
+    EpisodeCycles,
+    NormalisedTables,
+    write_time_fields,
+)
+from hev_gym.envs.observation import FieldSpec, Normaliser, observation_index
 
-__all__ = ["ObservationReader", "env_settings"]
+__all__ = ["ObservationReader", "env_settings", "trace_observations"]
+
+#: the most samples :func:`trace_observations` tabulates (about 30 MB of observations)
+TRACE_OBSERVATIONS_MAX = 1 << 20
 
 
 def env_settings(env: Any) -> EnvSettings:
@@ -68,3 +79,30 @@ class ObservationReader:
         i, f = self._spec[name]
         y = obs[:, i]
         return f.low + (y - f.obs_low) * ((f.high - f.low) / (f.obs_high - f.obs_low))
+
+
+def trace_observations(settings: EnvSettings) -> np.ndarray:
+    """The observations' time-only fields at every sample of one pass of each of the
+    settings' cycles, end to end: ``float32`` ``(S, D)``, S the samples of all cycles, with
+    SOC, the window's fuel consumption and the Book Keeper's statistics 0 -- written by the
+    envs' own code, so a row's speed and acceleration are, to the bit, those of the
+    observation at that sample. A controller that computes something per step of the trace
+    it reads from the observation (ECMS: the step's kinematics) can compute it for all steps
+    at once before the episode.
+
+    Refused (``ValueError``) for cycles of more than :data:`TRACE_OBSERVATIONS_MAX` samples
+    in all.
+    """
+    tables = CycleTables(settings)
+    if tables.speed.size > TRACE_OBSERVATIONS_MAX:
+        raise ValueError(f"trace_observations: {tables.speed.size:,} samples, more than "
+                         f"{TRACE_OBSERVATIONS_MAX:,}")
+    normalise = Normaliser(settings.fields, NormalisedTables.FIELDS)
+    ntab = NormalisedTables.build(normalise, tables, settings.preview_s > 0)
+    cycle_index = np.repeat(np.arange(len(tables.cycles)), tables.n + 1)
+    e = np.concatenate([np.arange(n + 1) for n in tables.n_list])
+    cycles = EpisodeCycles.of(tables, ntab, cycle_index)
+    x = np.zeros((ObservationReader(settings.fields).dim, e.size))
+    write_time_fields(x, observation_index(settings.fields), ntab, tables, e, e % cycles.n,
+                      e // cycles.n, cycles)
+    return normalise(x)

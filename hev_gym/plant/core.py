@@ -113,6 +113,7 @@ __all__ = [
     "Plant",
     "PlantParams",
     "StepResult",
+    "StepTable",
     "load_params",
     "params_from_mapping",
     "step_result",
@@ -307,6 +308,28 @@ class Kinematics(NamedTuple):
     assist_cap_es_w: np.ndarray  #: (K, N) engine-side assist capability while accelerating
     regen_mech_w: np.ndarray  #: (K, N) regenerative shaft power if the battery takes it
     es_engaged: np.ndarray  #: engine-side machines brake through the closed clutch
+
+
+@dataclass(frozen=True)
+class StepTable:
+    """The :class:`Kinematics` of R steps as the compiled step reads them
+    (:meth:`Plant.tabulate`): tabulated once, then stepped on as often as wanted. Accepted in
+    place of the kinematics it holds by :meth:`Plant.apply`, :meth:`Plant.power_limits`,
+    :meth:`Plant.apply_power` and :meth:`Plant.apply_split`, with the same broadcasting;
+    ``table[k]`` is step ``k`` alone (a view, no copy).
+    """
+
+    #: one row per step, the kernel's columns (``hev_gym.plant.kernel.kin_table``)
+    rows: np.ndarray
+
+    def __len__(self) -> int:
+        return self.rows.shape[0]
+
+    def __getitem__(self, k: int) -> StepTable:
+        if not -len(self) <= k < len(self):
+            raise IndexError(f"step {k} of a StepTable of {len(self)}")
+        k %= len(self)
+        return StepTable(self.rows[k:k + 1])
 
 
 class StepResult(NamedTuple):
@@ -758,26 +781,42 @@ class Plant:
             self._pars_by_dt[dt_s] = pars
         return pars
 
-    def _table(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+    def tabulate(self, kin: Kinematics) -> StepTable:
+        """``kin`` (this plant's :meth:`kinematics`, or for a batch of one configuration that
+        of fewer vehicles, as :meth:`apply` takes it) as the compiled step's table: for
+        kinematics stepped on many times (an ECMS' candidates, step after step), the table
+        is built once instead of at every call."""
+        return StepTable(self._table(kin)[0])
+
+    def _table(self, kin: Kinematics | StepTable) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's table of ``kin`` and each vehicle's row in it: a row per vehicle, or
         for a batch of one configuration a row per vehicle of ``kin`` when it is one step
         broadcast to the batch or the kinematics of fewer vehicles (:meth:`apply`)."""
         n = self.size
-        widths = ({np.shape(f)[-1] if np.ndim(f) else 0 for f in kin}
-                  if isinstance(kin, Kinematics) else set())
         one_config = self._group_first.size == 1
-        if widths == {n} and n > 1 and one_config and all(
-            np.asarray(f).strides[-1] == 0 for f in kin
-        ):
-            kin, widths = Kinematics(*[np.asarray(f)[..., :1] for f in kin]), {1}
-        elif widths == {n}:
-            return kernel.kin_table(kin, self.powertrains.present), np.arange(n, dtype=np.int64)
-        rows = widths.pop() if len(widths) == 1 else 0
+        if isinstance(kin, StepTable):
+            table, rows = kin.rows, len(kin)
+        else:
+            widths = ({np.shape(f)[-1] if np.ndim(f) else 0 for f in kin}
+                      if isinstance(kin, Kinematics) else set())
+            if widths == {n} and n > 1 and one_config and all(
+                np.asarray(f).strides[-1] == 0 for f in kin
+            ):
+                kin, widths = Kinematics(*[np.asarray(f)[..., :1] for f in kin]), {1}
+            elif widths == {n}:
+                return (kernel.kin_table(kin, self.powertrains.present),
+                        np.arange(n, dtype=np.int64))
+            rows = widths.pop() if len(widths) == 1 else 0
+            table = None
+        if table is not None and rows == n:
+            return table, np.arange(n, dtype=np.int64)
         if not (one_config and rows and n % rows == 0):
             raise ParameterError(
                 f"Plant: kin must be this plant's kinematics(...) of {n} vehicles (for a batch "
-                f"of one configuration, also of a number of vehicles dividing {n})")
-        table = kernel.kin_table(kin, self.powertrains.present[:, :rows])
+                f"of one configuration, also of a number of vehicles dividing {n}), or its "
+                f"tabulate(...) of as many; got {rows or 'mismatched shapes'}")
+        if table is None:
+            table = kernel.kin_table(kin, self.powertrains.present[:, :rows])
         return table, np.arange(n, dtype=np.int64) // (n // rows)
 
     def _step(self, kin, soc, a, b, dt_s, full, mode) -> StepResult:
