@@ -10,12 +10,19 @@ figures, not a timed test.
     python benchmarks/bench_env.py [--quick]
     python benchmarks/bench_env.py --single-cpu [--quick]
     python benchmarks/bench_env.py --vector-4096 [--quick]
+    python benchmarks/bench_env.py --make [--quick]
 
 ``--single-cpu`` prints only the single-env comparison, timed in CPU time of the process's
 thread (``time.thread_time``) over 40 (``--quick``: 20) runs of 1000 steps each, the two envs
 alternately one run at a time: the best time of each, and the median ratio of adjacent runs
 (which share the machine's load; on a machine shared with other jobs both are steadier than
 a median of wall-clock times).
+
+``--make`` prints only the time of ``gymnasium.make`` of the env on one cycle and on the five
+training cycles (what every evaluation, tuning and benchmark row pays once): min and median of
+20 (``--quick``: 10) repetitions, alternately, in the process's CPU time. To compare two trees,
+run it in each (``PYTHONPATH=DIR``; see ``benchmarks/bench_baselines.py`` for a tree unpacked
+from ``git archive``).
 """
 
 from __future__ import annotations
@@ -117,6 +124,22 @@ def _ppo_rate(env_fn, timesteps: int) -> float:
     return timesteps / (time.perf_counter() - t0)
 
 
+def _make_times(repeat: int) -> None:
+    cases = {"UDDS": dict(ENV_KWARGS, cycle="UDDS"),
+             "the 5 training cycles": dict(ENV_KWARGS, cycle=list(TRAIN_CYCLES))}
+    for kw in cases.values():  # (first use: loading the compiled step, reading the cycles)
+        gym.make(ENV_ID, **kw)
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeat):
+        for name, kw in cases.items():
+            t0 = time.process_time()
+            gym.make(ENV_ID, **kw)
+            times[name].append(time.process_time() - t0)
+    for name, t in times.items():
+        print(f"gymnasium.make({ENV_ID}, {name}): min {min(t) * 1e3:.1f} ms, median "
+              f"{statistics.median(t) * 1e3:.1f} ms ({repeat} runs, CPU time)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
@@ -124,7 +147,12 @@ def main() -> None:
                         help="only the single env against CartPole-v1, in thread CPU time")
     parser.add_argument("--vector-4096", action="store_true",
                         help="only the 4096-env vector env (in step, numba's threads)")
+    parser.add_argument("--make", action="store_true",
+                        help="only the time of gymnasium.make (env construction)")
     args = parser.parse_args()
+    if args.make:
+        _make_times(10 if args.quick else 20)
+        return
     if args.single_cpu:
         _single_env_cpu(20 if args.quick else 40)
         return

@@ -307,12 +307,25 @@ class BatchedPowertrain:
 MAX_EM_KW = 1000.0
 
 
+def _resolved(specs: Sequence[PowertrainSpec | str]) -> list[PowertrainSpec]:
+    """:func:`get_config` of each item, each distinct object looked up once (a batch is
+    mostly one powertrain many times over: a cycle's steps as vehicles)."""
+    found: dict[int, PowertrainSpec] = {}  # by id: the items live as long as the call
+    out = []
+    for s in specs:
+        spec = found.get(id(s))
+        if spec is None:
+            spec = found[id(s)] = get_config(s)
+        out.append(spec)
+    return out
+
+
 def batch_powertrains(
     specs: Sequence[PowertrainSpec | str], em_kw: float | Sequence[float] = 16.0
 ) -> BatchedPowertrain:
     """Stack powertrains (names, paths or specs) with machine ratings ``em_kw`` [kW]
     (one value for all, or one per powertrain) into a :class:`BatchedPowertrain`."""
-    specs = [get_config(s) for s in specs]
+    specs = _resolved(specs)
     n = len(specs)
     if n == 0:
         raise ParameterError("batch_powertrains needs at least one powertrain")
@@ -324,7 +337,8 @@ def batch_powertrains(
     if not np.all(np.isfinite(kw)) or np.any(kw <= 0) or np.any(kw > MAX_EM_KW):
         raise ParameterError(f"em_kw must be finite and in (0, {MAX_EM_KW:g}] kW (a road "
                              f"vehicle's electric machine), got {em_kw!r}")
-    k = max(1, max(len(s.machines) for s in specs))  # rows only for machines that exist
+    distinct = {id(s): s for s in specs}.values()
+    k = max(1, max(len(s.machines) for s in distinct))  # rows only for machines that exist
     shape = (k, n)
     present = np.zeros(shape, bool)
     position = np.zeros(shape, int)
@@ -335,8 +349,12 @@ def batch_powertrains(
     vmax = np.full(shape, 600.0)
     eff = np.ones(shape)
     inertia = np.zeros(shape)
+    columns: dict[int, list[int]] = {}  # the vehicles of each distinct spec
     for j, spec in enumerate(specs):
-        for i, m in enumerate(spec.machines):
+        columns.setdefault(id(spec), []).append(j)
+    for cols in columns.values():
+        j = np.array(cols)
+        for i, m in enumerate(specs[cols[0]].machines):
             present[i, j] = True
             position[i, j] = POS_CODE[m.position]
             flags["assist"][i, j] = m.can_assist
