@@ -332,9 +332,33 @@ def load_policy(policy: str, config: str, em_kw: float) -> LoadedPolicy:
         path = policy.removeprefix("agent:")
         if not path:
             raise ParameterError("--policy agent:PATH needs the path of an agent .zip file")
-    agent = load_agent(path)
+    agent = _loaded_agent(Path(path))
     agent.check_powertrain(config, em_kw)
     return LoadedPolicy(agent, agent.env_kwargs, str(agent.path))
+
+
+#: agents :func:`load_policy` has loaded in this process, by file (path, size, modification
+#: time): a benchmark's worker evaluates each agent on many cycles; at most this many kept
+LOADED_AGENTS_MAX = 16
+_loaded: dict[tuple[str, int, int], Agent] = {}
+
+
+def _loaded_agent(path: Path) -> Agent:
+    """:func:`load_agent` of ``path``, or the agent this process loaded from it before, if
+    the file has not changed since (its deterministic actions do not depend on earlier
+    calls)."""
+    try:
+        st = path.stat()
+        key = (str(path), st.st_size, st.st_mtime_ns)
+    except OSError:  # load_agent says what is wrong with it
+        return load_agent(path)
+    agent = _loaded.get(key)
+    if agent is None:
+        agent = load_agent(path)
+        if len(_loaded) >= LOADED_AGENTS_MAX:
+            _loaded.pop(next(iter(_loaded)))
+        _loaded[key] = agent
+    return agent
 
 
 def agent_track(metadata: Mapping[str, Any]) -> str:

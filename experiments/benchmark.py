@@ -605,76 +605,78 @@ def run_benchmark(
     started = sorted(range(len(plan)), key=lambda k: plan[k].controller not in SLOWEST)
     done: list[tuple[dict[str, Any], float, Any, dict[str, float] | None] | None] = \
         [None] * len(plan)
-    for n, (j, result) in enumerate(processes.run_unordered(
-            _evaluate_run, [(plan[k],) for k in started], workers, processes.serial_numba), 1):
-        i = started[j]
-        done[i] = result
-        run, (m, secs, _, _) = plan[i], result
-        label = f"{run.controller} s{run.agent.seed}" if run.agent else run.controller
-        above = m.get("percent_above_dp")
-        say(f"[{n}/{len(plan)}] {run.config} {run.cycle:<15} {label:<12} "
-            f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected"
-            + (f", {above:+6.2f} % above DP" if above is not None else "")
-            + f"  ({secs:.1f} s)")
-    rows: list[dict[str, Any]] = []
-    traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
-    replay_checks = []
-    for run, result in zip(plan, done, strict=True):
-        assert result is not None
-        m, secs, trace, err = result
-        agent = run.agent
-        rows.append(_row(run.controller, agent.seed if agent else None, agent, run.config,
-                         em_kw, run.set_name, m, secs))
-        if trace is not None:
-            replay_checks.append({"config": run.config, "cycle": run.cycle,
-                                  "controller": run.controller,
-                                  "seed": agent.seed if agent else None, **err})
-            traces[(run.config, run.set_name, run.controller)] = trace
-    _fill_relative(rows)
-    summaries = set_summaries(rows)
-    checks = target_checks(summaries, configs)
-    eval_s = time.perf_counter() - t_start
+    # one pool of workers for the runs and then the figures (their imports, loaded code)
+    with processes.WorkerPool(workers, processes.serial_numba) as pool:
+        for n, (j, result) in enumerate(pool.unordered(
+                _evaluate_run, [(plan[k],) for k in started]), 1):
+            i = started[j]
+            done[i] = result
+            run, (m, secs, _, _) = plan[i], result
+            label = f"{run.controller} s{run.agent.seed}" if run.agent else run.controller
+            above = m.get("percent_above_dp")
+            say(f"[{n}/{len(plan)}] {run.config} {run.cycle:<15} {label:<12} "
+                f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected"
+                + (f", {above:+6.2f} % above DP" if above is not None else "")
+                + f"  ({secs:.1f} s)")
+        rows: list[dict[str, Any]] = []
+        traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
+        replay_checks = []
+        for run, result in zip(plan, done, strict=True):
+            assert result is not None
+            m, secs, trace, err = result
+            agent = run.agent
+            rows.append(_row(run.controller, agent.seed if agent else None, agent, run.config,
+                             em_kw, run.set_name, m, secs))
+            if trace is not None:
+                replay_checks.append({"config": run.config, "cycle": run.cycle,
+                                      "controller": run.controller,
+                                      "seed": agent.seed if agent else None, **err})
+                traces[(run.config, run.set_name, run.controller)] = trace
+        _fill_relative(rows)
+        summaries = set_summaries(rows)
+        checks = target_checks(summaries, configs)
+        eval_s = time.perf_counter() - t_start
 
-    import hev_gym
+        import hev_gym
 
-    meta = {
-        "format": "hev-gym-benchmark/1",
-        "hev_gym_version": hev_gym.__version__,
-        "commit": source_commit(),
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "command": command,
-        "settings": {
-            "quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
-            "soc_init": SOC_INIT, "sets": {k: list(v) for k, v in sets.items()},
-            "controllers": [*dict.fromkeys(c for a in agents.values()
-                                           for c in agent_controllers(a)), *baselines],
-            "tracks": dict(TRACKS),
-            "agents_source": str(agents_dir) if agents_dir is not None else "pretrained",
-            "dp_grid": dict(DP_GRID), "own_dp_grids": {k: dict(v) for k, v in
-                                                       OWN_DP_GRIDS.items()},
-            "trace_cycles": trace_cycles, "targets": TARGETS,
-        },
-        "agents": {c: [{"seed": a.seed, "path": str(a.path), "algo": a.algo,
-                        "track": a.track, "action_type": a.action_type,
-                        "controller": a.controller,
-                        "timesteps": a.metadata.get("timesteps"),
-                        "train_cycles": a.metadata.get("train_cycles"),
-                        "commit": a.metadata.get("commit")} for a in agents[c]]
-                   for c in configs},
-        "agents_note": agents_note,
-    }
-    doc = {
-        **meta,
-        "rows": rows,
-        "cycle_stats": cycle_stats(rows),
-        "summaries": summaries,
-        "checks": checks,
-        "replay_checks": replay_checks,
-    }
-    # results.json is written last and says the run finished: an earlier run's must not vouch
-    # for this run's report files if writing them fails (e.g. the disk fills up)
-    remove_output(out / "results.json")
-    written = benchmark_report.write_report(out, doc, agents, traces, workers)
+        meta = {
+            "format": "hev-gym-benchmark/1",
+            "hev_gym_version": hev_gym.__version__,
+            "commit": source_commit(),
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": command,
+            "settings": {
+                "quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
+                "soc_init": SOC_INIT, "sets": {k: list(v) for k, v in sets.items()},
+                "controllers": [*dict.fromkeys(c for a in agents.values()
+                                               for c in agent_controllers(a)), *baselines],
+                "tracks": dict(TRACKS),
+                "agents_source": str(agents_dir) if agents_dir is not None else "pretrained",
+                "dp_grid": dict(DP_GRID), "own_dp_grids": {k: dict(v) for k, v in
+                                                           OWN_DP_GRIDS.items()},
+                "trace_cycles": trace_cycles, "targets": TARGETS,
+            },
+            "agents": {c: [{"seed": a.seed, "path": str(a.path), "algo": a.algo,
+                            "track": a.track, "action_type": a.action_type,
+                            "controller": a.controller,
+                            "timesteps": a.metadata.get("timesteps"),
+                            "train_cycles": a.metadata.get("train_cycles"),
+                            "commit": a.metadata.get("commit")} for a in agents[c]]
+                       for c in configs},
+            "agents_note": agents_note,
+        }
+        doc = {
+            **meta,
+            "rows": rows,
+            "cycle_stats": cycle_stats(rows),
+            "summaries": summaries,
+            "checks": checks,
+            "replay_checks": replay_checks,
+        }
+        # results.json is written last and says the run finished: an earlier run's must not vouch
+        # for this run's report files if writing them fails (e.g. the disk fills up)
+        remove_output(out / "results.json")
+        written = benchmark_report.write_report(out, doc, agents, traces, pool)
     ranking_path = out / RANKING_FILE
     if any(agents.values()):
         from hev_gym.agents.artifact import PRETRAINED

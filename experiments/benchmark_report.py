@@ -30,6 +30,7 @@ from hev_gym.experiments.benchmark import (
     is_agent,
     results_csv,
 )
+from hev_gym.experiments.processes import WorkerPool
 
 Block = tuple  # ("h", level, text) | ("p", text) | ("table", header, rows) | ("fig", name, caption)
 
@@ -604,10 +605,11 @@ _FIGURES = {"soc": soc_figure, "power_split": power_split_figure,
 
 
 def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict,
-                 workers: int = 1) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
+                 pool: WorkerPool | None = None,
+                 ) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
     """The figures as PNG bytes by file name, (name, caption) in report order, and notes;
-    drawn on ``workers`` processes (:mod:`hev_gym.experiments.processes`)."""
-    from hev_gym.experiments.processes import run_unordered
+    drawn on ``pool``'s workers (:mod:`hev_gym.experiments.processes`), or in this
+    process."""
 
     st = doc["settings"]
     cycles = st["trace_cycles"]
@@ -638,7 +640,7 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
                  ("operating_points", config, own, cycles)),
             ]
     drawn_png: list[tuple[bytes | None, list[str]] | None] = [None] * len(jobs)
-    for i, result in run_unordered(_figure_png, [job for _, _, job in jobs], workers):
+    for i, result in (pool or WorkerPool(1)).unordered(_figure_png, [job for _, _, job in jobs]):
         drawn_png[i] = result
     png: dict[str, bytes] = {}
     order: list[tuple[str, str]] = []
@@ -655,10 +657,10 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
 
 # ---------------------------------------------------------------------------- writing
 def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
-                 traces: dict, workers: int = 1) -> list[Path]:
+                 traces: dict, pool: WorkerPool | None = None) -> list[Path]:
     """Write figures, ``results.csv``, ``report.md``, ``headline.md`` and ``report.html``
-    into ``out`` (each atomically; the figures drawn on ``workers`` processes); returns their
-    paths. ``results.json`` is the caller's."""
+    into ``out`` (each atomically; the figures drawn on ``pool``'s workers, or in this
+    process); returns their paths. ``results.json`` is the caller's."""
     written: list[Path] = []
     figure_note = None
     try:
@@ -668,7 +670,7 @@ def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
         figure_note = ("Figures unavailable: matplotlib is not installed "
                        "(pip install 'hev-gym[plot]'); every table above is complete.")
     else:
-        png, figures, notes = make_figures(doc, agents, traces, workers)
+        png, figures, notes = make_figures(doc, agents, traces, pool)
         if notes:
             figure_note = "; ".join(notes) + "."
     fig_dir = out / "figures"

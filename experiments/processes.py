@@ -12,8 +12,8 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-__all__ = ["MAX_WORKERS", "WORKERS_PER_CORE", "default_workers", "max_local_workers",
-           "run_unordered", "serial_numba"]
+__all__ = ["MAX_WORKERS", "WORKERS_PER_CORE", "WorkerPool", "default_workers",
+           "max_local_workers", "run_unordered", "serial_numba"]
 
 #: the most CPUs a command asks of a Ray cluster (``--address``)
 MAX_WORKERS = 1024
@@ -45,22 +45,45 @@ def serial_numba() -> None:
     numba.set_num_threads(1)
 
 
-def run_unordered(fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], workers: int,
-                  initializer: Callable[[], None] | None = None) -> Iterator[tuple[int, Any]]:
-    """``(i, fn(*args[i]))`` for every run, as each finishes: in ``workers`` spawned
-    processes (each started with ``initializer``), or one after another in this process when
-    ``workers <= 1`` (without the initializer). ``fn`` and the arguments must pickle."""
-    if workers <= 1 or not args:
-        for i, a in enumerate(args):
-            yield i, fn(*a)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+class WorkerPool:
+    """Worker processes kept for several rounds of runs (:meth:`unordered`): up to
+    ``workers`` spawned processes, each started with ``initializer``, started at the first
+    round (no more than it has runs) and reused by the next ones, their imports and loaded
+    code kept; with ``workers <= 1`` the runs go one after another in this process (without
+    the initializer). Leaving the ``with`` block (or :meth:`close`) stops the workers."""
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(args)),
-                             mp_context=mp.get_context("spawn"),
-                             initializer=initializer) as pool:
-        pending = {pool.submit(fn, *a): i for i, a in enumerate(args)}
+    def __init__(self, workers: int, initializer: Callable[[], None] | None = None) -> None:
+        self.workers = workers
+        self._initializer = initializer
+        self._pool: Any = None
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def unordered(self, fn: Callable[..., Any],
+                  args: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(*args[i]))`` for every run, as each finishes. ``fn`` and the arguments
+        must pickle."""
+        if self.workers <= 1 or not args:
+            for i, a in enumerate(args):
+                yield i, fn(*a)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(args)),
+                                             mp_context=mp.get_context("spawn"),
+                                             initializer=self._initializer)
+        pending = {self._pool.submit(fn, *a): i for i, a in enumerate(args)}
         try:
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -70,3 +93,12 @@ def run_unordered(fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], worke
         finally:
             for fut in pending:
                 fut.cancel()
+
+
+def run_unordered(fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], workers: int,
+                  initializer: Callable[[], None] | None = None) -> Iterator[tuple[int, Any]]:
+    """``(i, fn(*args[i]))`` for every run, as each finishes: in ``workers`` spawned
+    processes (each started with ``initializer``), or one after another in this process when
+    ``workers <= 1`` (without the initializer); one round of a :class:`WorkerPool`."""
+    with WorkerPool(workers, initializer) as pool:
+        yield from pool.unordered(fn, args)

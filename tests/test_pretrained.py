@@ -4,6 +4,7 @@ agent ``--policy pretrained`` takes."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import sys
@@ -158,3 +159,17 @@ def test_shipped_agent_acts_as_sb3_predict_bit_for_bit(track):
     # a shape the network cannot take gets stable-baselines3's own error
     with pytest.raises(ValueError, match="Unexpected observation shape"):
         agent.predict(np.zeros(14, dtype=np.float32))
+
+
+def test_an_agent_file_is_loaded_once_per_process_until_it_changes(tmp_path):
+    """load_policy keeps the agents it loaded (a benchmark's worker drives each on many
+    cycles) and loads a file again once it has changed."""
+    shipped = artifact.pretrained_paths("C-3", 16.0)[0]
+    path = tmp_path / shipped.name
+    shutil.copyfile(shipped, path)
+    first = artifact.load_policy(f"agent:{path}", "C-3", 16.0).policy
+    assert artifact.load_policy(f"agent:{path}", "C-3", 16.0).policy is first
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    again = artifact.load_policy(f"agent:{path}", "C-3", 16.0).policy
+    assert again is not first and again.path == path

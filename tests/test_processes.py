@@ -1,0 +1,31 @@
+"""Worker processes (hev_gym.experiments.processes): rounds of runs on one pool."""
+
+from __future__ import annotations
+
+import os
+
+import numba
+import pytest
+
+from hev_gym.experiments.processes import WorkerPool, run_unordered, serial_numba
+
+
+def test_a_pool_keeps_its_workers_for_the_next_round():
+    """Two rounds on one WorkerPool run on the same (at most ``workers``) spawned processes,
+    each started with the initializer; every run's result comes back with its index."""
+    with WorkerPool(2, serial_numba) as pool:
+        first = dict(pool.unordered(os.getpid, [()] * 6))
+        second = dict(pool.unordered(os.getpid, [()] * 6))
+        threads = {n for _, n in pool.unordered(numba.get_num_threads, [()] * 4)}
+    assert sorted(first) == sorted(second) == list(range(6))
+    workers = set(first.values())
+    assert 1 <= len(workers) <= 2 and os.getpid() not in workers
+    assert set(second.values()) <= workers
+    assert threads == {1}  # (serial_numba in every worker)
+
+
+def test_one_worker_runs_in_this_process_and_errors_reach_the_caller():
+    assert dict(run_unordered(os.getpid, [()] * 3, 1)) == dict.fromkeys(range(3), os.getpid())
+    assert list(run_unordered(os.getpid, [], 2)) == []
+    with pytest.raises(ValueError, match="invalid literal"), WorkerPool(2) as pool:
+        list(pool.unordered(int, [("1",), ("x",)]))
