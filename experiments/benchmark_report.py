@@ -528,7 +528,7 @@ def soc_figure(config: str, traces: dict, cycles: dict[str, str]):
 def power_split_figure(config: str, traces: dict, cycles: dict[str, str]):
     ctrls = _trace_controllers(config, traces)
     fig = _new_figure(12, 2.3 * len(ctrls) + 0.6)
-    axes = np.atleast_2d(fig.subplots(len(ctrls), 2, squeeze=False))
+    axes = np.atleast_2d(fig.subplots(len(ctrls), 2, squeeze=False, sharex="col"))
     for i, c in enumerate(ctrls):
         for j, set_name in enumerate(SETS):
             ax = axes[i, j]
