@@ -37,6 +37,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
+from hev_gym.params import comma_list
 
 __all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "compressed", "followed",
            "resolve_cycles", "training_cycles"]
@@ -54,7 +55,7 @@ def resolve_cycles(spec: str | Sequence[str]) -> tuple[str, ...]:
     if isinstance(spec, str):
         if spec in CYCLE_SETS:
             return CYCLE_SETS[spec]
-        names = [s.strip() for s in spec.split(",") if s.strip()]
+        names = comma_list(spec)
     else:
         names = [str(s) for s in spec]
     if not names:

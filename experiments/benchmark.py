@@ -62,6 +62,7 @@ import numpy as np
 from hev_gym.atomic import atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import ParameterError
 from hev_gym.experiments import processes
+from hev_gym.params import comma_list
 
 __all__ = [
     "CONTROLLERS",
@@ -455,7 +456,7 @@ def _resolve_sets(quick: bool, train_cycles, test_cycles) -> dict[str, tuple[str
 def _resolve_controllers(controllers) -> tuple[str, ...]:
     if controllers is None:
         return CONTROLLERS
-    names = [c.strip() for c in controllers.split(",")] if isinstance(controllers, str) \
+    names = comma_list(controllers) if isinstance(controllers, str) \
         else [str(c) for c in controllers]
     names = [c for c in names if c]
     bad = [c for c in names if c not in CONTROLLERS]
@@ -559,8 +560,7 @@ def run_benchmark(
     check_int("--workers", workers, 1, processes.max_local_workers())
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
-    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) else \
-        list(configs)
+    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
     configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
     if not configs:
         raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")

@@ -29,6 +29,7 @@ import numpy as np
 
 from hev_gym.agents.protocol import compressed, resolve_cycles
 from hev_gym.cycles import Cycle
+from hev_gym.params import comma_list, comma_numbers
 
 SOC_INIT = 0.8
 DEFAULT_FACTORS = (1.0, 1.1, 1.2)
@@ -108,17 +109,6 @@ def summary(table: Sequence[dict]) -> list[dict]:
              "followed": n} for (d, p, c), (cs, n) in groups.items()]
 
 
-def _list(text: str) -> list[str]:
-    return [x.strip() for x in text.split(",") if x.strip()]
-
-
-def _numbers(option: str, text: str, what: str = "numbers") -> list[float]:
-    try:
-        return [float(x) for x in _list(text)]
-    except ValueError:
-        raise ValueError(f"{option} must be comma-separated {what}, got {text!r}") from None
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policies", default="aecms-split-cs",
@@ -135,13 +125,14 @@ def main(argv: list[str] | None = None) -> int:
                          "centre with these gains (policy 'centre')")
     args = ap.parse_args(argv)
     try:
-        factors = _numbers("--factors", args.factors, "numbers >= 1")
-        decels = _numbers("--stop-decels", args.stop_decels) or [None]
-        feedback = _numbers("--feedback", args.feedback) or None
+        factors = comma_numbers("--factors", args.factors, "numbers >= 1")
+        decels = comma_numbers("--stop-decels", args.stop_decels) or [None]
+        feedback = comma_numbers("--feedback", args.feedback) or None
         if feedback is not None and len(feedback) != 3:
             raise ValueError(f"--feedback must be s0,kp,kp_end, got {args.feedback!r}")
         t0 = time.perf_counter()
-        table = rows(_list(args.policies), _list(args.configs), resolve_cycles(args.cycles),
+        table = rows(comma_list(args.policies), comma_list(args.configs),
+                     resolve_cycles(args.cycles),
                      factors, args.em_kw, decels, None if feedback is None else tuple(feedback))
     except ValueError as exc:  # ParameterError and CycleError are ValueErrors
         print(f"error: {exc}", file=sys.stderr)

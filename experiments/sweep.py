@@ -56,6 +56,7 @@ from hev_gym.atomic import (
 )
 from hev_gym.errors import Interrupted, ParameterError
 from hev_gym.experiments.processes import MAX_WORKERS, max_local_workers, run_unordered
+from hev_gym.params import comma_list
 
 __all__ = ["BACKENDS", "SWEEPS", "Cell", "Sweep", "SweepInterrupted", "SweepResult",
            "build_sweep", "run_cell", "run_sweep"]
@@ -204,8 +205,7 @@ def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycl
 
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
-    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
-        else list(configs)
+    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
     configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
     if not configs:
         raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")
@@ -280,8 +280,7 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
     if not seeds:
         raise ParameterError(f"--seeds must be integers in [0, {MAX_SEED}], comma-separated "
                              "(e.g. 0,1,2)")
-    configs = [s.strip() for s in configs.split(",")] if isinstance(configs, str) \
-        else list(configs)
+    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
     configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
     if not configs:
         raise ParameterError("no configuration given (e.g. --configs C-3)")
@@ -404,7 +403,7 @@ def build_sweep(name: str, **options: Any) -> Sweep:
     if name == "appendix-a":
         configs = kw["configs"]
         if isinstance(configs, str):
-            configs = [c.strip() for c in configs.split(",") if c.strip()]
+            configs = comma_list(configs)
         params, cells = _appendix_cells(configs)
         return Sweep(name, params, cells, _appendix_rows, _appendix_csv)
     if name == "benchmark":

@@ -42,6 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.errors import ParameterError
+from hev_gym.params import comma_list, comma_numbers
+
 #: the default grid: s0 around the bisection's charge-sustaining factors (C-3 2.7-2.95,
 #: P-4 2.2-3.2 on the training cycles), kp from gentle to stiff
 S0_GRID = (2.6, 2.7, 2.8, 2.9, 3.0, 3.1, 3.2)
@@ -103,7 +106,11 @@ def choose_charge_sustaining(candidates: Sequence[dict[str, Any]]) -> dict[str, 
 
 
 def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.split(",") if x.strip())
+    """An argparse ``type``: comma-separated numbers."""
+    try:
+        return tuple(comma_numbers("the list", text))
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     strict = any(k > 0 for k in args.kp_end)
     t0 = time.perf_counter()
-    for config in [c.strip() for c in args.configs.split(",") if c.strip()]:
+    for config in comma_list(args.configs):
         rows = [score(config, args.em_kw, s0, kp, TRAIN_CYCLES, kp_end)
                 for s0 in args.s0 for kp in args.kp for kp_end in args.kp_end]
         best = choose_charge_sustaining(rows) if strict else choose(rows)

@@ -187,6 +187,20 @@ def check_int(name: str, value: Any, low: int, high: int) -> int:
     return value
 
 
+def comma_list(text: str) -> list[str]:
+    """The items of a comma-separated command-line list, stripped, empty ones dropped."""
+    return [item for item in (x.strip() for x in text.split(",")) if item]
+
+
+def comma_numbers(name: str, text: str, what: str = "numbers") -> list[float]:
+    """The numbers of a comma-separated command-line list (:func:`comma_list`); a
+    ParameterError naming option ``name`` and ``what`` it takes for anything else."""
+    try:
+        return [float(x) for x in comma_list(text)]
+    except ValueError:
+        raise ParameterError(f"{name} must be comma-separated {what}, got {text!r}") from None
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
