@@ -576,7 +576,7 @@ def run_benchmark(
         from hev_gym.errors import MissingExtraError, require_extra
 
         try:
-            require_extra("train", "stable_baselines3", "torch")
+            require_extra("train", "stable_baselines3", "torch", load=False)  # (workers')
         except MissingExtraError as exc:
             if agents_dir is not None:  # asked for explicitly: an error
                 raise

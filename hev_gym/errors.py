@@ -29,13 +29,19 @@ class MissingExtraError(HevGymError):
     """A feature needs an optional extra that is not installed."""
 
 
-def require_extra(extra: str, *modules: str) -> None:
-    """Raise :class:`MissingExtraError` unless every module imports."""
+def require_extra(extra: str, *modules: str, load: bool = True) -> None:
+    """Raise :class:`MissingExtraError` unless every module imports (``load=False``: is
+    installed, without importing it -- for a process that only hands the work to others,
+    where torch's import alone takes seconds)."""
     import importlib
+    import importlib.util
 
     for name in modules:
         try:
-            importlib.import_module(name)
+            if load:
+                importlib.import_module(name)
+            elif importlib.util.find_spec(name) is None:
+                raise ImportError(name)
         except ImportError:
             raise MissingExtraError(
                 f"this needs the [{extra}] extra ({name} is not installed): "

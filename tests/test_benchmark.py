@@ -303,6 +303,25 @@ def test_every_seed_with_mean_and_spread(cache, agents_dir, tmp_path):
     assert f"{AGENT} (PPO, 2 seeds)" in head and " ± " in head
 
 
+def test_without_the_train_extra_the_agents_are_left_out_with_a_note(cache, tmp_path,
+                                                                    monkeypatch, capsys):
+    """Without stable-baselines3 the shipped agents are not run (a note says why); the
+    benchmark's own process only checks that it is installed (``load=False``), the workers
+    import it."""
+    from hev_gym.errors import MissingExtraError, require_extra
+
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # find_spec: not installed
+    with pytest.raises(MissingExtraError, match=r"\[train\] extra \(stable_baselines3"):
+        require_extra("train", "torch", "stable_baselines3", load=False)
+    out = tmp_path / "r"
+    rc = main(["benchmark", "--quick", "--quiet", "--configs", "C-3", "--controllers",
+               "thesis", "--workers", "1", "--out", str(out), *CYCLES])
+    assert rc == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert "the agents were not run" in doc["agents_note"] and "[train]" in doc["agents_note"]
+    assert {r["controller"] for r in doc["rows"]} == {"thesis"}
+
+
 # ------------------------------------------------------------------------- no agents
 def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
     import hev_gym.agents.artifact as artifact
