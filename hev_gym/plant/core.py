@@ -310,7 +310,7 @@ class Kinematics(NamedTuple):
     es_engaged: np.ndarray  #: engine-side machines brake through the closed clutch
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # (compared and hashed by identity, as its array)
 class StepTable:
     """The :class:`Kinematics` of R steps as the compiled step reads them
     (:meth:`Plant.tabulate`): tabulated once, then stepped on as often as wanted. Accepted in
