@@ -337,7 +337,10 @@ def batch_powertrains(
     if not np.all(np.isfinite(kw)) or np.any(kw <= 0) or np.any(kw > MAX_EM_KW):
         raise ParameterError(f"em_kw must be finite and in (0, {MAX_EM_KW:g}] kW (a road "
                              f"vehicle's electric machine), got {em_kw!r}")
-    distinct = {id(s): s for s in specs}.values()
+    columns: dict[int, list[int]] = {}  # the vehicles of each distinct spec
+    for j, spec in enumerate(specs):
+        columns.setdefault(id(spec), []).append(j)
+    distinct = [specs[cols[0]] for cols in columns.values()]
     k = max(1, max(len(s.machines) for s in distinct))  # rows only for machines that exist
     shape = (k, n)
     present = np.zeros(shape, bool)
@@ -349,12 +352,9 @@ def batch_powertrains(
     vmax = np.full(shape, 600.0)
     eff = np.ones(shape)
     inertia = np.zeros(shape)
-    columns: dict[int, list[int]] = {}  # the vehicles of each distinct spec
-    for j, spec in enumerate(specs):
-        columns.setdefault(id(spec), []).append(j)
-    for cols in columns.values():
+    for spec, cols in zip(distinct, columns.values(), strict=True):
         j = np.array(cols)
-        for i, m in enumerate(specs[cols[0]].machines):
+        for i, m in enumerate(spec.machines):
             present[i, j] = True
             position[i, j] = POS_CODE[m.position]
             flags["assist"][i, j] = m.can_assist
