@@ -552,7 +552,7 @@ def run_benchmark(
     from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS
     from hev_gym.experiments import benchmark_report
     from hev_gym.params import check_int
-    from hev_gym.plant.powertrain import get_config
+    from hev_gym.plant.powertrain import config_names
 
     t_start = time.perf_counter()
     say = log or (lambda _line: None)
@@ -560,10 +560,7 @@ def run_benchmark(
     check_int("--workers", workers, 1, processes.max_local_workers())
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
-    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
-    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
-    if not configs:
-        raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")
+    configs = config_names(configs)
     sets = _resolve_sets(quick, train_cycles, test_cycles)
     baselines = _resolve_controllers(controllers)
     agents = find_agents(configs, em_kw, agents_dir)

@@ -201,14 +201,11 @@ def _benchmark_fields() -> tuple[str, ...]:
 def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycles,
                      controllers, with_dp: bool) -> tuple[dict[str, Any], tuple[Cell, ...]]:
     from hev_gym.experiments.benchmark import SETS, _resolve_controllers, _resolve_sets
-    from hev_gym.plant.powertrain import get_config
+    from hev_gym.plant.powertrain import config_names
 
     if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
         raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
-    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
-    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
-    if not configs:
-        raise ParameterError("no configuration given (e.g. --configs C-3,P-4)")
+    configs = config_names(configs)
     sets = _resolve_sets(quick, train_cycles, test_cycles)
     ctrls = _resolve_controllers(controllers)
     params = {"quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
@@ -271,7 +268,7 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
     from hev_gym.agents.config import load_train_config
     from hev_gym.agents.protocol import resolve_cycles
     from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
-    from hev_gym.plant.powertrain import get_config
+    from hev_gym.plant.powertrain import config_names
 
     check_int("--timesteps", timesteps, 1, MAX_TIMESTEPS)
     seeds = [check_int("--seeds", s, 0, MAX_SEED)
@@ -280,10 +277,7 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
     if not seeds:
         raise ParameterError(f"--seeds must be integers in [0, {MAX_SEED}], comma-separated "
                              "(e.g. 0,1,2)")
-    configs = comma_list(configs) if isinstance(configs, str) else list(configs)
-    configs = list(dict.fromkeys(get_config(c).name for c in configs if c))
-    if not configs:
-        raise ParameterError("no configuration given (e.g. --configs C-3)")
+    configs = config_names(configs, example="C-3")
     # the settings themselves go into the manifest (a file named by path could change)
     cfg = load_train_config(algo, hyperparams).to_dict()
     train_c, eval_c = list(resolve_cycles(cycles)), list(resolve_cycles(eval_cycles))

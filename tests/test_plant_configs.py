@@ -500,3 +500,16 @@ def test_simulate_batch_validates_its_arguments():
         simulate_batch(plant, cyc, soc_init=0.3)
     with pytest.raises(ParameterError, match="gen"):
         simulate_batch(plant, cyc, gen=[0.1, 0.2, 0.3])
+
+
+def test_config_names_reads_a_commands_configs():
+    """``--configs`` of the benchmark and the sweeps: one rule (config_names) -- names in any
+    case, once each in their order, specs as given; none at all is refused with an example."""
+    from hev_gym.plant.powertrain import config_names
+
+    assert config_names(" c-3, ,C-3,p-4,") == ["C-3", "P-4"]
+    assert config_names([get_config("P-4"), "c-3"]) == ["P-4", "C-3"]
+    with pytest.raises(ParameterError, match=r"no configuration given \(e.g. --configs C-3\)"):
+        config_names(" , ", example="C-3")
+    with pytest.raises(ParameterError, match=r"\(e.g. --configs C-3,P-4\)"):
+        config_names([])

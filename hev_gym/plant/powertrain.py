@@ -44,6 +44,7 @@ from hev_gym.params import (
     check_non_negative,
     check_plausible,
     check_positive,
+    comma_list,
     field_names,
     from_mapping,
     read_toml,
@@ -265,6 +266,18 @@ def get_config(name_or_path: str | Path | PowertrainSpec) -> PowertrainSpec:
             "(or a path to a .toml powertrain file)"
         )
     return spec
+
+
+def config_names(configs: str | Sequence[str | Path | PowertrainSpec],
+                 example: str = "C-3,P-4") -> list[str]:
+    """A command's ``--configs``: comma-separated, or a sequence of names, paths or specs, as
+    the distinct powertrain names in their order (each looked up: :func:`get_config`); a
+    ParameterError, with ``example``, if none is given."""
+    given = comma_list(configs) if isinstance(configs, str) else list(configs)
+    names = list(dict.fromkeys(get_config(c).name for c in given if c))
+    if not names:
+        raise ParameterError(f"no configuration given (e.g. --configs {example})")
+    return names
 
 
 @dataclass(frozen=True)
