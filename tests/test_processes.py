@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 
 import numba
@@ -17,10 +18,14 @@ def test_a_pool_keeps_its_workers_for_the_next_round():
         first = dict(pool.unordered(os.getpid, [()] * 6))
         second = dict(pool.unordered(os.getpid, [()] * 6))
         threads = {n for _, n in pool.unordered(numba.get_num_threads, [()] * 4)}
+        alive = {p.pid for p in multiprocessing.active_children()}
     assert sorted(first) == sorted(second) == list(range(6))
-    workers = set(first.values())
+    # Which worker takes which run is the scheduler's choice (a worker that starts first
+    # may take a whole round), so the check is on the processes, not on a round's share:
+    # the first round's workers are still alive after the second, and no more were started.
+    workers = set(first.values()) | set(second.values())
     assert 1 <= len(workers) <= 2 and os.getpid() not in workers
-    assert set(second.values()) <= workers
+    assert workers <= alive
     assert threads == {1}  # (serial_numba in every worker)
 
 
