@@ -39,6 +39,7 @@ __all__ = [
     "META_MEMBER",
     "PRETRAINED",
     "RANKING",
+    "ActingOnly",
     "Agent",
     "AgentFileError",
     "agent_files",
@@ -299,15 +300,52 @@ class Agent:
             )
 
 
+class ActingOnly:
+    """What an agent loaded by :func:`load_agent` has in place of its optimizers: it is loaded
+    to act, and building torch's optimizers imports ``torch._dynamo`` (their
+    ``add_param_group`` is wrapped to keep it off), 2.5-3.5 s of every process that loads an
+    agent here, a benchmark worker's or ``hev-gym evaluate``'s (``python
+    benchmarks/bench_agent.py --load``). The file's optimizer state is read and dropped; any
+    use of the optimizer (training the model further) raises AttributeError saying how to
+    load the agent for that."""
+
+    def __init__(self, params: Any, **kwargs: Any) -> None:
+        pass
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True) -> None:
+        pass  # (the saved optimizer state: not needed to act)
+
+    def __getattr__(self, name: str) -> Any:
+        raise AttributeError(
+            f"the optimizer's {name!r}: this agent was loaded by hev_gym's load_agent to act, "
+            "without its optimizers; load the file with stable-baselines3's own "
+            "<Algorithm>.load(path) to train it further")
+
+
+def _saved_policy_kwargs(path: Path) -> dict[str, Any]:
+    """The ``policy_kwargs`` the model was saved with (stable-baselines3's ``data`` member)."""
+    from stable_baselines3.common.save_util import json_to_data
+
+    with zipfile.ZipFile(path) as archive:
+        try:
+            raw = archive.read("data")
+        except KeyError:
+            raise ValueError("no stable-baselines3 model in it (no 'data' member)") from None
+    return dict(json_to_data(raw.decode("utf-8")).get("policy_kwargs") or {})
+
+
 def load_agent(path: str | Path) -> Agent:
-    """Load an agent file written by :func:`save_agent` (``hev-gym train``)."""
+    """Load an agent file written by :func:`save_agent` (``hev-gym train``), to act: its
+    model's optimizers are :class:`ActingOnly` (load the file with stable-baselines3's
+    ``<Algorithm>.load`` to train it further)."""
     from hev_gym.agents.config import algo_class
 
     path = Path(path)
     meta = read_metadata(path)
     try:
         cls = algo_class(meta["algo"])
-        model = cls.load(path, device="cpu")
+        policy_kwargs = {**_saved_policy_kwargs(path), "optimizer_class": ActingOnly}
+        model = cls.load(path, device="cpu", custom_objects={"policy_kwargs": policy_kwargs})
     except KeyError as exc:
         raise AgentFileError(f"{path}: its {META_MEMBER} is damaged (no {exc} entry)") from None
     except ParameterError as exc:

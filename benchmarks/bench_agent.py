@@ -9,14 +9,24 @@ evaluation episode calls it, and checks that all give the same actions bit for b
 the best time of each per call and the median ratio to ``Agent.predict`` of adjacent runs
 (which share the machine's load). A script that prints figures, not a timed test.
 
-    python benchmarks/bench_agent.py [--quick]
+``--load`` prints instead what loading an agent costs a fresh process (a benchmark worker's,
+``hev-gym evaluate``'s): for each shipped agent of C-3 16 kW, alternately, a new process
+importing stable-baselines3 and then loading the file with
+:func:`~hev_gym.agents.artifact.load_agent` (acting only, no optimizers) or with
+stable-baselines3's own ``<Algorithm>.load``; the import and the load timed apart, best and
+median of the runs.
+
+    python benchmarks/bench_agent.py [--quick] [--load]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -52,10 +62,53 @@ def time_per_call_s(predict, observations: np.ndarray) -> float:
     return (time.perf_counter() - t0) / len(observations)
 
 
+#: a fresh process: the import, then one load of the agent file argv[2] by argv[1]
+_LOAD = """
+import json, sys, time
+t0 = time.perf_counter()
+import stable_baselines3
+from hev_gym.agents.artifact import load_agent, read_metadata
+from hev_gym.agents.config import algo_class
+t1 = time.perf_counter()
+if sys.argv[1] == "load_agent":
+    load_agent(sys.argv[2])
+else:
+    algo_class(read_metadata(sys.argv[2])["algo"]).load(sys.argv[2], device="cpu")
+print(json.dumps({"import_s": t1 - t0, "load_s": time.perf_counter() - t1}))
+"""
+
+
+def load_times(runs: int) -> None:
+    ways = ("load_agent", "stable-baselines3 load")
+    print(f"python {platform.python_version()}, {platform.machine()}; {runs} fresh processes "
+          "each way, alternately")
+    print("| agent | way | import stable-baselines3 [s], best / median | load [s], best / "
+          "median |")
+    print("|---|---|---|---|")
+    for name in AGENTS:
+        times: dict[str, list[dict]] = {w: [] for w in ways}
+        for i in range(runs):
+            for way in ways if i % 2 == 0 else ways[::-1]:
+                out = subprocess.run([sys.executable, "-c", _LOAD, way, str(PRETRAINED / name)],
+                                     capture_output=True, text=True, check=True).stdout
+                times[way].append(json.loads(out.splitlines()[-1]))
+        for way in ways:
+            cells = [f"{min(x[k] for x in times[way]):.2f} / "
+                     f"{statistics.median(x[k] for x in times[way]):.2f}"
+                     for k in ("import_s", "load_s")]
+            print(f"| {name} | {way} | {cells[0]} | {cells[1]} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer runs (10 instead of 30)")
+    ap.add_argument("--quick", action="store_true", help="fewer runs (10 instead of 30; "
+                    "--load: 3 instead of 7)")
+    ap.add_argument("--load", action="store_true",
+                    help="time loading an agent in a fresh process instead")
     args = ap.parse_args()
+    if args.load:
+        load_times(3 if args.quick else 7)
+        return
     runs = 10 if args.quick else 30
     import torch
 

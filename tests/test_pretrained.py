@@ -173,3 +173,26 @@ def test_an_agent_file_is_loaded_once_per_process_until_it_changes(tmp_path):
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     again = artifact.load_policy(f"agent:{path}", "C-3", 16.0).policy
     assert again is not first and again.path == path
+
+
+def test_an_agent_is_loaded_to_act_without_its_optimizers():
+    """load_agent gives the network stable-baselines3's own load gives, without building the
+    optimizers (which import torch._dynamo: checked in a fresh process); using one says how
+    to load the file for training."""
+    import subprocess
+
+    from stable_baselines3 import PPO
+
+    path = PRETRAINED / "power_split" / "C-3_16kW_s0.zip"
+    agent = load_agent(path)
+    ours, theirs = agent.model.policy.state_dict(), PPO.load(path, device="cpu").policy.state_dict()
+    assert ours.keys() == theirs.keys()
+    assert all(np.array_equal(ours[k].numpy(), theirs[k].numpy()) for k in ours)
+    with pytest.raises(AttributeError, match=r"'zero_grad'.*<Algorithm>\.load\(path\) to train"):
+        agent.model.policy.optimizer.zero_grad()
+    probe = (f"import sys, numpy as np\nfrom hev_gym.agents.artifact import load_agent\n"
+             f"agent = load_agent({str(path)!r})\nagent.predict(np.zeros(7, np.float32))\n"
+             f"print('torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, cwd=ROOT.parent)
+    assert out.stdout.split() == ["False"], out
