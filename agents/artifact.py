@@ -180,7 +180,10 @@ def _plain_actor(policy: Any) -> Callable[[Any], Any] | None:
     chain: list[Callable[[Any], Any]] = []
     for layer in (*policy.mlp_extractor.policy_net, policy.action_net):
         if type(layer) is nn.Linear:
-            chain.append(lambda x, w=layer.weight, b=layer.bias: functional.linear(x, w, b))
+            # (the parameters' values without their autograd: no graph is built, so no
+            # torch.no_grad() a call; the same storage, so a later load still shows)
+            w, b = layer.weight.detach(), None if layer.bias is None else layer.bias.detach()
+            chain.append(lambda x, w=w, b=b: functional.linear(x, w, b))
         elif type(layer) is nn.Tanh:
             chain.append(torch.tanh)
         elif type(layer) is nn.ReLU and not layer.inplace:
@@ -226,19 +229,17 @@ def gaussian_mean_action(policy: Any) -> Callable[[np.ndarray], np.ndarray] | No
         features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
         return policy.action_net(policy.mlp_extractor.forward_actor(features))
 
-    actor = plain or general
-
     def mean_action(observation: np.ndarray) -> np.ndarray:
         if policy.training:  # predict's eval mode (dropout, batch norm), set once
             policy.set_training_mode(False)
         observation = np.asarray(observation)
         if plain is not None and 1 <= observation.ndim <= 2 and observation.shape[-1:] == shape:
             vectorized = observation.ndim == 2  # obs_to_tensor of a flat Box on the CPU
-            obs = torch.as_tensor(observation.reshape((-1, *shape)))
+            mean = plain(torch.as_tensor(observation.reshape((-1, *shape))))
         else:  # any other shape: predict's own checks and errors
             obs, vectorized = policy.obs_to_tensor(observation)
-        with torch.no_grad():
-            mean = actor(obs)
+            with torch.no_grad():
+                mean = general(obs)
         action = np.clip(mean.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
         return action if vectorized else action.squeeze(axis=0)
 
