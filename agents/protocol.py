@@ -31,7 +31,9 @@ hold, from the training cycles alone.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -48,9 +50,11 @@ CYCLE_SETS: dict[str, tuple[str, ...]] = {"train": TRAIN_CYCLES, "test": TEST_CY
 
 
 def resolve_cycles(spec: str | Sequence[str]) -> tuple[str, ...]:
-    """A set name (``train``, ``test``), a comma-separated list of cycle names, or a
-    sequence of names, as a tuple of shipped cycle names (each checked)."""
-    from hev_gym.cycles import list_cycles
+    """A set name (``train``, ``test``), a comma-separated list of cycles, or a sequence of
+    them, as a tuple of cycles: each a shipped cycle's name, or the path of a cycle CSV file
+    (``hev_gym.cycles.read_cycle_csv``'s format; read here, so that a bad file is refused
+    before anything runs), made absolute so that a resumed run finds it from anywhere."""
+    from hev_gym.cycles import list_cycles, load_cycle
 
     if isinstance(spec, str):
         if spec in CYCLE_SETS:
@@ -60,18 +64,29 @@ def resolve_cycles(spec: str | Sequence[str]) -> tuple[str, ...]:
         names = [str(s) for s in spec]
     if not names:
         raise ParameterError(
-            f"no cycles given; valid: a set ({', '.join(CYCLE_SETS)}) or cycle names"
+            f"no cycles given; valid: a set ({', '.join(CYCLE_SETS)}), cycle names or the "
+            "paths of cycle CSV files"
         )
     known = {c.upper(): c for c in list_cycles()}
     out = []
     for name in names:
-        if name.upper() not in known:
+        if name.upper() in known:
+            out.append(known[name.upper()])
+        elif _looks_like_a_path(name):
+            load_cycle(Path(name))  # (its CycleError says what is wrong with the file)
+            out.append(str(Path(name).resolve()))
+        else:
             raise ParameterError(
                 f"unknown cycle or cycle set {name!r}; valid sets: {', '.join(CYCLE_SETS)}; "
-                f"cycles: {', '.join(list_cycles())}"
+                f"cycles: {', '.join(list_cycles())}; or the path of a cycle CSV file"
             )
-        out.append(known[name.upper()])
     return tuple(out)
+
+
+def _looks_like_a_path(name: str) -> bool:
+    """Whether a cycle that is no shipped name is meant as a file: it exists, holds a path
+    separator, or ends in ``.csv``."""
+    return Path(name).exists() or "/" in name or os.sep in name or name.lower().endswith(".csv")
 
 
 def compressed(cycle: Cycle, factor: float) -> Cycle:

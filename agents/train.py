@@ -414,12 +414,11 @@ def train(
     ``overrides`` replaces top-level settings of the configuration (e.g. ``{"num_envs": 4,
     "eval_every_steps": 500}`` for a short test run)."""
     from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
-    from hev_gym.plant.powertrain import get_config
+    from hev_gym.plant.powertrain import check_em_kw, get_config
 
     check_int("timesteps", timesteps, 1, MAX_TIMESTEPS)
     check_int("seed", seed, 0, MAX_SEED)
-    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
-        raise ParameterError(f"em_kw must be a number > 0, got {em_kw!r}")
+    em_kw = check_em_kw("em_kw", em_kw)
     cfg = load_train_config(algo, hyperparams)
     if overrides:
         values = {**cfg.to_dict(), **overrides}

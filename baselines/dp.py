@@ -86,6 +86,7 @@ from hev_gym.plant.powertrain import (
     BatchedPowertrain,
     PowertrainSpec,
     batch_powertrains,
+    check_em_kw,
     get_config,
 )
 from hev_gym.plant.scalar import ScalarStepper
@@ -604,9 +605,7 @@ def solve_dp(
     """
     t_setup = time.perf_counter()
     spec = get_config(config)
-    em_kw = _number("em_kw", em_kw)
-    if em_kw <= 0:
-        raise ParameterError(f"em_kw must be > 0 kW, got {em_kw!r}")
+    em_kw = check_em_kw("em_kw", em_kw)
     cyc = _cycle(cycle)
     plant_params = parse_params(params)
     bat = plant_params.battery

@@ -552,14 +552,13 @@ def run_benchmark(
     from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS
     from hev_gym.experiments import benchmark_report
     from hev_gym.params import check_int
-    from hev_gym.plant.powertrain import config_names
+    from hev_gym.plant.powertrain import check_em_kw, config_names
 
     t_start = time.perf_counter()
     say = log or (lambda _line: None)
     workers = processes.default_workers() if workers is None else workers
     check_int("--workers", workers, 1, processes.max_local_workers())
-    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
-        raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
+    em_kw = check_em_kw("--em-kw", em_kw)
     configs = config_names(configs)
     sets = _resolve_sets(quick, train_cycles, test_cycles)
     baselines = _resolve_controllers(controllers)

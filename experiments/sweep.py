@@ -201,10 +201,9 @@ def _benchmark_fields() -> tuple[str, ...]:
 def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycles,
                      controllers, with_dp: bool) -> tuple[dict[str, Any], tuple[Cell, ...]]:
     from hev_gym.experiments.benchmark import SETS, _resolve_controllers, _resolve_sets
-    from hev_gym.plant.powertrain import config_names
+    from hev_gym.plant.powertrain import check_em_kw, config_names
 
-    if not (isinstance(em_kw, (int, float)) and math.isfinite(em_kw) and em_kw > 0):
-        raise ParameterError(f"--em-kw must be a number > 0, got {em_kw!r}")
+    em_kw = check_em_kw("--em-kw", em_kw)
     configs = config_names(configs)
     sets = _resolve_sets(quick, train_cycles, test_cycles)
     ctrls = _resolve_controllers(controllers)

@@ -393,9 +393,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--config", default="C-3", help="configuration name (C-3)")
     p.add_argument("--em-kw", type=float, default=16.0, help="machine rating [kW] (16)")
     p.add_argument("--cycles", default="train",
-                   help="training cycles: a set (train, test) or names, comma-separated (train)")
+                   help="training cycles: a set (train, test), or cycle names and paths of cycle "
+                   "CSV files, comma-separated (train)")
     p.add_argument("--eval-cycles", default="test",
-                   help="held-out cycles of the learning curve (test)")
+                   help="held-out cycles of the learning curve: a set, names or CSV files (test)")
     p.add_argument("--timesteps", type=int, default=1_000_000,
                    help="env steps in all, counting those before a --resume (1000000)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
@@ -421,8 +422,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--agents", metavar="DIR", help="benchmark the agents in DIR or its track "
                    "directories DIR/ema_gen/, DIR/power_split/ "
                    "(<config>_<kW>kW_s<seed>.zip) instead of the shipped ones")
-    p.add_argument("--train-cycles", help="replace the train set (a set name or cycles)")
-    p.add_argument("--test-cycles", help="replace the test set (a set name or cycles)")
+    p.add_argument("--train-cycles", help="replace the train set (a set name, or cycle names "
+                   "and CSV files)")
+    p.add_argument("--test-cycles", help="replace the test set (a set name, or cycle names and "
+                   "CSV files)")
     p.add_argument("--controllers", help="baselines to run, comma-separated (all: thesis, "
                    "thesis-auto, rule, bcs, ecms, aecms, ecms-split, aecms-split, aecms-split-cs, "
                    "dp)")

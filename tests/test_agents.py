@@ -72,6 +72,34 @@ def test_resolve_cycles():
         resolve_cycles(" , ")
 
 
+def test_resolve_cycles_takes_cycle_files(tmp_path, monkeypatch):
+    """A cycle CSV file beside the shipped names, as an absolute path (a resumed run finds it
+    from anywhere); a file that is missing or bad is refused at once, with the reader's
+    message."""
+    from hev_gym.cycles import CycleError, load_cycle
+
+    (tmp_path / "mine.csv").write_text("time_s,speed_kmh\n0,0\n10,30\n20,0\n",
+                                       encoding="utf-8")
+    monkeypatch.chdir(tmp_path)
+    path = str(tmp_path / "mine.csv")
+    assert resolve_cycles("NEDC,mine.csv") == ("NEDC", path)
+    assert resolve_cycles(["mine.csv"]) == (path,)
+    assert load_cycle(resolve_cycles("mine.csv")[0]).speed_mps.size == 21
+    with pytest.raises(CycleError, match=r"missing\.csv"):
+        resolve_cycles("NEDC,missing.csv")
+    (tmp_path / "bad.csv").write_text("time_s,speed_kmh\n0,0\n0,-5\n", encoding="utf-8")
+    with pytest.raises(CycleError, match="line 3"):
+        resolve_cycles("bad.csv")
+    with pytest.raises(ParameterError, match="or the path of a cycle CSV file"):
+        resolve_cycles("MINE")
+    # a run trains and draws its learning curve on it
+    res = train("ppo", timesteps=64, out=tmp_path / "run", cycles="mine.csv",
+                eval_cycles=f"ECE-15,{path}", hyperparams=small_hyperparams(tmp_path, "ppo"),
+                progress=False, tensorboard=False)
+    assert read_metadata(res.model_path)["train_cycles"] == [path]
+    assert {r["cycle"] for r in read_curve(tmp_path / "run" / "learning_curve.csv")} >= {path}
+
+
 # --------------------------------------------------------------------------- config
 def test_shipped_hyperparameters_load_for_every_algo():
     for algo in ALGOS:

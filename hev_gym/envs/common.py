@@ -45,7 +45,7 @@ from hev_gym.envs.reward import (
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
-from hev_gym.plant.powertrain import PowertrainSpec, get_config
+from hev_gym.plant.powertrain import PowertrainSpec, check_em_kw, get_config
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
@@ -428,9 +428,7 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
     a = {**DEFAULTS, **kwargs}
     params = parse_params(a["params"])
     config = get_config(a["config"])
-    em_kw = _finite("em_kw", a["em_kw"])
-    if em_kw <= 0:
-        raise ValueError(f"em_kw must be > 0 kW, got {a['em_kw']!r}")
+    em_kw = check_em_kw("em_kw", a["em_kw"])
     cycles = parse_cycles(a["cycle"])
     soc_init = parse_soc_init(a["soc_init"], params)
     dt = 1.0

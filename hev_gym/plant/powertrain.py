@@ -333,6 +333,16 @@ def _resolved(specs: Sequence[PowertrainSpec | str]) -> list[PowertrainSpec]:
     return out
 
 
+def check_em_kw(name: str, value: Any) -> float:
+    """``value`` as a machine rating [kW]: a number in (0, :data:`MAX_EM_KW`]; anything else
+    is a ParameterError naming ``name`` (the option or argument it came from)."""
+    if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
+            or not 0.0 < value <= MAX_EM_KW):  # (NaN fails it too)
+        raise ParameterError(f"{name} must be a number in (0, {MAX_EM_KW:g}] kW (a road "
+                             f"vehicle's electric machine), got {value!r}")
+    return float(value)
+
+
 def batch_powertrains(
     specs: Sequence[PowertrainSpec | str], em_kw: float | Sequence[float] = 16.0
 ) -> BatchedPowertrain:
