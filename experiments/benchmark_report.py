@@ -431,10 +431,28 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def _new_figure(w: float, h: float):
+#: the margins of every figure [inches]: left (tick labels and the y label), right, bottom
+#: (tick labels and the x label), top (a title)
+_MARGINS_IN = (0.75, 0.15, 0.55, 0.32)
+
+
+def _figure_grid(w: float, h: float, rows: int, cols: int, wgap_in: float, hgap_in: float,
+                 **subplots: Any) -> tuple[Any, Any]:
+    """A ``w`` x ``h`` inch figure and its ``rows`` x ``cols`` axes (``Figure.subplots``
+    with ``subplots``), the axes' gaps ``wgap_in`` / ``hgap_in`` and the margins
+    (:data:`_MARGINS_IN`) fixed in inches. Fixed, not a layout engine's: constrained layout
+    measured every tick label of every axes and took about half of a figure's time
+    (``benchmarks/bench_report.py``)."""
     from matplotlib.figure import Figure  # no pyplot: no global backend or state
 
-    return Figure(figsize=(w, h), layout="constrained")
+    left, right, bottom, top = _MARGINS_IN
+    aw = (w - left - right - (cols - 1) * wgap_in) / cols  # one axes' size
+    ah = (h - bottom - top - (rows - 1) * hgap_in) / rows
+    fig = Figure(figsize=(w, h))
+    axes = fig.subplots(rows, cols, gridspec_kw={
+        "left": left / w, "right": 1 - right / w, "bottom": bottom / h, "top": 1 - top / h,
+        "wspace": wgap_in / aw, "hspace": hgap_in / ah}, **subplots)
+    return fig, axes
 
 
 def learning_curve_figure(config: str, agents: Sequence[Any],
@@ -462,8 +480,7 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
         return None, notes
     # the top row against training steps, the bottom row against the training's wall-clock
     # seconds (``wall_time_s``; a curve without that column has none)
-    fig = _new_figure(10, 7.0)
-    grid = fig.subplots(2, 2, sharey=True)
+    fig, grid = _figure_grid(10, 7.0, 2, 2, wgap_in=0.25, hgap_in=0.85, sharey=True)
     for row, x_key in zip(grid, ("step", "wall_time_s"), strict=True):
         for ax, set_name in zip(row, SETS, strict=True):
             for k, (a, rows) in enumerate(curves):  # (one colour per agent in every panel)
@@ -488,6 +505,8 @@ def learning_curve_figure(config: str, agents: Sequence[Any],
             ax.set_title(f"{config}: {set_name} cycles (the run's own)")
             ax.set_xlabel("training step" if x_key == "step"
                           else "training wall-clock time [s]")
+            if x_key == "step":  # (steps in the hundred thousands: a shared power of ten)
+                ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
             ax.grid(alpha=0.3)
     axes = grid[0]
     grid[1][0].set_ylabel("mean SOC-corrected fuel [L/100 km]")
@@ -512,8 +531,7 @@ def _trace_items(config: str, traces: dict, cycles: dict[str, str]):
 
 
 def soc_figure(config: str, traces: dict, cycles: dict[str, str]):
-    fig = _new_figure(11, 3.6)
-    axes = fig.subplots(1, 2)
+    fig, axes = _figure_grid(11, 3.6, 1, 2, wgap_in=0.8, hgap_in=0.0)
     for ax, set_name in zip(axes, SETS, strict=True):
         for _, _, c, t in [x for x in _trace_items(config, traces, cycles) if x[0] == set_name]:
             ax.plot(t.time_s, t.soc, color=_COLOURS.get(c), lw=1.2, label=c)
@@ -527,8 +545,8 @@ def soc_figure(config: str, traces: dict, cycles: dict[str, str]):
 
 def power_split_figure(config: str, traces: dict, cycles: dict[str, str]):
     ctrls = _trace_controllers(config, traces)
-    fig = _new_figure(12, 2.3 * len(ctrls) + 0.6)
-    axes = np.atleast_2d(fig.subplots(len(ctrls), 2, squeeze=False, sharex="col"))
+    fig, axes = _figure_grid(12, 2.3 * len(ctrls) + 0.6, len(ctrls), 2, wgap_in=0.8,
+                             hgap_in=0.35, squeeze=False, sharex="col")
     for i, c in enumerate(ctrls):
         for j, set_name in enumerate(SETS):
             ax = axes[i, j]
@@ -564,8 +582,9 @@ def operating_points_figure(config: str, traces: dict, cycles: dict[str, str]):
     t_grid = frac[:, None] * tmax[None, :]
     power_kw = s_grid * t_grid / 1e3
     bsfc = np.asarray(eng.fuel_rate_gps(s_grid, t_grid), dtype=float) * 3600.0 / power_kw
-    fig = _new_figure(4.2 * len(ctrls), 3.8)
-    axes = np.atleast_1d(fig.subplots(1, len(ctrls), sharey=True, squeeze=False)[0])
+    fig, grid = _figure_grid(4.2 * len(ctrls), 3.8, 1, len(ctrls), wgap_in=0.35, hgap_in=0.0,
+                             sharey=True, squeeze=False)
+    axes = grid[0]
     levels = np.unique(np.percentile(bsfc[bsfc < np.inf], [1, 5, 10, 20, 35, 50, 70, 85]))
     rpm = speed * _RPM_PER_RADPS
     cs = None
