@@ -621,6 +621,7 @@ def _figure_png(kind: str, *args: Any) -> tuple[bytes | None, list[str]]:
 
 _FIGURES = {"soc": soc_figure, "power_split": power_split_figure,
             "operating_points": operating_points_figure}
+_DRAWING_ORDER = ("power_split", "operating_points", "learning_curves", "soc")
 
 
 def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict,
@@ -659,10 +660,14 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
                  ("operating_points", config, own, cycles)),
             ]
     drawn_png: list[tuple[bytes | None, list[str]] | None] = [None] * len(jobs)
-    for i, result in (pool or WorkerPool(1)).unordered(_figure_png, [job for _, _, job in jobs]):
-        drawn_png[i] = result
+    # the costliest kinds first, so that no worker is left drawing one while the others idle
+    # (benchmarks/bench_report.py: power split and operating points take the longest)
+    order = sorted(range(len(jobs)), key=lambda k: _DRAWING_ORDER.index(jobs[k][2][0]))
+    for i, result in (pool or WorkerPool(1)).unordered(_figure_png,
+                                                        [jobs[k][2] for k in order]):
+        drawn_png[order[i]] = result
     png: dict[str, bytes] = {}
-    order: list[tuple[str, str]] = []
+    captions: list[tuple[str, str]] = []
     notes: list[str] = []
     for (name, caption, _), result in zip(jobs, drawn_png, strict=True):
         assert result is not None
@@ -670,8 +675,8 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
         notes += job_notes
         if data is not None:
             png[name] = data
-            order.append((name, caption))
-    return png, order, notes
+            captions.append((name, caption))
+    return png, captions, notes
 
 
 # ---------------------------------------------------------------------------- writing
