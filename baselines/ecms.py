@@ -191,6 +191,22 @@ class AdaptiveECMSPolicy(ECMSPolicy):
 TUNING_SLACK_EPISODES = 2
 
 
+def factor_policies(**kwargs: Any) -> Callable[[gym.Env, float], ECMSPolicy]:
+    """``make(env, s)``: an :class:`ECMSPolicy` (with ``kwargs``) of the equivalence factor
+    ``s`` on ``env``: the first call builds it, tabulating the steps of the env's cycles, the
+    later ones are :meth:`~ECMSPolicy.with_factor` of it (one env: the same steps). What
+    :func:`tune_equivalence_factor` tries, and the policy of the factor it finds."""
+    first: list[ECMSPolicy] = []
+
+    def make(env: gym.Env, s: float) -> ECMSPolicy:
+        if not first:
+            first.append(ECMSPolicy(env, s, **kwargs))
+            return first[0]
+        return first[0].with_factor(s)
+
+    return make
+
+
 def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
                             tolerance: float = CHARGE_SUSTAINING_TOLERANCE,
                             iterations: int = 14,
@@ -215,13 +231,7 @@ def tune_equivalence_factor(env: gym.Env, low: float = 0.5, high: float = 8.0,
     metrics say ``charge_sustaining`` False).
     """
     if make_policy is None:
-        first: list[ECMSPolicy] = []
-
-        def make_policy(e: gym.Env, s: float) -> ECMSPolicy:
-            if not first:
-                first.append(ECMSPolicy(e, s, **kwargs))
-                return first[0]
-            return first[0].with_factor(s)  # its steps tabulated once for every s tried
+        make_policy = factor_policies(**kwargs)
     elif kwargs:
         raise ParameterError(f"tune_equivalence_factor: {', '.join(kwargs)} given with "
                              "make_policy (pass them to make_policy instead)")

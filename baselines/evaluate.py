@@ -92,11 +92,12 @@ def _dp(env: gym.Env, cycle: Cycle, dp_plan: Any = None, **_: Any):
 
 
 def _ecms(env: gym.Env, cycle: Cycle, tuning_key: str | None = None, **_: Any):
-    from hev_gym.baselines.ecms import ECMSPolicy, tune_equivalence_factor
+    from hev_gym.baselines.ecms import factor_policies, tune_equivalence_factor
 
+    make = factor_policies()  # (the steps tabulated once: for the tuning and the episode)
     # charge-sustaining on this very cycle
-    s = _tuned_factor(tuning_key, lambda: tune_equivalence_factor(env)[0])
-    return ECMSPolicy(env, s)
+    s = _tuned_factor(tuning_key, lambda: tune_equivalence_factor(env, make_policy=make)[0])
+    return make(env, s)
 
 
 def _aecms(env: gym.Env, cycle: Cycle, **_: Any):

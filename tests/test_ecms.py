@@ -307,3 +307,24 @@ def test_tuner_arguments():
                       ({"tolerance": 0.0}, "tolerance"), ({"low": 3.0, "high": 3.0}, "low <")):
         with pytest.raises(ParameterError, match=match):
             tune_equivalence_factor(env, make_policy=_Constant, **kw)
+
+
+def test_evaluate_ecms_tabulates_its_steps_once(monkeypatch):
+    """``evaluate("ecms")`` builds one policy (its steps' tables) for the tuning and the
+    episode, and drives the factor it tuned."""
+    from hev_gym.baselines import ecms
+    from hev_gym.baselines.evaluate import evaluate
+
+    built = []
+    init = ecms.ECMSPolicy.__init__
+
+    def counted(self, *args, **kwargs):
+        built.append(args[1] if len(args) > 1 else kwargs.get("s"))
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(ecms.ECMSPolicy, "__init__", counted)
+    m = evaluate("ecms", "C-3", 16, "ECE-15", 0.8, with_dp=False, use_cache=False)
+    assert len(built) == 1 and m["charge_sustaining"]
+    env = _env(cycle="ECE-15")
+    s, _ = tune_equivalence_factor(env)
+    assert m["fuel_g"] == run_episode(env, ECMSPolicy(env, s))["fuel_g"]
