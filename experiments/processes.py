@@ -47,10 +47,11 @@ def serial_numba() -> None:
 
 class WorkerPool:
     """Worker processes kept for several rounds of runs (:meth:`unordered`): up to
-    ``workers`` spawned processes, each started with ``initializer``, started at the first
-    round (no more than it has runs) and reused by the next ones, their imports and loaded
-    code kept; with ``workers <= 1`` the runs go one after another in this process (without
-    the initializer). Leaving the ``with`` block (or :meth:`close`) stops the workers."""
+    ``workers`` spawned processes, each started with ``initializer`` when a run finds no
+    idle one (so no more than the rounds have runs at once) and reused by the next rounds,
+    their imports and loaded code kept; with ``workers <= 1`` the runs go one after another
+    in this process (without the initializer). Leaving the ``with`` block (or
+    :meth:`close`) stops the workers."""
 
     def __init__(self, workers: int, initializer: Callable[[], None] | None = None) -> None:
         self.workers = workers
@@ -79,8 +80,8 @@ class WorkerPool:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(args)),
+        if self._pool is None:  # (it starts a process only when no started one is idle)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=mp.get_context("spawn"),
                                              initializer=self._initializer)
         pending = {self._pool.submit(fn, *a): i for i, a in enumerate(args)}

@@ -271,8 +271,7 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
 
     check_int("--timesteps", timesteps, 1, MAX_TIMESTEPS)
     seeds = [check_int("--seeds", s, 0, MAX_SEED)
-             for s in (seeds.split(",") if isinstance(seeds, str) else seeds)
-             if str(s).strip() != ""]
+             for s in (comma_list(seeds) if isinstance(seeds, str) else seeds)]
     if not seeds:
         raise ParameterError(f"--seeds must be integers in [0, {MAX_SEED}], comma-separated "
                              "(e.g. 0,1,2)")

@@ -29,6 +29,17 @@ def test_a_pool_keeps_its_workers_for_the_next_round():
     assert threads == {1}  # (serial_numba in every worker)
 
 
+def test_a_pool_starts_workers_as_its_rounds_need_them():
+    """A round of one run starts one worker; a larger round later starts more, up to
+    ``workers`` (the pool is not sized by its first round)."""
+    before = {p.pid for p in multiprocessing.active_children()}  # (others' children)
+    with WorkerPool(2) as pool:
+        assert dict(pool.unordered(os.getpid, [()])).keys() == {0}
+        assert len({p.pid for p in multiprocessing.active_children()} - before) == 1
+        list(pool.unordered(os.getpid, [()] * 4))
+        assert len({p.pid for p in multiprocessing.active_children()} - before) == 2
+
+
 def test_one_worker_runs_in_this_process_and_errors_reach_the_caller():
     assert dict(run_unordered(os.getpid, [()] * 3, 1)) == dict.fromkeys(range(3), os.getpid())
     assert list(run_unordered(os.getpid, [], 2)) == []
