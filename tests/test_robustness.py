@@ -16,7 +16,6 @@ import random
 import re
 import shutil
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -120,12 +119,16 @@ def test_binary_garbage_names_the_line_and_says_what_is_valid(tmp_path):
     assert re.search(r"line \d+", msg) and ("UTF-8" in msg or "valid columns" in msg), msg
 
 
-def test_100_mb_cycle_file_is_refused_at_once(tmp_path, capsys):
+def test_100_mb_cycle_file_is_refused_at_once(tmp_path, capsys, monkeypatch):
     path = _write_100_mb(tmp_path / "huge.csv")
-    t0 = time.perf_counter()
-    with pytest.raises(CycleError, match=r"the file is 104\.9 MB, larger than the 64 MiB"):
-        read_cycle_csv(path)
-    assert time.perf_counter() - t0 < 1.0  # decided on the size, before reading a line
+
+    def no_reader(*_args, **_kwargs):
+        raise AssertionError("the oversized file was opened for reading")
+
+    with monkeypatch.context() as patch:  # decided on the size, before reading a line
+        patch.setattr(os, "fdopen", no_reader)
+        with pytest.raises(CycleError, match=r"the file is 104\.9 MB, larger than the 64 MiB"):
+            read_cycle_csv(path)
     one_line_error(capsys, ["simulate", "--cycle-file", path], "split the trace")
 
 
