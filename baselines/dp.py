@@ -115,6 +115,7 @@ __all__ = [
     "action_levels",
     "plan_env_kwargs",
     "solve_dp",
+    "solve_dp_targets",
 ]
 
 ENV_ID = "hev_gym/PowerManager-v0"
@@ -604,6 +605,80 @@ def solve_dp(
     :raises DPInfeasibleError: no action sequence of the grid meets the final constraint.
     """
     t_setup = time.perf_counter()
+    problem = _problem(config, em_kw, cycle, soc_init, ema_levels, gen_levels, soc_points,
+                       final, tolerance, objective, unmet_cost_g_per_kj, boundary, params,
+                       engine, batch_size, control, power_levels)
+    target = problem["soc0"] if soc_target is None else _target("soc_target", soc_target,
+                                                                 problem["params"].battery)
+    (result,) = _solve(problem, [target], time.perf_counter() - t_setup)
+    if isinstance(result, DPInfeasibleError):
+        raise result
+    return result
+
+
+#: the most final SOCs :func:`solve_dp_targets` solves together (each keeps its cost-to-go:
+#: (steps + 1) x soc_points floats)
+MAX_TARGETS = 64
+
+
+def solve_dp_targets(
+    config: str | PowertrainSpec,
+    em_kw: float,
+    cycle: str | os.PathLike[str] | Cycle,
+    soc_init: float,
+    soc_targets: Sequence[float],
+    **options: Any,
+) -> list[DPResult | DPInfeasibleError]:
+    """:func:`solve_dp` for each final-constraint reference SOC of ``soc_targets``, the plant
+    evaluated once for all of them: the targets differ only in the final band, and the plant's
+    outcome at a (step, SOC, action) does not depend on it. Each result is the one
+    ``solve_dp(config, em_kw, cycle, soc_init, soc_target=x, **options)`` returns, bit for bit
+    (tested), or the :class:`DPInfeasibleError` it would raise; in the targets' order.
+
+    :param options: :func:`solve_dp`'s keyword arguments but ``soc_target``.
+    ``timings_s`` and ``plant_evaluations`` give each result its own work and an equal share
+    of the work done for all.
+    """
+    t_setup = time.perf_counter()
+    unknown = sorted(set(options) - set(_OPTIONS))
+    if unknown:
+        raise ParameterError(f"unknown option(s) {', '.join(unknown)}; valid: "
+                             f"{', '.join(_OPTIONS)}")
+    kw = {**_OPTIONS, **options}
+    problem = _problem(config, em_kw, cycle, soc_init, *(kw[k] for k in _OPTIONS))
+    if isinstance(soc_targets, (str, bytes)) or not isinstance(soc_targets, Sequence):
+        raise ParameterError(f"soc_targets must be a sequence of SOCs, got {soc_targets!r}")
+    if not 1 <= len(soc_targets) <= MAX_TARGETS:
+        raise ParameterError(f"soc_targets must hold 1 to {MAX_TARGETS} SOCs, got "
+                             f"{len(soc_targets)}")
+    bat = problem["params"].battery
+    targets = [_target("soc_target", x, bat) for x in soc_targets]
+    return _solve(problem, targets, time.perf_counter() - t_setup)
+
+
+#: solve_dp's options after soc_target, with their defaults (solve_dp_targets' **options)
+_OPTIONS = {
+    "ema_levels": 5, "gen_levels": 5, "soc_points": 401, "final": "ge",
+    "tolerance": CHARGE_SUSTAINING_TOLERANCE, "objective": "fuel", "unmet_cost_g_per_kj": 1.0,
+    "boundary": "line", "params": None, "engine": None, "batch_size": None,
+    "control": "ema_gen", "power_levels": 41,
+}
+
+
+def _target(name: str, value: Any, bat: Any) -> float:
+    target = _number(name, value)
+    if not bat.soc_min <= target <= bat.soc_max:
+        raise ParameterError(
+            f"{name} {target:g} must lie inside the battery's SOC window "
+            f"[{bat.soc_min:g}, {bat.soc_max:g}]"
+        )
+    return target
+
+
+def _problem(config, em_kw, cycle, soc_init, ema_levels, gen_levels, soc_points, final,
+             tolerance, objective, unmet_cost_g_per_kj, boundary, params, engine, batch_size,
+             control, power_levels) -> dict[str, Any]:
+    """solve_dp's arguments but the target, checked: the _Solver's keyword arguments."""
     spec = get_config(config)
     em_kw = check_em_kw("em_kw", em_kw)
     cyc = _cycle(cycle)
@@ -613,12 +688,6 @@ def solve_dp(
     if not bat.soc_min <= soc0 <= bat.soc_max:
         raise ParameterError(
             f"soc_init {soc0:g} must lie inside the battery's SOC window "
-            f"[{bat.soc_min:g}, {bat.soc_max:g}]"
-        )
-    target = soc0 if soc_target is None else _number("soc_target", soc_target)
-    if not bat.soc_min <= target <= bat.soc_max:
-        raise ParameterError(
-            f"soc_target {target:g} must lie inside the battery's SOC window "
             f"[{bat.soc_min:g}, {bat.soc_max:g}]"
         )
     if final not in FINAL_MODES:
@@ -661,61 +730,66 @@ def solve_dp(
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise ParameterError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
 
-    solver = _Solver(spec, em_kw, cyc, soc0, target, ema, gen, int(soc_points), final, tol,
-                     objective, unmet_cost, boundary, plant_params, engine, int(size), power)
-    timings = {"setup": time.perf_counter() - t_setup}
+    return {
+        "spec": spec, "em_kw": em_kw, "cycle": cyc, "soc0": soc0, "ema": ema, "gen": gen,
+        "n_soc": int(soc_points), "final": final, "tol": tol, "objective": objective,
+        "unmet_cost": unmet_cost, "boundary": boundary, "params": plant_params,
+        "engine": engine, "batch_size": int(size), "power": power,
+    }
+
+
+def _solve(problem: dict[str, Any], targets: Sequence[float],
+           setup_s: float) -> list[DPResult | DPInfeasibleError]:
+    """Solve ``problem`` for each final-constraint reference of ``targets`` (one backward
+    pass for all: :func:`_backward`)."""
     t0 = time.perf_counter()
-    solver.boundary_lines()
-    solver.reachable_band()
-    timings["boundary"] = time.perf_counter() - t0
+    solvers = [_Solver(soc_target=targets[0], **problem)]
+    for x in targets[1:]:
+        solvers.append(_Solver(soc_target=x, stepper=solvers[0].stepper, **problem))
+    n = len(solvers)
+    setup = (setup_s + time.perf_counter() - t0) / n
     t0 = time.perf_counter()
-    solver.backward()
-    timings["backward"] = time.perf_counter() - t0
+    solvers[0].reachable_band()  # from the initial SOC: the same for every target
+    for other in solvers[1:]:
+        other.r_lo, other.r_hi = solvers[0].r_lo.copy(), solvers[0].r_hi.copy()
+    band = (time.perf_counter() - t0) / n
+    lines = []
+    for solver in solvers:
+        t0 = time.perf_counter()
+        solver.boundary_lines()
+        lines.append(time.perf_counter() - t0)
+    shared_before = solvers[0].evaluations
     t0 = time.perf_counter()
-    traj = solver.forward()
-    timings["forward"] = time.perf_counter() - t0
-    return DPResult(
-        config=spec,
-        em_kw=em_kw,
-        cycle=cyc,
-        soc_init=soc0,
-        soc_target=target,
-        final=final,
-        tolerance=tol,
-        objective=objective,
-        unmet_cost_g_per_kj=unmet_cost,
-        boundary=boundary,
-        ema_levels=() if power else tuple(ema.tolist()),
-        gen_levels=() if power else tuple(gen.tolist()),
-        control=control,
-        power_levels=tuple(ema.tolist()) if power else (),
-        soc_grid=solver.grid,
-        cost_to_go=solver.J,
-        soc_lower=solver.lo,
-        soc_upper=solver.hi,
-        soc_reachable_low=solver.r_lo,
-        soc_reachable_high=solver.r_hi,
-        cost_to_go_lower=solver.J_lo,
-        cost_to_go_upper=solver.J_hi,
-        predicted_cost_g=solver.predicted_cost(),
-        params=plant_params,
-        engine=engine,
-        timings_s=timings,
-        plant_evaluations=solver.evaluations,
-        batch_size=solver.M,
-        **traj,
-    )
+    _backward(solvers)
+    backward = (time.perf_counter() - t0) / n
+    shared = (solvers[0].evaluations - shared_before) // n
+    solvers[0].evaluations = shared_before
+    out: list[DPResult | DPInfeasibleError] = []
+    for solver, line_s in zip(solvers, lines, strict=True):
+        t0 = time.perf_counter()
+        try:
+            traj = solver.forward()
+        except DPInfeasibleError as exc:
+            out.append(exc)
+            continue
+        timings = {"setup": setup, "boundary": band + line_s, "backward": backward,
+                   "forward": time.perf_counter() - t0}
+        out.append(solver.result(traj, timings, solver.evaluations + shared))
+    return out
 
 
 class _Solver:
     """The state of one DP run (see :func:`solve_dp`)."""
 
-    def __init__(self, spec, em_kw, cycle, soc0, soc_target, ema, gen, n_soc, final, tol,
-                 objective, unmet_cost, boundary, params, engine, batch_size,
-                 power=False) -> None:
+    def __init__(self, *, spec, em_kw, cycle, soc0, soc_target, ema, gen, n_soc, final, tol,
+                 objective, unmet_cost, boundary, params, engine, batch_size, power=False,
+                 stepper: CycleStepper | None = None) -> None:
         self.M = batch_size
         self.power = power  # control="power_split": ema holds the fractions
-        self.stepper = CycleStepper(spec, em_kw, [cycle], batch_size, params, engine)
+        self.stepper = stepper or CycleStepper(spec, em_kw, [cycle], batch_size, params,
+                                               engine)
+        self.cycle, self.objective, self.unmet_cost = cycle, objective, unmet_cost
+        self.plant_params = params  # (as given: the result's)
         self.params = self.stepper.params
         bat = self.params.battery
         self.soc_min, self.soc_max = bat.soc_min, bat.soc_max
@@ -774,6 +848,42 @@ class _Solver:
         # the cost-to-go on the grid (nan: not evaluated, outside the reachable band)
         self.J = np.full((T + 1, n_soc), np.nan if boundary == "line" else np.inf)
         self.J[T] = np.where((self.grid >= lo_t) & (self.grid <= hi_t), 0.0, np.inf)
+
+    def result(self, traj: dict[str, np.ndarray], timings: dict[str, float],
+               evaluations: int) -> DPResult:
+        """The :class:`DPResult` of this solve, from its forward pass ``traj``."""
+        power, ema, gen = self.power, self.ema, self.gen
+        return DPResult(
+            config=self.spec,
+            em_kw=self.em_kw,
+            cycle=self.cycle,
+            soc_init=self.soc0,
+            soc_target=self.soc_target,
+            final=self.final,
+            tolerance=self.tol,
+            objective=self.objective,
+            unmet_cost_g_per_kj=self.unmet_cost,
+            boundary=self.boundary,
+            ema_levels=() if power else tuple(ema.tolist()),
+            gen_levels=() if power else tuple(gen.tolist()),
+            control="power_split" if power else "ema_gen",
+            power_levels=tuple(ema.tolist()) if power else (),
+            soc_grid=self.grid,
+            cost_to_go=self.J,
+            soc_lower=self.lo,
+            soc_upper=self.hi,
+            soc_reachable_low=self.r_lo,
+            soc_reachable_high=self.r_hi,
+            cost_to_go_lower=self.J_lo,
+            cost_to_go_upper=self.J_hi,
+            predicted_cost_g=self.predicted_cost(),
+            params=self.plant_params,
+            engine=self.engine,
+            timings_s=timings,
+            plant_evaluations=evaluations,
+            batch_size=self.M,
+            **traj,
+        )
 
     # ------------------------------------------------------------------ plant calls
     def step_cost(self, r: StepResult) -> np.ndarray:
@@ -1117,7 +1227,7 @@ class _Solver:
             & (link_chg >= need_chg * margin + 1e-6)
         )
 
-    def prepare_battery_free(self, steps: Sequence[int]) -> None:
+    def prepare_battery_free(self, steps: Sequence[int], points: Sequence[np.ndarray]) -> None:
         """Power split, exactly: for each of ``steps`` with at least two battery-free SOCs
         (:meth:`battery_free`), the plant at the first of them for every level -- all steps
         in batched calls before the backward pass, so that the pass only runs the battery's
@@ -1126,7 +1236,7 @@ class _Solver:
         self._free = {}
         chosen, refs = [], []
         for t in steps:
-            socs = self._points[t][0]
+            socs = points[t]
             free = self.battery_free(np.full(socs.size, t), socs)
             if free.sum() >= 2:
                 chosen.append(t)
@@ -1152,7 +1262,7 @@ class _Solver:
         self.evaluations += n
         # the SOCs that are not battery-free (near the window's bounds): the plant, also
         # for all steps at once
-        others = [self._points[t][0][~self._free[t]] for t in chosen]
+        others = [points[t][~self._free[t]] for t in chosen]
         with_others = [i for i, o in enumerate(others) if o.size]
         run: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if with_others:
@@ -1214,30 +1324,36 @@ class _Solver:
         return (r.soc_next.reshape(nc, padded)[:, :m],
                 self.step_cost(r).reshape(nc, padded)[:, :m])
 
-    def backward(self) -> None:
-        """The cost-to-go for t = T-1 ... 0 at each step's points. A step with many (SOC,
-        action) pairs is one plant call of its own (:meth:`evaluate_step`); steps with few
-        are evaluated lazily in batches of whole steps of one phase (so each call skips the
-        other phases' blocks)."""
+    def begin_backward(self) -> None:
+        """This solve's interpolation nodes: the final ones, and the points of every step."""
         T = self.T
         self.node_x: list[np.ndarray] = [np.empty(0)] * (T + 1)
         self.node_j: list[np.ndarray] = [np.empty(0)] * (T + 1)
         self.plan_points()
         self.terminal_nodes()
-        size = [self.n_classes(t) * self._points[t][0].size for t in range(T)]
+
+    def evaluations_backward(self, points: Sequence[np.ndarray]):
+        """(t, SOCs, next SOC, step cost) for t = T-1 ... 0: the plant at ``points[t]``
+        (next SOC and cost None where there are none). A step with many (SOC, action) pairs
+        is one plant call of its own (:meth:`evaluate_step`); steps with few are evaluated
+        lazily in batches of whole steps of one phase (so each call skips the other phases'
+        blocks)."""
+        T = self.T
+        size = [self.n_classes(t) * points[t].size for t in range(T)]
         small = np.array([0 < n < _OWN_CALL for n in size], dtype=bool)
         self._free: dict = {}
         if self.power and _BATTERY_FREE_SHORTCUT:
             self.prepare_battery_free(
-                [t for t in range(T) if size[t] >= _OWN_CALL and self.kind[t] == _BY_EMA]
+                [t for t in range(T) if size[t] >= _OWN_CALL and self.kind[t] == _BY_EMA],
+                points,
             )
         queues = {p: deque(int(t) for t in np.flatnonzero(small & (self.phase == p))[::-1])
                   for p in (STANDSTILL, BRAKING, ACCELERATING, CRUISING)}
         cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for t in range(T - 1, -1, -1):
-            socs = self._points[t][0]
+            socs = points[t]
             if size[t] == 0:
-                self.set_nodes(t, np.empty(0))
+                yield t, socs, None, None
                 continue
             if not small[t]:
                 nxt, cost = self.evaluate_step(t, socs)
@@ -1248,19 +1364,26 @@ class _Solver:
                     while q and (not steps or total + size[q[0]] <= self.M):
                         steps.append(q.popleft())
                         total += size[steps[-1]]
-                    nxt, cost = self.evaluate(
-                        *self._triples(steps, [self._points[s][0] for s in steps])
-                    )
+                    nxt, cost = self.evaluate(*self._triples(steps, [points[s] for s in steps]))
                     a = 0
                     for s in steps:
-                        m = self._points[s][0].size
+                        m = points[s].size
                         cache[s] = (nxt[a : a + size[s]].reshape(-1, m),
                                     cost[a : a + size[s]].reshape(-1, m))
                         a += size[s]
                 nxt, cost = cache.pop(t)
-            xs, js = self.nodes(t + 1)
-            q_val = cost + self.interp(nxt.ravel(), xs, js).reshape(nxt.shape)
-            self.set_nodes(t, q_val.min(axis=0))
+            yield t, socs, nxt, cost
+
+    def step_back(self, t: int, nxt: np.ndarray | None, cost: np.ndarray | None) -> None:
+        """The cost-to-go at step t's points from the plant's answers there (None: none)."""
+        if nxt is None:
+            self.set_nodes(t, np.empty(0))
+            return
+        xs, js = self.nodes(t + 1)
+        q_val = cost + self.interp(nxt.ravel(), xs, js).reshape(nxt.shape)
+        self.set_nodes(t, q_val.min(axis=0))
+
+    def end_backward(self) -> None:
         if self.boundary == "none":
             finite = np.isfinite(self.J)
             any_f = finite.any(axis=1)
@@ -1371,3 +1494,34 @@ class _Solver:
         err = DPInfeasibleError(f"{summary}.{hint}")
         err.summary = summary  # without the hint of solve_dp's options (the CLI has none)
         return err
+
+
+def _backward(solvers: Sequence[_Solver]) -> None:
+    """The backward pass of solvers of one problem that differ only in the final band: the
+    first evaluates the plant at the union of their points, step by step, and each takes the
+    columns of its own points (a subset: the grid points of its band and the reachable
+    band's edges, which every target shares)."""
+    lead = solvers[0]
+    for solver in solvers:
+        solver.begin_backward()
+    if len(solvers) == 1:
+        points = [p[0] for p in lead._points]
+    else:
+        points = [_union([solver._points[t][0] for solver in solvers]) for t in range(lead.T)]
+    for t, socs, nxt, cost in lead.evaluations_backward(points):
+        for solver in solvers:
+            own = solver._points[t][0]
+            if own is socs or nxt is None:
+                solver.step_back(t, nxt, cost)
+            elif own.size == 0:
+                solver.step_back(t, None, None)
+            else:
+                cols = np.searchsorted(socs, own)
+                solver.step_back(t, nxt[:, cols], cost[:, cols])
+    for solver in solvers:
+        solver.end_backward()
+
+
+def _union(points: Sequence[np.ndarray]) -> np.ndarray:
+    """The sorted union of sorted SOC arrays."""
+    return np.unique(np.concatenate(points))

@@ -25,7 +25,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -341,40 +341,78 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
 
     Called with a policy's own final SOC this is the strict equal-final-SOC comparison: the
     two then end with the same charge, so their raw fuel compares directly.
+
+    :raises DPInfeasibleError: DP over that action space cannot end there.
     """
-    from hev_gym.baselines.dp import DPPlan, plan_env_kwargs, solve_dp
+    target = float(soc_init if soc_target is None else soc_target)
+    (ref,) = dp_references(config, em_kw, cycle, soc_init, [target], use_cache, track, plan)
+    if isinstance(ref, Exception):
+        raise ref
+    return ref
+
+
+def dp_references(config: str, em_kw: float, cycle: Cycle, soc_init: float,
+                  soc_targets: Sequence[float], use_cache: bool = True,
+                  track: str = "power_split", plan: bool = False) -> list[Any]:
+    """:func:`dp_reference` for each of ``soc_targets``: those not cached are solved together
+    (:func:`~hev_gym.baselines.dp.solve_dp_targets`, the plant evaluated once for all; the
+    same results as one by one). Each entry is the metrics, or the ``DPInfeasibleError`` that
+    :func:`dp_reference` would raise."""
+    from hev_gym.baselines.dp import MAX_TARGETS, DPPlan, plan_env_kwargs, solve_dp_targets
 
     if track not in OWN_DP_GRIDS:
         raise ParameterError(f"unknown track {track!r}; valid: {', '.join(OWN_DP_GRIDS)}")
     grid = OWN_DP_GRIDS[track]
-    target = float(soc_init if soc_target is None else soc_target)
-    path = cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, target, grid)}.json"
-    plan_path = path.with_suffix(".plan.npy")
-    env = plan_env_kwargs(config, em_kw, cycle, soc_init, target, grid["control"])
-    if use_cache and path.is_file() and (not plan or plan_path.is_file()):
-        try:
-            metrics = json.loads(path.read_text(encoding="utf-8"))
+    targets = [float(x) for x in soc_targets]
+    out: list[Any] = [None] * len(targets)
+    paths = [cache_dir() / f"{_dp_key(config, em_kw, cycle, soc_init, x, grid)}.json"
+             for x in targets]
+    for i, path in enumerate(paths):
+        if use_cache:
+            out[i] = _cached_reference(path, plan, lambda x=targets[i]: plan_env_kwargs(
+                config, em_kw, cycle, soc_init, x, grid["control"]))
+    todo = [i for i, ref in enumerate(out) if ref is None]
+    for a in range(0, len(todo), MAX_TARGETS):
+        chunk = todo[a : a + MAX_TARGETS]
+        results = solve_dp_targets(config, em_kw, cycle, soc_init, [targets[i] for i in chunk],
+                                   final="ge", objective="fuel", **grid)
+        for i, result in zip(chunk, results, strict=True):
+            if isinstance(result, Exception):
+                out[i] = result
+                continue
+            metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
+            actions = result.actions.astype(np.float32)  # what DPPolicy replays
+            if use_cache:  # the plan first: metrics present vouch for it
+                buf = io.BytesIO()
+                np.save(buf, actions, allow_pickle=False)
+                _write_cache(paths[i].with_suffix(".plan.npy"), buf.getvalue())
+                _write_cache(paths[i], json.dumps(metrics, indent=1).encode())
+            metrics["_result"] = result
             if plan:
-                actions = np.load(plan_path, allow_pickle=False)
-                if actions.shape[0] != round(metrics["duration_s"]):
-                    raise ValueError("a plan of another length")
-                metrics["_plan"] = DPPlan(actions, env)
-            return metrics
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is recomputed
-    result = solve_dp(config, em_kw, cycle, soc_init, soc_target=target, final="ge",
-                      objective="fuel", **grid)
-    metrics = {k: v for k, v in result.metrics.items() if _jsonable(v)}
-    actions = result.actions.astype(np.float32)  # what DPPolicy replays
-    if use_cache:  # the plan first: metrics present vouch for it
-        buf = io.BytesIO()
-        np.save(buf, actions, allow_pickle=False)
-        _write_cache(plan_path, buf.getvalue())
-        _write_cache(path, json.dumps(metrics, indent=1).encode())
-    metrics["_result"] = result
-    if plan:
-        metrics["_plan"] = DPPlan(actions, env)
-    return metrics
+                metrics["_plan"] = DPPlan(actions, plan_env_kwargs(
+                    config, em_kw, cycle, soc_init, targets[i], grid["control"]))
+            out[i] = metrics
+    return out
+
+
+def _cached_reference(path: Path, plan: bool, env: Callable[[], dict[str, Any]]):
+    """The metrics cached at ``path`` (with ``plan``, its plan beside them, for the env
+    ``env()``), or None where there are none (or a damaged entry: it is recomputed)."""
+    from hev_gym.baselines.dp import DPPlan
+
+    plan_path = path.with_suffix(".plan.npy")
+    if not path.is_file() or (plan and not plan_path.is_file()):
+        return None
+    try:
+        metrics = json.loads(path.read_text(encoding="utf-8"))
+        if plan:
+            actions = np.load(plan_path, allow_pickle=False)
+            if actions.shape[0] != round(metrics["duration_s"]):
+                raise ValueError("a plan of another length")
+            metrics["_plan"] = DPPlan(actions, env())
+        return metrics
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def _dp_summary(exc: Exception) -> str:
@@ -400,20 +438,63 @@ def _jsonable(v: Any) -> bool:
 
 def percent_above_dp(metrics: dict[str, Any], config: str, em_kw: float, cycle: Cycle,
                      soc_init: float, *, track: str = "power_split",
-                     use_cache: bool = True) -> tuple[float, dict[str, Any]]:
+                     use_cache: bool = True,
+                     references: Mapping[tuple[str, float], Any] | None = None,
+                     ) -> tuple[float, dict[str, Any]]:
     """How much more fuel an episode (its ``metrics``) used than DP over ``track``'s action
     space ending at the episode's own final SOC [%] (None where it has no value: DP burns no
-    fuel, or the cycle does not move), and DP's metrics.
+    fuel, or the cycle does not move), and DP's metrics. ``references``: DP's answers
+    already known (:func:`dp_references`), by (track, final SOC); solved or read from the
+    cache otherwise.
 
     :raises DPInfeasibleError: DP over that action space cannot end there."""
-    ref = dp_reference(config, em_kw, cycle, soc_init, soc_target=metrics["soc_final"],
-                       use_cache=use_cache, track=track)
+    target = float(metrics["soc_final"])
+    ref = (references or {}).get((track, target))
+    if ref is None:
+        ref = dp_reference(config, em_kw, cycle, soc_init, soc_target=target,
+                           use_cache=use_cache, track=track)
+    elif isinstance(ref, Exception):
+        raise ref
     return _percent_above(metrics["fuel_l_per_100km"], ref["fuel_l_per_100km"]), ref
+
+
+def dp_tracks(track: str) -> tuple[str, ...]:
+    """The DP references a run of ``track`` is compared with: the protocol's (power split)
+    and its own action space's."""
+    return tuple(dict.fromkeys(("power_split", track)))
+
+
+def compare_with_dp(out: dict[str, Any], config: str, em_kw: float, cycle: Cycle,
+                    soc_init: float, *, use_cache: bool = True,
+                    references: Mapping[tuple[str, float], Any] | None = None) -> None:
+    """Add to ``out``, what :func:`evaluate` with ``with_dp=False`` returned for this problem
+    (its arguments; ``cycle`` the episode's), its comparison with DP ending at its own final
+    SOC, over the power split and over its track's own action space (:func:`dp_tracks`):
+    ``percent_above_dp``, ``percent_above_own_dp``, DP's fuel and final SOC, or a note where a
+    DP has no solution. ``references`` as for :func:`percent_above_dp`."""
+    cyc = cycle
+    # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
+    ref = _against_dp(out, out, config, em_kw, cyc, soc_init, use_cache, "power_split", "",
+                      references)
+    if out["track"] == "power_split":  # the track's own DP is the protocol's
+        out["percent_above_own_dp"] = out["percent_above_dp"]
+        out["own_dp_fuel_l_per_100km"] = out.get("dp_fuel_l_per_100km")
+        if "dp_note" in out:
+            out["own_dp_note"] = out["dp_note"]
+    else:
+        _against_dp(out, out, config, em_kw, cyc, soc_init, use_cache, out["track"], "own_",
+                    references)
+    if ref is not None:
+        out["dp_soc_final"] = float(ref["soc_final"])
+        # DP follows the trace wherever the powertrain can (its unmet-demand penalty);
+        # a policy that misses more of it does less work, and its fuel is not comparable
+        out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
 
 
 def _against_dp(out: dict[str, Any], m: dict[str, Any], config: str, em_kw: float,
                 cyc: Cycle, soc_init: float, use_cache: bool, track: str,
-                prefix: str) -> dict[str, Any] | None:
+                prefix: str, references: Mapping[tuple[str, float], Any] | None = None,
+                ) -> dict[str, Any] | None:
     """Fill ``out[...percent_above_(own_)dp]`` and ``out[prefix + "dp_fuel_l_per_100km"]``
     (:func:`percent_above_dp` over ``track``), or ``prefix + "dp_note"`` when that DP has no
     solution; returns DP's metrics (None if infeasible)."""
@@ -422,7 +503,7 @@ def _against_dp(out: dict[str, Any], m: dict[str, Any], config: str, em_kw: floa
     key = "percent_above_own_dp" if prefix else "percent_above_dp"
     try:
         out[key], ref = percent_above_dp(m, config, em_kw, cyc, soc_init, track=track,
-                                         use_cache=use_cache)
+                                         use_cache=use_cache, references=references)
     except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
         out[key] = None  # grid cannot: said, not hidden
         out[f"{prefix}dp_note"] = f"no DP reference: {_dp_summary(exc)}"
@@ -576,21 +657,8 @@ def evaluate(
     }
     if loaded is not None and loaded.file is not None:
         out["agent_file"] = loaded.file  # which file (``pretrained``: the one chosen)
-    if with_dp or policy == "dp":
-        # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
-        ref = _against_dp(out, m, config, em_kw, cyc, soc_init, use_cache, "power_split", "")
-        if track == "power_split":  # the track's own DP is the protocol's
-            out["percent_above_own_dp"] = out["percent_above_dp"]
-            out["own_dp_fuel_l_per_100km"] = out.get("dp_fuel_l_per_100km")
-            if "dp_note" in out:
-                out["own_dp_note"] = out["dp_note"]
-        else:
-            _against_dp(out, m, config, em_kw, cyc, soc_init, use_cache, track, "own_")
-        if ref is not None:
-            out["dp_soc_final"] = float(ref["soc_final"])
-            # DP follows the trace wherever the powertrain can (its unmet-demand penalty);
-            # a policy that misses more of it does less work, and its fuel is not comparable
-            out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
+    if with_dp:
+        compare_with_dp(out, config, em_kw, cyc, soc_init, use_cache=use_cache)
     if steps is not None:
         out["_episode"] = EpisodeRecord.from_steps(env, m["soc_init"], steps)
     return out

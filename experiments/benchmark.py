@@ -511,13 +511,30 @@ def _evaluate_run(run: _Run) -> tuple[dict[str, Any], float, Any, dict[str, floa
 
     policy = f"agent:{run.agent.path}" if run.agent else run.controller
     t0 = time.perf_counter()
-    m = evaluate(policy, run.config, run.em_kw, run.cycle, SOC_INIT, record=run.record)
+    # DP at the run's own final SOC comes after every run (_dp_group)
+    m = evaluate(policy, run.config, run.em_kw, run.cycle, SOC_INIT, record=run.record,
+                 with_dp=False)
     secs = time.perf_counter() - t0
     if not run.record:
         return m, secs, None, None
     episode = m.pop("_episode")
     trace = replay(episode)
     return m, secs, trace, replay_error(trace, episode)
+
+
+def _dp_group(config: str, em_kw: float, cycle: str, track: str,
+              targets: Sequence[float]) -> tuple[list[Any], float]:
+    """DP over ``track``'s action space ending at each of ``targets`` on one problem, solved
+    together (``dp_references``; in this process or a worker): the metrics (or the
+    infeasibility) of each, and the seconds it took."""
+    from hev_gym.baselines.evaluate import dp_references
+    from hev_gym.cycles import load_cycle
+
+    t0 = time.perf_counter()
+    refs = dp_references(config, em_kw, load_cycle(cycle), SOC_INIT, targets, track=track)
+    answers = [ref if isinstance(ref, Exception) else
+               {k: v for k, v in ref.items() if not k.startswith("_")} for ref in refs]
+    return answers, time.perf_counter() - t0
 
 
 def run_benchmark(
@@ -549,7 +566,14 @@ def run_benchmark(
         for any number: each run is deterministic and independent of the others.
     """
     from hev_gym.agents.train import source_commit
-    from hev_gym.baselines.evaluate import DP_GRID, OWN_DP_GRIDS, TRACKS
+    from hev_gym.baselines.evaluate import (
+        DP_GRID,
+        OWN_DP_GRIDS,
+        TRACKS,
+        compare_with_dp,
+        dp_tracks,
+    )
+    from hev_gym.cycles import load_cycle
     from hev_gym.experiments import benchmark_report
     from hev_gym.params import check_int
     from hev_gym.plant.powertrain import check_em_kw, config_names
@@ -609,11 +633,33 @@ def run_benchmark(
             done[i] = result
             run, (m, secs, _, _) = plan[i], result
             label = f"{run.controller} s{run.agent.seed}" if run.agent else run.controller
-            above = m.get("percent_above_dp")
             say(f"[{n}/{len(plan)}] {run.config} {run.cycle:<15} {label:<12} "
-                f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected"
-                + (f", {above:+6.2f} % above DP" if above is not None else "")
-                + f"  ({secs:.1f} s)")
+                f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected, "
+                f"SOC {m['soc_final']:.4f}  ({secs:.1f} s)")
+        # DP at every run's own final SOC (the protocol's power split and the run's own
+        # track): the final SOCs of one problem solved together, the longest cycles first
+        wanted: dict[tuple[str, float, str, str], set[float]] = {}
+        for run, result in zip(plan, done, strict=True):
+            assert result is not None
+            m = result[0]
+            for track in dp_tracks(m["track"]):
+                wanted.setdefault((run.config, run.em_kw, run.cycle, track), set()).add(
+                    float(m["soc_final"]))
+        cycles = {c: load_cycle(c) for c in {run.cycle for run in plan}}
+        groups = sorted(wanted, key=lambda g: -cycles[g[2]].duration_s * len(wanted[g]))
+        references: dict[tuple[str, float, str], dict[tuple[str, float], Any]] = {}
+        for n, (j, (answers, secs)) in enumerate(pool.unordered(
+                _dp_group, [(*g, sorted(wanted[g])) for g in groups]), 1):
+            config, kw, cycle, track = groups[j]
+            refs = references.setdefault((config, kw, cycle), {})
+            refs.update(zip(((track, x) for x in sorted(wanted[groups[j]])), answers,
+                            strict=True))
+            say(f"[DP {n}/{len(groups)}] {config} {cycle:<15} {track:<12} "
+                f"{len(answers)} final SOCs  ({secs:.1f} s)")
+        for run, result in zip(plan, done, strict=True):
+            assert result is not None
+            compare_with_dp(result[0], run.config, run.em_kw, cycles[run.cycle], SOC_INIT,
+                            references=references[(run.config, run.em_kw, run.cycle)])
         rows: list[dict[str, Any]] = []
         traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
         replay_checks = []

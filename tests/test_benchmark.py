@@ -139,7 +139,11 @@ def test_worker_processes_give_the_same_results(quick_run, cache, agents_dir, tm
     assert rc == 0
     progress = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("[")]
     one, two = (json.loads((d / "results.json").read_text()) for d in (quick_run, out))
-    assert len(progress) == len(one["rows"])  # one line as each run ends
+    solves = [ln for ln in progress if ln.startswith("[DP ")]
+    assert len(progress) - len(solves) == len(one["rows"])  # one line as each run ends
+    # then one as the DP references of each (cycle, track) are solved: the quick set's two
+    # cycles, each over the power split and the (EMA, GEN) grid
+    assert len(solves) == 4 and all("final SOCs" in ln for ln in solves), solves
 
     def untimed(rows):
         return [{k: v for k, v in r.items() if k != "eval_time_s"} for r in rows]

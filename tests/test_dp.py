@@ -12,8 +12,10 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import itertools
+import re
 import runpy
 import sys
 from pathlib import Path
@@ -33,9 +35,11 @@ from hev_gym.baselines.dp import (
     GEN_ONLY,
     DPInfeasibleError,
     DPPolicy,
+    DPResult,
     action_dependence,
     action_levels,
     solve_dp,
+    solve_dp_targets,
 )
 from hev_gym.cycles import Cycle
 from hev_gym.envs.wrappers import action_index
@@ -401,6 +405,62 @@ def test_predict_protocol(urban_c3):
         policy.predict(np.zeros(3))
     with pytest.raises(ValueError, match="fixed by the plan"):
         policy.make_env(repetitions=2)
+
+
+# ---------------------------------------------------------------------------- several targets
+def assert_same_result(a: DPResult, b: DPResult) -> None:
+    """Every field of two results equal, bit for bit (the work's accounting aside)."""
+    for f in dataclasses.fields(DPResult):
+        if f.name in ("timings_s", "plant_evaluations"):
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        elif f.name in ("config", "cycle"):
+            assert x.name == y.name, f.name
+        elif f.name in ("params", "engine"):
+            assert repr(x) == repr(y), f.name
+        else:
+            assert x == y, f.name
+
+
+@pytest.mark.parametrize(
+    ("control", "cycle", "final"),
+    [("ema_gen", URBAN, "ge"), ("power_split", "ECE-15", "ge"), ("ema_gen", URBAN, "eq"),
+     ("power_split", URBAN, "eq")],
+)
+def test_final_socs_solved_together_equal_each_solved_alone(control, cycle, final):
+    """solve_dp_targets evaluates the plant once for all its targets (their bands' union),
+    and each result is solve_dp's for that target, bit for bit -- an infeasible one the same
+    error."""
+    targets = [0.8, 0.7, 0.7812345678, 0.85, 0.6]
+    kw = {"control": control, "final": final, "tolerance": 0.001}
+    together = solve_dp_targets("C-3", 16.0, cycle, 0.8, targets, **kw)
+    assert len(together) == len(targets)
+    alone_evaluations = together_evaluations = 0
+    for x, r in zip(targets, together, strict=True):
+        try:
+            alone = solve_dp("C-3", 16.0, cycle, 0.8, soc_target=x, **kw)
+        except DPInfeasibleError as exc:
+            assert isinstance(r, DPInfeasibleError) and str(r) == str(exc)
+            continue
+        assert isinstance(r, DPResult) and r.soc_target == x
+        assert_same_result(r, alone)
+        alone_evaluations += alone.plant_evaluations
+        together_evaluations += r.plant_evaluations
+    assert together_evaluations < 0.6 * alone_evaluations
+
+
+@pytest.mark.parametrize(
+    ("targets", "kw", "message"),
+    [([], {}, "1 to 64 SOCs"), ([0.8] * 65, {}, "1 to 64 SOCs, got 65"),
+     ("0.8", {}, "a sequence of SOCs"), ([0.8, 1.5], {}, "soc_target 1.5 must lie inside"),
+     ([0.8], {"soc_target": 0.7}, "unknown option(s) soc_target"),
+     ([0.8], {"levels": 3}, "unknown option(s) levels")],
+)
+def test_solve_dp_targets_refuses_bad_arguments(targets, kw, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        solve_dp_targets("C-3", 16.0, TINY, 0.8, targets, **kw)
 
 
 # ---------------------------------------------------------------------------- errors

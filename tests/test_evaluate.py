@@ -71,7 +71,7 @@ def test_the_dp_policy_replays_its_cached_plan(monkeypatch):
     def no_solve(*_a, **_k):
         raise AssertionError("solved again")
 
-    monkeypatch.setattr(dp, "solve_dp", no_solve)
+    monkeypatch.setattr(dp, "solve_dp_targets", no_solve)
     assert evaluate("dp", "P-4", 16.0, "THESIS-URBAN") == solved
     for path in plans:  # a damaged plan is solved afresh, not replayed
         path.write_bytes(b"damaged")
