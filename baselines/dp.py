@@ -89,7 +89,7 @@ from hev_gym.plant.powertrain import (
     check_em_kw,
     get_config,
 )
-from hev_gym.plant.scalar import ScalarStepper
+from hev_gym.plant.scalar import PlantStep, ScalarStepper
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
@@ -146,6 +146,10 @@ _DEFAULT_BATCH = 16384
 #: evaluation per step and level (_Solver.prepare_battery_free; exact, tested)
 _BATTERY_FREE_SHORTCUT = True
 _MAX_SWEEPS = 60  # boundary-line sweeps (2 for the ideal battery, 7-10 for rint)
+
+#: fields of the compiled one-vehicle step's result (PlantStep) the forward pass reads
+_SOC_NEXT, _FUEL, _UNMET, _CHEMICAL = (PlantStep._fields.index(f) for f in (
+    "soc_next", "fuel_g", "unmet_w", "battery_chemical_j"))
 
 #: what a step's outcome depends on (codes of :func:`action_dependence`)
 ACTION_FREE, EMA_ONLY, GEN_ONLY = 0, 1, 2
@@ -1418,22 +1422,27 @@ class _Solver:
         s = self.soc0
         soc[0] = s
         i_ema = i_gen = 0  # held components start at the first level
+        # the compiled step itself (ScalarStepper's wrappers build a record for every
+        # candidate): the fields of PlantStep, the chosen one's machine powers read after
+        # stepping it again
+        fn, kin, par = (fast.split_fn if self.power else fast.step_fn), fast.kin, fast.par
         for t in range(T):
             k = int(self.kind[t])
             ce, cg = self.class_ema[k].tolist(), self.class_gen[k].tolist()
             if self.power:
-                outs = [fast.step_split(0, t, s, e) for e in ce]
-            else:
-                outs = [fast.step(0, t, s, e, g) for e, g in zip(ce, cg, strict=True)]
+                cg = [0.0] * len(ce)
+            row = fast.row(0, t)
+            outs = [fn(kin, par, row, s, e, g) for e, g in zip(ce, cg, strict=True)]
             xs, js = self.nodes(t + 1)
-            nxt = np.array([r.soc_next for r in outs])
-            costs = np.array([r.fuel_g + r.battery_chemical_j * k_bat + r.unmet_w * k_unmet
-                              for r in outs])
+            nxt = np.array([o[_SOC_NEXT] for o in outs])
+            costs = np.array([o[_FUEL] + o[_CHEMICAL] * k_bat + o[_UNMET] * k_unmet
+                              for o in outs])
             q_val = costs + self.interp(nxt, xs, js)
             j = int(np.argmin(q_val))
             if not np.isfinite(q_val[j]):
                 raise self._infeasible(t, s)
-            r = outs[j]
+            fn(kin, par, row, s, ce[j], cg[j])
+            r = PlantStep._make(outs[j])
             if k == _BY_EMA:
                 i_ema = j
             elif k == _BY_GEN:
@@ -1446,7 +1455,7 @@ class _Solver:
                 matters[t] = (k == _BY_EMA, k == _BY_GEN)
                 actions[t] = (self.ema[i_ema], self.gen[i_gen])
                 index[t] = i_ema * n_gen + i_gen
-            machine_w[t] = sum(r.machine_power_w)
+            machine_w[t] = sum(fast.machine_w.tolist())
             s = r.soc_next
             soc[t + 1] = s
             fuel[t] = r.fuel_g

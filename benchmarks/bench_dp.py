@@ -7,9 +7,12 @@ action grids: 41 EMA levels x GEN 0 (41 control levels), 9 EMA x 5 GEN (45) and 
 5 x 5 (25); the median of repetitions, with its parts (setup, boundary lines, backward pass,
 forward pass) and the plant evaluations. The issue's target: under 2 s on NEDC at >= 401 SOC
 points x >= 41 control levels. ``--convergence`` adds the cost against the SOC grid
-(101 ... 1601 points) with the boundary-line method and the plain grid.
+(101 ... 1601 points) with the boundary-line method and the plain grid. ``--targets``
+times :func:`~hev_gym.baselines.dp.solve_dp_targets` on 12 final SOCs (0.755 ... 0.81, as the
+benchmark's runs end) against ``solve_dp`` called for each, alternately, on the benchmark's
+two DP grids (the power split, 9 x 5), after checking that the results are the same.
 
-    python benchmarks/bench_dp.py [--quick] [--convergence] [--repeat N]
+    python benchmarks/bench_dp.py [--quick] [--convergence] [--targets] [--repeat N]
 """
 
 from __future__ import annotations
@@ -18,10 +21,11 @@ import argparse
 import os
 import platform
 import statistics
+import time
 
 import numpy as np
 
-from hev_gym.baselines.dp import DPInfeasibleError, solve_dp
+from hev_gym.baselines.dp import DPInfeasibleError, solve_dp, solve_dp_targets
 
 TARGET_S = 2.0
 #: (EMA levels, GEN levels), or ("split", power levels)
@@ -90,14 +94,49 @@ def convergence(points=(101, 201, 401, 801, 1601)) -> None:
                       + " | ".join(cells) + " |")
 
 
+#: final SOCs like those of the benchmark's runs on one cycle (from 0.8)
+TARGETS = tuple(round(0.755 + 0.005 * k, 3) for k in range(12))
+
+
+def targets_together(cycles: tuple[str, ...], repeat: int) -> None:
+    print(f"\n{len(TARGETS)} final SOCs ({TARGETS[0]} ... {TARGETS[-1]}), C-3 16 kW from 0.8, "
+          f"401 SOC points: solve_dp_targets against solve_dp for each, alternately "
+          f"({repeat} times each; medians)")
+    print("| cycle | grid | together [s] | one by one [s] | ratio | same results |")
+    print("|---|---|---|---|---|---|")
+    for cycle in cycles:
+        for ema, gen in (("split", 41), (9, 5)):
+            kw = _grid_kw(ema, gen)
+            together, alone, same = [], [], True
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                many = solve_dp_targets("C-3", 16.0, cycle, 0.8, TARGETS, **kw)
+                together.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                each = [solve_dp("C-3", 16.0, cycle, 0.8, soc_target=x, **kw) for x in TARGETS]
+                alone.append(time.perf_counter() - t0)
+                same &= all(np.array_equal(a.cost_to_go, b.cost_to_go, equal_nan=True)
+                            and np.array_equal(a.actions, b.actions)
+                            for a, b in zip(many, each, strict=True))
+            t, a = statistics.median(together), statistics.median(alone)
+            print(f"| {cycle} | {_grid_name(ema, gen)} | {t:.2f} | {a:.2f} | {a / t:.2f}x | "
+                  f"{'yes' if same else 'NO'} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="THESIS-URBAN only, one run")
     ap.add_argument("--convergence", action="store_true", help="add the grid table")
+    ap.add_argument("--targets", action="store_true",
+                    help="only the final SOCs solved together against one by one")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     print(f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}\n")
+    if args.targets:
+        targets_together(("THESIS-URBAN",) if args.quick else ("NEDC", "WLTC-3B"),
+                         1 if args.quick else args.repeat)
+        return
     if args.quick:
         speed(("THESIS-URBAN",), ((5, 5), ("split", 41)), 101, 1)
         return

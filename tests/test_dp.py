@@ -500,3 +500,9 @@ def test_benchmark_script_runs(monkeypatch):
         runpy.run_path(str(ROOT / "benchmarks" / "bench_dp.py"), run_name="__main__")
     text = out.getvalue()
     assert "THESIS-URBAN" in text and "SOC points" in text
+    out = io.StringIO()
+    monkeypatch.setattr(sys, "argv", ["bench_dp.py", "--targets", "--quick"])
+    with contextlib.redirect_stdout(out):
+        runpy.run_path(str(ROOT / "benchmarks" / "bench_dp.py"), run_name="__main__")
+    rows = [ln for ln in out.getvalue().splitlines() if ln.startswith("| THESIS-URBAN")]
+    assert len(rows) == 2 and all(ln.endswith("| yes |") for ln in rows), rows
