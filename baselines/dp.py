@@ -116,6 +116,7 @@ __all__ = [
     "plan_env_kwargs",
     "solve_dp",
     "solve_dp_targets",
+    "targets_per_solve",
 ]
 
 ENV_ID = "hev_gym/PowerManager-v0"
@@ -620,9 +621,18 @@ def solve_dp(
     return result
 
 
-#: the most final SOCs :func:`solve_dp_targets` solves together (each keeps its cost-to-go:
-#: (steps + 1) x soc_points floats)
+#: the most final SOCs :func:`solve_dp_targets` solves together, and the most memory their
+#: cost-to-go tables ((steps + 1) x soc_points floats each) may take together
 MAX_TARGETS = 64
+MAX_TARGETS_BYTES = 1 << 30
+
+
+def targets_per_solve(n_steps: int, soc_points: int) -> int:
+    """How many final SOCs :func:`solve_dp_targets` takes at once for a cycle of ``n_steps``
+    plant steps on ``soc_points`` SOC points (:data:`MAX_TARGETS`, fewer on long cycles:
+    :data:`MAX_TARGETS_BYTES`); at least 1."""
+    per_target = (n_steps + 1) * soc_points * 8
+    return max(1, min(MAX_TARGETS, MAX_TARGETS_BYTES // per_target))
 
 
 def solve_dp_targets(
@@ -637,7 +647,8 @@ def solve_dp_targets(
     evaluated once for all of them: the targets differ only in the final band, and the plant's
     outcome at a (step, SOC, action) does not depend on it. Each result is the one
     ``solve_dp(config, em_kw, cycle, soc_init, soc_target=x, **options)`` returns, bit for bit
-    (tested), or the :class:`DPInfeasibleError` it would raise; in the targets' order.
+    (tested), or the :class:`DPInfeasibleError` it would raise; in the targets' order. At
+    most :func:`targets_per_solve` targets (64; fewer on cycles of more than 5,000 steps).
 
     :param options: :func:`solve_dp`'s keyword arguments but ``soc_target``.
     ``timings_s`` and ``plant_evaluations`` give each result its own work and an equal share
@@ -652,8 +663,12 @@ def solve_dp_targets(
     problem = _problem(config, em_kw, cycle, soc_init, *(kw[k] for k in _OPTIONS))
     if isinstance(soc_targets, (str, bytes)) or not isinstance(soc_targets, Sequence):
         raise ParameterError(f"soc_targets must be a sequence of SOCs, got {soc_targets!r}")
-    if not 1 <= len(soc_targets) <= MAX_TARGETS:
-        raise ParameterError(f"soc_targets must hold 1 to {MAX_TARGETS} SOCs, got "
+    most = targets_per_solve(problem["cycle"].n_samples - 1, problem["n_soc"])
+    if not 1 <= len(soc_targets) <= most:
+        limit = "" if most == MAX_TARGETS else (
+            f" on this cycle and SOC grid (each keeps a cost-to-go table, at most "
+            f"{MAX_TARGETS_BYTES >> 20} MiB in all)")
+        raise ParameterError(f"soc_targets must hold 1 to {most} SOCs{limit}, got "
                              f"{len(soc_targets)}")
     bat = problem["params"].battery
     targets = [_target("soc_target", x, bat) for x in soc_targets]

@@ -345,7 +345,8 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
     :raises DPInfeasibleError: DP over that action space cannot end there.
     """
     target = float(soc_init if soc_target is None else soc_target)
-    (ref,) = dp_references(config, em_kw, cycle, soc_init, [target], use_cache, track, plan)
+    (ref,) = _references(config, em_kw, cycle, soc_init, [target], use_cache, track, plan,
+                         keep_results=True)
     if isinstance(ref, Exception):
         raise ref
     return ref
@@ -354,11 +355,23 @@ def dp_reference(config: str, em_kw: float, cycle: Cycle, soc_init: float,
 def dp_references(config: str, em_kw: float, cycle: Cycle, soc_init: float,
                   soc_targets: Sequence[float], use_cache: bool = True,
                   track: str = "power_split", plan: bool = False) -> list[Any]:
-    """:func:`dp_reference` for each of ``soc_targets``: those not cached are solved together
-    (:func:`~hev_gym.baselines.dp.solve_dp_targets`, the plant evaluated once for all; the
-    same results as one by one). Each entry is the metrics, or the ``DPInfeasibleError`` that
+    """:func:`dp_reference` for each of ``soc_targets`` (without ``"_result"``): those not
+    cached are solved together (:func:`~hev_gym.baselines.dp.solve_dp_targets`, the plant
+    evaluated once for each :func:`~hev_gym.baselines.dp.targets_per_solve` of them; the same
+    results as one by one). Each entry is the metrics, or the ``DPInfeasibleError`` that
     :func:`dp_reference` would raise."""
-    from hev_gym.baselines.dp import MAX_TARGETS, DPPlan, plan_env_kwargs, solve_dp_targets
+    return _references(config, em_kw, cycle, soc_init, soc_targets, use_cache, track, plan,
+                       keep_results=False)
+
+
+def _references(config, em_kw, cycle, soc_init, soc_targets, use_cache, track, plan,
+                keep_results: bool) -> list[Any]:
+    from hev_gym.baselines.dp import (
+        DPPlan,
+        plan_env_kwargs,
+        solve_dp_targets,
+        targets_per_solve,
+    )
 
     if track not in OWN_DP_GRIDS:
         raise ParameterError(f"unknown track {track!r}; valid: {', '.join(OWN_DP_GRIDS)}")
@@ -372,8 +385,9 @@ def dp_references(config: str, em_kw: float, cycle: Cycle, soc_init: float,
             out[i] = _cached_reference(path, plan, lambda x=targets[i]: plan_env_kwargs(
                 config, em_kw, cycle, soc_init, x, grid["control"]))
     todo = [i for i, ref in enumerate(out) if ref is None]
-    for a in range(0, len(todo), MAX_TARGETS):
-        chunk = todo[a : a + MAX_TARGETS]
+    per_solve = targets_per_solve(cycle.n_samples - 1, grid["soc_points"])
+    for a in range(0, len(todo), per_solve):
+        chunk = todo[a : a + per_solve]
         results = solve_dp_targets(config, em_kw, cycle, soc_init, [targets[i] for i in chunk],
                                    final="ge", objective="fuel", **grid)
         for i, result in zip(chunk, results, strict=True):
@@ -387,7 +401,8 @@ def dp_references(config: str, em_kw: float, cycle: Cycle, soc_init: float,
                 np.save(buf, actions, allow_pickle=False)
                 _write_cache(paths[i].with_suffix(".plan.npy"), buf.getvalue())
                 _write_cache(paths[i], json.dumps(metrics, indent=1).encode())
-            metrics["_result"] = result
+            if keep_results:
+                metrics["_result"] = result
             if plan:
                 metrics["_plan"] = DPPlan(actions, plan_env_kwargs(
                     config, em_kw, cycle, soc_init, targets[i], grid["control"]))

@@ -40,6 +40,7 @@ from hev_gym.baselines.dp import (
     action_levels,
     solve_dp,
     solve_dp_targets,
+    targets_per_solve,
 )
 from hev_gym.cycles import Cycle
 from hev_gym.envs.wrappers import action_index
@@ -461,6 +462,15 @@ def test_final_socs_solved_together_equal_each_solved_alone(control, cycle, fina
 def test_solve_dp_targets_refuses_bad_arguments(targets, kw, message):
     with pytest.raises(ParameterError, match=re.escape(message)):
         solve_dp_targets("C-3", 16.0, TINY, 0.8, targets, **kw)
+
+
+def test_solve_dp_targets_bounds_its_memory():
+    """On a long cycle fewer targets are taken at once: their cost-to-go tables stay within
+    MAX_TARGETS_BYTES (refused before anything is solved)."""
+    long = Cycle.from_speed_mps("LONG", np.zeros(20_001))
+    assert targets_per_solve(20_000, 401) == 16
+    with pytest.raises(ParameterError, match=r"1 to 16 SOCs on this cycle and SOC grid"):
+        solve_dp_targets("C-3", 16.0, long, 0.8, [0.8] * 17)
 
 
 # ---------------------------------------------------------------------------- errors

@@ -6,8 +6,15 @@ import json
 
 import pytest
 
-from hev_gym.baselines.evaluate import POLICIES, cache_dir, evaluate
+from hev_gym.baselines.evaluate import (
+    POLICIES,
+    cache_dir,
+    dp_reference,
+    dp_references,
+    evaluate,
+)
 from hev_gym.cli import main
+from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 
 KEYS = ("config", "cycle", "duration_s", "distance_km", "fuel_g", "fuel_l_per_100km",
@@ -157,3 +164,25 @@ def test_env_options_reach_the_env_and_may_not_set_the_problem():
     assert hard["delta_soc"] > base["delta_soc"] + 0.005  # counts less charge returned
     with pytest.raises(ParameterError, match="env_options may not set config, cycle"):
         evaluate("aecms-split-cs", env_options={"cycle": "UDDS", "config": "P-4"})
+
+
+def test_dp_references_solve_in_chunks_as_one_by_one(monkeypatch):
+    """Final SOCs more than one solve takes (here 2, by the memory bound) are solved in
+    chunks, each answer in its target's place; an infeasible target is its error, not a
+    failure of the others; each equals dp_reference's one by one."""
+    import hev_gym.baselines.dp as dp
+
+    cycle = Cycle.from_speed_mps("SHORT", [0.0, 0.0, 3.0, 6.0, 6.0, 6.0, 3.0, 0.0])
+    per_target = cycle.n_samples * 401 * 8
+    monkeypatch.setattr(dp, "MAX_TARGETS_BYTES", 2 * per_target)
+    assert dp.targets_per_solve(cycle.n_samples - 1, 401) == 2
+    targets = [0.8, 0.7999, 0.9, 0.79, 0.8001]  # 0.9: more than 7 s can charge
+    refs = dp_references("C-3", 16.0, cycle, 0.8, targets, use_cache=False, track="ema_gen")
+    for x, ref in zip(targets, refs, strict=True):
+        try:
+            alone = dp_reference("C-3", 16.0, cycle, 0.8, x, use_cache=False, track="ema_gen")
+        except dp.DPInfeasibleError as exc:
+            assert isinstance(ref, dp.DPInfeasibleError) and str(ref) == str(exc)
+            continue
+        assert ref == {k: v for k, v in alone.items() if k != "_result"}
+    assert any(isinstance(ref, Exception) for ref in refs)
