@@ -66,6 +66,7 @@ from typing import Any
 import numpy as np
 
 from hev_gym.cycles import Cycle, load_cycle
+from hev_gym.envs.actions import one_line
 from hev_gym.envs.common import episode_metrics, parse_params
 from hev_gym.envs.observation import field_names, observation_fields
 from hev_gym.errors import HevGymError, ParameterError
@@ -661,8 +662,11 @@ def solve_dp_targets(
                              f"{', '.join(_OPTIONS)}")
     kw = {**_OPTIONS, **options}
     problem = _problem(config, em_kw, cycle, soc_init, *(kw[k] for k in _OPTIONS))
+    if isinstance(soc_targets, np.ndarray) and soc_targets.ndim == 1:
+        soc_targets = soc_targets.tolist()
     if isinstance(soc_targets, (str, bytes)) or not isinstance(soc_targets, Sequence):
-        raise ParameterError(f"soc_targets must be a sequence of SOCs, got {soc_targets!r}")
+        raise ParameterError("soc_targets must be a sequence of SOCs (a list, a tuple or a "
+                             f"1-D array), got {one_line(soc_targets)}")
     most = targets_per_solve(problem["cycle"].n_samples - 1, problem["n_soc"])
     if not 1 <= len(soc_targets) <= most:
         limit = "" if most == MAX_TARGETS else (

@@ -455,7 +455,8 @@ def test_final_socs_solved_together_equal_each_solved_alone(control, cycle, fina
 @pytest.mark.parametrize(
     ("targets", "kw", "message"),
     [([], {}, "1 to 64 SOCs"), ([0.8] * 65, {}, "1 to 64 SOCs, got 65"),
-     ("0.8", {}, "a sequence of SOCs"), ([0.8, 1.5], {}, "soc_target 1.5 must lie inside"),
+     ("0.8", {}, "a sequence of SOCs"), (np.zeros((2, 2)), {}, "a 1-D array"),
+     ([0.8, 1.5], {}, "soc_target 1.5 must lie inside"),
      ([0.8], {"soc_target": 0.7}, "unknown option(s) soc_target"),
      ([0.8], {"levels": 3}, "unknown option(s) levels")],
 )
@@ -469,8 +470,9 @@ def test_solve_dp_targets_bounds_its_memory():
     MAX_TARGETS_BYTES (refused before anything is solved)."""
     long = Cycle.from_speed_mps("LONG", np.zeros(20_001))
     assert targets_per_solve(20_000, 401) == 16
-    with pytest.raises(ParameterError, match=r"1 to 16 SOCs on this cycle and SOC grid"):
-        solve_dp_targets("C-3", 16.0, long, 0.8, [0.8] * 17)
+    for many in ([0.8] * 17, np.full(17, 0.8)):  # (a 1-D array is a sequence of SOCs too)
+        with pytest.raises(ParameterError, match=r"1 to 16 SOCs on this cycle and SOC grid"):
+            solve_dp_targets("C-3", 16.0, long, 0.8, many)
 
 
 # ---------------------------------------------------------------------------- errors
