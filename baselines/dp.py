@@ -46,6 +46,10 @@ gives the method, its measured accuracy and speed.
   the battery's limits cannot bind, a step's outcome is the same at every SOC but for the
   battery's own step: the plant runs once per step and level there (exact, tested).
 
+* **Several final SOCs at once** (:func:`solve_dp_targets`): the plant's outcomes do not
+  depend on the final constraint, so one backward pass evaluates them once, at the union of
+  the targets' points, for every target's cost-to-go; each result is :func:`solve_dp`'s.
+
     from hev_gym.baselines.dp import solve_dp, DPPolicy
     res = solve_dp("C-3", 16, "THESIS-URBAN", soc_init=0.8)
     res.fuel_l_per_100km, res.soc_final, res.compute_time_s
