@@ -3,6 +3,8 @@ serial step whichever way a step runs, and the choice of way follows the measure
 
 from __future__ import annotations
 
+import itertools
+
 import numba
 import numpy as np
 import pytest
@@ -60,32 +62,45 @@ class _Clock:
 
 def _run(choice, clock, cost, steps, pause_at=None):
     """``steps`` steps, each taking ``cost[way]`` seconds (one of them also a long pause of the
-    caller); the ways chosen, with whether each was a probe."""
+    caller); the way each ran."""
     out = []
     for k in range(steps):
         way = choice.use_threads(10)
-        out.append((way, choice.calls % kernel._ThreadChoice.PROBE_EVERY == 0))
+        out.append(way)
         clock.now += cost[way] + (1000.0 if k == pause_at else 0.0)
     return out
 
 
+def _gaps(ways, faster):
+    """The steps between the probes (the steps that ran the slower way), from the first."""
+    probes = [k for k, way in enumerate(ways) if way != faster]
+    return [b - a for a, b in itertools.pairwise(probes)], probes
+
+
 @pytest.mark.parametrize("threads_faster", [False, True])
 def test_the_faster_way_is_chosen_and_the_other_probed(monkeypatch, threads_faster):
-    """After both ways are timed, every step runs the faster way but one in PROBE_EVERY (the
-    other way); when the times swap, so does the choice."""
+    """After both ways are timed, every step runs the faster way but the probes of the other
+    way: the first PROBE_EVERY steps after the choice, then ever further apart (twice the last
+    gap, at most PROBE_EVERY_MAX) while the choice stays; when the times swap, so does the
+    choice, and the probes are PROBE_EVERY apart again."""
     clock = _Clock()
     monkeypatch.setattr(kernel.time, "perf_counter", clock)
     choice = kernel._ThreadChoice(np.zeros((2, 1, 1)))
-    every = kernel._ThreadChoice.PROBE_EVERY
+    every, most = kernel._ThreadChoice.PROBE_EVERY, kernel._ThreadChoice.PROBE_EVERY_MAX
     cost = {True: 1.0, False: 2.0} if threads_faster else {True: 3.0, False: 2.0}
-    ways = _run(choice, clock, cost, 3 * every)
-    assert sorted(w for w, _ in ways[:6]) == [False] * 3 + [True] * 3  # both timed first
-    assert all(way == (threads_faster != probe) for way, probe in ways[6:])
-    assert sum(probe for _, probe in ways[6:]) == 3
-    swapped = {True: cost[False], False: cost[True]} if threads_faster else {True: 1.0,
-                                                                           False: 2.0}
-    later = _run(choice, clock, swapped, 10 * every)
-    assert all(way == (threads_faster == probe) for way, probe in later[-2 * every:])
+    ways = _run(choice, clock, cost, 6 + 5000)
+    assert sorted(ways[:6]) == [False] * 3 + [True] * 3  # both timed first
+    gaps, probes = _gaps(ways[6:], threads_faster)
+    assert probes[0] == every
+    want = [min(every * 2 ** (k + 1), most) for k in range(len(gaps))]
+    assert gaps == want and most in gaps
+    swapped = {True: cost[False], False: cost[True]}
+    later = _run(choice, clock, swapped, 6000)
+    # the next probe finds the other way faster: two more, PROBE_EVERY apart, swap the choice
+    flip = next(k for k in range(len(later)) if later[k : k + 10] == [not threads_faster] * 10)
+    assert flip <= most + 3 * every
+    gaps, probes = _gaps(later[flip:], not threads_faster)
+    assert probes[0] <= every + 1 and gaps[:3] == [2 * every, 4 * every, 8 * every]
 
 
 def test_a_pause_of_the_caller_does_not_flip_the_choice(monkeypatch):
@@ -95,4 +110,5 @@ def test_a_pause_of_the_caller_does_not_flip_the_choice(monkeypatch):
     monkeypatch.setattr(kernel.time, "perf_counter", clock)
     choice = kernel._ThreadChoice(np.zeros((2, 1, 1)))
     ways = _run(choice, clock, {True: 1.0, False: 2.0}, 300, pause_at=100)
-    assert all(way != probe for way, probe in ways[6:])
+    _, probes = _gaps(ways[6:], True)
+    assert probes == [kernel._ThreadChoice.PROBE_EVERY, 3 * kernel._ThreadChoice.PROBE_EVERY]

@@ -1101,12 +1101,18 @@ class _ThreadChoice:
     less than :attr:`MARGIN` times the serial ones' time per vehicle (medians of the last
     :attr:`SAMPLES`: robust to a pause of the caller or a step the OS preempted; the margin
     keeps noise from picking the threads, which cost far more when wrong than they gain);
-    one step in :attr:`PROBE_EVERY` runs the other way, so that the choice follows the
-    machine's load (``benchmarks/bench_threads.py`` measures the whole).
+    the other way is probed, so that the choice follows the machine's load: :attr:`PROBE_EVERY`
+    steps after the choice, then each time twice as long after the last probe (at most
+    :attr:`PROBE_EVERY_MAX`) while the probes confirm it -- under a steady load, a probe the
+    wrong way costs a step several times slower (and the threads' spinning after it), so
+    rarer probes keep the step nearer the better way's speed -- and :attr:`PROBE_EVERY` apart
+    again once a probe finds the other way faster or the choice changes
+    (``benchmarks/bench_threads.py`` measures the whole).
     Every vehicle's result is the same either way."""
 
     SAMPLES = 5
     PROBE_EVERY = 64
+    PROBE_EVERY_MAX = 1024
     MARGIN = 0.9
 
     def __init__(self, pars: np.ndarray) -> None:
@@ -1115,23 +1121,40 @@ class _ThreadChoice:
         self.calls = 0
         self.threaded_calls = 0  #: (for benchmarks/bench_threads.py)
         self._last = None  #: (on threads, perf_counter at the start, vehicles) of the last step
+        self._choice = None  #: the faster way at the last step
+        self._interval = self.PROBE_EVERY
+        self._next_probe = self.PROBE_EVERY
 
     def use_threads(self, vehicles: int) -> bool:
         """Whether the step about to start (of ``vehicles``) runs on threads."""
         now = time.perf_counter()
+        doubt = False  # the last step probed the other way, and it looked faster
         if self._last is not None:
-            threads, start, n = self._last
-            recent = self.seconds[threads]
-            recent.append((now - start) / n)
+            on_threads, start, n = self._last
+            sample = (now - start) / n
+            recent = self.seconds[on_threads]
+            recent.append(sample)
             if len(recent) > self.SAMPLES:
                 del recent[0]
+            if self._choice is not None and on_threads != self._choice:
+                serial, threads = self.seconds
+                t_s = sample if on_threads else statistics.median(threads)
+                s_s = statistics.median(serial) if on_threads else sample
+                doubt = (t_s < self.MARGIN * s_s) != self._choice
         serial, threads = self.seconds
         self.calls += 1
         if len(serial) < 3 or len(threads) < 3:  # both ways measured before choosing
             use = len(threads) <= len(serial)
         else:
             faster = statistics.median(threads) < self.MARGIN * statistics.median(serial)
-            use = faster != (self.calls % self.PROBE_EVERY == 0)
+            if faster != self._choice or doubt:  # probe often again
+                self._choice, self._interval = faster, self.PROBE_EVERY
+                self._next_probe = self.calls + self.PROBE_EVERY
+            probe = self.calls >= self._next_probe
+            if probe:  # each probe that keeps the choice doubles the wait for the next
+                self._interval = min(2 * self._interval, self.PROBE_EVERY_MAX)
+                self._next_probe = self.calls + self._interval
+            use = faster != probe
         self.threaded_calls += use
         self._last = (use, now, vehicles)
         return use
