@@ -59,6 +59,7 @@ gives the method, its measured accuracy and speed.
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import time
@@ -615,9 +616,11 @@ def solve_dp(
     :raises DPInfeasibleError: no action sequence of the grid meets the final constraint.
     """
     t_setup = time.perf_counter()
-    problem = _problem(config, em_kw, cycle, soc_init, ema_levels, gen_levels, soc_points,
-                       final, tolerance, objective, unmet_cost_g_per_kj, boundary, params,
-                       engine, batch_size, control, power_levels)
+    problem = _problem(
+        config, em_kw, cycle, soc_init, ema_levels=ema_levels, gen_levels=gen_levels,
+        soc_points=soc_points, final=final, tolerance=tolerance, objective=objective,
+        unmet_cost_g_per_kj=unmet_cost_g_per_kj, boundary=boundary, params=params,
+        engine=engine, batch_size=batch_size, control=control, power_levels=power_levels)
     target = problem["soc0"] if soc_target is None else _target("soc_target", soc_target,
                                                                  problem["params"].battery)
     (result,) = _solve(problem, [target], time.perf_counter() - t_setup)
@@ -664,8 +667,7 @@ def solve_dp_targets(
     if unknown:
         raise ParameterError(f"unknown option(s) {', '.join(unknown)}; valid: "
                              f"{', '.join(_OPTIONS)}")
-    kw = {**_OPTIONS, **options}
-    problem = _problem(config, em_kw, cycle, soc_init, *(kw[k] for k in _OPTIONS))
+    problem = _problem(config, em_kw, cycle, soc_init, **{**_OPTIONS, **options})
     if isinstance(soc_targets, np.ndarray) and soc_targets.ndim == 1:
         soc_targets = soc_targets.tolist()
     if isinstance(soc_targets, (str, bytes)) or not isinstance(soc_targets, Sequence):
@@ -684,12 +686,8 @@ def solve_dp_targets(
 
 
 #: solve_dp's options after soc_target, with their defaults (solve_dp_targets' **options)
-_OPTIONS = {
-    "ema_levels": 5, "gen_levels": 5, "soc_points": 401, "final": "ge",
-    "tolerance": CHARGE_SUSTAINING_TOLERANCE, "objective": "fuel", "unmet_cost_g_per_kj": 1.0,
-    "boundary": "line", "params": None, "engine": None, "batch_size": None,
-    "control": "ema_gen", "power_levels": 41,
-}
+_OPTIONS = {name: p.default for name, p in inspect.signature(solve_dp).parameters.items()
+            if p.kind is inspect.Parameter.KEYWORD_ONLY and name != "soc_target"}
 
 
 def _target(name: str, value: Any, bat: Any) -> float:
@@ -702,7 +700,7 @@ def _target(name: str, value: Any, bat: Any) -> float:
     return target
 
 
-def _problem(config, em_kw, cycle, soc_init, ema_levels, gen_levels, soc_points, final,
+def _problem(config, em_kw, cycle, soc_init, *, ema_levels, gen_levels, soc_points, final,
              tolerance, objective, unmet_cost_g_per_kj, boundary, params, engine, batch_size,
              control, power_levels) -> dict[str, Any]:
     """solve_dp's arguments but the target, checked: the _Solver's keyword arguments."""

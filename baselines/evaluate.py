@@ -487,9 +487,8 @@ def compare_with_dp(out: dict[str, Any], config: str, em_kw: float, cycle: Cycle
     SOC, over the power split and over its track's own action space (:func:`dp_tracks`):
     ``percent_above_dp``, ``percent_above_own_dp``, DP's fuel and final SOC, or a note where a
     DP has no solution. ``references`` as for :func:`percent_above_dp`."""
-    cyc = cycle
     # DP ending at the policy's own final SOC: equal charge, so raw fuel compares
-    ref = _against_dp(out, out, config, em_kw, cyc, soc_init, use_cache, "power_split", "",
+    ref = _against_dp(out, config, em_kw, cycle, soc_init, use_cache, "power_split", "",
                       references)
     if out["track"] == "power_split":  # the track's own DP is the protocol's
         out["percent_above_own_dp"] = out["percent_above_dp"]
@@ -497,7 +496,7 @@ def compare_with_dp(out: dict[str, Any], config: str, em_kw: float, cycle: Cycle
         if "dp_note" in out:
             out["own_dp_note"] = out["dp_note"]
     else:
-        _against_dp(out, out, config, em_kw, cyc, soc_init, use_cache, out["track"], "own_",
+        _against_dp(out, config, em_kw, cycle, soc_init, use_cache, out["track"], "own_",
                     references)
     if ref is not None:
         out["dp_soc_final"] = float(ref["soc_final"])
@@ -506,7 +505,7 @@ def compare_with_dp(out: dict[str, Any], config: str, em_kw: float, cycle: Cycle
         out["dp_trace_missed_s"] = float(ref["trace_missed_s"])
 
 
-def _against_dp(out: dict[str, Any], m: dict[str, Any], config: str, em_kw: float,
+def _against_dp(out: dict[str, Any], config: str, em_kw: float,
                 cyc: Cycle, soc_init: float, use_cache: bool, track: str,
                 prefix: str, references: Mapping[tuple[str, float], Any] | None = None,
                 ) -> dict[str, Any] | None:
@@ -517,7 +516,7 @@ def _against_dp(out: dict[str, Any], m: dict[str, Any], config: str, em_kw: floa
 
     key = "percent_above_own_dp" if prefix else "percent_above_dp"
     try:
-        out[key], ref = percent_above_dp(m, config, em_kw, cyc, soc_init, track=track,
+        out[key], ref = percent_above_dp(out, config, em_kw, cyc, soc_init, track=track,
                                          use_cache=use_cache, references=references)
     except DPInfeasibleError as exc:  # e.g. a continuous action reached a charge the
         out[key] = None  # grid cannot: said, not hidden

@@ -647,13 +647,13 @@ def run_benchmark(
                     float(m["soc_final"]))
         cycles = {c: load_cycle(c) for c in {run.cycle for run in plan}}
         groups = sorted(wanted, key=lambda g: -cycles[g[2]].duration_s * len(wanted[g]))
+        targets = [sorted(wanted[g]) for g in groups]
         references: dict[tuple[str, float, str], dict[tuple[str, float], Any]] = {}
         for n, (j, (answers, secs)) in enumerate(pool.unordered(
-                _dp_group, [(*g, sorted(wanted[g])) for g in groups]), 1):
+                _dp_group, [(*g, x) for g, x in zip(groups, targets, strict=True)]), 1):
             config, kw, cycle, track = groups[j]
             refs = references.setdefault((config, kw, cycle), {})
-            refs.update(zip(((track, x) for x in sorted(wanted[groups[j]])), answers,
-                            strict=True))
+            refs.update(zip(((track, x) for x in targets[j]), answers, strict=True))
             say(f"[DP {n}/{len(groups)}] {config} {cycle:<15} {track:<12} "
                 f"{len(answers)} final SOCs  ({secs:.1f} s)")
         for run, result in zip(plan, done, strict=True):
