@@ -14,9 +14,11 @@ gives the method, its measured accuracy and speed.
 * **The env's plant.** Costs and next SOCs come from the env's batched plant
   (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and
   ``Plant.apply`` on its precomputed kinematics for a step's own batch); the optimal
-  trajectory is simulated on the single env's scalar path
-  (:class:`~hev_gym.plant.scalar.ScalarStepper`), so replaying the actions through
-  ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly.
+  trajectory is simulated on the single env's one-vehicle step
+  (:class:`~hev_gym.plant.scalar.ScalarStepper`; a step's candidates in one compiled call),
+  so replaying the actions through ``hev_gym/PowerManager-v0`` gives the reported fuel and
+  SOC exactly. The cost-to-go between nodes and the backward pass's least cost over the
+  actions are compiled (:mod:`~hev_gym.baselines.cost_to_go`).
 * **State and grid.** SOC on ``soc_points`` evenly spaced points over the battery window;
   the cost-to-go is interpolated linearly in SOC.
 * **Action-independent work is skipped, exactly.** The plant's gating (docs/model.md, "Phases")
@@ -70,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_gym.baselines import cost_to_go
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.envs.actions import one_line
 from hev_gym.envs.common import episode_metrics, parse_params
@@ -153,10 +156,6 @@ _DEFAULT_BATCH = 16384
 #: evaluation per step and level (_Solver.prepare_battery_free; exact, tested)
 _BATTERY_FREE_SHORTCUT = True
 _MAX_SWEEPS = 60  # boundary-line sweeps (2 for the ideal battery, 7-10 for rint)
-
-#: fields of the compiled one-vehicle step's result (PlantStep) the forward pass reads
-_SOC_NEXT, _FUEL, _UNMET, _CHEMICAL = (PlantStep._fields.index(f) for f in (
-    "soc_next", "fuel_g", "unmet_w", "battery_chemical_j"))
 
 #: what a step's outcome depends on (codes of :func:`action_dependence`)
 ACTION_FREE, EMA_ONLY, GEN_ONLY = 0, 1, 2
@@ -912,13 +911,18 @@ class _Solver:
 
     # ------------------------------------------------------------------ plant calls
     def step_cost(self, r: StepResult) -> np.ndarray:
-        """The objective's cost of each step [g]: fuel (+ battery energy's fuel equivalent)
-        + the unmet-demand penalty."""
-        cost = r.fuel_g
+        """The objective's cost of each step [g] (:meth:`cost`)."""
+        return self.cost(r.fuel_g, r.audit.battery_chemical_j, r.unmet_w)
+
+    def cost(self, fuel_g: np.ndarray, battery_chemical_j: np.ndarray,
+             unmet_w: np.ndarray) -> np.ndarray:
+        """The objective's cost of steps [g]: fuel (+ battery energy's fuel equivalent) + the
+        unmet-demand penalty."""
+        cost = fuel_g
         if self.k_battery:
-            cost = cost + r.audit.battery_chemical_j * self.k_battery
+            cost = cost + battery_chemical_j * self.k_battery
         if self.k_unmet:
-            cost = cost + r.unmet_w * self.k_unmet
+            cost = cost + unmet_w * self.k_unmet
         return cost
 
     def n_classes(self, t: int) -> int:
@@ -1193,13 +1197,9 @@ class _Solver:
 
     @staticmethod
     def interp(x: np.ndarray, xs: np.ndarray, js: np.ndarray) -> np.ndarray:
-        """Cost-to-go at SOCs ``x``: linear between nodes, inf outside them (or next to an
-        infeasible node)."""
-        if xs.size == 0:
-            return np.full(x.shape, np.inf)
-        v = np.interp(x, xs, js)
-        v[(x < xs[0] - _ACCEPT_SOC) | (x > xs[-1] + _ACCEPT_SOC) | np.isnan(v)] = np.inf
-        return v
+        """Cost-to-go at SOCs ``x`` (1-D): linear between nodes, inf outside them (or next
+        to an infeasible node; :mod:`~hev_gym.baselines.cost_to_go`)."""
+        return cost_to_go.values(np.require(x, np.float64), xs, js, _ACCEPT_SOC)
 
     def _plant(self, n: int) -> Plant:
         """A plant of n vehicles, cut from one batch of the powertrain (building a batch
@@ -1399,14 +1399,17 @@ class _Solver:
                 nxt, cost = cache.pop(t)
             yield t, socs, nxt, cost
 
-    def step_back(self, t: int, nxt: np.ndarray | None, cost: np.ndarray | None) -> None:
-        """The cost-to-go at step t's points from the plant's answers there (None: none)."""
+    def step_back(self, t: int, nxt: np.ndarray | None, cost: np.ndarray | None,
+                  cols: np.ndarray | None = None) -> None:
+        """The cost-to-go at step t's points from the plant's answers there, (actions, SOCs)
+        arrays (None: none), or their columns ``cols`` (the points of a union)."""
         if nxt is None:
             self.set_nodes(t, np.empty(0))
             return
+        if cols is None:
+            cols = np.arange(nxt.shape[1])
         xs, js = self.nodes(t + 1)
-        q_val = cost + self.interp(nxt.ravel(), xs, js).reshape(nxt.shape)
-        self.set_nodes(t, q_val.min(axis=0))
+        self.set_nodes(t, cost_to_go.step_minimum(nxt, cost, cols, xs, js, _ACCEPT_SOC))
 
     def end_backward(self) -> None:
         if self.boundary == "none":
@@ -1424,10 +1427,11 @@ class _Solver:
 
     # ------------------------------------------------------------------ forward
     def forward(self) -> dict[str, np.ndarray]:
-        """The DP policy simulated on the env's scalar plant from the initial SOC."""
+        """The DP policy simulated on the env's one-vehicle step from the initial SOC: at
+        each step, every candidate action in one compiled call
+        (``kernel.step_candidates_one``), the least in step cost plus cost-to-go taken."""
         T = self.T
         fast = ScalarStepper(self.stepper)
-        k_bat, k_unmet = self.k_battery, self.k_unmet
         n_gen = self.gen.size
         soc = np.empty(T + 1)
         fuel = np.empty(T)
@@ -1443,27 +1447,28 @@ class _Solver:
         s = self.soc0
         soc[0] = s
         i_ema = i_gen = 0  # held components start at the first level
-        # the compiled step itself (ScalarStepper's wrappers build a record for every
-        # candidate): the fields of PlantStep, the chosen one's machine powers read after
-        # stepping it again
         fn, kin, par = (fast.split_fn if self.power else fast.step_fn), fast.kin, fast.par
+        n_max = max(c.size for c in self.class_ema.values())
+        out = [np.empty(n_max) for _ in range(4)]
         for t in range(T):
             k = int(self.kind[t])
-            ce, cg = self.class_ema[k].tolist(), self.class_gen[k].tolist()
-            if self.power:
-                cg = [0.0] * len(ce)
+            ce = self.class_ema[k]
+            cg = np.zeros(ce.size) if self.power else self.class_gen[k]
+            n = ce.size
+            nxt, fuel_c, unmet_c, chem_c = (o[:n] for o in out)
             row = fast.row(0, t)
-            outs = [fn(kin, par, row, s, e, g) for e, g in zip(ce, cg, strict=True)]
+            if self.power:
+                kernel.split_candidates_one(kin, par, row, s, ce, nxt, fuel_c, unmet_c, chem_c)
+            else:
+                kernel.step_candidates_one(kin, par, row, s, ce, cg, nxt, fuel_c, unmet_c,
+                                           chem_c)
+            costs = self.cost(fuel_c, chem_c, unmet_c)
             xs, js = self.nodes(t + 1)
-            nxt = np.array([o[_SOC_NEXT] for o in outs])
-            costs = np.array([o[_FUEL] + o[_CHEMICAL] * k_bat + o[_UNMET] * k_unmet
-                              for o in outs])
             q_val = costs + self.interp(nxt, xs, js)
             j = int(np.argmin(q_val))
             if not np.isfinite(q_val[j]):
                 raise self._infeasible(t, s)
-            fn(kin, par, row, s, ce[j], cg[j])
-            r = PlantStep._make(outs[j])
+            r = PlantStep._make(fn(kin, par, row, s, ce[j], cg[j]))  # (and its machine powers)
             if k == _BY_EMA:
                 i_ema = j
             elif k == _BY_GEN:
@@ -1546,8 +1551,7 @@ def _backward(solvers: Sequence[_Solver]) -> None:
             elif own.size == 0:
                 solver.step_back(t, None, None)
             else:
-                cols = np.searchsorted(socs, own)
-                solver.step_back(t, nxt[:, cols], cost[:, cols])
+                solver.step_back(t, nxt, cost, np.searchsorted(socs, own))
     for solver in solvers:
         solver.end_backward()
 

@@ -3,7 +3,7 @@ check that numba can cache them on disk, and the one-line notice shown while the
 
 A first use compiles the plant step for about a minute with nothing else on screen; numba
 then caches it on disk, and later processes load it in about a second. So when numba starts
-compiling one of hev-gym's functions (numba's ``numba:compile`` event, which a load from the
+compiling one of the plant's functions (numba's ``numba:compile`` event, which a load from the
 disk cache does not raise), one line goes to stderr, once per process::
 
     hev-gym: compiling the plant step for first use (about a minute; cached in DIR)...
@@ -67,7 +67,7 @@ def notice() -> str:
 
 
 class _Notice(event.Listener):
-    """Shows :func:`notice` on stderr when numba starts compiling a hev-gym function."""
+    """Shows :func:`notice` on stderr when numba starts compiling a function of the plant."""
 
     shown = False
 
@@ -75,7 +75,8 @@ class _Notice(event.Listener):
         if _Notice.shown or os.environ.get(QUIET_VARIABLE) == "1":
             return
         func = getattr(ev.data.get("dispatcher"), "py_func", None)
-        if not getattr(func, "__module__", "").startswith("hev_gym."):
+        # (the plant's: the rest of hev-gym's compiled code, DP's, takes about a second)
+        if not getattr(func, "__module__", "").startswith("hev_gym.plant."):
             return
         _Notice.shown = True
         print(notice(), file=sys.stderr, flush=True)

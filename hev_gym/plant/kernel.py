@@ -1017,6 +1017,35 @@ def ecms_command_one(kin, par, r, soc, s):
     return _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s)
 
 
+@njit(inline="always", **_JIT)
+def _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j):
+    soc_next[i] = res[0]
+    fuel_g[i] = res[1]
+    unmet_w[i] = res[6]
+    battery_chemical_j[i] = res[9]
+
+
+@njit(**_JIT)
+def step_candidates_one(kin, par, r, soc, ema, gen, soc_next, fuel_g, unmet_w,
+                        battery_chemical_j):
+    """:func:`step_one` of one vehicle on table row ``r`` from ``soc`` under each action
+    ``(ema[i], gen[i])``: into the arrays after ``gen``, what a choice among the actions
+    compares (DP's forward pass)."""
+    for i in range(ema.shape[0]):
+        res = step_one(kin, par, r, soc, ema[i], gen[i])  # (a call: compiled once, for both)
+        _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j)
+
+
+@njit(**_JIT)
+def split_candidates_one(kin, par, r, soc, fraction, soc_next, fuel_g, unmet_w,
+                         battery_chemical_j):
+    """:func:`step_candidates_one` for the power-split fractions ``fraction[i]``
+    (:func:`step_split_one`)."""
+    for i in range(fraction.shape[0]):
+        res = step_split_one(kin, par, r, soc, fraction[i], 0.0)
+        _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j)
+
+
 @njit(**_JIT)
 def power_limits_one(kin, par, r, soc):
     """Plant.power_limits of one vehicle's step: the (low, high) machine power command [W]."""

@@ -38,7 +38,7 @@ def _stepper(num_vehicles: int = 2):
 
 def _one_vehicle() -> None:
     """The single env's one-vehicle steps, of every action type, and their helpers."""
-    from hev_gym.plant import commands
+    from hev_gym.plant import commands, kernel
     from hev_gym.plant.scalar import ScalarStepper
 
     one = ScalarStepper(_stepper(1))
@@ -47,6 +47,9 @@ def _one_vehicle() -> None:
     one.power_limits(0, 10, 0.7)
     one.step_power(0, 10, 0.7, 0.0)
     one.ecms_command_w(0, 10, 0.7, 2.9)
+    levels, out = np.array([0.0, 0.5]), [np.empty(2) for _ in range(4)]  # (DP's forward pass)
+    kernel.step_candidates_one(one.kin, one.par, 0, 0.7, levels, np.zeros(2), *out)
+    kernel.split_candidates_one(one.kin, one.par, 0, 0.7, levels, *out)
     commands.engine_share_command_w_array(-1000.0, 1000.0, 0.5, False)
     commands.engine_share_of_command_array(-1000.0, 1000.0, 0.0, False)
 
