@@ -1428,8 +1428,8 @@ class _Solver:
     # ------------------------------------------------------------------ forward
     def forward(self) -> dict[str, np.ndarray]:
         """The DP policy simulated on the env's one-vehicle step from the initial SOC: at
-        each step, every candidate action in one compiled call
-        (``kernel.step_candidates_one``), the least in step cost plus cost-to-go taken."""
+        each step, every candidate action in one compiled call (``kernel.step_candidates``),
+        the least in step cost plus cost-to-go taken."""
         T = self.T
         fast = ScalarStepper(self.stepper)
         n_gen = self.gen.size
@@ -1448,6 +1448,7 @@ class _Solver:
         soc[0] = s
         i_ema = i_gen = 0  # held components start at the first level
         fn, kin, par = (fast.split_fn if self.power else fast.step_fn), fast.kin, fast.par
+        mode = kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN
         n_max = max(c.size for c in self.class_ema.values())
         out = [np.empty(n_max) for _ in range(4)]
         for t in range(T):
@@ -1457,11 +1458,8 @@ class _Solver:
             n = ce.size
             nxt, fuel_c, unmet_c, chem_c = (o[:n] for o in out)
             row = fast.row(0, t)
-            if self.power:
-                kernel.split_candidates_one(kin, par, row, s, ce, nxt, fuel_c, unmet_c, chem_c)
-            else:
-                kernel.step_candidates_one(kin, par, row, s, ce, cg, nxt, fuel_c, unmet_c,
-                                           chem_c)
+            kernel.step_candidates(kin, par, np.array([row]), np.array([s]), ce, cg, mode, nxt,
+                                   fuel_c, unmet_c, chem_c)
             costs = self.cost(fuel_c, chem_c, unmet_c)
             xs, js = self.nodes(t + 1)
             q_val = costs + self.interp(nxt, xs, js)

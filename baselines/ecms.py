@@ -66,8 +66,9 @@ class ECMSPolicy:
                                np.linspace(0, 1, gen_levels) if gen_levels > 1 else [0.0],
                                indexing="ij")
         self.actions = np.stack([ema.ravel(), gen.ravel()], axis=1)
+        self._ema, self._gen = ema.ravel().copy(), gen.ravel().copy()
         self._lhv = settings.params.fuel.lhv_j_per_g
-        self._candidates_by_n: dict[int, tuple[Plant, Plant, np.ndarray, np.ndarray]] = {}
+        self._plants: dict[int, Plant] = {}
         # every step's kinematics, tabulated, by the speeds the observation gives: those of
         # the env's cycles computed at once here (the plant step's costliest part, done one
         # step at a time otherwise), others as they come
@@ -78,20 +79,14 @@ class ECMSPolicy:
     def name(self) -> str:
         return "ecms"
 
-    def _candidates(self, n_obs: int) -> tuple[Plant, Plant, np.ndarray, np.ndarray]:
-        """Plants of one vehicle per observation (the step's kinematics) and of one per
-        (observation, candidate action) (the candidates' steps), and the candidates' EMA
-        and GEN: vehicle k is (observation k // a, action k % a) of a actions."""
-        found = self._candidates_by_n.get(n_obs)
-        if found is None:
+    def _plant(self, n_obs: int) -> Plant:
+        """A plant of one vehicle per observation (the step's kinematics)."""
+        plant = self._plants.get(n_obs)
+        if plant is None:
             s = self.settings
-            obs_plant, plant = (
-                Plant(batch_powertrains([s.config] * size, s.em_kw), s.params, s.engine)
-                for size in (n_obs, n_obs * len(self.actions))
-            )
-            ema, gen = (np.tile(self.actions[:, j], n_obs) for j in (0, 1))
-            found = self._candidates_by_n[n_obs] = (obs_plant, plant, ema, gen)
-        return found
+            plant = Plant(batch_powertrains([s.config] * n_obs, s.em_kw), s.params, s.engine)
+            self._plants[n_obs] = plant
+        return plant
 
     def _speeds(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The speeds [m/s] at the start and the end of the step each observation
@@ -144,15 +139,12 @@ class ECMSPolicy:
         obs, single = as_batch(observation, self._reader.dim)
         soc = self._reader.physical(obs, "soc")
         v0, v1 = self._speeds(obs)
-        dt = self.settings.dt_s
-        n, a = len(obs), len(self.actions)
-        obs_plant, plant, ema, gen = self._candidates(n)
-        # an observation's candidates share its kinematics (one vehicle, its speeds)
-        kin = self._kinematics(obs_plant, v0, v1)
-        res = plant.apply(kin, np.repeat(soc, a), ema, gen, dt, full=False)
-        s = np.repeat(self.equivalence_factor(soc), a)
-        cost = res.fuel_g + s * res.audit.battery_chemical_j / self._lhv
-        best = cost.reshape(n, a).argmin(axis=1)
+        plant = self._plant(len(obs))
+        steps = plant.candidates(self._kinematics(plant, v0, v1), soc, self._ema, self._gen,
+                                 self.settings.dt_s)
+        s = self.equivalence_factor(soc)[:, np.newaxis]
+        cost = steps.fuel_g + s * steps.battery_chemical_j / self._lhv
+        best = cost.argmin(axis=1)
         action = self.actions[best].astype(np.float32)
         return (action[0] if single else action), state
 

@@ -101,7 +101,7 @@ def test_kinematics_are_kept_per_speeds_and_bounded(monkeypatch):
     monkeypatch.setattr(ecms, "KINEMATICS_MEMO_SIZE", 3)
     env = _env()
     pol = ECMSPolicy(env, 2.7)
-    plant = pol._candidates(1)[0]
+    plant = pol._plant(1)
     first = pol._kinematics(plant, np.array([5.0]), np.array([6.0]))
     assert pol._kinematics(plant, np.array([5.0]), np.array([6.0])) is first
     for v in (1.0, 2.0, 3.0, 4.0):
@@ -121,7 +121,7 @@ def test_steps_of_the_env_cycles_are_tabulated_ahead_as_they_would_be_one_by_one
     env = gym.make(ENV_ID, config=config, em_kw=16, cycle=["THESIS-URBAN", "ECE-15"],
                    soc_init=0.8)
     pol = AdaptiveECMSPolicy(env)
-    plant = pol._candidates(1)[0]
+    plant = pol._plant(1)
     assert len(pol._trace_steps) > 100
     for (b0, b1), table in list(pol._trace_steps.items())[::7]:
         v0, v1 = np.frombuffer(b0), np.frombuffer(b1)

@@ -295,3 +295,55 @@ def test_a_forked_child_steps_serially_without_hanging():
         pytest.fail("the forked child hung stepping the batch")
     assert proc.exitcode == 0
     assert queue.get(timeout=10) == want
+
+
+@pytest.mark.parametrize("params", ["ideal", "rint"])
+@pytest.mark.parametrize("config", list_configs())
+def test_candidates_equal_apply(config, params):
+    """``Plant.candidates`` (ECMS' and DP's one compiled call over the candidate actions)
+    gives what ``Plant.apply`` gives for each (observation, action) pair, and the kernel's
+    power-split candidates what ``ScalarStepper.step_split`` gives."""
+    p = PARAMS[params]
+    rng = np.random.default_rng(abs(hash((config, params, "candidates"))) % 2**32)
+    n = 24
+    v0 = rng.choice([0.0, 2.0, rng.uniform(0, 35)], size=n) + rng.uniform(0, 5, n)
+    v1 = np.maximum(v0 + rng.uniform(-3, 3, n), 0.0)
+    v1[:3] = v0[:3]  # cruising
+    obs = Plant(batch_powertrains([config] * n, 16.0), p)
+    bat = p.battery
+    soc = rng.uniform(bat.soc_min, bat.soc_max, n)
+    soc[:2] = bat.soc_min, bat.soc_max
+    ema = np.concatenate([np.repeat(np.linspace(0, 1, 9), 5), rng.uniform(0, 1, 4)])
+    gen = np.concatenate([np.tile(np.linspace(0, 1, 5), 9), rng.uniform(0, 1, 4)])
+    a = ema.size
+    kin = obs.tabulate(obs.kinematics(v0, v1, 0.01, 1.0))
+    got = obs.candidates(kin, soc, ema, gen, 1.0)
+    every = Plant(batch_powertrains([config] * (n * a), 16.0), p)
+    ref = every.apply(kin, np.repeat(soc, a), np.tile(ema, n), np.tile(gen, n), 1.0, full=False)
+    for f, want in (("soc_next", ref.soc_next), ("fuel_g", ref.fuel_g), ("unmet_w", ref.unmet_w),
+                    ("battery_chemical_j", ref.audit.battery_chemical_j)):
+        np.testing.assert_array_equal(getattr(got, f), want.reshape(n, a), err_msg=f)
+    stepper = CycleStepper(config, 16.0, CYCLES[:1], num_vehicles=1, params=p)
+    fast = ScalarStepper(stepper)
+    fractions = np.concatenate([[0.0, 1.0], rng.uniform(0, 1, 6)])
+    out = [np.empty(fractions.size) for _ in range(4)]
+    for t in rng.integers(0, stepper.n_steps[0], 10):
+        s = float(rng.uniform(bat.soc_min, bat.soc_max))
+        kernel.step_candidates(fast.kin, fast.par, np.array([fast.row(0, int(t))]),
+                               np.array([s]), fractions, np.zeros(fractions.size),
+                               kernel.COMMAND_FRACTION, *out)
+        for i, frac in enumerate(fractions):
+            one = fast.step_split(0, int(t), s, float(frac))
+            assert (out[0][i], out[1][i], out[2][i], out[3][i]) == (
+                one.soc_next, one.fuel_g, one.unmet_w, one.battery_chemical_j)
+
+
+def test_candidates_want_one_configuration_and_1d_actions():
+    two = Plant(batch_powertrains(["C-3", "P-4"], 16.0))
+    kin = two.kinematics(np.array([5.0, 5.0]), np.array([6.0, 6.0]))
+    with pytest.raises(ParameterError, match="one configuration"):
+        two.candidates(kin, [0.6, 0.6], [0.0, 1.0], [0.0, 0.0])
+    one = Plant(batch_powertrains(["C-3"], 16.0))
+    kin = one.kinematics(np.array([5.0]), np.array([6.0]))
+    with pytest.raises(ParameterError, match="1-D"):
+        one.candidates(kin, [0.6], [[0.0, 1.0]], [[0.0, 0.0]])

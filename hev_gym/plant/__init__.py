@@ -15,6 +15,7 @@
 from hev_gym.plant.core import (
     MODE_LETTERS,
     PHASE_NAMES,
+    Candidates,
     ControlParams,
     EnergyAudit,
     Plant,
@@ -35,6 +36,7 @@ from hev_gym.plant.simulate import SimulationResult, simulate, simulate_batch
 __all__ = [
     "MODE_LETTERS",
     "PHASE_NAMES",
+    "Candidates",
     "ControlParams",
     "EnergyAudit",
     "MachineSpec",

@@ -359,6 +359,16 @@ class StepResult(NamedTuple):
     command_limited_w: np.ndarray | None = None
 
 
+class Candidates(NamedTuple):
+    """Each vehicle's step under each candidate action (:meth:`Plant.candidates`): arrays of
+    shape (N, A), N vehicles, A actions."""
+
+    soc_next: np.ndarray
+    fuel_g: np.ndarray
+    battery_chemical_j: np.ndarray  #: stored energy given up (+ discharge) [J]
+    unmet_w: np.ndarray  #: traction power not delivered [W]
+
+
 def _vec(x, shape: tuple[int]) -> np.ndarray:
     """``x`` as a float array of ``shape`` (no copy when it already is one)."""
     if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64:
@@ -369,6 +379,9 @@ def _vec(x, shape: tuple[int]) -> np.ndarray:
 def kernel_array(x, shape: tuple[int, ...]) -> np.ndarray:
     """``x`` as the kernel's functions take it: float64 of ``shape``, contiguous and writable
     (numba compiles a function once per array type; a read-only view is another type)."""
+    if (type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
+            and x.flags.c_contiguous and x.flags.writeable):
+        return x  # (already one: the hot paths' case)
     a = np.asarray(x, dtype=np.float64)
     if a.shape != shape:
         a = np.broadcast_to(a, shape)
@@ -703,6 +716,36 @@ class Plant:
         :meth:`apply_split`.
         """
         return self._step(kin, soc, ema, gen, dt_s, full, kernel.MODE_EMA_GEN)
+
+    def candidates(
+        self,
+        kin: Kinematics | StepTable,
+        soc: np.ndarray,
+        ema: np.ndarray,
+        gen: np.ndarray,
+        dt_s: float = 1.0,
+    ) -> Candidates:
+        """Every vehicle's step under each of the same candidate actions (EMA, GEN) =
+        ``(ema[i], gen[i])``: what a controller choosing among them compares (ECMS), the
+        same numbers as :meth:`apply`'s, bit for bit, in one compiled call that builds none of
+        its records. For a batch of one configuration; ``kin`` as :meth:`apply` takes it,
+        ``soc`` (N,), ``ema`` and ``gen`` (A,)."""
+        if self._group_first.size != 1:
+            raise ParameterError("Plant.candidates: for a batch of one configuration, got "
+                                 f"{self._group_first.size}")
+        table, rows = self._table(kin)
+        soc = kernel_array(soc, (self.size,))
+        ema = kernel_array(ema, np.shape(ema))
+        gen = kernel_array(gen, ema.shape)
+        if ema.ndim != 1:
+            raise ParameterError(f"Plant.candidates: ema and gen must be 1-D, got {ema.shape}")
+        n = self.size * ema.size
+        soc_next, fuel_g, unmet_w, chemical_j = (np.empty(n) for _ in range(4))
+        kernel.step_candidates(table, self._pars(dt_s)[0], rows, soc, ema, gen,
+                               kernel.MODE_EMA_GEN, soc_next, fuel_g, unmet_w, chemical_j)
+        shape = (self.size, ema.size)
+        return Candidates(soc_next.reshape(shape), fuel_g.reshape(shape),
+                          chemical_j.reshape(shape), unmet_w.reshape(shape))
 
     # ------------------------------------------------------------------ power split
     def power_limits(

@@ -1017,33 +1017,27 @@ def ecms_command_one(kin, par, r, soc, s):
     return _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s)
 
 
-@njit(inline="always", **_JIT)
-def _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j):
-    soc_next[i] = res[0]
-    fuel_g[i] = res[1]
-    unmet_w[i] = res[6]
-    battery_chemical_j[i] = res[9]
-
-
 @njit(**_JIT)
-def step_candidates_one(kin, par, r, soc, ema, gen, soc_next, fuel_g, unmet_w,
-                        battery_chemical_j):
-    """:func:`step_one` of one vehicle on table row ``r`` from ``soc`` under each action
-    ``(ema[i], gen[i])``: into the arrays after ``gen``, what a choice among the actions
-    compares (DP's forward pass)."""
-    for i in range(ema.shape[0]):
-        res = step_one(kin, par, r, soc, ema[i], gen[i])  # (a call: compiled once, for both)
-        _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j)
-
-
-@njit(**_JIT)
-def split_candidates_one(kin, par, r, soc, fraction, soc_next, fuel_g, unmet_w,
-                         battery_chemical_j):
-    """:func:`step_candidates_one` for the power-split fractions ``fraction[i]``
-    (:func:`step_split_one`)."""
-    for i in range(fraction.shape[0]):
-        res = step_split_one(kin, par, r, soc, fraction[i], 0.0)
-        _candidate(res, i, soc_next, fuel_g, unmet_w, battery_chemical_j)
+def step_candidates(kin, par, rows, soc, a, b, mode, soc_next, fuel_g, unmet_w,
+                    battery_chemical_j):
+    """Vehicle ``k`` (table row ``rows[k]``, SOC ``soc[k]``) under each candidate action
+    ``i``, as the one-vehicle steps step it: :func:`step_one` with (EMA, GEN) =
+    ``(a[i], b[i])`` for ``mode`` :data:`MODE_EMA_GEN`, :func:`step_split_one` with the
+    fraction ``a[i]`` for :data:`COMMAND_FRACTION`. Into the arrays after ``mode``, at
+    ``k * len(a) + i``: what a choice among the candidates compares (ECMS, DP's forward
+    pass). (Calls, not inlined: they are compiled once, for both.)"""
+    n = a.shape[0]
+    for k in range(rows.shape[0]):
+        for i in range(n):
+            if mode == MODE_EMA_GEN:
+                res = step_one(kin, par, rows[k], soc[k], a[i], b[i])
+            else:
+                res = step_split_one(kin, par, rows[k], soc[k], a[i], 0.0)
+            j = k * n + i
+            soc_next[j] = res[0]
+            fuel_g[j] = res[1]
+            unmet_w[j] = res[6]
+            battery_chemical_j[j] = res[9]
 
 
 @njit(**_JIT)
