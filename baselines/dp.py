@@ -15,10 +15,10 @@ gives the method, its measured accuracy and speed.
   (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and
   ``Plant.apply`` on its precomputed kinematics for a step's own batch); the optimal
   trajectory is simulated on the single env's one-vehicle step
-  (:class:`~hev_gym.plant.scalar.ScalarStepper`; a step's candidates in one compiled call),
-  so replaying the actions through ``hev_gym/PowerManager-v0`` gives the reported fuel and
-  SOC exactly. The cost-to-go between nodes and the backward pass's least cost over the
-  actions are compiled (:mod:`~hev_gym.baselines.cost_to_go`).
+  (:class:`~hev_gym.plant.scalar.ScalarStepper`), so replaying the actions through
+  ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly. The forward pass, the
+  cost-to-go between nodes and the backward pass's least cost over the actions are
+  compiled (:mod:`~hev_gym.baselines.dp_loops`).
 * **State and grid.** SOC on ``soc_points`` evenly spaced points over the battery window;
   the cost-to-go is interpolated linearly in SOC.
 * **Action-independent work is skipped, exactly.** The plant's gating (docs/model.md, "Phases")
@@ -72,7 +72,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.baselines import cost_to_go
+from hev_gym.baselines import dp_loops
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.envs.actions import one_line
 from hev_gym.envs.common import episode_metrics, parse_params
@@ -98,7 +98,7 @@ from hev_gym.plant.powertrain import (
     check_em_kw,
     get_config,
 )
-from hev_gym.plant.scalar import PlantStep, ScalarStepper
+from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
@@ -1198,8 +1198,8 @@ class _Solver:
     @staticmethod
     def interp(x: np.ndarray, xs: np.ndarray, js: np.ndarray) -> np.ndarray:
         """Cost-to-go at SOCs ``x`` (1-D): linear between nodes, inf outside them (or next
-        to an infeasible node; :mod:`~hev_gym.baselines.cost_to_go`)."""
-        return cost_to_go.values(np.require(x, np.float64), xs, js, _ACCEPT_SOC)
+        to an infeasible node; :mod:`~hev_gym.baselines.dp_loops`)."""
+        return dp_loops.values(np.require(x, np.float64), xs, js, _ACCEPT_SOC)
 
     def _plant(self, n: int) -> Plant:
         """A plant of n vehicles, cut from one batch of the powertrain (building a batch
@@ -1409,7 +1409,7 @@ class _Solver:
         if cols is None:
             cols = np.arange(nxt.shape[1])
         xs, js = self.nodes(t + 1)
-        self.set_nodes(t, cost_to_go.step_minimum(nxt, cost, cols, xs, js, _ACCEPT_SOC))
+        self.set_nodes(t, dp_loops.step_minimum(nxt, cost, cols, xs, js, _ACCEPT_SOC))
 
     def end_backward(self) -> None:
         if self.boundary == "none":
@@ -1427,66 +1427,47 @@ class _Solver:
 
     # ------------------------------------------------------------------ forward
     def forward(self) -> dict[str, np.ndarray]:
-        """The DP policy simulated on the env's one-vehicle step from the initial SOC: at
-        each step, every candidate action in one compiled call (``kernel.step_candidates``),
-        the least in step cost plus cost-to-go taken."""
+        """The DP policy simulated on the env's one-vehicle step from the initial SOC, every
+        step's candidate actions tried and the least in step cost plus cost-to-go taken
+        (:func:`~hev_gym.baselines.dp_loops.forward_pass`)."""
         T = self.T
         fast = ScalarStepper(self.stepper)
-        n_gen = self.gen.size
+        kinds = (_FIXED, _BY_EMA, _BY_GEN)
+        level_a = np.concatenate([self.class_ema[k] for k in kinds])
+        level_b = (np.zeros(level_a.size) if self.power
+                   else np.concatenate([self.class_gen[k] for k in kinds]))
+        count = np.array([self.class_ema[k].size for k in kinds])
+        start = np.concatenate(([0], np.cumsum(count)[:-1]))
+        node_x = np.concatenate(self.node_x)
+        node_j = np.concatenate(self.node_j)
+        node_start = np.concatenate(([0], np.cumsum([x.size for x in self.node_x])))
+        width = max(int(count.max()), max(x.size for x in self.node_x))
+        rows = np.array([fast.row(0, t) for t in range(T)], dtype=np.int64)
+        chosen = np.empty(T, dtype=np.int64)
         soc = np.empty(T + 1)
-        fuel = np.empty(T)
-        battery = np.empty(T)
-        step_cost = np.empty(T)
-        unmet = np.empty(T)
+        fuel, battery, step_cost, unmet, machine_w = (np.empty(T) for _ in range(5))
         missed = np.zeros(T, dtype=bool)
-        width = 1 if self.power else 2
-        actions = np.empty((T, width))
-        index = np.empty(T, dtype=np.int64)
-        matters = np.zeros((T, width), dtype=bool)
-        machine_w = np.empty(T)
-        s = self.soc0
-        soc[0] = s
-        i_ema = i_gen = 0  # held components start at the first level
-        fn, kin, par = (fast.split_fn if self.power else fast.step_fn), fast.kin, fast.par
-        mode = kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN
-        n_max = max(c.size for c in self.class_ema.values())
-        out = [np.empty(n_max) for _ in range(4)]
-        for t in range(T):
-            k = int(self.kind[t])
-            ce = self.class_ema[k]
-            cg = np.zeros(ce.size) if self.power else self.class_gen[k]
-            n = ce.size
-            nxt, fuel_c, unmet_c, chem_c = (o[:n] for o in out)
-            row = fast.row(0, t)
-            kernel.step_candidates(kin, par, np.array([row]), np.array([s]), ce, cg, mode, nxt,
-                                   fuel_c, unmet_c, chem_c)
-            costs = self.cost(fuel_c, chem_c, unmet_c)
-            xs, js = self.nodes(t + 1)
-            q_val = costs + self.interp(nxt, xs, js)
-            j = int(np.argmin(q_val))
-            if not np.isfinite(q_val[j]):
-                raise self._infeasible(t, s)
-            r = PlantStep._make(fn(kin, par, row, s, ce[j], cg[j]))  # (and its machine powers)
-            if k == _BY_EMA:
-                i_ema = j
-            elif k == _BY_GEN:
-                i_gen = j
-            if self.power:
-                matters[t] = k == _BY_EMA
-                actions[t] = self.ema[i_ema]
-                index[t] = i_ema
-            else:
-                matters[t] = (k == _BY_EMA, k == _BY_GEN)
-                actions[t] = (self.ema[i_ema], self.gen[i_gen])
-                index[t] = i_ema * n_gen + i_gen
-            machine_w[t] = sum(fast.machine_w.tolist())
-            s = r.soc_next
-            soc[t + 1] = s
-            fuel[t] = r.fuel_g
-            battery[t] = r.battery_chemical_j
-            step_cost[t] = costs[j]
-            unmet[t] = r.unmet_w * self.stepper.dt_s
-            missed[t] = r.missed
+        failed = dp_loops.forward_pass(
+            fast.kin, fast.par, rows, self.kind.astype(np.int64), level_a, level_b, start,
+            count, kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN, self.soc0,
+            node_x, node_j, node_start, float(self.k_battery), float(self.k_unmet),
+            _ACCEPT_SOC, self.stepper.dt_s, np.empty((4, width)), np.arange(width), chosen,
+            soc, fuel, battery, step_cost, unmet, missed, machine_w)
+        if failed >= 0:
+            raise self._infeasible(int(failed), float(soc[failed]))
+        # the held components: each the level last chosen where it mattered (the first
+        # level before)
+        i_ema = _held(self.kind == _BY_EMA, chosen)
+        if self.power:
+            matters = (self.kind == _BY_EMA)[:, None]
+            actions = self.ema[i_ema][:, None]
+            index = i_ema
+        else:
+            i_gen = _held(self.kind == _BY_GEN, chosen)
+            matters = np.stack([self.kind == _BY_EMA, self.kind == _BY_GEN], axis=1)
+            actions = np.stack([self.ema[i_ema], self.gen[i_gen]], axis=1)
+            index = i_ema * self.gen.size + i_gen
+        s = float(soc[T])
         self._check_final(s)
         return {
             "actions": actions,
@@ -1527,6 +1508,14 @@ class _Solver:
         err = DPInfeasibleError(f"{summary}.{hint}")
         err.summary = summary  # without the hint of solve_dp's options (the CLI has none)
         return err
+
+
+def _held(where: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """At each step, ``chosen`` at the last step (this one included) where ``where`` holds;
+    0 before the first."""
+    last = np.where(where, np.arange(where.size), -1)
+    np.maximum.accumulate(last, out=last)
+    return np.where(last >= 0, chosen[np.maximum(last, 0)], 0)
 
 
 def _backward(solvers: Sequence[_Solver]) -> None:

@@ -1,4 +1,4 @@
-"""DP's compiled cost-to-go (hev_gym.baselines.cost_to_go) against numpy's answer: np.interp
+"""DP's compiled cost-to-go (hev_gym.baselines.dp_loops) against numpy's answer: np.interp
 between the nodes, inf beyond ``accept`` outside them or where NaN, the least over the
 actions by ``np.min``: bit for bit, infeasible (inf) nodes, NaN and edge cases included."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hev_gym.baselines import cost_to_go
+from hev_gym.baselines import dp_loops
 
 ACCEPT = 1e-11
 
@@ -59,13 +59,13 @@ def test_step_minimum_is_numpy_bit_for_bit(n_nodes, seed):
     cost[rng.random(cost.shape) < 0.05] = np.inf
     cols = np.sort(rng.choice(points, size=int(rng.integers(1, points + 1)), replace=False))
     want = _numpy_minimum(soc_next, cost, cols, xs, js)
-    got = cost_to_go.step_minimum(soc_next, cost, cols, xs, js, ACCEPT)
+    got = dp_loops.step_minimum(soc_next, cost, cols, xs, js, ACCEPT)
     assert got.tobytes() == want.tobytes()
     if n_nodes >= 2:  # (the data reach both kinds of answer)
         every = _numpy_values(soc_next.ravel(), xs, js)
         assert np.isinf(every).any() and np.isfinite(every).any()
     x = soc_next[0]
-    assert cost_to_go.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()
+    assert dp_loops.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()
 
 
 def test_a_nan_cost_propagates_as_np_min_does():
@@ -73,7 +73,7 @@ def test_a_nan_cost_propagates_as_np_min_does():
     soc_next = np.array([[0.5, 0.7], [0.45, 0.65]])
     cost = np.array([[np.nan, 0.0], [0.0, 0.0]])
     cols = np.arange(2)
-    got = cost_to_go.step_minimum(soc_next, cost, cols, xs, js, ACCEPT)
+    got = dp_loops.step_minimum(soc_next, cost, cols, xs, js, ACCEPT)
     assert np.isnan(got[0]) and got[1] == _numpy_minimum(soc_next, cost, cols, xs, js)[1]
 
 
@@ -81,7 +81,7 @@ def test_inf_next_to_a_finite_node_is_retried_from_the_other_side():
     """inf - inf is NaN on one side of a segment: numpy takes the other node's side."""
     xs, js = np.array([0.4, 0.5, 0.6]), np.array([np.inf, 5.0, np.inf])
     x = np.array([0.45, 0.5, 0.55, 0.4, 0.6])
-    assert cost_to_go.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()
+    assert dp_loops.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()
 
 
 def test_far_jumps_along_a_row_are_answered_exactly():
@@ -89,4 +89,4 @@ def test_far_jumps_along_a_row_are_answered_exactly():
     rng = np.random.default_rng(7)
     xs, js = _nodes(rng, 401, inf_share=0.0)
     x = rng.permutation(np.linspace(0.2, 1.0, 999))
-    assert cost_to_go.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()
+    assert dp_loops.values(x, xs, js, ACCEPT).tobytes() == _numpy_values(x, xs, js).tobytes()

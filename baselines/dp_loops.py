@@ -1,4 +1,5 @@
-"""The DP's cost-to-go between its nodes, compiled (numba).
+"""DP's inner loops, compiled (numba): the cost-to-go between nodes, the backward pass's
+least cost over the actions, and the forward pass.
 
 The cost-to-go of a step is known at its nodes: SOCs ``xs`` (ascending) with costs ``js``
 (inf where no action sequence from there meets the final band). Between the nodes it is
@@ -8,8 +9,9 @@ them it is the end node's value; further out, or where the value is NaN, it is i
 
 :func:`step_minimum` is the backward pass's inner loop: for each SOC, the least step cost
 plus cost-to-go over the actions, in one pass over the plant's answers (numpy takes several
-passes and a copy of the columns). Its gain is measured by ``benchmarks/bench_dp.py
---targets`` (docs/dp.md "Several final SOCs at once").
+passes and a copy of the columns). :func:`forward_pass` simulates the policy on the single
+env's one-vehicle step (``kernel.step_one`` / ``step_split_one``). Their gain is measured by
+``benchmarks/bench_dp.py --targets`` (docs/dp.md "Several final SOCs at once").
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from hev_gym.plant.jit import JIT_OPTIONS
+from hev_gym.plant.kernel import C_NK, MODE_EMA_GEN, P_C, P_WORK, W_M, step_one, step_split_one
 
 _JIT = JIT_OPTIONS
 
@@ -98,3 +101,70 @@ def _segment(xs, x, j):
         else:
             lo = mid + 1
     return lo - 1
+
+
+@njit(**_JIT)
+def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_count, mode, soc0,
+                 node_x, node_j, node_start, k_battery, k_unmet, accept, dt_s, scratch, cols,
+                 chosen, soc, fuel_g, chemical_j, step_cost, unmet_j, missed, machine_w):
+    """From ``soc0``, at each step ``t`` (table row ``rows[t]``): every candidate action of
+    the step's kind ``kind[t]`` (``level_a`` / ``level_b`` from ``level_start[kind]``,
+    ``level_count[kind]`` of them; (EMA, GEN) for ``mode`` MODE_EMA_GEN, else the
+    power-split fraction and 0), and the first of least step cost (fuel, + battery energy
+    times ``k_battery``, + unmet power times ``k_unmet``, the terms of nonzero weight only)
+    plus cost-to-go (the nodes of step t + 1: ``node_x`` / ``node_j`` from
+    ``node_start[t + 1]`` to ``node_start[t + 2]``) taken, as ``np.argmin`` picks it. Writes
+    the outputs, (T,) and ``soc`` (T + 1,); ``scratch`` (4, at least the most candidates and
+    nodes), ``cols`` its column numbers. Returns -1, or the step where no candidate had a
+    finite cost (``soc[t]`` its SOC)."""
+    nxt, cost, q, slopes = scratch[0], scratch[1], scratch[2], scratch[3]
+    nk = int(par[P_C, C_NK])
+    s = soc0
+    soc[0] = s
+    for t in range(rows.shape[0]):
+        k = kind[t]
+        a0, n = level_start[k], level_count[k]
+        r = rows[t]
+        for i in range(n):
+            if mode == MODE_EMA_GEN:
+                res = step_one(kin, par, r, s, level_a[a0 + i], level_b[a0 + i])
+            else:
+                res = step_split_one(kin, par, r, s, level_a[a0 + i], 0.0)
+            nxt[i] = res[0]
+            c = res[1]
+            if k_battery != 0.0:
+                c = c + res[9] * k_battery
+            if k_unmet != 0.0:
+                c = c + res[6] * k_unmet
+            cost[i] = c
+        q[:n] = np.inf
+        lo, hi = node_start[t + 1], node_start[t + 2]
+        if hi > lo:
+            _step_minimum(nxt[:n].reshape((1, n)), cost[:n].reshape((1, n)), cols[:n],
+                          node_x[lo:hi], node_j[lo:hi], accept, slopes, q)
+        j = 0
+        if q[0] == q[0]:  # (np.argmin: the first least, or the first NaN)
+            for i in range(1, n):
+                if q[i] != q[i] or q[i] < q[j]:
+                    j = i
+                    if q[i] != q[i]:
+                        break
+        if not np.isfinite(q[j]):
+            return t
+        if mode == MODE_EMA_GEN:  # the chosen step again: its machine powers
+            res = step_one(kin, par, r, s, level_a[a0 + j], level_b[a0 + j])
+        else:
+            res = step_split_one(kin, par, r, s, level_a[a0 + j], 0.0)
+        total = 0.0
+        for m in range(nk):
+            total += par[P_WORK + W_M, m]
+        chosen[t] = j
+        s = res[0]
+        soc[t + 1] = s
+        fuel_g[t] = res[1]
+        chemical_j[t] = res[9]
+        step_cost[t] = cost[j]
+        unmet_j[t] = res[6] * dt_s
+        missed[t] = res[7]
+        machine_w[t] = total
+    return -1
