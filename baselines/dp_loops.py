@@ -20,7 +20,16 @@ import numpy as np
 from numba import njit
 
 from hev_gym.plant.jit import JIT_OPTIONS
-from hev_gym.plant.kernel import C_NK, MODE_EMA_GEN, P_C, P_WORK, W_M, step_one, step_split_one
+from hev_gym.plant.kernel import (
+    C_NK,
+    MODE_EMA_GEN,
+    P_C,
+    P_WORK,
+    W_M,
+    _searchsorted_right,  # (the plant's bisection, shared)
+    step_one,
+    step_split_one,
+)
 
 _JIT = JIT_OPTIONS
 
@@ -93,14 +102,7 @@ def _segment(xs, x, j):
             j += 1
         else:
             return j
-    lo, hi = 0, xs.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if x < xs[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo - 1
+    return _searchsorted_right(xs, x) - 1
 
 
 @njit(**_JIT)
