@@ -1116,44 +1116,52 @@ class _Solver:
         """For every step: the SOCs to evaluate, and how the interpolation nodes are made of
         them. ``"line"``: the band between the boundary lines and the reachable edges; an
         edge is a line node (exact cost-to-go from the boundary line), an evaluated node (a
-        reachable edge) or the window's bound (a grid point). ``"none"``: the whole grid."""
+        reachable edge) or the window's bound (a grid point). ``"none"``: the whole grid.
+        (The tests on the bounds are computed for all steps at once, as Python's ``max`` and
+        ``min`` of two numbers and the grid's comparisons would give them step by step.)"""
         T, g = self.T, self.grid
+        if self.boundary == "none":
+            every = np.arange(g.size)
+            self._points = [(g, None, None, every)] * T
+            return
+        lo, hi, rl, rh = self.lo[:T], self.hi[:T], self.r_lo[:T], self.r_hi[:T]
+        a = np.where(rl > lo, rl, lo)  # max(lo, rl)
+        b = np.where(rh < hi, rh, hi)  # min(hi, rh)
+        with np.errstate(invalid="ignore"):
+            empty = ~(np.isfinite(a) & np.isfinite(b)) | (a > b + _ACCEPT_SOC)
+            lower_eval = rl > lo + _NODE_SOC
+            lower_line = ~lower_eval & (lo > self.soc_min) & np.isfinite(self.J_lo[:T])
+            upper_eval = rh < hi - _NODE_SOC
+            upper_line = ~upper_eval & (hi < self.soc_max) & np.isfinite(self.J_hi[:T])
+            single = b - a <= _NODE_SOC  # a single point (e.g. the first steps)
+            # the grid points inside: (g > a + node) or (g >= a), (g < b - node) or (g <= b)
+            first = np.where(lower_eval | lower_line,
+                             np.searchsorted(g, a + _NODE_SOC, "right"), np.searchsorted(g, a))
+            end = np.where(upper_eval | upper_line,
+                           np.searchsorted(g, b - _NODE_SOC), np.searchsorted(g, b, "right"))
         self._points: list[tuple] = []
         for t in range(T):
-            if self.boundary == "none":
-                self._points.append((g, None, None, np.arange(g.size)))
-                continue
-            lo, hi, rl, rh = self.lo[t], self.hi[t], self.r_lo[t], self.r_hi[t]
-            a, b = max(lo, rl), min(hi, rh)
-            if not (np.isfinite(a) and np.isfinite(b)) or a > b + _ACCEPT_SOC:
+            if empty[t]:
                 self._points.append((g[:0], None, None, np.arange(0)))  # nothing feasible
                 continue
-            if rl > lo + _NODE_SOC:
-                lower = ("eval", rl)
-            elif lo > self.soc_min and np.isfinite(self.J_lo[t]):
-                lower = ("line", lo, self.J_lo[t])
-            else:
-                lower = None  # the window's bottom: grid point 0
-            if rh < hi - _NODE_SOC:
-                upper = ("eval", rh)
-            elif hi < self.soc_max and np.isfinite(self.J_hi[t]):
-                upper = ("line", hi, self.J_hi[t])
-            else:
-                upper = None
-            if b - a <= _NODE_SOC:  # a single point (e.g. the first steps)
+            lower = (("eval", rl[t]) if lower_eval[t] else
+                     ("line", lo[t], self.J_lo[t]) if lower_line[t] else
+                     None)  # None: the window's bottom, grid point 0
+            upper = (("eval", rh[t]) if upper_eval[t] else
+                     ("line", hi[t], self.J_hi[t]) if upper_line[t] else
+                     None)
+            if single[t]:
                 node = lower if lower is not None else upper
                 if node is None:
-                    node = ("eval", a)
+                    node = ("eval", a[t])
                 self._points.append((np.array([node[1]]) if node[0] == "eval" else g[:0],
                                      node, None, np.arange(0)))
                 continue
-            inside = (g > a + _NODE_SOC) if lower is not None else (g >= a)
-            inside &= (g < b - _NODE_SOC) if upper is not None else (g <= b)
-            idx = np.flatnonzero(inside)
-            socs = [g[idx]]
-            if lower is not None and lower[0] == "eval":
+            idx = np.arange(first[t], max(first[t], end[t]))
+            socs = [g[first[t]:idx.size + first[t]]]
+            if lower_eval[t]:
                 socs.insert(0, np.array([lower[1]]))
-            if upper is not None and upper[0] == "eval":
+            if upper_eval[t]:
                 socs.append(np.array([upper[1]]))
             self._points.append((np.concatenate(socs), lower, upper, idx))
 

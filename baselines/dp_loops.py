@@ -26,7 +26,6 @@ from hev_gym.plant.kernel import (
     P_C,
     P_WORK,
     W_M,
-    _searchsorted_right,  # (the plant's bisection, shared)
     step_one,
     step_split_one,
 )
@@ -102,7 +101,7 @@ def _segment(xs, x, j):
             j += 1
         else:
             return j
-    return _searchsorted_right(xs, x) - 1
+    return np.searchsorted(xs, x, side="right") - 1
 
 
 @njit(**_JIT)
