@@ -489,6 +489,10 @@ def train(
         run.next_checkpoint = (done // cfg.checkpoint_every_steps + 1) * cfg.checkpoint_every_steps
         run.write_run_json(done, completed=False)
         remaining = timesteps - done
+        if tb is None:  # (SB3's own logger would leave an empty SB3-<time> dir in the temp dir)
+            from stable_baselines3.common.logger import Logger
+
+            model.set_logger(Logger(folder=None, output_formats=[]))
         if remaining > 0:
             try:
                 model.learn(remaining, callback=_callback_class()(run),

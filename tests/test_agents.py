@@ -196,6 +196,20 @@ def test_same_seed_same_agent_other_seed_other_agent(tmp_path):
     assert not all(np.array_equal(a[k].numpy(), c[k].numpy()) for k in a)
 
 
+def test_training_writes_nothing_outside_its_run_directory(tmp_path, monkeypatch):
+    """SB3's default logger makes an SB3-<time> directory in the temp dir at every learn();
+    the training gives it a logger of its own instead."""
+    import tempfile
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    train("ppo", timesteps=256, seed=1, out=tmp_path / "run",
+          hyperparams=small_hyperparams(tmp_path, "ppo"), **SHORT)
+    assert list(temp.iterdir()) == []
+
+
 def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeypatch):
     import hev_gym.agents.train as tr
 
