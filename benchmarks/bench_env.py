@@ -115,9 +115,11 @@ def _vector_rate(num_envs: int, steps: int, repeat: int, **kwargs) -> float:
 def _ppo_rate(env_fn, timesteps: int) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
 
     vec = make_vec_env(env_fn, n_envs=1, seed=0)
     model = PPO("MlpPolicy", vec, n_steps=1024, batch_size=64, seed=0, device="cpu", verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in /tmp)
     model.learn(total_timesteps=1024)  # warm-up (torch initialisation)
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, reset_num_timesteps=False)

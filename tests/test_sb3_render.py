@@ -10,6 +10,7 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("matplotlib")
 
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import hev_gym  # noqa: F401
@@ -59,6 +60,7 @@ def test_ppo_trains_on_the_native_vector_env():
     venv.seed(0)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=0,
                 device="cpu", verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in /tmp)
     model.learn(total_timesteps=512)
     assert model.num_timesteps >= 512
     action, _ = model.predict(venv.reset(), deterministic=True)
