@@ -11,9 +11,10 @@ env's default reward), plus 1 g per kJ of traction the powertrain could not deli
 ``soc_target`` (default: the initial SOC), or ``"eq"``, within ``tolerance`` of it. docs/dp.md
 gives the method, its measured accuracy and speed.
 
-* **The env's plant.** Costs and next SOCs come from the env's batched plant
-  (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and
-  ``Plant.apply`` on its precomputed kinematics for a step's own batch); the optimal
+* **The env's plant.** Costs and next SOCs come from the env's plant
+  (:class:`~hev_gym.plant.stepper.CycleStepper`: ``step`` for batches mixing steps, and its
+  one-vehicle step over a step's actions, ``kernel.step_candidates``, for a step's own
+  batch and the boundary lines' sweeps: the same numbers, tested); the optimal
   trajectory is simulated on the single env's one-vehicle step
   (:class:`~hev_gym.plant.scalar.ScalarStepper`), so replaying the actions through
   ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly. The forward pass, the
@@ -67,7 +68,7 @@ import os
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -85,16 +86,12 @@ from hev_gym.plant.core import (
     BRAKING,
     CRUISING,
     STANDSTILL,
-    Kinematics,
-    Plant,
     PlantParams,
     StepResult,
 )
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import (
-    BatchedPowertrain,
     PowertrainSpec,
-    batch_powertrains,
     check_em_kw,
     get_config,
 )
@@ -146,11 +143,8 @@ _ACCEPT_SOC = FINAL_SOC_TOLERANCE
 _NODE_SOC = 1e-9
 #: actions whose next SOC at a boundary differs by less than this are tied
 _TIE_SOC = 1e-12
-#: steps with at least this many (SOC, action) pairs get a plant call of their own, with
-#: the SOCs padded to a multiple of _PAD_POINTS; _PLANTS_KEPT plants of such sizes are kept
+#: steps with at least this many (SOC, action) pairs get a plant call of their own
 _OWN_CALL = 3000
-_PAD_POINTS = 32
-_PLANTS_KEPT = 8
 _DEFAULT_BATCH = 16384
 #: power split: answer the SOCs where the battery's limits cannot bind from one plant
 #: evaluation per step and level (_Solver.prepare_battery_free; exact, tested)
@@ -832,9 +826,10 @@ class _Solver:
         self.evaluations_free = 0  # (SOC, action, step) triples answered by kernel.battery_step
         self._ci = np.zeros(batch_size, dtype=np.int64)
         self.spec, self.em_kw, self.engine = spec, em_kw, engine
-        self._plants: dict[int, Plant] = {}
         self._flat = None
-        self._base: BatchedPowertrain | None = None
+        # the single env's one-vehicle step, and the table row of every step
+        self._fast = ScalarStepper(self.stepper)
+        self._rows = np.array([self._fast.row(0, t) for t in range(T)], dtype=np.int64)
 
         # what each step's outcome depends on, from its kinematics
         kin = self.stepper.kinematics_of(0)
@@ -963,15 +958,24 @@ class _Solver:
 
     def sweep_evaluate(self, estimates: Sequence[np.ndarray]):
         """Next SOCs and costs of every class of every step at one SOC per step, for each
-        array of per-step SOCs in ``estimates`` (one batched evaluation)."""
-        t_flat, e_flat, g_flat, counts, _ = self._one_per_step()
-        k = len(estimates)
-        socs = np.concatenate([np.repeat(e, counts) for e in estimates])
-        nxt, cost = self.evaluate(np.tile(t_flat, k), socs, np.tile(e_flat, k),
-                                  np.tile(g_flat, k))
+        array of per-step SOCs in ``estimates``: each kind's steps in one call
+        (:meth:`candidates`)."""
+        t_flat, _, _, counts, starts = self._one_per_step()
         n = t_flat.size
-        return [(nxt[j * n : (j + 1) * n], cost[j * n : (j + 1) * n], socs[j * n : (j + 1) * n])
-                for j in range(k)]
+        out = []
+        for est in estimates:
+            nxt, fuel, unmet, chem = (np.empty(n) for _ in range(4))
+            for k in (_FIXED, _BY_EMA, _BY_GEN):
+                steps = np.flatnonzero(self.kind == k)
+                if steps.size == 0:
+                    continue
+                block = self.candidates(k, steps, est[steps])
+                at = starts[steps][:, None] + np.arange(block[0].shape[1])
+                for whole, part in zip((nxt, fuel, unmet, chem), block, strict=True):
+                    whole[at] = part
+            self.evaluations += n
+            out.append((nxt, self.cost(fuel, chem, unmet), np.repeat(est, counts)))
+        return out
 
     def _triples(self, steps: Sequence[int], socs: Sequence[np.ndarray]):
         """Flat (t, soc, ema, gen) for every class of each step at its SOCs (class-major)."""
@@ -1209,32 +1213,9 @@ class _Solver:
         to an infeasible node; :mod:`~hev_gym.baselines.dp_loops`)."""
         return dp_loops.values(np.require(x, np.float64), xs, js, _ACCEPT_SOC)
 
-    def _plant(self, n: int) -> Plant:
-        """A plant of n vehicles, cut from one batch of the powertrain (building a batch
-        costs a Python loop over its vehicles, cutting it does not); a few are kept."""
-        plant = self._plants.get(n)
-        if plant is None:
-            pt = self.stepper.plant.powertrains
-            if pt.size < n:
-                if self._base is None or self._base.size < n:
-                    need = self.class_ema[_BY_EMA].size, self.class_gen[_BY_GEN].size
-                    top = max(need) * (-(-(self.grid.size + 2) // _PAD_POINTS) * _PAD_POINTS)
-                    self._base = batch_powertrains([self.spec] * max(n, top), self.em_kw)
-                pt = self._base
-            cut = BatchedPowertrain(**{
-                f.name: (v[:n] if isinstance(v, tuple) else v[..., :n])
-                for f in fields(pt) for v in (getattr(pt, f.name),)
-            })
-            plant = Plant(cut, self.params, self.stepper.plant.engine)
-            if len(self._plants) >= _PLANTS_KEPT:
-                self._plants.pop(next(iter(self._plants)))
-            self._plants[n] = plant
-        return plant
-
     def evaluate_step(self, t: int, socs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(next SOC, step cost), shape (classes, len(socs)), of every class of step ``t``:
-        one ``Plant.apply`` on the step's kinematics broadcast (no gather); the SOCs are
-        padded to a multiple of _PAD_POINTS so that few plant sizes are needed. Power split:
+        the one-vehicle step at each SOC for each class (:meth:`candidates`). Power split:
         from :meth:`prepare_battery_free` where the battery's limits cannot bind."""
         if t in self._free:
             return self._evaluate_step_free(t, socs)
@@ -1336,26 +1317,24 @@ class _Solver:
     def _evaluate_step_full(self, t: int, socs: np.ndarray):
         """:meth:`evaluate_step` on the plant for every SOC."""
         k = int(self.kind[t])
-        m = socs.size
-        padded = -(-m // _PAD_POINTS) * _PAD_POINTS
-        if padded > m:
-            socs = np.concatenate([socs, np.full(padded - m, socs[-1])])
-        nc = self.class_ema[k].size
-        n = nc * padded
-        kin = Kinematics(*[np.broadcast_to(f[..., t : t + 1], (*f.shape[:-1], n))
-                           for f in self._kin])
-        plant, soc_n = self._plant(n), np.tile(socs, nc)
-        if self.power:
-            r = plant.apply_split(kin, soc_n, np.repeat(self.class_ema[k], padded),
-                                  self.stepper.dt_s)
-        else:
-            r = plant.apply(
-                kin, soc_n, np.repeat(self.class_ema[k], padded),
-                np.repeat(self.class_gen[k], padded), self.stepper.dt_s,
-            )
-        self.evaluations += nc * m
-        return (r.soc_next.reshape(nc, padded)[:, :m],
-                self.step_cost(r).reshape(nc, padded)[:, :m])
+        nxt, fuel, unmet, chem = self.candidates(k, np.full(socs.size, t), socs)
+        self.evaluations += nxt.size
+        return nxt.T, self.cost(fuel, chem, unmet).T
+
+    def candidates(self, kind: int, steps: np.ndarray, socs: np.ndarray):
+        """(next SOC, fuel, unmet power, battery chemical energy), each (len(steps),
+        classes): step ``steps[i]`` from SOC ``socs[i]`` under every class of ``kind``, in
+        one call of the one-vehicle step (``kernel.step_candidates``: the numbers of the
+        full batch steps, tested)."""
+        fast = self._fast
+        a = self.class_ema[kind]
+        b = np.zeros(a.size) if self.power else self.class_gen[kind]
+        out = [np.empty(steps.size * a.size) for _ in range(4)]
+        kernel.step_candidates(fast.kin, fast.par, self._rows[steps],
+                               np.require(socs, np.float64, ["C"]), a, b,
+                               kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN,
+                               *out)
+        return tuple(x.reshape(steps.size, a.size) for x in out)
 
     def begin_backward(self) -> None:
         """This solve's interpolation nodes: the final ones, and the points of every step."""
@@ -1439,7 +1418,7 @@ class _Solver:
         step's candidate actions tried and the least in step cost plus cost-to-go taken
         (:func:`~hev_gym.baselines.dp_loops.forward_pass`)."""
         T = self.T
-        fast = ScalarStepper(self.stepper)
+        fast = self._fast
         kinds = (_FIXED, _BY_EMA, _BY_GEN)
         level_a = np.concatenate([self.class_ema[k] for k in kinds])
         level_b = (np.zeros(level_a.size) if self.power
@@ -1450,7 +1429,7 @@ class _Solver:
         node_j = np.concatenate(self.node_j)
         node_start = np.concatenate(([0], np.cumsum([x.size for x in self.node_x])))
         width = max(int(count.max()), max(x.size for x in self.node_x))
-        rows = np.array([fast.row(0, t) for t in range(T)], dtype=np.int64)
+        rows = self._rows
         chosen = np.empty(T, dtype=np.int64)
         soc = np.empty(T + 1)
         fuel, battery, step_cost, unmet, machine_w = (np.empty(T) for _ in range(5))

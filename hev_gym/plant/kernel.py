@@ -1025,7 +1025,7 @@ def step_candidates(kin, par, rows, soc, a, b, mode, soc_next, fuel_g, unmet_w,
     ``(a[i], b[i])`` for ``mode`` :data:`MODE_EMA_GEN`, :func:`step_split_one` with the
     fraction ``a[i]`` for :data:`COMMAND_FRACTION`. Into the arrays after ``mode``, at
     ``k * len(a) + i``: what a choice among the candidates compares
-    (:meth:`~hev_gym.plant.core.Plant.candidates`, ECMS). (Calls, not inlined: they are
+    (:meth:`~hev_gym.plant.core.Plant.candidates`, ECMS; DP). (Calls, not inlined: they are
     compiled once, for both.)"""
     n = a.shape[0]
     for k in range(rows.shape[0]):
