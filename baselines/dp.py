@@ -969,7 +969,7 @@ class _Solver:
                 steps = np.flatnonzero(self.kind == k)
                 if steps.size == 0:
                     continue
-                block = self.candidates(k, steps, est[steps])
+                block = self.candidates(k, steps, est[steps])[:4]
                 at = starts[steps][:, None] + np.arange(block[0].shape[1])
                 for whole, part in zip((nxt, fuel, unmet, chem), block, strict=True):
                     whole[at] = part
@@ -1244,9 +1244,10 @@ class _Solver:
     def prepare_battery_free(self, steps: Sequence[int], points: Sequence[np.ndarray]) -> None:
         """Power split, exactly: for each of ``steps`` with at least two battery-free SOCs
         (:meth:`battery_free`), the plant at the first of them for every level -- all steps
-        in batched calls before the backward pass, so that the pass only runs the battery's
-        own step (``kernel.battery_step``, the plant's last stage) for the others: bit for bit the
-        plant's answer (tested against ``_BATTERY_FREE_SHORTCUT = False``)."""
+        in one call (:meth:`candidates`) before the backward pass, so that the pass only
+        runs the battery's own step (``kernel.battery_step``, the plant's last stage) for
+        the others: bit for bit the plant's answer (tested against
+        ``_BATTERY_FREE_SHORTCUT = False``)."""
         self._free = {}
         chosen, refs = [], []
         for t in steps:
@@ -1258,22 +1259,11 @@ class _Solver:
                 self._free[t] = free
         if not chosen:
             return
-        levels = self.class_ema[_BY_EMA]
-        nc = levels.size
-        t_flat = np.repeat(np.array(chosen, dtype=np.int64), nc)
-        soc_flat = np.repeat(np.array(refs), nc)
-        u_flat = np.tile(levels, len(chosen))
-        n, M = t_flat.size, self.M
-        out = {f: np.empty(n) for f in ("fuel_g", "battery_power_w", "unmet_w")}
-        for a in range(0, n, M):
-            b = min(a + M, n)
-            args = [x[a:b] for x in (t_flat, soc_flat, u_flat)]
-            if b - a < M:
-                args = [np.concatenate([x, np.full(M - x.size, x[0])]) for x in args]
-            r = self.stepper.step_split(self._ci, *args, full=False)
-            for f, v in out.items():
-                v[a:b] = getattr(r, f)[: b - a]
-        self.evaluations += n
+        nc = self.class_ema[_BY_EMA].size
+        _, fuel, unmet, _, term_w = (x.ravel() for x in self.candidates(
+            _BY_EMA, np.array(chosen, dtype=np.int64), np.array(refs)))
+        out = {"fuel_g": fuel, "battery_power_w": term_w, "unmet_w": unmet}
+        self.evaluations += fuel.size
         # the SOCs that are not battery-free (near the window's bounds): the plant, also
         # for all steps at once
         others = [points[t][~self._free[t]] for t in chosen]
@@ -1317,19 +1307,19 @@ class _Solver:
     def _evaluate_step_full(self, t: int, socs: np.ndarray):
         """:meth:`evaluate_step` on the plant for every SOC."""
         k = int(self.kind[t])
-        nxt, fuel, unmet, chem = self.candidates(k, np.full(socs.size, t), socs)
+        nxt, fuel, unmet, chem, _ = self.candidates(k, np.full(socs.size, t), socs)
         self.evaluations += nxt.size
         return nxt.T, self.cost(fuel, chem, unmet).T
 
     def candidates(self, kind: int, steps: np.ndarray, socs: np.ndarray):
-        """(next SOC, fuel, unmet power, battery chemical energy), each (len(steps),
-        classes): step ``steps[i]`` from SOC ``socs[i]`` under every class of ``kind``, in
-        one call of the one-vehicle step (``kernel.step_candidates``: the numbers of the
-        full batch steps, tested)."""
+        """(next SOC, fuel, unmet power, battery chemical energy, battery terminal power),
+        each (len(steps), classes): step ``steps[i]`` from SOC ``socs[i]`` under every class
+        of ``kind``, in one call of the one-vehicle step (``kernel.step_candidates``: the
+        numbers of the full batch steps, tested)."""
         fast = self._fast
         a = self.class_ema[kind]
         b = np.zeros(a.size) if self.power else self.class_gen[kind]
-        out = [np.empty(steps.size * a.size) for _ in range(4)]
+        out = [np.empty(steps.size * a.size) for _ in range(5)]
         kernel.step_candidates(fast.kin, fast.par, self._rows[steps],
                                np.require(socs, np.float64, ["C"]), a, b,
                                kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN,

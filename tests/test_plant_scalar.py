@@ -321,12 +321,13 @@ def test_candidates_equal_apply(config, params):
     every = Plant(batch_powertrains([config] * (n * a), 16.0), p)
     ref = every.apply(kin, np.repeat(soc, a), np.tile(ema, n), np.tile(gen, n), 1.0, full=False)
     for f, want in (("soc_next", ref.soc_next), ("fuel_g", ref.fuel_g), ("unmet_w", ref.unmet_w),
-                    ("battery_chemical_j", ref.audit.battery_chemical_j)):
+                    ("battery_chemical_j", ref.audit.battery_chemical_j),
+                    ("battery_power_w", ref.battery_power_w)):
         np.testing.assert_array_equal(getattr(got, f), want.reshape(n, a), err_msg=f)
     stepper = CycleStepper(config, 16.0, CYCLES[:1], num_vehicles=1, params=p)
     fast = ScalarStepper(stepper)
     fractions = np.concatenate([[0.0, 1.0], rng.uniform(0, 1, 6)])
-    out = [np.empty(fractions.size) for _ in range(4)]
+    out = [np.empty(fractions.size) for _ in range(5)]
     for t in rng.integers(0, stepper.n_steps[0], 10):
         s = float(rng.uniform(bat.soc_min, bat.soc_max))
         kernel.step_candidates(fast.kin, fast.par, np.array([fast.row(0, int(t))]),
@@ -334,8 +335,9 @@ def test_candidates_equal_apply(config, params):
                                kernel.COMMAND_FRACTION, *out)
         for i, frac in enumerate(fractions):
             one = fast.step_split(0, int(t), s, float(frac))
-            assert (out[0][i], out[1][i], out[2][i], out[3][i]) == (
-                one.soc_next, one.fuel_g, one.unmet_w, one.battery_chemical_j)
+            assert (out[0][i], out[1][i], out[2][i], out[3][i], out[4][i]) == (
+                one.soc_next, one.fuel_g, one.unmet_w, one.battery_chemical_j,
+                one.battery_power_w)
 
 
 def test_candidates_want_one_configuration_and_1d_actions():

@@ -367,6 +367,7 @@ class Candidates(NamedTuple):
     fuel_g: np.ndarray
     battery_chemical_j: np.ndarray  #: stored energy given up (+ discharge) [J]
     unmet_w: np.ndarray  #: traction power not delivered [W]
+    battery_power_w: np.ndarray  #: terminal power, + discharge [W]
 
 
 def _vec(x, shape: tuple[int]) -> np.ndarray:
@@ -740,12 +741,14 @@ class Plant:
         if ema.ndim != 1:
             raise ParameterError(f"Plant.candidates: ema and gen must be 1-D, got {ema.shape}")
         n = self.size * ema.size
-        soc_next, fuel_g, unmet_w, chemical_j = (np.empty(n) for _ in range(4))
+        soc_next, fuel_g, unmet_w, chemical_j, battery_w = (np.empty(n) for _ in range(5))
         kernel.step_candidates(table, self._pars(dt_s)[0], rows, soc, ema, gen,
-                               kernel.MODE_EMA_GEN, soc_next, fuel_g, unmet_w, chemical_j)
+                               kernel.MODE_EMA_GEN, soc_next, fuel_g, unmet_w, chemical_j,
+                               battery_w)
         shape = (self.size, ema.size)
         return Candidates(soc_next.reshape(shape), fuel_g.reshape(shape),
-                          chemical_j.reshape(shape), unmet_w.reshape(shape))
+                          chemical_j.reshape(shape), unmet_w.reshape(shape),
+                          battery_w.reshape(shape))
 
     # ------------------------------------------------------------------ power split
     def power_limits(

@@ -1019,7 +1019,7 @@ def ecms_command_one(kin, par, r, soc, s):
 
 @njit(**_JIT)
 def step_candidates(kin, par, rows, soc, a, b, mode, soc_next, fuel_g, unmet_w,
-                    battery_chemical_j):
+                    battery_chemical_j, battery_w):
     """Vehicle ``k`` (table row ``rows[k]``, SOC ``soc[k]``) under each candidate action
     ``i``, as the one-vehicle steps step it: :func:`step_one` with (EMA, GEN) =
     ``(a[i], b[i])`` for ``mode`` :data:`MODE_EMA_GEN`, :func:`step_split_one` with the
@@ -1039,6 +1039,7 @@ def step_candidates(kin, par, rows, soc, a, b, mode, soc_next, fuel_g, unmet_w,
             fuel_g[j] = res[1]
             unmet_w[j] = res[6]
             battery_chemical_j[j] = res[9]
+            battery_w[j] = res[8]
 
 
 @njit(**_JIT)

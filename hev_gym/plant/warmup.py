@@ -47,7 +47,7 @@ def _one_vehicle() -> None:
     one.power_limits(0, 10, 0.7)
     one.step_power(0, 10, 0.7, 0.0)
     one.ecms_command_w(0, 10, 0.7, 2.9)
-    levels, out = np.array([0.0, 0.5]), [np.empty(2) for _ in range(4)]  # (ECMS, DP)
+    levels, out = np.array([0.0, 0.5]), [np.empty(2) for _ in range(5)]  # (ECMS, DP)
     kernel.step_candidates(one.kin, one.par, np.zeros(1, np.int64), np.full(1, 0.7), levels,
                            np.zeros(2), kernel.MODE_EMA_GEN, *out)
     commands.engine_share_command_w_array(-1000.0, 1000.0, 0.5, False)
