@@ -804,6 +804,7 @@ class _Solver:
                  stepper: CycleStepper | None = None) -> None:
         self.M = batch_size
         self.power = power  # control="power_split": ema holds the fractions
+        self._mode = kernel.COMMAND_FRACTION if power else kernel.MODE_EMA_GEN
         self.stepper = stepper or CycleStepper(spec, em_kw, [cycle], batch_size, params,
                                                engine)
         self.cycle, self.objective, self.unmet_cost = cycle, objective, unmet_cost
@@ -911,8 +912,10 @@ class _Solver:
 
     def cost(self, fuel_g: np.ndarray, battery_chemical_j: np.ndarray,
              unmet_w: np.ndarray) -> np.ndarray:
-        """The objective's cost of steps [g]: fuel (+ battery energy's fuel equivalent) + the
-        unmet-demand penalty."""
+        """The objective's cost of steps [g] (arrays broadcast together): fuel (+ battery
+        energy's fuel equivalent) + the unmet-demand penalty; the terms of nonzero weight
+        only, as the compiled forward pass computes it for one step
+        (``dp_loops._step_cost``; their agreement is tested through the env's reward)."""
         cost = fuel_g
         if self.k_battery:
             cost = cost + battery_chemical_j * self.k_battery
@@ -944,33 +947,32 @@ class _Solver:
         return nxt, cost
 
     def _one_per_step(self):
-        """Flat (t, ema, gen) of every class of every step (one SOC per step), with each
-        step's count and start."""
+        """The layout of every class of every step at one SOC per step (the sweeps'): each
+        step's class count and start, and for each kind its steps and their classes'
+        positions."""
         if self._flat is None:
             counts = np.array([self.n_classes(t) for t in range(self.T)])
             starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
-            kinds = self.kind.tolist()
-            t_flat = np.repeat(np.arange(self.T), counts)
-            e_flat = np.concatenate([self.class_ema[k] for k in kinds])
-            g_flat = np.concatenate([self.class_gen[k] for k in kinds])
-            self._flat = (t_flat, e_flat, g_flat, counts, starts)
+            kinds = []
+            for k in (_FIXED, _BY_EMA, _BY_GEN):
+                steps = np.flatnonzero(self.kind == k)
+                if steps.size:
+                    kinds.append((k, steps,
+                                  starts[steps][:, None] + np.arange(self.class_ema[k].size)))
+            self._flat = (counts, starts, kinds)
         return self._flat
 
     def sweep_evaluate(self, estimates: Sequence[np.ndarray]):
         """Next SOCs and costs of every class of every step at one SOC per step, for each
         array of per-step SOCs in ``estimates``: each kind's steps in one call
         (:meth:`candidates`)."""
-        t_flat, _, _, counts, starts = self._one_per_step()
-        n = t_flat.size
+        counts, _, kinds = self._one_per_step()
+        n = int(counts.sum())
         out = []
         for est in estimates:
             nxt, fuel, unmet, chem = (np.empty(n) for _ in range(4))
-            for k in (_FIXED, _BY_EMA, _BY_GEN):
-                steps = np.flatnonzero(self.kind == k)
-                if steps.size == 0:
-                    continue
+            for k, steps, at in kinds:
                 block = self.candidates(k, steps, est[steps])[:4]
-                at = starts[steps][:, None] + np.arange(block[0].shape[1])
                 for whole, part in zip((nxt, fuel, unmet, chem), block, strict=True):
                     whole[at] = part
             self.evaluations += n
@@ -1004,7 +1006,7 @@ class _Solver:
         if not lines:
             return
         T = self.T
-        *_, counts, starts = self._one_per_step()
+        counts, starts, _ = self._one_per_step()
         mid = np.full(T, 0.5 * (self.soc_min + self.soc_max))
         est = {name: mid.copy() for name, _ in lines}
         for _ in range(_MAX_SWEEPS):
@@ -1091,7 +1093,7 @@ class _Solver:
         self.r_hi = np.full(T + 1, self.soc_max)
         if self.boundary != "line":
             return
-        *_, starts = self._one_per_step()
+        _, starts, _ = self._one_per_step()
         est = {"low": np.full(T, self.soc0), "high": np.full(T, self.soc0)}
         lines = {}
         for _ in range(_MAX_SWEEPS):
@@ -1290,11 +1292,7 @@ class _Solver:
         at = np.broadcast_to(socs[free][None, :], (fuel.size, int(free.sum())))
         soc_next, chemical_j, _, _ = kernel.battery_step(self.stepper.kernel.par, at,
                                                          term_w[:, None])
-        cost = fuel[:, None]
-        if self.k_battery:
-            cost = cost + chemical_j * self.k_battery
-        if self.k_unmet:
-            cost = cost + unmet[:, None] * self.k_unmet
+        cost = self.cost(fuel[:, None], chemical_j, unmet[:, None])
         nc = fuel.size
         nxt = np.empty((nc, socs.size))
         out_cost = np.empty((nc, socs.size))
@@ -1321,9 +1319,7 @@ class _Solver:
         b = np.zeros(a.size) if self.power else self.class_gen[kind]
         out = [np.empty(steps.size * a.size) for _ in range(5)]
         kernel.step_candidates(fast.kin, fast.par, self._rows[steps],
-                               np.require(socs, np.float64, ["C"]), a, b,
-                               kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN,
-                               *out)
+                               np.require(socs, np.float64, ["C"]), a, b, self._mode, *out)
         return tuple(x.reshape(steps.size, a.size) for x in out)
 
     def begin_backward(self) -> None:
@@ -1426,7 +1422,7 @@ class _Solver:
         missed = np.zeros(T, dtype=bool)
         failed = dp_loops.forward_pass(
             fast.kin, fast.par, rows, self.kind.astype(np.int64), level_a, level_b, start,
-            count, kernel.COMMAND_FRACTION if self.power else kernel.MODE_EMA_GEN, self.soc0,
+            count, self._mode, self.soc0,
             node_x, node_j, node_start, float(self.k_battery), float(self.k_unmet),
             _ACCEPT_SOC, self.stepper.dt_s, np.empty((4, width)), np.arange(width), chosen,
             soc, fuel, battery, step_cost, unmet, missed, machine_w)

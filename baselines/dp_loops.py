@@ -33,6 +33,20 @@ from hev_gym.plant.kernel import (
 _JIT = JIT_OPTIONS
 
 
+@njit(inline="always", **_JIT)
+def _step_cost(fuel_g, chemical_j, unmet_w, k_battery, k_unmet):
+    """A step's cost [g]: its fuel, + the battery's chemical energy given up times
+    ``k_battery`` (g/J), + the power not delivered times ``k_unmet`` (g/W); a term of zero
+    weight is left out (so an infinite value there adds nothing). ``_Solver.cost`` is the
+    same rule for numpy arrays (the backward pass's)."""
+    c = fuel_g
+    if k_battery != 0.0:
+        c = c + chemical_j * k_battery
+    if k_unmet != 0.0:
+        c = c + unmet_w * k_unmet
+    return c
+
+
 def step_minimum(soc_next: np.ndarray, cost: np.ndarray, cols: np.ndarray, xs: np.ndarray,
                  js: np.ndarray, accept: float) -> np.ndarray:
     """For each column ``c`` of ``cols``: the least ``cost[a, c] + J(soc_next[a, c])`` over
@@ -111,8 +125,7 @@ def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_coun
     """From ``soc0``, at each step ``t`` (table row ``rows[t]``): every candidate action of
     the step's kind ``kind[t]`` (``level_a`` / ``level_b`` from ``level_start[kind]``,
     ``level_count[kind]`` of them; (EMA, GEN) for ``mode`` MODE_EMA_GEN, else the
-    power-split fraction and 0), and the first of least step cost (fuel, + battery energy
-    times ``k_battery``, + unmet power times ``k_unmet``, the terms of nonzero weight only)
+    power-split fraction and 0), and the first of least step cost (:func:`_step_cost`)
     plus cost-to-go (the nodes of step t + 1: ``node_x`` / ``node_j`` from
     ``node_start[t + 1]`` to ``node_start[t + 2]``) taken, as ``np.argmin`` picks it. Writes
     the outputs, (T,) and ``soc`` (T + 1,); ``scratch`` (4, at least the most candidates and
@@ -132,12 +145,7 @@ def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_coun
             else:
                 res = step_split_one(kin, par, r, s, level_a[a0 + i], 0.0)
             nxt[i] = res[0]
-            c = res[1]
-            if k_battery != 0.0:
-                c = c + res[9] * k_battery
-            if k_unmet != 0.0:
-                c = c + res[6] * k_unmet
-            cost[i] = c
+            cost[i] = _step_cost(res[1], res[9], res[6], k_battery, k_unmet)
         q[:n] = np.inf
         lo, hi = node_start[t + 1], node_start[t + 2]
         if hi > lo:
