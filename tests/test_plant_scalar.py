@@ -349,3 +349,5 @@ def test_candidates_want_one_configuration_and_1d_actions():
     kin = one.kinematics(np.array([5.0]), np.array([6.0]))
     with pytest.raises(ParameterError, match="1-D"):
         one.candidates(kin, [0.6], [[0.0, 1.0]], [[0.0, 0.0]])
+    with pytest.raises(ParameterError, match=r"of one length, got shapes \(2,\) and \(3,\)"):
+        one.candidates(kin, [0.6], [0.0, 1.0], [0.0, 0.0, 0.0])

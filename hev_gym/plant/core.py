@@ -734,12 +734,12 @@ class Plant:
         if self._group_first.size != 1:
             raise ParameterError("Plant.candidates: for a batch of one configuration, got "
                                  f"{self._group_first.size}")
+        if np.ndim(ema) != 1 or np.shape(gen) != np.shape(ema):
+            raise ParameterError("Plant.candidates: ema and gen must be 1-D and of one length, "
+                                 f"got shapes {np.shape(ema)} and {np.shape(gen)}")
         table, rows = self._table(kin)
         soc = kernel_array(soc, (self.size,))
-        ema = kernel_array(ema, np.shape(ema))
-        gen = kernel_array(gen, ema.shape)
-        if ema.ndim != 1:
-            raise ParameterError(f"Plant.candidates: ema and gen must be 1-D, got {ema.shape}")
+        ema, gen = (kernel_array(x, np.shape(x)) for x in (ema, gen))
         n = self.size * ema.size
         soc_next, fuel_g, unmet_w, chemical_j, battery_w = (np.empty(n) for _ in range(5))
         kernel.step_candidates(table, self._pars(dt_s)[0], rows, soc, ema, gen,
