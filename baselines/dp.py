@@ -1424,7 +1424,7 @@ class _Solver:
             fast.kin, fast.par, rows, self.kind.astype(np.int64), level_a, level_b, start,
             count, self._mode, self.soc0,
             node_x, node_j, node_start, float(self.k_battery), float(self.k_unmet),
-            _ACCEPT_SOC, self.stepper.dt_s, np.empty((4, width)), np.arange(width), chosen,
+            _ACCEPT_SOC, self.stepper.dt_s, np.empty((9, width)), np.arange(width), chosen,
             soc, fuel, battery, step_cost, unmet, missed, machine_w)
         if failed >= 0:
             raise self._infeasible(int(failed), float(soc[failed]))

@@ -10,8 +10,9 @@ them it is the end node's value; further out, or where the value is NaN, it is i
 :func:`step_minimum` is the backward pass's inner loop: for each SOC, the least step cost
 plus cost-to-go over the actions, in one pass over the plant's answers (numpy takes several
 passes and a copy of the columns). :func:`forward_pass` simulates the policy on the single
-env's one-vehicle step (``kernel.step_one`` / ``step_split_one``). Their gain is measured by
-``benchmarks/bench_dp.py --targets`` (docs/dp.md "Several final SOCs at once").
+env's one-vehicle step (``kernel.step_candidates``, ``step_one`` / ``step_split_one``).
+Their gain is measured by ``benchmarks/bench_dp.py --targets`` (docs/dp.md "Several final
+SOCs at once").
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from hev_gym.plant.kernel import (
     P_C,
     P_WORK,
     W_M,
+    step_candidates,
     step_one,
     step_split_one,
 )
@@ -128,10 +130,12 @@ def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_coun
     power-split fraction and 0), and the first of least step cost (:func:`_step_cost`)
     plus cost-to-go (the nodes of step t + 1: ``node_x`` / ``node_j`` from
     ``node_start[t + 1]`` to ``node_start[t + 2]``) taken, as ``np.argmin`` picks it. Writes
-    the outputs, (T,) and ``soc`` (T + 1,); ``scratch`` (4, at least the most candidates and
+    the outputs, (T,) and ``soc`` (T + 1,); ``scratch`` (9, at least the most candidates and
     nodes), ``cols`` its column numbers. Returns -1, or the step where no candidate had a
     finite cost (``soc[t]`` its SOC)."""
-    nxt, cost, q, slopes = scratch[0], scratch[1], scratch[2], scratch[3]
+    nxt, fuel, unmet, chem = scratch[0], scratch[1], scratch[2], scratch[3]
+    terminal, cost, q, slopes = scratch[4], scratch[5], scratch[6], scratch[7]
+    here = scratch[8, :1]  # (the SOC, as step_candidates takes it)
     nk = int(par[P_C, C_NK])
     s = soc0
     soc[0] = s
@@ -139,13 +143,11 @@ def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_coun
         k = kind[t]
         a0, n = level_start[k], level_count[k]
         r = rows[t]
+        here[0] = s
+        step_candidates(kin, par, rows[t:t + 1], here, level_a[a0:a0 + n],
+                        level_b[a0:a0 + n], mode, nxt, fuel, unmet, chem, terminal)
         for i in range(n):
-            if mode == MODE_EMA_GEN:
-                res = step_one(kin, par, r, s, level_a[a0 + i], level_b[a0 + i])
-            else:
-                res = step_split_one(kin, par, r, s, level_a[a0 + i], 0.0)
-            nxt[i] = res[0]
-            cost[i] = _step_cost(res[1], res[9], res[6], k_battery, k_unmet)
+            cost[i] = _step_cost(fuel[i], chem[i], unmet[i], k_battery, k_unmet)
         q[:n] = np.inf
         lo, hi = node_start[t + 1], node_start[t + 2]
         if hi > lo:
