@@ -75,7 +75,7 @@ class _Notice(event.Listener):
         if _Notice.shown or os.environ.get(QUIET_VARIABLE) == "1":
             return
         func = getattr(ev.data.get("dispatcher"), "py_func", None)
-        # (the plant's: the rest of hev-gym's compiled code, DP's, takes about a second)
+        # (the plant's, which its "about a minute" is about; DP's own loops compile far sooner)
         if not getattr(func, "__module__", "").startswith("hev_gym.plant."):
             return
         _Notice.shown = True
