@@ -522,6 +522,24 @@ def _evaluate_run(run: _Run) -> tuple[dict[str, Any], float, Any, dict[str, floa
     return m, secs, trace, replay_error(trace, episode)
 
 
+def _rows(plan: Sequence[_Run], done: Sequence[Any], em_kw: float) -> list[dict[str, Any]]:
+    """The results' rows, in the plan's order, from each run's metrics as they are now."""
+    rows = []
+    for run, result in zip(plan, done, strict=True):
+        assert result is not None
+        agent = run.agent
+        rows.append(_row(run.controller, agent.seed if agent else None, agent, run.config,
+                         em_kw, run.set_name, result[0], result[1]))
+    return rows
+
+
+def _traces(plan: Sequence[_Run], done: Sequence[Any]) -> dict[tuple[str, str, str], Any]:
+    """The recorded runs' traces by (configuration, set, controller)."""
+    return {(run.config, run.set_name, run.controller): result[2]
+            for run, result in zip(plan, done, strict=True)
+            if result is not None and result[2] is not None}
+
+
 def _dp_group(config: str, em_kw: float, cycle: str, track: str,
               targets: Sequence[float]) -> tuple[list[Any], float]:
     """DP over ``track``'s action space ending at each of ``targets`` on one problem, solved
@@ -636,6 +654,13 @@ def run_benchmark(
             say(f"[{n}/{len(plan)}] {run.config} {run.cycle:<15} {label:<12} "
                 f"{m['soc_corrected_fuel_l_per_100km']:7.3f} L/100 km SOC-corrected, "
                 f"SOC {m['soc_final']:.4f}  ({secs:.1f} s)")
+        # the figures need only the runs (their traces, and their own metrics' summaries)
+        traces = _traces(plan, done)
+        fig_doc = {"settings": {"configs": configs, "trace_cycles": trace_cycles,
+                                "sets": {k: list(v) for k, v in sets.items()}},
+                   "summaries": set_summaries(_rows(plan, done, em_kw))}
+        figure_note = benchmark_report.figures_unavailable()
+        fig_jobs = [] if figure_note else benchmark_report.figure_jobs(fig_doc, agents, traces)
         # DP at every run's own final SOC (the protocol's power split and the run's own
         # track): the final SOCs of one problem solved together, the longest cycles first
         wanted: dict[tuple[str, float, str, str], set[float]] = {}
@@ -648,32 +673,39 @@ def run_benchmark(
         cycles = {c: load_cycle(c) for c in {run.cycle for run in plan}}
         groups = sorted(wanted, key=lambda g: -cycles[g[2]].duration_s * len(wanted[g]))
         targets = [sorted(wanted[g]) for g in groups]
+        # the figures are drawn among the solves of about their length (after the longer
+        # half), so that no worker idles at the end of the round
+        calls: list[tuple[Callable[..., Any], tuple[Any, ...]]] = [
+            (_dp_group, (*g, x)) for g, x in zip(groups, targets, strict=True)]
+        figure_order = benchmark_report.drawing_order(fig_jobs)
+        half = (len(calls) + 1) // 2
+        calls[half:half] = [(benchmark_report.draw_figure, fig_jobs[k][2])
+                            for k in figure_order]
         references: dict[tuple[str, float, str], dict[tuple[str, float], Any]] = {}
-        for n, (j, (answers, secs)) in enumerate(pool.unordered(
-                _dp_group, [(*g, x) for g, x in zip(groups, targets, strict=True)]), 1):
+        drawn: list[Any] = [None] * len(fig_jobs)
+        n = 0
+        for i, result in pool.unordered_calls(calls):
+            if half <= i < half + len(fig_jobs):
+                drawn[figure_order[i - half]] = result
+                continue
+            j = i if i < half else i - len(fig_jobs)
+            answers, secs = result
             config, kw, cycle, track = groups[j]
             refs = references.setdefault((config, kw, cycle), {})
             refs.update(zip(((track, x) for x in targets[j]), answers, strict=True))
+            n += 1
             say(f"[DP {n}/{len(groups)}] {config} {cycle:<15} {track:<12} "
                 f"{len(answers)} final SOCs  ({secs:.1f} s)")
         for run, result in zip(plan, done, strict=True):
             assert result is not None
             compare_with_dp(result[0], run.config, run.em_kw, cycles[run.cycle], SOC_INIT,
                             references=references[(run.config, run.em_kw, run.cycle)])
-        rows: list[dict[str, Any]] = []
-        traces: dict[tuple[str, str, str], Any] = {}  # (config, set, controller) -> Trace
-        replay_checks = []
-        for run, result in zip(plan, done, strict=True):
-            assert result is not None
-            m, secs, trace, err = result
-            agent = run.agent
-            rows.append(_row(run.controller, agent.seed if agent else None, agent, run.config,
-                             em_kw, run.set_name, m, secs))
-            if trace is not None:
-                replay_checks.append({"config": run.config, "cycle": run.cycle,
-                                      "controller": run.controller,
-                                      "seed": agent.seed if agent else None, **err})
-                traces[(run.config, run.set_name, run.controller)] = trace
+        rows = _rows(plan, done, em_kw)
+        replay_checks = [
+            {"config": run.config, "cycle": run.cycle, "controller": run.controller,
+             "seed": run.agent.seed if run.agent else None, **result[3]}
+            for run, result in zip(plan, done, strict=True)
+            if result is not None and result[2] is not None]
         _fill_relative(rows)
         summaries = set_summaries(rows)
         checks = target_checks(summaries, configs)
@@ -718,7 +750,9 @@ def run_benchmark(
         # results.json is written last and says the run finished: an earlier run's must not vouch
         # for this run's report files if writing them fails (e.g. the disk fills up)
         remove_output(out / "results.json")
-        written = benchmark_report.write_report(out, doc, agents, traces, pool)
+        written = benchmark_report.write_report(
+            out, doc, agents, traces,
+            drawn=None if figure_note else benchmark_report.collect_figures(fig_jobs, drawn))
     ranking_path = out / RANKING_FILE
     if any(agents.values()):
         from hev_gym.agents.artifact import PRETRAINED

@@ -609,7 +609,7 @@ def operating_points_figure(config: str, traces: dict, cycles: dict[str, str]):
     return fig
 
 
-def _figure_png(kind: str, *args: Any) -> tuple[bytes | None, list[str]]:
+def draw_figure(kind: str, *args: Any) -> tuple[bytes | None, list[str]]:
     """One figure of ``kind`` (:data:`_FIGURES`) as PNG bytes (None: nothing to draw) and
     its notes; in this process or a worker's."""
     if kind == "learning_curves":
@@ -624,16 +624,14 @@ _FIGURES = {"soc": soc_figure, "power_split": power_split_figure,
 _DRAWING_ORDER = ("power_split", "operating_points", "learning_curves", "soc")
 
 
-def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict,
-                 pool: WorkerPool | None = None,
-                 ) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
-    """The figures as PNG bytes by file name, (name, caption) in report order, and notes;
-    drawn on ``pool``'s workers (:mod:`hev_gym.experiments.processes`), or in this
-    process."""
-
+def figure_jobs(doc: dict[str, Any], agents: dict[str, list[Any]],
+                traces: dict) -> list[tuple[str, str, tuple[Any, ...]]]:
+    """The report's figures to draw, in report order: (file name, caption, the arguments of
+    :func:`draw_figure`). ``doc`` needs only its settings and (for the learning curves'
+    reference lines) the summaries of the runs' own metrics: no figure needs DP."""
     st = doc["settings"]
     cycles = st["trace_cycles"]
-    jobs: list[tuple[str, str, tuple[Any, ...]]] = []  # (name, caption, (kind, *args))
+    jobs: list[tuple[str, str, tuple[Any, ...]]] = []
     for config in st["configs"]:
         found = agents.get(config, [])
         if found:
@@ -659,17 +657,25 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
                  f"the default engine's BSFC map, {who}",
                  ("operating_points", config, own, cycles)),
             ]
-    drawn_png: list[tuple[bytes | None, list[str]] | None] = [None] * len(jobs)
-    # the costliest kinds first, so that no worker is left drawing one while the others idle
-    # (benchmarks/bench_report.py: power split and operating points take the longest)
-    order = sorted(range(len(jobs)), key=lambda k: _DRAWING_ORDER.index(jobs[k][2][0]))
-    for i, result in (pool or WorkerPool(1)).unordered(_figure_png,
-                                                        [jobs[k][2] for k in order]):
-        drawn_png[order[i]] = result
+    return jobs
+
+
+def drawing_order(jobs: Sequence[tuple[str, str, tuple[Any, ...]]]) -> list[int]:
+    """The indices of ``jobs`` (:func:`figure_jobs`), the costliest kinds first, so that no
+    worker is left drawing one while the others idle (``benchmarks/bench_report.py``: power
+    split and operating points take the longest)."""
+    return sorted(range(len(jobs)), key=lambda k: _DRAWING_ORDER.index(jobs[k][2][0]))
+
+
+def collect_figures(jobs: Sequence[tuple[str, str, tuple[Any, ...]]],
+                    drawn: Sequence[tuple[bytes | None, list[str]] | None],
+                    ) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
+    """The figures drawn for ``jobs`` (``drawn[i]``: :func:`draw_figure` of ``jobs[i]``) as
+    PNG bytes by file name, (name, caption) in report order, and notes."""
     png: dict[str, bytes] = {}
     captions: list[tuple[str, str]] = []
     notes: list[str] = []
-    for (name, caption, _), result in zip(jobs, drawn_png, strict=True):
+    for (name, caption, _), result in zip(jobs, drawn, strict=True):
         assert result is not None
         data, job_notes = result
         notes += job_notes
@@ -679,22 +685,46 @@ def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict
     return png, captions, notes
 
 
-# ---------------------------------------------------------------------------- writing
-def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
-                 traces: dict, pool: WorkerPool | None = None) -> list[Path]:
-    """Write figures, ``results.csv``, ``report.md``, ``headline.md`` and ``report.html``
-    into ``out`` (each atomically; the figures drawn on ``pool``'s workers, or in this
-    process); returns their paths. ``results.json`` is the caller's."""
-    written: list[Path] = []
-    figure_note = None
+def make_figures(doc: dict[str, Any], agents: dict[str, list[Any]], traces: dict,
+                 pool: WorkerPool | None = None,
+                 ) -> tuple[dict[str, bytes], list[tuple[str, str]], list[str]]:
+    """The figures (:func:`collect_figures`), drawn on ``pool``'s workers
+    (:mod:`hev_gym.experiments.processes`), or in this process."""
+    jobs = figure_jobs(doc, agents, traces)
+    order = drawing_order(jobs)
+    drawn: list[tuple[bytes | None, list[str]] | None] = [None] * len(jobs)
+    for i, result in (pool or WorkerPool(1)).unordered(draw_figure,
+                                                        [jobs[k][2] for k in order]):
+        drawn[order[i]] = result
+    return collect_figures(jobs, drawn)
+
+
+def figures_unavailable() -> str | None:
+    """The report's note when it cannot draw figures (matplotlib missing), else None."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
+        return ("Figures unavailable: matplotlib is not installed "
+                "(pip install 'hev-gym[plot]'); every table above is complete.")
+    return None
+
+
+# ---------------------------------------------------------------------------- writing
+def write_report(out: Path, doc: dict[str, Any], agents: dict[str, list[Any]],
+                 traces: dict, pool: WorkerPool | None = None,
+                 drawn: tuple[dict[str, bytes], list[tuple[str, str]], list[str]] | None = None,
+                 ) -> list[Path]:
+    """Write figures, ``results.csv``, ``report.md``, ``headline.md`` and ``report.html``
+    into ``out`` (each atomically); returns their paths. ``results.json`` is the caller's.
+    The figures are ``drawn`` (:func:`make_figures`' answer) when the caller drew them
+    already, else drawn here, on ``pool``'s workers or in this process."""
+    written: list[Path] = []
+    figure_note = figures_unavailable()
+    if figure_note is not None:
         png, figures, notes = {}, [], []
-        figure_note = ("Figures unavailable: matplotlib is not installed "
-                       "(pip install 'hev-gym[plot]'); every table above is complete.")
     else:
-        png, figures, notes = make_figures(doc, agents, traces, pool)
+        png, figures, notes = (drawn if drawn is not None
+                               else make_figures(doc, agents, traces, pool))
         if notes:
             figure_note = "; ".join(notes) + "."
     fig_dir = out / "figures"

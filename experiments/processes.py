@@ -73,8 +73,15 @@ class WorkerPool:
                   args: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
         """``(i, fn(*args[i]))`` for every run, as each finishes. ``fn`` and the arguments
         must pickle."""
-        if self.workers <= 1 or not args:
-            for i, a in enumerate(args):
+        return self.unordered_calls([(fn, a) for a in args])
+
+    def unordered_calls(self, calls: Sequence[tuple[Callable[..., Any], tuple[Any, ...]]],
+                        ) -> Iterator[tuple[int, Any]]:
+        """``(i, f(*a))`` for every ``(f, a)`` of ``calls``, as each finishes: runs of
+        different functions in one round, so that no worker waits for the others' kind to
+        end."""
+        if self.workers <= 1 or not calls:
+            for i, (fn, a) in enumerate(calls):
                 yield i, fn(*a)
             return
         import multiprocessing as mp
@@ -84,7 +91,7 @@ class WorkerPool:
             self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=mp.get_context("spawn"),
                                              initializer=self._initializer)
-        pending = {self._pool.submit(fn, *a): i for i, a in enumerate(args)}
+        pending = {self._pool.submit(fn, *a): i for i, (fn, a) in enumerate(calls)}
         try:
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)

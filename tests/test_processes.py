@@ -45,3 +45,15 @@ def test_one_worker_runs_in_this_process_and_errors_reach_the_caller():
     assert list(run_unordered(os.getpid, [], 2)) == []
     with pytest.raises(ValueError, match="invalid literal"), WorkerPool(2) as pool:
         list(pool.unordered(int, [("1",), ("x",)]))
+
+
+def test_one_round_runs_calls_of_different_functions():
+    """``unordered_calls``: each (function, arguments) of the round answered with its index,
+    on the workers and in this process alike."""
+    calls = [(int, ("7",)), (os.getpid, ()), (float, ("2.5",)), (divmod, (7, 2))]
+    for workers in (2, 1):
+        with WorkerPool(workers) as pool:
+            got = dict(pool.unordered_calls(calls))
+        assert sorted(got) == [0, 1, 2, 3]
+        assert (got[0], got[2], got[3]) == (7, 2.5, (3, 1))
+        assert (got[1] == os.getpid()) == (workers == 1)
