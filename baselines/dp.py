@@ -18,8 +18,8 @@ gives the method, its measured accuracy and speed.
   trajectory is simulated on the single env's one-vehicle step
   (:class:`~hev_gym.plant.scalar.ScalarStepper`), so replaying the actions through
   ``hev_gym/PowerManager-v0`` gives the reported fuel and SOC exactly. The forward pass, the
-  cost-to-go between nodes and the backward pass's least cost over the actions are
-  compiled (:mod:`~hev_gym.baselines.dp_loops`).
+  cost-to-go between nodes and each step of the backward pass (every target's least cost
+  over the actions, and its nodes) are compiled (:mod:`~hev_gym.baselines.dp_loops`).
 * **State and grid.** SOC on ``soc_points`` evenly spaced points over the battery window;
   the cost-to-go is interpolated linearly in SOC.
 * **Action-independent work is skipped, exactly.** The plant's gating (docs/model.md, "Phases")
@@ -1119,16 +1119,20 @@ class _Solver:
         self.r_lo, self.r_hi = lines["low"], lines["high"]
 
     def plan_points(self) -> None:
-        """For every step: the SOCs to evaluate, and how the interpolation nodes are made of
-        them. ``"line"``: the band between the boundary lines and the reachable edges; an
-        edge is a line node (exact cost-to-go from the boundary line), an evaluated node (a
-        reachable edge) or the window's bound (a grid point). ``"none"``: the whole grid.
-        (The tests on the bounds are computed for all steps at once, as Python's ``max`` and
-        ``min`` of two numbers and the grid's comparisons would give them step by step.)"""
+        """For every step: the SOCs to evaluate (``_points[t]``), and how the interpolation
+        nodes are made of them (``_edges[t]``, ``_edge_values[t]``: as
+        :func:`~hev_gym.baselines.dp_loops.backward_step` takes them). ``"line"``: the band
+        between the boundary lines and the reachable edges; an edge is a line node (exact
+        cost-to-go from the boundary line), an evaluated node (a reachable edge) or the
+        window's bound (a grid point). ``"none"``: the whole grid. (The tests on the bounds
+        are computed for all steps at once, as Python's ``max`` and ``min`` of two numbers
+        and the grid's comparisons would give them step by step.)"""
         T, g = self.T, self.grid
+        self._edges = edges = np.zeros((T, 4), dtype=np.int64)  # lower, upper, first, count
+        self._edge_values = values = np.zeros((T, 4))  # lower SOC, cost; upper SOC, cost
         if self.boundary == "none":
-            every = np.arange(g.size)
-            self._points = [(g, None, None, every)] * T
+            self._points = [g] * T
+            edges[:, 3] = g.size
             return
         lo, hi, rl, rh = self.lo[:T], self.hi[:T], self.r_lo[:T], self.r_hi[:T]
         a = np.where(rl > lo, rl, lo)  # max(lo, rl)
@@ -1139,60 +1143,57 @@ class _Solver:
             lower_line = ~lower_eval & (lo > self.soc_min) & np.isfinite(self.J_lo[:T])
             upper_eval = rh < hi - _NODE_SOC
             upper_line = ~upper_eval & (hi < self.soc_max) & np.isfinite(self.J_hi[:T])
-            single = b - a <= _NODE_SOC  # a single point (e.g. the first steps)
+            single = ~empty & (b - a <= _NODE_SOC)  # a single point (e.g. the first steps)
             # the grid points inside: (g > a + node) or (g >= a), (g < b - node) or (g <= b)
             first = np.where(lower_eval | lower_line,
                              np.searchsorted(g, a + _NODE_SOC, "right"), np.searchsorted(g, a))
             end = np.where(upper_eval | upper_line,
                            np.searchsorted(g, b - _NODE_SOC), np.searchsorted(g, b, "right"))
-        self._points: list[tuple] = []
-        for t in range(T):
-            if empty[t]:
-                self._points.append((g[:0], None, None, np.arange(0)))  # nothing feasible
-                continue
-            lower = (("eval", rl[t]) if lower_eval[t] else
-                     ("line", lo[t], self.J_lo[t]) if lower_line[t] else
-                     None)  # None: the window's bottom, grid point 0
-            upper = (("eval", rh[t]) if upper_eval[t] else
-                     ("line", hi[t], self.J_hi[t]) if upper_line[t] else
-                     None)
-            if single[t]:
-                node = lower if lower is not None else upper
-                if node is None:
-                    node = ("eval", a[t])
-                self._points.append((np.array([node[1]]) if node[0] == "eval" else g[:0],
-                                     node, None, np.arange(0)))
-                continue
-            idx = np.arange(first[t], max(first[t], end[t]))
-            socs = [g[first[t]:idx.size + first[t]]]
-            if lower_eval[t]:
-                socs.insert(0, np.array([lower[1]]))
-            if upper_eval[t]:
-                socs.append(np.array([upper[1]]))
-            self._points.append((np.concatenate(socs), lower, upper, idx))
+        edges[:, 0] = np.where(lower_eval, dp_loops.EVAL_NODE,
+                               np.where(lower_line, dp_loops.LINE_NODE, dp_loops.NO_NODE))
+        edges[:, 1] = np.where(upper_eval, dp_loops.EVAL_NODE,
+                               np.where(upper_line, dp_loops.LINE_NODE, dp_loops.NO_NODE))
+        edges[:, 2] = first
+        edges[:, 3] = np.maximum(end - first, 0)
+        values[:, 0] = np.where(lower_eval, rl, lo)
+        values[:, 1] = self.J_lo[:T]
+        values[:, 2] = np.where(upper_eval, rh, hi)
+        values[:, 3] = self.J_hi[:T]
+        # a single point: its one node the lower edge, else the upper, else the point
+        # itself, evaluated
+        no_lower = single & (edges[:, 0] == dp_loops.NO_NODE)
+        edges[no_lower, 0] = edges[no_lower, 1]
+        values[no_lower, :2] = values[no_lower, 2:]
+        alone = no_lower & (edges[:, 0] == dp_loops.NO_NODE)
+        edges[alone, 0] = dp_loops.EVAL_NODE
+        values[alone, 0] = a[alone]
+        edges[single, 1:] = (dp_loops.NO_NODE, 0, 0)
+        edges[empty] = (dp_loops.NO_NODE, dp_loops.NO_NODE, 0, 0)  # nothing feasible
+        lower_soc = (edges[:, 0] == dp_loops.EVAL_NODE).tolist()
+        upper_soc = (edges[:, 1] == dp_loops.EVAL_NODE).tolist()
+        self._points = []
+        for t, (f, n) in enumerate(edges[:, 2:].tolist()):
+            socs = [g[f:f + n]]
+            if lower_soc[t]:
+                socs.insert(0, values[t, :1])
+            if upper_soc[t]:
+                socs.append(values[t, 2:3])
+            self._points.append(np.concatenate(socs) if len(socs) > 1 else socs[0])
 
-    def set_nodes(self, t: int, values: np.ndarray) -> None:
-        """Store step t's interpolation nodes from the cost-to-go at its evaluated SOCs."""
-        _, lower, upper, idx = self._points[t]
-        k = 1 if lower is not None and lower[0] == "eval" else 0
-        grid_j = values[k : k + idx.size]
-        self.J[t, idx] = grid_j
-        xs, js = [self.grid[idx]], [grid_j]
-        if lower is not None:
-            xs.insert(0, np.array([lower[1]]))
-            js.insert(0, np.array([lower[2] if lower[0] == "line" else values[0]]))
-        if upper is not None:
-            xs.append(np.array([upper[1]]))
-            js.append(np.array([upper[2] if upper[0] == "line" else values[-1]]))
-        self.node_x[t], self.node_j[t] = np.concatenate(xs), np.concatenate(js)
+    def keep_nodes(self, node_x: np.ndarray, node_j: np.ndarray,
+                   node_start: np.ndarray) -> None:
+        """The backward pass's interpolation nodes of every step (those of step t from
+        ``node_start[t]`` to ``node_start[t + 1]``), and from them the cost-to-go on the grid
+        ``J``."""
+        self.node_x, self.node_j, self.node_start = node_x, node_j, node_start
+        dp_loops.grid_costs(node_j, node_start, self._edges, self.J)
 
-    def terminal_nodes(self) -> None:
+    def terminal_nodes(self) -> tuple[np.ndarray, np.ndarray]:
         """Nodes of the final cost-to-go: 0 inside the final band, inf outside."""
-        T, g = self.T, self.grid
+        g = self.grid
         lo_t, hi_t = self.target
         if self.boundary == "none":
-            self.node_x[T], self.node_j[T] = g, self.J[T]
-            return
+            return g, self.J[self.T]
         inside = np.ones(g.size, dtype=bool)
         inside &= (g > lo_t + _NODE_SOC) if lo_t > self.soc_min else (g >= lo_t)
         inside &= (g < hi_t - _NODE_SOC) if hi_t < self.soc_max else (g <= hi_t)
@@ -1201,13 +1202,14 @@ class _Solver:
             xs.insert(0, np.array([lo_t]))
         if hi_t < self.soc_max:
             xs.append(np.array([hi_t]))
-        self.node_x[T] = np.concatenate(xs)
-        self.node_j[T] = np.zeros(self.node_x[T].size)
+        node_x = np.concatenate(xs)
+        return node_x, np.zeros(node_x.size)
 
     # ------------------------------------------------------------------ cost-to-go
     def nodes(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Interpolation nodes (SOC, cost-to-go) of step t."""
-        return self.node_x[t], self.node_j[t]
+        a, b = self.node_start[t], self.node_start[t + 1]
+        return self.node_x[a:b], self.node_j[a:b]
 
     @staticmethod
     def interp(x: np.ndarray, xs: np.ndarray, js: np.ndarray) -> np.ndarray:
@@ -1322,13 +1324,12 @@ class _Solver:
                                np.require(socs, np.float64, ["C"]), a, b, self._mode, *out)
         return tuple(x.reshape(steps.size, a.size) for x in out)
 
-    def begin_backward(self) -> None:
-        """This solve's interpolation nodes: the final ones, and the points of every step."""
-        T = self.T
-        self.node_x: list[np.ndarray] = [np.empty(0)] * (T + 1)
-        self.node_j: list[np.ndarray] = [np.empty(0)] * (T + 1)
-        self.plan_points()
-        self.terminal_nodes()
+    def node_counts(self, final: int) -> np.ndarray:
+        """How many interpolation nodes each step has (:meth:`plan_points`), then ``final``
+        (the final cost-to-go's)."""
+        lower, upper, _, count = self._edges.T
+        inner = (lower != dp_loops.NO_NODE).astype(np.int64) + (upper != dp_loops.NO_NODE)
+        return np.append(inner + count, final)
 
     def evaluations_backward(self, points: Sequence[np.ndarray]):
         """(t, SOCs, next SOC, step cost) for t = T-1 ... 0: the plant at ``points[t]``
@@ -1372,18 +1373,6 @@ class _Solver:
                 nxt, cost = cache.pop(t)
             yield t, socs, nxt, cost
 
-    def step_back(self, t: int, nxt: np.ndarray | None, cost: np.ndarray | None,
-                  cols: np.ndarray | None = None) -> None:
-        """The cost-to-go at step t's points from the plant's answers there, (actions, SOCs)
-        arrays (None: none), or their columns ``cols`` (the points of a union)."""
-        if nxt is None:
-            self.set_nodes(t, np.empty(0))
-            return
-        if cols is None:
-            cols = np.arange(nxt.shape[1])
-        xs, js = self.nodes(t + 1)
-        self.set_nodes(t, dp_loops.step_minimum(nxt, cost, cols, xs, js, _ACCEPT_SOC))
-
     def end_backward(self) -> None:
         if self.boundary == "none":
             finite = np.isfinite(self.J)
@@ -1411,10 +1400,8 @@ class _Solver:
                    else np.concatenate([self.class_gen[k] for k in kinds]))
         count = np.array([self.class_ema[k].size for k in kinds])
         start = np.concatenate(([0], np.cumsum(count)[:-1]))
-        node_x = np.concatenate(self.node_x)
-        node_j = np.concatenate(self.node_j)
-        node_start = np.concatenate(([0], np.cumsum([x.size for x in self.node_x])))
-        width = max(int(count.max()), max(x.size for x in self.node_x))
+        node_x, node_j, node_start = self.node_x, self.node_j, self.node_start
+        width = max(int(count.max()), int(np.diff(node_start).max()))
         rows = self._rows
         chosen = np.empty(T, dtype=np.int64)
         soc = np.empty(T + 1)
@@ -1495,25 +1482,52 @@ def _backward(solvers: Sequence[_Solver]) -> None:
     """The backward pass of solvers of one problem that differ only in the final band: the
     first evaluates the plant at the union of their points, step by step, and each takes the
     columns of its own points (a subset: the grid points of its band and the reachable
-    band's edges, which every target shares)."""
+    band's edges, which every target shares), all in one compiled call a step
+    (:func:`~hev_gym.baselines.dp_loops.backward_step`)."""
     lead = solvers[0]
+    T, S = lead.T, len(solvers)
     for solver in solvers:
-        solver.begin_backward()
-    if len(solvers) == 1:
-        points = [p[0] for p in lead._points]
+        solver.plan_points()
+    if S == 1:
+        points = lead._points
     else:
-        points = [_union([solver._points[t][0] for solver in solvers]) for t in range(lead.T)]
+        points = [_union([solver._points[t] for solver in solvers]) for t in range(T)]
+    # every target's points in one array, and its nodes in another, by (target, step)
+    own_x = np.concatenate([p for solver in solvers for p in solver._points])
+    own_n = np.array([[p.size for p in solver._points] for solver in solvers])
+    own_start = _offsets(own_n)
+    terminal = [solver.terminal_nodes() for solver in solvers]
+    node_n = np.array([solver.node_counts(x.size)
+                       for solver, (x, _) in zip(solvers, terminal, strict=True)])
+    node_start = _offsets(node_n)
+    node_x, node_j = np.empty(int(node_n.sum())), np.empty(int(node_n.sum()))
+    for s, (x, j) in enumerate(terminal):
+        node_x[node_start[s, T]:node_start[s, T + 1]] = x
+        node_j[node_start[s, T]:node_start[s, T + 1]] = j
+    edges = np.stack([solver._edges for solver in solvers])
+    edge_values = np.stack([solver._edge_values for solver in solvers])
+    most = max(int(own_n.max()), 1)
+    cols, values = np.empty(most, dtype=np.int64), np.empty(most)
+    slopes = np.empty(max(int(node_n.max()), 1))
+    nothing = np.empty((0, 0))
     for t, socs, nxt, cost in lead.evaluations_backward(points):
-        for solver in solvers:
-            own = solver._points[t][0]
-            if own is socs or nxt is None:
-                solver.step_back(t, nxt, cost)
-            elif own.size == 0:
-                solver.step_back(t, None, None)
-            else:
-                solver.step_back(t, nxt, cost, np.searchsorted(socs, own))
-    for solver in solvers:
+        if nxt is None:
+            nxt = cost = nothing
+        dp_loops.backward_step(t, nxt, cost, socs, edges, edge_values, own_x, own_start,
+                               lead.grid, node_x, node_j, node_start, _ACCEPT_SOC, cols,
+                               values, slopes)
+    for s, solver in enumerate(solvers):
+        a, b = node_start[s, 0], node_start[s, T + 1]
+        solver.keep_nodes(node_x[a:b], node_j[a:b], node_start[s] - a)
         solver.end_backward()
+
+
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    """For counts (S, K) of consecutive blocks in one array: the start of every block and
+    of the one after it, (S, K + 1) (a row's last is the next row's first)."""
+    S, K = counts.shape
+    flat = np.concatenate(([0], np.cumsum(counts.ravel())))
+    return flat[np.arange(S)[:, None] * K + np.arange(K + 1)]
 
 
 def _union(points: Sequence[np.ndarray]) -> np.ndarray:

@@ -9,7 +9,8 @@ them it is the end node's value; further out, or where the value is NaN, it is i
 
 :func:`step_minimum` is the backward pass's inner loop: for each SOC, the least step cost
 plus cost-to-go over the actions, in one pass over the plant's answers (numpy takes several
-passes and a copy of the columns). :func:`forward_pass` simulates the policy on the single
+passes and a copy of the columns); :func:`backward_step` runs it for every target of a step
+and lays out their nodes, in one call. :func:`forward_pass` simulates the policy on the single
 env's one-vehicle step (``kernel.step_candidates``, ``step_one`` / ``step_split_one``).
 Their gain is measured by ``benchmarks/bench_dp.py --targets`` (docs/dp.md "Several final
 SOCs at once").
@@ -118,6 +119,75 @@ def _segment(xs, x, j):
         else:
             return j
     return np.searchsorted(xs, x, side="right") - 1
+
+
+#: how a step's nodes begin and end (:func:`backward_step`'s ``edges``): at no extra node
+#: (the first or last grid point is the edge), at an evaluated SOC (the first or last of the
+#: step's points), or on a boundary line (its SOC and exact cost-to-go given)
+NO_NODE, EVAL_NODE, LINE_NODE = 0, 1, 2
+
+
+@njit(**_JIT)
+def backward_step(t, soc_next, cost, socs, edges, edge_values, own_x, own_start, grid,
+                  node_x, node_j, node_start, accept, cols, values, slopes):
+    """Step ``t`` of the backward pass of several targets of one problem: for each target
+    ``s``, the least cost over the actions (:func:`step_minimum`) at its own points (those
+    of ``own_x`` from ``own_start[s, t]`` to ``own_start[s, t + 1]``, each one of the plant's
+    SOCs ``socs``, the columns of ``soc_next`` and ``cost``) against its nodes of step t + 1,
+    and from them its nodes of step t.
+
+    A target's nodes of step t (``node_x`` / ``node_j`` from ``node_start[s, t]``) are its
+    lower edge, the grid points ``grid[first:first + count]``, then its upper edge, where
+    ``edges[s, t] = (lower, upper, first, count)``: an edge is NO_NODE (none), EVAL_NODE (the
+    first or last point and its cost) or LINE_NODE (``edge_values[s, t]``: lower SOC, lower
+    cost, upper SOC, upper cost). ``cols``, ``values``, ``slopes``: scratch of at least the
+    most points and nodes."""
+    for s in range(edges.shape[0]):
+        a0 = own_start[s, t]
+        n = own_start[s, t + 1] - a0
+        out = values[:n]
+        if n:
+            k = 0  # (both ascend, and each own point is one of socs)
+            for i in range(n):
+                x = own_x[a0 + i]
+                while socs[k] < x:
+                    k += 1
+                cols[i] = k
+            out[:] = np.inf
+            b0, b1 = node_start[s, t + 1], node_start[s, t + 2]
+            if b1 > b0:
+                _step_minimum(soc_next, cost, cols[:n], node_x[b0:b1], node_j[b0:b1], accept,
+                              slopes, out)
+        lower, upper, first, count = edges[s, t, 0], edges[s, t, 1], edges[s, t, 2], \
+            edges[s, t, 3]
+        p = node_start[s, t]
+        k = 0
+        if lower != NO_NODE:
+            node_x[p] = edge_values[s, t, 0]
+            if lower == LINE_NODE:
+                node_j[p] = edge_values[s, t, 1]
+            else:
+                node_j[p] = out[0]
+                k = 1
+            p += 1
+        for i in range(count):
+            node_x[p + i] = grid[first + i]
+            node_j[p + i] = out[k + i]
+        p += count
+        if upper != NO_NODE:
+            node_x[p] = edge_values[s, t, 2]
+            node_j[p] = edge_values[s, t, 3] if upper == LINE_NODE else out[n - 1]
+
+
+@njit(**_JIT)
+def grid_costs(node_j, node_start, edges, J):
+    """Into the cost-to-go table ``J`` (steps, grid points): each step's cost at its grid
+    nodes (:func:`backward_step`'s layout, one target's)."""
+    for t in range(edges.shape[0]):
+        p = node_start[t] + (0 if edges[t, 0] == NO_NODE else 1)
+        first = edges[t, 2]
+        for i in range(edges[t, 3]):
+            J[t, first + i] = node_j[p + i]
 
 
 @njit(**_JIT)
