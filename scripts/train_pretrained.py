@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 import subprocess
 import sys
@@ -37,12 +38,23 @@ def command(algo: str, config: str, em_kw: float, seed: int, timesteps: int,
     return cmd
 
 
+def portable(command: str) -> str:
+    """``command`` with its ``--out`` directory as ``<out>/NAME``: the machine's own path
+    stays in the agent file, not in the repository's manifest."""
+    args = shlex.split(command)
+    for i, a in enumerate(args[:-1]):
+        if a == "--out":
+            args[i + 1] = f"<out>/{Path(args[i + 1]).name}"
+    return shlex.join(args)
+
+
 def manifest(rows: list[dict]) -> str:
     lines = [
         "# Pretrained agents: one track",
         "",
         "Written by `scripts/train_pretrained.py --install`. Each agent file also holds its",
         "command, commit, hyper-parameters and versions (`hev_gym_agent.json` inside the zip).",
+        "`<out>`: the directory the runs were written to (the script's `--out`).",
         "",
         "| file | algo | config | kW | seed | steps | train wall time [s] | commit | command |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -50,7 +62,8 @@ def manifest(rows: list[dict]) -> str:
     for r in rows:
         lines.append(
             f"| `{r['file']}` | {r['algo']} | {r['config']} | {r['em_kw']:g} | {r['seed']} | "
-            f"{r['timesteps']} | {r['wall_time_s']:.0f} | `{r['commit']}` | `{r['command']}` |"
+            f"{r['timesteps']} | {r['wall_time_s']:.0f} | `{r['commit']}` | "
+            f"`{portable(r['command'])}` |"
         )
     return "\n".join(lines) + "\n"
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import shutil
 import sys
 import zipfile
@@ -46,6 +47,13 @@ def test_shipped_agents_lie_in_their_tracks_directory_with_a_true_manifest():
         listed = re.findall(r"^\| `([^`]+\.zip)` \|", (d / "MANIFEST.md").read_text(),
                             flags=re.M)
         assert sorted(listed) == here, track
+        # each command's output directory as <out>/NAME: no path of the training machine
+        commands = re.findall(r"\| `(hev-gym train [^`]+)` \|$", (d / "MANIFEST.md").read_text(),
+                              flags=re.M)
+        assert len(commands) == len(here), track
+        for c in commands:
+            out = shlex.split(c)[shlex.split(c).index("--out") + 1]
+            assert out.startswith("<out>/") and "/" not in out[len("<out>/"):], c
     # the existing (EMA, GEN) agents are the thesis track
     assert [p.name for p in pretrained_paths("C-3", 16, track="ema_gen")] == [
         f"C-3_16kW_s{s}.zip" for s in (0, 1, 2)]
