@@ -101,8 +101,9 @@ SOC_INIT = 0.8
 QUICK_CYCLES: dict[str, tuple[str, ...]] = {"train": ("THESIS-URBAN",), "test": ("US06",)}
 #: the cycle of each set whose traces are drawn, when the set has it (else its first cycle)
 TRACE_CYCLES = {"train": "NEDC", "test": "WLTC-3B"}
-#: the baselines whose runs take longest (tuned on the cycle: several episodes each)
-SLOWEST = frozenset({"ecms", "ecms-split"})
+#: the baselines whose runs take longest, the slowest first (tuned on the cycle: several
+#: episodes each; DP: a solve on the cycle)
+SLOWEST = ("ecms", "ecms-split", "dp")
 #: baselines whose traces are drawn, after each track's agent of the lowest seed
 TRACE_CONTROLLERS = ("dp", "thesis", "aecms-split")
 #: the issue's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
@@ -638,9 +639,17 @@ def run_benchmark(
         if run.cycle == trace_cycles[run.set_name] and (run.controller in TRACE_CONTROLLERS
                                                         or first_seed):
             plan[k] = dataclasses.replace(run, record=True)
-    # the slowest runs start first, so that no worker is left with one at the end while the
-    # others idle; the rows keep the plan's order
-    started = sorted(range(len(plan)), key=lambda k: plan[k].controller not in SLOWEST)
+    # the slowest runs start first, and the others from the longest cycle down, so that no
+    # worker is left with a long one at the end while the others idle; the rows keep the
+    # plan's order
+    cycles = {c: load_cycle(c) for c in {run.cycle for run in plan}}
+
+    def cost_rank(k: int) -> tuple[int, float]:
+        run = plan[k]
+        slow = SLOWEST.index(run.controller) if run.controller in SLOWEST else len(SLOWEST)
+        return slow, -cycles[run.cycle].duration_s
+
+    started = sorted(range(len(plan)), key=cost_rank)
     done: list[tuple[dict[str, Any], float, Any, dict[str, float] | None] | None] = \
         [None] * len(plan)
     # one pool of workers for the runs and then the figures (their imports, loaded code)
@@ -670,7 +679,6 @@ def run_benchmark(
             for track in dp_tracks(m["track"]):
                 wanted.setdefault((run.config, run.em_kw, run.cycle, track), set()).add(
                     float(m["soc_final"]))
-        cycles = {c: load_cycle(c) for c in {run.cycle for run in plan}}
         groups = sorted(wanted, key=lambda g: -cycles[g[2]].duration_s * len(wanted[g]))
         targets = [sorted(wanted[g]) for g in groups]
         # the figures are drawn among the solves of about their length (after the longer
