@@ -86,8 +86,10 @@ from hev_gym.plant.core import (
     BRAKING,
     CRUISING,
     STANDSTILL,
+    Candidates,
     PlantParams,
     StepResult,
+    candidate_steps,
 )
 from hev_gym.plant.engine import EngineModel
 from hev_gym.plant.powertrain import (
@@ -972,9 +974,9 @@ class _Solver:
         for est in estimates:
             nxt, fuel, unmet, chem = (np.empty(n) for _ in range(4))
             for k, steps, at in kinds:
-                block = self.candidates(k, steps, est[steps])[:4]
-                for whole, part in zip((nxt, fuel, unmet, chem), block, strict=True):
-                    whole[at] = part
+                c = self.candidates(k, steps, est[steps])
+                nxt[at], fuel[at], unmet[at] = c.soc_next, c.fuel_g, c.unmet_w
+                chem[at] = c.battery_chemical_j
             self.evaluations += n
             out.append((nxt, self.cost(fuel, chem, unmet), np.repeat(est, counts)))
         return out
@@ -1215,7 +1217,7 @@ class _Solver:
     def interp(x: np.ndarray, xs: np.ndarray, js: np.ndarray) -> np.ndarray:
         """Cost-to-go at SOCs ``x`` (1-D): linear between nodes, inf outside them (or next
         to an infeasible node; :mod:`~hev_gym.baselines.dp_loops`)."""
-        return dp_loops.values(np.require(x, np.float64), xs, js, _ACCEPT_SOC)
+        return dp_loops.values(x, xs, js, _ACCEPT_SOC)
 
     def evaluate_step(self, t: int, socs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(next SOC, step cost), shape (classes, len(socs)), of every class of step ``t``:
@@ -1264,10 +1266,10 @@ class _Solver:
         if not chosen:
             return
         nc = self.class_ema[_BY_EMA].size
-        _, fuel, unmet, _, term_w = (x.ravel() for x in self.candidates(
-            _BY_EMA, np.array(chosen, dtype=np.int64), np.array(refs)))
-        out = {"fuel_g": fuel, "battery_power_w": term_w, "unmet_w": unmet}
-        self.evaluations += fuel.size
+        c = self.candidates(_BY_EMA, np.array(chosen, dtype=np.int64), np.array(refs))
+        out = {"fuel_g": c.fuel_g.ravel(), "battery_power_w": c.battery_power_w.ravel(),
+               "unmet_w": c.unmet_w.ravel()}
+        self.evaluations += c.fuel_g.size
         # the SOCs that are not battery-free (near the window's bounds): the plant, also
         # for all steps at once
         others = [points[t][~self._free[t]] for t in chosen]
@@ -1307,22 +1309,18 @@ class _Solver:
     def _evaluate_step_full(self, t: int, socs: np.ndarray):
         """:meth:`evaluate_step` on the plant for every SOC."""
         k = int(self.kind[t])
-        nxt, fuel, unmet, chem, _ = self.candidates(k, np.full(socs.size, t), socs)
-        self.evaluations += nxt.size
-        return nxt.T, self.cost(fuel, chem, unmet).T
+        c = self.candidates(k, np.full(socs.size, t), socs)
+        self.evaluations += c.soc_next.size
+        return c.soc_next.T, self.cost(c.fuel_g, c.battery_chemical_j, c.unmet_w).T
 
-    def candidates(self, kind: int, steps: np.ndarray, socs: np.ndarray):
-        """(next SOC, fuel, unmet power, battery chemical energy, battery terminal power),
-        each (len(steps), classes): step ``steps[i]`` from SOC ``socs[i]`` under every class
-        of ``kind``, in one call of the one-vehicle step (``kernel.step_candidates``: the
-        numbers of the full batch steps, tested)."""
-        fast = self._fast
+    def candidates(self, kind: int, steps: np.ndarray, socs: np.ndarray) -> Candidates:
+        """Step ``steps[i]`` from SOC ``socs[i]`` under every class of ``kind``, each field
+        (len(steps), classes), in one call of the one-vehicle step (``kernel.step_candidates``:
+        the numbers of the full batch steps, tested)."""
         a = self.class_ema[kind]
         b = np.zeros(a.size) if self.power else self.class_gen[kind]
-        out = [np.empty(steps.size * a.size) for _ in range(5)]
-        kernel.step_candidates(fast.kin, fast.par, self._rows[steps],
-                               np.require(socs, np.float64, ["C"]), a, b, self._mode, *out)
-        return tuple(x.reshape(steps.size, a.size) for x in out)
+        return candidate_steps(self._fast.kin, self._fast.par, self._rows[steps],
+                               np.require(socs, np.float64, ["C"]), a, b, self._mode)
 
     def node_counts(self, final: int) -> np.ndarray:
         """How many interpolation nodes each step has (:meth:`plan_points`), then ``final``

@@ -147,12 +147,12 @@ def backward_step(t, soc_next, cost, socs, edges, edge_values, own_x, own_start,
         n = own_start[s, t + 1] - a0
         out = values[:n]
         if n:
-            k = 0  # (both ascend, and each own point is one of socs)
+            c = 0  # (both ascend, and each own point is one of socs)
             for i in range(n):
                 x = own_x[a0 + i]
-                while socs[k] < x:
-                    k += 1
-                cols[i] = k
+                while socs[c] < x:
+                    c += 1
+                cols[i] = c
             out[:] = np.inf
             b0, b1 = node_start[s, t + 1], node_start[s, t + 2]
             if b1 > b0:
@@ -161,7 +161,7 @@ def backward_step(t, soc_next, cost, socs, edges, edge_values, own_x, own_start,
         lower, upper, first, count = edges[s, t, 0], edges[s, t, 1], edges[s, t, 2], \
             edges[s, t, 3]
         p = node_start[s, t]
-        k = 0
+        k = 0  # (the first grid node's point: after an evaluated lower edge)
         if lower != NO_NODE:
             node_x[p] = edge_values[s, t, 0]
             if lower == LINE_NODE:

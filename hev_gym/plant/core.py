@@ -370,6 +370,18 @@ class Candidates(NamedTuple):
     battery_power_w: np.ndarray  #: terminal power, + discharge [W]
 
 
+def candidate_steps(table: np.ndarray, par: np.ndarray, rows: np.ndarray, soc: np.ndarray,
+                    a: np.ndarray, b: np.ndarray, mode: int) -> Candidates:
+    """:func:`kernel.step_candidates` of vehicles on table rows ``rows`` from SOCs ``soc``
+    under each candidate action (``a[i]``, ``b[i]``) of ``mode``, as :class:`Candidates`
+    (``len(rows)``, ``len(a)``)."""
+    n, k = rows.shape[0], a.shape[0]
+    out = [np.empty(n * k) for _ in range(5)]
+    kernel.step_candidates(table, par, rows, soc, a, b, mode, *out)
+    soc_next, fuel_g, unmet_w, chemical_j, battery_w = (x.reshape(n, k) for x in out)
+    return Candidates(soc_next, fuel_g, chemical_j, unmet_w, battery_w)
+
+
 def _vec(x, shape: tuple[int]) -> np.ndarray:
     """``x`` as a float array of ``shape`` (no copy when it already is one)."""
     if isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64:
@@ -740,15 +752,8 @@ class Plant:
         table, rows = self._table(kin)
         soc = kernel_array(soc, (self.size,))
         ema, gen = (kernel_array(x, np.shape(x)) for x in (ema, gen))
-        n = self.size * ema.size
-        soc_next, fuel_g, unmet_w, chemical_j, battery_w = (np.empty(n) for _ in range(5))
-        kernel.step_candidates(table, self._pars(dt_s)[0], rows, soc, ema, gen,
-                               kernel.MODE_EMA_GEN, soc_next, fuel_g, unmet_w, chemical_j,
-                               battery_w)
-        shape = (self.size, ema.size)
-        return Candidates(soc_next.reshape(shape), fuel_g.reshape(shape),
-                          chemical_j.reshape(shape), unmet_w.reshape(shape),
-                          battery_w.reshape(shape))
+        return candidate_steps(table, self._pars(dt_s)[0], rows, soc, ema, gen,
+                               kernel.MODE_EMA_GEN)
 
     # ------------------------------------------------------------------ power split
     def power_limits(
