@@ -682,21 +682,22 @@ def run_benchmark(
         groups = sorted(wanted, key=lambda g: -cycles[g[2]].duration_s * len(wanted[g]))
         targets = [sorted(wanted[g]) for g in groups]
         # the figures are drawn among the solves of about their length (after the longer
-        # half), so that no worker idles at the end of the round
-        calls: list[tuple[Callable[..., Any], tuple[Any, ...]]] = [
-            (_dp_group, (*g, x)) for g, x in zip(groups, targets, strict=True)]
-        figure_order = benchmark_report.drawing_order(fig_jobs)
-        half = (len(calls) + 1) // 2
-        calls[half:half] = [(benchmark_report.draw_figure, fig_jobs[k][2])
-                            for k in figure_order]
+        # half), so that no worker idles at the end of the round; each call is tagged with
+        # what it is (a DP group or a figure) and its index there
+        tagged: list[tuple[str, int, Callable[..., Any], tuple[Any, ...]]] = [
+            ("dp", j, _dp_group, (*g, x))
+            for j, (g, x) in enumerate(zip(groups, targets, strict=True))]
+        half = (len(tagged) + 1) // 2
+        tagged[half:half] = [("figure", k, benchmark_report.draw_figure, fig_jobs[k][2])
+                             for k in benchmark_report.drawing_order(fig_jobs)]
         references: dict[tuple[str, float, str], dict[tuple[str, float], Any]] = {}
         drawn: list[Any] = [None] * len(fig_jobs)
         n = 0
-        for i, result in pool.unordered_calls(calls):
-            if half <= i < half + len(fig_jobs):
-                drawn[figure_order[i - half]] = result
+        for i, result in pool.unordered_calls([(fn, a) for _, _, fn, a in tagged]):
+            kind, j = tagged[i][:2]
+            if kind == "figure":
+                drawn[j] = result
                 continue
-            j = i if i < half else i - len(fig_jobs)
             answers, secs = result
             config, kw, cycle, track = groups[j]
             refs = references.setdefault((config, kw, cycle), {})
