@@ -20,9 +20,10 @@ median ratio DIR / this of adjacent runs. ``DIR`` must import as ``hev_gym`` wit
 ``PYTHONPATH=DIR``; for an unpacked ``git archive`` link the directories the install maps
 into the package::
 
-    git archive c75e001 | tar -x -C /tmp/old
-    for d in baselines agents experiments; do ln -s ../$d /tmp/old/hev_gym/$d; done
-    ln -s ../cycles /tmp/old/hev_gym/cycles_data
+    old=$(mktemp -d); git archive c75e001 | tar -x -C "$old"
+    for d in baselines agents experiments; do ln -s ../$d "$old/hev_gym/$d"; done
+    ln -s ../cycles "$old/hev_gym/cycles_data"
+    python benchmarks/bench_baselines.py --compare-with "$old"
 """
 
 from __future__ import annotations

@@ -119,7 +119,7 @@ def _ppo_rate(env_fn, timesteps: int) -> float:
 
     vec = make_vec_env(env_fn, n_envs=1, seed=0)
     model = PPO("MlpPolicy", vec, n_steps=1024, batch_size=64, seed=0, device="cpu", verbose=0)
-    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in /tmp)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in the temp dir)
     model.learn(total_timesteps=1024)  # warm-up (torch initialisation)
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, reset_num_timesteps=False)

@@ -2,11 +2,12 @@
 
 Drives ``hev_gym/PowerManager-v0`` through ``gymnasium.make_vec(...,
 vectorization_mode="vector_entry_point")``: one vector env per (configuration, action type)
--- every shipped configuration times ``ema_gen`` and ``power_split`` -- each with
-``cycle=`` every shipped cycle (each sub-env draws its cycle at every reset) and ``soc_init``
-drawn over the whole SOC window. Actions are random: every other step inside [0, 1] (the
-env's fast path), the others from [-0.25, 1.25] with 1 % of the entries at +-1000 (the
-clipping path). The budget is split evenly over the (configuration, action type) pairs.
+-- every shipped configuration times every action type -- each with ``cycle=`` every
+shipped cycle (each sub-env draws its cycle at every reset) and ``soc_init`` drawn over the
+whole SOC window. Actions are random: every other step inside the action type's box (the
+env's fast path), the others from the box widened by a quarter of its width on each side,
+with 1 % of the entries at +-1000 (the clipping path). The budget is split evenly over the
+(configuration, action type) pairs.
 
 Checked at every step, on every sub-env:
 
@@ -309,13 +310,16 @@ def run_soak(steps: int = 100_000_000, envs: int = 512, seed: int = 0,
         obs, info = p.env.reset(seed=pair_seed)
         p.start(info, np.ones(envs, dtype=bool))
         soak.check_step(p, -1, obs, np.zeros(envs), info)
-        width = 1 if p.split else 2
+        space = p.env.single_action_space
+        width = space.shape[0]
+        low, span = space.low, space.high - space.low  # (float32; each type's own box)
         counts = {"env_steps": 0, "plant_steps": 0, "episodes": 0}
         for call in range(calls):
             if call % 2 == 0:
-                a = rng.random((envs, width), dtype=np.float32)
+                a = low + span * rng.random((envs, width), dtype=np.float32)
             else:
-                a = rng.uniform(-0.25, 1.25, (envs, width)).astype(np.float32)
+                a = rng.uniform(low - 0.25 * span, low + 1.25 * span,
+                                (envs, width)).astype(np.float32)
                 wild = rng.random((envs, width)) < 0.01
                 a[wild] = np.where(rng.random(int(wild.sum())) < 0.5, -1e3, 1e3)
             obs, reward, terminated, truncated, info = p.env.step(a)

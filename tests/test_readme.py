@@ -24,12 +24,14 @@ def test_readme_has_the_examples():
 
 
 @pytest.mark.parametrize("index", range(len(_python_blocks())))
-def test_readme_python_block_runs(index, capsys):
+def test_readme_python_block_runs(index, capsys, tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
     code = _python_blocks()[index]
     if "PPO(" in code:
         assert README_BUDGET in code  # (a changed budget: update README_BUDGET)
         code = code.replace(README_BUDGET, TEST_BUDGET)
+        # SB3's default logger makes an SB3-<time> folder: in the test's own, not the temp dir
+        monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))
     exec(compile(code, f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
 
 

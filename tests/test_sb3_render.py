@@ -60,7 +60,7 @@ def test_ppo_trains_on_the_native_vector_env():
     venv.seed(0)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=2, seed=0,
                 device="cpu", verbose=0)
-    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in /tmp)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # (no SB3-<time> dir in the temp dir)
     model.learn(total_timesteps=512)
     assert model.num_timesteps >= 512
     action, _ = model.predict(venv.reset(), deterministic=True)
