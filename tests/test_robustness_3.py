@@ -1,5 +1,5 @@
-"""Robustness, third pass (issue 12, an independent hostile probe): each test covers a class
-of input the probe found unhandled (docs/robustness.md names the test of each row)."""
+"""Robustness, third pass: each test covers a class of hostile input (docs/robustness.md
+names the test of each row)."""
 
 from __future__ import annotations
 
@@ -58,8 +58,8 @@ def _one_line_error(capsys, argv: list[str], *needles: str) -> str:
     ids=["params", "engine-map", "train-cycles", "test-cycles", "agents", "address"],
 )
 def test_an_empty_option_value_is_an_error_not_the_default(capsys, tmp_path, argv, needle):
-    """`--params ""` used to run with the default parameters, `--train-cycles ""` the
-    default set, `--agents ""` the working directory: an empty value is never "not given"."""
+    """An empty value is never "not given": `--params ""` is not the default parameters,
+    `--train-cycles ""` not the default set, `--agents ""` not the working directory."""
     if argv[0] in ("benchmark", "sweep"):
         argv = [*argv, "--out", str(tmp_path / "out")]
     t0 = time.perf_counter()
