@@ -622,7 +622,8 @@ def run_benchmark(
             agents_note = f"the agents were not run: {exc}"
             agents = {c: [] for c in agents}
     out = output_dir(out)
-    check_outputs(out, REPORT_FILES)  # a user's file of these names: refused before the runs
+    # a user's file of these names: refused before the runs
+    check_outputs(out, (*REPORT_FILES, RANKING_FILE) if any(agents.values()) else REPORT_FILES)
 
     trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
     plan = []
@@ -773,7 +774,7 @@ def run_benchmark(
         _atomic_write(ranking_path, json.dumps(ranking, indent=1, allow_nan=False) + "\n")
         written.append(ranking_path)
     else:
-        ranking_path.unlink(missing_ok=True)  # an earlier run's
+        remove_output(ranking_path)  # an earlier run's (a user's file of that name stays)
     total = time.perf_counter() - t_start
     doc["run_time_s"] = {"total": round(total, 3), "runs": round(eval_s, 3),
                          "report": round(total - eval_s, 3)}

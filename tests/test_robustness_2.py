@@ -21,7 +21,7 @@ from hev_gym.cli import main
 from hev_gym.cycles import CycleError, read_cycle_csv
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import load_params
-from tests.test_robustness import REPO, TRAIN_ARGS, _small_ppo, one_line_error
+from tests.test_robustness import REPO, TRAIN_ARGS, _small_ppo, listing, one_line_error
 
 USER_TEXT = "my notes, not hev-gym's\n"
 
@@ -98,6 +98,9 @@ def test_benchmark_keeps_the_users_files_and_removes_only_its_own_figures(
     monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "paper"
     planted = plant(out, out / "figures")
+    # a user's file of the agents' ranking's name: with no agent to rank, kept
+    (out / "agent_ranking.json").write_text(USER_TEXT)
+    planted.append(out / "agent_ranking.json")
     assert main([str(a) for a in _benchmark_argv(out)]) == 0
     capsys.readouterr()
     intact(planted)
@@ -115,6 +118,19 @@ def test_benchmark_keeps_the_users_files_and_removes_only_its_own_figures(
     one_line_error(capsys, _benchmark_argv(out), "refusing to overwrite", "report.md")
     intact([*planted, out / "report.md"])
     assert (out / "results.json").is_file()  # the earlier, complete run is left as it was
+
+
+def test_benchmark_with_agents_refuses_a_users_ranking_file_before_any_run(tmp_path, capsys,
+                                                                           monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "paper"
+    out.mkdir()
+    (out / "agent_ranking.json").write_text(USER_TEXT)  # the shipped agents are ranked there
+    one_line_error(capsys, _benchmark_argv(out), "refusing to overwrite", "agent_ranking.json")
+    intact([out / "agent_ranking.json"])
+    assert not (tmp_path / "cache").exists()  # refused before the runs (each caches its DP)
+    assert listing(out) == ["agent_ranking.json"]
 
 
 @pytest.mark.parametrize("study", ["appendix-a", "chapter-7"])
