@@ -301,13 +301,13 @@ def _dp_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, soc_target
 def _write_cache(path: Path, data: bytes) -> None:
     """``data`` into the cache file ``path``, atomically; an unwritable cache is no error
     (it is an optimisation)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         tmp.write_bytes(data)
         os.replace(tmp, path)
     except OSError:
-        pass
+        tmp.unlink(missing_ok=True)  # (a full disk: no half-written file left behind)
 
 
 def _tuned_factor(tuning_key: str | None, tune: Callable[[], float]) -> float:

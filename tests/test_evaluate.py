@@ -186,3 +186,14 @@ def test_dp_references_solve_in_chunks_as_one_by_one(monkeypatch):
             continue
         assert ref == {k: v for k, v in alone.items() if k != "_result"}
     assert any(isinstance(ref, Exception) for ref in refs)
+
+
+def test_a_cache_write_that_fails_leaves_no_file_behind(tmp_path, monkeypatch):
+    import hev_gym.baselines.evaluate as ev
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ev.os, "replace", full_disk)
+    ev._write_cache(tmp_path / "dp" / "key.json", b"{}")  # (no error: the cache is optional)
+    assert list((tmp_path / "dp").iterdir()) == []
