@@ -275,6 +275,22 @@ def test_scalars_broadcast_like_arrays():
 
 
 
+def test_histories_beyond_the_memory_bound_are_refused_before_the_run(monkeypatch):
+    import importlib
+
+    # (the module: hev_gym.plant.simulate as an attribute is the function of that name)
+    sim = importlib.import_module("hev_gym.plant.simulate")
+    plant = Plant(batch_powertrains(["C-3"] * 64, 16.0))
+    udds = load_cycle("UDDS")  # 1369 steps: (13 + 2 + 1) x 1369 x 64 x 8 B = 10.7 MiB
+    monkeypatch.setattr(sim, "MAX_HISTORY_BYTES", 10 << 20)
+    with pytest.raises(ParameterError, match=r"record=True for 64 vehicles over 1369 steps "
+                       r"would keep 0\.0 GiB .* more than the 0\.00976562 GiB allowed; "
+                       r"record fewer vehicles or shorter cycles, or pass record=False"):
+        simulate_batch(plant, udds, 0.5, 0.5, record=True)
+    assert simulate_batch(plant, udds, 0.5, 0.5).history is None  # (no history: no bound)
+    monkeypatch.setattr(sim, "MAX_HISTORY_BYTES", 11 << 20)  # just enough
+    assert simulate_batch(plant, udds, 0.5, 0.5, record=True).history["soc"].shape == (1369, 64)
+
 @pytest.mark.parametrize("config", ["C-3", "P-4"])
 def test_kinematics_of_fewer_vehicles_are_shared(config):
     """Plant.apply on the kinematics of R vehicles for a batch of R x m of one configuration

@@ -29,6 +29,9 @@ DEFAULT_SOC_INIT = 0.8
 SOC_CORRECTION_EFFICIENCY = 0.36 * 0.90 * 0.95
 #: |delta SOC| up to this counts as charge-sustaining (fraction of capacity)
 CHARGE_SUSTAINING_TOLERANCE = 0.01
+#: the most memory the per-step histories of one ``simulate_batch(..., record=True)`` may
+#: take (one vehicle over the longest cycle allowed, 10^7 samples, needs about 1.2 GiB)
+MAX_HISTORY_BYTES = 4 << 30
 
 HISTORY_FIELDS = (
     "speed_mps",
@@ -179,8 +182,9 @@ def simulate_batch(
     :param cycles: one cycle for all, or one per vehicle (lengths may differ).
     :param ema, gen: constant actions in [0, 1], scalars or one per vehicle.
     :param soc_init: initial SOC, inside the battery's window.
-    :param record: keep per-step histories (memory: T x N x ~15 floats; after a cycle's
-        end its vehicle's SOC is held and the other fields are zero).
+    :param record: keep per-step histories (memory: T x N x ~15 floats, at most
+        :data:`MAX_HISTORY_BYTES`: a larger batch is refused before anything is computed;
+        after a cycle's end its vehicle's SOC is held and the other fields are zero).
 
     Each configuration's kinematics are computed once per cycle (numpy), and every vehicle
     then drives its whole cycle in one loop of the compiled plant step
@@ -209,6 +213,14 @@ def simulate_batch(
     unique_steps = np.array([len(c.speed_mps) - 1 for c in unique])
     steps = unique_steps[which]
     t_max = int(steps.max())
+    if record:  # (H_ROWS rows, a machine power per slot and the speed, per step and vehicle)
+        need = (kernel.H_ROWS + plant.powertrains.present.shape[0] + 1) * t_max * n * 8
+        if need > MAX_HISTORY_BYTES:
+            raise ParameterError(
+                f"record=True for {n} vehicles over {t_max} steps would keep "
+                f"{need / 2**30:.1f} GiB of per-step histories, more than the "
+                f"{MAX_HISTORY_BYTES / 2**30:g} GiB allowed; record fewer vehicles or shorter "
+                "cycles, or pass record=False (the totals need no history)")
     dts = {float(c.time_s[1] - c.time_s[0]) if len(c.time_s) > 1 else 1.0 for c in unique}
     if len(dts) != 1:
         raise ParameterError(f"all cycles in a batch need the same time step, got {sorted(dts)}")
