@@ -10,17 +10,82 @@ disk cache does not raise), one line goes to stderr, once per process::
 
 A process forked after it was shown does not show it again (the flag is inherited); the
 environment variable :data:`QUIET_VARIABLE` set to ``1`` silences it.
+
+numba builds what a compiled function calls into its compiled code, but checks only the
+function's own source file to tell whether its cached code is still current. hev-gym's
+compiled functions call the plant step's (``kernel.py``, ``commands.py``) from other files
+(``dp_loops.py``), so their cached code is checked against those files too
+(:func:`source_stamp`): after an upgrade or an edit of the plant step, nothing compiled
+against the old one is loaded.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import sys
 
-from numba.core import event
+from numba.core import caching, event
 
 #: set to "1" to silence the notice
 QUIET_VARIABLE = "HEV_GYM_QUIET_COMPILE"
+
+
+#: the plant step's source files, which every compiled function of hev-gym is cached against
+PLANT_SOURCES = tuple(os.path.join(os.path.dirname(os.path.abspath(__file__)), name)
+                      for name in ("commands.py", "kernel.py"))
+
+
+@functools.cache
+def _file_digest(path: str, mtime_ns: int, size: int) -> bytes:
+    with open(path, "rb") as f:  # (keyed by mtime and size: a changed file is read again)
+        return hashlib.sha256(f.read()).digest()
+
+
+def source_stamp(py_file: str) -> bytes:
+    """What a compiled function of ``py_file`` is cached against: the contents of that file
+    and of :data:`PLANT_SOURCES`."""
+    h = hashlib.sha256()
+    for path in dict.fromkeys((*PLANT_SOURCES, os.path.abspath(py_file))):
+        st = os.stat(path)
+        h.update(_file_digest(path, st.st_mtime_ns, st.st_size))
+    return h.digest()
+
+
+def _stamped(base: type) -> type:
+    """numba's cache locator ``base``, for hev-gym's functions only, with :func:`source_stamp`."""
+
+    class Locator(base):
+        def get_source_stamp(self):
+            return source_stamp(self._py_file)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if not getattr(py_func, "__module__", "").startswith("hev_gym."):
+                return None  # (any other package's functions: numba's own locators)
+            return super().from_function(py_func, py_file)
+
+    Locator.__name__ = Locator.__qualname__ = "HevGym" + base.__name__.lstrip("_")
+    return Locator
+
+
+def _install_locators() -> bool:
+    """Put :func:`_stamped` versions of numba's file-backed locators first in numba's list
+    (its cache directory in ``NUMBA_CACHE_DIR``, beside the source, or the user's); False
+    where this numba's caching has other names (its own check then applies)."""
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    names = ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")
+    bases = [getattr(caching, n, None) or getattr(caching, "_" + n, None) for n in names]
+    classes = getattr(impl, "_locator_classes", None)
+    if not isinstance(classes, list) or None in bases:
+        return False
+    if not any(c.__name__.startswith("HevGym") for c in classes):
+        classes[:0] = [_stamped(b) for b in bases]
+    return True
+
+
+LOCATORS_INSTALLED = _install_locators()
 
 
 def _can_cache() -> bool:
