@@ -27,14 +27,21 @@ Everything is passed as two plain float64 arrays, whatever the configuration or 
 compiles each function once -- cached on disk -- and a call costs ~0.15 us per array
 argument): ``kin`` and ``par``, whose row blocks (``P_*``) hold the rest (:func:`_views`):
 
-* ``kin`` (rows, K_M + 6 nk): one row per step of the table (columns ``K_*``; the machine
-  fields per slot from column ``K_M``, ``M_*`` blocks of nk; :func:`kin_table`);
-* ``slot`` (S_ROWS, nk): the configuration's machine slots (efficiency, rating, role flags);
+* ``kin`` (rows, K_M + 6 EM_SLOTS): one row per step of the table (columns ``K_*``; the
+  machine fields per slot from column ``K_M``, ``M_*`` blocks of EM_SLOTS; :func:`kin_table`);
+* ``slot`` (S_ROWS, EM_SLOTS): the configuration's machine slots (efficiency, rating, role
+  flags);
 * ``c``: scalar constants (``C_*``: battery, gearbox, control switches, engine);
 * ``rec`` (row ``P_REC``): the record of the last full step (``F_*``);
 * ``rint`` (3, L): SOC, open-circuit voltage and resistance of the rint battery;
 * ``emap`` (1 + speeds, 1 + torques): a map engine's fuel map, axes in row and column 0;
-* ``work`` (W_ROWS, nk): scratch; row ``W_M`` holds the step's machine shaft powers afterwards.
+* ``work`` (W_ROWS, EM_SLOTS): scratch; row ``W_M`` holds the step's machine shaft powers
+  afterwards.
+
+Every powertrain has the EM_SLOTS slots of the generalised model, those it has no machine in
+absent (as an absent machine of a mixed batch is: zero, efficiency 1), so that the loops over
+the slots have a length the compiler knows and unrolls (a third less time a vehicle-step:
+``benchmarks/bench_plant.py``). Outputs give the batch's own machines (``C_NK``).
 
 The Willans engine and map engines are compiled (:func:`_fuel_gps`); the plant refuses other
 engine models. Python's ``min``/``max`` of two floats are written as the comparisons they
@@ -71,7 +78,8 @@ _TINY_W = 1e-9  # powers below this are "nothing" (avoids 0/0 in shares)
 #: "What EMA is a fraction of")
 EMA_REFERENCES = ("wheel", "crank", "envelope", "wheel-engine-on", "rated-both")
 #: the generalised model's electric-machine slots, EM1 and EM2 (eq. 6.16 / 6.30: T_m1, T_m2),
-#: each of the configuration's rating (Table 6.5): what "rated-both" counts
+#: each of the configuration's rating (Table 6.5): what "rated-both" counts, and the slots
+#: of every powertrain in the kernel's arrays (powertrain.MAX_MACHINES machines at most)
 EM_SLOTS = 2
 
 # --- kinematics table columns (flags as 0.0 / 1.0)
@@ -103,7 +111,8 @@ S_ROWS = 10
  C_W_B1, C_W_B2, C_W_G00, C_W_G10, C_W_G20, C_W_G01, C_W_G11, C_W_G02, C_W_K,
  # map engine (C_ENGINE_KIND 1): clamps of speed and torque
  C_MAP_W_LO, C_MAP_W_HI, C_MAP_T_LO, C_MAP_T_HI,
- # the layout of ``par``: machine slots, rint table length, fuel map size
+ # the layout of ``par``: machines of the batch (the slots the outputs give), rint table
+ # length, fuel map size
  C_NK, C_RINT_LEN, C_MAP_ROWS, C_MAP_COLS,
  # the fuel's lower heating value [J/g] (the equivalence-factor command's ECMS)
  C_LHV,
@@ -302,7 +311,7 @@ def _gen_curtailed(slot, m, rec, gen_request, gen_phase):
 @njit(**_JIT)
 def _fit_charge(slot, mech, link_max):
     """In place: scale generating magnitudes ``mech`` to what the battery takes."""
-    nk = mech.shape[0]
+    nk = EM_SLOTS
     elec = 0.0
     for k in range(nk):
         elec += mech[k] * slot[S_EFF, k]
@@ -320,7 +329,7 @@ def _engine_power(c, slot, wheel_w, m, slip):
     """Crank power of the engine that, with machine powers ``m``, meets ``wheel_w`` in a
     traction step (backward through the links: each passes ``x * eta`` downstream for
     ``x > 0`` and asks ``x / eta`` when power flows back)."""
-    nk = m.shape[0]
+    nk = EM_SLOTS
     rear = 0.0
     for k in range(nk):
         if slot[S_PRESENT, k] != 0.0 and slot[S_REAR, k] != 0.0:
@@ -355,7 +364,7 @@ def _resolve_shortfall(c, slot, work, wheel_w, engine_max_w, slip, pmax, eta_pat
     gen_mech = work[W_GEN]
     no_gen = work[W_NOGEN]
     out = work[W_OUT]
-    nk = m.shape[0]
+    nk = EM_SLOTS
     for k in range(nk):
         no_gen[k] = m[k] + gen_mech[k]
     e_full = _engine_power(c, slot, wheel_w, m, slip)
@@ -397,7 +406,7 @@ def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
     turn the unfuelled engine: add its drag (in proportion to their spare power) if the
     clutch is closed and they and the link can carry it; True if they do."""
     m = work[W_M]
-    nk = m.shape[0]
+    nk = EM_SLOTS
     any_es = False
     for k in range(nk):
         if slot[S_PRESENT, k] != 0.0 and slot[S_ES, k] != 0.0 and m[k] > _TINY_W:
@@ -442,7 +451,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
     is the generation asked [W] of the generating machines where ``gen_phase``, and
     ``command_limited`` the part of a power command cut to the step's limits [W]."""
     m = work[W_M]
-    nk = m.shape[0]
+    nk = EM_SLOTS
     row = kin[r]
     braking = row[K_BRAKING] != 0.0
     traction = row[K_TRACTION] != 0.0
@@ -643,7 +652,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, level, rec):
     :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers (left in ``work[W_M]``);
     the step's record in ``rec`` as ``level`` asks (:func:`_finish`)."""
     row = kin[r]
-    nk = work.shape[1]
+    nk = EM_SLOTS
     pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
     soc_min = c[C_SOC_MIN]
     link_dis_max, link_chg_max, ocv, res = _battery_limits(c, rint, soc)
@@ -780,7 +789,7 @@ def _split(kin, r, slot, c, work, soc, link_dis, link_chg):
     ``work[W_CAP1]``, ``work[W_CAP2]`` and what absorbs negative commands in
     ``work[W_ABSORB]``."""
     row = kin[r]
-    nk = work.shape[1]
+    nk = EM_SLOTS
     pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
     cap1 = work[W_CAP1]
     cap2 = work[W_CAP2]
@@ -881,7 +890,7 @@ def _step_power_one(kin, slot, c, rint, emap, work, r, soc, value, mode, level, 
     engine-share action), limited to the step's power limits. Returns what
     :func:`step_one` returns."""
     row = kin[r]
-    nk = work.shape[1]
+    nk = EM_SLOTS
     link_dis, link_chg, ocv, res = _battery_limits(c, rint, soc)
     low, high, c1, c2 = _split(kin, r, slot, c, work, soc, link_dis, link_chg)
     if mode == COMMAND_FRACTION:
@@ -955,9 +964,8 @@ def _step_command_one(kin, slot, c, rint, emap, work, r, soc, value, mode, level
 def _views(par):
     """(slot, c, rint, emap, work) inside ``par``."""
     c = par[P_C]
-    nk = int(c[C_NK])
-    slot = par[P_SLOT:P_SLOT + S_ROWS, :nk]
-    work = par[P_WORK:P_WORK + W_ROWS, :nk]
+    slot = par[P_SLOT:P_SLOT + S_ROWS, :EM_SLOTS]
+    work = par[P_WORK:P_WORK + W_ROWS, :EM_SLOTS]
     rint = par[P_RINT:P_RINT + 3, :int(c[C_RINT_LEN])]
     emap = par[P_EMAP:P_EMAP + int(c[C_MAP_ROWS]), :int(c[C_MAP_COLS])]
     return slot, c[:C_SIZE], rint, emap, work
@@ -1237,8 +1245,9 @@ def supports(engine) -> bool:
 
 def kin_table(kn, present: np.ndarray) -> np.ndarray:
     """The kernel's table of the kinematics ``kn`` (a :class:`~hev_gym.plant.core.Kinematics`
-    of R steps): one row per step (``K_*`` columns, ``M_*`` blocks); ``present`` (K, R) or
-    (K, 1): the machine slots that exist."""
+    of R steps): one row per step (``K_*`` columns, ``M_*`` blocks of EM_SLOTS, the slots
+    beyond the batch's K machines absent); ``present`` (K, R) or (K, 1): the machine slots
+    that exist."""
     nk = kn.m_pmax_w.shape[0]
     rows = kn.wheel_w.shape[-1]
     cols = [np.asarray(getattr(kn, f), dtype=np.float64) for f in KIN_FIELDS]
@@ -1249,8 +1258,13 @@ def kin_table(kn, present: np.ndarray) -> np.ndarray:
             block = block * present
         # broadcast_to only where the shape differs: it is slow next to a one-row table
         cols.extend(block if block.shape == (nk, rows) else np.broadcast_to(block, (nk, rows)))
-    assert len(cols) == K_M + len(M_FIELDS) * nk
+        cols.extend([np.full(rows, _ABSENT_KIN.get(f, 0.0))] * (EM_SLOTS - nk))
+    assert len(cols) == K_M + len(M_FIELDS) * EM_SLOTS
     return np.ascontiguousarray(np.stack(cols, axis=1))
+
+
+#: an absent machine's kinematics (Plant.trace_kinematics': zero but its path efficiency)
+_ABSENT_KIN = {"eta_path": 1.0}
 
 
 def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
@@ -1262,17 +1276,18 @@ def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
     if not supports(eng):
         raise TypeError(f"the compiled plant step has no fuel model for {type(eng).__name__}")
     nk = pt.present.shape[0]
-    slot = np.zeros((S_ROWS, nk))
-    slot[S_PRESENT] = pt.present[:, j]
-    slot[S_EFF] = pt.efficiency[:, j]
-    slot[S_RATED] = pt.rated_power_w[:, j]
-    slot[S_ES] = plant._es[:, j]
-    slot[S_GBIN] = plant._gbin[:, j]
-    slot[S_GBOUT] = plant._gbout[:, j]
-    slot[S_REAR] = plant._rear[:, j]
-    slot[S_ASSIST] = plant._assist[:, j]
-    slot[S_GENERATE] = plant._generate[:, j]
-    slot[S_IDLE_CHARGER] = plant._idle_charger[:, j]
+    slot = np.zeros((S_ROWS, EM_SLOTS))
+    slot[S_EFF] = 1.0  # (an absent slot's, as the batch's arrays hold it)
+    slot[S_PRESENT, :nk] = pt.present[:, j]
+    slot[S_EFF, :nk] = pt.efficiency[:, j]
+    slot[S_RATED, :nk] = pt.rated_power_w[:, j]
+    slot[S_ES, :nk] = plant._es[:, j]
+    slot[S_GBIN, :nk] = plant._gbin[:, j]
+    slot[S_GBOUT, :nk] = plant._gbout[:, j]
+    slot[S_REAR, :nk] = plant._rear[:, j]
+    slot[S_ASSIST, :nk] = plant._assist[:, j]
+    slot[S_GENERATE, :nk] = plant._generate[:, j]
+    slot[S_IDLE_CHARGER, :nk] = plant._idle_charger[:, j]
 
     bat, gb, ctl = p.battery, p.gearbox, p.control
     c = np.zeros(C_SIZE)
@@ -1323,9 +1338,9 @@ def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
     c[C_RINT_LEN] = rint.shape[1]
     c[C_MAP_ROWS], c[C_MAP_COLS] = emap.shape
     c[C_LHV] = p.fuel.lhv_j_per_g
-    width = max(nk, C_SIZE, F_SIZE, rint.shape[1], emap.shape[1])
+    width = max(EM_SLOTS, C_SIZE, F_SIZE, rint.shape[1], emap.shape[1])
     par = np.zeros((P_EMAP + emap.shape[0], width))
-    par[P_SLOT:P_SLOT + S_ROWS, :nk] = slot
+    par[P_SLOT:P_SLOT + S_ROWS, :EM_SLOTS] = slot
     par[P_C, :C_SIZE] = c
     par[P_RINT:P_RINT + 3, :rint.shape[1]] = rint
     par[P_EMAP:, :emap.shape[1]] = emap
@@ -1411,11 +1426,10 @@ def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
         out[O_ENGINE_W, i] = res[13]
         for j in range(F_SIZE):
             out[O_REC + j, i] = par[P_REC, j]
-        nk = machines.shape[1]
-        for k in range(nk):
+        for k in range(machines.shape[1]):  # (the batch's machines)
             machines[MACHINE_POWER, k, i] = par[P_WORK + W_M, k]
             machines[MACHINE_TORQUE, k, i] = par[P_WORK + W_TORQUE, k]
-            machines[MACHINE_SPEED, k, i] = kin[r, K_M + M_SPEED * nk + k]
+            machines[MACHINE_SPEED, k, i] = kin[r, K_M + M_SPEED * EM_SLOTS + k]
 
 
 @njit(**{**_JIT, "parallel": True})
@@ -1524,7 +1538,7 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
         slot, c, rint, emap, work = _views(par)
         rec = _record(par)
         dt = c[C_DT]
-        nk = work.shape[1]
+        nk = hist_m.shape[1]  # (the batch's machines: the slots the history keeps)
         tot = totals[i]
         for j in range(T_SIZE):
             tot[j] = 0.0

@@ -244,9 +244,8 @@ def simulate_batch(
                 tables.append(kernel.kin_table(kn, plant.powertrains.present[:, j:j + 1]))
                 rows += int(steps[j])
         row0[j] = first_row[key]
-    k = plant.powertrains.present.shape[0]
     kin = (np.concatenate(tables) if tables
-           else np.zeros((1, kernel.K_M + len(kernel.M_FIELDS) * k)))
+           else np.zeros((1, kernel.K_M + len(kernel.M_FIELDS) * kernel.EM_SLOTS)))
     totals, hist_k, hist_m = kernel.run_cycles(
         kin, plant._pars(dt), plant._group, row0, steps.astype(np.int64), soc0, ema, gen,
         kernel.MODE_EMA_GEN, record,
