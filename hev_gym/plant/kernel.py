@@ -86,7 +86,7 @@ EM_SLOTS = 2
 (K_BRAKING, K_TRACTION, K_ACCELERATING, K_CRUISING, K_STANDSTILL, K_WHEEL_W, K_ES_SPEED,
  K_SLIP, K_DRAG_W, K_ENGINE_MAX_W, K_ES_ENGAGED, K_ROAD_INERTIA_W, K_ROAD_AERO_W,
  K_ROAD_ROLLING_W, K_ROAD_GRADE_W, K_GEAR) = range(16)
-K_M = 16  #: first machine column; blocks of nk per M_* field
+K_M = 16  #: first machine column; blocks of EM_SLOTS per M_* field
 M_PMAX, M_ETA_PATH, M_CAP_WS, M_CAP_ES, M_REGEN, M_SPEED = range(6)
 KIN_FIELDS = (  # Kinematics fields behind the columns, in order (K_GEAR: gear while moving)
     "braking", "traction", "accelerating", "cruising", "standstill", "wheel_w",
