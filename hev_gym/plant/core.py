@@ -572,8 +572,13 @@ class Plant:
         Arrays of any length broadcast against the batch; a driving cycle's kinematics can
         be computed once for all its steps (``CycleStepper`` does).
         """
-        n = self.size
-        shape = (n,)
+        return self._kinematics(speed_start_mps, speed_end_mps, grade_rad, dt_s,
+                                (self.size,))
+
+    def _kinematics(self, speed_start_mps, speed_end_mps, grade_rad, dt_s: float,
+                    shape: tuple[int]) -> Kinematics:
+        """:meth:`kinematics` over ``shape``: the batch's, or for a plant of one vehicle any
+        length (the steps of a trace as vehicles, :meth:`trace_kinematics`)."""
         try:
             v0 = _vec(speed_start_mps, shape)
             v1 = _vec(speed_end_mps, shape)
@@ -581,7 +586,7 @@ class Plant:
         except (TypeError, ValueError):
             raise ParameterError(
                 f"Plant: speeds [m/s] and grade [rad] must be numbers, or arrays of one per "
-                f"vehicle ({n}), got shapes {np.shape(speed_start_mps)}, "
+                f"vehicle ({shape[0]}), got shapes {np.shape(speed_start_mps)}, "
                 f"{np.shape(speed_end_mps)}, {np.shape(grade_rad)}") from None
         for name, v in (("speed_start_mps", v0), ("speed_end_mps", v1)):
             if not np.all((v >= 0.0) & (v < np.inf)):  # NaN fails it too
@@ -882,17 +887,15 @@ class Plant:
                          dt_s: float) -> Kinematics:
         """The kinematics of every step of a trace (samples ``speed_mps``, ``grade_rad``) for
         vehicle ``j``'s powertrain: arrays of one per step (the steps as vehicles)."""
-        steps = len(speed_mps) - 1
-        idx = np.full(steps, j)
         pt = self.powertrains
-        sub = BatchedPowertrain(**{
-            f.name: ((pt.names[j],) * steps if f.name == "names"
-                     else getattr(pt, f.name)[..., idx])
+        one = Plant(BatchedPowertrain(**{  # vehicle j alone; its arrays broadcast over steps
+            f.name: (pt.names[j],) if f.name == "names" else getattr(pt, f.name)[..., j:j + 1]
             for f in dataclasses.fields(pt)
-        })
-        plant = Plant(sub, self.params, self.engine)
-        return plant.kinematics(speed_mps[:-1], speed_mps[1:],
-                                0.5 * (grade_rad[:-1] + grade_rad[1:]), dt_s)
+        }), self.params, self.engine)
+        v = np.asarray(speed_mps, dtype=float)
+        grade = np.asarray(grade_rad, dtype=float)
+        return one._kinematics(v[:-1], v[1:], 0.5 * (grade[:-1] + grade[1:]), dt_s,
+                               (len(v) - 1,))
 
     def _downshift(self, gear: np.ndarray, wheel_radps: np.ndarray, wheel_w: np.ndarray):
         """Highest gear at or below the scheduled one in which the engine alone can deliver
