@@ -10,20 +10,31 @@ Quick use::
     result["fuel_l_per_100km"], result["delta_soc"]
 """
 
+from typing import TYPE_CHECKING
+
 from hev_gym import envs as _envs  # noqa: F401 (registers hev_gym/PowerManager-v0)
 from hev_gym.cycles import Cycle, CycleError, list_cycles, load_cycle, read_cycle_csv
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
-from hev_gym.plant import (
-    Plant,
-    PlantParams,
-    PowertrainSpec,
-    batch_powertrains,
-    get_config,
-    list_configs,
-    load_params,
-    simulate,
-    simulate_batch,
-)
+from hev_gym.lazy import lazy_exports
+
+# the plant's names load the compiled step (numba) when first used, not on import
+# (each from the module that defines it: ``hev_gym.plant.simulate`` is a module there too)
+__getattr__, __dir__ = lazy_exports(__name__, {
+    **dict.fromkeys(("Plant", "PlantParams", "load_params"), "hev_gym.plant.core"),
+    **dict.fromkeys(("PowertrainSpec", "batch_powertrains", "get_config", "list_configs"),
+                    "hev_gym.plant.powertrain"),
+    **dict.fromkeys(("simulate", "simulate_batch"), "hev_gym.plant.simulate"),
+})
+
+if TYPE_CHECKING:
+    from hev_gym.plant.core import Plant, PlantParams, load_params
+    from hev_gym.plant.powertrain import (
+        PowertrainSpec,
+        batch_powertrains,
+        get_config,
+        list_configs,
+    )
+    from hev_gym.plant.simulate import simulate, simulate_batch
 
 __version__ = "0.1.0.dev0"
 

@@ -11,13 +11,31 @@ Importing ``hev_gym`` registers:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium
 
-from hev_gym.envs.book_keeper import BookKeeper
-from hev_gym.envs.observation import FieldSpec, observation_fields, render_observation_table
-from hev_gym.envs.power_manager import PowerManagerEnv
-from hev_gym.envs.vector import PowerManagerVectorEnv
-from hev_gym.envs.wrappers import ThesisDiscreteActions, ThesisDiscreteVectorActions
+from hev_gym.lazy import lazy_exports
+
+# the environments load the compiled plant step (numba) when first used: registering them
+# needs only their entry points' names
+__getattr__, __dir__ = lazy_exports(__name__, {
+    "BookKeeper": "hev_gym.envs.book_keeper",
+    "FieldSpec": "hev_gym.envs.observation",
+    "observation_fields": "hev_gym.envs.observation",
+    "render_observation_table": "hev_gym.envs.observation",
+    "PowerManagerEnv": "hev_gym.envs.power_manager",
+    "PowerManagerVectorEnv": "hev_gym.envs.vector",
+    "ThesisDiscreteActions": "hev_gym.envs.wrappers",
+    "ThesisDiscreteVectorActions": "hev_gym.envs.wrappers",
+})
+
+if TYPE_CHECKING:
+    from hev_gym.envs.book_keeper import BookKeeper
+    from hev_gym.envs.observation import FieldSpec, observation_fields, render_observation_table
+    from hev_gym.envs.power_manager import PowerManagerEnv
+    from hev_gym.envs.vector import PowerManagerVectorEnv
+    from hev_gym.envs.wrappers import ThesisDiscreteActions, ThesisDiscreteVectorActions
 
 __all__ = [
     "ENV_IDS",
