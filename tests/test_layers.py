@@ -147,6 +147,35 @@ def test_a_command_imports_only_what_it_runs(argv):
     assert out.splitlines()[-1] == "[]"
 
 
+@pytest.mark.parametrize("code", [
+    "import hev_gym",
+    "import gymnasium, hev_gym; gymnasium.spec('hev_gym/PowerManager-v0')",
+    "from hev_gym.cli import main; main(['cycles'])",
+])
+def test_import_and_listing_cycles_load_no_compiled_step(code):
+    """The plant step (numba) loads when a name that needs it is first used."""
+    check = f"import sys\n{code}\nprint('numba' in sys.modules, 'hev_gym.plant' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
+                         check=True, cwd=REPO).stdout
+    assert out.splitlines()[-1] == "False False"
+
+
+def test_lazy_names_are_the_modules_own():
+    code = ("import importlib, hev_gym, hev_gym.envs\n"
+            "sim, core, pm = (importlib.import_module(f'hev_gym.{m}') for m in\n"
+            "                 ('plant.simulate', 'plant.core', 'envs.power_manager'))\n"
+            "print(hev_gym.simulate is sim.simulate, hev_gym.Plant is core.Plant,\n"
+            "      hev_gym.envs.PowerManagerEnv is pm.PowerManagerEnv,\n"
+            "      set(hev_gym.__all__) <= set(dir(hev_gym)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=REPO).stdout
+    assert out.split() == ["True"] * 4
+    import hev_gym
+
+    with pytest.raises(AttributeError, match="has no attribute 'no_such_name'"):
+        hev_gym.no_such_name  # noqa: B018
+
+
 def test_agent_policies_reach_evaluate_through_its_registry(monkeypatch):
     """The baselines name no agent module: ``hev_gym.agents`` registers its policies."""
     from hev_gym.baselines import evaluate as ev
