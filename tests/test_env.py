@@ -26,6 +26,7 @@ from hev_gym.envs.observation import (
 from hev_gym.envs.power_manager import PowerManagerEnv
 from hev_gym.envs.reward import REWARD_FAMILIES, render_reward_table
 from hev_gym.envs.wrappers import THESIS_ACTIONS, ThesisDiscreteActions, action_index
+from hev_gym.errors import HevGymError
 from hev_gym.plant.simulate import SOC_CORRECTION_EFFICIENCY
 from hev_gym.plant.stepper import CycleStepper
 
@@ -325,17 +326,19 @@ def test_cycle_arguments_and_reset_options(tmp_path):
     ],
 )
 def test_invalid_arguments_name_what_is_valid(kw, message):
-    with pytest.raises(ValueError, match=message):
+    """Each is a user error (``HevGymError``, a ``ValueError``), as the README promises."""
+    with pytest.raises(HevGymError, match=message):
         PowerManagerEnv(**{"cycle": URBAN, **kw})
 
 
 def test_invalid_reset_options():
     env = PowerManagerEnv(cycle=URBAN)
-    with pytest.raises(ValueError, match=r"unknown reset option\(s\) seed; valid: cycle, soc_init"):
+    with pytest.raises(HevGymError,
+                       match=r"unknown reset option\(s\) seed; valid: cycle, soc_init"):
         env.reset(options={"seed": 1})
-    with pytest.raises(ValueError, match="soc_init"):
+    with pytest.raises(HevGymError, match="soc_init"):
         env.reset(options={"soc_init": 1.5})
-    with pytest.raises(ValueError, match="reset_mask"):  # a vector env option only
+    with pytest.raises(HevGymError, match="reset_mask"):  # a vector env option only
         env.reset(options={"reset_mask": np.ones(1, bool)})
 
 

@@ -13,6 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import hev_gym  # noqa: F401  (registers the ids)
 from hev_gym.envs.vector import PowerManagerVectorEnv
 from hev_gym.envs.wrappers import ThesisDiscreteVectorActions
+from hev_gym.errors import HevGymError
 
 ENV_ID = "hev_gym/PowerManager-v0"
 URBAN = "THESIS-URBAN"  # 200 s; ECE-15 is 195 s, so sub-envs on both drift apart
@@ -54,7 +55,7 @@ def test_make_vec_gives_the_native_vector_env():
     assert envs.single_observation_space == gym.make(ENV_ID, cycle=URBAN).observation_space
     with pytest.raises(ResetNeeded):
         envs.step(np.zeros((3, 2), np.float32))
-    with pytest.raises(ValueError, match="num_envs"):
+    with pytest.raises(HevGymError, match="num_envs"):
         PowerManagerVectorEnv(num_envs=0)
 
 
@@ -128,7 +129,7 @@ def test_seeds_derive_from_the_reset_seed():
     assert infos["soc"].tolist() == [s["soc"] for s in singles]
     _, infos = envs.reset(seed=[100, None, 102, 103])
     assert infos["soc"][2] == singles[2]["soc"]
-    with pytest.raises(ValueError, match="num_envs=4"):
+    with pytest.raises(HevGymError, match="num_envs=4"):
         envs.reset(seed=[1, 2])
 
 
@@ -198,7 +199,7 @@ def test_reset_mask_and_reset_options():
     assert_same(envs.reset(seed=2, options=dict(opts)), sync.reset(seed=2, options=dict(opts)))
     for _ in range(5):
         assert_same(envs.step(a), sync.step(a))
-    with pytest.raises(ValueError, match="reset_mask"):
+    with pytest.raises(HevGymError, match="reset_mask"):
         envs.reset(options={"reset_mask": np.zeros(3, bool)})
 
 

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from hev_gym.cycles import STANDSTILL_SPEED_MPS
+from hev_gym.errors import ParameterError
 
 __all__ = ["STATISTICS", "WINDOW_MODES", "BookKeeper", "ScalarBookKeeper"]
 
@@ -69,16 +70,16 @@ FUEL_L_PER_100KM = len(STATISTICS) - 1  #: index of the fuel consumption in the 
 def _check_window(window_s: float, window_mode: str, dt_s: float) -> int:
     """Validate the window; returns the block length in steps (0 for exponential)."""
     if window_mode not in WINDOW_MODES:
-        raise ValueError(
+        raise ParameterError(
             f"window_mode must be one of {', '.join(WINDOW_MODES)}, got {window_mode!r}"
         )
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
-        raise ValueError(f"the window length must be a number of seconds > 0, got {window_s!r}")
+        raise ParameterError(f"the window length must be a number of seconds > 0, got {window_s!r}")
     if window_mode == "exponential":
         return 0
     steps = window_s / dt_s
     if steps != round(steps):
-        raise ValueError(
+        raise ParameterError(
             f"a block window must be a whole number of {dt_s:g} s steps, got {window_s!r} s"
         )
     return round(steps)
@@ -232,7 +233,8 @@ class BookKeeper:
         was burnt over no distance (the observation clips it to its upper bound).
         """
         if not self.full:
-            raise ValueError("this BookKeeper keeps the fuel consumption only (statistics=False)")
+            raise ParameterError(
+                "this BookKeeper keeps the fuel consumption only (statistics=False)")
         s = self.window_sums()
         num = s[:, _NUM]
         den = s[:, _DEN]

@@ -42,6 +42,7 @@ from hev_gym.envs.reward import (
     feedback_equivalence_factor,
     make_reward,
 )
+from hev_gym.errors import ParameterError
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -341,7 +342,7 @@ def _is_number(x: Any) -> bool:
 
 def _finite(name: str, x: Any) -> float:
     if not _is_number(x) or not math.isfinite(x):
-        raise ValueError(f"{name} must be a finite number, got {x!r}")
+        raise ParameterError(f"{name} must be a finite number, got {x!r}")
     return float(x)
 
 
@@ -350,13 +351,13 @@ def _whole_seconds(name: str, x: Any, dt_s: float, allow_none: bool = False) -> 
         return None
     what = "a whole number of seconds >= 1 (the plant steps 1 s)"
     if not _is_number(x) or not math.isfinite(x) or x < dt_s or x / dt_s != round(x / dt_s):
-        raise ValueError(f"{name} must be {what}, got {x!r}")
+        raise ParameterError(f"{name} must be {what}, got {x!r}")
     return round(x / dt_s)
 
 
 def _bool(name: str, x: Any) -> bool:
     if not isinstance(x, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {x!r}")
+        raise ParameterError(f"{name} must be True or False, got {x!r}")
     return bool(x)
 
 
@@ -365,7 +366,7 @@ def _load_one_cycle(c: Any) -> Cycle:
         return c
     if isinstance(c, (str, os.PathLike)):
         return load_cycle(c)
-    raise ValueError(
+    raise ParameterError(
         f"cycle must be a shipped cycle name ({', '.join(list_cycles())}), the path of a CSV "
         f"file, a hev_gym.Cycle, or a list of these; got {type(c).__name__} {c!r}"
     )
@@ -375,7 +376,7 @@ def parse_cycles(value: Any) -> tuple[Cycle, ...]:
     """The ``cycle`` argument as a non-empty tuple of cycles."""
     if isinstance(value, (list, tuple)):
         if not value:
-            raise ValueError("cycle: an empty list; give at least one cycle")
+            raise ParameterError("cycle: an empty list; give at least one cycle")
         return tuple(_load_one_cycle(c) for c in value)
     return (_load_one_cycle(value),)
 
@@ -386,15 +387,15 @@ def parse_soc_init(value: Any, params: PlantParams) -> tuple[float, float]:
     window = f"the battery's SOC window [{lo_w:g}, {hi_w:g}]"
     if isinstance(value, (list, tuple, np.ndarray)):
         if len(value) != 2:
-            raise ValueError(f"soc_init: a range must be (low, high), got {value!r}")
+            raise ParameterError(f"soc_init: a range must be (low, high), got {value!r}")
         lo = _finite("soc_init low", value[0])
         hi = _finite("soc_init high", value[1])
         if lo > hi:
-            raise ValueError(f"soc_init range ({lo:g}, {hi:g}) has low > high")
+            raise ParameterError(f"soc_init range ({lo:g}, {hi:g}) has low > high")
     else:
         lo = hi = _finite("soc_init", value)
     if lo < lo_w or hi > hi_w:
-        raise ValueError(f"soc_init {value!r} must lie inside {window}")
+        raise ParameterError(f"soc_init {value!r} must lie inside {window}")
     return lo, hi
 
 
@@ -408,7 +409,7 @@ def parse_params(value: Any) -> PlantParams:
         return params_from_mapping(value, where="params")
     if isinstance(value, (str, os.PathLike)):
         return load_params(Path(value))
-    raise ValueError(
+    raise ParameterError(
         "params must be a hev_gym.PlantParams, a dict of sections like {'battery': {...}} or "
         f"the path of a TOML parameter file; got {type(value).__name__}"
     )
@@ -422,7 +423,7 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
     """Check the env's keyword arguments (unknown ones are errors)."""
     unknown = sorted(set(kwargs) - set(DEFAULTS))
     if unknown:
-        raise ValueError(
+        raise ParameterError(
             f"unknown argument(s) {', '.join(unknown)}; valid: {', '.join(DEFAULTS)}"
         )
     a = {**DEFAULTS, **kwargs}
@@ -434,7 +435,7 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
     dt = 1.0
     decision = _whole_seconds("decision_interval_s", a["decision_interval_s"], dt)
     if a["repetitions"] is not None and a["duration_s"] is not None:
-        raise ValueError(
+        raise ParameterError(
             "give the episode length as repetitions=N (cycles back to back) or duration_s=T, "
             "not both"
         )
@@ -442,84 +443,85 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
     if reps is not None and (
         isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1
     ):
-        raise ValueError(f"repetitions must be a whole number >= 1, got {reps!r}")
+        raise ParameterError(f"repetitions must be a whole number >= 1, got {reps!r}")
     duration = _whole_seconds("duration_s", a["duration_s"], dt, allow_none=True)
     if a["reward"] not in REWARD_FAMILIES:
-        raise ValueError(f"unknown reward {a['reward']!r}; valid: {', '.join(REWARD_FAMILIES)}")
+        raise ParameterError(f"unknown reward {a['reward']!r}; valid: {', '.join(REWARD_FAMILIES)}")
     soc_target = a["soc_target"]
     if soc_target is not None:
         soc_target = _finite("soc_target", soc_target)
         lo_w, hi_w = params.battery.soc_min, params.battery.soc_max
         if not lo_w <= soc_target <= hi_w:
-            raise ValueError(
+            raise ParameterError(
                 f"soc_target {soc_target:g} must lie inside the battery's SOC window "
                 f"[{lo_w:g}, {hi_w:g}] (or None: the episode's initial SOC)"
             )
     soc_band = _finite("soc_band", a["soc_band"])
     tol = _finite("charge_sustaining_tolerance", a["charge_sustaining_tolerance"])
     if soc_band < 0 or tol < 0:
-        raise ValueError("soc_band and charge_sustaining_tolerance must be >= 0")
+        raise ParameterError("soc_band and charge_sustaining_tolerance must be >= 0")
     window_s = _finite("fuel_window_s", a["fuel_window_s"])
     if window_s <= 0:
-        raise ValueError(f"fuel_window_s must be > 0 s, got {a['fuel_window_s']!r}")
+        raise ParameterError(f"fuel_window_s must be > 0 s, got {a['fuel_window_s']!r}")
     if a["window_mode"] not in WINDOW_MODES:
-        raise ValueError(
+        raise ParameterError(
             f"window_mode must be one of {', '.join(WINDOW_MODES)}, got {a['window_mode']!r}"
         )
     if a["window_mode"] == "block" and window_s != round(window_s):
-        raise ValueError(f"a block window must be whole seconds, got fuel_window_s={window_s!r}")
+        raise ParameterError(
+            f"a block window must be whole seconds, got fuel_window_s={window_s!r}")
     preview = a["preview_s"]
     if isinstance(preview, bool) or not isinstance(preview, (int, np.integer)) or not (
             0 <= preview <= MAX_PREVIEW_S):
-        raise ValueError(f"preview_s must be a whole number of seconds in [0, {MAX_PREVIEW_S}]"
+        raise ParameterError(f"preview_s must be a whole number of seconds in [0, {MAX_PREVIEW_S}]"
                          f", got {preview!r}")
     engine = a["engine"]
     if engine is not None and not all(
         hasattr(engine, m) for m in ("fuel_rate_gps", "max_torque_nm", "idle_speed_radps")
     ):
-        raise ValueError(
+        raise ParameterError(
             "engine must be an engine model (hev_gym.plant.engine.WillansEngine, MapEngine) or "
             f"None, got {type(engine).__name__}"
         )
     render_mode = a["render_mode"]
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise ValueError(
+        raise ParameterError(
             f"render_mode must be None or one of {', '.join(RENDER_MODES)}, got {render_mode!r}"
         )
     if a["action_type"] not in ACTION_TYPES:
-        raise ValueError(
+        raise ParameterError(
             f"action_type must be one of {', '.join(ACTION_TYPES)}, got {a['action_type']!r}"
         )
     if a["action_type"] in ("engine_share", "equivalence_factor") and engine is not None and (
         not kernel.supports(engine)
     ):
-        raise ValueError(
+        raise ParameterError(
             f"action_type={a['action_type']!r} needs the compiled plant step, which has no "
             f"fuel model for {type(engine).__name__} (WillansEngine and MapEngine have one)"
         )
     ef = a["equivalence_factor_range"]
     if not (isinstance(ef, (list, tuple)) and len(ef) == 2):
-        raise ValueError(f"equivalence_factor_range must be (low, high), got {ef!r}")
+        raise ParameterError(f"equivalence_factor_range must be (low, high), got {ef!r}")
     ef = (_finite("equivalence_factor_range low", ef[0]),
           _finite("equivalence_factor_range high", ef[1]))
     if not 0.0 < ef[0] < ef[1]:
-        raise ValueError(
+        raise ParameterError(
             f"equivalence_factor_range must be (low, high) with 0 < low < high, got {ef!r}"
         )
     fb = a["equivalence_factor_feedback"]
     if fb is not None:
         if a["action_type"] != "equivalence_factor":
-            raise ValueError(
+            raise ParameterError(
                 "equivalence_factor_feedback applies to action_type='equivalence_factor' only; "
                 f"action_type is {a['action_type']!r}"
             )
         if not (isinstance(fb, (list, tuple)) and len(fb) == 3):
-            raise ValueError(
+            raise ParameterError(
                 f"equivalence_factor_feedback must be (s0, kp, kp_end) or None, got {fb!r}")
         fb = tuple(_finite(f"equivalence_factor_feedback {k}", v)
                    for k, v in zip(("s0", "kp", "kp_end"), fb, strict=True))
         if not (fb[0] > 0.0 and fb[1] >= 0.0 and fb[2] >= 0.0):
-            raise ValueError(
+            raise ParameterError(
                 f"equivalence_factor_feedback must be (s0, kp, kp_end) with s0 > 0 and "
                 f"kp, kp_end >= 0, got {fb!r}"
             )
@@ -528,7 +530,7 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         decel = REFERENCE_STOP_DECEL_MPS2
     decel = _finite("stop_decel_mps2", decel)
     if not 0.1 <= decel <= 10.0:
-        raise ValueError(f"stop_decel_mps2 must be in [0.1, 10] m/s² (or None: "
+        raise ParameterError(f"stop_decel_mps2 must be in [0.1, 10] m/s² (or None: "
                          f"{REFERENCE_STOP_DECEL_MPS2:g}), got {decel!r}")
     settings = EnvSettings(
         stop_decel_mps2=decel,
@@ -569,7 +571,7 @@ def check_cycle(settings: EnvSettings, cycle: Cycle) -> None:
     if settings.episode_steps(cycle) > n:
         jump = abs(float(cycle.speed_mps[-1]) - float(cycle.speed_mps[0]))
         if jump > JOIN_TOLERANCE_MPS:
-            raise ValueError(
+            raise ParameterError(
                 f"cycle {cycle.name!r} ends at {cycle.speed_mps[-1]:.4g} m/s but starts at "
                 f"{cycle.speed_mps[0]:.4g} m/s: an episode of "
                 f"{settings.episode_steps(cycle)} s repeats it, so it must end at the speed it "
@@ -585,11 +587,11 @@ def parse_options(
     if options is None:
         return None, None
     if not isinstance(options, Mapping):
-        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        raise ParameterError(f"options must be a dict, got {type(options).__name__}")
     valid = (*OPTION_KEYS, "reset_mask") if vector else OPTION_KEYS
     unknown = sorted(set(options) - set(valid))
     if unknown:
-        raise ValueError(
+        raise ParameterError(
             f"unknown reset option(s) {', '.join(unknown)}; valid: {', '.join(valid)}"
         )
     cycles = None

@@ -582,7 +582,8 @@ sum). Per-distance figures are NaN for an episode without distance.
 | `equivalence_factor_feedback` | `{equivalence_factor_feedback!r}` | (s0, kp, kp_end): the `"equivalence_factor"` action corrects this adaptive ECMS (see Action Space); None: it sets s alone |
 | `stop_decel_mps2` | `{stop_decel_mps2!r}` | the deceleration [m/s²] of the reference stop over which R(v), the SOC a stop from v returns, is measured (the `soc-feedback` reward's and the feedback's SOC_ref); None: `hev_gym.envs.common.REFERENCE_STOP_DECEL_MPS2` |
 
-Invalid arguments raise `ValueError` naming what was wrong and what is valid.
+Invalid arguments raise `hev_gym.errors.ParameterError` (a `ValueError`) naming what was
+wrong and what is valid.
 
 ## Vectorized environment
 

@@ -24,6 +24,7 @@ from hev_gym.envs.common import (
     write_time_fields,
 )
 from hev_gym.envs.observation import FieldSpec, Normaliser, observation_index
+from hev_gym.errors import ParameterError
 
 __all__ = ["ObservationReader", "env_settings", "trace_observations"]
 
@@ -52,7 +53,7 @@ def env_settings(env: Any) -> EnvSettings:
         if nxt is None:
             break
         obj = nxt
-    raise ValueError(
+    raise ParameterError(
         "not a hev_gym/PowerManager-v0 env (or a wrapper of one): found no EnvSettings "
         f"through {' -> '.join(seen)}"
     )
@@ -95,7 +96,7 @@ def trace_observations(settings: EnvSettings) -> np.ndarray:
     """
     tables = CycleTables(settings)
     if tables.speed.size > TRACE_OBSERVATIONS_MAX:
-        raise ValueError(f"trace_observations: {tables.speed.size:,} samples, more than "
+        raise ParameterError(f"trace_observations: {tables.speed.size:,} samples, more than "
                          f"{TRACE_OBSERVATIONS_MAX:,}")
     normalise = Normaliser(settings.fields, NormalisedTables.FIELDS)
     ntab = NormalisedTables.build(normalise, tables, settings.preview_s > 0)

@@ -79,6 +79,8 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from hev_gym.errors import ParameterError
+
 __all__ = [
     "END_WINDOW_FRAC",
     "REWARD_FAMILIES",
@@ -190,19 +192,20 @@ class RewardFamily:
         w = dict(self.default_weights)
         if weights is not None:
             if not isinstance(weights, Mapping):
-                raise ValueError(
+                raise ParameterError(
                     f"reward_weights must be a dict of term name -> weight, got "
                     f"{type(weights).__name__}"
                 )
             unknown = sorted(set(weights) - set(self.terms))
             if unknown:
-                raise ValueError(
+                raise ParameterError(
                     f"reward_weights: unknown term(s) {', '.join(map(repr, unknown))} for reward "
                     f"{self.name!r}; valid: {', '.join(self.terms)}"
                 )
             for k, v in weights.items():
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise ValueError(f"reward_weights[{k!r}] must be a finite number, got {v!r}")
+                    raise ParameterError(
+                        f"reward_weights[{k!r}] must be a finite number, got {v!r}")
                 w[k] = float(v)
         #: the weights by term name (``w.fuel``), as the formulas read them
         self.w = SimpleNamespace(**w)
@@ -351,7 +354,7 @@ def make_reward(
     """The reward family ``name`` (a key of :data:`REWARD_FAMILIES`) with ``weights``
     overriding its defaults."""
     if not isinstance(name, str) or name not in REWARD_FAMILIES:
-        raise ValueError(
+        raise ParameterError(
             f"unknown reward {name!r}; valid: {', '.join(REWARD_FAMILIES)}"
         )
     return REWARD_FAMILIES[name](context, weights)

@@ -51,6 +51,7 @@ from hev_gym.envs.common import (
     write_time_fields,
 )
 from hev_gym.envs.reward import Interval
+from hev_gym.errors import ParameterError
 from hev_gym.plant.core import STANDSTILL
 
 __all__ = ["PowerManagerVectorEnv"]
@@ -81,7 +82,7 @@ class PowerManagerVectorEnv(VectorEnv):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not (
             1 <= num_envs <= MAX_NUM_ENVS
         ):
-            raise ValueError(f"num_envs must be a whole number >= 1 and at most "
+            raise ParameterError(f"num_envs must be a whole number >= 1 and at most "
                              f"{MAX_NUM_ENVS:,} (each sub-env holds state of its own), got "
                              f"{num_envs!r}")
         self.num_envs = int(num_envs)
@@ -172,14 +173,14 @@ class PowerManagerVectorEnv(VectorEnv):
         else:
             seeds = list(seed)
             if len(seeds) != n:
-                raise ValueError(
+                raise ParameterError(
                     f"seed: a list of seeds must have num_envs={n} entries, got {len(seeds)}"
                 )
         mask = np.ones(n, dtype=bool)
         if options is not None and "reset_mask" in options:
             mask = np.asarray(options["reset_mask"])
             if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
-                raise ValueError(
+                raise ParameterError(
                     f"options['reset_mask'] must be a bool array of shape ({n},) with at least "
                     f"one True, got {options['reset_mask']!r}"
                 )
