@@ -20,7 +20,7 @@ median ratio DIR / this of adjacent runs. ``DIR`` must import as ``hev_gym`` wit
 ``PYTHONPATH=DIR``; for an unpacked ``git archive`` link the directories the install maps
 into the package::
 
-    old=$(mktemp -d); git archive c75e001 | tar -x -C "$old"
+    old=$(mktemp -d); git archive REV | tar -x -C "$old"
     for d in baselines agents experiments; do ln -s ../$d "$old/hev_gym/$d"; done
     ln -s ../cycles "$old/hev_gym/cycles_data"
     python benchmarks/bench_baselines.py --compare-with "$old"

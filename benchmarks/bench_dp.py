@@ -5,7 +5,7 @@ Prints the time of :func:`hev_gym.baselines.dp.solve_dp` for C-3 16 kW from SOC 
 machine/engine power split at 41 levels (``control="power_split"``) and three (EMA, GEN)
 action grids: 41 EMA levels x GEN 0 (41 control levels), 9 EMA x 5 GEN (45) and the thesis'
 5 x 5 (25); the median of repetitions, with its parts (setup, boundary lines, backward pass,
-forward pass) and the plant evaluations. The issue's target: under 2 s on NEDC at >= 401 SOC
+forward pass) and the plant evaluations. The target: under 2 s on NEDC at >= 401 SOC
 points x >= 41 control levels. ``--convergence`` adds the cost against the SOC grid
 (101 ... 1601 points) with the boundary-line method and the plain grid. ``--targets``
 times :func:`~hev_gym.baselines.dp.solve_dp_targets` on 12 final SOCs (0.755 ... 0.81, as the

@@ -42,8 +42,8 @@ CYCLES = {"urban": "THESIS-URBAN", "highway": "THESIS-HIGHWAY"}
 EMA_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 GEN_LEVELS = (0.2, 0.6, 1.0)
 #: The conventional van against the thesis' figures: (our cycle, thesis figure [L/100 km],
-#: what the figure is). The chapter-7 figures are compared on the thesis' cycle variants, as
-#: the issue asks, and on the official cycles, which they match far better (see summary).
+#: what the figure is). The chapter-7 figures are compared on the thesis' cycle variants and
+#: on the official cycles, which they match far better (see summary).
 CONVENTIONAL_COMPARISONS = (
     ("THESIS-URBAN", 8.72, "§7.3 / Table 7.4 urban"),
     ("THESIS-HIGHWAY", 9.02, "§7.3 / Table 7.4 highway"),
@@ -201,7 +201,7 @@ def _sweep_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def trend_checks(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The issue's trend checks, each with a verdict and the figures behind it."""
+    """The reproduction's trend checks, each with a verdict and the figures behind it."""
     sweep = _sweep_records(records)
     idx = {_key(r): r for r in sweep}
     checks: list[dict[str, Any]] = []
@@ -565,7 +565,7 @@ EXPLANATION = """## Why the numbers differ
   van on the *official* ECE-15, EUDC and NEDC (table above), not on the thesis' own 200 s
   urban profile, on which the thesis' elaborate model itself gives 11.13 L/100 km (Table 6.4)
   and ours gives within 5 % of that. We conclude the thesis computed the chapter-7
-  conventional figures on the official cycles. The issue's ±15 % check against the thesis
+  conventional figures on the official cycles. The ±15 % check against the thesis
   cycles therefore fails on THESIS-URBAN; on THESIS-HIGHWAY it fails because that cycle is our
   reconstruction (the original is unpublished): ours is milder than the thesis' (1 m/s² only
   up to 54 km/h, since a 55 kW van cannot sustain it at highway speed; docs/cycles.md).
@@ -618,7 +618,7 @@ EXPLANATION = """## Why the numbers differ
 #: allows (``ControlParams.ema_reference``; the evidence: docs/model.md, "What EMA is a fraction
 #: of"). The plant's default stays "wheel", the reading of the thesis' words.
 THESIS_EMA_REFERENCE = "rated-both"
-#: the configurations of the issue's first-step table (the rest are in the JSON)
+#: the configurations of the first-step table (the rest are in the JSON)
 FIRST_STEP_CONFIGS = ("P-2", "C-3", "SP-1", "C-2", "P-1")
 FIRST_STEP_TOLERANCE_L = 0.2
 
@@ -630,7 +630,7 @@ def thesis_semantics_params(params: PlantParams | None = None) -> PlantParams:
 
 
 def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
-    """How close the sweep's numbers are to the thesis' (the issue's measures): per cycle the
+    """How close the sweep's numbers are to the thesis' (the fidelity measures): per cycle the
     distribution of |ours / thesis - 1| over every fuel cell (median, 90th percentile), the
     fuel saved by the first EMA step (0 -> 25 %, urban) per configuration and rating, and the
     Spearman correlation of the ten hybrids' fuel at 16 kW, EMA 100 %; also the error over
@@ -671,7 +671,7 @@ def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
     out["first_step_within_tolerance"] = sum(d <= FIRST_STEP_TOLERANCE_L for d in diffs)
     out["first_step_max_error_l_per_100km"] = max(diffs)
     # how the first-step saving grows from the smallest to the largest rating, per
-    # configuration: the issue's "scales with the rating", apart from the base fuel
+    # configuration: the expected "scales with the rating", apart from the base fuel
     lo, hi = min(THESIS_EM_KW), max(THESIS_EM_KW)
     step = {(r["config"], r["em_kw"]): r for r in out["first_step"]}
     out["first_step_growth"] = [
@@ -687,7 +687,7 @@ def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def fidelity_markdown(by_semantics: Mapping[str, dict[str, Any]]) -> str:
-    """The issue's measures for each reading of EMA, side by side (``{label: fidelity}``)."""
+    """The fidelity measures for each reading of EMA, side by side (``{label: fidelity}``)."""
     labels = list(by_semantics)
     lines = [
         "## How close to the thesis' numbers: the default and the thesis semantics",

@@ -106,7 +106,7 @@ TRACE_CYCLES = {"train": "NEDC", "test": "WLTC-3B"}
 SLOWEST = ("ecms", "ecms-split", "dp")
 #: baselines whose traces are drawn, after each track's agent of the lowest seed
 TRACE_CONTROLLERS = ("dp", "thesis", "aecms-split")
-#: the issue's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
+#: the benchmark's targets: agent vs DP (SOC-corrected fuel, % above DP's) per set, and the
 #: agent's least saving against the thesis' power manager on both sets [%]
 TARGETS = {"dp": {"train": 5.0, "test": 8.0}, "thesis": 5.0}
 SETS = ("train", "test")
@@ -352,7 +352,7 @@ def _summary(summaries, config, set_name, controller) -> dict[str, Any] | None:
 
 
 def target_checks(summaries: list[dict[str, Any]], configs: Sequence[str]) -> list[dict[str, Any]]:
-    """The issue's targets for the agents, per configuration, from the set summaries:
+    """The benchmark's targets for the agents, per configuration, from the set summaries:
 
     * SOC-corrected fuel within 5 % of DP's on the training cycles and 8 % on the test cycles
       (mean over the set's cycles of the % above DP's charge-sustaining SOC-corrected fuel,

@@ -19,7 +19,7 @@ charge held --
 2. of those, the least mean ``percent_above_dp`` over the training set (ties: the smaller
    largest |ΔSOC|).
 
-The issue's target for ``aecms-split`` is fuel (within 2 % of DP); the strict
+The benchmark's target for ``aecms-split`` is fuel (within 2 % of DP); the strict
 charge-sustaining count (|ΔSOC| <= 0.01 on every cycle) is printed beside it: with the
 kinetic SOC reference, C-3 holds all five training cycles inside 0.01 only with kp = 80, at
 +4.0 % above DP. Prints the table of every candidate and the chosen pair per

@@ -178,7 +178,7 @@ def test_html_is_self_contained(quick_run):
 
 
 def test_target_checks_are_computed_from_the_table(quick_run):
-    """Recompute every check from results.csv alone, with the thresholds of the issue."""
+    """Recompute every check from results.csv alone, with the benchmark's thresholds."""
     doc = json.loads((quick_run / "results.json").read_text())
     rows = read_csv(quick_run / "results.csv")
     fuel = {(r["controller"], r["cycle"]): float(r["soc_corrected_fuel_l_per_100km"])

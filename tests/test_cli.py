@@ -409,7 +409,7 @@ def test_reproduce_appendix_a(appendix_a_reproduction):
     assert isinstance(checks, list) and len(checks) >= 5
     for c in checks:
         assert isinstance(c["check"], str) and isinstance(c["holds"], bool)
-    # the issue-14 measures, default and thesis semantics of EMA side by side
+    # the fidelity measures, default and thesis semantics of EMA side by side
     fid = summary["fidelity"]
     assert list(fid) == ["default (wheel)", "thesis semantics (rated-both)"]
     wheel, thesis = fid.values()
@@ -417,7 +417,7 @@ def test_reproduce_appendix_a(appendix_a_reproduction):
         assert set(f["cell_error"]) == {"urban", "highway"}
         assert len(f["first_step"]) == 30 and len(f["first_step_growth"]) == 10
         assert -1.0 <= f["ranking_spearman"]["urban"] <= 1.0
-    # the wheel reading's first EMA step saves the same whatever the rating (the issue's
+    # the wheel reading's first EMA step saves the same whatever the rating (the reproduction's
     # finding); the thesis semantics' grows with it
     step = {(r["config"], r["em_kw"]): r["ours_l_per_100km"] for r in wheel["first_step"]}
     assert step[("P-2", 16.0)] == pytest.approx(step[("P-2", 8.0)], abs=0.05)
