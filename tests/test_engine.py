@@ -121,6 +121,27 @@ def test_fuel_non_negative_and_finite_everywhere():
     assert np.all(np.isfinite(f)) and np.all(f >= 0.0)
 
 
+def test_willans_fuel_is_the_class_docstring_formula():
+    """The compiled fuel model (what ``fuel_rate_gps`` runs) against WillansEngine's
+    docstring, written out here in plain Python."""
+    a1, a2 = ENG.noload_coeffs_gps
+    b0, b1, b2 = ENG.willans_offset_gps
+    g00, g10, g20, g01, g11, g02 = ENG.inverse_efficiency
+    xi = ENG.idle_speed_radps / ENG.ref_speed_radps
+    rng = np.random.default_rng(3)
+    w = rng.uniform(0.0, 1.2 * ENG.max_speed_radps, 400)
+    t = rng.uniform(-20.0, 1.2 * ENG.peak_torque_nm, 400)
+    got = ENG.fuel_rate_gps(w, t)
+    for wk, tk, fk in zip(w, t, got):
+        wc = min(max(wk, ENG.idle_speed_radps), ENG.max_speed_radps)
+        tc = min(max(tk, 0.0), ENG.peak_torque_nm)
+        x, tau = wc / ENG.ref_speed_radps, tc / ENG.ref_torque_nm
+        noload = ENG.idle_fuel_gps + a1 * (x - xi) + a2 * (x * x - xi * xi)
+        willans = (b0 + b1 * x + b2 * x * x + tc * wc / ENG.lhv_j_per_g
+                   * (g00 + g10 * x + g20 * x * x + g01 * tau + g11 * x * tau + g02 * tau * tau))
+        assert fk == pytest.approx(max(noload, willans), rel=1e-12, abs=1e-14)
+
+
 def test_fuel_at_or_below_zero_torque_is_the_no_load_rate():
     w = np.linspace(ENG.idle_speed_radps, ENG.max_speed_radps, 50)[:, None]
     noload = ENG.fuel_rate_gps(w, 0.0)

@@ -192,11 +192,16 @@ class WillansEngine:
         d1, d2 = self.drag_coeffs_nm
         if np.any(x * (d1 + d2 * x) < 0.0):
             raise ParameterError(f"{where}.drag_coeffs_nm give a negative drag torque")
-        # the no-load floor must be >= 0 over the speed range, so that fuel >= 0 everywhere
+        # the two zero-torque lines of the class docstring: the no-load floor must be >= 0
+        # over the speed range (so that fuel >= 0 everywhere), and the Willans line's intercept
+        # at most the idle fuel at idle
+        a1, a2 = self.noload_coeffs_gps
+        b0, b1, b2 = self.willans_offset_gps
+        xi = self.idle_speed_radps / self.ref_speed_radps
         xs = np.linspace(self.idle_speed_radps, self.max_speed_radps, 65) / self.ref_speed_radps
-        if np.any(self._noload(xs) < 0.0):
+        if np.any(self.idle_fuel_gps + a1 * (xs - xi) + a2 * (xs * xs - xi * xi) < 0.0):
             raise ParameterError(f"{where}: the no-load fuel rate is negative in the speed range")
-        if self._willans(self.idle_speed_radps / self.ref_speed_radps, 0.0) > self.idle_fuel_gps:
+        if b0 + b1 * xi + b2 * xi * xi > self.idle_fuel_gps:
             raise ParameterError(
                 f"{where}: the Willans line lies above idle_fuel_gps at idle; idle fuel would not "
                 "be idle_fuel_gps"
@@ -209,50 +214,14 @@ class WillansEngine:
 
     # -- the model -------------------------------------------------------------------------
 
-    def _noload(self, x):
-        a1, a2 = self.noload_coeffs_gps
-        xi = self.idle_speed_radps / self.ref_speed_radps
-        c0 = self.idle_fuel_gps - xi * (a1 + a2 * xi)
-        m = a2 * x
-        m += a1
-        m *= x
-        m += c0
-        return m
-
-    def _willans(self, x, tau):
-        b0, b1, b2 = self.willans_offset_gps
-        g00, g10, g20, g01, g11, g02 = self.inverse_efficiency
-        k = self.ref_torque_nm * self.ref_speed_radps / self.lhv_j_per_g  # g/s at x = tau = 1
-        # (in place where possible: this is the hot path of every sweep)
-        g = g02 * tau  # inverse efficiency g00 + g10 x + g20 x^2 + tau (g01 + g11 x + g02 tau)
-        g = g + g11 * x
-        g += g01
-        g *= tau
-        s = g20 * x
-        s += g10
-        s *= x
-        s += g00
-        g += s
-        g *= x  # load part: k x tau g = T w g / LHV
-        g *= tau
-        g *= k
-        s = b2 * x
-        s += b1
-        s *= x
-        s += b0
-        g += s
-        return g
-
     def fuel_rate_gps(self, speed_radps, torque_nm):
-        """Fuel rate [g/s] of the fuelled engine; broadcasts; always >= the no-load rate >= 0."""
-        x = np.clip(speed_radps, self.idle_speed_radps, self.max_speed_radps)
-        x *= 1.0 / self.ref_speed_radps
-        tau = np.clip(torque_nm, 0.0, self.peak_torque_nm)
-        tau *= 1.0 / self.ref_torque_nm
-        fuel = self._willans(x, tau)
-        if isinstance(fuel, np.ndarray):
-            return np.maximum(fuel, self._noload(x), out=fuel)
-        return np.maximum(fuel, self._noload(x))
+        """Fuel rate [g/s] of the fuelled engine; broadcasts; always >= the no-load rate >= 0.
+
+        Computed by the compiled plant step's own fuel model
+        (:func:`hev_gym.plant.kernel.fuel_rate_gps`)."""
+        from hev_gym.plant import kernel  # (the kernel imports this module)
+
+        return kernel.fuel_rate_gps(self, speed_radps, torque_nm)
 
     def max_torque_nm(self, speed_radps):
         """Full-load torque [N·m]: the breakpoints linearly interpolated; 0 outside [idle, max]."""
@@ -434,18 +403,11 @@ class MapEngine:
     # -- the model -------------------------------------------------------------------------
 
     def fuel_rate_gps(self, speed_radps, torque_nm):
-        """Fuel rate [g/s], bilinear in the map with clamping (see the class docstring)."""
-        s, t, f = self.speed_axis_radps, self.torque_axis_nm, self.fuel_map_gps
-        w = np.clip(speed_radps, max(self.idle_speed_radps, s[0]), min(self.max_speed_radps, s[-1]))
-        q = np.clip(torque_nm, min(max(t[0], 0.0), t[-1]), t[-1])
-        i = np.clip(np.searchsorted(s, w, side="right") - 1, 0, s.size - 2)
-        j = np.clip(np.searchsorted(t, q, side="right") - 1, 0, t.size - 2)
-        u = (w - s[i]) / (s[i + 1] - s[i])
-        v = (q - t[j]) / (t[j + 1] - t[j])
-        lo = f[i, j] + v * (f[i, j + 1] - f[i, j])
-        hi = f[i + 1, j] + v * (f[i + 1, j + 1] - f[i + 1, j])
-        out = lo + u * (hi - lo)
-        return np.maximum(out, 0.0)  # rounding guard only: a convex combination of values >= 0
+        """Fuel rate [g/s], bilinear in the map with clamping (see the class docstring), by the
+        compiled plant step's own fuel model (:func:`hev_gym.plant.kernel.fuel_rate_gps`)."""
+        from hev_gym.plant import kernel  # (the kernel imports this module)
+
+        return kernel.fuel_rate_gps(self, speed_radps, torque_nm)
 
     def max_torque_nm(self, speed_radps):
         """Full-load torque [N·m], linear in the curve, 0 outside ``[idle, max]`` speed."""

@@ -220,7 +220,7 @@ def _searchsorted_right(xs, x):
 @njit(**_JIT)
 def _fuel_gps(c, emap, w, t):
     """The engine's fuel rate [g/s] at shaft speed ``w`` and torque ``t``."""
-    if c[C_ENGINE_KIND] == ENGINE_WILLANS:  # WillansEngine.fuel_rate_gps
+    if c[C_ENGINE_KIND] == ENGINE_WILLANS:  # the model of WillansEngine's docstring
         lo = c[C_W_LO]
         hi = c[C_W_HI]
         peak = c[C_W_PEAK]
@@ -239,7 +239,7 @@ def _fuel_gps(c, emap, w, t):
         g += (c[C_W_B2] * x + c[C_W_B1]) * x + c[C_W_B0]
         noload = (c[C_W_A2] * x + c[C_W_A1]) * x + c[C_W_C0]
         return g if g > noload else noload
-    # MapEngine.fuel_rate_gps: bilinear with clamping
+    # the measured map (MapEngine's docstring): bilinear with clamping
     ns = emap.shape[0] - 1
     nt = emap.shape[1] - 1
     s = emap[1:, 0]
@@ -1267,6 +1267,59 @@ def kin_table(kn, present: np.ndarray) -> np.ndarray:
 _ABSENT_KIN = {"eta_path": 1.0}
 
 
+def engine_constants(eng, c: np.ndarray) -> np.ndarray:
+    """Write the fuel model of ``eng`` (a :class:`WillansEngine` or :class:`MapEngine`) into
+    ``c`` (its ``C_ENGINE_KIND``, ``C_W_*`` or ``C_MAP_*`` entries); return its map table
+    ``emap`` (speeds down the first column, torques along the first row; 3 x 3 zeros for the
+    Willans model), as :func:`_fuel_gps` reads them."""
+    emap = np.zeros((3, 3))
+    if type(eng) is WillansEngine:
+        c[C_ENGINE_KIND] = ENGINE_WILLANS
+        c[C_W_LO], c[C_W_HI] = eng.idle_speed_radps, eng.max_speed_radps
+        c[C_W_INV_REF_W] = 1.0 / eng.ref_speed_radps
+        c[C_W_INV_REF_T] = 1.0 / eng.ref_torque_nm
+        c[C_W_PEAK] = eng.peak_torque_nm
+        a1, a2 = eng.noload_coeffs_gps
+        xi = eng.idle_speed_radps / eng.ref_speed_radps
+        c[C_W_A1], c[C_W_A2] = a1, a2
+        c[C_W_C0] = eng.idle_fuel_gps - xi * (a1 + a2 * xi)
+        c[C_W_B0], c[C_W_B1], c[C_W_B2] = eng.willans_offset_gps
+        (c[C_W_G00], c[C_W_G10], c[C_W_G20], c[C_W_G01], c[C_W_G11],
+         c[C_W_G02]) = eng.inverse_efficiency
+        c[C_W_K] = eng.ref_torque_nm * eng.ref_speed_radps / eng.lhv_j_per_g
+    else:
+        c[C_ENGINE_KIND] = ENGINE_MAP
+        s, t = np.asarray(eng.speed_axis_radps, float), np.asarray(eng.torque_axis_nm, float)
+        emap = np.zeros((s.size + 1, t.size + 1))
+        emap[1:, 0], emap[0, 1:] = s, t
+        emap[1:, 1:] = eng.fuel_map_gps
+        c[C_MAP_W_LO] = max(eng.idle_speed_radps, s[0])
+        c[C_MAP_W_HI] = min(eng.max_speed_radps, s[-1])
+        c[C_MAP_T_LO] = min(max(t[0], 0.0), t[-1])
+        c[C_MAP_T_HI] = t[-1]
+    return emap
+
+
+@njit(**_JIT)
+def _fuel_rates(c, emap, speed_radps, torque_nm, out):
+    for i in range(out.shape[0]):
+        out[i] = _fuel_gps(c, emap, speed_radps[i], torque_nm[i])
+
+
+def fuel_rate_gps(eng, speed_radps, torque_nm):
+    """The fuel rate [g/s] of ``eng`` at each (speed [rad/s], torque [N·m]), broadcast (a
+    numpy scalar for scalars): the plant step's own :func:`_fuel_gps`, which the engine
+    models' ``fuel_rate_gps`` call."""
+    c = np.zeros(C_SIZE)
+    emap = engine_constants(eng, c)
+    w, t = np.broadcast_arrays(np.asarray(speed_radps, dtype=float),
+                               np.asarray(torque_nm, dtype=float))
+    out = np.empty(w.shape)
+    _fuel_rates(c, emap, np.ascontiguousarray(w).reshape(-1),
+                np.ascontiguousarray(t).reshape(-1), out.reshape(-1))
+    return out[()]
+
+
 def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
     """``par`` (see the module docstring) of vehicle ``j`` of ``plant`` (a
     :class:`~hev_gym.plant.core.Plant`) for steps of ``dt_s``."""
@@ -1309,31 +1362,7 @@ def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
     rint = np.zeros((3, 2))
     if bat.model != "ideal":
         rint = np.array([bat.rint_soc, bat.rint_ocv_v, bat.rint_resistance_ohm], dtype=float)
-    emap = np.zeros((3, 3))
-    if type(eng) is WillansEngine:
-        c[C_ENGINE_KIND] = ENGINE_WILLANS
-        c[C_W_LO], c[C_W_HI] = eng.idle_speed_radps, eng.max_speed_radps
-        c[C_W_INV_REF_W] = 1.0 / eng.ref_speed_radps
-        c[C_W_INV_REF_T] = 1.0 / eng.ref_torque_nm
-        c[C_W_PEAK] = eng.peak_torque_nm
-        a1, a2 = eng.noload_coeffs_gps
-        xi = eng.idle_speed_radps / eng.ref_speed_radps
-        c[C_W_A1], c[C_W_A2] = a1, a2
-        c[C_W_C0] = eng.idle_fuel_gps - xi * (a1 + a2 * xi)
-        c[C_W_B0], c[C_W_B1], c[C_W_B2] = eng.willans_offset_gps
-        (c[C_W_G00], c[C_W_G10], c[C_W_G20], c[C_W_G01], c[C_W_G11],
-         c[C_W_G02]) = eng.inverse_efficiency
-        c[C_W_K] = eng.ref_torque_nm * eng.ref_speed_radps / eng.lhv_j_per_g
-    else:
-        c[C_ENGINE_KIND] = ENGINE_MAP
-        s, t = np.asarray(eng.speed_axis_radps, float), np.asarray(eng.torque_axis_nm, float)
-        emap = np.zeros((s.size + 1, t.size + 1))
-        emap[1:, 0], emap[0, 1:] = s, t
-        emap[1:, 1:] = eng.fuel_map_gps
-        c[C_MAP_W_LO] = max(eng.idle_speed_radps, s[0])
-        c[C_MAP_W_HI] = min(eng.max_speed_radps, s[-1])
-        c[C_MAP_T_LO] = min(max(t[0], 0.0), t[-1])
-        c[C_MAP_T_HI] = t[-1]
+    emap = engine_constants(eng, c)
     c[C_NK] = nk
     c[C_RINT_LEN] = rint.shape[1]
     c[C_MAP_ROWS], c[C_MAP_COLS] = emap.shape

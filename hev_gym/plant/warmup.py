@@ -52,6 +52,7 @@ def _one_vehicle() -> None:
                            np.zeros(2), kernel.MODE_EMA_GEN, *out)
     commands.engine_share_command_w_array(-1000.0, 1000.0, 0.5, False)
     commands.engine_share_of_command_array(-1000.0, 1000.0, 0.0, False)
+    kernel.fuel_rate_gps(one.stepper.plant.engine, 200.0, 50.0)  # (the engine models')
 
 
 def _batch():
