@@ -308,6 +308,16 @@ def _gen_curtailed(slot, m, rec, gen_request, gen_phase):
     rec[F_GEN_CURTAILED] = _max(gen_request - given, 0.0)
 
 
+@njit(inline="always", **_JIT)
+def _fit_scale(link_max, elec):
+    """The factor, at most 1, that brings the DC-link power ``elec`` the machines ask for
+    within ``link_max`` (1 when they ask for none)."""
+    scale = (link_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0) + (
+        1.0 if elec <= _TINY_W else 0.0
+    )
+    return scale if scale < 1.0 else 1.0
+
+
 @njit(**_JIT)
 def _fit_charge(slot, mech, link_max):
     """In place: scale generating magnitudes ``mech`` to what the battery takes."""
@@ -315,11 +325,7 @@ def _fit_charge(slot, mech, link_max):
     elec = 0.0
     for k in range(nk):
         elec += mech[k] * slot[S_EFF, k]
-    scale = (link_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0) + (
-        1.0 if elec <= _TINY_W else 0.0
-    )
-    if not scale < 1.0:
-        scale = 1.0
+    scale = _fit_scale(link_max, elec)
     for k in range(nk):
         mech[k] *= scale
 
@@ -705,11 +711,7 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, level, rec):
             elec = 0.0
             for k in range(nk):
                 elec += assist[k] / slot[S_EFF, k]
-            scale = (link_dis_max / elec if (elec > _TINY_W or elec < -_TINY_W) else 0.0) + (
-                1.0 if elec <= _TINY_W else 0.0
-            )
-            if not scale < 1.0:
-                scale = 1.0
+            scale = _fit_scale(link_dis_max, elec)
             for k in range(nk):
                 if slot[S_PRESENT, k] != 0.0:
                     m[k] += assist[k] * scale
