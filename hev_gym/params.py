@@ -188,8 +188,17 @@ def check_int(name: str, value: Any, low: int, high: int) -> int:
 
 
 def comma_list(text: str) -> list[str]:
-    """The items of a comma-separated command-line list, stripped, empty ones dropped."""
-    return [item for item in (x.strip() for x in text.split(",")) if item]
+    """The items of a comma-separated command-line list, stripped; ``[]`` for a list with no
+    item (each command then says what it needs). An empty item beside others
+    (``ECE-15,,NEDC``, a trailing comma) is a ParameterError: it is a typo, never dropped."""
+    items = [x.strip() for x in text.split(",")]
+    if not any(items):
+        return []
+    if not all(items):
+        where = next(i for i, item in enumerate(items, 1) if not item)
+        raise ParameterError(f"item {where} of the comma-separated list {text!r} is empty; "
+                             "separate the items by single commas, with none at either end")
+    return items
 
 
 def comma_numbers(name: str, text: str, what: str = "numbers") -> list[float]:

@@ -70,6 +70,9 @@ def test_resolve_cycles():
         resolve_cycles("NEDC,NOPE")
     with pytest.raises(ParameterError, match="no cycles"):
         resolve_cycles(" , ")
+    for typo in ("ECE-15,,NEDC", "ECE-15,NEDC,", ",ECE-15"):  # refused, never dropped
+        with pytest.raises(ParameterError, match="comma-separated list .* is empty"):
+            resolve_cycles(typo)
 
 
 def test_resolve_cycles_takes_cycle_files(tmp_path, monkeypatch):

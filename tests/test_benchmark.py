@@ -358,6 +358,9 @@ def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
         (["--agents", "MISSING"], "not a directory"),
         (["--agents", "EMPTY"], "no agent named C-3_16kW_s<seed>.zip"),
         (["--controllers", "dp,magic"], "unknown controller(s) magic"),
+        # the one rule of every comma-separated option: an empty item is a typo, refused
+        (["--configs", "C-3,,P-4"], "item 2 of the comma-separated list 'C-3,,P-4' is empty"),
+        (["--controllers", "dp,"], "item 2 of the comma-separated list 'dp,' is empty"),
         (["--train-cycles", "NEDC", "--test-cycles", "NEDC"], "in both the train and the test"),
         (["--test-cycles", "MARS"], "unknown cycle or cycle set 'MARS'"),
         (["--em-kw", "-3"], "--em-kw must be a number in (0, 1000] kW"),

@@ -72,13 +72,20 @@ def test_a_bad_argument_is_one_line_and_exit_2(capsys):
 
 def test_comma_lists_of_the_scripts(capsys):
     """Both study scripts read their comma-separated options with one rule
-    (hev_gym.params.comma_list / comma_numbers): items stripped, empty ones dropped, a
-    non-number refused with the option's list in the message."""
+    (hev_gym.params.comma_list / comma_numbers): items stripped, an empty one beside others
+    refused (a typo), a non-number refused with the option's list in the message."""
+    from hev_gym.errors import ParameterError
     from hev_gym.experiments import tune_aecms_split
     from hev_gym.params import comma_list, comma_numbers
 
-    assert comma_list(" C-3, ,P-4 ,") == ["C-3", "P-4"]
-    assert comma_numbers("--x", "1, 2.5,") == [1.0, 2.5]
+    assert comma_list(" C-3 ,P-4 ") == ["C-3", "P-4"]
+    assert comma_list("") == comma_list(" , ") == []  # nothing given: each command says what
+    with pytest.raises(ParameterError, match="item 2 of the comma-separated list ' C-3, ,P-4' "
+                                             "is empty"):
+        comma_list(" C-3, ,P-4")
+    assert comma_numbers("--x", "1, 2.5") == [1.0, 2.5]
+    with pytest.raises(ParameterError, match="--x must be comma-separated numbers, got '1,'"):
+        comma_numbers("--x", "1,")
     assert tune_aecms_split._floats("2.6, 3") == (2.6, 3.0)
     with pytest.raises(SystemExit) as exc:
         tune_aecms_split.main(["--s0", "2.6,high"])
