@@ -110,7 +110,7 @@ class TrainConfig:
                 f"algo {self.algo!r} acts on the thesis' discrete (EMA, GEN) grid: [env] "
                 f"action_type must be 'ema_gen', got {self.env['action_type']!r}"
             )
-        _check_model_kwargs(self.algo, self.model)
+        _check_model_kwargs(self.algo, self.model, self.num_envs, _observation_size(self.env))
         if not isinstance(self.warm_start, str):
             raise ParameterError(f"warm_start must be a baseline's name or '', got "
                                  f"{self.warm_start!r}")
@@ -139,10 +139,12 @@ def algo_class(algo: str):
     return getattr(stable_baselines3, ALGOS[algo])
 
 
-def _check_model_kwargs(algo: str, model: Mapping[str, Any]) -> None:
+def _check_model_kwargs(algo: str, model: Mapping[str, Any], num_envs: int = 1,
+                        obs_size: int = 7) -> None:
     if not isinstance(model, Mapping):
         raise ParameterError(f"[model] must be a table, got {type(model).__name__}")
-    params = inspect.signature(algo_class(algo).__init__).parameters
+    # the class's signature, not __init__'s: it leaves out `self`
+    params = inspect.signature(algo_class(algo)).parameters
     # set by the training run itself
     reserved = {"env", "seed", "tensorboard_log", "verbose", "device", "_init_setup_model"}
     valid = sorted(set(params) - reserved)
@@ -155,6 +157,80 @@ def _check_model_kwargs(algo: str, model: Mapping[str, Any]) -> None:
     kwargs = model.get("policy_kwargs", {})
     if isinstance(kwargs, Mapping) and "net_arch" in kwargs:
         _check_net_arch(kwargs["net_arch"])
+    if isinstance(kwargs, Mapping) and "n_critics" in kwargs:
+        _check_at_most("[model.policy_kwargs] n_critics", kwargs["n_critics"], MAX_CRITICS,
+                       "each a Q network of net_arch")
+    _check_buffers(algo, model, params, num_envs, obs_size)
+
+
+#: the most memory each buffer sized by [model] may take: PPO's rollout buffer (n_steps x
+#: num_envs rows), an off-policy algorithm's replay buffer (buffer_size rows), one minibatch
+#: (batch_size rows) and its n-step returns (batch_size x n_steps, off-policy). The shipped
+#: files' buffers take 1 MB (PPO) and 25 MB (SAC, TD3, DQN).
+MAX_BUFFER_BYTES = 4 << 30
+#: the most critics (Q networks) of SAC's and TD3's policy (SB3's default: 2)
+MAX_CRITICS = 64
+#: bytes per buffer row beside the observation's float32s: the action (at most two
+#: elements, int64 for DQN's discrete one) and PPO's six float32 scalars (reward, return,
+#: episode start, value, log-probability, advantage), or a replay buffer's three (reward,
+#: done, timeout)
+_ACTION_BYTES = 2 * 8
+#: the n-step returns of an off-policy algorithm (its [model] n_steps > 1): index, reward and
+#: mask arrays of batch_size x n_steps elements per update, about this many bytes per element
+_N_STEP_BYTES = 32
+
+
+def _observation_size(env: Mapping[str, Any]) -> int:
+    """The observation elements of an env with the [env] options ``env`` (its speed preview
+    and Book Keeper's statistics; an invalid option counts as absent: the env refuses it)."""
+    from hev_gym.envs.observation import observation_fields
+
+    preview = env.get("preview_s", 0)
+    if isinstance(preview, bool) or not isinstance(preview, int) or preview < 0:
+        preview = 0
+    elif preview:
+        from hev_gym.envs.common import MAX_PREVIEW_S
+
+        preview = min(preview, MAX_PREVIEW_S)
+    return sum(f.size for f in observation_fields(env.get("book_keeper") is True, preview))
+
+
+def _check_at_most(key: str, value: Any, bound: int, why: str) -> None:
+    """Refuse a number ``value`` of ``key`` above ``bound`` (other values are SB3's to check)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value > bound:
+        raise ParameterError(f"{key} must be at most {bound:,} ({why}), got {value!r}")
+
+
+def _check_buffers(algo: str, model: Mapping[str, Any], params: Mapping[str, Any],
+                   num_envs: int, obs_size: int) -> None:
+    """Refuse [model] values whose buffers would take more than :data:`MAX_BUFFER_BYTES`,
+    before SB3 allocates them."""
+    def given(key: str) -> Any:  # the file's value, or SB3's default
+        return model.get(key, params[key].default if key in params else None)
+
+    def count(key: str) -> int:  # as a factor of another bound (SB3 refuses a bad one)
+        v = given(key)
+        return int(v) if isinstance(v, (int, float)) and not isinstance(v, bool) \
+            and 1 <= v <= MAX_BUFFER_BYTES else 1
+
+    budget = f"{MAX_BUFFER_BYTES / 2**30:g} GiB"
+    if algo == "ppo":
+        row = 4 * obs_size + _ACTION_BYTES + 6 * 4
+        _check_at_most("[model] n_steps", given("n_steps"), MAX_BUFFER_BYTES // (row * num_envs),
+                       f"the rollout buffer: n_steps x num_envs ({num_envs}) rows of {row} bytes, "
+                       f"at most {budget}")
+        _check_at_most("[model] batch_size", given("batch_size"), MAX_BUFFER_BYTES // row,
+                       f"a minibatch: rows of {row} bytes, at most {budget}")
+        return
+    row = 2 * 4 * obs_size + _ACTION_BYTES + 3 * 4
+    _check_at_most("[model] buffer_size", given("buffer_size"), MAX_BUFFER_BYTES // row,
+                   f"the replay buffer: rows of {row} bytes, at most {budget}")
+    _check_at_most("[model] batch_size", given("batch_size"), MAX_BUFFER_BYTES // row,
+                   f"a sampled minibatch: rows of {row} bytes, at most {budget}")
+    _check_at_most("[model] n_steps", given("n_steps"),
+                   MAX_BUFFER_BYTES // (_N_STEP_BYTES * count("batch_size")),
+                   f"the n-step returns of a minibatch of batch_size {count('batch_size')}: "
+                   f"{_N_STEP_BYTES} bytes per step of each, at most {budget}")
 
 
 #: the most weights between the hidden layers of one network (net_arch): 4e7 (160 MB of

@@ -134,6 +134,53 @@ def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
         load_train_config("ppo", p)
 
 
+def test_unknown_model_key_lists_only_the_algorithms_arguments(tmp_path):
+    """The valid [model] keys are the SB3 class's own arguments, less those the run sets
+    (and never the ``self`` of its ``__init__``)."""
+    p = tmp_path / "h.toml"
+    for key in ("foo", "self"):
+        p.write_text(f'algo = "ppo"\n[model]\n{key} = 1\n', encoding="utf-8")
+        with pytest.raises(ParameterError, match=f"unknown or reserved PPO argument.s. {key};"
+                           ) as exc:
+            load_train_config("ppo", p)
+        valid = str(exc.value).split("valid: ")[1].split(", ")
+        assert "n_steps" in valid and "stats_window_size" in valid
+        assert not {"self", "env", "seed", "device", "_init_setup_model"} & set(valid)
+
+
+@pytest.mark.parametrize(("algo", "model", "env", "message"), [
+    ("ppo", "n_steps = 1000000000", "",
+     r"\[model\] n_steps must be at most 1,973,790 \(the rollout buffer: n_steps x num_envs "
+     r"\(32\) rows of 68 bytes, at most 4 GiB\), got 1000000000"),
+    ("ppo", "batch_size = 1000000000000", "", r"\[model\] batch_size must be at most 63,161,283"),
+    ("sac", "buffer_size = 1000000000000", "",
+     r"\[model\] buffer_size must be at most 51,130,563 \(the replay buffer"),
+    ("td3", "batch_size = 1000000000000", "", r"\[model\] batch_size must be at most 51,130,563"),
+    ("dqn", "n_steps = 1000000000", "", r"\[model\] n_steps must be at most 524,288"),
+    ("sac", "policy_kwargs = {n_critics = 1000000000}", "", "n_critics must be at most 64"),
+    # the observation's size counts: a 3600 s speed preview makes each row 3599 floats longer
+    ("ppo", "n_steps = 20000", "preview_s = 3600", r"n_steps must be at most 9,276 "),
+])
+def test_buffers_beyond_the_memory_budget_are_refused(tmp_path, algo, model, env, message):
+    """[model] values that size an allocation are bounded by MAX_BUFFER_BYTES before SB3
+    allocates (it would raise numpy's _ArrayMemoryError, or be killed filling the buffer)."""
+    from hev_gym.agents.config import MAX_BUFFER_BYTES
+
+    assert MAX_BUFFER_BYTES == 4 << 30
+    p = tmp_path / "h.toml"
+    p.write_text(f'algo = "{algo}"\n[env]\n{env}\n[model]\n{model}\n', encoding="utf-8")
+    with pytest.raises(ParameterError, match=message):
+        load_train_config(algo, p)
+    # the shipped files, and values up to each bound, load
+    load_train_config(algo)
+    key, _, value = model.partition(" = ")
+    if key != "policy_kwargs":
+        bound = int(message.split("at most ")[1].split(" ")[0].replace(",", ""))
+        p.write_text(f'algo = "{algo}"\n[env]\n{env}\n[model]\n{key} = {bound}\n',
+                     encoding="utf-8")
+        assert load_train_config(algo, p).model[key] == bound
+
+
 def test_dqn_needs_the_discrete_ema_gen_grid(tmp_path):
     p = tmp_path / "h.toml"
     p.write_text('algo = "dqn"\n[env]\naction_type = "power_split"\n', encoding="utf-8")

@@ -721,6 +721,8 @@ def test_a_vector_env_error_message_is_one_line():
 @pytest.mark.parametrize(("text", "fragment"), [
     ("num_envs = 1000000000\n", "num_envs must be an integer in [1, 4096]"),  # not 26 GiB
     ("[model]\nn_steps = -1\n", "[model] of the hyper-parameters"),  # not SB3's AssertionError
+    # not numpy's _ArrayMemoryError (a rollout buffer of 2 TiB)
+    ("[model]\nn_steps = 1000000000\n", "[model] n_steps must be at most 1,973,790"),
 ])
 def test_hyperparameters_sb3_would_choke_on_are_one_line(tmp_path, capsys, text, fragment):
     pytest.importorskip("stable_baselines3")
