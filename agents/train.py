@@ -24,9 +24,16 @@ directory holds everything a run needs and produces:
 ``tensorboard/``           SB3's training scalars and the learning-curve figures
 =========================  ============================================================
 
-``resume=True`` continues an interrupted run from ``latest.json`` up to ``timesteps`` in
-all (the step count continues; the settings must be the same). An interrupted run (Ctrl-C)
-writes a checkpoint first. The same seed gives the same agent on the same machine (the
+``resume=True`` continues a run up to ``timesteps`` in all (the step count continues; the
+settings must be the same): an interrupted run from ``latest.json``, a finished one from its
+``model.zip`` when no checkpoint is newer (SAC's, TD3's and DQN's replay buffer is not kept
+with it: it starts empty and refills for ``learning_starts`` steps before the updates resume).
+A run directory with neither is refused, never trained again from step 0. An interrupted run
+(Ctrl-C) writes a checkpoint first.
+
+``timesteps`` is rounded up to whole rollouts, as stable-baselines3 trains: ``num_envs`` x
+``n_steps`` env steps for PPO, ``num_envs`` x ``train_freq`` for SAC, TD3 and DQN
+(:func:`rollout_steps`). The same seed gives the same agent on the same machine (the
 learner runs single-threaded; tested); a resumed run is reproducible too, but is not the
 uninterrupted run's twin (the env restarts its episodes at the resume).
 """
@@ -36,26 +43,28 @@ from __future__ import annotations
 import contextlib
 import csv
 import datetime as _dt
+import inspect
 import io
 import json
 import math
 import os
 import subprocess
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hev_gym.agents.artifact import Agent, one_torch_thread, save_agent
+from hev_gym.agents.artifact import Agent, one_torch_thread, read_metadata, save_agent
 from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles, training_cycles
 from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
 
-__all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env", "train"]
+__all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env",
+           "rollout_steps", "train"]
 
 ENV_ID = "hev_gym/PowerManager-v0"
 EVAL_SOC_INIT = 0.8
@@ -292,6 +301,28 @@ class _Run:
                                  f"{self.ckpt_dir} to start over")
         return latest
 
+    def resume_source(self) -> dict[str, Any]:
+        """What ``--resume`` loads: ``steps``, ``path`` and (off-policy) ``replay_buffer``.
+        The newest complete checkpoint, or the finished ``model.zip`` where no checkpoint is
+        as new (a run that finished before its first checkpoint, or past its last)."""
+        latest = self.latest()
+        final = self.out / "model.zip"
+        if final.is_file():
+            steps = read_metadata(final).get("timesteps")
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+                raise ParameterError(f"{final} records no step count; cannot resume from it")
+            if latest is None or steps > latest["steps"]:
+                return {"steps": steps, "path": final, "finished": True}
+        if latest is None:
+            raise ParameterError(
+                f"nothing to resume from in {self.out}: no checkpoint (one is written every "
+                f"{self.cfg.checkpoint_every_steps} steps and on Ctrl-C) and no finished "
+                "model.zip; train without --resume into another --out, or delete "
+                f"{self.out} to start over")
+        return {"steps": latest["steps"], "path": self.ckpt_dir / latest["file"],
+                "replay_buffer": (self.ckpt_dir / latest["replay_buffer"]
+                                  if latest.get("replay_buffer") else None)}
+
     def checkpoint(self, model: Any) -> None:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         n = int(model.num_timesteps)
@@ -390,6 +421,38 @@ def _check_resume(out: Path, identity: dict[str, Any]) -> dict[str, Any]:
     return prev
 
 
+def rollout_steps(model: Any) -> tuple[int, str] | None:
+    """The env steps ``model`` trains in whole units of, and how they are made up: one
+    rollout (``num_envs`` x ``n_steps``) of an on-policy algorithm, ``num_envs`` x
+    ``train_freq`` steps of an off-policy one; None for a ``train_freq`` counted in episodes
+    (its steps are not known in advance)."""
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.type_aliases import TrainFrequencyUnit
+
+    n_envs = int(model.n_envs)
+    if isinstance(model, OnPolicyAlgorithm):
+        per_env = int(model.n_steps)
+    else:
+        freq = model.train_freq
+        if freq.unit != TrainFrequencyUnit.STEP:
+            return None
+        per_env = int(freq.frequency)
+    steps = "step" if per_env == 1 else "steps"
+    return n_envs * per_env, f"{n_envs} envs x {per_env} {steps}"
+
+
+def _rounding_note(model: Any, timesteps: int, done: int) -> str | None:
+    """The line that says ``timesteps`` trains more steps (whole rollouts), or None."""
+    unit = rollout_steps(model)
+    remaining = timesteps - done
+    if unit is None or remaining <= 0 or remaining % unit[0] == 0:
+        return None
+    total = done + -(-remaining // unit[0]) * unit[0]
+    asked = f"--timesteps {timesteps}" + (f" less the {done} done" if done else "")
+    how = "is less than" if remaining < unit[0] else "is not a multiple of"
+    return f"{asked} {how} one rollout ({unit[1]}): trains {total}"
+
+
 # ------------------------------------------------------------------------------ train
 def train(
     algo: str,
@@ -407,12 +470,17 @@ def train(
     tensorboard: bool = True,
     command: str | None = None,
     overrides: dict[str, Any] | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train ``algo`` (``ppo``, ``sac``, ``td3``, ``dqn``) on ``config`` at ``em_kw`` kW over
-    ``cycles`` for ``timesteps`` env steps in all; see the module docstring for ``out``.
+    ``cycles`` for ``timesteps`` env steps in all, rounded up to whole rollouts
+    (:func:`rollout_steps`: ``num_envs`` x ``n_steps`` for PPO); see the module docstring for
+    ``out`` and ``resume``.
 
     ``overrides`` replaces top-level settings of the configuration (e.g. ``{"num_envs": 4,
-    "eval_every_steps": 500}`` for a short test run)."""
+    "eval_every_steps": 500}`` for a short test run). ``log`` gets a line, before the
+    training, when ``timesteps`` will be rounded up and when a resumed run continues from its
+    finished ``model.zip``."""
     from hev_gym.params import MAX_SEED, MAX_TIMESTEPS, check_int
     from hev_gym.plant.powertrain import check_em_kw, get_config
 
@@ -436,13 +504,16 @@ def train(
         "command": command, "commit": source_commit(),
     }
     run = _Run(out, cfg, identity)
-    latest = None
+    source = None  # what a resumed run loads (_Run.resume_source)
     if resume:
         prev = _check_resume(out, identity)
         run.notes = {k: prev[k] for k in ("warm_start_steps", "warm_start_mse") if k in prev}
-        latest = run.latest()
-        run.curve = [r for r in read_curve(run.curve_path)
-                     if latest is not None and r["step"] <= latest["steps"]]
+        source = run.resume_source()
+        if (source.get("finished") or prev.get("completed")) and timesteps <= source["steps"]:
+            raise ParameterError(
+                f"{out} holds a finished run of {source['steps']} steps; --resume continues "
+                f"it to a larger --timesteps only (got {timesteps})")
+        run.curve = [r for r in read_curve(run.curve_path) if r["step"] <= source["steps"]]
         walls = [r["wall_time_s"] for r in run.curve if math.isfinite(r["wall_time_s"])]
         run.wall_before_s = max(walls, default=0.0)
     elif (out / "run.json").exists():
@@ -461,11 +532,24 @@ def train(
     t0 = time.perf_counter()
     # one torch thread: repeatable (and, for these small networks, faster)
     with one_torch_thread(), contextlib.closing(env):
-        if latest is not None:
-            model = cls.load(run.ckpt_dir / latest["file"], env=env, device="cpu",
-                             tensorboard_log=tb)
-            if latest.get("replay_buffer"):
-                model.load_replay_buffer(run.ckpt_dir / latest["replay_buffer"])
+        if source is not None:
+            model = cls.load(source["path"], env=env, device="cpu", tensorboard_log=tb)
+            if source.get("replay_buffer"):
+                model.load_replay_buffer(source["replay_buffer"])
+            elif source.get("finished"):
+                note = (f"resuming from the finished {source['path']} "
+                        f"({model.num_timesteps} steps)")
+                if run.off_policy:  # a replay buffer is saved with checkpoints only
+                    # refilled before the updates resume, as at the start of a run
+                    starts = dict(cfg.model).get(
+                        "learning_starts",
+                        inspect.signature(cls).parameters["learning_starts"].default)
+                    model.learning_starts = int(model.num_timesteps) + int(starts)
+                    note += (f"; its replay buffer is not saved with it: it starts empty and "
+                             f"refills for learning_starts ({starts}) steps before the "
+                             "updates resume")
+                if log is not None:
+                    log(note)
             # the resumed episodes restart from a seed of their own (reproducible)
             model.set_random_seed(seed + int(model.num_timesteps))
             env.seed(seed + int(model.num_timesteps))
@@ -475,7 +559,7 @@ def train(
                             **dict(cfg.model))
             except (AssertionError, ValueError, TypeError) as exc:  # SB3's checks of [model]
                 raise ParameterError(f"[model] of the hyper-parameters: {exc}") from None
-        if latest is None and cfg.warm_start:
+        if source is None and cfg.warm_start:
             from hev_gym.agents import warm_start
 
             data = warm_start.collect(cfg, identity["config"], em_kw, train_cycles,
@@ -489,6 +573,9 @@ def train(
         run.next_checkpoint = (done // cfg.checkpoint_every_steps + 1) * cfg.checkpoint_every_steps
         run.write_run_json(done, completed=False)
         remaining = timesteps - done
+        note = _rounding_note(model, timesteps, done)
+        if note is not None and log is not None:
+            log(note)
         if tb is None:  # (SB3's own logger would leave an empty SB3-<time> dir in the temp dir)
             from stable_baselines3.common.logger import Logger
 
@@ -496,7 +583,7 @@ def train(
         if remaining > 0:
             try:
                 model.learn(remaining, callback=_callback_class()(run),
-                            reset_num_timesteps=latest is None, tb_log_name=algo,
+                            reset_num_timesteps=source is None, tb_log_name=algo,
                             progress_bar=progress)
             except KeyboardInterrupt:
                 run.checkpoint(model)

@@ -249,6 +249,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         timesteps=args.timesteps, seed=args.seed, out=args.out, resume=args.resume,
         hyperparams=args.hyperparams, eval_cycles=args.eval_cycles, progress=args.progress,
         tensorboard=args.tensorboard, command=shlex.join(["hev-gym", *args.argv]),
+        log=_log_line,
     )
     print(f"{args.algo} on {args.config} {args.em_kw:g} kW: {result.timesteps} steps in "
           f"{result.wall_time_s:.1f} s -> {result.model_path}")
@@ -398,11 +399,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--eval-cycles", default="test",
                    help="held-out cycles of the learning curve: a set, names or CSV files (test)")
     p.add_argument("--timesteps", type=int, default=1_000_000,
-                   help="env steps in all, counting those before a --resume (1000000)")
+                   help="env steps in all, counting those before a --resume, rounded up "
+                        "to whole rollouts: num_envs x n_steps for PPO, num_envs x train_freq "
+                        "for SAC, TD3, DQN (1000000)")
     p.add_argument("--seed", type=int, default=0, help="random seed (0)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its latest checkpoint")
+                   help="continue the run in --out from its latest checkpoint, or from its "
+                        "finished model.zip if that is newer")
     p.add_argument("--hyperparams", help="TOML file over the shipped hyper-parameters")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar")

@@ -298,6 +298,59 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
     assert steps[0] == 0 and steps[-1] == res.timesteps and len(steps) == len(set(steps))
 
 
+def test_resume_of_a_finished_run_continues_from_its_model(tmp_path):
+    """A run that finished before its first checkpoint resumes from its model.zip: the step
+    count and the learning curve continue (never a new run from step 0 over the old one)."""
+    hp = small_hyperparams(tmp_path, "ppo")  # rollouts of 2 x 64 steps, no checkpoint
+    out = tmp_path / "r"
+    first = train("ppo", timesteps=128, out=out, hyperparams=hp, **SHORT)
+    assert not (out / "checkpoints").exists()
+    curve = read_curve(out / "learning_curve.csv")
+    lines = []
+    res = train("ppo", timesteps=300, out=out, hyperparams=hp, resume=True, log=lines.append,
+                **SHORT)
+    assert lines == [f"resuming from the finished {first.model_path} (128 steps)",
+                     "--timesteps 300 less the 128 done is not a multiple of one rollout "
+                     "(2 envs x 64 steps): trains 384"]
+    assert res.timesteps == 384 == load_agent(res.model_path).model.num_timesteps
+    after = read_curve(out / "learning_curve.csv")
+    assert after[:len(curve)] == curve  # the first run's rows, kept as they were
+    assert sorted({r["step"] for r in after}) == [0, 128, 384]
+    assert json.loads((out / "run.json").read_text())["timesteps_done"] == 384
+    # a finished run is not trained again to fewer steps (nor rewritten)
+    before = (out / "model.zip").read_bytes()
+    with pytest.raises(ParameterError, match=r"holds a finished run of 384 steps; --resume "
+                                             r"continues it to a larger --timesteps only "
+                                             r"\(got 384\)"):
+        train("ppo", timesteps=384, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert (out / "model.zip").read_bytes() == before
+    # no checkpoint and no finished model (a run killed before its first checkpoint)
+    (out / "model.zip").unlink()
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(ParameterError, match=r"nothing to resume from in .*: no checkpoint "
+                                             r"\(one is written every 10000 steps and on "
+                                             r"Ctrl-C\) and no finished model\.zip"):
+        train("ppo", timesteps=512, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == files
+
+
+def test_resume_of_a_finished_off_policy_run_refills_its_replay_buffer(tmp_path):
+    """model.zip has no replay buffer: the resumed SAC says so, and waits learning_starts
+    steps from the resume before its updates, as at a run's start."""
+    hp = small_hyperparams(tmp_path, "sac")  # learning_starts 50
+    out = tmp_path / "r"
+    train("sac", timesteps=100, out=out, hyperparams=hp, **SHORT)
+    lines = []
+    res = train("sac", timesteps=160, out=out, hyperparams=hp, resume=True, log=lines.append,
+                **SHORT)
+    assert lines == [f"resuming from the finished {out / 'model.zip'} (100 steps); its replay "
+                     "buffer is not saved with it: it starts empty and refills for "
+                     "learning_starts (50) steps before the updates resume"]
+    model = load_agent(res.model_path).model
+    assert model.num_timesteps == 160 and model.learning_starts == 150
+    assert sorted({r["step"] for r in read_curve(out / "learning_curve.csv")}) == [0, 100, 160]
+
+
 def test_run_directory_errors(tmp_path):
     hp = small_hyperparams(tmp_path, "ppo")
     with pytest.raises(ParameterError, match="nothing to resume"):
@@ -390,10 +443,30 @@ def test_cli_train_then_evaluate(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["policy"] == f"agent:{out / 'model.zip'}"
 
 
+def test_cli_train_says_when_the_timesteps_are_rounded_up_to_whole_rollouts(tmp_path, capsys):
+    hp = small_hyperparams(tmp_path, "ppo")  # rollouts of 2 x 64 steps
+    argv = ["train", "--algo", "ppo", "--cycles", "THESIS-URBAN", "--eval-cycles", "ECE-15",
+            "--hyperparams", str(hp), "--no-progress", "--no-tensorboard", "--out"]
+    assert main([*argv, str(tmp_path / "a"), "--timesteps", "100"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ("--timesteps 100 is less than one rollout (2 envs x 64 steps): trains 128\n")
+    assert ": 128 steps in" in out
+    assert main([*argv, str(tmp_path / "b"), "--timesteps", "256"]) == 0
+    assert capsys.readouterr().err == ""  # whole rollouts: nothing to say
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "rounded up to whole rollouts: num_envs x n_steps for PPO" in help_text
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["train", "--algo", "ppo", "--cycles", "MARS", "--out", "X"], "unknown cycle"),
+        (["train", "--algo", "ppo", "--cycles", "ECE-15,,NEDC", "--out", "X"],
+         "item 2 of the comma-separated list 'ECE-15,,NEDC' is empty"),
+        (["train", "--algo", "ppo", "--eval-cycles", "ECE-15,", "--out", "X"],
+         "item 2 of the comma-separated list 'ECE-15,' is empty"),
         (["evaluate", "--policy", "agent:"], "needs the path"),
         (["evaluate", "--policy", "agent:/no/such.zip"], "agent file not found"),
         (["evaluate", "--policy", "nope"], "unknown policy 'nope'"),
