@@ -70,6 +70,9 @@ def test_resolve_cycles():
         resolve_cycles("NEDC,NOPE")
     with pytest.raises(ParameterError, match="no cycles"):
         resolve_cycles(" , ")
+    for typo in ("ECE-15,,NEDC", "ECE-15,NEDC,", ",ECE-15"):  # refused, never dropped
+        with pytest.raises(ParameterError, match="comma-separated list .* is empty"):
+            resolve_cycles(typo)
 
 
 def test_resolve_cycles_takes_cycle_files(tmp_path, monkeypatch):
@@ -129,6 +132,53 @@ def test_bad_hyperparameter_files_are_clear_errors(tmp_path, text, message):
     p.write_text(text, encoding="utf-8")
     with pytest.raises(ParameterError, match=message):
         load_train_config("ppo", p)
+
+
+def test_unknown_model_key_lists_only_the_algorithms_arguments(tmp_path):
+    """The valid [model] keys are the SB3 class's own arguments, less those the run sets
+    (and never the ``self`` of its ``__init__``)."""
+    p = tmp_path / "h.toml"
+    for key in ("foo", "self"):
+        p.write_text(f'algo = "ppo"\n[model]\n{key} = 1\n', encoding="utf-8")
+        with pytest.raises(ParameterError, match=f"unknown or reserved PPO argument.s. {key};"
+                           ) as exc:
+            load_train_config("ppo", p)
+        valid = str(exc.value).split("valid: ")[1].split(", ")
+        assert "n_steps" in valid and "stats_window_size" in valid
+        assert not {"self", "env", "seed", "device", "_init_setup_model"} & set(valid)
+
+
+@pytest.mark.parametrize(("algo", "model", "env", "message"), [
+    ("ppo", "n_steps = 1000000000", "",
+     r"\[model\] n_steps must be at most 1,973,790 \(the rollout buffer: n_steps x num_envs "
+     r"\(32\) rows of 68 bytes, at most 4 GiB\), got 1000000000"),
+    ("ppo", "batch_size = 1000000000000", "", r"\[model\] batch_size must be at most 63,161,283"),
+    ("sac", "buffer_size = 1000000000000", "",
+     r"\[model\] buffer_size must be at most 51,130,563 \(the replay buffer"),
+    ("td3", "batch_size = 1000000000000", "", r"\[model\] batch_size must be at most 51,130,563"),
+    ("dqn", "n_steps = 1000000000", "", r"\[model\] n_steps must be at most 524,288"),
+    ("sac", "policy_kwargs = {n_critics = 1000000000}", "", "n_critics must be at most 64"),
+    # the observation's size counts: a 3600 s speed preview makes each row 3599 floats longer
+    ("ppo", "n_steps = 20000", "preview_s = 3600", r"n_steps must be at most 9,276 "),
+])
+def test_buffers_beyond_the_memory_budget_are_refused(tmp_path, algo, model, env, message):
+    """[model] values that size an allocation are bounded by MAX_BUFFER_BYTES before SB3
+    allocates (it would raise numpy's _ArrayMemoryError, or be killed filling the buffer)."""
+    from hev_gym.agents.config import MAX_BUFFER_BYTES
+
+    assert MAX_BUFFER_BYTES == 4 << 30
+    p = tmp_path / "h.toml"
+    p.write_text(f'algo = "{algo}"\n[env]\n{env}\n[model]\n{model}\n', encoding="utf-8")
+    with pytest.raises(ParameterError, match=message):
+        load_train_config(algo, p)
+    # the shipped files, and values up to each bound, load
+    load_train_config(algo)
+    key, _, value = model.partition(" = ")
+    if key != "policy_kwargs":
+        bound = int(message.split("at most ")[1].split(" ")[0].replace(",", ""))
+        p.write_text(f'algo = "{algo}"\n[env]\n{env}\n[model]\n{key} = {bound}\n',
+                     encoding="utf-8")
+        assert load_train_config(algo, p).model[key] == bound
 
 
 def test_dqn_needs_the_discrete_ema_gen_grid(tmp_path):
@@ -248,6 +298,59 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
     assert steps[0] == 0 and steps[-1] == res.timesteps and len(steps) == len(set(steps))
 
 
+def test_resume_of_a_finished_run_continues_from_its_model(tmp_path):
+    """A run that finished before its first checkpoint resumes from its model.zip: the step
+    count and the learning curve continue (never a new run from step 0 over the old one)."""
+    hp = small_hyperparams(tmp_path, "ppo")  # rollouts of 2 x 64 steps, no checkpoint
+    out = tmp_path / "r"
+    first = train("ppo", timesteps=128, out=out, hyperparams=hp, **SHORT)
+    assert not (out / "checkpoints").exists()
+    curve = read_curve(out / "learning_curve.csv")
+    lines = []
+    res = train("ppo", timesteps=300, out=out, hyperparams=hp, resume=True, log=lines.append,
+                **SHORT)
+    assert lines == [f"resuming from the finished {first.model_path} (128 steps)",
+                     "--timesteps 300 less the 128 done is not a multiple of one rollout "
+                     "(2 envs x 64 steps): trains 384"]
+    assert res.timesteps == 384 == load_agent(res.model_path).model.num_timesteps
+    after = read_curve(out / "learning_curve.csv")
+    assert after[:len(curve)] == curve  # the first run's rows, kept as they were
+    assert sorted({r["step"] for r in after}) == [0, 128, 384]
+    assert json.loads((out / "run.json").read_text())["timesteps_done"] == 384
+    # a finished run is not trained again to fewer steps (nor rewritten)
+    before = (out / "model.zip").read_bytes()
+    with pytest.raises(ParameterError, match=r"holds a finished run of 384 steps; --resume "
+                                             r"continues it to a larger --timesteps only "
+                                             r"\(got 384\)"):
+        train("ppo", timesteps=384, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert (out / "model.zip").read_bytes() == before
+    # no checkpoint and no finished model (a run killed before its first checkpoint)
+    (out / "model.zip").unlink()
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(ParameterError, match=r"nothing to resume from in .*: no checkpoint "
+                                             r"\(one is written every 10000 steps and on "
+                                             r"Ctrl-C\) and no finished model\.zip"):
+        train("ppo", timesteps=512, out=out, hyperparams=hp, resume=True, **SHORT)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == files
+
+
+def test_resume_of_a_finished_off_policy_run_refills_its_replay_buffer(tmp_path):
+    """model.zip has no replay buffer: the resumed SAC says so, and waits learning_starts
+    steps from the resume before its updates, as at a run's start."""
+    hp = small_hyperparams(tmp_path, "sac")  # learning_starts 50
+    out = tmp_path / "r"
+    train("sac", timesteps=100, out=out, hyperparams=hp, **SHORT)
+    lines = []
+    res = train("sac", timesteps=160, out=out, hyperparams=hp, resume=True, log=lines.append,
+                **SHORT)
+    assert lines == [f"resuming from the finished {out / 'model.zip'} (100 steps); its replay "
+                     "buffer is not saved with it: it starts empty and refills for "
+                     "learning_starts (50) steps before the updates resume"]
+    model = load_agent(res.model_path).model
+    assert model.num_timesteps == 160 and model.learning_starts == 150
+    assert sorted({r["step"] for r in read_curve(out / "learning_curve.csv")}) == [0, 100, 160]
+
+
 def test_run_directory_errors(tmp_path):
     hp = small_hyperparams(tmp_path, "ppo")
     with pytest.raises(ParameterError, match="nothing to resume"):
@@ -340,10 +443,30 @@ def test_cli_train_then_evaluate(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["policy"] == f"agent:{out / 'model.zip'}"
 
 
+def test_cli_train_says_when_the_timesteps_are_rounded_up_to_whole_rollouts(tmp_path, capsys):
+    hp = small_hyperparams(tmp_path, "ppo")  # rollouts of 2 x 64 steps
+    argv = ["train", "--algo", "ppo", "--cycles", "THESIS-URBAN", "--eval-cycles", "ECE-15",
+            "--hyperparams", str(hp), "--no-progress", "--no-tensorboard", "--out"]
+    assert main([*argv, str(tmp_path / "a"), "--timesteps", "100"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ("--timesteps 100 is less than one rollout (2 envs x 64 steps): trains 128\n")
+    assert ": 128 steps in" in out
+    assert main([*argv, str(tmp_path / "b"), "--timesteps", "256"]) == 0
+    assert capsys.readouterr().err == ""  # whole rollouts: nothing to say
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "rounded up to whole rollouts: num_envs x n_steps for PPO" in help_text
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["train", "--algo", "ppo", "--cycles", "MARS", "--out", "X"], "unknown cycle"),
+        (["train", "--algo", "ppo", "--cycles", "ECE-15,,NEDC", "--out", "X"],
+         "item 2 of the comma-separated list 'ECE-15,,NEDC' is empty"),
+        (["train", "--algo", "ppo", "--eval-cycles", "ECE-15,", "--out", "X"],
+         "item 2 of the comma-separated list 'ECE-15,' is empty"),
         (["evaluate", "--policy", "agent:"], "needs the path"),
         (["evaluate", "--policy", "agent:/no/such.zip"], "agent file not found"),
         (["evaluate", "--policy", "nope"], "unknown policy 'nope'"),
