@@ -71,7 +71,7 @@ def test_resolve_cycles():
     with pytest.raises(ParameterError, match="no cycles"):
         resolve_cycles(" , ")
     for typo in ("ECE-15,,NEDC", "ECE-15,NEDC,", ",ECE-15"):  # refused, never dropped
-        with pytest.raises(ParameterError, match="comma-separated list .* is empty"):
+        with pytest.raises(ParameterError, match=r"comma-separated list .* is empty"):
             resolve_cycles(typo)
 
 
@@ -173,7 +173,7 @@ def test_buffers_beyond_the_memory_budget_are_refused(tmp_path, algo, model, env
         load_train_config(algo, p)
     # the shipped files, and values up to each bound, load
     load_train_config(algo)
-    key, _, value = model.partition(" = ")
+    key, _, _value = model.partition(" = ")
     if key != "policy_kwargs":
         bound = int(message.split("at most ")[1].split(" ")[0].replace(",", ""))
         p.write_text(f'algo = "{algo}"\n[env]\n{env}\n[model]\n{key} = {bound}\n',
