@@ -132,7 +132,7 @@ def test_willans_fuel_is_the_class_docstring_formula():
     w = rng.uniform(0.0, 1.2 * ENG.max_speed_radps, 400)
     t = rng.uniform(-20.0, 1.2 * ENG.peak_torque_nm, 400)
     got = ENG.fuel_rate_gps(w, t)
-    for wk, tk, fk in zip(w, t, got):
+    for wk, tk, fk in zip(w, t, got, strict=True):
         wc = min(max(wk, ENG.idle_speed_radps), ENG.max_speed_radps)
         tc = min(max(tk, 0.0), ENG.peak_torque_nm)
         x, tau = wc / ENG.ref_speed_radps, tc / ENG.ref_torque_nm
