@@ -6,6 +6,32 @@ CLI prints their message without a traceback and exits with status 2.
 
 from __future__ import annotations
 
+from typing import Any
+
+
+#: the longest value an error message quotes whole (:func:`one_line`, :func:`shorten`)
+MAX_QUOTED_CHARS = 200
+
+
+def shorten(text: str, limit: int = MAX_QUOTED_CHARS) -> str:
+    """``text`` as an error message shows it: whole up to ``limit`` characters, else its
+    first ``limit`` followed by "…" and its full length, so that a huge input does not make
+    a huge message."""
+    return text if len(text) <= limit else f"{text[:limit]}{_cut(len(text))}"
+
+
+def one_line(value: Any, limit: int = MAX_QUOTED_CHARS) -> str:
+    """``value`` as an error message quotes it: its ``repr`` on one line (a 2-D array's spans
+    several), :func:`shorten`-ed; a string is quoted as the ``repr`` of its first ``limit``
+    characters."""
+    if isinstance(value, str):
+        return repr(value) if len(value) <= limit else f"{value[:limit]!r}{_cut(len(value))}"
+    return shorten(" ".join(repr(value).split()), limit)
+
+
+def _cut(length: int) -> str:
+    return f"… ({length:,} characters)"
+
 
 class HevGymError(ValueError):
     """Base class of all user errors raised by hev_gym."""

@@ -13,7 +13,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from hev_gym.errors import ParameterError
+import numpy as np
+
+from hev_gym.errors import ParameterError, one_line
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,6 +76,29 @@ def check_bool(where: str, **values: Any) -> None:
     for name, value in values.items():
         if not isinstance(value, bool):
             raise ParameterError(f"{where}.{name} must be true or false, got {value!r}")
+
+
+def check_flag(name: str, value: Any) -> bool:
+    """``value`` as a bool; ParameterError unless it is one (``True``, ``False`` or a numpy
+    bool: not 1, "yes" or None)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be True or False, got {one_line(value)}")
+    return bool(value)
+
+
+def as_real_array(values: Any, what: str = "action",
+                  error: type[Exception] = ValueError) -> np.ndarray:
+    """``values`` as a float64 array; ``error`` unless its elements are real numbers
+    (integers or floats: not bool, complex, strings, dates, dicts or other objects), which
+    ``np.asarray(values, dtype=float64)`` would convert or drop the imaginary part of."""
+    try:
+        raw = np.asarray(values)
+    except (TypeError, ValueError):  # ragged nested sequences
+        raise error(f"{what} must be an array of real numbers, got {one_line(values)}") from None
+    if raw.dtype.kind not in "iuf":
+        raise error(f"{what} must be real numbers (integer or float), got dtype "
+                    f"{raw.dtype} ({one_line(values)})")
+    return raw.astype(np.float64, copy=False)
 
 
 def replace(obj: T, where: str | None = None, **changes: Any) -> T:
