@@ -44,7 +44,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from hev_gym.errors import HevGymError
+from hev_gym.errors import HevGymError, one_line, shorten
 from hev_gym.inputs import open_input
 from hev_gym.units import KMH_PER_MPS, MPS_PER_KMH, MPS_PER_MPH
 
@@ -73,6 +73,9 @@ MAX_SAMPLE_SPACING_S = 60.0
 #: the highest speed a cycle may reach [km/h]: beyond what a road vehicle does is refused
 MAX_SPEED_KMH = 500.0
 """Most data rows read from a CSV, and most 1 Hz samples in a loaded cycle (about 116 days)."""
+
+#: the longest cell or column name a message quotes whole (a real one is far shorter)
+QUOTED_CELL_CHARS = 40
 
 MAX_LINE_BYTES = 65_536
 """Longest CSV line accepted; anything longer is not a cycle table."""
@@ -559,7 +562,7 @@ def _parse_header(row: list[str], line: int, label: str) -> _Columns:
     where = f"{label}: line {line} (header)"
     if len(names) == 1 and any(sep in names[0] for sep in (";", "\t", "|")):
         raise CycleError(
-            f"{where}: one column {names[0]!r}; columns must be separated by commas, "
+            f"{where}: one column {_quoted(names[0])}; columns must be separated by commas, "
             "e.g. 'time_s,speed_kmh'"
         )
     for j, raw_name in enumerate(names):
@@ -568,30 +571,31 @@ def _parse_header(row: list[str], line: int, label: str) -> _Columns:
         if col in _TIME_COLUMNS:
             if time is not None:
                 raise CycleError(
-                    f"{at}: second time column {raw_name!r} (first was {names[time]!r}); "
+                    f"{at}: second time column {_quoted(raw_name)} (first was "
+                    f"{_quoted(names[time])}); "
                     f"give exactly one of {', '.join(_TIME_COLUMNS)}"
                 )
             time = j
         elif col in _SPEED_COLUMNS:
             if speed is not None:
                 raise CycleError(
-                    f"{at}: second speed column {raw_name!r} (first was "
-                    f"{names[speed]!r}); give exactly one of "
+                    f"{at}: second speed column {_quoted(raw_name)} (first was "
+                    f"{_quoted(names[speed])}); give exactly one of "
                     f"{', '.join(_SPEED_COLUMNS)}"
                 )
             speed, speed_scale = j, _SPEED_COLUMNS[col]
         elif col in _GRADE_COLUMNS:
             if grade is not None:
                 raise CycleError(
-                    f"{at}: second grade column {raw_name!r} (first was "
-                    f"{names[grade]!r}); give at most one of "
+                    f"{at}: second grade column {_quoted(raw_name)} (first was "
+                    f"{_quoted(names[grade])}); give at most one of "
                     f"{', '.join(_GRADE_COLUMNS)}"
                 )
             grade, grade_is_percent = j, col == "grade_percent"
         elif col in ("speed", "grade"):
             valid = _SPEED_COLUMNS if col == "speed" else _GRADE_COLUMNS
             raise CycleError(
-                f"{at}: column {raw_name!r} has no unit; put the unit in its name: "
+                f"{at}: column {_quoted(raw_name)} has no unit; put the unit in its name: "
                 f"one of {', '.join(valid)}"
             )
         elif col.startswith(("speed_", "grade_", "time_")):
@@ -602,37 +606,58 @@ def _parse_header(row: list[str], line: int, label: str) -> _Columns:
                 "time": _TIME_COLUMNS,
             }[stem]
             raise CycleError(
-                f"{at}: unknown unit {unit!r} in column {raw_name!r}; valid "
+                f"{at}: unknown unit {_quoted(unit)} in column {_quoted(raw_name)}; valid "
                 f"{stem} columns: {', '.join(valid)}"
             )
         elif not col:
             raise CycleError(f"{at}: empty column name; valid columns are {_VALID_COLUMNS}")
         else:
             raise CycleError(
-                f"{at}: unknown column {raw_name!r}; valid columns are {_VALID_COLUMNS}"
+                f"{at}: unknown column {_quoted(raw_name)}; valid columns are {_VALID_COLUMNS}"
             )
     if time is None or speed is None:
         missing = "time" if time is None else "speed"
         valid = _TIME_COLUMNS if time is None else tuple(_SPEED_COLUMNS)
         raise CycleError(
-            f"{where}: no {missing} column in {list(names)}; add one of {', '.join(valid)}"
+            f"{where}: no {missing} column in {one_line(list(names))}; add one of "
+            f"{', '.join(valid)}"
         )
     return _Columns(len(names), time, speed, speed_scale, grade, grade_is_percent, names)
 
 
+def _quoted(text: str) -> str:
+    """A cell or column name as a message quotes it (:data:`QUOTED_CELL_CHARS`)."""
+    return one_line(text, QUOTED_CELL_CHARS)
+
+
+def _shown(cell: str) -> str:
+    """A number's cell as a message shows it, unquoted (:data:`QUOTED_CELL_CHARS`)."""
+    return shorten(cell.strip(), QUOTED_CELL_CHARS)
+
+
+#: a number as a cycle CSV writes it: ASCII digits, an optional sign, decimal point and
+#: exponent. ``float`` alone would also take ``1_0`` (10), other scripts' digits (``١٠``)
+#: and ``nan``/``inf`` words.
+_NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_NON_FINITE = frozenset({"nan", "inf", "infinity"})
+
+
 def _number(cell: str, line: int, column: str, label: str) -> float:
-    try:
-        value = float(cell)
-    except ValueError:
+    text = cell.strip()
+    if _NUMBER_RE.fullmatch(text):
+        value = float(text)
+        if math.isfinite(value):
+            return value
+    elif text.lower().lstrip("+-") not in _NON_FINITE:
         raise CycleError(
-            f"{label}: line {line}, column {column!r}: {cell.strip()!r} is not a number"
-        ) from None
-    if not math.isfinite(value):
-        raise CycleError(
-            f"{label}: line {line}, column {column!r}: {cell.strip()!r} is not "
-            "allowed; values must be finite numbers"
+            f"{label}: line {line}, column {column!r}: {_quoted(text)} is not a number; "
+            "write a plain decimal number such as 12.5, -3 or 1e3 (ASCII digits, no "
+            "underscores or separators)"
         )
-    return value
+    raise CycleError(
+        f"{label}: line {line}, column {column!r}: {_quoted(text)} is not "
+        "allowed; values must be finite numbers"
+    )
 
 
 def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cycle:
@@ -700,20 +725,20 @@ def read_cycle_csv(path: str | os.PathLike[str], name: str | None = None) -> Cyc
             if v < 0.0:
                 raise CycleError(
                     f"{label}: line {line}, column {columns.names[columns.speed]!r}:"
-                    f" negative speed {row[columns.speed].strip()}; speed must be "
+                    f" negative speed {_shown(row[columns.speed])}; speed must be "
                     ">= 0 (reversing is not modelled)"
                 )
             if v * columns.speed_scale > MAX_SPEED_KMH * MPS_PER_KMH:
                 raise CycleError(
                     f"{label}: line {line}, column {columns.names[columns.speed]!r}: speed "
-                    f"{row[columns.speed].strip()} is {v * columns.speed_scale * KMH_PER_MPS:.6g}"
+                    f"{_shown(row[columns.speed])} is {v * columns.speed_scale * KMH_PER_MPS:.6g}"
                     f" km/h; a road vehicle's speed must be <= {MAX_SPEED_KMH:g} km/h (is "
                     "the unit in the column name right?)"
                 )
             if t_raw and not t > t_raw[-1]:
                 raise CycleError(
                     f"{label}: line {line}, column {columns.names[columns.time]!r}: time "
-                    f"{row[columns.time].strip()} s does not increase (previous row: "
+                    f"{_shown(row[columns.time])} s does not increase (previous row: "
                     f"{t_raw[-1]:g} s); time must be strictly increasing"
                 )
             last_line = line
