@@ -304,7 +304,7 @@ def test_cycle_arguments_and_reset_options(tmp_path):
         ({"soc_init": (0.7, 0.8, 0.9)}, r"a range must be \(low, high\)"),
         ({"decision_interval_s": 0}, r"decision_interval_s must be a whole number of seconds"),
         ({"decision_interval_s": 1.5}, r"decision_interval_s must be a whole number"),
-        ({"repetitions": 0}, r"repetitions must be a whole number >= 1"),
+        ({"repetitions": 0}, r"repetitions must be a whole number in \[1, 49999\]"),
         ({"repetitions": 2, "duration_s": 300}, r"not both"),
         ({"duration_s": -3}, r"duration_s must be a whole number"),
         ({"reward": "nope"},

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from gymnasium import spaces
 
-from hev_gym.cycles import JOIN_TOLERANCE_MPS, Cycle, list_cycles, load_cycle
+from hev_gym.cycles import JOIN_TOLERANCE_MPS, MAX_SAMPLES, Cycle, list_cycles, load_cycle
 from hev_gym.envs.book_keeper import WINDOW_MODES, trace_increments
 from hev_gym.envs.observation import (
     FieldSpec,
@@ -42,7 +42,8 @@ from hev_gym.envs.reward import (
     feedback_equivalence_factor,
     make_reward,
 )
-from hev_gym.errors import ParameterError
+from hev_gym.errors import ParameterError, one_line
+from hev_gym.params import check_flag
 from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
@@ -355,10 +356,6 @@ def _whole_seconds(name: str, x: Any, dt_s: float, allow_none: bool = False) -> 
     return round(x / dt_s)
 
 
-def _bool(name: str, x: Any) -> bool:
-    if not isinstance(x, (bool, np.bool_)):
-        raise ParameterError(f"{name} must be True or False, got {x!r}")
-    return bool(x)
 
 
 def _load_one_cycle(c: Any) -> Cycle:
@@ -417,6 +414,12 @@ def parse_params(value: Any) -> PlantParams:
 
 #: the longest speed preview of the observation [s] (one value per second, per sub-env)
 MAX_PREVIEW_S = 3600
+#: the most plant steps of an episode (``duration_s``, or ``repetitions`` x the cycle): those
+#: of the longest cycle a trace may hold (about 116 days at 1 Hz), the length
+#: ``Cycle.for_duration`` and ``hev-gym evaluate --duration-s`` take too. The env repeats the
+#: trace lazily, so the bound is not for memory: it keeps the episode's step counts and
+#: distances exact in the int64 and float64 arrays that hold them.
+MAX_EPISODE_STEPS = MAX_SAMPLES - 1
 
 
 def parse_settings(**kwargs: Any) -> EnvSettings:
@@ -440,11 +443,17 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
             "not both"
         )
     reps = a["repetitions"]
-    if reps is not None and (
-        isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1
-    ):
-        raise ParameterError(f"repetitions must be a whole number >= 1, got {reps!r}")
+    if reps is not None:
+        most = min(MAX_EPISODE_STEPS // (c.n_samples - 1) for c in cycles)
+        if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or not (
+                1 <= reps <= most):
+            raise ParameterError(
+                f"repetitions must be a whole number in [1, {most}] (an episode is at most "
+                f"{MAX_EPISODE_STEPS} steps of {dt:g} s), got {one_line(reps)}")
     duration = _whole_seconds("duration_s", a["duration_s"], dt, allow_none=True)
+    if duration is not None and duration > MAX_EPISODE_STEPS:
+        raise ParameterError(f"duration_s must be a whole number of seconds in [1, "
+                             f"{MAX_EPISODE_STEPS}] (about 116 days), got {a['duration_s']!r}")
     if a["reward"] not in REWARD_FAMILIES:
         raise ParameterError(f"unknown reward {a['reward']!r}; valid: {', '.join(REWARD_FAMILIES)}")
     soc_target = a["soc_target"]
@@ -551,9 +560,9 @@ def parse_settings(**kwargs: Any) -> EnvSettings:
         charge_sustaining_tolerance=tol,
         fuel_window_s=window_s,
         window_mode=a["window_mode"],
-        book_keeper=_bool("book_keeper", a["book_keeper"]),
+        book_keeper=check_flag("book_keeper", a["book_keeper"]),
         preview_s=int(preview),
-        terminate_on_soc_limit=_bool("terminate_on_soc_limit", a["terminate_on_soc_limit"]),
+        terminate_on_soc_limit=check_flag("terminate_on_soc_limit", a["terminate_on_soc_limit"]),
         params=params,
         engine=engine,
         render_mode=render_mode,
