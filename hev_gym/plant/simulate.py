@@ -15,6 +15,7 @@ import numpy as np
 
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
+from hev_gym.params import as_real_array, check_flag
 from hev_gym.plant import kernel
 from hev_gym.plant.core import MODE_LETTERS, PHASE_NAMES, EnergyAudit, Plant, PlantParams
 from hev_gym.plant.engine import EngineModel
@@ -157,7 +158,7 @@ def _finite_or_none(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def _as_batch(value: Any, n: int, name: str, low: float, high: float) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    arr = as_real_array(value, name, ParameterError)
     try:
         arr = np.broadcast_to(arr, (n,)).copy()
     except ValueError:
@@ -200,6 +201,7 @@ def simulate_batch(
     if len(cycles) != n:
         raise ParameterError(f"got {len(cycles)} cycles for {n} vehicles")
     bat = plant.params.battery
+    record = check_flag("record", record)
     ema = _as_batch(ema, n, "ema", 0.0, 1.0)
     gen = _as_batch(gen, n, "gen", 0.0, 1.0)
     soc0 = _as_batch(soc_init, n, "soc_init", bat.soc_min, bat.soc_max)
