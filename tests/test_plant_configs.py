@@ -279,6 +279,17 @@ BAD_TOML = {
         ParameterError,
         ["rated_power_kw"],
     ),
+    "unknown-thesis-key": (
+        'name = "U"\n[thesis]\nfoo = 1\n',
+        ParameterError,
+        ["[thesis]", "foo", "regen_capability", "charge_at_idle", "adaptation_points"],
+    ),
+    "thesis-not-a-number": (
+        'name = "U"\n[thesis]\nregen_capability = "lots"\n',
+        ParameterError,
+        ["[thesis].regen_capability must be a number", "'lots'"],
+    ),
+    "thesis-not-a-table": ('name = "U"\nthesis = 3\n', ParameterError, ["[thesis]", "table"]),
     "bad-efficiency": (
         'name = "U"\n[[machine]]\nposition = "rear_axle"\nefficiency = 1.2\n',
         ParameterError,

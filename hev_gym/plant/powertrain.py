@@ -133,6 +133,16 @@ class MachineSpec:
 
 
 @dataclass(frozen=True)
+class ThesisColumns:
+    """The ``[thesis]`` table of a powertrain file: its static columns of the thesis' Table
+    6.8, scores kept for the merit function (the plant does not read them)."""
+
+    regen_capability: float = 0.0
+    charge_at_idle: float = 0.0
+    adaptation_points: float = 0.0
+
+
+@dataclass(frozen=True)
 class PowertrainSpec:
     """A powertrain: the conventional van's engine and gearbox plus these machines."""
 
@@ -209,6 +219,7 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
             raise type(exc)(f"{where}: {exc}") from None
     if "name" not in data:
         raise ConfigError(f"{where}: 'name' is required")
+    from_mapping(ThesisColumns, data.get("thesis", {}), f"{where} [thesis]")
     return from_mapping(PowertrainSpec, {**data, "machines": tuple(machines)}, where)
 
 
