@@ -78,6 +78,7 @@ from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.envs.actions import one_line
 from hev_gym.envs.common import episode_metrics, parse_params
 from hev_gym.envs.observation import field_names, observation_fields
+from hev_gym.envs.vector import MAX_NUM_ENVS
 from hev_gym.errors import HevGymError, ParameterError
 from hev_gym.plant import kernel
 from hev_gym.plant.commands import engine_share_of_command
@@ -160,9 +161,19 @@ _FIXED, _BY_EMA, _BY_GEN = ACTION_FREE, EMA_ONLY, GEN_ONLY
 
 
 #: the finest grids solve_dp takes (the defaults: 401 SOC points, 25 or 41 actions); the
-#: work and memory grow with their product
+#: work and memory grow with their product (bounded with the cycle's length by
+#: MAX_TARGETS_BYTES and MAX_OUTCOMES)
 MAX_SOC_POINTS = 100_001
 MAX_ACTIONS = 10_001
+#: the most plant outcomes a solve holds at once, in two kinds of tables: one step's, its
+#: SOC points x its action levels, and the boundary lines' sweeps, every step x its action
+#: levels. An outcome takes 100-150 bytes with the arrays built around it (measured), about
+#: 0.6 GiB at this bound; it admits the CLI's longest DP episode (DP_MAX_DURATION_S) and the
+#: finest SOC grid at the default 41 levels.
+MAX_OUTCOMES = 1 << 22
+#: the most vehicles of one batched plant call (batch_size): a vector env's most sub-envs,
+#: the same stepper state (about a GB)
+MAX_BATCH_SIZE = MAX_NUM_ENVS
 
 
 class DPInfeasibleError(HevGymError):
@@ -624,18 +635,48 @@ def solve_dp(
     return result
 
 
-#: the most final SOCs :func:`solve_dp_targets` solves together, and the most memory their
-#: cost-to-go tables ((steps + 1) x soc_points floats each) may take together
+#: the most final SOCs :func:`solve_dp_targets` solves together, and the most memory the
+#: cost-to-go tables of a solve ((steps + 1) x soc_points floats for each final SOC) may take
+#: together: :func:`solve_dp` needs one to fit, :func:`solve_dp_targets` takes as many
+#: targets at once as fit (:func:`targets_per_solve`)
 MAX_TARGETS = 64
 MAX_TARGETS_BYTES = 1 << 30
+
+
+def _table_bytes(n_steps: int, soc_points: int) -> int:
+    """The bytes of one final SOC's cost-to-go table."""
+    return (n_steps + 1) * soc_points * 8
 
 
 def targets_per_solve(n_steps: int, soc_points: int) -> int:
     """How many final SOCs :func:`solve_dp_targets` takes at once for a cycle of ``n_steps``
     plant steps on ``soc_points`` SOC points (:data:`MAX_TARGETS`, fewer on long cycles:
-    :data:`MAX_TARGETS_BYTES`); at least 1."""
-    per_target = (n_steps + 1) * soc_points * 8
-    return max(1, min(MAX_TARGETS, MAX_TARGETS_BYTES // per_target))
+    :data:`MAX_TARGETS_BYTES`); at least 1 (a problem whose one table does not fit is
+    refused before: :func:`solve_dp`)."""
+    return max(1, min(MAX_TARGETS, MAX_TARGETS_BYTES // _table_bytes(n_steps, soc_points)))
+
+
+def _check_size(cycle: Cycle, soc_points: int, levels: int, what: str) -> None:
+    """ParameterError unless a solve of ``cycle`` on ``soc_points`` SOC points and ``levels``
+    action levels a step (``what`` names their option) fits :data:`MAX_TARGETS_BYTES` and
+    :data:`MAX_OUTCOMES`."""
+    n_steps = cycle.n_samples - 1
+    need = _table_bytes(n_steps, soc_points)
+    if need > MAX_TARGETS_BYTES:
+        most = MAX_TARGETS_BYTES // (8 * (n_steps + 1))
+        raise ParameterError(
+            f"the cost-to-go table of {n_steps + 1:,} steps x {soc_points:,} SOC points would "
+            f"take {need / 2**30:.1f} GiB, more than the {MAX_TARGETS_BYTES >> 20} MiB a "
+            f"solve may hold; use at most {most:,} soc_points on this cycle"
+            + ("" if most >= 3 else " (none fits: shorten the cycle)")
+            + f", or a cycle of at most {MAX_TARGETS_BYTES // (8 * soc_points) - 1:,} steps")
+    for count, name in ((soc_points, "SOC points"), (n_steps, "steps")):
+        if count * levels > MAX_OUTCOMES:
+            raise ParameterError(
+                f"{count:,} {name} x {levels:,} action levels are {count * levels:,} plant "
+                f"outcomes to hold at once, more than {MAX_OUTCOMES:,}; use fewer "
+                f"{'soc_points' if name == 'SOC points' else 'steps (a shorter cycle)'} or "
+                f"fewer {what}")
 
 
 def solve_dp_targets(
@@ -747,8 +788,14 @@ def _problem(config, em_kw, cycle, soc_init, *, ema_levels, gen_levels, soc_poin
         raise ParameterError(f"the action grid has {ema.size * gen.size:,} levels, more than "
                              f"{MAX_ACTIONS:,}; use fewer ema_levels, gen_levels or power_levels")
     size = _DEFAULT_BATCH if batch_size is None else batch_size
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise ParameterError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not (
+            1 <= size <= MAX_BATCH_SIZE):
+        raise ParameterError(f"batch_size must be a whole number in [1, {MAX_BATCH_SIZE:,}] "
+                             f"(vehicles per plant call), got {one_line(batch_size)}")
+    # the most action levels of one step: EMA's while accelerating, GEN's while cruising
+    levels, what = ((ema.size, "power_levels") if power
+                    else (max(ema.size, gen.size), "ema_levels or gen_levels"))
+    _check_size(cyc, int(soc_points), levels, what)
 
     return {
         "spec": spec, "em_kw": em_kw, "cycle": cyc, "soc0": soc0, "ema": ema, "gen": gen,
