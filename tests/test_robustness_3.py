@@ -4,6 +4,7 @@ names the test of each row)."""
 from __future__ import annotations
 
 import json
+import re
 import os
 import socket
 import time
@@ -291,3 +292,134 @@ def test_no_writable_numba_cache_compiles_instead_of_failing(monkeypatch):
     monkeypatch.undo()
     assert jit._can_cache() is True
     assert issubclass(ParameterError, HevGymError)
+
+
+# ------------------------------------------------------------------ sizes that multiply
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [({"repeat": 2000, "soc_points": 100_001},
+      "the cost-to-go table of 390,001 steps x 100,001 SOC points would take 290.6 GiB, more "
+      "than the 1024 MiB a solve may hold; use at most 344 soc_points on this cycle"),
+     ({"repeat": 2000}, "use at most 344 soc_points on this cycle, or a cycle of at most "
+                        "334,706 steps"),
+     ({"batch_size": 10**12}, "batch_size must be a whole number in [1, 1,048,576]"),
+     ({"repeat": 2000, "soc_points": 3, "control": "power_split", "power_levels": 10_001},
+      "390,000 steps x 10,001 action levels are 3,900,390,000 plant outcomes"),
+     ({"soc_points": 100_001, "control": "power_split", "power_levels": 10_001},
+      "100,001 SOC points x 10,001 action levels are 1,000,110,001 plant outcomes to hold at "
+      "once, more than 4,194,304; use fewer soc_points or fewer power_levels")],
+    ids=["table", "table at the default grid", "batch", "sweeps", "one step"],
+)
+def test_dp_memory_is_bounded_before_anything_is_allocated(kwargs, needle):
+    """Each grid size had its own limit but not their product with the cycle: numpy's
+    MemoryError (291 GiB at np.full, a bare one in the stepper for the batch)."""
+    from hev_gym.baselines.dp import solve_dp, solve_dp_targets
+
+    kwargs = dict(kwargs)
+    cycle = hev_gym.load_cycle("ECE-15").repeat(kwargs.pop("repeat", 1))
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        solve_dp("C-3", 16, cycle, **kwargs)
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        solve_dp_targets("C-3", 16, cycle, 0.8, [0.8, 0.7], **kwargs)
+
+
+def test_the_clis_longest_dp_episode_fits_the_dp_budget():
+    """The CLI refuses DP episodes over DP_MAX_DURATION_S itself; every shorter one of the
+    protocol's grids must then pass solve_dp's own bounds."""
+    from hev_gym.baselines import dp
+    from hev_gym.baselines.evaluate import DP_MAX_DURATION_S, OWN_DP_GRIDS
+
+    cycle = hev_gym.load_cycle("ECE-15").for_duration(DP_MAX_DURATION_S)
+    for grid in OWN_DP_GRIDS.values():
+        power = grid["control"] == "power_split"
+        levels = grid["power_levels"] if power else max(grid["ema_levels"], grid["gen_levels"])
+        dp._check_size(cycle, grid["soc_points"], levels, "levels")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [({"duration_s": 10**30}, "duration_s must be a whole number of seconds in [1, 9999999]"),
+     ({"duration_s": 10_000_000.0}, "in [1, 9999999] (about 116 days), got 10000000.0"),
+     ({"repetitions": 10**18}, "repetitions must be a whole number in [1, 51282] (an episode "
+                               "is at most 9999999 steps")],
+    ids=["duration 1e30", "duration just over", "repetitions 1e18"],
+)
+@pytest.mark.parametrize("vector", [False, True], ids=["env", "vector env"])
+def test_an_episode_longer_than_a_cycle_may_be_is_refused(kwargs, needle, vector):
+    """They passed the checks and overflowed int64 at reset (OverflowError "Python int too
+    large to convert to C long")."""
+    import gymnasium as gym
+
+    kw = {"cycle": "ECE-15", **kwargs}
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        if vector:
+            gym.make_vec("hev_gym/PowerManager-v0", num_envs=2,
+                         vectorization_mode="vector_entry_point", **kw)
+        else:
+            gym.make("hev_gym/PowerManager-v0", **kw).reset(seed=0)
+
+
+def test_an_episode_as_long_as_a_cycle_may_be_is_taken():
+    import gymnasium as gym
+
+    for kw in ({"duration_s": 9_999_999}, {"repetitions": 51_282}):
+        env = gym.make("hev_gym/PowerManager-v0", cycle="ECE-15", **kw)
+        env.reset(seed=0)
+        env.step(np.array([0.5, 0.5], dtype=np.float32))
+        env.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [({"ema": "0.5"}, "ema must be real numbers (integer or float), got dtype <U3 ('0.5')"),
+     ({"gen": [True]}, "gen must be real numbers (integer or float), got dtype bool"),
+     ({"soc_init": None}, "soc_init must be real numbers (integer or float), got dtype object"),
+     ({"record": "yes"}, "record must be True or False, got 'yes'"),
+     ({"record": 1}, "record must be True or False, got 1")],
+    ids=["string ema", "bool gen", "None SOC", "string record", "int record"],
+)
+def test_simulate_takes_real_numbers_and_a_bool_as_the_env_does(kwargs, needle):
+    """`simulate(ema="0.5")` and `record="yes"` were taken (numpy converts the string; any
+    truthy value recorded), while the env refuses string actions."""
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        hev_gym.simulate("C-3", "THESIS-URBAN", **kwargs)
+    plant = hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16))
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        hev_gym.simulate_batch(plant, hev_gym.load_cycle("THESIS-URBAN"), **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [("time_s,speed_kmh\n0,0\n1," + "x" * 60_000 + "\n",
+      "'" + "x" * 40 + "'… (60,000 characters) is not a number"),
+     ("time_s,speed_kmh," + "y" * 60_000 + "\n0,0,0\n1,1,1\n",
+      "unknown column '" + "y" * 40 + "'… (60,000 characters); valid columns are"),
+     ("time_s,speed_kmh\n0,0\n1,-" + "0" * 60_000 + "3\n",
+      "negative speed -" + "0" * 39 + "… (60,002 characters); speed must be >= 0")],
+    ids=["cell", "column", "negative speed"],
+)
+def test_a_huge_cell_or_column_name_makes_a_short_message(tmp_path, text, needle):
+    """The message quoted the whole cell or column name: 60,107 bytes on one line."""
+    path = tmp_path / "huge.csv"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(hev_gym.CycleError) as exc:
+        hev_gym.load_cycle(path)
+    assert needle in str(exc.value) and len(str(exc.value)) < 400, str(exc.value)[:500]
+
+
+@pytest.mark.parametrize("cell", ["1_0", "١٠", "１０", "1,0", "0x10", "1e", "."])
+def test_a_cycle_cell_is_an_ascii_decimal_number(tmp_path, cell):
+    """`1_0` was read as 10 km/h, Arabic-Indic `١٠` too (Python's float takes
+    underscores and any script's digits)."""
+    path = tmp_path / "digits.csv"
+    path.write_text(f'time_s,speed_kmh\n0,0\n1,"{cell}"\n', encoding="utf-8")
+    with pytest.raises(hev_gym.CycleError, match=r"line 3, column 'speed_kmh': .* is not a "
+                                                 r"number; write a plain decimal number"):
+        hev_gym.load_cycle(path)
+
+
+def test_plain_decimal_and_scientific_cells_are_read(tmp_path):
+    path = tmp_path / "plain.csv"
+    path.write_text("time_s,speed_kmh\n0,0\n1., +1.5e1 \n2,.5\n3,3E0\n", encoding="utf-8")
+    kmh = hev_gym.load_cycle(path).speed_mps * 3.6
+    np.testing.assert_allclose(kmh, [0.0, 15.0, 0.5, 3.0])
