@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from typing import Any
 
-
 #: the longest value an error message quotes whole (:func:`one_line`, :func:`shorten`)
 MAX_QUOTED_CHARS = 200
 

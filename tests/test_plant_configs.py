@@ -515,10 +515,13 @@ def test_simulate_batch_validates_its_arguments():
 
 def test_config_names_reads_a_commands_configs():
     """``--configs`` of the benchmark and the sweeps: one rule (config_names) -- names in any
-    case, once each in their order, specs as given; none at all is refused with an example."""
+    case, once each in their order, specs as given; an empty item, or none at all, is
+    refused."""
     from hev_gym.plant.powertrain import config_names
 
-    assert config_names(" c-3, ,C-3,p-4,") == ["C-3", "P-4"]
+    assert config_names(" c-3,C-3, p-4") == ["C-3", "P-4"]
+    with pytest.raises(ParameterError, match="item 2 of the comma-separated list .* is empty"):
+        config_names(" c-3, ,C-3,p-4,")
     assert config_names([get_config("P-4"), "c-3"]) == ["P-4", "C-3"]
     with pytest.raises(ParameterError, match=r"no configuration given \(e.g. --configs C-3\)"):
         config_names(" , ", example="C-3")

@@ -4,8 +4,8 @@ names the test of each row)."""
 from __future__ import annotations
 
 import json
-import re
 import os
+import re
 import socket
 import time
 import zipfile
