@@ -287,8 +287,7 @@ def _cache_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, *more: 
     spec = get_config(config)
     h = hashlib.sha256(code_digest().encode())
     h.update(repr((spec, float(em_kw), float(soc_init), *more)).encode())
-    h.update(np.ascontiguousarray(cycle.speed_mps).tobytes())
-    h.update(np.ascontiguousarray(cycle.grade_rad).tobytes())
+    h.update(cycle.samples_sha256().encode())
     return h.hexdigest()[:24]
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import hashlib
 import importlib.resources
 import itertools
 import math
@@ -336,6 +337,14 @@ class Cycle:
 
     def __hash__(self) -> int:
         return hash((self.name, self.n_samples))
+
+    def samples_sha256(self) -> str:
+        """SHA-256 (hex) of the samples, speed and gradient: what a result computed on the
+        cycle depends on (the name, source and description do not change it), so a key of
+        cached or resumed results that changes whenever a trace file's contents do."""
+        h = hashlib.sha256(np.ascontiguousarray(self.speed_mps).tobytes())
+        h.update(np.ascontiguousarray(self.grade_rad).tobytes())
+        return h.hexdigest()
 
     def __repr__(self) -> str:
         return (
