@@ -28,8 +28,13 @@ Files in ``DIR``:
 Guarantees: every file is written to a temporary name and renamed, so a file present is
 complete. A sweep started again in the same ``DIR`` skips the cells whose file exists and
 reads back with the same parameters, and computes only the rest; ``results.*`` appear only
-once every cell is done. ``results.*`` and the cell files hold no time, host or path outside
-``DIR``: the ``local`` and ``ray`` backends write them byte for byte the same (tested).
+once every cell is done. A cell of a cycle CSV file has the digest of the file's samples among
+its parameters (``cycle_sha256``), so a file edited since its cells ran makes them stale: they
+are computed again, on the new trace. A user's file where the sweep writes (``sweep.json``,
+``run_log.json``, ``results.*``, a cell's file) is refused before any cell runs.
+``results.*`` and the cell files hold no time or host, and no path outside ``DIR`` but the
+(absolute) paths of the cycle files given: the ``local`` and ``ray`` backends write them byte
+for byte the same (tested).
 """
 
 from __future__ import annotations
@@ -49,8 +54,10 @@ from typing import Any
 from hev_gym.atomic import (
     OutputError,
     atomic_write,
+    check_outputs,
     created_by,
     output_dir,
+    remove_output,
     remove_owned_tree,
     temporary_name,
 )
@@ -141,6 +148,44 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+#: the cell parameter holding the samples' digest (:meth:`hev_gym.cycles.Cycle.samples_sha256`)
+#: of each cycle file the cell reads, by path: a cell names a file by its path, but its
+#: result is that of the file's contents, so an edited file leaves its cells' files stale
+CYCLE_DIGESTS = "cycle_sha256"
+
+
+def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
+    """path -> digest of each cycle file among ``cycles`` (a shipped cycle is the code's, and
+    has none)."""
+    from hev_gym.cycles import list_cycles, load_cycle
+
+    shipped = set(list_cycles())
+    return {c: load_cycle(Path(c)).samples_sha256() for c in dict.fromkeys(cycles)
+            if c not in shipped}
+
+
+def _digested(p: dict[str, Any], cycles: Sequence[str]) -> dict[str, Any]:
+    """``p`` with the digests of its cycle files (unchanged when it reads none, as the cells
+    of shipped cycles always were)."""
+    digests = _cycle_digests(cycles)
+    return {**p, CYCLE_DIGESTS: digests} if digests else p
+
+
+def _checked_cycles(p: dict[str, Any]) -> dict[str, Any]:
+    """The cycle files of cell ``p`` loaded (path -> Cycle), each refused if it no longer
+    holds the samples the sweep's manifest recorded for it."""
+    from hev_gym.cycles import load_cycle
+
+    loaded = {}
+    for path, digest in p.get(CYCLE_DIGESTS, {}).items():
+        cycle = load_cycle(Path(path))
+        if cycle.samples_sha256() != digest:
+            raise ParameterError(f"cycle file {path} changed while the sweep ran; run the "
+                                 "same command again to recompute the cells of its new trace")
+        loaded[path] = cycle
+    return loaded
+
+
 # ------------------------------------------------------------------------ appendix-a
 def _appendix_cells(configs: Sequence[str] | None) -> tuple[dict[str, Any], tuple[Cell, ...]]:
     from hev_gym.experiments import appendix_a as aa
@@ -216,9 +261,10 @@ def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycl
             for cycle in sets[set_name]:
                 for c in ctrls:
                     cells.append(Cell(_cell_id(config, _kw(em_kw), set_name, cycle, c),
-                                      {"config": config, "em_kw": float(em_kw),
-                                       "set": set_name, "cycle": cycle, "controller": c,
-                                       "with_dp": bool(with_dp)}))
+                                      _digested({"config": config, "em_kw": float(em_kw),
+                                                 "set": set_name, "cycle": cycle,
+                                                 "controller": c, "with_dp": bool(with_dp)},
+                                                [cycle])))
     return params, tuple(cells)
 
 
@@ -226,7 +272,8 @@ def _benchmark_cell(p: dict[str, Any]) -> dict[str, Any]:
     from hev_gym.baselines.evaluate import evaluate
     from hev_gym.experiments.benchmark import SOC_INIT
 
-    m = evaluate(p["controller"], p["config"], p["em_kw"], p["cycle"], SOC_INIT,
+    cycle = _checked_cycles(p).get(p["cycle"], p["cycle"])  # (the file's digested samples)
+    m = evaluate(p["controller"], p["config"], p["em_kw"], cycle, SOC_INIT,
                  with_dp=p["with_dp"])
     return _jsonable(m)
 
@@ -284,9 +331,9 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
               "eval_cycles": eval_c, "train_config": cfg}
     cells = tuple(
         Cell(_cell_id(algo, config, _kw(em_kw), f"s{seed}"),
-             {"algo": algo, "config": config, "em_kw": float(em_kw), "seed": seed,
-              "timesteps": timesteps, "cycles": train_c, "eval_cycles": eval_c,
-              "train_config": cfg})
+             _digested({"algo": algo, "config": config, "em_kw": float(em_kw), "seed": seed,
+                        "timesteps": timesteps, "cycles": train_c, "eval_cycles": eval_c,
+                        "train_config": cfg}, [*train_c, *eval_c]))
         for config in configs for seed in params["seeds"])
     return params, cells
 
@@ -338,6 +385,7 @@ def _train_cell(p: dict[str, Any], out: Path) -> dict[str, Any]:
     require_extra("train", "stable_baselines3", "torch")
     from hev_gym.agents.train import train
 
+    _checked_cycles(p)  # (train reads the files again, by path)
     run_dir = _fresh_run_dir(p, out)
     res = train(p["algo"], config=p["config"], em_kw=p["em_kw"], cycles=p["cycles"],
                 timesteps=p["timesteps"], seed=p["seed"], out=run_dir,
@@ -482,16 +530,41 @@ def _ray(name: str, cells: Sequence[Cell], out: Path, workers: int,
 
 
 # ------------------------------------------------------------------------------- run
-def _read_cell(path: Path, cell: Cell) -> tuple[bool, Any]:
-    """(True, result) if ``path`` is this cell's complete file, else (False, None)."""
+#: the files of ``DIR`` a sweep writes besides its cells (``results.*`` last)
+SWEEP_FILES = ("sweep.json", "run_log.json", "results.csv", "results.json")
+
+
+def _sans_digests(params: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in params.items() if k != CYCLE_DIGESTS}
+
+
+def _without_digests(manifest: dict[str, Any]) -> dict[str, Any]:
+    """``manifest`` without its cells' :data:`CYCLE_DIGESTS`: what names the same sweep (a
+    changed cycle file makes its cells stale, not the sweep another)."""
+    cells = manifest.get("cells")
+    if not isinstance(cells, list):
+        return manifest
+    return {**manifest, "cells": [
+        {**c, "params": _sans_digests(c["params"])}
+        if isinstance(c, dict) and isinstance(c.get("params"), dict) else c for c in cells]}
+
+
+def _read_cell(path: Path, cell: Cell) -> tuple[str, Any]:
+    """("done", result) if ``path`` is this cell's complete file; ("stale", None) if it is
+    the file of this cell computed on other contents of its cycle files; else
+    ("missing", None)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return False, None
-    if not isinstance(doc, dict) or doc.get("id") != cell.id or \
-            doc.get("params") != json.loads(_dumps(cell.params)) or "result" not in doc:
-        return False, None
-    return True, doc["result"]
+        return "missing", None
+    if not isinstance(doc, dict) or doc.get("id") != cell.id or "result" not in doc or \
+            not isinstance(doc.get("params"), dict):
+        return "missing", None
+    params = json.loads(_dumps(cell.params))
+    if doc["params"] == params:
+        return "done", doc["result"]
+    stale = _sans_digests(doc["params"]) == _sans_digests(params)
+    return ("stale" if stale else "missing"), None
 
 
 def _utc() -> str:
@@ -530,69 +603,90 @@ def run_sweep(
     t_start = time.perf_counter()
     out = output_dir(Path(out).resolve())
     manifest_path, cells_dir = out / "sweep.json", out / "cells"
+    # a user's file where the sweep writes: refused before anything is written or run
+    check_outputs(out, SWEEP_FILES)
+    if os.path.lexists(cells_dir) and (cells_dir.is_symlink() or not cells_dir.is_dir()):
+        raise OutputError(f"{cells_dir} is not a directory the sweep can write its cells "
+                          "into; move it away or choose another --out")
     manifest = json.loads(_dumps(sweep.manifest()))
     if manifest_path.exists():
         try:
             old = json.loads(manifest_path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             old = None
-        if old is not None and old != manifest:
+        if isinstance(old, dict) and old != manifest and \
+                _without_digests(old) != _without_digests(manifest):
             raise ParameterError(f"{out} holds another sweep ({old.get('name')!r} with other "
                                  "parameters); choose another --out")
+
+    results: dict[str, Any] = {}
+    skipped, stale = [], []
+    for cell in sweep.cells:
+        state, result = _read_cell(cells_dir / f"{cell.id}.json", cell)
+        if state == "done":
+            results[cell.id] = result
+            skipped.append(cell.id)
+        elif state == "stale":
+            stale.append(cell.id)
+    todo = [c for c in sweep.cells if c.id not in results]
+    check_outputs(cells_dir, [f"{c.id}.json" for c in todo])
+    if sweep.name == "train":  # a run directory the sweep may not clear: refused before any run
+        for c in todo:
+            _fresh_run_dir(c.params, out)
+    if todo:  # results.* of earlier cells (e.g. of a cycle file since changed) vouch no more
+        for name in ("results.json", "results.csv"):
+            remove_output(out / name)
     _atomic_write(manifest_path, _dumps(manifest))
     cells_dir.mkdir(exist_ok=True)
     own = {temporary_name(cells_dir / f"{c.id}.json").name.rsplit("-", 1)[0]
            for c in sweep.cells}
-    for stale in cells_dir.glob(".*.tmp-*"):  # a killed process's unfinished write of a cell
-        stem, _, pid = stale.name.rpartition("-")
+    for leftover in cells_dir.glob(".*.tmp-*"):  # a killed process's unfinished write of a cell
+        stem, _, pid = leftover.name.rpartition("-")
         if stem in own and pid.isdigit():  # (any other file is a user's: kept)
-            stale.unlink(missing_ok=True)
+            leftover.unlink(missing_ok=True)
 
-    results: dict[str, Any] = {}
-    skipped = []
-    for cell in sweep.cells:
-        ok, result = _read_cell(cells_dir / f"{cell.id}.json", cell)
-        if ok:
-            results[cell.id] = result
-            skipped.append(cell.id)
-    todo = [c for c in sweep.cells if c.id not in results]
-    if sweep.name == "train":  # a run directory the sweep may not clear: refused before any run
-        for c in todo:
-            _fresh_run_dir(c.params, out)
     entry: dict[str, Any] = {
         "started_utc": _utc(), "backend": backend, "workers": workers, "address": address,
         "host": platform.node(), "pid": os.getpid(), "skipped": skipped, "cells_s": {},
     }
     say(f"sweep {sweep.name}: {len(sweep.cells)} cells, {len(skipped)} already done, "
         f"{len(todo)} to run ({backend})")
+    if stale:
+        say(f"{len(stale)} finished cell(s) to run again: their cycle file changed since they "
+            f"ran (e.g. {stale[0]})")
     computed: list[str] = []
-    interrupted = False
-    tasks = _local(sweep.name, todo, out, workers) if backend == "local" else \
-        _ray(sweep.name, todo, out, workers, address)
+    interrupted = completed = False
     try:
-        for cell, result, secs in tasks:
-            _atomic_write(cells_dir / f"{cell.id}.json",
-                          _dumps({"id": cell.id, "params": cell.params, "result": result}))
-            results[cell.id] = json.loads(_dumps(result))
-            computed.append(cell.id)
-            entry["cells_s"][cell.id] = round(secs, 3)
-            say(f"[{len(results)}/{len(sweep.cells)}] {cell.id} ({secs:.2f} s)")
-    except KeyboardInterrupt:
-        interrupted = True
+        tasks = _local(sweep.name, todo, out, workers) if backend == "local" else \
+            _ray(sweep.name, todo, out, workers, address)
+        try:
+            for cell, result, secs in tasks:
+                _atomic_write(cells_dir / f"{cell.id}.json",
+                              _dumps({"id": cell.id, "params": cell.params, "result": result}))
+                results[cell.id] = json.loads(_dumps(result))
+                computed.append(cell.id)
+                entry["cells_s"][cell.id] = round(secs, 3)
+                say(f"[{len(results)}/{len(sweep.cells)}] {cell.id} ({secs:.2f} s)")
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            tasks.close()  # cancels what is still queued (and stops a Ray instance it started)
+        if not interrupted:
+            rows = sweep.rows([(c, results[c.id]) for c in sweep.cells])
+            _atomic_write(out / "results.csv", sweep.csv(rows))
+            _atomic_write(out / "results.json", _dumps({"format": FORMAT, "name": sweep.name,
+                                                        "parameters": sweep.params,
+                                                        "rows": rows}))
+            completed = True  # (only once results.* are written)
     finally:
-        tasks.close()  # cancels what is still queued (and stops a Ray instance it started)
         entry["finished_utc"] = _utc()
         entry["wall_time_s"] = round(time.perf_counter() - t_start, 3)
-        entry["completed"] = len(results) == len(sweep.cells) and not interrupted
+        entry["completed"] = completed
         _append_log(out / "run_log.json", entry)
     if interrupted:
         raise SweepInterrupted(
             f"interrupted with {len(results)}/{len(sweep.cells)} cells done (kept in "
             f"{cells_dir}); run the same command again to resume")
-    rows = sweep.rows([(c, results[c.id]) for c in sweep.cells])
-    _atomic_write(out / "results.csv", sweep.csv(rows))
-    _atomic_write(out / "results.json", _dumps({"format": FORMAT, "name": sweep.name,
-                                                "parameters": sweep.params, "rows": rows}))
     return SweepResult(out=out, name=sweep.name, cells=len(sweep.cells),
                        computed=tuple(computed), skipped=tuple(skipped),
                        wall_time_s=time.perf_counter() - t_start,

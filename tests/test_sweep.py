@@ -8,8 +8,9 @@ import sys
 
 import pytest
 
-from hev_gym.atomic import MANIFEST
+from hev_gym.atomic import MANIFEST, OutputError
 from hev_gym.cli import main
+from hev_gym.errors import ParameterError
 from hev_gym.experiments import sweep as sw
 from tests.test_robustness import corrupt_in_place
 
@@ -158,6 +159,73 @@ def test_train_sweep_one_run_per_seed(tmp_path):
     assert (out / rows[0]["model"]).is_file()
     again = sw.run_sweep(sweep, out)
     assert again.computed == () and len(again.skipped) == 2
+
+
+def _trace(path, peak_kmh):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = "".join(f"{t},{min(peak_kmh, 3 * t, 3 * (60 - t))}\n" for t in range(61))
+    path.write_text("time_s,speed_kmh\n" + rows, encoding="utf-8")
+    return path
+
+
+def test_a_cycle_file_changed_since_makes_its_cells_stale(tmp_path, counted):
+    """Two traces of one name in two directories; after the first is edited, a resumed sweep
+    computes its cells again (the second's are kept), and results.* are those of a sweep
+    run afresh on the edited file."""
+    d1, d2 = _trace(tmp_path / "d1" / "x.csv", 40), _trace(tmp_path / "d2" / "x.csv", 30)
+    options = {**SMALL_BENCHMARK, "train_cycles": str(d1), "test_cycles": str(d2),
+               "controllers": "rule"}
+    out = tmp_path / "s"
+    sw.run_sweep(sw.build_sweep("benchmark", **options), out)
+    before = (out / "results.csv").read_bytes()
+    _trace(d1, 45)
+    sweep = sw.build_sweep("benchmark", **options)
+    calls = counted("benchmark")
+    res = sw.run_sweep(sweep, out)
+    assert [json.loads(c)["cycle"] for c in calls] == [str(d1.resolve())]
+    assert res.skipped == (sweep.cells[1].id,) and res.computed == (sweep.cells[0].id,)
+    assert (out / "results.csv").read_bytes() != before
+    fresh = tmp_path / "fresh"
+    sw.run_sweep(sweep, fresh)
+    assert files_of(out) == files_of(fresh)
+    # a file edited while the sweep runs: its cell refuses to compute another trace's figures
+    _trace(d1, 50)
+    with pytest.raises(ParameterError, match=r"cycle file .*d1/x\.csv changed while"):
+        sw.run_cell("benchmark", sweep.cells[0].params, str(out))
+
+
+def test_a_users_file_where_the_sweep_writes_is_refused_before_any_cell(tmp_path, counted):
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    for name in ("sweep.json", "run_log.json", "results.csv", "results.json",
+                 f"cells/{sweep.cells[1].id}.json"):
+        out = tmp_path / name.replace("/", "_")
+        (out / name).parent.mkdir(parents=True)
+        (out / name).write_text("the user's\n")
+        calls = counted("appendix-a")
+        with pytest.raises(OutputError, match=f"refusing to overwrite .*{name}"):
+            sw.run_sweep(sweep, out)
+        assert calls == [], name
+        assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
+                      if p.name != MANIFEST) == sorted({name, name.partition("/")[0]})
+        assert (out / name).read_text() == "the user's\n"
+
+
+def test_a_sweep_is_completed_only_once_its_results_are_written(tmp_path):
+    import dataclasses
+
+    def full_disk(rows):
+        raise OSError(28, "No space left on device")
+
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    out = tmp_path / "s"
+    with pytest.raises(OSError, match="No space left"):
+        sw.run_sweep(dataclasses.replace(sweep, csv=full_disk), out)
+    assert not (out / "results.csv").exists()
+    assert [r["completed"] for r in json.loads((out / "run_log.json").read_text())["runs"]] \
+        == [False]
+    sw.run_sweep(sweep, out)
+    assert [r["completed"] for r in json.loads((out / "run_log.json").read_text())["runs"]] \
+        == [False, True]
 
 
 def test_cli_sweep_and_its_user_errors(tmp_path, capsys):
