@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.atomic import atomic_write, check_outputs, output_dir, remove_output
+from hev_gym.atomic import OutputError, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import ParameterError
 from hev_gym.experiments import processes
 from hev_gym.params import comma_list
@@ -622,9 +622,6 @@ def run_benchmark(
             agents_note = f"the agents were not run: {exc}"
             agents = {c: [] for c in agents}
     out = output_dir(out)
-    # a user's file of these names: refused before the runs
-    check_outputs(out, (*REPORT_FILES, RANKING_FILE) if any(agents.values()) else REPORT_FILES)
-
     trace_cycles = {s: _trace_cycle(sets[s], s) for s in SETS}
     plan = []
     for config in configs:
@@ -640,6 +637,16 @@ def run_benchmark(
         if run.cycle == trace_cycles[run.set_name] and (run.controller in TRACE_CONTROLLERS
                                                         or first_seed):
             plan[k] = dataclasses.replace(run, record=True)
+    # a user's file of these names: refused before the runs
+    check_outputs(out, (*REPORT_FILES, RANKING_FILE) if any(agents.values()) else REPORT_FILES)
+    if benchmark_report.figures_unavailable() is None:
+        fig_dir = out / "figures"
+        if os.path.lexists(fig_dir) and not fig_dir.is_dir():
+            raise OutputError(f"{fig_dir} is not a directory, so the report's figures cannot "
+                              "be written there; move it away or choose another --out")
+        check_outputs(fig_dir, benchmark_report.figure_names(
+            configs, [c for c in configs if agents[c]], {run.config for run in plan
+                                                          if run.record}))
     # the slowest runs start first, and the others from the longest cycle down, so that no
     # worker is left with a long one at the end while the others idle; the rows keep the
     # plan's order

@@ -14,7 +14,7 @@ import html
 import io
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -624,6 +624,28 @@ _FIGURES = {"soc": soc_figure, "power_split": power_split_figure,
 _DRAWING_ORDER = ("power_split", "operating_points", "learning_curves", "soc")
 
 
+#: the figures of one configuration, in report order: its agents' learning curves (when it
+#: has agents), then its traced runs' figures (when it has traced runs)
+AGENT_FIGURES = ("learning_curves",)
+TRACE_FIGURES = ("soc", "power_split", "operating_points")
+
+
+def figure_kinds(configs: Sequence[str], agent_configs: Collection[str],
+                 traced_configs: Collection[str]) -> list[tuple[str, str, str]]:
+    """(kind, configuration, file name in ``figures/``) of each figure of a report of
+    ``configs``, in report order; the one place that names them."""
+    return [(kind, config, f"{kind}_{config}.png") for config in configs
+            for kind in (*(AGENT_FIGURES if config in agent_configs else ()),
+                         *(TRACE_FIGURES if config in traced_configs else ()))]
+
+
+def figure_names(configs: Sequence[str], agent_configs: Collection[str],
+                 traced_configs: Collection[str]) -> list[str]:
+    """The file names the report's figures may have (:func:`figure_kinds`): a run checks,
+    before it starts, that none is a user's file."""
+    return [name for _, _, name in figure_kinds(configs, agent_configs, traced_configs)]
+
+
 def figure_jobs(doc: dict[str, Any], agents: dict[str, list[Any]],
                 traces: dict) -> list[tuple[str, str, tuple[Any, ...]]]:
     """The report's figures to draw, in report order: (file name, caption, the arguments of
@@ -632,31 +654,32 @@ def figure_jobs(doc: dict[str, Any], agents: dict[str, list[Any]],
     st = doc["settings"]
     cycles = st["trace_cycles"]
     jobs: list[tuple[str, str, tuple[Any, ...]]] = []
-    for config in st["configs"]:
+    kinds = figure_kinds(st["configs"], {c for c, found in agents.items() if found},
+                         {k[0] for k in traces})
+    for kind, config, name in kinds:
         found = agents.get(config, [])
-        if found:
-            jobs.append((f"learning_curves_{config}.png",
-                         f"{config}: learning curves — mean SOC-corrected fuel over the run's "
-                         "training and test cycles (from SOC 0.8) vs training step, per seed",
-                         ("learning_curves", config, found, doc)))
         drawn = _trace_controllers(config, traces)
         who = (" vs ".join(drawn) + (" (agents: the lowest seed of each track)" if found
                                      else " (no agent)"))
         own = {k: v for k, v in traces.items() if k[0] == config}
-        if own:
-            jobs += [
-                (f"soc_{config}.png",
-                 f"{config}: SOC on {cycles['train']} (train) and {cycles['test']} (test), "
-                 f"{who}", ("soc", config, own, cycles)),
-                (f"power_split_{config}.png",
-                 f"{config}: power split — engine (crank), machines (shaft, + motoring) and "
-                 f"friction brakes, with the wheels' demand, {who}",
-                 ("power_split", config, own, cycles)),
-                (f"operating_points_{config}.png",
-                 f"{config}: engine operating points (fuelled seconds with torque > 0) over "
-                 f"the default engine's BSFC map, {who}",
-                 ("operating_points", config, own, cycles)),
-            ]
+        caption, args = {
+            "learning_curves": (
+                f"{config}: learning curves — mean SOC-corrected fuel over the run's "
+                "training and test cycles (from SOC 0.8) vs training step, per seed",
+                ("learning_curves", config, found, doc)),
+            "soc": (
+                f"{config}: SOC on {cycles['train']} (train) and {cycles['test']} (test), "
+                f"{who}", ("soc", config, own, cycles)),
+            "power_split": (
+                f"{config}: power split — engine (crank), machines (shaft, + motoring) and "
+                f"friction brakes, with the wheels' demand, {who}",
+                ("power_split", config, own, cycles)),
+            "operating_points": (
+                f"{config}: engine operating points (fuelled seconds with torque > 0) over "
+                f"the default engine's BSFC map, {who}",
+                ("operating_points", config, own, cycles)),
+        }[kind]
+        jobs.append((name, caption, args))
     return jobs
 
 

@@ -17,6 +17,7 @@ import hev_gym
 from hev_gym.cli import main
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
 from tests.test_engine import MAP_TEXT as ENGINE_MAP_TEXT
+from tests.test_robustness import listing
 
 HERE = Path(__file__).resolve().parent
 SHIPPED_AGENT = HERE.parent / "agents" / "pretrained" / "ema_gen" / "C-3_16kW_s0.zip"
@@ -291,3 +292,35 @@ def test_no_writable_numba_cache_compiles_instead_of_failing(monkeypatch):
     monkeypatch.undo()
     assert jit._can_cache() is True
     assert issubclass(ParameterError, HevGymError)
+
+
+# ------------------------------------------------------------------ files a command owns
+def test_benchmark_refuses_a_users_figure_before_any_run(tmp_path, capsys, monkeypatch):
+    """A user's file of a figure's name was refused only after every run, and after the
+    figures drawn before it (the learning curves) were written."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("stable_baselines3")  # (the shipped agents: their learning curves)
+    monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "paper"
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "soc_C-3.png").write_text("the user's\n")
+    argv = ["benchmark", "--quick", "--quiet", "--configs", "C-3", "--controllers", "rule",
+            "--train-cycles", "ECE-15", "--test-cycles", "THESIS-URBAN", "--out", str(out)]
+    _one_line_error(capsys, argv, "refusing to overwrite", "soc_C-3.png")
+    assert listing(out) == ["figures"] and listing(out / "figures") == ["soc_C-3.png"]
+    assert (out / "figures" / "soc_C-3.png").read_text() == "the user's\n"
+    assert not (tmp_path / "cache").exists()  # refused before the runs (each caches its DP)
+
+
+def test_benchmark_checks_every_figure_name_it_draws():
+    """The names checked before the runs are the names of the figures drawn after them."""
+    from hev_gym.experiments import benchmark_report
+
+    doc = {"settings": {"configs": ["C-3", "P-4"],
+                        "trace_cycles": {"train": "ECE-15", "test": "UDDS"}}}
+    traces = {("C-3", "train", "thesis"): None}
+    jobs = benchmark_report.figure_jobs(doc, {"C-3": [], "P-4": ["an agent"]}, traces)
+    assert [name for name, _, _ in jobs] == benchmark_report.figure_names(
+        ["C-3", "P-4"], ["P-4"], ["C-3"]) == [
+        "soc_C-3.png", "power_split_C-3.png", "operating_points_C-3.png",
+        "learning_curves_P-4.png"]
