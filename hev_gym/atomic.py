@@ -18,6 +18,7 @@ only after its file has been renamed into place, so a failed write claims nothin
 from __future__ import annotations
 
 import os
+import stat
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -52,16 +53,89 @@ def temporary_name(path: str | os.PathLike[str]) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
-def _entries(directory: Path) -> list[str]:
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISLNK, "a symbolic link"),
+          (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"))
+
+
+def _not_ours(path: Path, why: str) -> OutputError:
+    return OutputError(f"{path} is not hev-gym's manifest of the files it wrote ({why}); move "
+                       "it away or choose another --out")
+
+
+def _check_kind(path: Path, mode: int) -> None:
+    """Refuse a manifest that is not a regular file: a FIFO would block its reader or writer,
+    a symbolic link lead out of the directory, a directory fail only once outputs exist."""
+    if not stat.S_ISREG(mode):
+        kind = next((k for test, k in _KINDS if test(mode)), "a special file")
+        raise _not_ours(path, f"it is {kind}, not a regular file")
+
+
+def _open_manifest(directory: Path, flags: int) -> int | None:
+    """A descriptor of ``directory``'s manifest, checked to be a regular file; None if there
+    is none and ``flags`` do not create it. Never follows a symbolic link, never blocks."""
+    path = directory / MANIFEST
+    creating = bool(flags & os.O_CREAT)
     try:
-        return (directory / MANIFEST).read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError):
+        _check_kind(path, os.lstat(path).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        if not creating:
+            return None
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    except OSError as exc:
+        if not creating and isinstance(exc, (FileNotFoundError, NotADirectoryError)):
+            return None  # (removed since the lstat)
+        # (a symbolic link put there since the lstat, or no permission)
+        raise OutputError(f"cannot open {path}: {exc.strerror or exc}") from None
+    try:
+        _check_kind(path, os.fstat(fd).st_mode)  # (replaced since the lstat)
+    except OutputError:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _is_entry(line: str) -> bool:
+    """A line as :func:`_record` writes it: the creator, or a file's name, inode, size and
+    modification time."""
+    if line.startswith(_CREATED):
+        return True
+    fields = line.rsplit("\t", 3)
+    return len(fields) == 4 and fields[0] != "" and \
+        all(f.removeprefix("-").isdigit() for f in fields[1:])
+
+
+def _entries(directory: Path) -> list[str]:
+    """The lines of ``directory``'s manifest ([] if it has none); a manifest that is not a
+    regular file, or not in the manifest's format (a user's file of that name), is refused
+    (:class:`OutputError`), so hev-gym never trusts, nor appends to, someone else's file."""
+    fd = _open_manifest(directory, os.O_RDONLY)
+    if fd is None:
         return []
+    chunks = []
+    try:
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+    finally:
+        os.close(fd)
+    path = directory / MANIFEST
+    try:
+        lines = b"".join(chunks).decode("utf-8").split("\n")
+    except UnicodeDecodeError:
+        raise _not_ours(path, "it is not UTF-8 text") from None
+    if lines[-1] == "":  # (every entry ends with a newline)
+        lines.pop()
+    for n, line in enumerate(lines, 1):
+        if not _is_entry(line):
+            raise _not_ours(path, f"line {n} is not an entry of it")
+    return lines
 
 
 def _record(directory: Path, line: str) -> None:
     # O_APPEND: concurrent writers (a sweep's worker processes) never lose each other's line
-    fd = os.open(directory / MANIFEST, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    fd = _open_manifest(directory, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    assert fd is not None
     try:
         os.write(fd, (line + "\n").encode("utf-8"))
     finally:
@@ -77,11 +151,15 @@ def owned(path: str | os.PathLike[str]) -> bool:
     """True if hev-gym wrote the file ``path`` as it is now (its directory's manifest lists
     its name, inode and modification time)."""
     path = Path(path)
+    return _owned(path, _entries(path.parent))
+
+
+def _owned(path: Path, entries: list[str]) -> bool:
     try:
         stamp = _stamp(path)
     except OSError:
         return False
-    return stamp in _entries(path.parent)
+    return stamp in entries
 
 
 def created_by(directory: str | os.PathLike[str]) -> str | None:
@@ -121,6 +199,7 @@ def output_dir(path: str | os.PathLike[str], owner: str = "hev-gym",
         if os.path.lexists(p) and not p.is_dir():
             raise OutputError(f"{option} {path}: {p} is a file, not a directory; give a "
                               "directory (it is created if missing)")
+    _entries(path)  # a manifest that is not hev-gym's: refused before anything is written
     fresh = not path.exists() or not any(path.iterdir())
     path.mkdir(parents=True, exist_ok=True)
     if fresh:
@@ -129,7 +208,8 @@ def output_dir(path: str | os.PathLike[str], owner: str = "hev-gym",
 
 
 def _claim(path: Path) -> None:
-    if os.path.lexists(path) and not owned(path):
+    entries = _entries(path.parent)  # (a manifest not hev-gym's: refused before writing)
+    if os.path.lexists(path) and not _owned(path, entries):
         raise _refuse(path)
 
 
@@ -188,8 +268,10 @@ def remove_owned_tree(directory: str | os.PathLike[str]) -> list[Path]:
     """Remove every file hev-gym wrote under ``directory`` and the directories left empty;
     return what remains (the user's files, which are never removed)."""
     directory = Path(directory)
+    _entries(directory)  # (a manifest not hev-gym's: refused before anything is removed)
     left: list[Path] = []
-    for sub in sorted(p for p in directory.iterdir() if p.is_dir() and not p.is_symlink()):
+    for sub in sorted(p for p in directory.iterdir()
+                      if p.name != MANIFEST and p.is_dir() and not p.is_symlink()):
         left += remove_owned_tree(sub)
     for p in sorted(directory.iterdir()):
         if p.name == MANIFEST or (p.is_dir() and not p.is_symlink()):

@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import socket
+import subprocess
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -324,3 +326,67 @@ def test_benchmark_checks_every_figure_name_it_draws():
         ["C-3", "P-4"], ["P-4"], ["C-3"]) == [
         "soc_C-3.png", "power_split_C-3.png", "operating_points_C-3.png",
         "learning_curves_P-4.png"]
+
+
+def _not_a_manifest(directory: Path, kind: str) -> None:
+    """A file of the manifest's name in ``directory`` that is not hev-gym's manifest."""
+    manifest = directory / ".hev-gym-outputs"
+    if kind == "user's notes":
+        manifest.write_text("my notes\n")
+    elif kind == "binary":
+        manifest.write_bytes(b"\xff\xfe\x00x")
+    elif kind == "FIFO":
+        os.mkfifo(manifest)
+    elif kind == "directory":
+        manifest.mkdir()
+    else:  # a symbolic link to a (valid) manifest elsewhere: never followed
+        (directory.parent / "elsewhere").write_text("/created-by hev-gym\n")
+        manifest.symlink_to(directory.parent / "elsewhere")
+
+
+MANIFEST_KINDS = ["user's notes", "binary", "FIFO", "directory", "symbolic link"]
+
+
+@pytest.mark.parametrize("kind", MANIFEST_KINDS)
+def test_a_manifest_that_is_not_hev_gyms_is_refused_before_anything_is_written(tmp_path,
+                                                                               kind):
+    """A user's file of the manifest's name was appended to; a FIFO hung the command; a
+    directory failed only after the first output was written (left unrecorded)."""
+    from hev_gym.atomic import OutputError, atomic_write, output_dir
+
+    out = tmp_path / "out"
+    out.mkdir()
+    _not_a_manifest(out, kind)
+    before = sorted(p.name for p in out.iterdir())
+    # (a reader on the FIFO, so that a write into it fails the test instead of hanging it)
+    reader = os.open(out / ".hev-gym-outputs", os.O_RDONLY | os.O_NONBLOCK) \
+        if kind == "FIFO" else None
+    try:
+        for write in (lambda: output_dir(out), lambda: atomic_write(out / "a.csv", "x\n")):
+            with pytest.raises(OutputError,
+                               match=r"\.hev-gym-outputs is not hev-gym's manifest"):
+                write()
+    finally:
+        if reader is not None:
+            os.close(reader)
+    assert sorted(p.name for p in out.iterdir()) == before
+    if kind == "user's notes":
+        assert (out / ".hev-gym-outputs").read_text() == "my notes\n"
+    if kind == "symbolic link":
+        assert (tmp_path / "elsewhere").read_text() == "/created-by hev-gym\n"
+
+
+@pytest.mark.parametrize("kind", MANIFEST_KINDS)
+def test_reproduce_refuses_a_manifest_that_is_not_hev_gyms_in_one_line(tmp_path, kind):
+    out = tmp_path / "A2"
+    out.mkdir()
+    _not_a_manifest(out, kind)
+    # in a process of its own: a command that opened the FIFO would wait forever
+    proc = subprocess.run([sys.executable, "-m", "hev_gym.cli", "reproduce", "appendix-a",
+                           "--out", str(out)], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"{out / '.hev-gym-outputs'} is not hev-gym's manifest" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == [".hev-gym-outputs"]
