@@ -40,6 +40,7 @@ import numpy as np
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 from hev_gym.params import comma_list
+from hev_gym.plant.simulate import DEFAULT_SOC_INIT
 
 __all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "compressed", "followed",
            "resolve_cycles", "training_cycles"]
@@ -103,7 +104,8 @@ def compressed(cycle: Cycle, factor: float) -> Cycle:
                                 source=f"{cycle.name} time-compressed by {factor:g}")
 
 
-def followed(config: str, em_kw: float, cycle: Cycle, soc_init: float = 0.8) -> bool:
+def followed(config: str, em_kw: float, cycle: Cycle,
+             soc_init: float = DEFAULT_SOC_INIT) -> bool:
     """Whether the powertrain follows the whole of ``cycle``: an episode of ``aecms-split-cs``
     (which uses engine and machines together) from ``soc_init`` misses none of its trace."""
     from hev_gym.baselines.evaluate import evaluate

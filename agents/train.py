@@ -62,12 +62,13 @@ from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles, training_cycles
 from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
+from hev_gym.plant.simulate import DEFAULT_SOC_INIT
 
 __all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env",
            "rollout_steps", "train"]
 
 ENV_ID = "hev_gym/PowerManager-v0"
-EVAL_SOC_INIT = 0.8
+EVAL_SOC_INIT = DEFAULT_SOC_INIT
 CURVE_FIELDS = (
     "step", "set", "cycle", "soc_corrected_fuel_l_per_100km", "fuel_l_per_100km",
     "delta_soc", "charge_sustaining", "trace_missed_s", "wall_time_s",
@@ -135,6 +136,8 @@ def soc_potential(soc: np.ndarray, soc_target: float, coefficient: float) -> np.
 def _learner_reward_class():
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
+    from hev_gym.envs.reader import ObservationReader, env_settings
+
     class LearnerReward(VecEnvWrapper):
         """The reward the learner sees: ``scale · (r + Φ(s') − Φ(s))``.
 
@@ -145,13 +148,15 @@ def _learner_reward_class():
         it acts. (The discounted form ``γ Φ(s') − Φ(s)`` would keep the optimal policy
         exactly, but it pays ``(1 − γ) k (SOC − target)²`` per step for *being* away from
         the target, which on episodes of 1000–1900 steps taught our agents to drift.) It
-        reads SOC from the observation (field 0, unnormalised). The ``episode`` infos and
+        reads SOC from the observation by its field's name. The ``episode`` infos and
         the metrics keep the env's unscaled, unshaped returns.
         """
 
         def __init__(self, venv: Any, scale: float, coefficient: float,
                      soc_target: float) -> None:
             super().__init__(venv)
+            reader = ObservationReader(env_settings(venv).fields)
+            self._soc = lambda obs: reader.physical(np.atleast_2d(obs), "soc").astype(np.float64)
             self.scale = float(scale)
             self.coefficient = float(coefficient)
             self.soc_target = float(soc_target)
@@ -159,20 +164,20 @@ def _learner_reward_class():
 
         def reset(self):
             obs = self.venv.reset()
-            self._phi = soc_potential(obs[:, 0], self.soc_target, self.coefficient)
+            self._phi = soc_potential(self._soc(obs), self.soc_target, self.coefficient)
             return obs
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
             r = rewards.astype(np.float64)
             if self.coefficient:
-                soc_next = obs[:, 0].astype(np.float64)
+                soc_next = self._soc(obs)
                 for i in np.flatnonzero(dones):  # the episode's last state, not the reset's
-                    soc_next[i] = float(infos[i]["terminal_observation"][0])
+                    soc_next[i] = self._soc(infos[i]["terminal_observation"])[0]
                 phi_next = soc_potential(soc_next, self.soc_target, self.coefficient)
                 r += phi_next - self._phi
                 # a new episode starts from the potential of its own first state
-                self._phi = np.where(dones, soc_potential(obs[:, 0], self.soc_target,
+                self._phi = np.where(dones, soc_potential(self._soc(obs), self.soc_target,
                                                           self.coefficient), phi_next)
             return obs, (r * self.scale).astype(np.float32), dones, infos
 

@@ -102,7 +102,7 @@ from hev_gym.plant.scalar import ScalarStepper
 from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
-    SOC_CORRECTION_EFFICIENCY,
+    fuel_g_per_battery_j,
 )
 from hev_gym.plant.stepper import CycleStepper
 
@@ -865,7 +865,7 @@ class _Solver:
         self.ema, self.gen = ema, gen
         self.final, self.tol, self.boundary = final, tol, boundary
         self.k_battery = (
-            1.0 / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
+            fuel_g_per_battery_j(self.params.fuel.lhv_j_per_g)
             if objective == "soc_corrected" else 0.0
         )
         self.k_unmet = unmet_cost * self.stepper.dt_s * 1e-3  # g per W of a step

@@ -63,6 +63,7 @@ from hev_gym.atomic import OutputError, atomic_write, check_outputs, output_dir,
 from hev_gym.errors import ParameterError
 from hev_gym.experiments import processes
 from hev_gym.params import comma_list
+from hev_gym.plant.simulate import DEFAULT_SOC_INIT
 
 __all__ = [
     "CONTROLLERS",
@@ -95,7 +96,7 @@ def is_agent(controller: str) -> bool:
 
 DEFAULT_CONFIGS: tuple[str, ...] = ("C-3", "P-4")
 DEFAULT_EM_KW = 16.0
-SOC_INIT = 0.8
+SOC_INIT = DEFAULT_SOC_INIT
 #: --quick: one cycle of each set (the thesis' 200 s urban profile; US06, the shortest test
 #: cycle, 600 s of aggressive measured driving)
 QUICK_CYCLES: dict[str, tuple[str, ...]] = {"train": ("THESIS-URBAN",), "test": ("US06",)}

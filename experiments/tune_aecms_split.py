@@ -44,12 +44,13 @@ import numpy as np
 
 from hev_gym.errors import ParameterError
 from hev_gym.params import comma_list, comma_numbers
+from hev_gym.plant.simulate import DEFAULT_SOC_INIT
 
 #: the default grid: s0 around the bisection's charge-sustaining factors (C-3 2.7-2.95,
 #: P-4 2.2-3.2 on the training cycles), kp from gentle to stiff
 S0_GRID = (2.6, 2.7, 2.8, 2.9, 3.0, 3.1, 3.2)
 KP_GRID = (5.0, 10.0, 20.0, 40.0, 80.0)
-SOC_INIT = 0.8
+SOC_INIT = DEFAULT_SOC_INIT
 #: the largest |ΔSOC| over the training cycles of a controller that holds the charge
 HELD_DELTA_SOC = 0.05
 

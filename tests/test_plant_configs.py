@@ -520,7 +520,7 @@ def test_config_names_reads_a_commands_configs():
     from hev_gym.plant.powertrain import config_names
 
     assert config_names(" c-3,C-3, p-4") == ["C-3", "P-4"]
-    with pytest.raises(ParameterError, match="item 2 of the comma-separated list .* is empty"):
+    with pytest.raises(ParameterError, match=r"item 2 of the comma-separated list .* is empty"):
         config_names(" c-3, ,C-3,p-4,")
     assert config_names([get_config("P-4"), "c-3"]) == ["P-4", "C-3"]
     with pytest.raises(ParameterError, match=r"no configuration given \(e.g. --configs C-3\)"):

@@ -124,8 +124,8 @@ def test_an_unreachable_ray_address_is_refused_at_once(tmp_path):
     ids=["max torque", "drag torque", "speed in rpm"],
 )
 def test_a_full_load_curve_beyond_a_road_engine_is_refused(tmp_path, curve, needle):
-    """The fuel map's plausibility bounds hold for its full-load curve too (a 1e9 N·m
-    engine simulated without a word before)."""
+    """The fuel map's plausibility bounds hold for its full-load curve too (a 1e9 N·m engine is
+    refused, not simulated)."""
     from hev_gym.plant.engine import EngineMapError, MapEngine
 
     (tmp_path / "map.csv").write_text(MAP_TEXT)
@@ -169,7 +169,7 @@ def _rezipped(path: Path, meta: bytes) -> Path:
 
 
 def test_an_agent_path_that_is_not_a_regular_file_says_what_it_is(tmp_path):
-    """`agent:/dev/zero` and a FIFO were reported as "agent file not found"."""
+    """`agent:/dev/zero` and a FIFO are named as what they are, not as "agent file not found"."""
     from hev_gym.agents.artifact import AgentFileError, read_metadata
 
     with pytest.raises(AgentFileError, match="/dev/zero is a device, not an agent file"):
@@ -237,8 +237,7 @@ def test_plant_arguments_of_the_wrong_kind_are_refused(call, needle):
     ids=["negative speed", "NaN speed", "NaN grade", "steep grade", "shape"],
 )
 def test_plant_step_refuses_impossible_kinematics(kwargs, needle):
-    """A negative speed was simulated, a NaN grade gave a NaN SOC, a wrong shape numpy's
-    broadcast message."""
+    """A negative speed, a NaN grade and a wrong shape are refused with a message of ours."""
     plant = hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16))
     args = {"soc": 0.8, "speed_start_mps": 10.0, "speed_end_mps": 11.0, "ema": 0.5,
             "gen": 0.5, **kwargs}
@@ -271,7 +270,8 @@ def test_dp_grids_are_bounded(kwargs, needle):
 
 
 def test_evaluate_takes_one_initial_soc():
-    """A `(low, high)` range was passed to the env, which drew the initial SOC from it."""
+    """A `(low, high)` range is refused: an evaluation starts from one SOC (the env would draw
+    from a range)."""
     from hev_gym.baselines.evaluate import evaluate
 
     with pytest.raises(ParameterError, match="soc_init must be a number"):
@@ -382,8 +382,8 @@ def test_an_episode_as_long_as_a_cycle_may_be_is_taken():
     ids=["string ema", "bool gen", "None SOC", "string record", "int record"],
 )
 def test_simulate_takes_real_numbers_and_a_bool_as_the_env_does(kwargs, needle):
-    """`simulate(ema="0.5")` and `record="yes"` were taken (numpy converts the string; any
-    truthy value recorded), while the env refuses string actions."""
+    """`simulate(ema="0.5")` and `record="yes"` are refused, as the env refuses string actions
+    (numpy would convert the string; any truthy value would record)."""
     with pytest.raises(ParameterError, match=re.escape(needle)):
         hev_gym.simulate("C-3", "THESIS-URBAN", **kwargs)
     plant = hev_gym.Plant(hev_gym.batch_powertrains(["C-3"], 16))
@@ -412,8 +412,8 @@ def test_a_huge_cell_or_column_name_makes_a_short_message(tmp_path, text, needle
 
 @pytest.mark.parametrize("cell", ["1_0", "١٠", "１０", "1,0", "0x10", "1e", "."])
 def test_a_cycle_cell_is_an_ascii_decimal_number(tmp_path, cell):
-    """`1_0` was read as 10 km/h, Arabic-Indic `١٠` too (Python's float takes
-    underscores and any script's digits)."""
+    """`1_0` and Arabic-Indic `١٠` are not read as 10 km/h (Python's float takes underscores and
+    any script's digits)."""
     path = tmp_path / "digits.csv"
     path.write_text(f'time_s,speed_kmh\n0,0\n1,"{cell}"\n', encoding="utf-8")
     with pytest.raises(hev_gym.CycleError, match=r"line 3, column 'speed_kmh': .* is not a "
@@ -430,8 +430,8 @@ def test_plain_decimal_and_scientific_cells_are_read(tmp_path):
 
 # ------------------------------------------------------------------ files a command owns
 def test_benchmark_refuses_a_users_figure_before_any_run(tmp_path, capsys, monkeypatch):
-    """A user's file of a figure's name was refused only after every run, and after the
-    figures drawn before it (the learning curves) were written."""
+    """A user's file of a figure's name is refused before any run, and before any figure is
+    drawn."""
     pytest.importorskip("matplotlib")
     pytest.importorskip("stable_baselines3")  # (the shipped agents: their learning curves)
     monkeypatch.setenv("HEV_GYM_CACHE", str(tmp_path / "cache"))
@@ -482,8 +482,8 @@ MANIFEST_KINDS = ["user's notes", "binary", "FIFO", "directory", "symbolic link"
 @pytest.mark.parametrize("kind", MANIFEST_KINDS)
 def test_a_manifest_that_is_not_hev_gyms_is_refused_before_anything_is_written(tmp_path,
                                                                                kind):
-    """A user's file of the manifest's name was appended to; a FIFO hung the command; a
-    directory failed only after the first output was written (left unrecorded)."""
+    """A user's file of the manifest's name is not appended to, a FIFO does not hang the
+    command, and a directory fails before the first output is written."""
     from hev_gym.atomic import OutputError, atomic_write, output_dir
 
     out = tmp_path / "out"

@@ -52,6 +52,7 @@ from hev_gym.plant.simulate import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
     SOC_CORRECTION_EFFICIENCY,
+    fuel_g_per_battery_j,
 )
 from hev_gym.plant.stepper import CycleStepper
 
@@ -311,7 +312,7 @@ class EnvSettings:
         p = self.params
         ctx = RewardContext(
             dt_s=self.dt_s,
-            fuel_g_per_battery_j=1.0 / (SOC_CORRECTION_EFFICIENCY * p.fuel.lhv_j_per_g),
+            fuel_g_per_battery_j=fuel_g_per_battery_j(p.fuel.lhv_j_per_g),
             soc_min=p.battery.soc_min,
             soc_max=p.battery.soc_max,
             full_load_fuel_gps=full_load_fuel_gps(engine),

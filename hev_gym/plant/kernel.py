@@ -1314,11 +1314,12 @@ def fuel_rate_gps(eng, speed_radps, torque_nm):
     models' ``fuel_rate_gps`` call."""
     c = np.zeros(C_SIZE)
     emap = engine_constants(eng, c)
-    w, t = np.broadcast_arrays(np.asarray(speed_radps, dtype=float),
-                               np.asarray(torque_nm, dtype=float))
-    out = np.empty(w.shape)
-    _fuel_rates(c, emap, np.ascontiguousarray(w).reshape(-1),
-                np.ascontiguousarray(t).reshape(-1), out.reshape(-1))
+    w, t = np.asarray(speed_radps, dtype=float), np.asarray(torque_nm, dtype=float)
+    shape = np.broadcast_shapes(w.shape, t.shape)
+    # (fresh contiguous copies: numba reads a broadcast view's flags, which numpy warns of)
+    w, t = (np.array(np.broadcast_to(x, shape)).reshape(-1) for x in (w, t))
+    out = np.empty(shape)
+    _fuel_rates(c, emap, w, t, out.reshape(-1))
     return out[()]
 
 

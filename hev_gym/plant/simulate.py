@@ -28,6 +28,14 @@ DEFAULT_SOC_INIT = 0.8
 #: 235 g/kWh, near the diesel's best) had charged it through a machine (0.90) and the
 #: converter (0.95): 0.36 * 0.90 * 0.95 = 0.3078, in the spirit of SAE J1711.
 SOC_CORRECTION_EFFICIENCY = 0.36 * 0.90 * 0.95
+
+
+def fuel_g_per_battery_j(lhv_j_per_g: float) -> float:
+    """The SOC correction's rate: fuel [g] charged per joule of net battery (chemical) energy
+    used, 1 / (SOC_CORRECTION_EFFICIENCY x LHV); a joule stored is credited at it."""
+    return 1.0 / (SOC_CORRECTION_EFFICIENCY * lhv_j_per_g)
+
+
 #: |delta SOC| up to this counts as charge-sustaining (fraction of capacity)
 CHARGE_SUSTAINING_TOLERANCE = 0.01
 #: the most memory the per-step histories of one ``simulate_batch(..., record=True)`` may
@@ -96,8 +104,7 @@ class SimulationResult:
         energy drawn from the battery is charged as fuel at SOC_CORRECTION_EFFICIENCY, energy
         stored is credited at the same rate."""
         net_battery_j = self.audit.battery_chemical_j
-        fuel_per_j = 1.0 / (SOC_CORRECTION_EFFICIENCY * self.params.fuel.lhv_j_per_g)
-        return self.fuel_g + net_battery_j * fuel_per_j
+        return self.fuel_g + net_battery_j * fuel_g_per_battery_j(self.params.fuel.lhv_j_per_g)
 
     @property
     def soc_corrected_fuel_l_per_100km(self) -> np.ndarray:
