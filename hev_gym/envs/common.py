@@ -315,7 +315,8 @@ class EnvSettings:
             fuel_g_per_battery_j=fuel_g_per_battery_j(p.fuel.lhv_j_per_g),
             soc_min=p.battery.soc_min,
             soc_max=p.battery.soc_max,
-            full_load_fuel_gps=full_load_fuel_gps(engine),
+            full_load_fuel_gps=(full_load_fuel_gps(engine)
+                                if REWARD_FAMILIES[self.reward].full_load_reference else None),
             soc_band=self.soc_band,
             lhv_j_per_g=p.fuel.lhv_j_per_g,
             stop_regen=(self.stop_regen if REWARD_FAMILIES[self.reward].kinetic_reference

@@ -138,7 +138,9 @@ class RewardContext:
     fuel_g_per_battery_j: float  #: 1 / (SOC_CORRECTION_EFFICIENCY x LHV)
     soc_min: float
     soc_max: float
-    full_load_fuel_gps: float
+    #: the engine's highest fuel rate [g/s] (families with ``full_load_reference``); None:
+    #: not computed
+    full_load_fuel_gps: float | None
     soc_band: float
     lhv_j_per_g: float  #: the fuel's lower heating value
     #: the SOC a stop returns to the battery by the speed it starts from (families with
@@ -183,6 +185,9 @@ class RewardFamily:
     #: the envs pass ``soc_target - reference_offset(speed)`` (speed at the step's end) as the
     #: target: the charge the vehicle's motion will still return is counted as held
     kinetic_reference: ClassVar[bool] = False
+    #: the family's fuel term is relative to the engine's full-load fuel rate
+    #: (``RewardContext.full_load_fuel_gps``)
+    full_load_reference: ClassVar[bool] = False
     default_weights: ClassVar[Mapping[str, float]] = {}
     units: ClassVar[Mapping[str, str]] = {}
     descriptions: ClassVar[Mapping[str, str]] = {}
@@ -309,6 +314,7 @@ class SocFeedbackReward(RewardFamily):
 class ThesisMeritReward(RewardFamily):
     name = "thesis-merit"
     terms = ("fuel", "soc", "violation")
+    full_load_reference = True
     default_weights: ClassVar[Mapping[str, float]] = {"fuel": 0.5, "soc": 0.5, "violation": 1.0}
     units: ClassVar[Mapping[str, str]] = {"fuel": "-", "soc": "-", "violation": "kJ"}
     descriptions: ClassVar[Mapping[str, str]] = {
