@@ -336,6 +336,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         description="Quasi-static HEV plant, driving cycles and the thesis' studies.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    parser.subcommands = sub.choices  # (their parsers, for an error in one's arguments)
 
     p = sub.add_parser("cycles", help="list the shipped driving cycles")
     p.add_argument("--json", action="store_true", help="print a JSON list")
@@ -515,7 +516,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(next((a for a in raw if not a.startswith("-")), None))
-    args = parser.parse_args(_join_negative_numbers(raw))
+    args, extra = parser.parse_known_args(_join_negative_numbers(raw))
+    if extra:  # the subcommand's own usage error, which points at its --help
+        from hev_gym.errors import shorten
+
+        parser.subcommands[args.command].error(
+            f"unrecognized arguments: {shorten(' '.join(extra))}")
     args.argv = raw  # recorded by `train`
     if sys.stdout is None or getattr(sys.stdout, "closed", False):
         return _error("standard output is closed, so the result could not be printed; "

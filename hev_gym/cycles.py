@@ -446,6 +446,15 @@ def _load_shipped(name: str) -> Cycle:
         return read_cycle_csv(path, name=name)
 
 
+def _exists(name: str) -> bool:
+    """Whether ``name`` names an existing file (False for a name the OS refuses, e.g. too
+    long: it is no file's)."""
+    try:
+        return Path(name).exists()
+    except (OSError, ValueError):
+        return False
+
+
 def load_cycle(name_or_path: str | os.PathLike[str]) -> Cycle:
     """Load a shipped cycle by name, or a CSV file by path.
 
@@ -478,11 +487,11 @@ def load_cycle(name_or_path: str | os.PathLike[str]) -> Cycle:
         looks_like_path = (
             name_or_path.lower().endswith((".csv", ".txt"))
             or any(sep in name_or_path for sep in ("/", "\\", os.sep))
-            or Path(name_or_path).exists()
+            or _exists(name_or_path)
         )
         if not looks_like_path:
             raise CycleError(
-                f"unknown cycle {name_or_path!r}; shipped cycles are: "
+                f"unknown cycle {one_line(name_or_path)}; shipped cycles are: "
                 f"{', '.join(_SHIPPED)} (case-insensitive), or give the path of a CSV file"
             )
     elif not isinstance(name_or_path, os.PathLike):

@@ -13,6 +13,8 @@ import os
 import stat
 from typing import BinaryIO
 
+from hev_gym.errors import shorten
+
 __all__ = ["MAX_TEXT_FILE_BYTES", "check_name", "open_input", "read_text_input"]
 
 #: the largest parameter, powertrain or hyper-parameter TOML file read (1 MiB: the shipped
@@ -54,7 +56,7 @@ def open_input(path: str | os.PathLike[str], what: str, error: type[Exception],
     """Open ``path`` for reading in binary; raise ``error`` (one line) unless it is a regular
     file of at most ``max_bytes``. ``what`` names the file in messages ("parameter file");
     ``too_large_hint`` ends the message of a file over the limit ("; split the trace")."""
-    label = check_name(path, what, error)
+    label = shorten(check_name(path, what, error))  # (as messages show it)
     try:
         # O_NONBLOCK: opening a FIFO does not wait for a writer; fstat then refuses it
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))

@@ -18,7 +18,9 @@ import pytest
 
 import hev_gym
 from hev_gym.cli import main
+from hev_gym.cycles import CycleError, load_cycle
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
+from hev_gym.plant.powertrain import get_config
 from tests.test_engine import MAP_TEXT as ENGINE_MAP_TEXT
 from tests.test_robustness import listing
 
@@ -522,3 +524,33 @@ def test_reproduce_refuses_a_manifest_that_is_not_hev_gyms_in_one_line(tmp_path,
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert f"{out / '.hev-gym-outputs'} is not hev-gym's manifest" in lines[0]
     assert sorted(p.name for p in out.iterdir()) == [".hev-gym-outputs"]
+
+
+# ------------------------------------------------------------------ messages
+def test_a_huge_cycle_name_or_path_makes_a_short_message():
+    """A name the OS refuses as a file name (too long) is an unknown cycle; a path of that
+    length is quoted cut short."""
+    for name in ("x" * 5000, "x" * 5000 + ".csv"):
+        with pytest.raises(CycleError) as exc:
+            load_cycle(name)
+        assert len(str(exc.value)) < 500 and "(5,0" in str(exc.value)
+
+
+def test_a_machine_tables_error_names_the_file_once(tmp_path):
+    path = tmp_path / "van.toml"
+    path.write_text('name = "X"\n[[machine]]\nposition = "rear_axle"\nbar = 1\n',
+                    encoding="utf-8")
+    with pytest.raises(HevGymError) as exc:
+        get_config(str(path))
+    assert str(exc.value).count(str(path)) == 1
+    assert str(exc.value).startswith(f"{path} machine 1: unknown parameter(s) bar")
+
+
+@pytest.mark.parametrize("argv", [["simulate", "--foo"], ["cycles", "extra"]])
+def test_an_unknown_argument_points_at_the_subcommands_help(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"hev-gym {argv[0]}: error: unrecognized arguments: {argv[1]} "
+                   f"(see hev-gym {argv[0]} --help)")

@@ -215,8 +215,10 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
             raise ConfigError(f"{here}: 'position' is required; valid: {', '.join(POSITIONS)}")
         try:
             machines.append(from_mapping(MachineSpec, m, here))
-        except (ConfigError, ParameterError) as exc:
-            raise type(exc)(f"{where}: {exc}") from None
+        except (ConfigError, ParameterError) as exc:  # (the table's own checks name it)
+            message = str(exc)
+            raise type(exc)(message if message.startswith(here) else f"{here}: {message}"
+                            ) from None
     if "name" not in data:
         raise ConfigError(f"{where}: 'name' is required")
     from_mapping(ThesisColumns, data.get("thesis", {}), f"{where} [thesis]")
