@@ -142,8 +142,8 @@ _META_FIELDS = (
 def one_torch_thread() -> Iterator[None]:
     """Run torch on one thread inside the block, restoring its thread count after. A policy
     network this small gains nothing from more, and with another process keeping a core
-    busy, two threads made an agent's actions up to some 50x slower here (median of adjacent
-    runs, benchmarks/bench_agent.py)."""
+    busy, two threads make an agent's actions many times slower (``benchmarks/bench_agent.py``
+    measures it)."""
     import torch
 
     threads = torch.get_num_threads()

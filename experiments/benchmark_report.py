@@ -441,7 +441,7 @@ def _figure_grid(w: float, h: float, rows: int, cols: int, wgap_in: float, hgap_
     """A ``w`` x ``h`` inch figure and its ``rows`` x ``cols`` axes (``Figure.subplots``
     with ``subplots``), the axes' gaps ``wgap_in`` / ``hgap_in`` and the margins
     (:data:`_MARGINS_IN`) fixed in inches. Fixed, not a layout engine's: constrained layout
-    measured every tick label of every axes and took about half of a figure's time
+    measures every tick label of every axes, a large part of a figure's time
     (``benchmarks/bench_report.py``)."""
     from matplotlib.figure import Figure  # no pyplot: no global backend or state
 

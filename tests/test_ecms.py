@@ -242,7 +242,7 @@ def _tune(dsoc, **kw):
 def test_tuner_succeeds_where_bisection_did(steps, mean_step):
     """On 200 staircases (few large steps; many small ones, as ECMS' dSOC(s) has), within
     the episode cap: charge-sustaining (|dSOC| <= tol / 2) wherever bisection was; on the
-    fine ones in fewer episodes in all (the interpolation pays; measured 791 against 928)."""
+    fine ones in fewer episodes in all (the interpolation pays)."""
     ours = theirs = 0
     for seed in range(200):
         dsoc = _staircase(seed, steps, mean_step)

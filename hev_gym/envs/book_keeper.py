@@ -263,7 +263,7 @@ class BookKeeper:
 
 class ScalarBookKeeper:
     """:class:`BookKeeper` for one vehicle in plain Python floats (the same arithmetic in the
-    same order, so the results are identical; it is several times faster for one vehicle).
+    same order, so the results are identical; it is faster for one vehicle).
 
     With ``statistics=True`` call :meth:`update` with the step's whole row of trace
     increments; with ``statistics=False`` call :meth:`update_fuel` with its distance.

@@ -217,7 +217,7 @@ class PowerManagerEnv(gym.Env[np.ndarray, np.ndarray]):
         if pair:
             ema, gen = a.tolist()
             if 0.0 <= ema <= 1.0 and 0.0 <= gen <= 1.0:  # (NaN fails it too)
-                # (a float32 action, the usual case, copied: a third cheaper than astype)
+                # (a float32 action, the usual case, copied: cheaper than astype)
                 return ema, gen, a.copy() if a.dtype is _FLOAT32 else a.astype(np.float32), False
             if not (math.isfinite(ema) and math.isfinite(gen)):
                 raise ValueError(f"action must be finite (EMA, GEN in [0, 1]), got {action!r}")

@@ -153,7 +153,7 @@ class PowerManagerVectorEnv(VectorEnv):
         c = EpisodeCycles.of(tb, self._ntab, ci)
         x = np.zeros((dim, ci.size))
         write_time_fields(x, self._index, self._ntab, tb, e, e % c.n, e // c.n, c)
-        # each row one opaque item (np.take gathers items of this size several times faster
+        # each row one opaque item (np.take gathers items of this size faster
         # than the rows of a 2-D float32 array)
         self._obs_table = self._normalise(x).view(np.dtype((np.void, 4 * dim))).ravel()
 

@@ -24,7 +24,7 @@ ending in :func:`_finish`) serve
   configurations.
 
 Everything is passed as two plain float64 arrays, whatever the configuration or cycles (numba
-compiles each function once -- cached on disk -- and a call costs ~0.15 us per array
+compiles each function once -- cached on disk -- and a call costs more with each array
 argument): ``kin`` and ``par``, whose row blocks (``P_*``) hold the rest (:func:`_views`):
 
 * ``kin`` (rows, K_M + 6 EM_SLOTS): one row per step of the table (columns ``K_*``; the
@@ -40,8 +40,8 @@ argument): ``kin`` and ``par``, whose row blocks (``P_*``) hold the rest (:func:
 
 Every powertrain has the EM_SLOTS slots of the generalised model, those it has no machine in
 absent (as an absent machine of a mixed batch is: zero, efficiency 1), so that the loops over
-the slots have a length the compiler knows and unrolls (a third less time a vehicle-step:
-``benchmarks/bench_plant.py``). Outputs give the batch's own machines (``C_NK``).
+the slots have a length the compiler knows and unrolls (``benchmarks/bench_plant.py``
+measures the step). Outputs give the batch's own machines (``C_NK``).
 
 The Willans engine and map engines are compiled (:func:`_fuel_gps`); the plant refuses other
 engine models. Python's ``min``/``max`` of two floats are written as the comparisons they
@@ -143,7 +143,7 @@ F_SIZE = F_AUDIT + 20
 LEAN, AUDIT, FULL = 0, 1, 2
 
 # --- rows of ``par``, the one parameter array an entry point takes (a numba call costs
-# ~0.15 us per array argument: one array instead of six)
+# more with each array argument: one array instead of six)
 P_SLOT = 0
 P_WORK = P_SLOT + S_ROWS
 P_C = P_WORK + W_ROWS
@@ -1216,7 +1216,7 @@ def run_batch(arrays: KernelArrays, offset, cycle_index, t, soc, ema, gen, comma
 
 def entry_point(dispatcher, *example):
     """``dispatcher`` compiled for the types of ``example`` (called once with it), as the
-    function that skips numba's per-call type dispatch (~0.2 us of a ~0.8 us call): for a hot
+    function that skips numba's per-call type dispatch (a sizeable part of a short call): for a hot
     caller whose argument types never change. Falls back to ``dispatcher`` itself where numba
     offers no single compiled entry point."""
     dispatcher(*example)

@@ -1,7 +1,7 @@
 """Compile every entry point of the plant step into numba's on-disk cache ahead of use.
 
-A process compiles the plant step's entry points as it first calls them (about 4.5 minutes
-of CPU time for all of them here, ``benchmarks/bench_compile.py``), and several processes
+A process compiles the plant step's entry points as it first calls them (several minutes of
+CPU time for all of them, ``benchmarks/bench_compile.py``), and several processes
 started on an empty cache at once each compile the same ones (the test suite's workers, a
 first ``hev-gym benchmark``). :func:`precompile` splits the entry points into groups and
 compiles each group in a process of its own, side by side, so each entry point is compiled
