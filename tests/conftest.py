@@ -14,8 +14,8 @@ def pytest_configure(config):
     """With xdist workers, compile the plant step into numba's cache first, its entry points
     split over processes side by side (:func:`hev_gym.plant.warmup.precompile`): else every
     worker compiles all of them at once, each several minutes of CPU time
-    (``benchmarks/bench_compile.py``). A few seconds when the cache already holds them. Not in the workers themselves (they have
-    ``workerinput``), nor without workers."""
+    (``benchmarks/bench_compile.py``). A few seconds when the cache already holds them. Not
+    in the workers themselves (they have ``workerinput``), nor without workers."""
     numprocesses = getattr(config.option, "numprocesses", None)
     if hasattr(config, "workerinput") or not numprocesses:
         return
