@@ -27,6 +27,11 @@ from hev_gym.plant.kernel import (
     MODE_EMA_GEN,
     P_C,
     P_WORK,
+    R_BATTERY_CHEMICAL_J,
+    R_FUEL_G,
+    R_MISSED,
+    R_SOC_NEXT,
+    R_UNMET_W,
     W_M,
     step_candidates,
     step_one,
@@ -240,12 +245,12 @@ def forward_pass(kin, par, rows, kind, level_a, level_b, level_start, level_coun
         for m in range(nk):
             total += par[P_WORK + W_M, m]
         chosen[t] = j
-        s = res[0]
+        s = res[R_SOC_NEXT]
         soc[t + 1] = s
-        fuel_g[t] = res[1]
-        chemical_j[t] = res[9]
+        fuel_g[t] = res[R_FUEL_G]
+        chemical_j[t] = res[R_BATTERY_CHEMICAL_J]
         step_cost[t] = cost[j]
-        unmet_j[t] = res[6] * dt_s
-        missed[t] = res[7]
+        unmet_j[t] = res[R_UNMET_W] * dt_s
+        missed[t] = res[R_MISSED]
         machine_w[t] = total
     return -1

@@ -445,6 +445,13 @@ def _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
     return False
 
 
+#: a plant step's result tuple (:func:`_finish`, so every one-vehicle step's), by position:
+#: the fields of :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers
+(R_SOC_NEXT, R_FUEL_G, R_PHASE, R_MODE, R_ENGINE_ON, R_WHEEL_W, R_UNMET_W, R_MISSED,
+ R_BATTERY_W, R_BATTERY_CHEMICAL_J, R_REGENERATED_J, R_FRICTION_J, R_GEAR,
+ R_ENGINE_W) = range(14)
+
+
 @njit(inline="always", **_JIT)
 def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res,
             resolve, has_gen, level, rec, gen_request, gen_phase, command_limited):
@@ -943,7 +950,7 @@ def _ecms_command_w(kin, slot, c, rint, emap, work, r, soc, s):
             command = low + (j / (n - 1)) * (high - low)
         res = _step_power_one(kin, slot, c, rint, emap, work, r, soc, command, _POWER_W,
                               _LEAN, work[W_ZERO])
-        cost = res[1] + s * res[9] / c[C_LHV]
+        cost = res[R_FUEL_G] + s * res[R_BATTERY_CHEMICAL_J] / c[C_LHV]
         if cost < best:
             best = cost
             best_w = command
@@ -1045,11 +1052,11 @@ def step_candidates(kin, par, rows, soc, a, b, mode, soc_next, fuel_g, unmet_w,
             else:
                 res = step_split_one(kin, par, rows[k], soc[k], a[i], 0.0)
             j = k * n + i
-            soc_next[j] = res[0]
-            fuel_g[j] = res[1]
-            unmet_w[j] = res[6]
-            battery_chemical_j[j] = res[9]
-            battery_w[j] = res[8]
+            soc_next[j] = res[R_SOC_NEXT]
+            fuel_g[j] = res[R_FUEL_G]
+            unmet_w[j] = res[R_UNMET_W]
+            battery_chemical_j[j] = res[R_BATTERY_CHEMICAL_J]
+            battery_w[j] = res[R_BATTERY_W]
 
 
 @njit(**_JIT)
@@ -1074,14 +1081,14 @@ def _batch_range(kin, par, row_of_sample, offset, cycle_index, t, soc, ema, gen,
         else:
             res = _step_one(kin, slot, c, rint, emap, work, r, soc[i], ema[i], gen[i], _LEAN,
                             work[W_ZERO])
-        soc_next[i] = res[0]
-        fuel_g[i] = res[1]
-        phase[i] = res[2]
-        mode[i] = res[3]
-        missed[i] = res[7]
-        battery_chemical_j[i] = res[9]
-        unmet_demand_j[i] = res[6] * dt
-        gear[i] = res[12]
+        soc_next[i] = res[R_SOC_NEXT]
+        fuel_g[i] = res[R_FUEL_G]
+        phase[i] = res[R_PHASE]
+        mode[i] = res[R_MODE]
+        missed[i] = res[R_MISSED]
+        battery_chemical_j[i] = res[R_BATTERY_CHEMICAL_J]
+        unmet_demand_j[i] = res[R_UNMET_W] * dt
+        gear[i] = res[R_GEAR]
 
 
 @njit(**{**_JIT, "parallel": True})
@@ -1397,8 +1404,8 @@ def work_row(par: np.ndarray) -> np.ndarray:
 # (the Plant's steps, CycleStepper.step*, simulate_batch: every vehicle ``i`` with its own
 # ``par``, ``pars[group[i]]``, so that a batch may mix configurations)
 
-#: columns of a full step's output (:func:`step_rows`): the fields of
-#: :class:`~hev_gym.plant.scalar.ScalarStep` but the machine powers, then the record (F_*)
+#: columns of a full step's output (:func:`step_rows`): the step's result (R_*, in its
+#: order), then the record (F_*)
 (O_SOC_NEXT, O_FUEL_G, O_PHASE, O_MODE, O_ENGINE_ON, O_WHEEL_W, O_UNMET_W, O_MISSED,
  O_BATTERY_W, O_BATTERY_CHEMICAL_J, O_REGENERATED_J, O_FRICTION_J, O_GEAR,
  O_ENGINE_W) = range(14)
@@ -1442,20 +1449,20 @@ def _rows_range(kin, pars, group, rows, soc, a, b, mode, out, machines, lo, hi):
         par = pars[group[i]]
         r = rows[i]
         res = _full_step(kin, par, r, soc[i], a[i], b[i], mode)
-        out[O_SOC_NEXT, i] = res[0]
-        out[O_FUEL_G, i] = res[1]
-        out[O_PHASE, i] = res[2]
-        out[O_MODE, i] = res[3]
-        out[O_ENGINE_ON, i] = res[4]
-        out[O_WHEEL_W, i] = res[5]
-        out[O_UNMET_W, i] = res[6]
-        out[O_MISSED, i] = res[7]
-        out[O_BATTERY_W, i] = res[8]
-        out[O_BATTERY_CHEMICAL_J, i] = res[9]
-        out[O_REGENERATED_J, i] = res[10]
-        out[O_FRICTION_J, i] = res[11]
-        out[O_GEAR, i] = res[12]
-        out[O_ENGINE_W, i] = res[13]
+        out[O_SOC_NEXT, i] = res[R_SOC_NEXT]
+        out[O_FUEL_G, i] = res[R_FUEL_G]
+        out[O_PHASE, i] = res[R_PHASE]
+        out[O_MODE, i] = res[R_MODE]
+        out[O_ENGINE_ON, i] = res[R_ENGINE_ON]
+        out[O_WHEEL_W, i] = res[R_WHEEL_W]
+        out[O_UNMET_W, i] = res[R_UNMET_W]
+        out[O_MISSED, i] = res[R_MISSED]
+        out[O_BATTERY_W, i] = res[R_BATTERY_W]
+        out[O_BATTERY_CHEMICAL_J, i] = res[R_BATTERY_CHEMICAL_J]
+        out[O_REGENERATED_J, i] = res[R_REGENERATED_J]
+        out[O_FRICTION_J, i] = res[R_FRICTION_J]
+        out[O_GEAR, i] = res[R_GEAR]
+        out[O_ENGINE_W, i] = res[R_ENGINE_W]
         for j in range(F_SIZE):
             out[O_REC + j, i] = par[P_REC, j]
         for k in range(machines.shape[1]):  # (the batch's machines)
@@ -1580,30 +1587,30 @@ def _cycles_range(kin, pars, group, row0, steps, soc0, a, b, mode, totals, hist,
         for t in range(steps[i]):
             res = _step_of(kin, slot, c, rint, emap, work, rec, row0[i] + t, soc, a[i], b[i],
                            mode, level)
-            soc = res[0]
+            soc = res[R_SOC_NEXT]
             soc_lo = _min(soc_lo, soc)
             soc_hi = _max(soc_hi, soc)
-            tot[T_FUEL_G] += res[1]
-            if res[7]:
+            tot[T_FUEL_G] += res[R_FUEL_G]
+            if res[R_MISSED]:
                 tot[T_MISSED] += 1.0
-            tot[T_MODE + res[3]] += dt
-            tot[T_PHASE + res[2]] += dt
+            tot[T_MODE + res[R_MODE]] += dt
+            tot[T_PHASE + res[R_PHASE]] += dt
             for j in range(20):
                 tot[T_AUDIT + j] += rec[F_AUDIT + j]
             if record:
                 hist[H_SOC, t, i] = soc
-                hist[H_FUEL_G, t, i] = res[1]
-                hist[H_PHASE, t, i] = res[2]
-                hist[H_MODE, t, i] = res[3]
-                hist[H_GEAR, t, i] = res[12]
-                hist[H_ENGINE_ON, t, i] = res[4]
+                hist[H_FUEL_G, t, i] = res[R_FUEL_G]
+                hist[H_PHASE, t, i] = res[R_PHASE]
+                hist[H_MODE, t, i] = res[R_MODE]
+                hist[H_GEAR, t, i] = res[R_GEAR]
+                hist[H_ENGINE_ON, t, i] = res[R_ENGINE_ON]
                 hist[H_ENGINE_SPEED, t, i] = rec[F_ENGINE_SPEED]
                 hist[H_ENGINE_TORQUE, t, i] = rec[F_ENGINE_TORQUE]
-                hist[H_BATTERY_W, t, i] = res[8]
-                hist[H_WHEEL_W, t, i] = res[5]
-                hist[H_UNMET_W, t, i] = res[6]
-                hist[H_FRICTION_W, t, i] = res[11] / dt
-                hist[H_REGENERATED_W, t, i] = res[10] / dt
+                hist[H_BATTERY_W, t, i] = res[R_BATTERY_W]
+                hist[H_WHEEL_W, t, i] = res[R_WHEEL_W]
+                hist[H_UNMET_W, t, i] = res[R_UNMET_W]
+                hist[H_FRICTION_W, t, i] = res[R_FRICTION_J] / dt
+                hist[H_REGENERATED_W, t, i] = res[R_REGENERATED_J] / dt
                 for k in range(nk):
                     hist_m[t, k, i] = work[W_M, k]
         if record:
