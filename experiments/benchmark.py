@@ -443,6 +443,7 @@ def _check(config, set_name, name, metric, agent, target, limit, sense, has_ref,
 # --------------------------------------------------------------------------------- run
 def _resolve_sets(quick: bool, train_cycles, test_cycles) -> dict[str, tuple[str, ...]]:
     from hev_gym.agents.protocol import CYCLE_SETS, resolve_cycles
+    from hev_gym.cycles import load_cycle
 
     base = QUICK_CYCLES if quick else CYCLE_SETS
     sets = {
@@ -452,6 +453,15 @@ def _resolve_sets(quick: bool, train_cycles, test_cycles) -> dict[str, tuple[str
     both = sorted(set(sets["train"]) & set(sets["test"]))
     if both:
         raise ParameterError(f"cycle(s) {', '.join(both)} in both the train and the test set")
+    # the rows name a cycle by its name (a file's: its stem), so two may not share one
+    named: dict[str, list[str]] = {}
+    for c in (*sets["train"], *sets["test"]):
+        named.setdefault(load_cycle(c).name, []).append(c)
+    for name, cycles in named.items():
+        if len(cycles) > 1:
+            raise ParameterError(
+                f"cycles {' and '.join(cycles)} are both named {name!r}, which the results "
+                "could not tell apart; rename a cycle file")
     return sets
 
 

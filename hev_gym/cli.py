@@ -471,7 +471,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="benchmark: skip the DP reference of each run")
     p.add_argument("--algo", choices=("ppo", "sac", "td3", "dqn"), help="train: (ppo)")
     p.add_argument("--seeds", help="train: seeds, comma-separated (0,1,2)")
-    p.add_argument("--timesteps", type=int, help="train: env steps per run (16384)")
+    p.add_argument("--timesteps", type=int, help="train: env steps per run, rounded up to "
+                   "whole rollouts as `hev-gym train` rounds them (16384)")
     p.add_argument("--cycles", help="train: training cycles (train)")
     p.add_argument("--eval-cycles", help="train: learning-curve cycles (test)")
     p.add_argument("--hyperparams", help="train: TOML file over the shipped hyper-parameters")

@@ -554,3 +554,21 @@ def test_an_unknown_argument_points_at_the_subcommands_help(argv, capsys):
     err = capsys.readouterr().err.strip()
     assert err == (f"hev-gym {argv[0]}: error: unrecognized arguments: {argv[1]} "
                    f"(see hev-gym {argv[0]} --help)")
+
+
+def test_two_benchmark_cycles_of_one_name_are_refused(tmp_path, capsys):
+    """The results name a cycle by its name (a file's: its stem): two of one name, or a file
+    named as a shipped cycle, could not be told apart there."""
+    text = "time_s,speed_kmh\n0,0\n10,30\n20,50\n30,0\n40,0\n"
+    for d in ("d1", "d2"):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "x.csv").write_text(text, encoding="utf-8")
+    (tmp_path / "ECE-15.csv").write_text(text, encoding="utf-8")
+    for train, test, name in ((f"{tmp_path}/d1/x.csv,{tmp_path}/d2/x.csv", "US06", "x"),
+                              ("ECE-15", f"{tmp_path}/ECE-15.csv", "ECE-15")):
+        assert main(["benchmark", "--out", str(tmp_path / "out"), "--configs", "C-3",
+                     "--controllers", "rule", "--train-cycles", train,
+                     "--test-cycles", test]) == 2
+        err = capsys.readouterr().err
+        assert f"are both named {name!r}" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

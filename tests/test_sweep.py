@@ -169,10 +169,10 @@ def _trace(path, peak_kmh):
 
 
 def test_a_cycle_file_changed_since_makes_its_cells_stale(tmp_path, counted):
-    """Two traces of one name in two directories; after the first is edited, a resumed sweep
-    computes its cells again (the second's are kept), and results.* are those of a sweep
-    run afresh on the edited file."""
-    d1, d2 = _trace(tmp_path / "d1" / "x.csv", 40), _trace(tmp_path / "d2" / "x.csv", 30)
+    """Two trace files; after the first is edited, a resumed sweep computes its cells again
+    (the second's are kept), and results.* are those of a sweep run afresh on the edited
+    file."""
+    d1, d2 = _trace(tmp_path / "d1" / "x.csv", 40), _trace(tmp_path / "d2" / "y.csv", 30)
     options = {**SMALL_BENCHMARK, "train_cycles": str(d1), "test_cycles": str(d2),
                "controllers": "rule"}
     out = tmp_path / "s"
