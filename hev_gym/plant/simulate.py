@@ -177,6 +177,17 @@ def _as_batch(value: Any, n: int, name: str, low: float, high: float) -> np.ndar
     return arr
 
 
+def _first_of_each(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, which)`` for a 1-D array of keys: the index of each distinct key's first
+    element, in order of appearance, and for every element the position of its key in
+    ``first``."""
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order], rank[inverse.reshape(-1)]
+
+
 def simulate_batch(
     plant: Plant,
     cycles: Cycle | Sequence[Cycle],
@@ -213,12 +224,10 @@ def simulate_batch(
     gen = _as_batch(gen, n, "gen", 0.0, 1.0)
     soc0 = _as_batch(soc_init, n, "soc_init", bat.soc_min, bat.soc_max)
 
-    # each distinct cycle once (a batch usually drives a few cycles)
-    distinct: dict[int, int] = {}
-    for c in cycles:
-        distinct.setdefault(id(c), len(distinct))
-    which = np.array([distinct[id(c)] for c in cycles])
-    unique = list({id(c): c for c in cycles}.values())
+    # each distinct cycle once (a batch usually drives a few cycles), in order of appearance
+    ids = np.array([id(c) for c in cycles], dtype=np.uint64)
+    first, which = _first_of_each(ids)
+    unique = [cycles[j] for j in first]
     unique_steps = np.array([len(c.speed_mps) - 1 for c in unique])
     steps = unique_steps[which]
     t_max = int(steps.max())
@@ -239,20 +248,20 @@ def simulate_batch(
     for u, c in enumerate(unique):
         unique_mean[: unique_steps[u], u] = 0.5 * (c.speed_mps[:-1] + c.speed_mps[1:])
 
-    # the kinematics of each (configuration, cycle) pair once, as rows of one table
-    first_row: dict[tuple[int, int], int] = {}
+    # the kinematics of each (configuration, cycle) pair once, as rows of one table: the
+    # pair's first vehicle's, which every vehicle of the pair starts its cycle at
+    pair_first, pair = _first_of_each(plant._group * len(unique) + which)
     tables = []
-    row0 = np.zeros(n, dtype=np.int64)
+    pair_row0 = np.zeros(len(pair_first), dtype=np.int64)
     rows = 0
-    for j, c in enumerate(cycles):
-        key = (int(plant._group[j]), id(c))
-        if key not in first_row:
-            first_row[key] = rows
-            if steps[j] > 0:
-                kn = plant.trace_kinematics(j, c.speed_mps, c.grade_rad, dt)
-                tables.append(kernel.kin_table(kn, plant.powertrains.present[:, j:j + 1]))
-                rows += int(steps[j])
-        row0[j] = first_row[key]
+    for k, j in enumerate(pair_first):
+        pair_row0[k] = rows
+        if steps[j] > 0:
+            c = cycles[j]
+            kn = plant.trace_kinematics(j, c.speed_mps, c.grade_rad, dt)
+            tables.append(kernel.kin_table(kn, plant.powertrains.present[:, j:j + 1]))
+            rows += int(steps[j])
+    row0 = pair_row0[pair]
     kin = (np.concatenate(tables) if tables
            else np.zeros((1, kernel.K_M + len(kernel.M_FIELDS) * kernel.EM_SLOTS)))
     totals, hist_k, hist_m = kernel.run_cycles(
