@@ -518,6 +518,10 @@ def train(
             raise ParameterError(
                 f"{out} holds a finished run of {source['steps']} steps; --resume continues "
                 f"it to a larger --timesteps only (got {timesteps})")
+        if timesteps < source["steps"]:
+            raise ParameterError(
+                f"{out}'s checkpoint is at step {source['steps']}; --resume continues it to "
+                f"--timesteps at or above that (got {timesteps})")
         run.curve = [r for r in read_curve(run.curve_path) if r["step"] <= source["steps"]]
         walls = [r["wall_time_s"] for r in run.curve if math.isfinite(r["wall_time_s"])]
         run.wall_before_s = max(walls, default=0.0)

@@ -286,9 +286,13 @@ def test_resume_after_an_interruption_continues_the_step_count(tmp_path, monkeyp
     assert not json.loads((out / "run.json").read_text())["completed"]
     monkeypatch.setattr(tr, "evaluate_model", real)
 
-    # resuming needs the same settings ...
+    # resuming needs the same settings, and no fewer steps than the checkpoint's ...
     with pytest.raises(ParameterError, match="seed: run has 0, asked 5"):
         train("sac", timesteps=300, seed=5, out=out, hyperparams=hp, resume=True, **SHORT)
+    with pytest.raises(ParameterError, match=f"checkpoint is at step {latest['steps']}; "
+                                             "--resume continues it to --timesteps at or above"):
+        train("sac", timesteps=latest["steps"] - 1, seed=0, out=out, hyperparams=hp,
+              resume=True, **SHORT)
     # ... and continues from the checkpoint's step count to the total asked
     res = train("sac", timesteps=300, seed=0, out=out, hyperparams=hp, resume=True, **SHORT)
     assert res.timesteps >= 300
