@@ -165,8 +165,8 @@ def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
 
 
 def _digested(p: dict[str, Any], cycles: Sequence[str]) -> dict[str, Any]:
-    """``p`` with the digests of its cycle files (unchanged when it reads none, as the cells
-    of shipped cycles always were)."""
+    """``p`` with the digests of its cycle files (unchanged when it reads none: the cells of
+    shipped cycles keep their ids)."""
     digests = _cycle_digests(cycles)
     return {**p, CYCLE_DIGESTS: digests} if digests else p
 
