@@ -164,11 +164,12 @@ def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
             if c not in shipped}
 
 
-def _digested(p: dict[str, Any], cycles: Sequence[str]) -> dict[str, Any]:
-    """``p`` with the digests of its cycle files (unchanged when it reads none: the cells of
-    shipped cycles keep their ids)."""
-    digests = _cycle_digests(cycles)
-    return {**p, CYCLE_DIGESTS: digests} if digests else p
+def _digested(p: dict[str, Any], digests: dict[str, str],
+              cycles: Sequence[str]) -> dict[str, Any]:
+    """``p`` with the digests (of :func:`_cycle_digests`) of the cycle files among its
+    ``cycles`` (unchanged when it reads none: the cells of shipped cycles keep their ids)."""
+    own = {c: digests[c] for c in dict.fromkeys(cycles) if c in digests}
+    return {**p, CYCLE_DIGESTS: own} if own else p
 
 
 def _checked_cycles(p: dict[str, Any]) -> dict[str, Any]:
@@ -255,6 +256,7 @@ def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycl
     params = {"quick": bool(quick), "configs": configs, "em_kw": float(em_kw),
               "sets": {k: list(v) for k, v in sets.items()}, "controllers": list(ctrls),
               "with_dp": bool(with_dp)}
+    digests = _cycle_digests([c for v in sets.values() for c in v])  # (each file read once)
     cells = []
     for config in configs:
         for set_name in SETS:
@@ -264,7 +266,7 @@ def _benchmark_cells(quick: bool, configs, em_kw: float, train_cycles, test_cycl
                                       _digested({"config": config, "em_kw": float(em_kw),
                                                  "set": set_name, "cycle": cycle,
                                                  "controller": c, "with_dp": bool(with_dp)},
-                                                [cycle])))
+                                                digests, [cycle])))
     return params, tuple(cells)
 
 
@@ -329,11 +331,12 @@ def _train_cells(algo: str, configs, em_kw: float, seeds, timesteps: int, cycles
     params = {"algo": algo, "configs": configs, "em_kw": float(em_kw),
               "seeds": list(dict.fromkeys(seeds)), "timesteps": timesteps, "cycles": train_c,
               "eval_cycles": eval_c, "train_config": cfg}
+    digests = _cycle_digests([*train_c, *eval_c])  # (each file read once)
     cells = tuple(
         Cell(_cell_id(algo, config, _kw(em_kw), f"s{seed}"),
              _digested({"algo": algo, "config": config, "em_kw": float(em_kw), "seed": seed,
                         "timesteps": timesteps, "cycles": train_c, "eval_cycles": eval_c,
-                        "train_config": cfg}, [*train_c, *eval_c]))
+                        "train_config": cfg}, digests, [*train_c, *eval_c]))
         for config in configs for seed in params["seeds"])
     return params, cells
 
