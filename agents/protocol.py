@@ -40,7 +40,7 @@ import numpy as np
 from hev_gym.cycles import Cycle
 from hev_gym.errors import ParameterError
 from hev_gym.params import comma_list
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 __all__ = ["CYCLE_SETS", "TEST_CYCLES", "TRAIN_CYCLES", "compressed", "followed",
            "resolve_cycles", "training_cycles"]

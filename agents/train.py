@@ -62,7 +62,7 @@ from hev_gym.agents.config import TrainConfig, algo_class, load_train_config
 from hev_gym.agents.protocol import resolve_cycles, training_cycles
 from hev_gym.atomic import atomic_replace, atomic_write, check_outputs, output_dir, remove_output
 from hev_gym.errors import Interrupted, ParameterError
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 __all__ = ["CURVE_FIELDS", "TrainResult", "TrainingInterrupted", "make_train_env",
            "rollout_steps", "train"]

@@ -99,7 +99,7 @@ from hev_gym.plant.powertrain import (
     get_config,
 )
 from hev_gym.plant.scalar import ScalarStepper
-from hev_gym.plant.simulate import (
+from hev_gym.plant.simulation import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
     fuel_g_per_battery_j,

@@ -28,7 +28,7 @@ from hev_gym.envs.reader import ObservationReader, env_settings, trace_observati
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import Plant, StepTable
 from hev_gym.plant.powertrain import batch_powertrains
-from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_EFFICIENCY
+from hev_gym.plant.simulation import CHARGE_SUSTAINING_TOLERANCE, SOC_CORRECTION_EFFICIENCY
 
 #: the equivalence factor of the SOC correction (fuel per battery energy at 0.3078)
 S_NOMINAL = 1.0 / SOC_CORRECTION_EFFICIENCY

@@ -39,7 +39,7 @@ from hev_gym.envs.reader import ObservationReader, env_settings
 from hev_gym.envs.reward import feedback_equivalence_factor
 from hev_gym.errors import ParameterError
 from hev_gym.plant.powertrain import get_config
-from hev_gym.plant.simulate import CHARGE_SUSTAINING_TOLERANCE
+from hev_gym.plant.simulation import CHARGE_SUSTAINING_TOLERANCE
 
 __all__ = [
     "ACTION_TYPE",

@@ -36,7 +36,7 @@ import numpy as np
 from hev_gym.cycles import Cycle, CycleError, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.powertrain import get_config
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 ENV_ID = "hev_gym/PowerManager-v0"
 #: the thesis' table for each shipped cycle (Tables 7.1 ECE/urban, 7.2 highway, 7.3 NEDC)

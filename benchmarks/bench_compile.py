@@ -55,7 +55,7 @@ for n in (8, 4096):
     venv.step(venv.action_space.sample())
 mark("vector envs")
 from hev_gym.cycles import load_cycle
-from hev_gym.plant.simulate import simulate
+from hev_gym.plant.simulation import simulate
 simulate("C-3", load_cycle("ECE-15"), em_kw=16, ema=1.0, gen=0.0)
 mark("simulate")
 from hev_gym.baselines.dp import solve_dp

@@ -30,7 +30,7 @@ from hev_gym.cycles import load_cycle
 from hev_gym.experiments.appendix_a import run_sweep, sweep_runs
 from hev_gym.plant.core import Plant
 from hev_gym.plant.powertrain import batch_powertrains, list_configs
-from hev_gym.plant.simulate import simulate_batch
+from hev_gym.plant.simulation import simulate_batch
 
 SIMULATE_VS_ENV_TARGET = 1.5
 BATCH_TARGET = 20e6  # vehicle-steps per second, 4096 vehicles

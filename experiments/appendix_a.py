@@ -33,7 +33,7 @@ from hev_gym.experiments import merit
 from hev_gym.params import replace
 from hev_gym.plant.core import Plant, PlantParams
 from hev_gym.plant.powertrain import THESIS_EM_KW, batch_powertrains
-from hev_gym.plant.simulate import SimulationResult, simulate_batch
+from hev_gym.plant.simulation import SimulationResult, simulate_batch
 from hev_gym.thesis_data import load_thesis_table
 
 HYBRIDS = ("P-1", "P-2", "P-3", "P-4", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3")

@@ -63,7 +63,7 @@ from hev_gym.atomic import OutputError, atomic_write, check_outputs, output_dir,
 from hev_gym.errors import ParameterError
 from hev_gym.experiments import processes
 from hev_gym.params import comma_list
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 __all__ = [
     "CONTROLLERS",

@@ -535,7 +535,7 @@ def cycle_check(ref: MapEngine, eng: WillansEngine) -> str:
     """Conventional van over the cycles: our model vs the reference map, in the project's plant."""
     lines = ["## Cycle check\n"]
     try:
-        from hev_gym.plant.simulate import simulate
+        from hev_gym.plant.simulation import simulate
 
         rows = []
         for cycle in CHECK_CYCLES:

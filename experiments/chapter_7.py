@@ -44,7 +44,7 @@ from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.errors import ParameterError
 from hev_gym.plant.core import PlantParams
 from hev_gym.plant.scalar import ScalarStepper
-from hev_gym.plant.simulate import simulate
+from hev_gym.plant.simulation import simulate
 from hev_gym.plant.stepper import CycleStepper
 
 CONFIGS = ("C-3", "P-4")

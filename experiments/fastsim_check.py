@@ -41,7 +41,7 @@ from hev_gym.atomic import atomic_write, output_dir
 from hev_gym.cycles import Cycle, load_cycle
 from hev_gym.plant.core import PlantParams
 from hev_gym.plant.engine import default_engine
-from hev_gym.plant.simulate import simulate
+from hev_gym.plant.simulation import simulate
 
 CYCLES = ("UDDS", "HWFET")
 #: the claimed agreement between ``hev-gym matched`` and FASTSim on the energies

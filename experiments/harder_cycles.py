@@ -30,7 +30,7 @@ import numpy as np
 from hev_gym.agents.protocol import compressed, resolve_cycles
 from hev_gym.cycles import Cycle
 from hev_gym.params import comma_list, comma_numbers
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 SOC_INIT = DEFAULT_SOC_INIT
 DEFAULT_FACTORS = (1.0, 1.1, 1.2)

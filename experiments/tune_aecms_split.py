@@ -44,7 +44,7 @@ import numpy as np
 
 from hev_gym.errors import ParameterError
 from hev_gym.params import comma_list, comma_numbers
-from hev_gym.plant.simulate import DEFAULT_SOC_INIT
+from hev_gym.plant.simulation import DEFAULT_SOC_INIT
 
 #: the default grid: s0 around the bisection's charge-sustaining factors (C-3 2.7-2.95,
 #: P-4 2.2-3.2 on the training cycles), kp from gentle to stiff

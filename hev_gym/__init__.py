@@ -18,12 +18,11 @@ from hev_gym.errors import ConfigError, HevGymError, ParameterError
 from hev_gym.lazy import lazy_exports
 
 # the plant's names load the compiled step (numba) when first used, not on import
-# (each from the module that defines it: ``hev_gym.plant.simulate`` is a module there too)
 __getattr__, __dir__ = lazy_exports(__name__, {
     **dict.fromkeys(("Plant", "PlantParams", "load_params"), "hev_gym.plant.core"),
     **dict.fromkeys(("PowertrainSpec", "batch_powertrains", "get_config", "list_configs"),
                     "hev_gym.plant.powertrain"),
-    **dict.fromkeys(("simulate", "simulate_batch"), "hev_gym.plant.simulate"),
+    **dict.fromkeys(("simulate", "simulate_batch"), "hev_gym.plant.simulation"),
 })
 
 if TYPE_CHECKING:
@@ -34,7 +33,7 @@ if TYPE_CHECKING:
         get_config,
         list_configs,
     )
-    from hev_gym.plant.simulate import simulate, simulate_batch
+    from hev_gym.plant.simulation import simulate, simulate_batch
 
 __version__ = "0.1.0.dev0"
 

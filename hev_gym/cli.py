@@ -159,7 +159,7 @@ def _cycle_arg(args: argparse.Namespace) -> str | Path:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hev_gym.cycles import load_cycle
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     params, engine = _plant_options(args)
     cycle = load_cycle(_cycle_arg(args))
@@ -516,7 +516,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(next((a for a in raw if not a.startswith("-")), None))
+    # ("": no subcommand named, so only the top-level help can be printed, which names none
+    # of the policies)
+    parser = build_parser(next((a for a in raw if not a.startswith("-")), ""))
     args, extra = parser.parse_known_args(_join_negative_numbers(raw))
     if extra:  # the subcommand's own usage error, which points at its --help
         from hev_gym.errors import shorten

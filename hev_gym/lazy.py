@@ -1,7 +1,7 @@
 """A package's exported names, imported on first use (PEP 562).
 
 ``import hev_gym`` and the ``hev-gym`` commands that need neither the compiled plant nor the
-environments (``hev-gym cycles``, ``hev-gym configs --help``) then do not load numba or the
+environments (``hev-gym cycles``, ``hev-gym configs``, ``hev-gym --help``) then do not load numba or the
 plant step; ``hev_gym.Plant``, ``from hev_gym import simulate`` and ``dir(hev_gym)`` work as
 if every name were imported up front.
 """

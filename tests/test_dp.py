@@ -45,7 +45,7 @@ from hev_gym.baselines.dp import (
 from hev_gym.cycles import Cycle
 from hev_gym.envs.wrappers import action_index
 from hev_gym.errors import ParameterError
-from hev_gym.plant.simulate import SOC_CORRECTION_EFFICIENCY
+from hev_gym.plant.simulation import SOC_CORRECTION_EFFICIENCY
 from hev_gym.plant.stepper import CycleStepper
 
 URBAN = "THESIS-URBAN"

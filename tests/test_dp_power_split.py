@@ -27,7 +27,7 @@ from hev_gym.baselines.dp import (
     solve_dp,
 )
 from hev_gym.cycles import Cycle
-from hev_gym.plant.simulate import SOC_CORRECTION_EFFICIENCY
+from hev_gym.plant.simulation import SOC_CORRECTION_EFFICIENCY
 from hev_gym.plant.stepper import CycleStepper
 
 URBAN = "THESIS-URBAN"

@@ -12,7 +12,7 @@ from hev_gym.errors import ParameterError
 from hev_gym.plant import PlantParams
 from hev_gym.plant.core import EMA_REFERENCES, ControlParams, Plant, params_from_mapping
 from hev_gym.plant.powertrain import batch_powertrains
-from hev_gym.plant.simulate import simulate_batch
+from hev_gym.plant.simulation import simulate_batch
 
 
 def _plant(config: str, ref: str) -> Plant:

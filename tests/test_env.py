@@ -27,7 +27,7 @@ from hev_gym.envs.power_manager import PowerManagerEnv
 from hev_gym.envs.reward import REWARD_FAMILIES, render_reward_table
 from hev_gym.envs.wrappers import THESIS_ACTIONS, ThesisDiscreteActions, action_index
 from hev_gym.errors import HevGymError
-from hev_gym.plant.simulate import SOC_CORRECTION_EFFICIENCY
+from hev_gym.plant.simulation import SOC_CORRECTION_EFFICIENCY
 from hev_gym.plant.stepper import CycleStepper
 
 ENV_ID = "hev_gym/PowerManager-v0"

@@ -151,20 +151,26 @@ def test_a_command_imports_only_what_it_runs(argv):
     "import hev_gym",
     "import gymnasium, hev_gym; gymnasium.spec('hev_gym/PowerManager-v0')",
     "from hev_gym.cli import main; main(['cycles'])",
+    "from hev_gym.cli import main; main(['configs', '--json'])",
+    "from hev_gym.cli import main\ntry: main(['--help'])\nexcept SystemExit: pass",
 ])
-def test_import_and_listing_cycles_load_no_compiled_step(code):
+def test_import_listings_and_help_load_no_compiled_step(code):
     """The plant step (numba) loads when a name that needs it is first used."""
-    check = f"import sys\n{code}\nprint('numba' in sys.modules, 'hev_gym.plant' in sys.modules)"
+    check = (f"import sys\n{code}\n"
+             "print(*(m in sys.modules for m in ('numba', 'hev_gym.plant.kernel', "
+             "'hev_gym.plant.core', 'hev_gym.baselines')))")
     out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
                          check=True, cwd=REPO).stdout
-    assert out.splitlines()[-1] == "False False"
+    assert out.splitlines()[-1] == "False False False False"
 
 
 def test_lazy_names_are_the_modules_own():
     code = ("import importlib, hev_gym, hev_gym.envs\n"
             "sim, core, pm = (importlib.import_module(f'hev_gym.{m}') for m in\n"
-            "                 ('plant.simulate', 'plant.core', 'envs.power_manager'))\n"
-            "print(hev_gym.simulate is sim.simulate, hev_gym.Plant is core.Plant,\n"
+            "                 ('plant.simulation', 'plant.core', 'envs.power_manager'))\n"
+            "import hev_gym.plant\n"
+            "print(hev_gym.simulate is sim.simulate is hev_gym.plant.simulate,\n"
+            "      hev_gym.Plant is core.Plant is hev_gym.plant.Plant,\n"
             "      hev_gym.envs.PowerManagerEnv is pm.PowerManagerEnv,\n"
             "      set(hev_gym.__all__) <= set(dir(hev_gym)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

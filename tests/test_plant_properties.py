@@ -276,10 +276,7 @@ def test_scalars_broadcast_like_arrays():
 
 
 def test_histories_beyond_the_memory_bound_are_refused_before_the_run(monkeypatch):
-    import importlib
-
-    # (the module: hev_gym.plant.simulate as an attribute is the function of that name)
-    sim = importlib.import_module("hev_gym.plant.simulate")
+    from hev_gym.plant import simulation as sim
     plant = Plant(batch_powertrains(["C-3"] * 64, 16.0))
     udds = load_cycle("UDDS")  # 1369 steps: (13 + 2 + 1) x 1369 x 64 x 8 B = 10.7 MiB
     monkeypatch.setattr(sim, "MAX_HISTORY_BYTES", 10 << 20)

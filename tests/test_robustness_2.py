@@ -334,7 +334,7 @@ CTRL_C_AT = {
     "benchmark": (["benchmark", "--quick", "--quiet", "--configs", "C-3", "--controllers",
                    "thesis", "--train-cycles", "ECE-15", "--test-cycles", "EUDC", "--out",
                    "{out}"], "hev_gym.baselines.evaluate", "evaluate", "results.json"),
-    "simulate": (["simulate", "--cycle", "ECE-15"], "hev_gym.plant.simulate", "simulate_batch",
+    "simulate": (["simulate", "--cycle", "ECE-15"], "hev_gym.plant.simulation", "simulate_batch",
                  None),
     "while parsing": (["cycles"], "hev_gym.cli", "build_parser", None),
 }
@@ -579,7 +579,7 @@ def test_speeds_beyond_a_road_vehicle_are_refused(tmp_path, capsys, speed):
 
 
 def test_a_10_hz_noisy_trace_is_averaged_per_second(tmp_path):
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     rng = np.random.default_rng(12)
     t = np.round(np.arange(0, 600.05, 0.1), 1)
@@ -680,7 +680,7 @@ def test_plant_step_refuses_values_outside_0_1(name, value):
 
 
 def test_simulate_with_a_list_of_ratings_is_a_clear_error():
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     with pytest.raises(ParameterError, match="em_kw must be one number or 1"):
         simulate("C-3", "ECE-15", em_kw=[8, 16])
@@ -690,7 +690,7 @@ def test_simulate_with_a_list_of_ratings_is_a_clear_error():
 def test_probe_finds_are_clear_errors(tmp_path, capsys):
     from hev_gym.baselines.evaluate import evaluate
     from hev_gym.cycles import load_cycle
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     deep = tmp_path / "deep.toml"
     deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")  # not a RecursionError

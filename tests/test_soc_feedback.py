@@ -48,7 +48,7 @@ def test_stop_regen_is_the_powertrains_measured_stop():
     for v in (5.0, 14.0, 25.0, 33.3):
         assert c3(v) > 1.5 * p4(v) > 0.0 == conv(v)
     assert np.all(np.diff(c3.soc) >= 0.0) and c3(20.0) < c3(30.0)
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     a = common.REFERENCE_STOP_DECEL_MPS2
     v0 = 25.0

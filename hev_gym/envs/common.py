@@ -48,7 +48,7 @@ from hev_gym.plant import kernel
 from hev_gym.plant.core import PlantParams, load_params, params_from_mapping
 from hev_gym.plant.engine import EngineModel, default_engine
 from hev_gym.plant.powertrain import PowertrainSpec, check_em_kw, get_config
-from hev_gym.plant.simulate import (
+from hev_gym.plant.simulation import (
     CHARGE_SUSTAINING_TOLERANCE,
     DEFAULT_SOC_INIT,
     SOC_CORRECTION_EFFICIENCY,
@@ -198,7 +198,7 @@ def stop_regen_curve(config: PowertrainSpec, em_kw: float, params: PlantParams,
     key = (repr(config), float(em_kw), params, float(decel_mps2)) if engine is None else None
     if key is not None and key in _STOP_REGEN_CACHE:
         return _STOP_REGEN_CACHE[key]
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     v0, a = REFERENCE_STOP_SPEED_MPS, float(decel_mps2)
     speed = np.maximum(v0 - a * np.arange(math.ceil(v0 / a) + 1), 0.0)
@@ -713,7 +713,7 @@ def episode_metrics(
     reward_terms: Mapping[str, Any],
 ) -> dict[str, Any]:
     """An episode's physical metrics (floats, or arrays of shape (N,)), as in
-    :meth:`hev_gym.plant.simulate.SimulationResult.record`; ``episode_return`` is the sum of
+    :meth:`hev_gym.plant.simulation.SimulationResult.record`; ``episode_return`` is the sum of
     the rewards, ``reward_terms`` the episode's sums of each weighted term. The physical
     metrics do not depend on the reward."""
     fuel = params.fuel

@@ -9,29 +9,47 @@
 * :mod:`~hev_gym.plant.core` – the plant: parameters, kinematics, the step and its energy audit
 * :mod:`~hev_gym.plant.kernel` – the step compiled (numba), the one implementation every
   caller runs
-* :mod:`~hev_gym.plant.simulate` – running cycles with constant (EMA, GEN)
+* :mod:`~hev_gym.plant.simulation` – running cycles with constant (EMA, GEN)
+
+The names below are imported from their modules on first use, so that reading a
+configuration (``hev-gym configs``) does not load numba and the compiled step.
 """
 
-from hev_gym.plant.core import (
-    MODE_LETTERS,
-    PHASE_NAMES,
-    Candidates,
-    ControlParams,
-    EnergyAudit,
-    Plant,
-    PlantParams,
-    StepResult,
-    load_params,
-)
-from hev_gym.plant.powertrain import (
-    MachineSpec,
-    PowertrainSpec,
-    batch_powertrains,
-    get_config,
-    list_configs,
-    load_spec_file,
-)
-from hev_gym.plant.simulate import SimulationResult, simulate, simulate_batch
+from typing import TYPE_CHECKING
+
+from hev_gym.lazy import lazy_exports
+
+__getattr__, __dir__ = lazy_exports(__name__, {
+    **dict.fromkeys(("MODE_LETTERS", "PHASE_NAMES", "Candidates", "ControlParams",
+                     "EnergyAudit", "Plant", "PlantParams", "StepResult", "load_params"),
+                    "hev_gym.plant.core"),
+    **dict.fromkeys(("MachineSpec", "PowertrainSpec", "batch_powertrains", "get_config",
+                     "list_configs", "load_spec_file"), "hev_gym.plant.powertrain"),
+    **dict.fromkeys(("SimulationResult", "simulate", "simulate_batch"),
+                    "hev_gym.plant.simulation"),
+})
+
+if TYPE_CHECKING:
+    from hev_gym.plant.core import (
+        MODE_LETTERS,
+        PHASE_NAMES,
+        Candidates,
+        ControlParams,
+        EnergyAudit,
+        Plant,
+        PlantParams,
+        StepResult,
+        load_params,
+    )
+    from hev_gym.plant.powertrain import (
+        MachineSpec,
+        PowertrainSpec,
+        batch_powertrains,
+        get_config,
+        list_configs,
+        load_spec_file,
+    )
+    from hev_gym.plant.simulation import SimulationResult, simulate, simulate_batch
 
 __all__ = [
     "MODE_LETTERS",

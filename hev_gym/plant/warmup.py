@@ -83,7 +83,7 @@ def _rows() -> None:
 def _cycles() -> None:
     """Whole cycles at a constant action (``simulate``, ``simulate_batch``)."""
     from hev_gym.cycles import load_cycle
-    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.simulation import simulate
 
     simulate(_CONFIG, load_cycle("ECE-15"), em_kw=_EM_KW, ema=0.0, gen=0.0, record=True)
 
