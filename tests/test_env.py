@@ -689,6 +689,18 @@ def test_metrics_match_simulate_for_a_constant_action():
     assert m["unmet_demand_j"] == pytest.approx(ref["energy_j"]["unmet_demand_j"], abs=1e-6)
 
 
+@pytest.mark.parametrize("ema, gen", [(0.125, 0.375), (0.25, 0.25), (0.5, 0.875)])
+def test_env_and_simulate_soc_corrected_fuel_agree_to_the_bit(ema, gen):
+    """One SOC-correction rule: the env's episode metric and ``simulate``'s agree exactly."""
+    ref = hev_gym.simulate("C-3", URBAN, em_kw=16, ema=ema, gen=gen, soc_init=0.8)
+    steps = run_episode(make(config="C-3", em_kw=16),
+                        lambda k: np.array([ema, gen], np.float32))
+    m = steps[-1][4]["episode_metrics"]
+    assert (m["fuel_g"], m["battery_chemical_j"]) == (
+        ref["fuel_g"], ref["energy_j"]["battery_chemical_j"])
+    assert m["soc_corrected_fuel_g"] == ref["soc_corrected_fuel_g"]
+
+
 def test_unmet_demand_is_reported_and_penalised():
     # a conventional van on a trace it cannot follow: 0 -> 40 m/s in 5 s
     hard = Cycle.from_speed_mps("HARD", [0, 8, 16, 24, 32, 40, 40, 30, 20, 10, 0])

@@ -53,6 +53,7 @@ from hev_gym.plant.simulation import (
     DEFAULT_SOC_INIT,
     SOC_CORRECTION_EFFICIENCY,
     fuel_g_per_battery_j,
+    soc_corrected_fuel_g,
 )
 from hev_gym.plant.stepper import CycleStepper
 
@@ -717,7 +718,7 @@ def episode_metrics(
     the rewards, ``reward_terms`` the episode's sums of each weighted term. The physical
     metrics do not depend on the reward."""
     fuel = params.fuel
-    corrected = fuel_g + battery_j / (SOC_CORRECTION_EFFICIENCY * fuel.lhv_j_per_g)
+    corrected = soc_corrected_fuel_g(fuel_g, battery_j, fuel.lhv_j_per_g)
     delta = soc_final - soc_init
     return {
         "fuel_g": fuel_g,

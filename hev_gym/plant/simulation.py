@@ -36,6 +36,14 @@ def fuel_g_per_battery_j(lhv_j_per_g: float) -> float:
     return 1.0 / (SOC_CORRECTION_EFFICIENCY * lhv_j_per_g)
 
 
+def soc_corrected_fuel_g(fuel_g: Any, net_battery_j: Any, lhv_j_per_g: float) -> Any:
+    """Fuel [g] plus the fuel equivalent of the net battery (chemical) energy used [J] (SAE
+    J1711 spirit): energy drawn is charged as fuel at SOC_CORRECTION_EFFICIENCY, energy stored
+    is credited at the same rate. Floats or arrays; ``simulate``'s results and the env's
+    episode metrics both use it, so the two agree to the bit."""
+    return fuel_g + net_battery_j / (SOC_CORRECTION_EFFICIENCY * lhv_j_per_g)
+
+
 #: |delta SOC| up to this counts as charge-sustaining (fraction of capacity)
 CHARGE_SUSTAINING_TOLERANCE = 0.01
 #: the most memory the per-step histories of one ``simulate_batch(..., record=True)`` may
@@ -100,11 +108,10 @@ class SimulationResult:
 
     @property
     def soc_corrected_fuel_g(self) -> np.ndarray:
-        """Fuel plus the fuel equivalent of the net battery energy used (SAE J1711 spirit):
-        energy drawn from the battery is charged as fuel at SOC_CORRECTION_EFFICIENCY, energy
-        stored is credited at the same rate."""
-        net_battery_j = self.audit.battery_chemical_j
-        return self.fuel_g + net_battery_j * fuel_g_per_battery_j(self.params.fuel.lhv_j_per_g)
+        """Fuel plus the fuel equivalent of the net battery energy used
+        (:func:`soc_corrected_fuel_g`)."""
+        return soc_corrected_fuel_g(self.fuel_g, self.audit.battery_chemical_j,
+                                    self.params.fuel.lhv_j_per_g)
 
     @property
     def soc_corrected_fuel_l_per_100km(self) -> np.ndarray:
