@@ -26,12 +26,14 @@ Files in ``DIR``:
 =====================  =======================================================================
 
 Guarantees: every file is written to a temporary name and renamed, so a file present is
-complete. A sweep started again in the same ``DIR`` skips the cells whose file exists and
-reads back with the same parameters, and computes only the rest; ``results.*`` appear only
-once every cell is done. A cell of a cycle CSV file has the digest of the file's samples among
+complete. A sweep started again in the same ``DIR`` skips the cells whose file it wrote there
+(listed as written in ``cells/.hev-gym-outputs``) and reads back with the same parameters, and
+computes only the rest; ``results.*`` appear only once every cell is done. A cell of a cycle CSV file has the digest of the file's samples among
 its parameters (``cycle_sha256``), so a file edited since its cells ran makes them stale: they
 are computed again, on the new trace. A user's file where the sweep writes (``sweep.json``,
-``run_log.json``, ``results.*``, a cell's file) is refused before any cell runs.
+``run_log.json``, ``results.*``, a cell's file) is refused before any cell runs; so is a cell
+file the sweep did not write there, even one of the cell's id and parameters (copied from
+another ``DIR``, or written by hand): it is neither reused nor overwritten.
 ``results.*`` and the cell files hold no time or host, and no path outside ``DIR`` but the
 (absolute) paths of the cycle files given: the ``local`` and ``ray`` backends write them byte
 for byte the same (tested).
@@ -57,6 +59,7 @@ from hev_gym.atomic import (
     check_outputs,
     created_by,
     output_dir,
+    owned,
     remove_output,
     remove_owned_tree,
     temporary_name,
@@ -553,9 +556,13 @@ def _without_digests(manifest: dict[str, Any]) -> dict[str, Any]:
 
 
 def _read_cell(path: Path, cell: Cell) -> tuple[str, Any]:
-    """("done", result) if ``path`` is this cell's complete file; ("stale", None) if it is
-    the file of this cell computed on other contents of its cycle files; else
-    ("missing", None)."""
+    """("done", result) if ``path`` is this cell's complete file as the sweep wrote it there;
+    ("stale", None) if it is the file of this cell computed on other contents of its cycle
+    files; else ("missing", None)."""
+    # a valid file the sweep did not write here (copied, written by hand) vouches for nothing;
+    # as a cell still to run, it is then refused (check_outputs), not overwritten
+    if not owned(path):
+        return "missing", None
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):

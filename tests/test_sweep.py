@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -208,6 +209,46 @@ def test_a_users_file_where_the_sweep_writes_is_refused_before_any_cell(tmp_path
         assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")
                       if p.name != MANIFEST) == sorted({name, name.partition("/")[0]})
         assert (out / name).read_text() == "the user's\n"
+
+
+def test_a_cell_file_the_sweep_did_not_write_is_refused_not_reused(tmp_path, counted):
+    """A valid cell file of this sweep's id and parameters that the sweep did not write in
+    this DIR (copied from another sweep's DIR, written by hand, or copied over a cell it
+    wrote) is not taken as done: refused before any cell runs, and left as it is."""
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    other = tmp_path / "other"
+    sw.run_sweep(sweep, other)
+    name = f"cells/{sweep.cells[0].id}.json"
+    by_hand = json.loads((other / name).read_text())
+    by_hand["result"] = []  # the right id and parameters, a made-up result
+    for how in ("copied", "by hand", "copied over its own"):
+        out = tmp_path / how.replace(" ", "_")
+        if how == "copied over its own":
+            sw.run_sweep(sweep, out)
+        (out / "cells").mkdir(parents=True, exist_ok=True)
+        if how == "by hand":
+            (out / name).write_text(sw._dumps(by_hand))
+        else:
+            shutil.copy2(other / name, out / name)
+        before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+        calls = counted("appendix-a")
+        with pytest.raises(OutputError, match=f"refusing to overwrite .*{name}: .*; move it "
+                                              "away or choose another --out"):
+            sw.run_sweep(sweep, out)
+        assert calls == [], how
+        assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before, how
+
+
+def test_a_sweep_dir_moved_elsewhere_still_resumes(tmp_path, counted):
+    """Renamed, a DIR keeps its files (inode, size, time): its cells are still its own."""
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    calls = counted("appendix-a", stop=2)
+    with pytest.raises(sw.SweepInterrupted):
+        sw.run_sweep(sweep, tmp_path / "a")
+    (tmp_path / "a").rename(tmp_path / "b")
+    calls = counted("appendix-a")
+    res = sw.run_sweep(sweep, tmp_path / "b")
+    assert len(calls) == 1 and res.skipped == (sweep.cells[0].id,)
 
 
 def test_a_sweep_is_completed_only_once_its_results_are_written(tmp_path):
