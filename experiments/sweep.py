@@ -28,12 +28,13 @@ Files in ``DIR``:
 Guarantees: every file is written to a temporary name and renamed, so a file present is
 complete. A sweep started again in the same ``DIR`` skips the cells whose file it wrote there
 (listed as written in ``cells/.hev-gym-outputs``) and reads back with the same parameters, and
-computes only the rest; ``results.*`` appear only once every cell is done. A cell of a cycle CSV file has the digest of the file's samples among
-its parameters (``cycle_sha256``), so a file edited since its cells ran makes them stale: they
-are computed again, on the new trace. A user's file where the sweep writes (``sweep.json``,
-``run_log.json``, ``results.*``, a cell's file) is refused before any cell runs; so is a cell
-file the sweep did not write there, even one of the cell's id and parameters (copied from
-another ``DIR``, or written by hand): it is neither reused nor overwritten.
+computes only the rest; ``results.*`` appear only once every cell is done. A cell of a cycle
+CSV file has the digest of the file's samples among its parameters (``cycle_sha256``), so a
+file edited since its cells ran makes them stale: they are computed again, on the new trace.
+A user's file where the sweep writes (``sweep.json``, ``run_log.json``, ``results.*``, a
+cell's file) is refused before any cell runs; so is a cell file the sweep did not write
+there, even one of the cell's id and parameters (copied from another ``DIR``, or written by
+hand): it is neither reused nor overwritten.
 ``results.*`` and the cell files hold no time or host, and no path outside ``DIR`` but the
 (absolute) paths of the cycle files given: the ``local`` and ``ray`` backends write them byte
 for byte the same (tested).
