@@ -12,7 +12,9 @@ line per file hev-gym wrote there, with the file's inode, size and modification 
 in its directory's manifest as written — another file of that name, or one the user has
 since edited — is the user's: hev-gym never overwrites it (:class:`OutputError`, one line at
 the CLI) and never removes it (:func:`remove_output` removes only its own). An entry is added
-only after its file has been renamed into place, so a failed write claims nothing.
+only after its file has been renamed into place, so a failed write claims nothing. A manifest
+vouches for nothing unless it is whole: an empty one, or one whose last line is cut short, is
+refused like any file of that name that is not hev-gym's manifest.
 """
 
 from __future__ import annotations
@@ -109,7 +111,11 @@ def _is_entry(line: str) -> bool:
 def _entries(directory: Path) -> list[str]:
     """The lines of ``directory``'s manifest ([] if it has none); a manifest that is not a
     regular file, or not in the manifest's format (a user's file of that name), is refused
-    (:class:`OutputError`), so hev-gym never trusts, nor appends to, someone else's file."""
+    (:class:`OutputError`), so hev-gym never trusts, nor appends to, someone else's file.
+
+    hev-gym never leaves a manifest empty (:func:`remove_output` removes it with its last
+    entry) and writes each entry whole, newline included: an empty manifest (a user's, e.g.
+    touched) or one whose last line is cut short (a crash, a full disk) is refused too."""
     fd = _open_manifest(directory, os.O_RDONLY)
     if fd is None:
         return []
@@ -121,14 +127,20 @@ def _entries(directory: Path) -> list[str]:
         os.close(fd)
     path = directory / MANIFEST
     try:
-        lines = b"".join(chunks).decode("utf-8").split("\n")
+        text = b"".join(chunks).decode("utf-8")
     except UnicodeDecodeError:
         raise _not_ours(path, "it is not UTF-8 text") from None
-    if lines[-1] == "":  # (every entry ends with a newline)
+    if not text:
+        raise _not_ours(path, "it is empty")
+    lines = text.split("\n")
+    whole = lines[-1] == ""  # (every entry ends with a newline)
+    if whole:
         lines.pop()
     for n, line in enumerate(lines, 1):
         if not _is_entry(line):
             raise _not_ours(path, f"line {n} is not an entry of it")
+    if not whole:  # (its last entry may be another's cut short: it vouches for nothing)
+        raise _not_ours(path, "its last line is cut short")
     return lines
 
 
@@ -255,6 +267,9 @@ def remove_output(path: str | os.PathLike[str]) -> bool:
         return False
     path.unlink()
     keep = [e for e in _entries(path.parent) if e.split("\t")[0] != path.name]
+    if not keep:  # (an empty manifest would be refused: it cannot be told from a user's)
+        (path.parent / MANIFEST).unlink(missing_ok=True)
+        return True
     tmp = temporary_name(path.parent / MANIFEST)
     try:
         tmp.write_text("".join(e + "\n" for e in keep), encoding="utf-8")

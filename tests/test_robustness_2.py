@@ -57,6 +57,7 @@ def test_atomic_write_never_overwrites_and_remove_output_never_removes_a_users_f
         atomic_write(link, "x")
     assert link.is_symlink() and user.read_text() == USER_TEXT
     # hev-gym's own file: overwritten, then removed, and gone from the manifest
+    atomic_write(tmp_path / "summary.md", "s\n")  # (one more: the manifest stays)
     atomic_write(tmp_path / "results.csv", "a\n")
     atomic_write(tmp_path / "results.csv", "b\n")
     assert (tmp_path / "results.csv").read_text() == "b\n"

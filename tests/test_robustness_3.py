@@ -469,6 +469,10 @@ def _not_a_manifest(directory: Path, kind: str) -> None:
         manifest.write_text("my notes\n")
     elif kind == "binary":
         manifest.write_bytes(b"\xff\xfe\x00x")
+    elif kind == "empty":  # (e.g. touched: hev-gym never leaves an empty manifest)
+        manifest.write_text("")
+    elif kind == "cut short":  # its last line without the newline every entry ends with
+        manifest.write_text("/created-by hev-gym\nresults.csv\t1234\t56\t17")
     elif kind == "FIFO":
         os.mkfifo(manifest)
     elif kind == "directory":
@@ -478,7 +482,8 @@ def _not_a_manifest(directory: Path, kind: str) -> None:
         manifest.symlink_to(directory.parent / "elsewhere")
 
 
-MANIFEST_KINDS = ["user's notes", "binary", "FIFO", "directory", "symbolic link"]
+MANIFEST_KINDS = ["user's notes", "binary", "empty", "cut short", "FIFO", "directory",
+                  "symbolic link"]
 
 
 @pytest.mark.parametrize("kind", MANIFEST_KINDS)
@@ -506,8 +511,53 @@ def test_a_manifest_that_is_not_hev_gyms_is_refused_before_anything_is_written(t
     assert sorted(p.name for p in out.iterdir()) == before
     if kind == "user's notes":
         assert (out / ".hev-gym-outputs").read_text() == "my notes\n"
+    if kind == "empty":  # (was: taken as hev-gym's, and appended to)
+        assert (out / ".hev-gym-outputs").read_text() == ""
     if kind == "symbolic link":
         assert (tmp_path / "elsewhere").read_text() == "/created-by hev-gym\n"
+
+
+def test_an_empty_manifest_is_never_removed_as_hev_gyms(tmp_path):
+    """A user's empty ``.hev-gym-outputs`` in a subdirectory of a directory hev-gym clears
+    (a sweep's run directory) was taken as hev-gym's manifest and removed with its
+    directory; it is refused and kept."""
+    from hev_gym.atomic import MANIFEST, OutputError, atomic_write, output_dir, remove_owned_tree
+
+    run = output_dir(tmp_path / "run", owner="hev-gym sweep")
+    atomic_write(run / "run.json", "{}")
+    (run / "notes").mkdir()
+    (run / "notes" / MANIFEST).write_text("")
+    with pytest.raises(OutputError, match=r"notes/\.hev-gym-outputs is not hev-gym's "
+                                          r"manifest .*\(it is empty\)"):
+        remove_owned_tree(run)
+    assert (run / "notes" / MANIFEST).read_text() == ""
+
+
+def test_a_directory_emptied_of_hev_gyms_files_keeps_no_empty_manifest(tmp_path):
+    """hev-gym's own directories stay usable: the manifest goes with the last file it lists
+    (an empty one would be refused), and an interrupted run's tree is still cleared."""
+    from hev_gym.atomic import (
+        MANIFEST,
+        atomic_write,
+        output_dir,
+        owned,
+        remove_output,
+        remove_owned_tree,
+    )
+
+    figures = tmp_path / "out" / "figures"
+    figures.mkdir(parents=True)
+    atomic_write(figures / "a.png", b"png")
+    assert remove_output(figures / "a.png") and not (figures / MANIFEST).exists()
+    atomic_write(figures / "a.png", b"png")  # written again, then overwritten
+    atomic_write(figures / "a.png", b"png 2")
+    assert owned(figures / "a.png")
+
+    run = output_dir(tmp_path / "run", owner="hev-gym sweep")
+    atomic_write(run / "run.json", "{}")
+    (run / "checkpoints").mkdir()
+    atomic_write(run / "checkpoints" / "latest.json", "{}")
+    assert remove_owned_tree(run) == [] and not run.exists()
 
 
 @pytest.mark.parametrize("kind", MANIFEST_KINDS)

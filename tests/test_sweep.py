@@ -239,6 +239,27 @@ def test_a_cell_file_the_sweep_did_not_write_is_refused_not_reused(tmp_path, cou
         assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before, how
 
 
+def test_a_users_empty_manifest_in_a_run_dir_is_refused_not_removed(tmp_path, counted):
+    """A run directory of an interrupted sweep holding a user's directory with an empty
+    ``.hev-gym-outputs`` (was: both removed, as if hev-gym's): refused before any cell."""
+    pytest.importorskip("stable_baselines3")
+    hp = tmp_path / "ppo.toml"
+    hp.write_text(TINY_PPO, encoding="utf-8")
+    sweep = sw.build_sweep("train", seeds="0", timesteps=64, cycles="THESIS-URBAN",
+                           eval_cycles="ECE-15", hyperparams=str(hp))
+    out = tmp_path / "t"
+    from hev_gym.atomic import atomic_write, output_dir
+
+    killed = output_dir(out / "runs" / "ppo_C-3_16kW_s0", owner=sw.RUN_DIR_OWNER)
+    atomic_write(killed / "run.json", "{}")
+    (killed / "notes").mkdir()
+    (killed / "notes" / MANIFEST).write_text("")
+    calls = counted("train")
+    with pytest.raises(OutputError, match=r"notes/\.hev-gym-outputs is not hev-gym's manifest"):
+        sw.run_sweep(sweep, out)
+    assert calls == [] and (killed / "notes" / MANIFEST).read_text() == ""
+
+
 def test_a_sweep_dir_moved_elsewhere_still_resumes(tmp_path, counted):
     """Renamed, a DIR keeps its files (inode, size, time): its cells are still its own."""
     sweep = sw.build_sweep("appendix-a", configs="C-3")
