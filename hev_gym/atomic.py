@@ -145,13 +145,38 @@ def _entries(directory: Path) -> list[str]:
 
 
 def _record(directory: Path, line: str) -> None:
+    data = (line + "\n").encode("utf-8")
+    if _create_manifest(directory, data):
+        return
     # O_APPEND: concurrent writers (a sweep's worker processes) never lose each other's line
     fd = _open_manifest(directory, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     assert fd is not None
     try:
-        os.write(fd, (line + "\n").encode("utf-8"))
+        os.write(fd, data)
     finally:
         os.close(fd)
+
+
+def _create_manifest(directory: Path, data: bytes) -> bool:
+    """Put a new manifest holding ``data`` in place at once (written aside, then hard-linked),
+    so that another process never reads it empty (which :func:`_entries` refuses); False if
+    ``directory`` has a manifest already."""
+    path = directory / MANIFEST
+    if os.path.lexists(path):
+        return False
+    tmp = temporary_name(path)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
+    try:
+        try:
+            os.write(fd, data)
+        finally:
+            os.close(fd)
+        os.link(tmp, path)  # (fails if another process created it meanwhile: append then)
+        return True
+    except FileExistsError:
+        return False
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _stamp(path: Path) -> str:

@@ -560,6 +560,32 @@ def test_a_directory_emptied_of_hev_gyms_files_keeps_no_empty_manifest(tmp_path)
     assert remove_owned_tree(run) == [] and not run.exists()
 
 
+def test_a_new_manifest_is_never_seen_empty(tmp_path, monkeypatch):
+    """A manifest appears with its first entry in it (an empty one is refused, and a sweep's
+    workers read the manifest while another writes); one created by another process in the
+    meantime is appended to."""
+    import hev_gym.atomic as atomic
+
+    seen = []
+    real_link = os.link
+
+    def link(src, dst):
+        seen.append(Path(dst).exists())  # (nothing at the manifest's name until it is whole)
+        if len(seen) == 2:  # another process creates it first
+            Path(dst).write_text(atomic._stamp(tmp_path / "b" / "x") + "\n")
+        return real_link(src, dst)
+
+    monkeypatch.setattr(atomic.os, "link", link)
+    (tmp_path / "a").mkdir()
+    atomic.atomic_write(tmp_path / "a" / "x", "1")
+    assert seen == [False] and atomic.owned(tmp_path / "a" / "x")
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "x").write_text("theirs")
+    atomic.atomic_write(tmp_path / "b" / "y", "2")
+    assert atomic.owned(tmp_path / "b" / "x") and atomic.owned(tmp_path / "b" / "y")
+    assert sorted(p.name for p in tmp_path.glob("*/.*")) == [atomic.MANIFEST] * 2
+
+
 @pytest.mark.parametrize("kind", MANIFEST_KINDS)
 def test_reproduce_refuses_a_manifest_that_is_not_hev_gyms_in_one_line(tmp_path, kind):
     out = tmp_path / "A2"
