@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hev_gym.errors import ParameterError
+from hev_gym.errors import ParameterError, one_line, shorten
 from hev_gym.params import read_toml
 
 __all__ = ["ALGOS", "DISCRETE_ALGOS", "TrainConfig", "algo_class", "load_train_config"]
@@ -160,6 +160,9 @@ def _check_model_kwargs(algo: str, model: Mapping[str, Any], num_envs: int = 1,
     if isinstance(kwargs, Mapping) and "n_critics" in kwargs:
         _check_at_most("[model.policy_kwargs] n_critics", kwargs["n_critics"], MAX_CRITICS,
                        "each a Q network of net_arch")
+    for key in BUFFER_KWARGS:
+        if key in model:
+            _check_buffer_kwargs(key, model[key])
     _check_buffers(algo, model, params, num_envs, obs_size)
 
 
@@ -178,6 +181,36 @@ _ACTION_BYTES = 2 * 8
 #: the n-step returns of an off-policy algorithm (its [model] n_steps > 1): index, reward and
 #: mask arrays of batch_size x n_steps elements per update, about this many bytes per element
 _N_STEP_BYTES = 32
+
+
+#: what [model] replay_buffer_kwargs and rollout_buffer_kwargs may hold: the options of SB3's
+#: buffers that the algorithm does not pass itself, each true or false, none sizing anything.
+#: The buffers' sizes come from the [model] values bounded below (buffer_size, n_steps x
+#: num_envs); a key the algorithm passes too would be SB3's TypeError only once the env is
+#: built, and another buffer class's keys are not known here.
+BUFFER_KWARGS: dict[str, tuple[str, ...]] = {
+    "replay_buffer_kwargs": ("handle_timeout_termination",),
+    "rollout_buffer_kwargs": (),
+}
+
+
+def _check_buffer_kwargs(key: str, value: Any) -> None:
+    """Refuse a ``[model] key`` table (:data:`BUFFER_KWARGS`) with a key it may not hold."""
+    if value is None:  # SB3's default: no options
+        return
+    allowed = BUFFER_KWARGS[key]
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"[model] {key} must be a table, got {one_line(value)}")
+    unknown = sorted(set(map(str, value)) - set(allowed))
+    if unknown:
+        raise ParameterError(
+            f"[model] {key}: unknown or unsafe key(s) {shorten(', '.join(unknown))}; valid: "
+            f"{', '.join(allowed) or 'none'} (the algorithm sets the buffer's size and its "
+            "other arguments from [model])")
+    for name, option in value.items():
+        if not isinstance(option, bool):
+            raise ParameterError(f"[model] {key}.{name} must be true or false, got "
+                                 f"{one_line(option)}")
 
 
 def _observation_size(env: Mapping[str, Any]) -> int:

@@ -181,6 +181,33 @@ def test_buffers_beyond_the_memory_budget_are_refused(tmp_path, algo, model, env
         assert load_train_config(algo, p).model[key] == bound
 
 
+@pytest.mark.parametrize(("algo", "model", "message"), [
+    ("ppo", "rollout_buffer_kwargs = {buffer_size = 1000000000000}",
+     r"\[model\] rollout_buffer_kwargs: unknown or unsafe key\(s\) buffer_size; valid: none "),
+    ("sac", "replay_buffer_kwargs = {buffer_size = 1000000000000, n_envs = 4096}",
+     r"\[model\] replay_buffer_kwargs: unknown or unsafe key\(s\) buffer_size, n_envs; "
+     r"valid: handle_timeout_termination "),
+    # SB3 would replace it with [model] n_steps, or refuse it once the env is built
+    ("td3", "n_steps = 3\nreplay_buffer_kwargs = {n_steps = 1000000000}",
+     r"replay_buffer_kwargs: unknown or unsafe key\(s\) n_steps;"),
+    ("dqn", "replay_buffer_kwargs = 5", r"\[model\] replay_buffer_kwargs must be a table, got 5"),
+    ("sac", "replay_buffer_kwargs = {handle_timeout_termination = 1}",
+     r"replay_buffer_kwargs.handle_timeout_termination must be true or false, got 1"),
+])
+def test_buffer_kwargs_hold_only_options_that_size_nothing(tmp_path, algo, model, message):
+    """A buffer's size comes from the [model] values bounded by MAX_BUFFER_BYTES, not from
+    its keyword arguments, which may hold only the options the algorithm does not set."""
+    p = tmp_path / "h.toml"
+    p.write_text(f'algo = "{algo}"\n[model]\n{model}\n', encoding="utf-8")
+    with pytest.raises(ParameterError, match=message):
+        load_train_config(algo, p)
+    p.write_text(f'algo = "{algo}"\n[model]\nreplay_buffer_kwargs = '
+                 '{handle_timeout_termination = false}\n', encoding="utf-8")
+    if algo != "ppo":
+        assert load_train_config(algo, p).model["replay_buffer_kwargs"] == {
+            "handle_timeout_termination": False}
+
+
 def test_dqn_needs_the_discrete_ema_gen_grid(tmp_path):
     p = tmp_path / "h.toml"
     p.write_text('algo = "dqn"\n[env]\naction_type = "power_split"\n', encoding="utf-8")
