@@ -138,6 +138,12 @@ def check_fraction(where: str, open_low: bool = False, **values: float) -> None:
             raise ParameterError(f"{where}.{name} must lie in {interval}, got {value!r}")
 
 
+#: A machine's rating [low, high] in kW: a powertrain file's ``rated_power_kw`` and every
+#: ``em_kw`` (:func:`hev_gym.plant.powertrain.check_em_kw`) alike. Road vehicles' traction
+#: machines have tens to a few hundred kW, the thesis sweeps 8-32 kW; below 0.1 kW a machine
+#: moves nothing, and a rating such as 1e-300 is a typo, not a design.
+EM_KW_RANGE: tuple[float, float] = (0.1, 1000.0)
+
 #: The plausible range [low, high] of each plant parameter ("section.field", SI units as in
 #: the name): a value outside it is refused (:func:`check_plausible`), not simulated. Wide
 #: enough for any road vehicle, narrow enough to catch a wrong unit (rpm for rad/s, km/h for
@@ -170,7 +176,7 @@ PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
     "control.standstill_speed_mps": (0.0, 0.1),
     "plant.engine_inertia_kgm2": (0.0, 5.0),
     "machine.speed_ratio": (0.05, 50.0),
-    "machine.rated_power_kw": (0.1, 1000.0),
+    "machine.rated_power_kw": EM_KW_RANGE,
     "machine.base_speed_radps": (1.0, 3000.0),
     "machine.max_speed_radps": (1.0, 3000.0),
     "machine.rotor_inertia_kgm2": (0.0, 5.0),

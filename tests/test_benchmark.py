@@ -363,7 +363,7 @@ def test_no_agents_ranks_the_baselines(cache, tmp_path, monkeypatch, capsys):
         (["--controllers", "dp,"], "item 2 of the comma-separated list 'dp,' is empty"),
         (["--train-cycles", "NEDC", "--test-cycles", "NEDC"], "in both the train and the test"),
         (["--test-cycles", "MARS"], "unknown cycle or cycle set 'MARS'"),
-        (["--em-kw", "-3"], "--em-kw must be a number in (0, 1000] kW"),
+        (["--em-kw", "-3"], "--em-kw must be a number in [0.1, 1000] kW"),
         (["--workers", "0"], "--workers must be"),
         # a few processes per core at most: each holds an interpreter, the plant and torch
         (["--workers", "1024"], "--workers must be an integer in [1, "),

@@ -293,9 +293,9 @@ def test_cycle_arguments_and_reset_options(tmp_path):
     ("kw", "message"),
     [
         ({"config": "X-9"}, r"unknown configuration 'X-9'; valid: .*C-3"),
-        ({"em_kw": -1}, r"em_kw must be a number in \(0, 1000\] kW .*got -1"),
-        ({"em_kw": "big"}, r"em_kw must be a number in \(0, 1000\] kW .*got 'big'"),
-        ({"em_kw": 1e300}, r"em_kw must be a number in \(0, 1000\] kW"),
+        ({"em_kw": -1}, r"em_kw must be a number in \[0\.1, 1000\] kW .*got -1"),
+        ({"em_kw": "big"}, r"em_kw must be a number in \[0\.1, 1000\] kW .*got 'big'"),
+        ({"em_kw": 1e300}, r"em_kw must be a number in \[0\.1, 1000\] kW"),
         ({"cycle": 42}, r"cycle must be a shipped cycle name \(.*NEDC"),
         ({"cycle": []}, r"cycle: an empty list"),
         ({"cycle": "NOPE"}, r"unknown cycle 'NOPE'"),

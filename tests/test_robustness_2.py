@@ -230,8 +230,8 @@ CLI_ERRORS = {
     "SOC NaN": ([*EVAL, "--soc-init", "nan"], "finite"),
     "SOC -inf": ([*EVAL, "--soc-init", "-inf"], "soc_init"),
     "rating zero": ([*EVAL, "--em-kw", "0"], "em_kw"),
-    "rating -inf": (["simulate", "--em-kw", "-inf"], "(0, 1000] kW"),
-    "rating 1e300": (["simulate", "--em-kw", "1e300"], "(0, 1000] kW"),
+    "rating -inf": (["simulate", "--em-kw", "-inf"], "[0.1, 1000] kW"),
+    "rating 1e300": (["simulate", "--em-kw", "1e300"], "[0.1, 1000] kW"),
     "EMA 1.5": (["evaluate", "--policy", "constant", "--ema", "1.5", "--gen", "0", "--no-dp"],
                 "ema must be in [0, 1]"),
     "not a number": (["simulate", "--ema", "x"], "invalid float value: 'x'"),
@@ -684,6 +684,50 @@ def test_simulate_with_a_list_of_ratings_is_a_clear_error():
 
     with pytest.raises(ParameterError, match="em_kw must be one number or 1"):
         simulate("C-3", "ECE-15", em_kw=[8, 16])
+
+
+@pytest.mark.parametrize("kw", [1e-300, 0.05, float(np.nextafter(0.1, 0.0))])
+def test_a_rating_below_a_machine_files_minimum_is_refused_everywhere(tmp_path, capsys, kw):
+    """em_kw has the range of a powertrain file's rated_power_kw: one constant, and one check
+    (check_em_kw) behind every entry point that takes a rating."""
+    import gymnasium as gym
+
+    from hev_gym.baselines.dp import solve_dp, solve_dp_targets
+    from hev_gym.cycles import load_cycle
+    from hev_gym.params import EM_KW_RANGE, PLAUSIBLE_RANGES
+    from hev_gym.plant.powertrain import (
+        MAX_EM_KW,
+        MIN_EM_KW,
+        batch_powertrains,
+        spec_from_mapping,
+    )
+    from hev_gym.plant.simulate import simulate
+    from hev_gym.plant.stepper import CycleStepper
+
+    assert PLAUSIBLE_RANGES["machine.rated_power_kw"] == EM_KW_RANGE == (MIN_EM_KW, MAX_EM_KW)
+    message = r"em_kw must be a number in \[0\.1, 1000\] kW"
+    calls = {
+        "env": lambda: gym.make("hev_gym/PowerManager-v0", config="C-3", em_kw=kw),
+        "simulate": lambda: simulate("C-3", "ECE-15", em_kw=kw),
+        "batch": lambda: batch_powertrains(["C-3", "P-4"], [16.0, kw]),
+        "stepper": lambda: CycleStepper("C-3", kw, [load_cycle("ECE-15")]),
+        "dp": lambda: solve_dp("C-3", kw, "ECE-15"),
+        "dp targets": lambda: solve_dp_targets("C-3", kw, "ECE-15", 0.8, [0.8]),
+    }
+    for name, call in calls.items():
+        with pytest.raises(ParameterError, match=message):
+            call()
+            pytest.fail(f"{name} took em_kw={kw!r}")
+    with pytest.raises(ParameterError, match=r"rated_power_kw = .* plausible range \[0\.1, 1000\]"):
+        spec_from_mapping({"name": "U", "machine": [{"position": "rear_axle",
+                                                     "rated_power_kw": kw}]})
+    for argv in (["simulate"], ["evaluate", "--policy", "rule", "--no-dp"],
+                 ["train", "--algo", "ppo", "--out", tmp_path / "t"],
+                 ["benchmark", "--out", tmp_path / "b"],
+                 ["sweep", "benchmark", "--out", tmp_path / "s"]):
+        one_line_error(capsys, [*argv, "--em-kw", repr(kw)], "must be a number in [0.1, 1000] kW")
+    # the minimum is a rating, as in a powertrain file
+    assert batch_powertrains(["C-3"], MIN_EM_KW).rated_power_w[0, 0] == 100.0
 
 
 # ------------------------------------- inputs that would crash, hang or exhaust memory

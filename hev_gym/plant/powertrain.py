@@ -39,6 +39,7 @@ import numpy as np
 
 from hev_gym.errors import ConfigError, ParameterError
 from hev_gym.params import (
+    EM_KW_RANGE,
     check_bool,
     check_fraction,
     check_non_negative,
@@ -328,9 +329,9 @@ class BatchedPowertrain:
         return self.present.any(axis=0)
 
 
-#: the largest machine rating [kW] accepted (road vehicles' traction machines: tens to a few
-#: hundred kW; the thesis sweeps 8-32 kW)
-MAX_EM_KW = 1000.0
+#: the smallest and the largest machine rating [kW] accepted, as a powertrain file's
+#: rated_power_kw (:data:`hev_gym.params.EM_KW_RANGE`)
+MIN_EM_KW, MAX_EM_KW = EM_KW_RANGE
 
 
 def _resolved(specs: Sequence[PowertrainSpec | str]) -> list[PowertrainSpec]:
@@ -347,12 +348,13 @@ def _resolved(specs: Sequence[PowertrainSpec | str]) -> list[PowertrainSpec]:
 
 
 def check_em_kw(name: str, value: Any) -> float:
-    """``value`` as a machine rating [kW]: a number in (0, :data:`MAX_EM_KW`]; anything else
-    is a ParameterError naming ``name`` (the option or argument it came from)."""
+    """``value`` as a machine rating [kW]: a number in [:data:`MIN_EM_KW`,
+    :data:`MAX_EM_KW`]; anything else is a ParameterError naming ``name`` (the option or
+    argument it came from). Every ``em_kw`` of the package is checked here."""
     if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
-            or not 0.0 < value <= MAX_EM_KW):  # (NaN fails it too)
-        raise ParameterError(f"{name} must be a number in (0, {MAX_EM_KW:g}] kW (a road "
-                             f"vehicle's electric machine), got {value!r}")
+            or not MIN_EM_KW <= value <= MAX_EM_KW):  # (NaN fails it too)
+        raise ParameterError(f"{name} must be a number in [{MIN_EM_KW:g}, {MAX_EM_KW:g}] kW "
+                             f"(a road vehicle's electric machine), got {value!r}")
     return float(value)
 
 
@@ -369,10 +371,9 @@ def batch_powertrains(
         kw = np.broadcast_to(np.asarray(em_kw, dtype=float), (n,)).copy()
     except (ValueError, TypeError):
         raise ParameterError(f"em_kw must be one number or {n} (one per powertrain) in "
-                             f"(0, {MAX_EM_KW:g}] kW, got {em_kw!r}") from None
-    if not np.all(np.isfinite(kw)) or np.any(kw <= 0) or np.any(kw > MAX_EM_KW):
-        raise ParameterError(f"em_kw must be finite and in (0, {MAX_EM_KW:g}] kW (a road "
-                             f"vehicle's electric machine), got {em_kw!r}")
+                             f"[{MIN_EM_KW:g}, {MAX_EM_KW:g}] kW, got {em_kw!r}") from None
+    for value in dict.fromkeys(kw.tolist()):  # each distinct rating once, in order
+        check_em_kw("em_kw", value)
     columns: dict[int, list[int]] = {}  # the vehicles of each distinct spec
     for j, spec in enumerate(specs):
         columns.setdefault(id(spec), []).append(j)
