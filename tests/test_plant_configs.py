@@ -290,6 +290,23 @@ BAD_TOML = {
         ["[thesis].regen_capability must be a number", "'lots'"],
     ),
     "thesis-not-a-table": ('name = "U"\nthesis = 3\n', ParameterError, ["[thesis]", "table"]),
+    # points are never negative; charging at idle is a yes or no, at most one point
+    "thesis-negative-points": (
+        'name = "U"\n[thesis]\nadaptation_points = -1\n',
+        ParameterError,
+        ["thesis-negative-points.toml [thesis].adaptation_points must be a finite number >= 0",
+         "got -1"],
+    ),
+    "thesis-infinite-points": (
+        'name = "U"\n[thesis]\nregen_capability = inf\n',
+        ParameterError,
+        ["[thesis].regen_capability must be a finite number >= 0, got inf"],
+    ),
+    "thesis-charge-at-idle-above-1": (
+        'name = "U"\n[thesis]\ncharge_at_idle = 2\n',
+        ParameterError,
+        ["thesis-charge-at-idle-above-1.toml [thesis].charge_at_idle must lie in [0, 1], got 2"],
+    ),
     "bad-efficiency": (
         'name = "U"\n[[machine]]\nposition = "rear_axle"\nefficiency = 1.2\n',
         ParameterError,

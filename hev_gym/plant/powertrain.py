@@ -136,11 +136,18 @@ class MachineSpec:
 @dataclass(frozen=True)
 class ThesisColumns:
     """The ``[thesis]`` table of a powertrain file: its static columns of the thesis' Table
-    6.8, scores kept for the merit function (the plant does not read them)."""
+    6.8, scores kept for the merit function (the plant does not read them): points, never
+    negative; charging at idle is a yes or no, at most one point."""
 
     regen_capability: float = 0.0
     charge_at_idle: float = 0.0
     adaptation_points: float = 0.0
+
+    def __post_init__(self) -> None:
+        where = "[thesis]"
+        check_non_negative(where, regen_capability=self.regen_capability,
+                           adaptation_points=self.adaptation_points)
+        check_fraction(where, charge_at_idle=self.charge_at_idle)
 
 
 @dataclass(frozen=True)
@@ -222,7 +229,12 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
                             ) from None
     if "name" not in data:
         raise ConfigError(f"{where}: 'name' is required")
-    from_mapping(ThesisColumns, data.get("thesis", {}), f"{where} [thesis]")
+    try:
+        from_mapping(ThesisColumns, data.get("thesis", {}), f"{where} [thesis]")
+    except ParameterError as exc:  # (the range checks name the table, not the file)
+        message = str(exc)
+        raise ParameterError(message if message.startswith(where) else f"{where} {message}"
+                             ) from None
     return from_mapping(PowertrainSpec, {**data, "machines": tuple(machines)}, where)
 
 
