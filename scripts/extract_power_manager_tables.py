@@ -48,16 +48,17 @@ in Tables 7.2/7.3) and ``SOC``; the row labels and column bands are contiguous; 
 
 from __future__ import annotations
 
-import argparse
-import csv
-import io
 import itertools
-import os
 import re
+import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-OUT_DIR = REPO / "hev_gym" / "thesis_data"
+# the shared command line beside this file: on sys.path when run as a script, not when the
+# tests load this file by its path
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _thesis_extract import Output
+from _thesis_extract import main as _main
+
 OUT_NAME = "power_manager_tables.csv"
 
 #: (table number, body caption, cycle key)
@@ -192,33 +193,12 @@ def parse_power_manager_tables(lines: list[str]) -> list[dict[str, str]]:
     return out
 
 
-def csv_text(rows: list[dict[str, str]]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
+def _outputs(lines: list[str]) -> list[Output]:
+    return [(OUT_NAME, parse_power_manager_tables(lines), COLUMNS)]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path,
-                        default=os.environ.get("HEV_GYM_THESIS") or None,
-                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
-    parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
-    args = parser.parse_args(argv)
-    if args.thesis is None:
-        parser.error("give the path of the thesis text (it is not in the repository), or set "
-                     "HEV_GYM_THESIS to it")
-
-    lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
-    rows = parse_power_manager_tables(lines)
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    path = args.out_dir / OUT_NAME
-    with path.open("w", encoding="utf-8", newline="") as fh:
-        fh.write(csv_text(rows))
-    print(f"wrote {path} ({len(rows)} rows)")
-    return 0
+    return _main(__doc__.splitlines()[0], _outputs, argv)
 
 
 if __name__ == "__main__":

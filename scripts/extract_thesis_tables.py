@@ -50,16 +50,15 @@ Typos and inconsistencies of the thesis found while transcribing (recorded, not 
 
 from __future__ import annotations
 
-import argparse
-import csv
-import io
-import os
 import re
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-OUT_DIR = REPO / "hev_gym" / "thesis_data"
+# the shared command line beside this file: on sys.path when run as a script, not when the
+# tests load this file by its path
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _thesis_extract import Output
+from _thesis_extract import main as _main
 
 # Appendix ordering: four tables per configuration, in this order.
 APPENDIX_CONFIGS = ["P-1", "P-2", "P-3", "SP-1", "SP-2", "SP-3", "C-1", "C-2", "C-3", "P-4"]
@@ -299,14 +298,6 @@ def parse_reference(lines: list[str]) -> list[dict[str, str]]:
     return out
 
 
-def _csv_text(rows: list[dict[str, str]], columns: list[str]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
-
-
 def _check_summaries(appendix: list[dict[str, str]], summary: list[dict[str, str]]) -> list[str]:
     """Compare Tables 6.6/6.7 with the 16 kW EMA 100 % / GEN 100 % rows of Appendix A."""
     index = {
@@ -326,37 +317,23 @@ def _check_summaries(appendix: list[dict[str, str]], summary: list[dict[str, str
     return problems
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("thesis", nargs="?", type=Path,
-                        default=os.environ.get("HEV_GYM_THESIS") or None,
-                        help="path to the thesis text (default: $HEV_GYM_THESIS)")
-    parser.add_argument("--out-dir", type=Path, default=OUT_DIR)
-    args = parser.parse_args(argv)
-    if args.thesis is None:
-        parser.error("give the path of the thesis text (it is not in the repository), or set "
-                     "HEV_GYM_THESIS to it")
-
-    lines = args.thesis.read_text(encoding="utf-8").splitlines(keepends=True)
+def _outputs(lines: list[str]) -> list[Output]:
     appendix = parse_appendix_a(lines)
     summary = parse_summaries(lines)
     charts = parse_charts(lines)
     reference = parse_reference(lines)
     for problem in _check_summaries(appendix, summary):
         print("summary/appendix mismatch:", problem, file=sys.stderr)
-
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    for name, rows, cols in (
+    return [
         ("appendix_a.csv", appendix, APPENDIX_COLUMNS),
         ("summary_6_6_6_7.csv", summary, SUMMARY_COLUMNS),
         ("evaluation_charts.csv", charts, CHART_COLUMNS),
         ("reference_figures.csv", reference, REFERENCE_COLUMNS),
-    ):
-        path = args.out_dir / name
-        with path.open("w", encoding="utf-8", newline="") as fh:
-            fh.write(_csv_text(rows, cols))
-        print(f"wrote {path} ({len(rows)} rows)")
-    return 0
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    return _main(__doc__.splitlines()[0], _outputs, argv)
 
 
 if __name__ == "__main__":

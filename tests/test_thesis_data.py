@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -405,3 +406,34 @@ def test_extraction_script_reproduces_committed_csvs(tmp_path):
     for name in ("appendix_a", "summary_6_6_6_7", "evaluation_charts", "reference_figures"):
         assert (tmp_path / f"{name}.csv").read_bytes() == (DATA / f"{name}.csv").read_bytes()
 
+
+
+@pytest.mark.parametrize("name", ["extract_thesis_tables", "extract_power_manager_tables"])
+def test_extraction_scripts_share_one_command_line(tmp_path, capsys, monkeypatch, name):
+    """Both transcriptions run the command line of ``scripts/_thesis_extract.py`` over their
+    own ``_outputs``: the thesis text from the argument or $HEV_GYM_THESIS, each output written
+    into ``--out-dir`` and named on stdout (runs without the thesis: a stand-in transcription)."""
+    monkeypatch.setattr("sys.path", list(sys.path))  # the script puts scripts/ on it
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.delenv("HEV_GYM_THESIS", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        mod.main([])
+    assert exc.value.code == 2
+    assert "give the path of the thesis text" in capsys.readouterr().err
+
+    read = []
+    monkeypatch.setattr(mod, "_outputs", lambda lines: read.append(lines) or [
+        ("a.csv", [{"x": "1", "y": "Δ"}], ["x", "y"]), ("b.csv", [], ["z"])])
+    thesis = tmp_path / "thesis.txt"
+    thesis.write_text("one\ntwo\n", encoding="utf-8")
+    monkeypatch.setenv("HEV_GYM_THESIS", str(thesis))
+    out = tmp_path / "out"
+    assert mod.main(["--out-dir", str(out)]) == 0
+    assert read == [["one\n", "two\n"]]
+    assert (out / "a.csv").read_bytes() == "x,y\n1,Δ\n".encode()
+    assert (out / "b.csv").read_bytes() == b"z\n"
+    assert capsys.readouterr().out.splitlines() == [f"wrote {out / 'a.csv'} (1 rows)",
+                                                    f"wrote {out / 'b.csv'} (0 rows)"]
