@@ -30,21 +30,12 @@ REPO = Path(__file__).resolve().parent.parent
 CYCLES_DIR = REPO / "cycles"
 MPH_KMH = 1.609344
 
-SHIPPED = [
-    "ECE-15",
-    "EUDC",
-    "NEDC",
-    "THESIS-URBAN",
-    "THESIS-NEDC",
-    "THESIS-HIGHWAY",
-    "WLTC-3B",
-    "UDDS",
-    "HWFET",
-    "US06",
-    "FTP-75",
-]
+#: the shipped cycles as the package lists them; test_list_cycles_names_and_order pins the
+#: names and their order to those of PUBLISHED
+SHIPPED = list_cycles()
 
-# Published figures: (duration [s], distance [km] as printed, max speed [km/h] as printed or None).
+# Published figures of each shipped cycle, in the documented order: (duration [s], distance
+# [km] as printed, max speed [km/h] as printed or None).
 # Printed figures are rounded, and our data are exact to far better than that (regulation tables
 # integrated exactly; fastsim's files converted exactly, their 16 ppm mph factor aside), so the
 # check is that the published figure is ours *rounded to its printed digits*: a tolerance of half
@@ -94,7 +85,8 @@ def load_build_script() -> ModuleType:
 
 
 def test_list_cycles_names_and_order() -> None:
-    assert list_cycles() == SHIPPED
+    # every shipped cycle, and no other, has its published figures, in the documented order
+    assert list_cycles() == list(PUBLISHED)
 
 
 def test_every_shipped_name_has_a_file_and_every_file_a_name() -> None:
