@@ -1,9 +1,9 @@
 """A package's exported names, imported on first use (PEP 562).
 
 ``import hev_gym`` and the ``hev-gym`` commands that need neither the compiled plant nor the
-environments (``hev-gym cycles``, ``hev-gym configs``, ``hev-gym --help``) then do not load numba or the
-plant step; ``hev_gym.Plant``, ``from hev_gym import simulate`` and ``dir(hev_gym)`` work as
-if every name were imported up front.
+environments (``hev-gym cycles``, ``hev-gym configs``, ``hev-gym --help``) then do not load
+numba or the plant step; ``hev_gym.Plant``, ``from hev_gym import simulate`` and
+``dir(hev_gym)`` work as if every name were imported up front.
 """
 
 from __future__ import annotations
