@@ -683,8 +683,26 @@ def test_plant_step_refuses_values_outside_0_1(name, value):
 def test_simulate_with_a_list_of_ratings_is_a_clear_error():
     from hev_gym.plant.simulation import simulate
 
-    with pytest.raises(ParameterError, match="em_kw must be one number or 1"):
+    with pytest.raises(ParameterError, match=r"em_kw must be a number in \[0\.1, 1000\] kW"):
         simulate("C-3", "ECE-15", em_kw=[8, 16])
+
+
+@pytest.mark.parametrize("em_kw", ["16", True, 16 + 0j, None, [16, "8"], [[16], [8, 4]]])
+def test_a_rating_that_is_not_a_real_number_is_refused_as_the_env_refuses_it(em_kw):
+    """``simulate`` and ``batch_powertrains`` took ``em_kw="16"`` or ``True`` as a number."""
+    import gymnasium as gym
+
+    from hev_gym.plant.powertrain import batch_powertrains
+    from hev_gym.plant.simulation import simulate
+
+    with pytest.raises(ParameterError, match=r"em_kw must be one number or 2 \(one per "
+                                             r"powertrain\) in \[0\.1, 1000\] kW, got"):
+        batch_powertrains(["C-3", "P-4"], em_kw)
+    if not isinstance(em_kw, list):
+        for call in (lambda: simulate("C-3", "ECE-15", em_kw=em_kw),
+                     lambda: gym.make("hev_gym/PowerManager-v0", em_kw=em_kw)):
+            with pytest.raises(ParameterError, match=r"em_kw must be a number in \[0\.1, "):
+                call()
 
 
 @pytest.mark.parametrize("kw", [1e-300, 0.05, float(np.nextafter(0.1, 0.0))])

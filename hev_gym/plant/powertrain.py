@@ -37,9 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.errors import ConfigError, ParameterError
+from hev_gym.errors import ConfigError, ParameterError, one_line
 from hev_gym.params import (
     EM_KW_RANGE,
+    as_real_array,
     check_bool,
     check_fraction,
     check_non_negative,
@@ -379,11 +380,12 @@ def batch_powertrains(
     n = len(specs)
     if n == 0:
         raise ParameterError("batch_powertrains needs at least one powertrain")
-    try:
-        kw = np.broadcast_to(np.asarray(em_kw, dtype=float), (n,)).copy()
-    except (ValueError, TypeError):
-        raise ParameterError(f"em_kw must be one number or {n} (one per powertrain) in "
-                             f"[{MIN_EM_KW:g}, {MAX_EM_KW:g}] kW, got {em_kw!r}") from None
+    try:  # (real numbers only, as the env takes them: not "16", True or 16 + 0j)
+        kw = np.broadcast_to(as_real_array(em_kw), (n,)).copy()
+    except ValueError:
+        count = "a number" if n == 1 else f"one number or {n} (one per powertrain)"
+        raise ParameterError(f"em_kw must be {count} in [{MIN_EM_KW:g}, {MAX_EM_KW:g}] kW, "
+                             f"got {one_line(em_kw)}") from None
     for value in dict.fromkeys(kw.tolist()):  # each distinct rating once, in order
         check_em_kw("em_kw", value)
     columns: dict[int, list[int]] = {}  # the vehicles of each distinct spec
