@@ -544,3 +544,16 @@ def test_config_names_reads_a_commands_configs():
         config_names(" , ", example="C-3")
     with pytest.raises(ParameterError, match=r"\(e.g. --configs C-3,P-4\)"):
         config_names([])
+
+
+@pytest.mark.parametrize(("thesis", "message"), [
+    ({"charge_at_idle": 2}, r"powertrain 'X' \[thesis\]\.charge_at_idle must lie in \[0, 1\]"),
+    ({"regen_capability": -1}, r"powertrain 'X' \[thesis\]\.regen_capability must be"),
+    ({"foo": 1}, r"powertrain 'X' \[thesis\]: unknown parameter\(s\) foo; valid: "),
+    ([1], r"powertrain 'X': thesis must be a mapping of regen_capability"),
+])
+def test_a_spec_built_in_python_has_its_thesis_columns_checked(thesis, message):
+    """The ``[thesis]`` checks hold for a PowertrainSpec built directly, not only read."""
+    from hev_gym.plant.powertrain import PowertrainSpec
+    with pytest.raises(HevGymError, match=message):
+        PowertrainSpec("X", thesis=thesis)

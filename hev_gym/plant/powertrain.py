@@ -151,6 +151,17 @@ class ThesisColumns:
         check_fraction(where, charge_at_idle=self.charge_at_idle)
 
 
+def _check_thesis(thesis: Mapping[str, Any], where: str) -> None:
+    """Refuse a ``[thesis]`` table (:class:`ThesisColumns`) of the powertrain ``where``
+    names, every message naming it (the range checks name only the table)."""
+    try:
+        from_mapping(ThesisColumns, thesis, f"{where} [thesis]")
+    except ParameterError as exc:
+        message = str(exc)
+        raise ParameterError(message if message.startswith(where) else f"{where} {message}"
+                             ) from None
+
+
 @dataclass(frozen=True)
 class PowertrainSpec:
     """A powertrain: the conventional van's engine and gearbox plus these machines."""
@@ -185,6 +196,11 @@ class PowertrainSpec:
         check_bool(
             f"powertrain {self.name!r}", engine_stop_at_standstill=self.engine_stop_at_standstill
         )
+        if not isinstance(self.thesis, Mapping):
+            raise ConfigError(f"powertrain {self.name!r}: thesis must be a mapping of "
+                              f"{', '.join(field_names(ThesisColumns))}, got "
+                              f"{type(self.thesis).__name__}")
+        _check_thesis(self.thesis, f"powertrain {self.name!r}")
 
     @property
     def is_hybrid(self) -> bool:
@@ -230,12 +246,7 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
                             ) from None
     if "name" not in data:
         raise ConfigError(f"{where}: 'name' is required")
-    try:
-        from_mapping(ThesisColumns, data.get("thesis", {}), f"{where} [thesis]")
-    except ParameterError as exc:  # (the range checks name the table, not the file)
-        message = str(exc)
-        raise ParameterError(message if message.startswith(where) else f"{where} {message}"
-                             ) from None
+    _check_thesis(data.get("thesis", {}), where)
     return from_mapping(PowertrainSpec, {**data, "machines": tuple(machines)}, where)
 
 
