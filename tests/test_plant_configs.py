@@ -555,5 +555,6 @@ def test_config_names_reads_a_commands_configs():
 def test_a_spec_built_in_python_has_its_thesis_columns_checked(thesis, message):
     """The ``[thesis]`` checks hold for a PowertrainSpec built directly, not only read."""
     from hev_gym.plant.powertrain import PowertrainSpec
+
     with pytest.raises(HevGymError, match=message):
         PowertrainSpec("X", thesis=thesis)
