@@ -271,14 +271,9 @@ def code_digest() -> str:
     cache, so an upgrade, or an edited checkout, never reads an earlier code's optimum."""
     import hev_gym
     import hev_gym.baselines
+    from hev_gym.provenance import source_digest
 
-    h = hashlib.sha256()
-    for root in (Path(hev_gym.__file__).parent, Path(hev_gym.baselines.__file__).parent):
-        for path in sorted(root.rglob("*")):
-            if path.suffix in {".py", ".toml", ".csv"} and "__pycache__" not in path.parts:
-                h.update(path.relative_to(root).as_posix().encode())
-                h.update(path.read_bytes())
-    return h.hexdigest()
+    return source_digest(hev_gym, hev_gym.baselines)
 
 
 def _cache_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, *more: Any) -> str:

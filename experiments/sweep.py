@@ -31,6 +31,8 @@ complete. A sweep started again in the same ``DIR`` skips the cells whose file i
 computes only the rest; ``results.*`` appear only once every cell is done. A cell of a cycle
 CSV file has the digest of the file's samples among its parameters (``cycle_sha256``), so a
 file edited since its cells ran makes them stale: they are computed again, on the new trace.
+So does another hev-gym: every cell has the digest of the code that computes it
+(``code_sha256``), and an upgrade or an edited checkout computes the cells again.
 A user's file where the sweep writes (``sweep.json``, ``run_log.json``, ``results.*``, a
 cell's file) is refused before any cell runs; so is a cell file the sweep did not write
 there, even one of the cell's id and parameters (copied from another ``DIR``, or written by
@@ -156,6 +158,24 @@ def _jsonable(value: Any) -> Any:
 #: of each cycle file the cell reads, by path: a cell names a file by its path, but its
 #: result is that of the file's contents, so an edited file leaves its cells' files stale
 CYCLE_DIGESTS = "cycle_sha256"
+
+
+#: the cell parameter holding the digest of the code that computes the cell
+#: (:func:`hev_gym.provenance.source_digest` of the core, the baselines, the agents and the
+#: experiments): a cell computed by an earlier or edited hev-gym is stale, not done
+CODE_DIGEST = "code_sha256"
+#: the parameters that say what a cell was computed from, not which cell it is
+_PROVENANCE = (CYCLE_DIGESTS, CODE_DIGEST)
+
+
+def _code_digest() -> str:
+    import hev_gym
+    import hev_gym.agents
+    import hev_gym.baselines
+    import hev_gym.experiments
+    from hev_gym.provenance import source_digest
+
+    return source_digest(hev_gym, hev_gym.baselines, hev_gym.agents, hev_gym.experiments)
 
 
 def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
@@ -452,12 +472,16 @@ def build_sweep(name: str, **options: Any) -> Sweep:
         if isinstance(configs, str):
             configs = comma_list(configs)
         params, cells = _appendix_cells(configs)
-        return Sweep(name, params, cells, _appendix_rows, _appendix_csv)
-    if name == "benchmark":
+        rows, csv = _appendix_rows, _appendix_csv
+    elif name == "benchmark":
         params, cells = _benchmark_cells(**kw)
-        return Sweep(name, params, cells, _benchmark_rows, _benchmark_csv)
-    params, cells = _train_cells(**kw)
-    return Sweep(name, params, cells, _train_rows, _train_csv)
+        rows, csv = _benchmark_rows, _benchmark_csv
+    else:
+        params, cells = _train_cells(**kw)
+        rows, csv = _train_rows, _train_csv
+    code = _code_digest()
+    cells = tuple(Cell(c.id, {**c.params, CODE_DIGEST: code}) for c in cells)
+    return Sweep(name, params, cells, rows, csv)
 
 
 #: the cell function of each sweep: (parameters, output directory) -> JSON-able result
@@ -542,12 +566,13 @@ SWEEP_FILES = ("sweep.json", "run_log.json", "results.csv", "results.json")
 
 
 def _sans_digests(params: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in params.items() if k != CYCLE_DIGESTS}
+    return {k: v for k, v in params.items() if k not in _PROVENANCE}
 
 
 def _without_digests(manifest: dict[str, Any]) -> dict[str, Any]:
-    """``manifest`` without its cells' :data:`CYCLE_DIGESTS`: what names the same sweep (a
-    changed cycle file makes its cells stale, not the sweep another)."""
+    """``manifest`` without its cells' digests (:data:`CYCLE_DIGESTS`, :data:`CODE_DIGEST`):
+    what names the same sweep (a changed cycle file, or another hev-gym, makes its cells
+    stale, not the sweep another)."""
     cells = manifest.get("cells")
     if not isinstance(cells, list):
         return manifest
@@ -559,7 +584,7 @@ def _without_digests(manifest: dict[str, Any]) -> dict[str, Any]:
 def _read_cell(path: Path, cell: Cell) -> tuple[str, Any]:
     """("done", result) if ``path`` is this cell's complete file as the sweep wrote it there;
     ("stale", None) if it is the file of this cell computed on other contents of its cycle
-    files; else ("missing", None)."""
+    files or by another code; else ("missing", None)."""
     # a valid file the sweep did not write here (copied, written by hand) vouches for nothing;
     # as a cell still to run, it is then refused (check_outputs), not overwritten
     if not owned(path):

@@ -195,6 +195,22 @@ def test_a_cycle_file_changed_since_makes_its_cells_stale(tmp_path, counted):
         sw.run_cell("benchmark", sweep.cells[0].params, str(out))
 
 
+def test_cells_computed_by_another_hev_gym_are_computed_again(tmp_path, counted, monkeypatch):
+    """A sweep resumed after an upgrade (or an edit of the checkout) reuses no cell the
+    earlier code computed: each cell's parameters hold the code's digest."""
+    out, code = tmp_path / "s", sw._code_digest
+    monkeypatch.setattr(sw, "_code_digest", lambda: "0" * 64)  # (an earlier hev-gym)
+    sw.run_sweep(sw.build_sweep("appendix-a", configs="C-3"), out)
+    monkeypatch.setattr(sw, "_code_digest", code)
+    sweep = sw.build_sweep("appendix-a", configs="C-3")
+    assert {c.params[sw.CODE_DIGEST] for c in sweep.cells} == {sw._code_digest()} != {"0" * 64}
+    calls = counted("appendix-a")
+    res = sw.run_sweep(sweep, out)
+    assert res.skipped == () and res.computed == tuple(c.id for c in sweep.cells)
+    assert len(calls) == len(sweep.cells)
+    assert sw.run_sweep(sweep, out).computed == ()  # (then resumed as usual)
+
+
 def test_a_users_file_where_the_sweep_writes_is_refused_before_any_cell(tmp_path, counted):
     sweep = sw.build_sweep("appendix-a", configs="C-3")
     for name in ("sweep.json", "run_log.json", "results.csv", "results.json",
