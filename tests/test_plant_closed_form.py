@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from hev_gym.cycles import Cycle
+from hev_gym.errors import ParameterError
 from hev_gym.plant import (
     ControlParams,
     Plant,
@@ -442,6 +443,34 @@ def test_charge_at_idle_can_be_switched_off():
     np.testing.assert_array_equal(r.soc_next, 0.8)
     for c in HYBRIDS:
         assert r.fuel_g[idx(pl, c)] == 0.0
+
+
+@pytest.mark.parametrize("em_kw", [8.0, 16.0])
+def test_gen_draws_from_the_generator_alone_with_gen_source_generator(em_kw):
+    """Cruising with GEN: "all" draws from every machine that can generate; "generator" from
+    the series-parallel configurations' generator alone, and changes nothing elsewhere."""
+    both = plant_for(ALL, em_kw)
+    alone = plant_for(ALL, em_kw, control=ControlParams(gen_source="generator"))
+    a, g = (pl.step(0.8, 15.0, 15.0, 0.0, 0.5) for pl in (both, alone))
+    pt = both.powertrains
+    for c in HYBRIDS:
+        i = idx(both, c)
+        generator = pt.present[:, i] & ~pt.can_assist[:, i]
+        if c.startswith("SP-"):
+            assert generator.sum() == 1, c
+            k = int(np.flatnonzero(generator)[0])
+            assert (a.machine_power_w[:, i] < 0).all(), c  # both generate
+            assert g.machine_power_w[k, i] == a.machine_power_w[k, i] < 0, c
+            np.testing.assert_array_equal(np.delete(g.machine_power_w[:, i], k), 0.0)
+            assert 0.8 < g.soc_next[i] < a.soc_next[i] and g.fuel_g[i] < a.fuel_g[i], c
+        else:
+            assert not generator.any(), c
+            for field in ("soc_next", "fuel_g", "machine_power_w"):
+                np.testing.assert_array_equal(getattr(g, field)[..., i],
+                                              getattr(a, field)[..., i])
+    with pytest.raises(ParameterError, match=r"control.gen_source must be one of all, "
+                                             r"generator, got 'motors'"):
+        ControlParams(gen_source="motors")
 
 
 # --------------------------------------------------------------------------- SOC window

@@ -97,6 +97,7 @@ __all__ = [
     "CRUISING",
     "EMA_REFERENCES",
     "EM_SLOTS",
+    "GEN_SOURCES",
     "MODE_A",
     "MODE_E",
     "MODE_G",
@@ -124,6 +125,10 @@ _GB_OUT = POS_CODE["gearbox_output"]
 _REAR = POS_CODE["rear_axle"]
 
 
+#: which machines GEN draws from while cruising (:attr:`ControlParams.gen_source`)
+GEN_SOURCES = ("all", "generator")
+
+
 @dataclass(frozen=True)
 class ControlParams:
     """How the (EMA, GEN) action is interpreted (the thesis' gating, docs/model.md)."""
@@ -134,6 +139,11 @@ class ControlParams:
     #: fuel alone); True keeps it idling, as in the elaborate model's Table 6.1
     engine_idles_when_braking: bool = False
     charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
+    #: which machines GEN draws from while cruising (docs/model.md, "Which machines GEN
+    #: draws from"): "all" every machine that can generate (chapter 7's "percent of the rated
+    #: power of the EMs"); "generator" the generator alone where the powertrain has one (the
+    #: series-parallel ones; §6.4's "power being drawn by the generator"), else every machine
+    gen_source: str = "all"
     standstill_speed_mps: float = 1e-6  #: mean step speeds below this are standstill
     #: what EMA is a fraction of while accelerating (docs/model.md, "What EMA is a fraction
     #: of"): "wheel" the power demanded at the wheels (default); "crank" the engine-side
@@ -144,6 +154,11 @@ class ControlParams:
     ema_reference: str = "wheel"
 
     def __post_init__(self) -> None:
+        if self.gen_source not in GEN_SOURCES:
+            raise ParameterError(
+                f"control.gen_source must be one of {', '.join(GEN_SOURCES)}, "
+                f"got {self.gen_source!r}"
+            )
         if self.ema_reference not in EMA_REFERENCES:
             raise ParameterError(
                 f"control.ema_reference must be one of {', '.join(EMA_REFERENCES)}, "
@@ -461,6 +476,10 @@ class Plant:
         self._assist = pt.present & pt.can_assist
         self._generate = pt.present & pt.can_generate
         self._idle_charger = self._es & pt.can_generate
+        self._gen_source = self._generate
+        if p.control.gen_source == "generator":  # (a generator only generates: no assist)
+            generator = self._generate & ~pt.can_assist
+            self._gen_source = np.where(generator.any(axis=0), generator, self._generate)
         gb = p.gearbox
         eta_gb, eta_fd, eta_rd = (
             gb.gearbox_efficiency,

@@ -98,9 +98,11 @@ M_FIELDS = ("m_pmax_w", "eta_path", "assist_cap_ws_w", "assist_cap_es_w", "regen
             "m_speed_radps")
 
 # --- machine slot rows
+# (S_GENERATE: can generate; S_GEN_SOURCE: GEN draws from it while cruising,
+# ControlParams.gen_source)
 (S_PRESENT, S_EFF, S_RATED, S_ES, S_GBIN, S_GBOUT, S_REAR, S_ASSIST, S_GENERATE,
- S_IDLE_CHARGER) = range(10)
-S_ROWS = 10
+ S_IDLE_CHARGER, S_GEN_SOURCE) = range(11)
+S_ROWS = 11
 
 # --- scalar constants
 (C_DT, C_SOC_MIN, C_SOC_MAX, C_CAPACITY_J, C_CAPACITY_AS, C_ETA_C, C_IDEAL, C_ENGINE_STOP,
@@ -303,7 +305,7 @@ def _gen_curtailed(slot, m, rec, gen_request, gen_phase):
     given = 0.0
     if gen_phase:
         for k in range(m.shape[0]):
-            if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0 and m[k] < 0.0:
+            if slot[S_PRESENT, k] != 0.0 and slot[S_GEN_SOURCE, k] != 0.0 and m[k] < 0.0:
                 given -= m[k]
     rec[F_GEN_CURTAILED] = _max(gen_request - given, 0.0)
 
@@ -725,19 +727,19 @@ def _step_one(kin, slot, c, rint, emap, work, r, soc, ema, gen, level, rec):
     elif row[K_CRUISING] != 0.0:
         any_gen = False
         for k in range(nk):
-            if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+            if slot[S_PRESENT, k] != 0.0 and slot[S_GEN_SOURCE, k] != 0.0:
                 any_gen = True
         if level == FULL and gen > 0.0:
             gen_phase = True
             for k in range(nk):
-                if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+                if slot[S_PRESENT, k] != 0.0 and slot[S_GEN_SOURCE, k] != 0.0:
                     gen_request += gen * slot[S_RATED, k]
         if gen > 0.0 and any_gen:
             has_gen = True
             gen_mech = work[W_GEN]
             gen_mech[:] = 0.0
             for k in range(nk):
-                if slot[S_PRESENT, k] != 0.0 and slot[S_GENERATE, k] != 0.0:
+                if slot[S_PRESENT, k] != 0.0 and slot[S_GEN_SOURCE, k] != 0.0:
                     g = gen * slot[S_RATED, k]
                     p = pmax[k]
                     gen_mech[k] = p if p < g else g
@@ -1351,6 +1353,7 @@ def pack_par(plant, j: int, dt_s: float) -> np.ndarray:
     slot[S_ASSIST, :nk] = plant._assist[:, j]
     slot[S_GENERATE, :nk] = plant._generate[:, j]
     slot[S_IDLE_CHARGER, :nk] = plant._idle_charger[:, j]
+    slot[S_GEN_SOURCE, :nk] = plant._gen_source[:, j]
 
     bat, gb, ctl = p.battery, p.gearbox, p.control
     c = np.zeros(C_SIZE)
