@@ -583,10 +583,19 @@ EXPLANATION = """## Why the numbers differ
   EMA is a fraction of"), which reproduces their saturation points.
 * **Charging at idle (GEN, urban).** Our engine-side machines (P-1, the SP generators, C-2's
   EM1) charge at standstill: GEN x rated power, within the machine's envelope at idle speed
-  and the idling engine's torque. The urban cycle stands still for 92 of 200 s, so these
-  configurations gain far more charge, and burn far more fuel, than in the thesis, whose
-  figures show no idle charging at all (SP-1 urban GEN 100 %: ΔSOC 0.067 against P-2's
-  0.100), although its Table 6.8 credits them with it.
+  and the idling engine's torque. This is our default (`control.charge_at_idle`); the thesis'
+  GEN acts while cruising and its engine is stopped at idle (§6.4.2). The urban cycle stands
+  still for 92 of 200 s, so these configurations gain far more charge, and burn far more
+  fuel, than in the thesis, whose figures show no idle charging at all (SP-1 urban GEN 100 %:
+  ΔSOC 0.067 against P-2's 0.100), although its Table 6.8 credits them with it.
+* **Both SP machines generate (GEN).** While cruising, every machine that can generate draws
+  GEN x its rating: our reading of GEN "in percent of the rated power of the EMs" (§7.3).
+  The SP configurations therefore charge with the EM and the generator, twice the power. The
+  thesis' SP figures look like the generator alone ("drawn by the generator", §6.4.2): they
+  lie beside the one-machine P-2 and P-4. Without idle charging our SP-1 (urban, 16 kW,
+  GEN 100 %) still gives 17.58 L/100 km / ΔSOC 0.223, like the two-machine C-1 (ours 17.58 /
+  0.232, thesis 17.58 / 0.212), against the thesis' SP-1 12.10 / 0.067 (docs/model.md,
+  "Phases and the (EMA, GEN) action").
 * **Highway.** The reconstruction spends more of its time accelerating at moderate speed than
   the thesis' cycle evidently did (the thesis' highway EMA runs barely use the battery, e.g.
   P-2 16 kW EMA 100 %: ΔSOC -0.02), so our EMA acts longer, saves more fuel and draws more
@@ -598,9 +607,10 @@ EXPLANATION = """## Why the numbers differ
   and -0.36 of capacity per 200 s cycle) exceed the 0.6–1.0 operating window, so its runs
   were not window-limited. This study opens the window to [0, 1] and starts at 0.5; the
   plant's defaults (0.6–1.0) are unchanged elsewhere.
-* **Action semantics.** EMA acts only while accelerating and GEN only while cruising or at
-  standstill (the thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action"); the phase
-  threshold (0.1 m/s²) is ours. Hybrids stop the engine while braking, as the thesis'
+* **Action semantics.** EMA acts only while accelerating and GEN only while cruising (the
+  thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action") and, our addition, at
+  standstill where an engine-side machine charges at idle (above); the phase threshold
+  (0.1 m/s²) is ours. Hybrids stop the engine while braking, as the thesis'
   simplified-model results imply.
   Engine-side machines drive or brake only through the closed clutch, turning the engine
   (P-1's "limited" regeneration); P-1 and C-2's EM1 must also cover the engine's drag.
