@@ -139,8 +139,8 @@ class ControlParams:
     #: fuel alone); True keeps it idling, as in the elaborate model's Table 6.1
     engine_idles_when_braking: bool = False
     charge_at_idle: bool = True  #: engine-side machines charge at standstill when GEN > 0
-    #: which machines GEN draws from while cruising (docs/model.md, "Which machines GEN
-    #: draws from"): "all" every machine that can generate (chapter 7's "percent of the rated
+    #: which machines GEN draws from while cruising (docs/model.md, "Phases and the (EMA,
+    #: GEN) action"): "all" every machine that can generate (chapter 7's "percent of the rated
     #: power of the EMs"); "generator" the generator alone where the powertrain has one (the
     #: series-parallel ones; §6.4's "power being drawn by the generator"), else every machine
     gen_source: str = "all"
