@@ -633,10 +633,20 @@ FIRST_STEP_CONFIGS = ("P-2", "C-3", "SP-1", "C-2", "P-1")
 FIRST_STEP_TOLERANCE_L = 0.2
 
 
-def thesis_semantics_params(params: PlantParams | None = None) -> PlantParams:
-    """:func:`study_params` with EMA read as :data:`THESIS_EMA_REFERENCE`."""
+#: The readings of GEN closest to the thesis' Appendix A (docs/model.md, "Phases and the
+#: (EMA, GEN) action"): GEN from the series-parallel configurations' generator alone ("drawn
+#: by the generator", §6.4.2) and no charging at idle (its figures show none). The plant's
+#: defaults stay every generating machine and charging at idle.
+THESIS_GEN_CONTROL: dict[str, Any] = {"gen_source": "generator", "charge_at_idle": False}
+
+
+def thesis_semantics_params(params: PlantParams | None = None, gen: bool = False
+                            ) -> PlantParams:
+    """:func:`study_params` with EMA read as :data:`THESIS_EMA_REFERENCE`, and with ``gen``
+    GEN as :data:`THESIS_GEN_CONTROL` too."""
     p = study_params(params)
-    return replace(p, control=replace(p.control, ema_reference=THESIS_EMA_REFERENCE))
+    more = THESIS_GEN_CONTROL if gen else {}
+    return replace(p, control=replace(p.control, ema_reference=THESIS_EMA_REFERENCE, **more))
 
 
 def fidelity(records: list[dict[str, Any]]) -> dict[str, Any]:
@@ -703,7 +713,9 @@ def fidelity_markdown(by_semantics: Mapping[str, dict[str, Any]]) -> str:
         "## How close to the thesis' numbers: the default and the thesis semantics",
         "",
         "Readings of EMA (`control.ema_reference`, docs/model.md \"What EMA is a fraction "
-        "of\"): " + "; ".join(f"**{k}**" for k in labels) + ".",
+        "of\") and of GEN (`control.gen_source`, `control.charge_at_idle`, docs/model.md "
+        "\"Phases and the (EMA, GEN) action\"): " + "; ".join(f"**{k}**" for k in labels)
+        + ".",
         "",
         _md_table(
             ["measure", *labels, "target"],
@@ -786,11 +798,16 @@ def reproduce(out_dir: str | Path, params: PlantParams | None = None) -> str:
     check_outputs(out, ("appendix_a.csv", "appendix_a.md", "summary.md", "summary.json"))
     records, compute_s = run_sweep(sweep_runs(), params)
     checks = trend_checks(records)
-    # the same sweep with the thesis semantics of EMA, for the side-by-side fidelity table
+    # the same sweep with the thesis semantics of EMA, then of GEN too, for the side-by-side
+    # fidelity table
     sweep_only = [r for r in sweep_runs() if r.group == "sweep"]
     thesis_records, _ = run_sweep(sweep_only, thesis_semantics_params(params))
+    thesis_gen_records, _ = run_sweep(sweep_only, thesis_semantics_params(params, gen=True))
     fid = {f"default ({study_params(params).control.ema_reference})": fidelity(records),
-           f"thesis semantics ({THESIS_EMA_REFERENCE})": fidelity(thesis_records)}
+           f"thesis semantics ({THESIS_EMA_REFERENCE})": fidelity(thesis_records),
+           f"thesis semantics of EMA and GEN ({THESIS_EMA_REFERENCE}; GEN from the generator, "
+           "no idle charging)":
+               fidelity(thesis_gen_records)}
     # summary.json is written last: present, it says the files beside it are from one finished run
     remove_output(out / "summary.json")
     _atomic_write(out / "appendix_a.csv", _csv_text(records))

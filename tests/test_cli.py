@@ -411,9 +411,11 @@ def test_reproduce_appendix_a(appendix_a_reproduction):
         assert isinstance(c["check"], str) and isinstance(c["holds"], bool)
     # the fidelity measures, default and thesis semantics of EMA side by side
     fid = summary["fidelity"]
-    assert list(fid) == ["default (wheel)", "thesis semantics (rated-both)"]
-    wheel, thesis = fid.values()
-    for f in (wheel, thesis):
+    assert list(fid) == ["default (wheel)", "thesis semantics (rated-both)",
+                         "thesis semantics of EMA and GEN (rated-both; GEN from the "
+                         "generator, no idle charging)"]
+    wheel, thesis, thesis_gen = fid.values()
+    for f in (wheel, thesis, thesis_gen):
         assert set(f["cell_error"]) == {"urban", "highway"}
         assert len(f["first_step"]) == 30 and len(f["first_step_growth"]) == 10
         assert -1.0 <= f["ranking_spearman"]["urban"] <= 1.0
@@ -423,6 +425,10 @@ def test_reproduce_appendix_a(appendix_a_reproduction):
     assert step[("P-2", 16.0)] == pytest.approx(step[("P-2", 8.0)], abs=0.05)
     step = {(r["config"], r["em_kw"]): r["ours_l_per_100km"] for r in thesis["first_step"]}
     assert step[("P-2", 16.0)] > step[("P-2", 12.0)] > step[("P-2", 8.0)] + 0.5
+    # GEN from the SP generators alone and no idle charging: the urban cells come closer
+    urban = [f["cell_error"]["urban"] for f in (thesis, thesis_gen)]
+    assert urban[1]["p90"] < urban[0]["p90"] and urban[1]["median"] < urban[0]["median"]
+    assert thesis_gen["first_step"] == thesis["first_step"]  # (GEN 0: unchanged)
     assert "default and the thesis semantics" in (out_dir / "summary.md").read_text()
 
 
