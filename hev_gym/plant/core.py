@@ -23,11 +23,11 @@ Power flow (all powers in W, positive in the direction of the arrows)::
 Each link passes ``x * eta`` downstream when ``x > 0`` and asks ``x / eta`` of its downstream
 side when power flows back (``x < 0``); the difference is that link's loss.
 
-Phases (the thesis' gating; docs/model.md, "Phases and the (EMA, GEN) action"), from the
-trace alone:
+Phases (the thesis' gating, with two choices of ours; docs/model.md, "Phases and the (EMA,
+GEN) action"), from the trace alone:
 
 * **standstill** – mean speed zero. Hybrids stop the engine unless a machine on the engine
-  side can charge at idle and GEN > 0; the conventional van idles.
+  side can charge at idle and GEN > 0 (ours: ``charge_at_idle``); the conventional van idles.
 * **braking** – wheel power < 0. The brake force is split front/rear by the ideal
   distribution (eq. 4.14); each wheel-side machine recovers only its own axle's share, up to
   its envelope and what the battery can take; friction brakes take the rest. The engine is
@@ -37,7 +37,8 @@ trace alone:
   the assisting machines supply EMA x the wheel power (split in proportion to what each can
   give at its current speed), the engine the rest.
 * **cruising** – any other driving step: the engine drives, and every machine that can
-  generate draws GEN x its rated power (within its envelope) to charge the battery.
+  generate draws GEN x its rated power (within its envelope) to charge the battery (our
+  reading; ``gen_source="generator"``: the series-parallel generator alone).
 
 When the engine cannot deliver what is asked, the machines top up as far as they and the
 battery can (in any phase); what remains is *unmet* demand: the step reports it
@@ -131,7 +132,8 @@ GEN_SOURCES = ("all", "generator")
 
 @dataclass(frozen=True)
 class ControlParams:
-    """How the (EMA, GEN) action is interpreted (the thesis' gating, docs/model.md)."""
+    """How the (EMA, GEN) action is interpreted (the thesis' gating, with our choices where
+    it leaves one: docs/model.md, "Phases and the (EMA, GEN) action")."""
 
     cruise_accel_threshold_mps2: float = 0.1  #: accelerations up to this count as cruising
     #: hybrids stop the engine while braking, as at standstill (the thesis' simplified-model
