@@ -430,7 +430,7 @@ thereby fuel and SOC.
 | index | name | meaning |
 |---|---|---|
 | 0 | EMA | while accelerating, the machines supply this fraction of the demanded wheel power |
-| 1 | GEN | while cruising (and at standstill where a machine can charge at idle), every generating machine draws this fraction of its rated power from the engine |
+| 1 | GEN | while cruising (and at standstill where a machine can charge at idle: the plant's `control.charge_at_idle`), every generating machine (`control.gen_source`) draws this fraction of its rated power from the engine |
 
 With `action_type="power_split"` the action is instead the full machine/engine power split,
 `Box(0, 1, (1,), float32)`: the machines' total shaft power at every plant step is this
