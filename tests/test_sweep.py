@@ -140,17 +140,24 @@ def test_benchmark_sweep_rows_are_the_protocol(tmp_path, monkeypatch):
     assert header[:3] == ["controller", "seed", "config"] and len(header) == len(rows[0])
 
 
-def test_train_sweep_one_run_per_seed(tmp_path):
+def _train_sweep_with_a_killed_run(tmp_path, seeds: str, killed_seed: int):
+    """A tiny train sweep of ``seeds`` into ``tmp_path / "t"``, where a killed sweep left
+    the run directory of seed ``killed_seed``: (sweep, out, that run directory)."""
     pytest.importorskip("stable_baselines3")
-    hp = tmp_path / "ppo.toml"
-    hp.write_text(TINY_PPO, encoding="utf-8")
-    sweep = sw.build_sweep("train", seeds="0,1", timesteps=64, cycles="THESIS-URBAN",
-                           eval_cycles="ECE-15", hyperparams=str(hp))
-    out = tmp_path / "t"
     from hev_gym.atomic import atomic_write, output_dir
 
-    killed = output_dir(out / "runs" / "ppo_C-3_16kW_s1", owner=sw.RUN_DIR_OWNER)
-    atomic_write(killed / "run.json", "{}")  # a killed sweep's leftovers
+    hp = tmp_path / "ppo.toml"
+    hp.write_text(TINY_PPO, encoding="utf-8")
+    sweep = sw.build_sweep("train", seeds=seeds, timesteps=64, cycles="THESIS-URBAN",
+                           eval_cycles="ECE-15", hyperparams=str(hp))
+    out = tmp_path / "t"
+    killed = output_dir(out / "runs" / f"ppo_C-3_16kW_s{killed_seed}", owner=sw.RUN_DIR_OWNER)
+    atomic_write(killed / "run.json", "{}")
+    return sweep, out, killed
+
+
+def test_train_sweep_one_run_per_seed(tmp_path):
+    sweep, out, _ = _train_sweep_with_a_killed_run(tmp_path, "0,1", 1)
     sw.run_sweep(sweep, out)
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [(r["seed"], r["set"], r["cycle"]) for r in rows] == [
@@ -258,16 +265,7 @@ def test_a_cell_file_the_sweep_did_not_write_is_refused_not_reused(tmp_path, cou
 def test_a_users_empty_manifest_in_a_run_dir_is_refused_not_removed(tmp_path, counted):
     """A run directory of an interrupted sweep holding a user's directory with an empty
     ``.hev-gym-outputs`` (was: both removed, as if hev-gym's): refused before any cell."""
-    pytest.importorskip("stable_baselines3")
-    hp = tmp_path / "ppo.toml"
-    hp.write_text(TINY_PPO, encoding="utf-8")
-    sweep = sw.build_sweep("train", seeds="0", timesteps=64, cycles="THESIS-URBAN",
-                           eval_cycles="ECE-15", hyperparams=str(hp))
-    out = tmp_path / "t"
-    from hev_gym.atomic import atomic_write, output_dir
-
-    killed = output_dir(out / "runs" / "ppo_C-3_16kW_s0", owner=sw.RUN_DIR_OWNER)
-    atomic_write(killed / "run.json", "{}")
+    sweep, out, killed = _train_sweep_with_a_killed_run(tmp_path, "0", 0)
     (killed / "notes").mkdir()
     (killed / "notes" / MANIFEST).write_text("")
     calls = counted("train")
