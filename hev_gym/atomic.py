@@ -19,6 +19,7 @@ refused like any file of that name that is not hev-gym's manifest.
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 from collections.abc import Iterable
@@ -152,9 +153,17 @@ def _record(directory: Path, line: str) -> None:
     fd = _open_manifest(directory, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     assert fd is not None
     try:
-        os.write(fd, data)
+        _write_whole(fd, data, directory / MANIFEST)
     finally:
         os.close(fd)
+
+
+def _write_whole(fd: int, data: bytes, path: Path) -> None:
+    """One ``os.write`` of ``data`` (an entry: with O_APPEND, in one piece beside other
+    processes' entries), an OSError if it wrote less (a full disk)."""
+    if os.write(fd, data) != len(data):
+        raise OSError(errno.ENOSPC, "wrote part of an entry only (is the disk full?)",
+                      str(path))
 
 
 def _create_manifest(directory: Path, data: bytes) -> bool:
@@ -168,7 +177,7 @@ def _create_manifest(directory: Path, data: bytes) -> bool:
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
     try:
         try:
-            os.write(fd, data)
+            _write_whole(fd, data, tmp)
         finally:
             os.close(fd)
         os.link(tmp, path)  # (fails if another process created it meanwhile: append then)

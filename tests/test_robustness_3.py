@@ -560,6 +560,22 @@ def test_a_directory_emptied_of_hev_gyms_files_keeps_no_empty_manifest(tmp_path)
     assert remove_owned_tree(run) == [] and not run.exists()
 
 
+def test_a_manifest_entry_written_in_part_is_an_error(tmp_path, monkeypatch):
+    """A short write of a manifest entry (a full disk) raises, naming the manifest, rather
+    than leaving a cut line behind in silence."""
+    import hev_gym.atomic as atomic
+
+    atomic.atomic_write(tmp_path / "a", "1")
+    real_write = os.write
+
+    def short(fd, data):
+        return real_write(fd, data[: len(data) // 2])
+
+    monkeypatch.setattr(atomic.os, "write", short)
+    with pytest.raises(OSError, match=r"wrote part of an entry only .*\.hev-gym-outputs"):
+        atomic.atomic_write(tmp_path / "b", "2")
+
+
 def test_a_new_manifest_is_never_seen_empty(tmp_path, monkeypatch):
     """A manifest appears with its first entry in it (an empty one is refused, and a sweep's
     workers read the manifest while another writes); one created by another process in the
