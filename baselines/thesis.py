@@ -639,7 +639,8 @@ class ThesisAutoController(_PeriodicPowerManager):
 
 
 def commander_parameters(
-    config: Any, ema: float, gen: float, soc: float, soc_min: float = 0.6, soc_max: float = 1.0
+    config: Any, ema: float, gen: float, soc: float, soc_min: float = 0.6, soc_max: float = 1.0,
+    control: Any = None,
 ) -> dict[str, Any]:
     """The HEV Commander's control parameters (§7.2.2) for a strategy, as the plant executes
     them: a description, for logs and documentation (the plant needs only EMA and GEN).
@@ -648,9 +649,18 @@ def commander_parameters(
         ``env.unwrapped.settings.config``).
     :param ema, gen: the strategy.
     :param soc: the battery's state of charge; ``soc_min``, ``soc_max`` its window.
+    :param control: the plant's :class:`~hev_gym.plant.core.ControlParams` (default its
+        defaults): whether machines charge at idle, and which GEN draws from.
     """
+    from hev_gym.plant.core import ControlParams
+
+    control = ControlParams() if control is None else control
     machines = tuple(config.machines)
-    idle_charge = bool(config.charges_at_idle) and gen > 0 and soc < soc_max
+    idle_charge = (control.charge_at_idle and bool(config.charges_at_idle) and gen > 0
+                   and soc < soc_max)
+    # (gen_source "generator": a powertrain with a generator charges from it alone)
+    generator_alone = (control.gen_source == "generator"
+                       and any(not m.can_assist for m in machines))
     assist = ema > 0 and soc > soc_min and any(m.can_assist for m in machines)
     charging = gen > 0 and soc < soc_max and bool(machines)
     if not machines:
@@ -671,7 +681,7 @@ def commander_parameters(
             em_states[m.name] = "generator only"
     sources = []
     if charging:
-        if any(m.can_assist for m in machines):
+        if any(m.can_assist for m in machines) and not generator_alone:
             sources.append("motors")
         if any(not m.can_assist for m in machines):
             sources.append("generator")

@@ -62,7 +62,7 @@ from hev_gym.atomic import (
     check_outputs,
     created_by,
     output_dir,
-    owned,
+    owned_in,
     remove_output,
     remove_owned_tree,
     temporary_name,
@@ -161,8 +161,9 @@ CYCLE_DIGESTS = "cycle_sha256"
 
 
 #: the cell parameter holding the digest of the code that computes the cell
-#: (:func:`hev_gym.provenance.source_digest` of the core, the baselines, the agents and the
-#: experiments): a cell computed by an earlier or edited hev-gym is stale, not done
+#: (:func:`hev_gym.provenance.source_digest` of the core, the baselines, the agents, the
+#: experiments and the shipped cycles, which a cell names but does not digest): a cell
+#: computed by an earlier or edited hev-gym is stale, not done
 CODE_DIGEST = "code_sha256"
 #: the parameters that say what a cell was computed from, not which cell it is
 _PROVENANCE = (CYCLE_DIGESTS, CODE_DIGEST)
@@ -172,10 +173,12 @@ def _code_digest() -> str:
     import hev_gym
     import hev_gym.agents
     import hev_gym.baselines
+    import hev_gym.cycles_data
     import hev_gym.experiments
     from hev_gym.provenance import source_digest
 
-    return source_digest(hev_gym, hev_gym.baselines, hev_gym.agents, hev_gym.experiments)
+    return source_digest(hev_gym, hev_gym.baselines, hev_gym.agents, hev_gym.experiments,
+                         hev_gym.cycles_data)
 
 
 def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
@@ -581,13 +584,14 @@ def _without_digests(manifest: dict[str, Any]) -> dict[str, Any]:
         if isinstance(c, dict) and isinstance(c.get("params"), dict) else c for c in cells]}
 
 
-def _read_cell(path: Path, cell: Cell) -> tuple[str, Any]:
-    """("done", result) if ``path`` is this cell's complete file as the sweep wrote it there;
-    ("stale", None) if it is the file of this cell computed on other contents of its cycle
-    files or by another code; else ("missing", None)."""
+def _read_cell(path: Path, cell: Cell, ours: Callable[[Path], bool]) -> tuple[str, Any]:
+    """("done", result) if ``path`` is this cell's complete file as the sweep wrote it there
+    (``ours``: :func:`~hev_gym.atomic.owned_in` of its directory); ("stale", why) if it is
+    the file of this cell computed on other contents of its cycle files or by another code;
+    else ("missing", None)."""
     # a valid file the sweep did not write here (copied, written by hand) vouches for nothing;
     # as a cell still to run, it is then refused (check_outputs), not overwritten
-    if not owned(path):
+    if not ours(path):
         return "missing", None
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -599,8 +603,11 @@ def _read_cell(path: Path, cell: Cell) -> tuple[str, Any]:
     params = json.loads(_dumps(cell.params))
     if doc["params"] == params:
         return "done", doc["result"]
-    stale = _sans_digests(doc["params"]) == _sans_digests(params)
-    return ("stale" if stale else "missing"), None
+    if _sans_digests(doc["params"]) != _sans_digests(params):
+        return "missing", None
+    if doc["params"].get(CODE_DIGEST) != params.get(CODE_DIGEST):
+        return "stale", "computed by another hev-gym (upgraded, or an edited checkout)"
+    return "stale", "their cycle file changed since they ran"
 
 
 def _utc() -> str:
@@ -656,14 +663,16 @@ def run_sweep(
                                  "parameters); choose another --out")
 
     results: dict[str, Any] = {}
-    skipped, stale = [], []
+    skipped: list[str] = []
+    stale: dict[str, list[str]] = {}  # why -> the cells
+    ours = owned_in(cells_dir) if cells_dir.is_dir() else (lambda _path: False)
     for cell in sweep.cells:
-        state, result = _read_cell(cells_dir / f"{cell.id}.json", cell)
+        state, result = _read_cell(cells_dir / f"{cell.id}.json", cell, ours)
         if state == "done":
             results[cell.id] = result
             skipped.append(cell.id)
         elif state == "stale":
-            stale.append(cell.id)
+            stale.setdefault(result, []).append(cell.id)
     todo = [c for c in sweep.cells if c.id not in results]
     check_outputs(cells_dir, [f"{c.id}.json" for c in todo])
     if sweep.name == "train":  # a run directory the sweep may not clear: refused before any run
@@ -687,9 +696,8 @@ def run_sweep(
     }
     say(f"sweep {sweep.name}: {len(sweep.cells)} cells, {len(skipped)} already done, "
         f"{len(todo)} to run ({backend})")
-    if stale:
-        say(f"{len(stale)} finished cell(s) to run again: their cycle file changed since they "
-            f"ran (e.g. {stale[0]})")
+    for why, ids in stale.items():
+        say(f"{len(ids)} finished cell(s) to run again: {why} (e.g. {ids[0]})")
     computed: list[str] = []
     interrupted = completed = False
     try:

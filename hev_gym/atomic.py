@@ -22,7 +22,7 @@ from __future__ import annotations
 import errno
 import os
 import stat
-from collections.abc import Iterable
+from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 
 from hev_gym.errors import HevGymError
@@ -36,6 +36,7 @@ __all__ = [
     "created_by",
     "output_dir",
     "owned",
+    "owned_in",
     "remove_output",
     "remove_owned_tree",
     "temporary_name",
@@ -169,7 +170,8 @@ def _write_whole(fd: int, data: bytes, path: Path) -> None:
 def _create_manifest(directory: Path, data: bytes) -> bool:
     """Put a new manifest holding ``data`` in place at once (written aside, then hard-linked),
     so that another process never reads it empty (which :func:`_entries` refuses); False if
-    ``directory`` has a manifest already."""
+    ``directory`` has a manifest already, or its file system has no hard links (then the
+    entry is appended, creating the manifest, as :func:`_record` does otherwise)."""
     path = directory / MANIFEST
     if os.path.lexists(path):
         return False
@@ -177,13 +179,18 @@ def _create_manifest(directory: Path, data: bytes) -> bool:
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
     try:
         try:
-            _write_whole(fd, data, tmp)
+            _write_whole(fd, data, path)
         finally:
             os.close(fd)
         os.link(tmp, path)  # (fails if another process created it meanwhile: append then)
         return True
     except FileExistsError:
         return False
+    except OSError as exc:
+        if exc.errno in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS,
+                         errno.EXDEV):  # (vfat, some network and FUSE file systems)
+            return False
+        raise
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -200,7 +207,13 @@ def owned(path: str | os.PathLike[str]) -> bool:
     return _owned(path, _entries(path.parent))
 
 
-def _owned(path: Path, entries: list[str]) -> bool:
+def owned_in(directory: str | os.PathLike[str]) -> Callable[[str | os.PathLike[str]], bool]:
+    """:func:`owned` for many files of ``directory``: its manifest read once, now."""
+    entries = set(_entries(Path(directory)))
+    return lambda path: _owned(Path(path), entries)
+
+
+def _owned(path: Path, entries: Collection[str]) -> bool:
     try:
         stamp = _stamp(path)
     except OSError:

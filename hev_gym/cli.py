@@ -530,6 +530,10 @@ def _main(argv: Sequence[str] | None) -> int:
         return _error("standard output is closed, so the result could not be printed; "
                       "redirect it to a file or to /dev/null instead of closing it")
     try:
+        if getattr(args, "em_kw", None) is not None:  # (refused naming the option, as typed)
+            from hev_gym.plant.powertrain import check_em_kw
+
+            check_em_kw("--em-kw", args.em_kw)
         if getattr(args, "out", None) is not None:
             from hev_gym.atomic import output_dir
 

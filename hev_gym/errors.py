@@ -54,6 +54,13 @@ class MissingExtraError(HevGymError):
     """A feature needs an optional extra that is not installed."""
 
 
+def said_of(where: str, exc: Exception, sep: str = ": ") -> str:
+    """``exc``'s message as said of ``where`` (a file, a table): prefixed with it unless a
+    check inside already named it."""
+    message = str(exc)
+    return message if message.startswith(where) else f"{where}{sep}{message}"
+
+
 def require_extra(extra: str, *modules: str, load: bool = True) -> None:
     """Raise :class:`MissingExtraError` unless every module imports (``load=False``: is
     installed, without importing it -- for a process that only hands the work to others,

@@ -462,6 +462,15 @@ def test_commander_parameters():
     assert sp1["ice_state"] == "ON (charges at idle)"
     assert sp1["battery_charging_mode"] == "ON at constant speed, ON at idle"
     assert sp1["battery_charging_source"] == "ALL"
+    # the plant read as the thesis' Appendix A: the generator alone, no charging at idle
+    from hev_gym.plant.core import ControlParams
+
+    alone = th.commander_parameters(hev_gym.plant.powertrain.get_config("SP-1"), 0.0, 0.5, 0.7,
+                                    control=ControlParams(gen_source="generator",
+                                                          charge_at_idle=False))
+    assert alone["battery_charging_source"] == "generator only"
+    assert alone["battery_charging_mode"] == "ON at constant speed"
+    assert alone["ice_state"].startswith("OFF when idle")
     conv = th.commander_parameters(hev_gym.plant.powertrain.get_config("CONV"), 0.0, 0.0, 0.8)
     assert conv["ice_state"] == "ON (idles at stops)" and conv["em_states"] == {}
 

@@ -468,6 +468,17 @@ def test_gen_draws_from_the_generator_alone_with_gen_source_generator(em_kw):
             for field in ("soc_next", "fuel_g", "machine_power_w"):
                 np.testing.assert_array_equal(getattr(g, field)[..., i],
                                               getattr(a, field)[..., i])
+    # at standstill GEN draws from the idle chargers, whatever gen_source: a crank machine
+    # beside a generator elsewhere charges at idle, none of it curtailed
+    from hev_gym.plant.powertrain import MachineSpec, PowertrainSpec
+
+    spec = PowertrainSpec("X", machines=(MachineSpec("crank", name="EM"),
+                                         MachineSpec("rear_axle", role="generator", name="GEN")))
+    for source in ("all", "generator"):
+        pl = Plant(batch_powertrains([spec], em_kw),
+                   PlantParams(control=ControlParams(gen_source=source)))
+        r = pl.step(0.8, 0.0, 0.0, 0.0, 0.5)
+        assert r.soc_next[0] > 0.8 and r.gen_curtailed_w[0] == 0.0, source
     with pytest.raises(ParameterError, match=r"control.gen_source must be one of all, "
                                              r"generator, got 'motors'"):
         ControlParams(gen_source="motors")

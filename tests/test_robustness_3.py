@@ -572,7 +572,7 @@ def test_a_manifest_entry_written_in_part_is_an_error(tmp_path, monkeypatch):
         return real_write(fd, data[: len(data) // 2])
 
     monkeypatch.setattr(atomic.os, "write", short)
-    with pytest.raises(OSError, match=r"wrote part of an entry only .*\.hev-gym-outputs"):
+    with pytest.raises(OSError, match=r"wrote part of an entry only .*/\.hev-gym-outputs'"):
         atomic.atomic_write(tmp_path / "b", "2")
 
 
@@ -600,6 +600,20 @@ def test_a_new_manifest_is_never_seen_empty(tmp_path, monkeypatch):
     atomic.atomic_write(tmp_path / "b" / "y", "2")
     assert atomic.owned(tmp_path / "b" / "x") and atomic.owned(tmp_path / "b" / "y")
     assert sorted(p.name for p in tmp_path.glob("*/.*")) == [atomic.MANIFEST] * 2
+
+
+def test_a_file_system_without_hard_links_still_gets_a_manifest(tmp_path, monkeypatch):
+    """vfat and some network file systems refuse os.link: the entry is appended instead."""
+    import hev_gym.atomic as atomic
+
+    def no_links(src, dst):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(atomic.os, "link", no_links)
+    atomic.atomic_write(tmp_path / "x", "1")
+    atomic.atomic_write(tmp_path / "y", "2")
+    assert atomic.owned(tmp_path / "x") and atomic.owned(tmp_path / "y")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [atomic.MANIFEST, "x", "y"]
 
 
 @pytest.mark.parametrize("kind", MANIFEST_KINDS)
@@ -664,3 +678,15 @@ def test_two_benchmark_cycles_of_one_name_are_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert f"are both named {name!r}" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+@pytest.mark.parametrize(("toml", "message"), [
+    ('[control]\ngen_source = "gen"\n', "control.gen_source must be one of all, generator"),
+    ("[battery]\nsoc_min = 0.9\nsoc_max = 0.5\n", "battery SOC window inverted"),
+])
+def test_a_parameter_files_own_checks_name_the_file(tmp_path, capsys, toml, message):
+    """A section's checks (a choice, a window) name the file, as its key checks do."""
+    path = tmp_path / "p.toml"
+    path.write_text(toml, encoding="utf-8")
+    line = _one_line_error(capsys, ["simulate", "--params", str(path)], message)
+    assert f"{path}: " in line

@@ -211,9 +211,11 @@ def test_cells_computed_by_another_hev_gym_are_computed_again(tmp_path, counted,
     monkeypatch.setattr(sw, "_code_digest", code)
     sweep = sw.build_sweep("appendix-a", configs="C-3")
     assert {c.params[sw.CODE_DIGEST] for c in sweep.cells} == {sw._code_digest()} != {"0" * 64}
-    calls = counted("appendix-a")
-    res = sw.run_sweep(sweep, out)
+    calls, said = counted("appendix-a"), []
+    res = sw.run_sweep(sweep, out, log=said.append)
     assert res.skipped == () and res.computed == tuple(c.id for c in sweep.cells)
+    assert f"{len(sweep.cells)} finished cell(s) to run again: computed by another hev-gym" \
+        in "\n".join(said)
     assert len(calls) == len(sweep.cells)
     assert sw.run_sweep(sweep, out).computed == ()  # (then resumed as usual)
 

@@ -57,7 +57,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from hev_gym.errors import ParameterError
+from hev_gym.errors import ParameterError, said_of
 from hev_gym.params import (
     check_bool,
     check_non_negative,
@@ -228,7 +228,12 @@ def params_from_mapping(data: Mapping[str, Any], where: str = "parameters") -> P
                 kwargs[section] = from_mapping(cls, values, f"{where} [{section}]")
             except TypeError as exc:
                 raise ParameterError(f"{where} [{section}]: {exc}") from None
-    return PlantParams(**kwargs)
+            except ParameterError as exc:  # (a section's own checks name the section only)
+                raise ParameterError(said_of(where, exc)) from None
+    try:
+        return PlantParams(**kwargs)
+    except ParameterError as exc:
+        raise ParameterError(said_of(where, exc)) from None
 
 
 def load_params(path: str | Path) -> PlantParams:

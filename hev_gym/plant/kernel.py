@@ -299,13 +299,14 @@ def _battery_step(c, soc, term_w, ocv, res):
 
 
 @njit(inline="always", **_JIT)
-def _gen_curtailed(slot, m, rec, gen_request, gen_phase):
+def _gen_curtailed(slot, m, rec, gen_request, gen_phase, source):
     """``rec[F_GEN_CURTAILED]``: the generation asked (``gen_request`` [W], where
-    ``gen_phase``) less what the generating machines give (``m`` < 0)."""
+    ``gen_phase``) less what the machines GEN draws from give (``m`` < 0; ``source`` their
+    slot row: S_GEN_SOURCE while driving, S_IDLE_CHARGER at standstill)."""
     given = 0.0
     if gen_phase:
         for k in range(m.shape[0]):
-            if slot[S_PRESENT, k] != 0.0 and slot[S_GEN_SOURCE, k] != 0.0 and m[k] < 0.0:
+            if slot[S_PRESENT, k] != 0.0 and slot[source, k] != 0.0 and m[k] < 0.0:
                 given -= m[k]
     rec[F_GEN_CURTAILED] = _max(gen_request - given, 0.0)
 
@@ -505,7 +506,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         if engine_max_w < engine_w:
             engine_w = engine_max_w
         if level == FULL:
-            _gen_curtailed(slot, m, rec, gen_request, gen_phase)
+            _gen_curtailed(slot, m, rec, gen_request, gen_phase, S_GEN_SOURCE)
         if engine_w <= _TINY_W and has_es:
             pmax = row[K_M + M_PMAX * nk:K_M + (M_PMAX + 1) * nk]
             if _motor_unfuelled_engine(c, slot, work, pmax, link_dis_max, drag_w, slip):
@@ -524,7 +525,7 @@ def _finish(kin, r, slot, c, emap, work, soc, es_engaged, link_dis_max, ocv, res
         engine_speed = row[K_ES_SPEED] if (engine_on or motored) else 0.0
     elif standstill:
         if level == FULL:
-            _gen_curtailed(slot, m, rec, gen_request, gen_phase)
+            _gen_curtailed(slot, m, rec, gen_request, gen_phase, S_IDLE_CHARGER)
         engine_w = 0.0
         for k in range(nk):
             if m[k] < 0.0:

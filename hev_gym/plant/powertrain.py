@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from hev_gym.errors import ConfigError, ParameterError, one_line
+from hev_gym.errors import ConfigError, ParameterError, one_line, said_of
 from hev_gym.params import (
     EM_KW_RANGE,
     as_real_array,
@@ -157,9 +157,7 @@ def _check_thesis(thesis: Mapping[str, Any], where: str) -> None:
     try:
         from_mapping(ThesisColumns, thesis, f"{where} [thesis]")
     except ParameterError as exc:
-        message = str(exc)
-        raise ParameterError(message if message.startswith(where) else f"{where} {message}"
-                             ) from None
+        raise ParameterError(said_of(where, exc, " ")) from None
 
 
 @dataclass(frozen=True)
@@ -241,9 +239,7 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "powertrain") -> Pow
         try:
             machines.append(from_mapping(MachineSpec, m, here))
         except (ConfigError, ParameterError) as exc:  # (the table's own checks name it)
-            message = str(exc)
-            raise type(exc)(message if message.startswith(here) else f"{here}: {message}"
-                            ) from None
+            raise type(exc)(said_of(here, exc)) from None
     if "name" not in data:
         raise ConfigError(f"{where}: 'name' is required")
     _check_thesis(data.get("thesis", {}), where)
