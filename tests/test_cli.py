@@ -334,8 +334,8 @@ def test_missing_cycle_file(capsys, tmp_path):
         (["--gen", "2"], "gen"),
         (["--soc-init", "0.3"], "soc_init"),
         (["--soc-init", "1.2"], "soc_init"),
-        (["--em-kw", "0"], "em_kw"),
-        (["--em-kw", "nan"], "em_kw"),
+        (["--em-kw", "0"], "--em-kw must be a number"),
+        (["--em-kw", "nan"], "--em-kw must be a number"),
         (["--engine-map", "map.csv"], "--engine-max-torque"),
     ],
 )

@@ -230,7 +230,7 @@ CLI_ERRORS = {
     "SOC below the window": ([*EVAL, "--soc-init", "0.59"], "SOC window [0.6, 1]"),
     "SOC NaN": ([*EVAL, "--soc-init", "nan"], "finite"),
     "SOC -inf": ([*EVAL, "--soc-init", "-inf"], "soc_init"),
-    "rating zero": ([*EVAL, "--em-kw", "0"], "em_kw"),
+    "rating zero": ([*EVAL, "--em-kw", "0"], "--em-kw must be a number"),
     "rating -inf": (["simulate", "--em-kw", "-inf"], "[0.1, 1000] kW"),
     "rating 1e300": (["simulate", "--em-kw", "1e300"], "[0.1, 1000] kW"),
     "EMA 1.5": (["evaluate", "--policy", "constant", "--ema", "1.5", "--gen", "0", "--no-dp"],
