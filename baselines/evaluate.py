@@ -269,11 +269,9 @@ def code_digest() -> str:
     """A digest of the code and data DP's results depend on: every file of the core package
     (plant, parameters, configurations, engine data) and of the baselines (DP). It keys the
     cache, so an upgrade, or an edited checkout, never reads an earlier code's optimum."""
-    import hev_gym
-    import hev_gym.baselines
     from hev_gym.provenance import source_digest
 
-    return source_digest(hev_gym, hev_gym.baselines)
+    return source_digest("hev_gym", "hev_gym.baselines")
 
 
 def _cache_key(config: str, em_kw: float, cycle: Cycle, soc_init: float, *more: Any) -> str:

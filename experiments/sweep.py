@@ -170,15 +170,10 @@ _PROVENANCE = (CYCLE_DIGESTS, CODE_DIGEST)
 
 
 def _code_digest() -> str:
-    import hev_gym
-    import hev_gym.agents
-    import hev_gym.baselines
-    import hev_gym.cycles_data
-    import hev_gym.experiments
     from hev_gym.provenance import source_digest
 
-    return source_digest(hev_gym, hev_gym.baselines, hev_gym.agents, hev_gym.experiments,
-                         hev_gym.cycles_data)
+    return source_digest("hev_gym", "hev_gym.baselines", "hev_gym.agents",
+                         "hev_gym.experiments", "hev_gym.cycles_data")
 
 
 def _cycle_digests(cycles: Sequence[str]) -> dict[str, str]:
@@ -665,7 +660,7 @@ def run_sweep(
     results: dict[str, Any] = {}
     skipped: list[str] = []
     stale: dict[str, list[str]] = {}  # why -> the cells
-    ours = owned_in(cells_dir) if cells_dir.is_dir() else (lambda _path: False)
+    ours = owned_in(cells_dir)  # (no directory yet: nothing is ours)
     for cell in sweep.cells:
         state, result = _read_cell(cells_dir / f"{cell.id}.json", cell, ours)
         if state == "done":

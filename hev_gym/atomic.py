@@ -203,8 +203,7 @@ def _stamp(path: Path) -> str:
 def owned(path: str | os.PathLike[str]) -> bool:
     """True if hev-gym wrote the file ``path`` as it is now (its directory's manifest lists
     its name, inode and modification time)."""
-    path = Path(path)
-    return _owned(path, _entries(path.parent))
+    return owned_in(Path(path).parent)(path)
 
 
 def owned_in(directory: str | os.PathLike[str]) -> Callable[[str | os.PathLike[str]], bool]:
