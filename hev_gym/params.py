@@ -78,6 +78,14 @@ def check_bool(where: str, **values: Any) -> None:
             raise ParameterError(f"{where}.{name} must be true or false, got {value!r}")
 
 
+def check_choice(where: str, choices: tuple[str, ...], **values: Any) -> None:
+    """Raise ParameterError unless each value is one of ``choices``."""
+    for name, value in values.items():
+        if value not in choices:
+            raise ParameterError(f"{where}.{name} must be one of {', '.join(choices)}, "
+                                 f"got {value!r}")
+
+
 def check_flag(name: str, value: Any) -> bool:
     """``value`` as a bool; ParameterError unless it is one (``True``, ``False`` or a numpy
     bool: not 1, "yes" or None)."""

@@ -23,7 +23,7 @@ from itertools import pairwise
 import numpy as np
 
 from hev_gym.errors import ParameterError
-from hev_gym.params import check_fraction, check_plausible, check_positive
+from hev_gym.params import check_choice, check_fraction, check_plausible, check_positive
 
 BATTERY_MODELS = ("ideal", "rint")
 
@@ -45,10 +45,7 @@ class BatteryParams:
     rint_resistance_ohm: tuple[float, ...] = (0.020, 0.011, 0.010, 0.010, 0.011, 0.011)
 
     def __post_init__(self) -> None:
-        if self.model not in BATTERY_MODELS:
-            raise ParameterError(
-                f"battery.model must be one of {', '.join(BATTERY_MODELS)}, got {self.model!r}"
-            )
+        check_choice("battery", BATTERY_MODELS, model=self.model)
         check_positive(
             "battery", capacity_j=self.capacity_j, nominal_voltage_v=self.nominal_voltage_v
         )

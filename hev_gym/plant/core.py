@@ -60,6 +60,7 @@ import numpy as np
 from hev_gym.errors import ParameterError, said_of
 from hev_gym.params import (
     check_bool,
+    check_choice,
     check_non_negative,
     check_plausible,
     from_mapping,
@@ -156,16 +157,8 @@ class ControlParams:
     ema_reference: str = "wheel"
 
     def __post_init__(self) -> None:
-        if self.gen_source not in GEN_SOURCES:
-            raise ParameterError(
-                f"control.gen_source must be one of {', '.join(GEN_SOURCES)}, "
-                f"got {self.gen_source!r}"
-            )
-        if self.ema_reference not in EMA_REFERENCES:
-            raise ParameterError(
-                f"control.ema_reference must be one of {', '.join(EMA_REFERENCES)}, "
-                f"got {self.ema_reference!r}"
-            )
+        check_choice("control", GEN_SOURCES, gen_source=self.gen_source)
+        check_choice("control", EMA_REFERENCES, ema_reference=self.ema_reference)
         check_non_negative(
             "control",
             cruise_accel_threshold_mps2=self.cruise_accel_threshold_mps2,
