@@ -38,6 +38,7 @@ import numpy as np
 from hev_gym.baselines.constant import as_batch, episode_starts, restore_shape
 from hev_gym.envs.observation import FieldSpec, observation_fields
 from hev_gym.envs.reader import ObservationReader, env_settings
+from hev_gym.plant.core import ControlParams
 from hev_gym.thesis_data import load_thesis_table
 
 __all__ = [
@@ -640,7 +641,7 @@ class ThesisAutoController(_PeriodicPowerManager):
 
 def commander_parameters(
     config: Any, ema: float, gen: float, soc: float, soc_min: float = 0.6, soc_max: float = 1.0,
-    control: Any = None,
+    control: ControlParams | None = None,
 ) -> dict[str, Any]:
     """The HEV Commander's control parameters (§7.2.2) for a strategy, as the plant executes
     them: a description, for logs and documentation (the plant needs only EMA and GEN).
@@ -652,8 +653,6 @@ def commander_parameters(
     :param control: the plant's :class:`~hev_gym.plant.core.ControlParams` (default its
         defaults): whether machines charge at idle, and which GEN draws from.
     """
-    from hev_gym.plant.core import ControlParams
-
     control = ControlParams() if control is None else control
     machines = tuple(config.machines)
     idle_charge = (control.charge_at_idle and bool(config.charges_at_idle) and gen > 0
