@@ -17,23 +17,24 @@ from hev_gym.cycles import Cycle, CycleError, list_cycles, load_cycle, read_cycl
 from hev_gym.errors import ConfigError, HevGymError, ParameterError
 from hev_gym.lazy import lazy_exports
 
-# the plant's names load the compiled step (numba) when first used, not on import
-__getattr__, __dir__ = lazy_exports(__name__, {
-    **dict.fromkeys(("Plant", "PlantParams", "load_params"), "hev_gym.plant.core"),
-    **dict.fromkeys(("PowertrainSpec", "batch_powertrains", "get_config", "list_configs"),
-                    "hev_gym.plant.powertrain"),
-    **dict.fromkeys(("simulate", "simulate_batch"), "hev_gym.plant.simulation"),
-})
+# the plant's names load the compiled step (numba) when first used, not on import (through
+# hev_gym.plant, which knows the module of each)
+__getattr__, __dir__ = lazy_exports(__name__, dict.fromkeys(
+    ("Plant", "PlantParams", "load_params", "PowertrainSpec", "batch_powertrains",
+     "get_config", "list_configs", "simulate", "simulate_batch"), "hev_gym.plant"))
 
 if TYPE_CHECKING:
-    from hev_gym.plant.core import Plant, PlantParams, load_params
-    from hev_gym.plant.powertrain import (
+    from hev_gym.plant import (
+        Plant,
+        PlantParams,
         PowertrainSpec,
         batch_powertrains,
         get_config,
         list_configs,
+        load_params,
+        simulate,
+        simulate_batch,
     )
-    from hev_gym.plant.simulation import simulate, simulate_batch
 
 __version__ = "0.1.0.dev0"
 
